@@ -1,0 +1,772 @@
+"""Force/torque sample sources for the hardware interface.
+
+Three wire protocols are parsed by pure functions over bytes (OptoForce/OnRobot Ethernet DAQ,
+ATI Net F/T RDT, OptoForce USB DAQ 22-byte frames); UDP clients wrap the two network ones, and
+`RtdeTcpForce` wraps the UR controller's own TCP force. All sources implement `FtSource`, which the
+hardware interface polls once per control tick. Every sample carries a host timestamp, the device
+sequence, the status word and a validity flag with a reason: stale, non-finite, overloaded or
+out-of-sequence samples are reported as invalid, never silently reused.
+
+Tool-weight compensation and the bias gate (bias only when stationary and out of contact) are
+pure functions at the end of the module.
+"""
+
+from __future__ import annotations
+
+import abc
+import ipaddress
+import math
+import socket
+import struct
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+# --------------------------------------------------------------------------------------------
+# Samples
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FtSample:
+    """One F/T reading. `wrench` is [Fx, Fy, Fz, Tx, Ty, Tz] in N and N·m, sensor frame."""
+
+    host_time: float
+    sequence: int
+    status: int
+    wrench: np.ndarray
+    valid: bool
+    reason: str = ""
+
+
+def invalid_sample(host_time: float, reason: str, sequence: int = -1, status: int = 0) -> FtSample:
+    """An invalid sample with a NaN wrench, so that a consumer that ignores `valid` still fails."""
+    return FtSample(host_time, sequence, status, np.full(6, np.nan), False, reason)
+
+
+# --------------------------------------------------------------------------------------------
+# Configurations (tagged by `kind` so a scenario can hold any of them)
+# --------------------------------------------------------------------------------------------
+
+# OptoForce status words: bits 4-9 flag an overloaded axis (Tz, Ty, Tx, Fz, Fy, Fx) and the upper
+# byte's bits flag DAQ/sensor errors. Bits 0-3 (sensor number, multi-sensor) are informative only.
+OPTOFORCE_OVERLOAD_MASK = 0x03F0
+OPTOFORCE_ERROR_MASK = 0xFC00
+
+
+@dataclass
+class OptoForceEthernetConfig:
+    """OptoForce/OnRobot Ethernet DAQ on UDP (RDT-like). Counts are divided by the scales."""
+
+    kind: str = "optoforce_ethernet"
+    host: str = "127.0.0.1"
+    port: int = 49152
+    # Must be set explicitly to talk to a real sensor; keeps tests and emulation on loopback.
+    allow_non_loopback: bool = False
+    counts_per_force: float = 10000.0
+    counts_per_torque: float = 100000.0
+    overload_mask: int = OPTOFORCE_OVERLOAD_MASK
+    error_mask: int = OPTOFORCE_ERROR_MASK
+    # 1000/speed Hz on the DAQ; None leaves the device setting alone.
+    speed: int | None = None
+    # 0-6 on the DAQ; None leaves the device setting alone.
+    filter: int | None = None
+    stale_after_s: float = 0.02
+
+
+@dataclass
+class AtiNetFtConfig:
+    """ATI Net F/T RDT on UDP. Counts per unit come from the sensor's calibration page."""
+
+    kind: str = "ati_netft"
+    host: str = "127.0.0.1"
+    port: int = 49152
+    allow_non_loopback: bool = False
+    counts_per_force: float = 1000000.0
+    counts_per_torque: float = 1000000.0
+    # RDT status 0 means healthy; any set bit is treated as a fault unless masked out here.
+    error_mask: int = 0xFFFFFFFF
+    stale_after_s: float = 0.02
+
+
+@dataclass
+class OptoForceUsbConfig:
+    """OptoForce USB DAQ (serial, 1 Mbaud), 6-axis 22-byte frames; scales from the sensitivity
+    report, counts per N for the forces and counts per N·m for the torques."""
+
+    kind: str = "optoforce_usb"
+    device: str = "/dev/ttyACM0"
+    counts_per_unit: list[float] = field(
+        default_factory=lambda: [100.0, 100.0, 100.0, 1000.0, 1000.0, 1000.0]
+    )
+    overload_mask: int = OPTOFORCE_OVERLOAD_MASK
+    error_mask: int = OPTOFORCE_ERROR_MASK
+    stale_after_s: float = 0.02
+
+
+@dataclass
+class RtdeTcpForceConfig:
+    """The UR controller's own TCP force (getActualTCPForce), in the base frame on a UR."""
+
+    kind: str = "rtde_tcp_force"
+    stale_after_s: float = 0.05
+
+
+FtSourceConfig = OptoForceEthernetConfig | AtiNetFtConfig | OptoForceUsbConfig | RtdeTcpForceConfig
+
+
+# --------------------------------------------------------------------------------------------
+# Pure checks shared by the parsers
+# --------------------------------------------------------------------------------------------
+
+INT32_MIN = -(2**31)
+INT16_MIN = -(2**15)
+
+
+def sequence_verdict(previous: int | None, current: int, modulus: int) -> tuple[bool, str]:
+    """Is `current` a fresh sequence number after `previous` on a counter wrapping at `modulus`?
+
+    A forward step of less than half the range is fresh (gaps are lost packets, the new one is
+    still good); zero is a repeat; anything else arrived out of order.
+    """
+    if previous is None:
+        return True, ""
+    step = (current - previous) % modulus
+    if step == 0:
+        return False, "repeated sequence"
+    if step >= modulus // 2:
+        return False, "out of sequence"
+    return True, "" if step == 1 else f"skipped {step - 1}"
+
+
+def status_verdict(status: int, overload_mask: int, error_mask: int) -> tuple[bool, str]:
+    """Overload or error bits make a sample invalid."""
+    if status & error_mask:
+        return False, f"status error bits 0x{status & error_mask:x}"
+    if status & overload_mask:
+        return False, f"overload bits 0x{status & overload_mask:x}"
+    return True, ""
+
+
+def counts_to_wrench(
+    counts: Sequence[int], per_unit: Sequence[float], sentinel: int
+) -> tuple[np.ndarray, str]:
+    """Scale raw counts; a railed count (`sentinel`, the integer type's minimum, which no
+    calibrated reading can take) or a non-finite result is reported through the reason."""
+    raw = np.asarray(counts, dtype=float)
+    scale = np.asarray(per_unit, dtype=float)
+    wrench = raw / scale
+    if any(int(c) == sentinel for c in counts):
+        return wrench, "non-finite (railed count)"
+    if not np.all(np.isfinite(wrench)):
+        return wrench, "non-finite"
+    return wrench, ""
+
+
+def _finish(
+    host_time: float,
+    sequence: int,
+    status: int,
+    wrench: np.ndarray,
+    checks: Sequence[tuple[bool, str]],
+) -> FtSample:
+    """Combine the verdicts: the first failing check names the reason."""
+    notes = []
+    for ok, why in checks:
+        if not ok:
+            return FtSample(host_time, sequence, status, wrench, False, why)
+        if why:
+            notes.append(why)
+    return FtSample(host_time, sequence, status, wrench, True, "; ".join(notes))
+
+
+# --------------------------------------------------------------------------------------------
+# OptoForce / OnRobot Ethernet DAQ
+# --------------------------------------------------------------------------------------------
+
+OPTO_ETH_HEADER = 0x1234
+OPTO_ETH_CMD_STOP = 0x0000
+OPTO_ETH_CMD_START = 0x0002
+OPTO_ETH_CMD_BIAS = 0x0042
+OPTO_ETH_CMD_FILTER = 0x0081
+OPTO_ETH_CMD_SPEED = 0x0082
+OPTO_ETH_REQUEST = struct.Struct(">HHI")
+OPTO_ETH_RESPONSE = struct.Struct(">III6i")
+
+
+def optoforce_eth_request(command: int, data: int = 0) -> bytes:
+    """8-byte request: header 0x1234, command, data (e.g. sample count, 0xFF bias on)."""
+    return OPTO_ETH_REQUEST.pack(OPTO_ETH_HEADER, command, data)
+
+
+def parse_optoforce_eth_request(packet: bytes) -> tuple[int, int] | None:
+    """(command, data) of a request, or None when it is not a well-formed request."""
+    if len(packet) != OPTO_ETH_REQUEST.size:
+        return None
+    header, command, data = OPTO_ETH_REQUEST.unpack(packet)
+    if header != OPTO_ETH_HEADER:
+        return None
+    return command, data
+
+
+def encode_optoforce_eth_response(
+    sequence: int, sample_counter: int, status: int, counts: Sequence[int]
+) -> bytes:
+    """36-byte response as the DAQ sends it (used by fake sensors and the emulator)."""
+    return OPTO_ETH_RESPONSE.pack(
+        sequence & 0xFFFFFFFF, sample_counter & 0xFFFFFFFF, status & 0xFFFFFFFF, *counts
+    )
+
+
+def wrench_to_counts(
+    wrench: Sequence[float], counts_per_force: float, counts_per_torque: float, bits: int = 32
+) -> list[int]:
+    """Inverse of the scaling, saturating one count inside the range (so it never hits the
+    railed sentinel); a non-finite value becomes the sentinel, i.e. the device's 'no reading'."""
+    top = 2 ** (bits - 1) - 1
+    out = []
+    for i, value in enumerate(wrench):
+        if not math.isfinite(value):
+            out.append(-top - 1)
+            continue
+        scale = counts_per_force if i < 3 else counts_per_torque
+        out.append(int(max(-top, min(top, round(value * scale)))))
+    return out
+
+
+def parse_optoforce_eth(
+    packet: bytes,
+    host_time: float,
+    previous_sequence: int | None = None,
+    config: OptoForceEthernetConfig | None = None,
+) -> FtSample:
+    """Parse one 36-byte Ethernet DAQ response."""
+    cfg = config or OptoForceEthernetConfig()
+    if len(packet) != OPTO_ETH_RESPONSE.size:
+        return invalid_sample(host_time, f"wrong length {len(packet)} (expected 36)")
+    seq, _counter, status, *counts = OPTO_ETH_RESPONSE.unpack(packet)
+    per_unit = [cfg.counts_per_force] * 3 + [cfg.counts_per_torque] * 3
+    wrench, finite_why = counts_to_wrench(counts, per_unit, INT32_MIN)
+    return _finish(
+        host_time,
+        seq,
+        status,
+        wrench,
+        [
+            status_verdict(status, cfg.overload_mask, cfg.error_mask),
+            (not finite_why, finite_why),
+            sequence_verdict(previous_sequence, seq, 2**32),
+        ],
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# ATI Net F/T (RDT)
+# --------------------------------------------------------------------------------------------
+
+ATI_RDT_HEADER = 0x1234
+ATI_CMD_STOP = 0x0000
+ATI_CMD_START_REALTIME = 0x0002
+ATI_CMD_START_BUFFERED = 0x0003
+ATI_CMD_SET_SOFTWARE_BIAS = 0x0042
+ATI_RDT_REQUEST = struct.Struct("!HHI")
+ATI_RDT_RESPONSE = struct.Struct("!IIIiiiiii")
+
+
+def ati_rdt_request(command: int, sample_count: int = 0) -> bytes:
+    """RDT request: header 0x1234, command, sample count (0 = endless)."""
+    return ATI_RDT_REQUEST.pack(ATI_RDT_HEADER, command, sample_count)
+
+
+def encode_ati_rdt_response(
+    rdt_sequence: int, ft_sequence: int, status: int, counts: Sequence[int]
+) -> bytes:
+    """36-byte RDT record as the Net F/T sends it."""
+    return ATI_RDT_RESPONSE.pack(
+        rdt_sequence & 0xFFFFFFFF, ft_sequence & 0xFFFFFFFF, status & 0xFFFFFFFF, *counts
+    )
+
+
+def parse_ati_rdt(
+    packet: bytes,
+    host_time: float,
+    previous_sequence: int | None = None,
+    config: AtiNetFtConfig | None = None,
+) -> FtSample:
+    """Parse one RDT record; the RDT sequence is the one checked for order."""
+    cfg = config or AtiNetFtConfig()
+    if len(packet) != ATI_RDT_RESPONSE.size:
+        return invalid_sample(host_time, f"wrong length {len(packet)} (expected 36)")
+    rdt_seq, _ft_seq, status, *counts = ATI_RDT_RESPONSE.unpack(packet)
+    per_unit = [cfg.counts_per_force] * 3 + [cfg.counts_per_torque] * 3
+    wrench, finite_why = counts_to_wrench(counts, per_unit, INT32_MIN)
+    return _finish(
+        host_time,
+        rdt_seq,
+        status,
+        wrench,
+        [
+            status_verdict(status, 0, cfg.error_mask),
+            (not finite_why, finite_why),
+            sequence_verdict(previous_sequence, rdt_seq, 2**32),
+        ],
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# OptoForce USB DAQ, 6-axis 22-byte frames
+# --------------------------------------------------------------------------------------------
+
+OPTO_USB_HEADER = bytes([170, 7, 8, 16])
+OPTO_USB_FRAME_LEN = 22
+OPTO_USB_BODY = struct.Struct(">HH6h")
+
+
+def optoforce_usb_checksum(frame_without_checksum: bytes) -> int:
+    """Sum of all bytes before the checksum, modulo 2**16."""
+    return sum(frame_without_checksum) & 0xFFFF
+
+
+def encode_optoforce_usb_frame(count: int, status: int, counts: Sequence[int]) -> bytes:
+    """22-byte frame: header, count, status, six int16 counts, checksum."""
+    head = OPTO_USB_HEADER + OPTO_USB_BODY.pack(count & 0xFFFF, status & 0xFFFF, *counts)
+    return head + struct.pack(">H", optoforce_usb_checksum(head))
+
+
+def parse_optoforce_usb(
+    frame: bytes,
+    host_time: float,
+    previous_count: int | None = None,
+    config: OptoForceUsbConfig | None = None,
+) -> FtSample:
+    """Parse one 22-byte 6-axis frame."""
+    cfg = config or OptoForceUsbConfig()
+    if len(frame) != OPTO_USB_FRAME_LEN:
+        return invalid_sample(host_time, f"wrong length {len(frame)} (expected 22)")
+    if frame[:4] != OPTO_USB_HEADER:
+        return invalid_sample(host_time, f"bad header {list(frame[:4])}")
+    (checksum,) = struct.unpack(">H", frame[20:22])
+    if checksum != optoforce_usb_checksum(frame[:20]):
+        return invalid_sample(host_time, "bad checksum")
+    count, status, *counts = OPTO_USB_BODY.unpack(frame[4:20])
+    wrench, finite_why = counts_to_wrench(counts, cfg.counts_per_unit, INT16_MIN)
+    return _finish(
+        host_time,
+        count,
+        status,
+        wrench,
+        [
+            status_verdict(status, cfg.overload_mask, cfg.error_mask),
+            (not finite_why, finite_why),
+            sequence_verdict(previous_count, count, 2**16),
+        ],
+    )
+
+
+def split_optoforce_usb_stream(buffer: bytes) -> tuple[list[bytes], bytes]:
+    """Cut a serial byte stream into candidate frames at headers; returns (frames, remainder).
+
+    Bytes before a header are dropped (resynchronisation after a partial frame); the remainder
+    is the unfinished tail to prepend to the next read.
+    """
+    frames = []
+    start = buffer.find(OPTO_USB_HEADER)
+    while start >= 0 and start + OPTO_USB_FRAME_LEN <= len(buffer):
+        frames.append(buffer[start : start + OPTO_USB_FRAME_LEN])
+        start = buffer.find(OPTO_USB_HEADER, start + OPTO_USB_FRAME_LEN)
+    if start < 0:
+        # Keep a possible partial header at the end.
+        return frames, buffer[-(len(OPTO_USB_HEADER) - 1) :] if buffer else b""
+    return frames, buffer[start:]
+
+
+# --------------------------------------------------------------------------------------------
+# The source interface polled by the hardware interface
+# --------------------------------------------------------------------------------------------
+
+
+class FtSource(abc.ABC):
+    """What the hardware interface polls each control tick.
+
+    `latest()` never blocks: it returns the newest sample, marked invalid with reason "stale"
+    when nothing fresh arrived within the source's staleness window.
+    """
+
+    stale_after_s: float
+
+    @abc.abstractmethod
+    def latest(self) -> FtSample:
+        """Newest sample (non-blocking)."""
+
+    def is_stale(self, now: float) -> bool:
+        """True when the newest sample is older than the staleness window (or none arrived)."""
+        last = self._last_sample()
+        return last is None or now - last.host_time > self.stale_after_s
+
+    @abc.abstractmethod
+    def bias(self) -> bool:
+        """Tare the sensor now. Callers gate this with `bias_allowed`. Returns success."""
+
+    @abc.abstractmethod
+    def _last_sample(self) -> FtSample | None:
+        """The newest sample seen, without polling."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook, most sources hold nothing
+        """Release the device; default does nothing."""
+
+
+def _mark_stale(sample: FtSample | None, now: float, stale_after_s: float) -> FtSample:
+    """A sample that is too old is reported invalid (it is never reused as if fresh)."""
+    if sample is None:
+        return invalid_sample(now, "no sample yet")
+    if now - sample.host_time > stale_after_s:
+        return replace(sample, valid=False, reason="stale")
+    return sample
+
+
+def _check_loopback(host: str, allowed: bool) -> None:
+    """Refuse non-loopback addresses unless the configuration explicitly allows a real sensor."""
+    if allowed:
+        return
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    if not loopback:
+        raise ValueError(
+            f"F/T host {host!r} is not loopback; set allow_non_loopback=True for a real sensor"
+        )
+
+
+class _UdpRdtClient(FtSource):
+    """Shared UDP plumbing of the two RDT-style sensors."""
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        allow_non_loopback: bool,
+        stale_after_s: float,
+        clock: Callable[[], float],
+    ) -> None:
+        _check_loopback(host, allow_non_loopback)
+        self.stale_after_s = stale_after_s
+        self._clock = clock
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if host in ("127.0.0.1", "localhost"):
+            self._sock.bind(("127.0.0.1", 0))
+        self._sock.connect((host, port))
+        self._sock.setblocking(False)
+        self._last: FtSample | None = None
+        self._last_seq: int | None = None
+        self.received = 0
+        self.rejected = 0
+
+    def _send(self, request: bytes) -> bool:
+        try:
+            self._sock.send(request)
+        except OSError:
+            return False
+        return True
+
+    @abc.abstractmethod
+    def _parse(self, packet: bytes, host_time: float, previous: int | None) -> FtSample:
+        """Protocol-specific parse."""
+
+    def latest(self) -> FtSample:
+        # Drain everything queued and keep the newest, so a slow tick never reads old data.
+        while True:
+            try:
+                packet = self._sock.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                # e.g. ECONNREFUSED from an ICMP port-unreachable: nobody is listening.
+                break
+            sample = self._parse(packet, self._clock(), self._last_seq)
+            self.received += 1
+            if sample.sequence >= 0 and (sample.valid or "sequence" not in sample.reason):
+                self._last_seq = sample.sequence
+            if not sample.valid:
+                self.rejected += 1
+            self._last = sample
+        return _mark_stale(self._last, self._clock(), self.stale_after_s)
+
+    def _last_sample(self) -> FtSample | None:
+        return self._last
+
+    def close(self) -> None:
+        self.stop()
+        self._sock.close()
+
+    @abc.abstractmethod
+    def stop(self) -> None:
+        """Stop streaming."""
+
+
+class OptoForceEthernetClient(_UdpRdtClient):
+    """UDP client of an OptoForce/OnRobot Ethernet DAQ."""
+
+    def __init__(
+        self,
+        config: OptoForceEthernetConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config or OptoForceEthernetConfig()
+        cfg = self.config
+        super().__init__(cfg.host, cfg.port, cfg.allow_non_loopback, cfg.stale_after_s, clock)
+
+    def start(self, sample_count: int = 0) -> bool:
+        """Configure (if asked) and start streaming; 0 samples means endless."""
+        ok = True
+        if self.config.filter is not None:
+            ok &= self._send(optoforce_eth_request(OPTO_ETH_CMD_FILTER, self.config.filter))
+        if self.config.speed is not None:
+            ok &= self._send(optoforce_eth_request(OPTO_ETH_CMD_SPEED, self.config.speed))
+        return ok and self._send(optoforce_eth_request(OPTO_ETH_CMD_START, sample_count))
+
+    def stop(self) -> None:
+        self._send(optoforce_eth_request(OPTO_ETH_CMD_STOP, 0))
+
+    def bias(self, on: bool = True) -> bool:
+        return self._send(optoforce_eth_request(OPTO_ETH_CMD_BIAS, 0xFF if on else 0x00))
+
+    def _parse(self, packet: bytes, host_time: float, previous: int | None) -> FtSample:
+        return parse_optoforce_eth(packet, host_time, previous, self.config)
+
+
+class AtiNetFtClient(_UdpRdtClient):
+    """UDP client of an ATI Net F/T (RDT)."""
+
+    def __init__(
+        self, config: AtiNetFtConfig | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.config = config or AtiNetFtConfig()
+        cfg = self.config
+        super().__init__(cfg.host, cfg.port, cfg.allow_non_loopback, cfg.stale_after_s, clock)
+
+    def start(self, sample_count: int = 0) -> bool:
+        return self._send(ati_rdt_request(ATI_CMD_START_REALTIME, sample_count))
+
+    def stop(self) -> None:
+        self._send(ati_rdt_request(ATI_CMD_STOP, 0))
+
+    def bias(self) -> bool:
+        return self._send(ati_rdt_request(ATI_CMD_SET_SOFTWARE_BIAS, 0))
+
+    def _parse(self, packet: bytes, host_time: float, previous: int | None) -> FtSample:
+        return parse_ati_rdt(packet, host_time, previous, self.config)
+
+
+class OptoForceUsbSource(FtSource):
+    """OptoForce USB DAQ over any byte reader (e.g. a pyserial port's non-blocking `read`).
+
+    The serial library is not a dependency: pass `read(max_bytes) -> bytes` returning what is
+    available now, and optionally `write(bytes)` plus the zeroing command for `bias()`.
+    """
+
+    def __init__(
+        self,
+        read: Callable[[int], bytes],
+        config: OptoForceUsbConfig | None = None,
+        write: Callable[[bytes], object] | None = None,
+        zero_command: bytes | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config or OptoForceUsbConfig()
+        self.stale_after_s = self.config.stale_after_s
+        self._read = read
+        self._write = write
+        self._zero_command = zero_command
+        self._clock = clock
+        self._buffer = b""
+        self._last: FtSample | None = None
+        self._last_count: int | None = None
+
+    def latest(self) -> FtSample:
+        chunk = self._read(4096)
+        if chunk:
+            frames, self._buffer = split_optoforce_usb_stream(self._buffer + chunk)
+            for frame in frames:
+                sample = parse_optoforce_usb(frame, self._clock(), self._last_count, self.config)
+                if sample.sequence >= 0 and (sample.valid or "sequence" not in sample.reason):
+                    self._last_count = sample.sequence
+                self._last = sample
+        return _mark_stale(self._last, self._clock(), self.stale_after_s)
+
+    def bias(self) -> bool:
+        if self._write is None or self._zero_command is None:
+            return False
+        self._write(self._zero_command)
+        return True
+
+    def _last_sample(self) -> FtSample | None:
+        return self._last
+
+
+class RtdeTcpForce(FtSource):
+    """The controller's TCP force through callables (e.g. `RTDEReceiveInterface` methods).
+
+    `get_force()` returns six numbers; `get_timestamp()` (optional, e.g. `getTimestamp`) lets the
+    source see a frozen controller clock; `zero()` (optional, e.g. `zeroFtSensor`) biases.
+    """
+
+    def __init__(
+        self,
+        get_force: Callable[[], Sequence[float]],
+        get_timestamp: Callable[[], float] | None = None,
+        zero: Callable[[], bool] | None = None,
+        config: RtdeTcpForceConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config or RtdeTcpForceConfig()
+        self.stale_after_s = self.config.stale_after_s
+        self._get_force = get_force
+        self._get_timestamp = get_timestamp
+        self._zero = zero
+        self._clock = clock
+        self._last: FtSample | None = None
+        self._count = 0
+        self._controller_time: float | None = None
+        self._controller_time_changed_at = clock()
+
+    def latest(self) -> FtSample:
+        now = self._clock()
+        wrench = np.asarray(self._get_force(), dtype=float)
+        self._count += 1
+        if self._get_timestamp is not None:
+            stamp = float(self._get_timestamp())
+            if stamp != self._controller_time:
+                self._controller_time = stamp
+                self._controller_time_changed_at = now
+            # The reading is only as fresh as the controller clock that came with it.
+            host_time = self._controller_time_changed_at
+        else:
+            host_time = now
+        if wrench.shape != (6,):
+            sample = invalid_sample(host_time, f"wrong shape {wrench.shape}", self._count)
+        elif not np.all(np.isfinite(wrench)):
+            sample = FtSample(host_time, self._count, 0, wrench, False, "non-finite")
+        else:
+            sample = FtSample(host_time, self._count, 0, wrench, True, "")
+        self._last = sample
+        return _mark_stale(sample, now, self.stale_after_s)
+
+    def bias(self) -> bool:
+        return bool(self._zero()) if self._zero is not None else False
+
+    def _last_sample(self) -> FtSample | None:
+        return self._last
+
+
+def make_ft_source(config: FtSourceConfig, **hooks: object) -> FtSource:
+    """Build the source a configuration names. `hooks` carries what a config cannot: `read`
+    (and `write`, `zero_command`) for USB, `get_force` (and `get_timestamp`, `zero`) for RTDE."""
+    if isinstance(config, OptoForceEthernetConfig):
+        return OptoForceEthernetClient(config)
+    if isinstance(config, AtiNetFtConfig):
+        return AtiNetFtClient(config)
+    if isinstance(config, OptoForceUsbConfig):
+        return OptoForceUsbSource(config=config, **hooks)  # type: ignore[arg-type]
+    if isinstance(config, RtdeTcpForceConfig):
+        return RtdeTcpForce(config=config, **hooks)  # type: ignore[arg-type]
+    raise TypeError(f"unknown F/T source config {type(config).__name__}")
+
+
+# --------------------------------------------------------------------------------------------
+# Tool weight compensation and the bias gate
+# --------------------------------------------------------------------------------------------
+
+STANDARD_GRAVITY_W = (0.0, 0.0, -9.81)
+
+
+def tool_gravity_wrench(
+    mass: float,
+    com_S: Sequence[float],
+    R_WS: np.ndarray,
+    gravity_W: Sequence[float] = STANDARD_GRAVITY_W,
+) -> np.ndarray:
+    """Wrench the tool's weight puts on the sensor, in the sensor frame, about its origin.
+
+    The sensor carries the tool, so in static equilibrium it reads the tool's weight
+    F = R_SW m g, applied at the tool's centre of mass: torque c × F.
+    """
+    force_S = np.asarray(R_WS, dtype=float).T @ (mass * np.asarray(gravity_W, dtype=float))
+    torque_S = np.cross(np.asarray(com_S, dtype=float), force_S)
+    return np.concatenate([force_S, torque_S])
+
+
+def compensate_tool_weight(
+    wrench_S: Sequence[float],
+    mass: float,
+    com_S: Sequence[float],
+    R_WS: np.ndarray,
+    R_WS_at_bias: np.ndarray | None = None,
+    gravity_W: Sequence[float] = STANDARD_GRAVITY_W,
+) -> np.ndarray:
+    """Environment wrench on the tool (sensor frame, about the sensor origin).
+
+    The reading is the environment's wrench plus the tool's weight; if the sensor was biased
+    at orientation `R_WS_at_bias`, the weight at that orientation was already subtracted, so only
+    the change of the weight's wrench since then is removed.
+    """
+    gravity_now = tool_gravity_wrench(mass, com_S, R_WS, gravity_W)
+    if R_WS_at_bias is not None:
+        gravity_now = gravity_now - tool_gravity_wrench(mass, com_S, R_WS_at_bias, gravity_W)
+    return np.asarray(wrench_S, dtype=float) - gravity_now
+
+
+@dataclass
+class BiasGateConfig:
+    """Thresholds for 'stationary and out of contact' before a bias is allowed."""
+
+    max_joint_speed: float = 0.01  # rad/s, every joint
+    max_tcp_speed: float = 0.002  # m/s
+    # On the tool-weight-compensated wrench: beyond these, something touches the tool.
+    max_force: float = 2.0  # N
+    max_torque: float = 0.2  # N·m
+
+
+def bias_allowed(
+    qd: Sequence[float],
+    compensated_wrench: Sequence[float],
+    in_contact: bool = False,
+    tcp_speed: float = 0.0,
+    config: BiasGateConfig | None = None,
+) -> tuple[bool, str]:
+    """May the sensor be biased now? Only when stationary and out of contact.
+
+    Biasing in contact would hide the contact force for the rest of the run, and biasing while
+    moving would fold inertial loads into the offset.
+    """
+    cfg = config or BiasGateConfig()
+    qd_arr = np.asarray(qd, dtype=float)
+    wrench = np.asarray(compensated_wrench, dtype=float)
+    if not (np.all(np.isfinite(qd_arr)) and np.all(np.isfinite(wrench))):
+        return False, "non-finite state"
+    if in_contact:
+        return False, "in contact"
+    if np.max(np.abs(qd_arr), initial=0.0) > cfg.max_joint_speed or tcp_speed > cfg.max_tcp_speed:
+        return False, "moving"
+    if np.linalg.norm(wrench[:3]) > cfg.max_force or np.linalg.norm(wrench[3:]) > cfg.max_torque:
+        return False, "load on the tool (contact?)"
+    return True, ""
+
+
+def request_bias(
+    source: FtSource,
+    qd: Sequence[float],
+    compensated_wrench: Sequence[float],
+    in_contact: bool = False,
+    tcp_speed: float = 0.0,
+    config: BiasGateConfig | None = None,
+) -> tuple[bool, str]:
+    """Bias `source` only if `bias_allowed`; returns (biased, reason when refused)."""
+    ok, why = bias_allowed(qd, compensated_wrench, in_contact, tcp_speed, config)
+    if not ok:
+        return False, why
+    if not source.bias():
+        return False, "bias command failed"
+    return True, ""

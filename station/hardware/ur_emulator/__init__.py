@@ -1,0 +1,31 @@
+"""Loopback UR controller emulator that ur_rtde 1.6.5 can drive (tests and dry runs only).
+
+Speaks RTDE (30004), the dashboard (29999) and the script port (30003) on 127.0.0.1, emulates the
+register protocol of ur_rtde's control script, serves a simulated OptoForce Ethernet F/T sensor
+(UDP 49152), and injects faults on a schedule. The arm behind it is pluggable (`EmulatedArm`).
+Run it in a separate process from ur_rtde: the client's constructors hold the GIL.
+"""
+
+from station.hardware.ur_emulator.arm import (
+    EmulatedArm,
+    KinematicArm,
+    KinematicArmConfig,
+    ur5_forward_kinematics,
+)
+from station.hardware.ur_emulator.controller import ControllerConfig, ControllerCore
+from station.hardware.ur_emulator.faults import FAULT_KINDS, FaultSpec, parse_fault
+from station.hardware.ur_emulator.servers import EmulatorConfig, UrEmulator
+
+__all__ = [
+    "FAULT_KINDS",
+    "ControllerConfig",
+    "ControllerCore",
+    "EmulatedArm",
+    "EmulatorConfig",
+    "FaultSpec",
+    "KinematicArm",
+    "KinematicArmConfig",
+    "UrEmulator",
+    "parse_fault",
+    "ur5_forward_kinematics",
+]

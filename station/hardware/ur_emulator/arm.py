@@ -1,0 +1,192 @@
+"""The emulated arm behind the loopback UR controller, and a simple kinematic one.
+
+`EmulatedArm` is the plug-in point: the emulator's physics thread calls `step(dt)` at its tick
+rate and forwards the decoded register commands; RTDE data packages are filled from `q()`,
+`qd()`, `tcp_pose()` and `tcp_force()`. The station's MultibodyPlant-backed arm is meant to
+implement the same protocol. All calls come from the emulator, under one lock, so an
+implementation need not be thread-safe itself.
+
+`KinematicArm` is a first-order joint servo tracking the last servoJ target with a velocity
+limit, plus the UR5 DH forward kinematics for the TCP pose; it has no dynamics and no contact.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class EmulatedArm(Protocol):
+    """What the emulator needs from an arm model. Units: rad, rad/s, m, N, N·m, s.
+
+    - `step(dt)`: advance the model by `dt` seconds of emulated time.
+    - `command_servoj(q, time, lookahead, gain)`: a new servoJ target (UR semantics: reach `q`
+      in `time` seconds; `lookahead` 0.03-0.2 s and `gain` 100-2000 shape the UR's servo and may
+      be ignored by a model).
+    - `servo_stop(decel)`: stop servoing and decelerate joints at `decel` rad/s² to rest.
+    - `q()`, `qd()`: joint positions and velocities, shape (6,).
+    - `tcp_pose()`: [x, y, z, rx, ry, rz] of the TCP in the base frame (axis-angle), as RTDE.
+    - `tcp_force()`: wrench at the TCP in the base frame, [Fx, Fy, Fz, Tx, Ty, Tz], as
+      `actual_TCP_force`; also feeds the emulated F/T sensor.
+    """
+
+    def step(self, dt: float) -> None: ...
+
+    def command_servoj(
+        self, q: Sequence[float], time: float, lookahead: float, gain: float
+    ) -> None: ...
+
+    def servo_stop(self, decel: float) -> None: ...
+
+    def q(self) -> np.ndarray: ...
+
+    def qd(self) -> np.ndarray: ...
+
+    def tcp_pose(self) -> np.ndarray: ...
+
+    def tcp_force(self) -> np.ndarray: ...
+
+
+# UR5 (CB3) DH parameters, metres and radians (Universal Robots' published values).
+UR5_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
+UR5_A = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
+UR5_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
+
+# A comfortable home pose (elbow up, tool pointing down).
+UR5_HOME_Q = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """Standard DH link transform."""
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def ur5_forward_kinematics(q: Sequence[float], tcp_offset_z: float = 0.0) -> np.ndarray:
+    """Homogeneous transform base → TCP (tool flange plus `tcp_offset_z` along its z)."""
+    transform = np.eye(4)
+    for theta, d, a, alpha in zip(q, UR5_D, UR5_A, UR5_ALPHA, strict=True):
+        transform = transform @ dh_transform(theta, d, a, alpha)
+    tool = np.eye(4)
+    tool[2, 3] = tcp_offset_z
+    return transform @ tool
+
+
+def rotation_to_axis_angle(rotation: np.ndarray) -> np.ndarray:
+    """Rotation matrix → rotation vector (UR's rx, ry, rz)."""
+    cos_angle = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos_angle))
+    if angle < 1e-9:
+        return np.zeros(3)
+    if np.pi - angle < 1e-6:
+        # Near 180°, the skew part vanishes: take the axis from the symmetric part.
+        axis = np.sqrt(np.maximum((np.diag(rotation) + 1.0) / 2.0, 0.0))
+        k = int(np.argmax(axis))
+        signs = np.sign(rotation[k, :] + rotation[:, k])
+        signs[k] = 1.0
+        axis = axis * np.where(signs == 0.0, 1.0, signs)
+        return axis / np.linalg.norm(axis) * angle
+    skew = np.array(
+        [
+            rotation[2, 1] - rotation[1, 2],
+            rotation[0, 2] - rotation[2, 0],
+            rotation[1, 0] - rotation[0, 1],
+        ]
+    )
+    return skew / (2.0 * np.sin(angle)) * angle
+
+
+def pose_from_transform(transform: np.ndarray) -> np.ndarray:
+    """[x, y, z, rx, ry, rz] of a homogeneous transform."""
+    return np.concatenate([transform[:3, 3], rotation_to_axis_angle(transform[:3, :3])])
+
+
+def servo_velocity(
+    q: np.ndarray, target: np.ndarray, time_constant: float, max_speed: float
+) -> np.ndarray:
+    """First-order servo law: approach the target with the given time constant, speed-limited."""
+    return np.clip((target - q) / time_constant, -max_speed, max_speed)
+
+
+def decelerate(qd: np.ndarray, decel: float, dt: float) -> np.ndarray:
+    """Reduce every joint speed towards zero by at most `decel * dt`."""
+    return np.sign(qd) * np.maximum(np.abs(qd) - decel * dt, 0.0)
+
+
+@dataclass
+class KinematicArmConfig:
+    """Parameters of `KinematicArm`."""
+
+    initial_q: list[float] = field(default_factory=lambda: list(UR5_HOME_Q))
+    # The servo reaches ~63 % of a step in this time; UR's servoJ with lookahead 0.1 is similar.
+    time_constant: float = 0.02
+    max_joint_speed: float = 3.14
+    tcp_offset_z: float = 0.0
+
+
+class KinematicArm:
+    """First-order joint servo on the last servoJ target, UR5 DH kinematics, optional wrench.
+
+    `wrench_fn(arm)` (optional) returns the TCP wrench in the base frame, e.g. a virtual spring
+    for tests; without it the arm is in free space and `tcp_force()` is zero.
+    """
+
+    def __init__(
+        self,
+        config: KinematicArmConfig | None = None,
+        wrench_fn: Callable[[KinematicArm], Sequence[float]] | None = None,
+    ) -> None:
+        self.config = config or KinematicArmConfig()
+        self._q = np.asarray(self.config.initial_q, dtype=float).copy()
+        self._qd = np.zeros(6)
+        self._target: np.ndarray | None = None
+        self._stop_decel: float | None = None
+        self._wrench_fn = wrench_fn
+
+    def step(self, dt: float) -> None:
+        cfg = self.config
+        if self._stop_decel is not None:
+            self._qd = decelerate(self._qd, self._stop_decel, dt)
+        elif self._target is not None:
+            self._qd = servo_velocity(self._q, self._target, cfg.time_constant, cfg.max_joint_speed)
+        else:
+            self._qd = np.zeros(6)
+        self._q = self._q + self._qd * dt
+
+    def command_servoj(
+        self, q: Sequence[float], time: float, lookahead: float, gain: float
+    ) -> None:
+        target = np.asarray(q, dtype=float)
+        if target.shape != (6,) or not np.all(np.isfinite(target)):
+            return  # The UR script would raise on such a target; the model just ignores it.
+        self._target = target
+        self._stop_decel = None
+
+    def servo_stop(self, decel: float) -> None:
+        self._target = None
+        self._stop_decel = max(float(decel), 1e-3)
+
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    def qd(self) -> np.ndarray:
+        return self._qd.copy()
+
+    def tcp_pose(self) -> np.ndarray:
+        return pose_from_transform(ur5_forward_kinematics(self._q, self.config.tcp_offset_z))
+
+    def tcp_force(self) -> np.ndarray:
+        if self._wrench_fn is None:
+            return np.zeros(6)
+        return np.asarray(self._wrench_fn(self), dtype=float)

@@ -1,0 +1,524 @@
+"""Socket servers of the loopback UR controller emulator (all bound to 127.0.0.1 only).
+
+RTDE on TCP 30004, the dashboard on TCP 29999, the script port on TCP 30003 and a simulated
+OptoForce Ethernet F/T sensor on UDP 49152, plus the physics thread that steps the arm. Each
+server is a plain thread around blocking sockets with short timeouts, so `stop()` is prompt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from station.hardware.ft_drivers import (
+    OPTO_ETH_CMD_BIAS,
+    OPTO_ETH_CMD_SPEED,
+    OPTO_ETH_CMD_START,
+    OPTO_ETH_CMD_STOP,
+    encode_optoforce_eth_response,
+    parse_optoforce_eth_request,
+    wrench_to_counts,
+)
+from station.hardware.ur_emulator import rtde_protocol as rp
+from station.hardware.ur_emulator.arm import EmulatedArm, KinematicArm
+from station.hardware.ur_emulator.controller import (
+    RUNTIME_PAUSED,
+    RUNTIME_PLAYING,
+    ControllerConfig,
+    ControllerCore,
+    script_complete,
+)
+from station.hardware.ur_emulator.faults import FaultSpec
+
+LOOPBACK = "127.0.0.1"
+
+
+@dataclass
+class EmulatorConfig:
+    """Ports and rates of the emulator. Ports are those ur_rtde hard-codes."""
+
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    rtde_port: int = 30004
+    dashboard_port: int = 29999
+    script_port: int = 30003
+    ft_port: int = 49152
+    serve_ft: bool = True
+    # OptoForce 'speed' setting: samples at 1000/speed Hz until the client sets another.
+    ft_speed: int = 2
+    ft_counts_per_force: float = 10000.0
+    ft_counts_per_torque: float = 100000.0
+    verbose: bool = False
+
+
+def _listen_tcp(port: int) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((LOOPBACK, port))
+    sock.listen(8)
+    sock.settimeout(0.1)
+    return sock
+
+
+class _Connections:
+    """Open client sockets, so a link-loss fault can cut them all."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._socks: set[socket.socket] = set()
+
+    def add(self, sock: socket.socket) -> None:
+        with self._lock:
+            self._socks.add(sock)
+
+    def discard(self, sock: socket.socket) -> None:
+        with self._lock:
+            self._socks.discard(sock)
+
+    def close_all(self) -> None:
+        with self._lock:
+            socks, self._socks = list(self._socks), set()
+        for sock in socks:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            with contextlib.suppress(OSError):
+                sock.close()
+
+
+class UrEmulator:
+    """The whole emulator. `start()` spawns the threads, `stop()` joins them.
+
+    `wrench_fn` (default: the arm's `tcp_force`) feeds the simulated F/T sensor, in the sensor
+    frame as the sensor would report it.
+    """
+
+    def __init__(
+        self,
+        arm: EmulatedArm | None = None,
+        config: EmulatorConfig | None = None,
+        faults: Sequence[FaultSpec] = (),
+        wrench_fn: Callable[[], Sequence[float]] | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.config = config or EmulatorConfig()
+        self.arm = arm if arm is not None else KinematicArm()
+        self._log_fn = log or self._default_log
+        self.core = ControllerCore(self.arm, self.config.controller, faults, log=self._log_fn)
+        self._wrench_fn = wrench_fn
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._connections = _Connections()
+        self._link_was_down = False
+        self.ft_samples_sent = 0
+
+    def _default_log(self, message: str) -> None:
+        print(f"[emulate_ur {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+    def log(self, message: str) -> None:
+        self._log_fn(message)
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        cfg = self.config
+        # Bind everything first so a port clash fails before any thread runs.
+        listeners = [
+            (_listen_tcp(cfg.rtde_port), self._serve_rtde, "rtde"),
+            (_listen_tcp(cfg.dashboard_port), self._serve_dashboard, "dashboard"),
+            (_listen_tcp(cfg.script_port), self._serve_script, "script"),
+        ]
+        for listener, handler, name in listeners:
+            self._spawn(self._accept_loop, name, listener, handler)
+        if cfg.serve_ft:
+            ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            ft_sock.bind((LOOPBACK, cfg.ft_port))
+            ft_sock.settimeout(0.001)
+            self._spawn(self._serve_ft, "ft", ft_sock)
+        self._spawn(self._physics_loop, "physics")
+        self.log(
+            f"UR controller {cfg.controller.controller_version} emulator on {LOOPBACK}: RTDE "
+            f"{cfg.rtde_port}, dashboard {cfg.dashboard_port}, script {cfg.script_port}"
+            + (f", F/T UDP {cfg.ft_port}" if cfg.serve_ft else "")
+        )
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._connections.close_all()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+
+    def run(self, duration: float | None = None) -> None:
+        """Run in the foreground until `duration` elapses (None: until interrupted)."""
+        self.start()
+        deadline = None if duration is None else time.monotonic() + duration
+        try:
+            while not self._stop.is_set():
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                time.sleep(0.05)
+        finally:
+            self.stop()
+
+    def _spawn(self, target: Callable[..., None], name: str, *args: object) -> None:
+        thread = threading.Thread(target=target, args=args, name=f"emu-{name}", daemon=True)
+        thread.start()
+        self._threads.append(thread)
+
+    def link_down(self) -> bool:
+        return self.core.fault_active("rtde_link_loss")
+
+    # ---------------------------------------------------------------- physics
+
+    def _physics_loop(self) -> None:
+        dt = self.config.controller.tick_s
+        next_tick = time.perf_counter()
+        while not self._stop.is_set():
+            self.core.tick(dt)
+            down = self.link_down()
+            if down and not self._link_was_down:
+                self.log("fault rtde_link_loss: closing all controller connections")
+                self._connections.close_all()
+            self._link_was_down = down
+            next_tick += dt
+            delay = next_tick - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.1:
+                next_tick = time.perf_counter()  # fell far behind: do not try to catch up
+
+    # ---------------------------------------------------------------- TCP plumbing
+
+    def _accept_loop(
+        self, listener: socket.socket, handler: Callable[[socket.socket], None]
+    ) -> None:
+        with listener:
+            while not self._stop.is_set():
+                try:
+                    conn, _addr = listener.accept()
+                except TimeoutError:
+                    continue
+                except OSError:
+                    return
+                if self.link_down():
+                    conn.close()  # the 'cable' is out: refuse
+                    continue
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                conn.settimeout(0.1)
+                self._connections.add(conn)
+                self._spawn(self._guarded, handler.__name__, handler, conn)
+
+    def _guarded(self, handler: Callable[[socket.socket], None], conn: socket.socket) -> None:
+        try:
+            handler(conn)
+        except OSError:
+            pass  # peer gone or link-loss fault: the connection just ends
+        finally:
+            self._connections.discard(conn)
+            with contextlib.suppress(OSError):
+                conn.close()
+
+    def _recv(self, conn: socket.socket) -> bytes | None:
+        """Next chunk; b'' on timeout, None when closed."""
+        try:
+            data = conn.recv(65536)
+        except TimeoutError:
+            return b""
+        return data if data else None
+
+    # ---------------------------------------------------------------- RTDE
+
+    def _serve_rtde(self, conn: socket.socket) -> None:
+        splitter = rp.FrameSplitter()
+        session = _RtdeSession(self, conn)
+        try:
+            while not self._stop.is_set():
+                data = self._recv(conn)
+                if data is None:
+                    return
+                for message_type, payload in splitter.feed(data):
+                    session.handle(message_type, payload)
+        finally:
+            session.close()
+
+    # ---------------------------------------------------------------- dashboard
+
+    def _serve_dashboard(self, conn: socket.socket) -> None:
+        conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
+        buffer = b""
+        while not self._stop.is_set():
+            data = self._recv(conn)
+            if data is None:
+                return
+            buffer += data
+            while b"\n" in buffer:
+                line, buffer = buffer.split(b"\n", 1)
+                reply = self.dashboard_reply(line.decode("utf-8", errors="replace").strip())
+                conn.sendall(reply.encode() + b"\n")
+                if reply == "Disconnected":
+                    return
+
+    def dashboard_reply(self, command: str) -> str:
+        """Answer of the dashboard server to one command line."""
+        core = self.core
+        lowered = command.lower()
+        if lowered == "polyscopeversion":
+            return core.polyscope_version
+        if lowered == "get serial number":
+            return core.config.serial_number
+        if lowered == "is in remote control":
+            return "true"
+        if lowered == "stop":
+            core.stop_program("dashboard stop")
+            return "Stopped"
+        if lowered == "pause":
+            core.set_runtime_state(RUNTIME_PAUSED)
+            return "Pausing program"
+        if lowered == "play":
+            if core.script_uploads == 0:
+                return "Failed to execute: Play"
+            core.set_runtime_state(RUNTIME_PLAYING)
+            return "Starting program"
+        if lowered == "unlock protective stop":
+            core.unlock_protective_stop()
+            return "Protective stop releasing"
+        if lowered == "robotmode":
+            return "Robotmode: RUNNING"
+        if lowered == "safetystatus":
+            return (
+                "Safetystatus: PROTECTIVE_STOP" if core.protective_stop else "Safetystatus: NORMAL"
+            )
+        if lowered == "safetymode":
+            return "Safetymode: PROTECTIVE_STOP" if core.protective_stop else "Safetymode: NORMAL"
+        if lowered == "programstate":
+            state = {RUNTIME_PLAYING: "PLAYING", RUNTIME_PAUSED: "PAUSED"}.get(
+                core.runtime_state, "STOPPED"
+            )
+            return f"{state} rtde_control"
+        if lowered == "running":
+            return f"Program running: {str(core.runtime_state == RUNTIME_PLAYING).lower()}"
+        if lowered == "quit":
+            return "Disconnected"
+        return "OK"
+
+    # ---------------------------------------------------------------- script port
+
+    def _serve_script(self, conn: socket.socket) -> None:
+        buffer = ""
+        last_data = time.monotonic()
+        while not self._stop.is_set():
+            data = self._recv(conn)
+            if data is None:
+                break
+            if data:
+                buffer += data.decode("utf-8", errors="replace")
+                last_data = time.monotonic()
+            # A program is complete at its closing 'end', or after a quiet spell (one-liners).
+            quiet = buffer and time.monotonic() - last_data > 0.3
+            if buffer and (script_complete(buffer) or quiet):
+                self._accept_script(buffer)
+                buffer = ""
+        if buffer.strip():
+            self._accept_script(buffer)
+
+    def _accept_script(self, text: str) -> None:
+        # Secondary ('sec') programs and one-line commands do not replace the main program.
+        if text.lstrip().startswith("def "):
+            self.core.script_uploaded(text)
+            return
+        self.log(f"script port: ignored {len(text)} chars that are not a 'def' program")
+
+    # ---------------------------------------------------------------- F/T sensor (UDP)
+
+    def _sensor_wrench(self) -> np.ndarray:
+        if self._wrench_fn is not None:
+            return np.asarray(self._wrench_fn(), dtype=float)
+        with self.core.lock:
+            return np.asarray(self.arm.tcp_force(), dtype=float)
+
+    def _serve_ft(self, sock: socket.socket) -> None:
+        """OptoForce Ethernet DAQ: stream 36-byte samples to whoever sent 'start'."""
+        cfg = self.config
+        peer = None
+        remaining = 0  # samples left; 0 with endless=True means endless
+        endless = False
+        period = cfg.ft_speed / 1000.0
+        bias = np.zeros(6)
+        sequence = 0
+        next_send = time.perf_counter()
+        with sock:
+            while not self._stop.is_set():
+                try:
+                    packet, address = sock.recvfrom(64)
+                except TimeoutError:
+                    packet, address = b"", None
+                except OSError:
+                    packet, address = b"", None
+                request = parse_optoforce_eth_request(packet) if packet else None
+                if request is not None:
+                    command, data = request
+                    if command == OPTO_ETH_CMD_START:
+                        peer, endless, remaining = address, data == 0, data
+                        next_send = time.perf_counter()
+                    elif command == OPTO_ETH_CMD_STOP:
+                        peer = None
+                    elif command == OPTO_ETH_CMD_BIAS:
+                        bias = self._sensor_wrench() if data else np.zeros(6)
+                    elif command == OPTO_ETH_CMD_SPEED and data > 0:
+                        period = data / 1000.0
+                now = time.perf_counter()
+                if peer is None or now < next_send:
+                    continue
+                next_send += period
+                if now - next_send > 0.1:
+                    next_send = now + period
+                sequence += 1
+                active = self.core.active() if self.core.script_started_at else set()
+                if "ft_dropout" in active:
+                    continue
+                wrench = self._sensor_wrench() - bias
+                if "ft_spike" in active:
+                    wrench = wrench + np.array([0.0, 0.0, 400.0, 0.0, 0.0, 0.0])
+                if "ft_nan" in active:
+                    wrench = np.full(6, np.nan)
+                counts = wrench_to_counts(wrench, cfg.ft_counts_per_force, cfg.ft_counts_per_torque)
+                with contextlib.suppress(OSError):
+                    sock.sendto(encode_optoforce_eth_response(sequence, sequence, 0, counts), peer)
+                self.ft_samples_sent += 1
+                if not endless:
+                    remaining -= 1
+                    if remaining <= 0:
+                        peer = None
+
+
+class _RtdeSession:
+    """One RTDE client connection: its recipes and its data stream."""
+
+    def __init__(self, emulator: UrEmulator, conn: socket.socket) -> None:
+        self.emu = emulator
+        self.core = emulator.core
+        self.conn = conn
+        self._send_lock = threading.Lock()
+        self.outputs: dict[int, tuple[list[str], list[str], float]] = {}
+        self.inputs: dict[int, tuple[list[str], list[str]]] = {}
+        self._streaming = threading.Event()
+        self._closed = threading.Event()
+        self._streamer: threading.Thread | None = None
+
+    def send(self, message_type: int, payload: bytes = b"") -> None:
+        with self._send_lock:
+            self.conn.sendall(rp.pack_frame(message_type, payload))
+
+    def close(self) -> None:
+        self._closed.set()
+        self._streaming.clear()
+        if self._streamer is not None:
+            self._streamer.join(timeout=1.0)
+
+    def handle(self, message_type: int, payload: bytes) -> None:
+        if message_type == rp.REQUEST_PROTOCOL_VERSION:
+            (version,) = struct.unpack(">H", payload[:2])
+            self.send(message_type, bytes([1 if version in (1, 2) else 0]))
+        elif message_type == rp.GET_URCONTROL_VERSION:
+            self.send(message_type, struct.pack(">IIII", *self.core.version))
+        elif message_type == rp.CONTROL_PACKAGE_SETUP_OUTPUTS:
+            self._setup_outputs(payload)
+        elif message_type == rp.CONTROL_PACKAGE_SETUP_INPUTS:
+            self._setup_inputs(payload)
+        elif message_type == rp.CONTROL_PACKAGE_START:
+            self.send(message_type, b"\x01")
+            self._start_stream()
+        elif message_type == rp.CONTROL_PACKAGE_PAUSE:
+            self._streaming.clear()
+            self.send(message_type, b"\x01")
+        elif message_type == rp.DATA_PACKAGE:
+            self._data(payload)
+        else:
+            self.emu.log(f"RTDE: ignored message type {message_type}")
+
+    def _setup_outputs(self, payload: bytes) -> None:
+        (frequency,) = struct.unpack(">d", payload[:8])
+        names = rp.parse_names(payload[8:])
+        types = [rp.output_type(n) or "NOT_FOUND" for n in names]
+        missing = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
+        recipe_id = 0 if missing else len(self.outputs) + 1
+        if missing:
+            self.emu.log(f"RTDE output setup: unknown variables {missing}")
+        else:
+            rate = min(frequency, self.core.max_frequency) if frequency > 0 else 0.0
+            if rate != frequency:
+                self.emu.log(f"RTDE output frequency {frequency:g} Hz limited to {rate:g} Hz")
+            self.outputs[recipe_id] = (names, types, rate)
+            if self.emu.config.verbose:
+                self.emu.log(f"RTDE output recipe {recipe_id} at {rate:g} Hz: {names}")
+        self.send(rp.CONTROL_PACKAGE_SETUP_OUTPUTS, bytes([recipe_id]) + ",".join(types).encode())
+
+    def _setup_inputs(self, payload: bytes) -> None:
+        names = rp.parse_names(payload)
+        types = [rp.input_type(n) or "NOT_FOUND" for n in names]
+        missing = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
+        recipe_id = 0 if missing else len(self.inputs) + 1
+        if missing:
+            self.emu.log(f"RTDE input setup: unknown variables {missing}")
+        else:
+            self.inputs[recipe_id] = (names, types)
+        self.send(rp.CONTROL_PACKAGE_SETUP_INPUTS, bytes([recipe_id]) + ",".join(types).encode())
+
+    def _data(self, payload: bytes) -> None:
+        if not payload:
+            return
+        recipe = self.inputs.get(payload[0])
+        if recipe is None:
+            self.emu.log(f"RTDE: data package for unknown input recipe {payload[0]}")
+            return
+        names, types = recipe
+        flat = rp.recipe_format(types).unpack(payload[1:])
+        self.core.on_input(dict(zip(names, rp.unflatten_values(types, flat), strict=True)))
+
+    def _start_stream(self) -> None:
+        self._streaming.set()
+        if self._streamer is None:
+            self._streamer = threading.Thread(
+                target=self._stream, name="emu-rtde-stream", daemon=True
+            )
+            self._streamer.start()
+
+    def _stream(self) -> None:
+        """Send every output recipe at its own rate until the connection ends."""
+        formats = {
+            rid: rp.recipe_format(types) for rid, (_names, types, _rate) in self.outputs.items()
+        }
+        next_due = {rid: time.perf_counter() for rid in self.outputs}
+        while not self._closed.is_set() and not self.emu._stop.is_set():
+            if not self._streaming.wait(0.05):
+                continue
+            now = time.perf_counter()
+            due = [rid for rid, t in next_due.items() if t <= now and self.outputs[rid][2] > 0]
+            for rid in due:
+                names, types, rate = self.outputs[rid]
+                next_due[rid] += 1.0 / rate
+                if now - next_due[rid] > 0.1:
+                    next_due[rid] = now + 1.0 / rate  # far behind: resynchronise
+                if self.core.fault_active("stale_data"):
+                    continue
+                delay = self.core.jitter_delay()
+                if delay > 0:
+                    time.sleep(delay)
+                values = rp.flatten_values(types, self.core.output_values(names))
+                try:
+                    self.send(rp.DATA_PACKAGE, bytes([rid]) + formats[rid].pack(*values))
+                except OSError:
+                    return
+            pending = [t for rid, t in next_due.items() if self.outputs[rid][2] > 0]
+            if not pending:
+                time.sleep(0.05)
+                continue
+            sleep = min(pending) - time.perf_counter()
+            if sleep > 0:
+                time.sleep(sleep)
