@@ -1,0 +1,89 @@
+"""The reduced-fidelity station: reference + learner + admittance + ReducedContactPlant + loggers.
+
+The cheapest rung of the fidelity ladder (ARCHITECTURE.md): the paper's own model along one task
+axis, with the task's error sources. The same AdmittanceController and learner LeafSystems are
+wired, unchanged, into the full station and the hardware interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from station.tasks import Task
+from systems.admittance import AdmittanceConfig, AdmittanceController
+from systems.learners.base import ScheduleLearner
+from systems.learners.registry import make_learner, parameterisation_of
+from systems.reduced_plant import ReducedContactPlant
+from systems.reference import ReferenceSource
+
+LOGGED = ("reference", "measured", "command", "parameters", "feedforward")
+
+
+@dataclass
+class ReducedRig:
+    """A built reduced station and the handles the iteration runner needs."""
+
+    diagram: Diagram
+    learner: ScheduleLearner
+    admittance: AdmittanceController
+    plant: ReducedContactPlant
+    loggers: dict[str, VectorLogSink]
+    reference: np.ndarray
+    duration_s: float
+    control_period_s: float
+
+    def start_episode(self, root: Context, iteration: int) -> None:
+        """Same initial state every iteration (Assumption 1); the learner's state is untouched."""
+        plant_context = self.plant.GetMyMutableContextFromRoot(root)
+        self.plant.start_episode(plant_context, iteration, self.reference[0, :2])
+        self.admittance.GetMyMutableContextFromRoot(root).SetDiscreteState(np.zeros(2))
+
+    def status_fault(self, root: Context) -> str:
+        """The reduced plant has no fault channel; faults are detected from the signals."""
+        return ""
+
+
+def build_reduced_station(task: Task, method: str, control_period_s: float) -> ReducedRig:
+    """Build the Diagram for one task and one learning method."""
+    dt = control_period_s
+    reference = task.reference(dt)
+    n = task.n_steps(dt)
+    builder = DiagramBuilder()
+    source = builder.AddNamedSystem("reference", ReferenceSource(reference, dt))
+    learner = builder.AddNamedSystem("learner", make_learner(method, task.u0, n, dt, reference))
+    admittance = builder.AddNamedSystem(
+        "admittance",
+        AdmittanceController(AdmittanceConfig(dt, parameterisation_of(method))),
+    )
+    plant = builder.AddNamedSystem("plant", ReducedContactPlant(task.plant_config(dt), n + 1))
+    builder.Connect(source.get_output_port(), admittance.GetInputPort("reference"))
+    builder.Connect(plant.GetOutputPort("measured"), admittance.GetInputPort("measured"))
+    builder.Connect(learner.GetOutputPort("parameters"), admittance.GetInputPort("parameters"))
+    builder.Connect(
+        learner.GetOutputPort("feedforward_accel"), admittance.GetInputPort("feedforward_accel")
+    )
+    builder.Connect(admittance.GetOutputPort("command"), plant.GetInputPort("command"))
+    ports = {
+        "reference": source.get_output_port(),
+        "measured": plant.GetOutputPort("measured"),
+        "command": admittance.GetOutputPort("command"),
+        "parameters": learner.GetOutputPort("parameters"),
+        "feedforward": learner.GetOutputPort("feedforward_accel"),
+    }
+    loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
+    for name, logger in loggers.items():
+        logger.set_name(f"log_{name}")
+    return ReducedRig(
+        diagram=builder.Build(),
+        learner=learner,
+        admittance=admittance,
+        plant=plant,
+        loggers=loggers,
+        reference=reference,
+        duration_s=n * dt,
+        control_period_s=dt,
+    )

@@ -1,0 +1,243 @@
+"""Task definitions: `models/tasks/<task>.yaml` plus its CSV reference and environment profile.
+
+A task is data only; adding one needs new files, no code. The YAML is loaded with Drake's
+`yaml_load_typed` into the dataclasses below and validated; any problem raises TaskError with a
+one-line message naming the file, the field and what is accepted (the apps turn it into exit 2).
+
+CSV files (comma-separated, one header line):
+- reference: `t_s, v, x, f` — the demonstration r(t), strictly increasing time from 0; it is
+  resampled to the control period by linear interpolation.
+- profile: `position, force` — the environment's resistance F(x) >= 0 for the reduced model,
+  strictly increasing position.
+"""
+
+# No `from __future__ import annotations` here: yaml_load_typed needs real field types.
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+
+from systems.admittance import parameters_from_mbk
+from systems.reduced_plant import PAPER, REACTION, ReducedPlantConfig
+
+TASKS_DIR = Path(__file__).resolve().parent.parent / "models" / "tasks"
+AXIS_KINDS = ("translation", "rotation")
+
+
+class TaskError(ValueError):
+    """A task file problem, phrased for the user: '<file>: <field>: <what is accepted>'."""
+
+
+@dataclass
+class Axis:
+    kind: str = ""
+    position_unit: str = ""
+    force_unit: str = ""
+
+
+@dataclass
+class InitialParameters:
+    """Table I: admittance inertia m, damping b, stiffness k (SI or rotational units)."""
+
+    m: float = math.nan
+    b: float = math.nan
+    k: float = math.nan
+
+
+@dataclass
+class ErrorSources:
+    """What makes learning meaningful in the reduced model (all configurable per preset)."""
+
+    lag_time_constant_s: float = math.nan
+    force_noise_fraction_of_peak: float = math.nan
+    noise_seed: int = 0
+    initial_offset: float = 0.0
+    stiffness_mismatch: float = 0.0
+    force_sign: str = REACTION
+
+
+@dataclass
+class PaperRow:
+    """The paper's Table II values for one method: position and force RMSE (or MDR)."""
+
+    position: float = math.nan
+    force: float = math.nan
+
+
+@dataclass
+class TaskFile:
+    """Schema of models/tasks/<task>.yaml."""
+
+    name: str = ""
+    description: str = ""
+    axis: Axis = field(default_factory=Axis)
+    control_period_s: float = 0.008
+    duration_s: float = math.nan
+    initial_parameters: InitialParameters = field(default_factory=InitialParameters)
+    reference_csv: str = ""
+    profile_csv: str = ""
+    default_preset: str = "paper"
+    presets: dict[str, ErrorSources] = field(default_factory=dict)
+    paper_table2: dict[str, PaperRow] = field(default_factory=dict)
+
+
+@dataclass
+class Task:
+    """A loaded, validated task with one error-source preset selected."""
+
+    name: str
+    description: str
+    axis: Axis
+    control_period_s: float
+    duration_s: float
+    initial_parameters: InitialParameters
+    reference_table: np.ndarray  # (m, 4): t_s, v, x, f
+    profile: np.ndarray  # (p, 2): position, force
+    preset_name: str
+    errors: ErrorSources
+    paper_table2: dict[str, PaperRow]
+    source: Path
+
+    @property
+    def u0(self) -> np.ndarray:
+        p = self.initial_parameters
+        return parameters_from_mbk(p.m, p.b, p.k)
+
+    def n_steps(self, dt: float) -> int:
+        return int(round(self.duration_s / dt))
+
+    def reference(self, dt: float) -> np.ndarray:
+        """r(t_i), i = 0..n, (n + 1, 3) [v_r, x_r, f_r], resampled at the control period."""
+        t = np.arange(self.n_steps(dt) + 1) * dt
+        table = self.reference_table
+        return np.column_stack([np.interp(t, table[:, 0], table[:, c]) for c in (1, 2, 3)])
+
+    def peak_force(self) -> float:
+        return float(np.max(np.abs(self.reference_table[:, 3])))
+
+    def plant_config(self, dt: float) -> ReducedPlantConfig:
+        e = self.errors
+        return ReducedPlantConfig(
+            control_period_s=dt,
+            profile_position=self.profile[:, 0].tolist(),
+            profile_force=self.profile[:, 1].tolist(),
+            lag_time_constant_s=e.lag_time_constant_s,
+            force_noise_std=e.force_noise_fraction_of_peak * self.peak_force(),
+            noise_seed=e.noise_seed,
+            initial_offset=e.initial_offset,
+            stiffness_mismatch=e.stiffness_mismatch,
+            force_sign=e.force_sign,
+        )
+
+
+def task_names() -> list[str]:
+    return sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
+
+
+def resolve_task_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml"):
+        return path
+    return TASKS_DIR / f"{name_or_path}.yaml"
+
+
+def _fail(path: Path, field_name: str, problem: str) -> TaskError:
+    return TaskError(f"{path}: {field_name}: {problem}")
+
+
+def _load_csv(path: Path, columns: list[str], field_name: str) -> np.ndarray:
+    if not path.is_file():
+        raise _fail(path, field_name, "file not found (a CSV path relative to the task file)")
+    try:
+        with path.open() as stream:
+            header = [h.strip() for h in stream.readline().split(",")]
+            data = np.loadtxt(stream, delimiter=",", ndmin=2)
+    except ValueError as error:
+        raise _fail(path, field_name, f"not a numeric CSV ({error})") from None
+    if header != columns:
+        raise _fail(
+            path, "header", f"expected columns {', '.join(columns)}, got {', '.join(header)}"
+        )
+    if data.shape[0] < 2 or data.shape[1] != len(columns):
+        raise _fail(path, field_name, f"needs >= 2 rows of {len(columns)} values")
+    bad = np.argwhere(~np.isfinite(data))
+    if len(bad):
+        row, col = bad[0]
+        raise _fail(path, columns[col], f"row {row + 2} is not a finite number")
+    steps = np.diff(data[:, 0])
+    if np.any(steps <= 0.0):
+        row = int(np.argmax(steps <= 0.0)) + 3
+        raise _fail(path, columns[0], f"must be strictly increasing (row {row})")
+    return data
+
+
+def _check_positive(path: Path, field_name: str, value: float, allow_zero: bool = False) -> None:
+    ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
+    if not ok:
+        accepted = "a finite number >= 0" if allow_zero else "a finite number > 0"
+        raise _fail(path, field_name, f"got {value}, accepted {accepted}")
+
+
+def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
+    """Load and validate a task file; raises TaskError on any problem."""
+    path = resolve_task_path(name_or_path)
+    if not path.is_file():
+        known = ", ".join(task_names())
+        raise TaskError(f"{path}: task file not found (known tasks: {known})")
+    try:
+        spec = yaml_load_typed(schema=TaskFile, filename=str(path))
+    except (RuntimeError, ValueError) as error:
+        raise TaskError(f"{path}: {str(error).splitlines()[0]}") from None
+    if not spec.name:
+        raise _fail(path, "name", "missing (a task name)")
+    if spec.axis.kind not in AXIS_KINDS:
+        raise _fail(path, "axis.kind", f"got {spec.axis.kind!r}, accepted {', '.join(AXIS_KINDS)}")
+    for unit in ("position_unit", "force_unit"):
+        if not getattr(spec.axis, unit):
+            raise _fail(path, f"axis.{unit}", "missing (e.g. m and N, or rad and N*m)")
+    _check_positive(path, "control_period_s", spec.control_period_s)
+    _check_positive(path, "duration_s", spec.duration_s)
+    for name in ("m", "b", "k"):
+        value = getattr(spec.initial_parameters, name)
+        _check_positive(path, f"initial_parameters.{name}", value, allow_zero=name != "m")
+    for csv_field in ("reference_csv", "profile_csv"):
+        if not getattr(spec, csv_field):
+            raise _fail(path, csv_field, "missing (a CSV file next to the task file)")
+    chosen = preset or spec.default_preset
+    if chosen not in spec.presets:
+        accepted = ", ".join(spec.presets) or "none defined"
+        raise _fail(path, "presets", f"no preset {chosen!r} (accepted: {accepted})")
+    errors = spec.presets[chosen]
+    where = f"presets.{chosen}"
+    _check_positive(path, f"{where}.lag_time_constant_s", errors.lag_time_constant_s, True)
+    _check_positive(
+        path, f"{where}.force_noise_fraction_of_peak", errors.force_noise_fraction_of_peak, True
+    )
+    if not (math.isfinite(errors.initial_offset) and math.isfinite(errors.stiffness_mismatch)):
+        raise _fail(path, where, "initial_offset and stiffness_mismatch must be finite")
+    if errors.force_sign not in (REACTION, PAPER):
+        raise _fail(path, f"{where}.force_sign", f"accepted {REACTION}, {PAPER}")
+    reference = _load_csv(path.parent / spec.reference_csv, ["t_s", "v", "x", "f"], "reference_csv")
+    profile = _load_csv(path.parent / spec.profile_csv, ["position", "force"], "profile_csv")
+    if reference[0, 0] != 0.0 or reference[-1, 0] < spec.duration_s - 1e-9:
+        raise _fail(
+            path.parent / spec.reference_csv,
+            "t_s",
+            f"must start at 0 and reach duration_s = {spec.duration_s}",
+        )
+    return Task(
+        name=spec.name,
+        description=spec.description,
+        axis=spec.axis,
+        control_period_s=spec.control_period_s,
+        duration_s=spec.duration_s,
+        initial_parameters=spec.initial_parameters,
+        reference_table=reference,
+        profile=profile,
+        preset_name=chosen,
+        errors=errors,
+        paper_table2=spec.paper_table2,
+        source=path,
+    )

@@ -1,0 +1,132 @@
+"""Common shape of every learner: a LeafSystem that plays a per-time-step schedule.
+
+A learner outputs, at control tick i, the admittance parameters u(t_i) (`parameters`) and a
+feed-forward acceleration (`feedforward_accel`) from a schedule held in its context (abstract
+state). Between iterations the runner hands it the logged Episode and the learner replaces the
+schedule by its update law (a plain function in the learner's module). Per-tick cost is one
+lookup; nothing grows during an episode.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from systems.reference import tick_index
+
+
+@dataclass
+class Episode:
+    """What one iteration logged, at the control ticks t_i = iΔt, i = 0..n.
+
+    reference, measured: (n + 1, 3) r(t_i) = [v_r, x_r, f_r] and y(t_i) = [v, x, f].
+    command: (n + 1, 2) [x_c, v_c] that the robot was asked to reach at t_i.
+    parameters: (n, p) the schedule that was applied at t_0..t_{n-1}.
+    feedforward: (n,) the feed-forward acceleration applied at t_0..t_{n-1}.
+    aborted: the iteration ended in a fault; learners must not learn from it.
+    """
+
+    dt: float
+    reference: np.ndarray
+    measured: np.ndarray
+    command: np.ndarray
+    parameters: np.ndarray
+    feedforward: np.ndarray
+    aborted: bool = False
+
+    @property
+    def error(self) -> np.ndarray:
+        """e(t_i) = r(t_i) - y(t_i), (n + 1, 3)."""
+        return self.reference - self.measured
+
+
+@dataclass
+class Schedule:
+    """The per-time-step outputs of a learner: parameters (n, p) and feed-forward (n,)."""
+
+    parameters: np.ndarray
+    feedforward: np.ndarray
+
+
+class ScheduleLearner(LeafSystem):
+    """Base LeafSystem of the learners.
+
+    Subclasses provide `initial_memory()` (their own state dataclass, or None) and
+    `update(schedule, memory, episode) -> (schedule, memory)`, which calls their pure update law.
+    Output ports: `parameters` (p), `feedforward_accel` (1).
+    """
+
+    method_name = "learner"
+
+    def __init__(self, u0: np.ndarray, n_steps: int, control_period_s: float, width: int = 3):
+        super().__init__()
+        self._dt = float(control_period_s)
+        self._n = int(n_steps)
+        self._u0 = np.array(u0, dtype=float)
+        self._width = int(width)
+        initial = (self.initial_schedule(), self.initial_memory())
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        ticket = {self.abstract_state_ticket(self._state_index), self.time_ticket()}
+        self.DeclareVectorOutputPort(
+            "parameters", self._width, self._calc_parameters, prerequisites_of_calc=ticket
+        )
+        self.DeclareVectorOutputPort(
+            "feedforward_accel", 1, self._calc_feedforward, prerequisites_of_calc=ticket
+        )
+
+    # -- what subclasses implement -------------------------------------------------------------
+    def initial_schedule(self) -> Schedule:
+        return Schedule(np.tile(self.initial_parameters_row(), (self._n, 1)), np.zeros(self._n))
+
+    def initial_parameters_row(self) -> np.ndarray:
+        return self._u0
+
+    def initial_memory(self) -> object:
+        return None
+
+    def update(
+        self, schedule: Schedule, memory: object, episode: Episode
+    ) -> tuple[Schedule, object]:
+        return schedule, memory
+
+    # -- used by the runner ----------------------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        return self._n
+
+    @property
+    def control_period_s(self) -> float:
+        return self._dt
+
+    def schedule(self, context: Context) -> Schedule:
+        return context.get_abstract_state(self._state_index).get_value()[0]
+
+    def memory(self, context: Context) -> object:
+        return context.get_abstract_state(self._state_index).get_value()[1]
+
+    def snapshot(self, context: Context) -> tuple[Schedule, object]:
+        """A deep copy of the learner's state, e.g. to checkpoint or restore it."""
+        return copy.deepcopy(context.get_abstract_state(self._state_index).get_value())
+
+    def restore(self, context: Context, state: tuple[Schedule, object]) -> None:
+        context.get_mutable_abstract_state(self._state_index).set_value(copy.deepcopy(state))
+
+    def learn(self, context: Context, episode: Episode) -> None:
+        """Replace the schedule by the update law's; a faulted episode is never learned from."""
+        if episode.aborted:
+            return
+        schedule, memory = self.update(self.schedule(context), self.memory(context), episode)
+        context.get_mutable_abstract_state(self._state_index).set_value((schedule, memory))
+
+    # -- ports -----------------------------------------------------------------------------------
+    def _calc_parameters(self, context: Context, output: BasicVector) -> None:
+        table = self.schedule(context).parameters
+        output.SetFromVector(table[tick_index(context.get_time(), self._dt, len(table))])
+
+    def _calc_feedforward(self, context: Context, output: BasicVector) -> None:
+        table = self.schedule(context).feedforward
+        output.SetAtIndex(0, table[tick_index(context.get_time(), self._dt, len(table))])

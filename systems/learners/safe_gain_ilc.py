@@ -1,0 +1,171 @@
+"""SG-ILC (stability-guarded gain and feed-forward ILC): our learner of the m-b-k schedule.
+
+Why not the paper's law. In the measured-error admittance loop the parameters act through one
+scalar per step, δ = -(b/m) e_v - (k/m) e_x + (1/m) e_f, so learning them means learning the loop's
+gain. A robot whose position servo lags (time constant τ) needs some acceleration to follow the
+reference; with feedback only, the residual error shrinks as the effective stiffness
+K = Δt²(k/m + k_env/m) grows — but the lagged loop is stable only below a ceiling
+(systems/learners/lifted_model.py: K < 4/(1 - a²) at B = 0, a = exp(-Δt/τ)). Per-step gradient
+laws (ILC-MBK, CFDL-MFAC) walk this bilinear surface blindly and either stall far below the ceiling
+or run a trial past it. SG-ILC instead learns the schedule in two parts, both from trial data:
+
+1. Gains, with the ceiling identified. After each trial it identifies the lag a by least squares
+   from the logged command and measured motion, and the environment's local stiffness k_env(t)
+   from the measured force-position pairs. It then chooses the loop gain (K, B) that minimises the
+   worst spectral radius of the frozen loop over a lag uncertainty of ±q (default 25 %): a design
+   that stays stable even if the lag is that far off, i.e. it keeps a margin to the identified
+   ceiling by construction. The per-step schedule realises that gain at every step despite the
+   changing environment: b/m = B/Δt, k/m(t) = K/Δt² - (1/m) k_env(t) (so the knob's negative
+   stiffness past its over-centre point is compensated), 1/m kept at its initial value unless k/m
+   would go negative. The gain is approached in steps of at most ×`ramp_factor` per trial; every
+   intermediate (K, B) is itself margin-safe. If a trial comes out worse than the best so far
+   (by `regression_tolerance`), the learner restores the best schedule and caps the gain there:
+   it never runs a second trial past a gain that did not help.
+2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
+   step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
+   loop built from the same identified a and k_env(t) (lifted_model.feedforward_update). It removes
+   the repeatable part of the error that feedback alone leaves (the lag's demand), down to the
+   noise floor. With `feedforward: false` ("parameters only") users see what the gains alone do.
+
+No oracle knowledge: the lag, the stiffness and the ceiling all come from logged trials.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from systems.learners.base import Episode, Schedule, ScheduleLearner
+from systems.learners.lifted_model import (
+    channel_scales,
+    damping_for,
+    feedforward_update,
+    identify_lag,
+    identify_stiffness,
+    lag_range,
+    robust_gains,
+    stability_ceiling,
+)
+
+
+@dataclass
+class SgIlcConfig:
+    """Settings of SG-ILC; the defaults are the ones the README's figures were measured with."""
+
+    feedforward: bool = True
+    lag_uncertainty: float = 0.25
+    ramp_factor: float = 1e3
+    regression_tolerance: float = 0.02
+    feedforward_gain: float = 0.8
+    feedforward_regularisation: float = 1e-4
+
+
+@dataclass
+class SgIlcMemory:
+    """What SG-ILC remembers between trials."""
+
+    lag_estimates: list[float] = field(default_factory=list)
+    gain_k: float = 0.0
+    gain_b: float = 0.0
+    gain_cap: float = np.inf
+    identified_ceiling: float = 0.0
+    target_k: float = 0.0
+    best_cost: float = np.inf
+    best_schedule: Schedule | None = None
+    best_k: float = 0.0
+    settled: bool = False
+    history: list[str] = field(default_factory=list)
+
+
+def trial_cost(episode: Episode) -> float:
+    """Normalised squared position and force error of a trial (t >= Δt)."""
+    scales = channel_scales(episode.reference)
+    e = episode.error[1:]
+    return float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
+
+
+def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> float:
+    """Median K = Δt²(k/m + k_env/m) the schedule realises along the trial."""
+    return float(
+        np.median(dt * dt * (parameters[:, 1] + parameters[:, 2] * k_env[: len(parameters)]))
+    )
+
+
+def gain_schedule(
+    k_gain: float, b_gain: float, inverse_mass: float, k_env: np.ndarray, dt: float
+) -> np.ndarray:
+    """u(t) that realises the loop gain (K, B) at every step given k_env(t); k/m, b/m >= 0."""
+    n = len(k_env)
+    total = k_gain / (dt * dt)
+    u3 = np.where(inverse_mass * k_env > total, total / np.maximum(k_env, 1e-300), inverse_mass)
+    u2 = np.maximum(total - u3 * k_env, 0.0)
+    return np.column_stack([np.full(n, b_gain / dt), u2, u3])
+
+
+def sg_ilc_update(
+    schedule: Schedule, memory: SgIlcMemory, episode: Episode, u0: np.ndarray, config: SgIlcConfig
+) -> tuple[Schedule, SgIlcMemory]:
+    """One SG-ILC update between trials (see the module docstring)."""
+    dt = episode.dt
+    cost = trial_cost(episode)
+    memory.lag_estimates.append(identify_lag(episode))
+    lag = float(np.median(memory.lag_estimates[-5:]))
+    k_env = identify_stiffness(episode)[:-1]
+    current_k = effective_gain(episode.parameters, k_env, dt)
+
+    if cost > memory.best_cost * (1.0 + config.regression_tolerance) and memory.best_schedule:
+        # The last change did not help: go back to the best schedule and stop raising the gain.
+        memory.gain_cap = min(memory.gain_cap, memory.best_k)
+        memory.settled = True
+        memory.history.append(f"regressed at K={current_k:.3g}: restored the best schedule")
+        return memory.best_schedule, memory
+    if cost < memory.best_cost:
+        memory.best_cost = cost
+        memory.best_schedule = schedule
+        memory.best_k = current_k
+
+    target_k, _, _ = robust_gains(lag, dt, config.lag_uncertainty)
+    memory.target_k = target_k
+    memory.identified_ceiling = stability_ceiling(0.0, lag)
+    if not memory.settled:
+        next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
+        next_b, _ = damping_for(next_k, lag_range(lag, dt, config.lag_uncertainty))
+        # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
+        # comes from a trial that actually ran at that gain.
+        memory.settled = memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
+        memory.gain_k, memory.gain_b = next_k, next_b
+        parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
+        return Schedule(parameters, schedule.feedforward), memory
+
+    if not config.feedforward:
+        return schedule, memory
+    feedforward = feedforward_update(
+        episode,
+        schedule.feedforward,
+        lag,
+        identify_stiffness(episode),
+        config.feedforward_gain,
+        config.feedforward_regularisation,
+    )
+    return Schedule(schedule.parameters, feedforward), memory
+
+
+class SafeGainIlc(ScheduleLearner):
+    """LeafSystem of SG-ILC (ports of ScheduleLearner)."""
+
+    method_name = "sg_ilc"
+
+    def __init__(
+        self, u0: np.ndarray, n_steps: int, control_period_s: float, config: SgIlcConfig
+    ) -> None:
+        self._config = config
+        super().__init__(u0, n_steps, control_period_s)
+
+    def initial_memory(self) -> SgIlcMemory:
+        return SgIlcMemory()
+
+    def update(
+        self, schedule: Schedule, memory: SgIlcMemory, episode: Episode
+    ) -> tuple[Schedule, SgIlcMemory]:
+        return sg_ilc_update(schedule, memory, episode, self._u0, self._config)
