@@ -18,6 +18,7 @@ import ipaddress
 import math
 import socket
 import struct
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -157,7 +158,8 @@ def counts_to_wrench(
     calibrated reading can take) or a non-finite result is reported through the reason."""
     raw = np.asarray(counts, dtype=float)
     scale = np.asarray(per_unit, dtype=float)
-    wrench = raw / scale
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wrench = raw / scale
     if any(int(c) == sentinel for c in counts):
         return wrench, "non-finite (railed count)"
     if not np.all(np.isfinite(wrench)):
@@ -441,7 +443,12 @@ def _check_loopback(host: str, allowed: bool) -> None:
 
 
 class _UdpRdtClient(FtSource):
-    """Shared UDP plumbing of the two RDT-style sensors."""
+    """Shared UDP plumbing of the two RDT-style sensors.
+
+    A receiver thread stamps every datagram with the host clock as it arrives: stamping at poll
+    time instead would make packets that sat in the socket buffer look fresh. `latest()` only
+    reads what the thread left, so it never blocks the control tick.
+    """
 
     def __init__(
         self,
@@ -458,11 +465,15 @@ class _UdpRdtClient(FtSource):
         if host in ("127.0.0.1", "localhost"):
             self._sock.bind(("127.0.0.1", 0))
         self._sock.connect((host, port))
-        self._sock.setblocking(False)
+        self._sock.settimeout(0.05)
+        self._lock = threading.Lock()
         self._last: FtSample | None = None
         self._last_seq: int | None = None
         self.received = 0
         self.rejected = 0
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._receive_loop, name="ft-udp", daemon=True)
+        self._thread.start()
 
     def _send(self, request: bytes) -> bool:
         try:
@@ -475,30 +486,42 @@ class _UdpRdtClient(FtSource):
     def _parse(self, packet: bytes, host_time: float, previous: int | None) -> FtSample:
         """Protocol-specific parse."""
 
-    def latest(self) -> FtSample:
-        # Drain everything queued and keep the newest, so a slow tick never reads old data.
-        while True:
+    def _receive_loop(self) -> None:
+        while not self._closing.is_set():
             try:
                 packet = self._sock.recv(2048)
-            except (BlockingIOError, InterruptedError):
-                break
+            except TimeoutError:
+                continue
             except OSError:
-                # e.g. ECONNREFUSED from an ICMP port-unreachable: nobody is listening.
-                break
-            sample = self._parse(packet, self._clock(), self._last_seq)
-            self.received += 1
-            if sample.sequence >= 0 and (sample.valid or "sequence" not in sample.reason):
-                self._last_seq = sample.sequence
-            if not sample.valid:
-                self.rejected += 1
-            self._last = sample
-        return _mark_stale(self._last, self._clock(), self.stale_after_s)
+                # e.g. ECONNREFUSED after an ICMP port-unreachable (nobody listening yet), or
+                # the socket closed under us; staleness reports the silence.
+                if self._closing.wait(0.01):
+                    return
+                continue
+            arrived = self._clock()
+            with self._lock:
+                sample = self._parse(packet, arrived, self._last_seq)
+                self.received += 1
+                # An out-of-order packet must not move the reference sequence backwards.
+                if sample.sequence >= 0 and (sample.valid or "sequence" not in sample.reason):
+                    self._last_seq = sample.sequence
+                if not sample.valid:
+                    self.rejected += 1
+                self._last = sample
+
+    def latest(self) -> FtSample:
+        with self._lock:
+            last = self._last
+        return _mark_stale(last, self._clock(), self.stale_after_s)
 
     def _last_sample(self) -> FtSample | None:
-        return self._last
+        with self._lock:
+            return self._last
 
     def close(self) -> None:
         self.stop()
+        self._closing.set()
+        self._thread.join(timeout=1.0)
         self._sock.close()
 
     @abc.abstractmethod
