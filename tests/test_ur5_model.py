@@ -72,6 +72,7 @@ FT_SENSOR_MASS = 0.1
 FK_TOL = 1e-9
 
 RANDOM_SEEDS = (1, 2, 3, 4, 5, 6)
+CONFIG_IDS = [f"seed{seed}" for seed in RANDOM_SEEDS]
 
 
 def dh_frames(q: np.ndarray) -> list[np.ndarray]:
@@ -200,7 +201,7 @@ def test_base_frame_is_the_world_welded_base_link(arm_station: Station) -> None:
         np.testing.assert_allclose(pose.GetAsMatrix4(), np.eye(4), atol=1e-15)
 
 
-@pytest.mark.parametrize("q", [np.zeros(6), *random_configurations()], ids=lambda q: str(q[0]))
+@pytest.mark.parametrize("q", [np.zeros(6), *random_configurations()], ids=["zero", *CONFIG_IDS])
 def test_forward_kinematics_matches_dh(arm_station: Station, q: np.ndarray) -> None:
     ctx = set_q(arm_station, q)
     plant = arm_station.plant
@@ -229,7 +230,7 @@ def test_gravity_torque_at_zero_is_the_holding_torque(arm_station: Station) -> N
     np.testing.assert_allclose(-tau_g, potential_gradient(np.zeros(6), 9.81), rtol=0, atol=1e-6)
 
 
-@pytest.mark.parametrize("q", random_configurations(), ids=lambda q: str(q[0]))
+@pytest.mark.parametrize("q", random_configurations(), ids=CONFIG_IDS)
 def test_gravity_torque_is_the_potential_gradient(arm_station: Station, q: np.ndarray) -> None:
     ctx = set_q(arm_station, q)
     tau_g = arm_station.plant.CalcGravityGeneralizedForces(ctx)
