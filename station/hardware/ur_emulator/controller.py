@@ -9,7 +9,6 @@ command). No URScript is interpreted.
 
 from __future__ import annotations
 
-import math
 import random
 import re
 import threading
@@ -372,14 +371,14 @@ class ControllerCore:
             return wrench + SPIKE_WRENCH
         return wrench
 
-    def output_values(self, names: Sequence[str]) -> list[object]:
-        """Values of an output recipe, in recipe order."""
+    def output_values(self, names: Sequence[str], timestamp: float | None = None) -> list[object]:
+        """Values of an output recipe, in recipe order (`timestamp` overrides the clock)."""
         with self.lock:
             q = self.arm.q()
-            values = []
-            for name in names:
-                values.append(self._output(name, q))
-            return values
+            values = [self._output(name, q) for name in names]
+        if timestamp is not None and "timestamp" in names:
+            values[list(names).index("timestamp")] = timestamp
+        return values
 
     def _output(self, name: str, q: np.ndarray) -> object:
         if name == "timestamp":
@@ -429,8 +428,3 @@ class ControllerCore:
             return (
                 self._rng.uniform(0.0, JITTER_MAX_S) if "latency_jitter" in self.active() else 0.0
             )
-
-
-def finite_or_zero(value: float) -> float:
-    """NaN/inf → 0 (used where a wire format cannot carry them)."""
-    return value if math.isfinite(value) else 0.0

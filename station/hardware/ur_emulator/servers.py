@@ -494,7 +494,9 @@ class _RtdeSession:
         formats = {
             rid: rp.recipe_format(types) for rid, (_names, types, _rate) in self.outputs.items()
         }
-        next_due = {rid: time.perf_counter() for rid in self.outputs}
+        stream_start = time.perf_counter()
+        controller_start = self.core.now()
+        next_due = {rid: stream_start for rid in self.outputs}
         while not self._closed.is_set() and not self.emu._stop.is_set():
             if not self._streaming.wait(0.05):
                 continue
@@ -502,6 +504,9 @@ class _RtdeSession:
             due = [rid for rid, t in next_due.items() if t <= now and self.outputs[rid][2] > 0]
             for rid in due:
                 names, types, rate = self.outputs[rid]
+                # Like the real controller, stamp packages on the cycle grid, not at send time.
+                cycles = round((next_due[rid] - stream_start) * rate)
+                stamp = controller_start + cycles / rate
                 next_due[rid] += 1.0 / rate
                 if now - next_due[rid] > 0.1:
                     next_due[rid] = now + 1.0 / rate  # far behind: resynchronise
@@ -510,7 +515,7 @@ class _RtdeSession:
                 delay = self.core.jitter_delay()
                 if delay > 0:
                     time.sleep(delay)
-                values = rp.flatten_values(types, self.core.output_values(names))
+                values = rp.flatten_values(types, self.core.output_values(names, stamp))
                 try:
                     self.send(rp.DATA_PACKAGE, bytes([rid]) + formats[rid].pack(*values))
                 except OSError:

@@ -1,0 +1,448 @@
+"""Tests of the loopback UR controller emulator, driven by the real ur_rtde 1.6.5 client.
+
+The emulator runs in a subprocess (ur_rtde's constructors hold the GIL, an in-process server
+would deadlock), and so does each ur_rtde client scenario: `RTDEReceiveInterface()` blocks with
+no timeout, so a client that hangs is killed by `subprocess.run(timeout=...)` instead of
+blocking the suite. The client scenarios are the `client_*` functions below, run as
+`python tests/test_ur_emulator.py <name> [args]`; they print one JSON line of observations.
+
+The emulator's ports are fixed (ur_rtde hard-codes them): a lock file serialises these tests
+across concurrent pytest processes, and they must not run in parallel with each other.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from station.hardware import ft_drivers as ft
+from station.hardware.ur_emulator import (
+    ControllerCore,
+    KinematicArm,
+    parse_fault,
+    ur5_forward_kinematics,
+)
+from station.hardware.ur_emulator import controller as ctl
+from station.hardware.ur_emulator import rtde_protocol as rp
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
+CLIENT_TIMEOUT_S = 20.0
+
+
+# ======================================================================= client scenarios
+# (run in a child process; ur_rtde is imported only there)
+
+
+def _connect():
+    import rtde_control
+    import rtde_receive
+
+    receive = rtde_receive.RTDEReceiveInterface("127.0.0.1")
+    control = rtde_control.RTDEControlInterface("127.0.0.1")
+    return control, receive
+
+
+def _servo_period(receive) -> float:
+    # The emulator's controller version decides the rate: wait two packages to see it.
+    t0 = receive.getTimestamp()
+    while receive.getTimestamp() == t0:
+        time.sleep(0.0005)
+    t1 = receive.getTimestamp()
+    while receive.getTimestamp() == t1:
+        time.sleep(0.0005)
+    return round(receive.getTimestamp() - t1, 4)
+
+
+def client_servoj(seconds: str = "1.0") -> dict:
+    """Stream a joint-0 ramp with servoJ for `seconds`, measure loop periods and tracking."""
+    control, receive = _connect()
+    dt = _servo_period(receive)
+    result: dict = {"dt": dt, "watchdog": control.setWatchdog(10.0)}
+    q = list(receive.getActualQ())
+    result["q0"] = list(q)
+    stamps, errors = [], []
+    start = time.perf_counter()
+    while time.perf_counter() - start < float(seconds):
+        t_cycle = control.initPeriod()
+        q[0] += 0.2 * dt  # 0.2 rad/s ramp
+        control.servoJ(q, 0.5, 0.5, dt, 0.1, 300.0)
+        errors.append(abs(receive.getActualQ()[0] - q[0]))
+        control.waitPeriod(t_cycle)
+        stamps.append(time.perf_counter())
+    settle = time.perf_counter()
+    while time.perf_counter() - settle < 0.2:
+        control.kickWatchdog()  # the 10 Hz watchdog would stop the script during the settle
+        time.sleep(0.01)
+    result["target"] = list(q)
+    result["actual"] = list(receive.getActualQ())
+    result["max_lag"] = max(errors)
+    periods = np.diff(stamps)
+    result["periods"] = {
+        "n": len(periods),
+        "mean": float(periods.mean()),
+        "std": float(periods.std()),
+        "p99": float(np.percentile(periods, 99)),
+        "max": float(periods.max()),
+    }
+    result["tcp_pose"] = list(receive.getActualTCPPose())
+    result["servo_stop"] = control.servoStop(10.0)
+    result["stop_script"] = control.stopScript()
+    time.sleep(0.05)
+    result["runtime_after_stop"] = receive.getRuntimeState()
+    control.disconnect()
+    receive.disconnect()
+    return result
+
+
+def client_protective_stop() -> dict:
+    """Servo until the protective-stop fault shows, then try servoStop."""
+    control, receive = _connect()
+    result: dict = {"watchdog": control.setWatchdog(10.0)}
+    q = list(receive.getActualQ())
+    start = time.perf_counter()
+    while not receive.isProtectiveStopped() and time.perf_counter() - start < 5.0:
+        t_cycle = control.initPeriod()
+        q[0] += 0.0005
+        control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
+        control.waitPeriod(t_cycle)
+    result["protective_stopped"] = receive.isProtectiveStopped()
+    result["safety_status_bits"] = receive.getSafetyStatusBits()
+    result["runtime_state"] = receive.getRuntimeState()
+    t0 = time.perf_counter()
+    result["servo_stop"] = control.servoStop(10.0)
+    result["servo_stop_s"] = time.perf_counter() - t0
+    q_stopped = receive.getActualQ()[0]
+    for _ in range(25):  # keep commanding: a stopped arm must not follow
+        q[0] += 0.01
+        control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
+        time.sleep(0.008)
+    result["moved_after_stop"] = abs(receive.getActualQ()[0] - q_stopped)
+    return result
+
+
+def client_program_stopped() -> dict:
+    """Wait for the program_stopped fault, then try servoStop."""
+    control, receive = _connect()
+    start = time.perf_counter()
+    while receive.getRuntimeState() == 2 and time.perf_counter() - start < 5.0:
+        time.sleep(0.01)
+    result: dict = {"runtime_state": receive.getRuntimeState()}
+    result["servo_stop"] = control.servoStop(10.0)
+    return result
+
+
+def client_link_loss() -> dict:
+    """Servo through a link-loss fault; note when each side sees it and what it returns."""
+    control, receive = _connect()
+    control.setWatchdog(10.0)
+    q = list(receive.getActualQ())
+    start = time.perf_counter()
+    result: dict = {"connected_before": [receive.isConnected(), control.isConnected()]}
+    while receive.isConnected() and time.perf_counter() - start < 5.0:
+        t_cycle = control.initPeriod()
+        q[0] += 0.0005
+        control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
+        control.waitPeriod(t_cycle)
+    result["receive_lost_after_s"] = time.perf_counter() - start
+    stamp = receive.getTimestamp()
+    time.sleep(0.3)
+    result["timestamp_frozen"] = receive.getTimestamp() == stamp
+    result["connected_after"] = [receive.isConnected(), control.isConnected()]
+    result["servoj_after"] = control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
+    return result
+
+
+def client_stale_and_watchdog() -> dict:
+    """stale_data pauses the stream with the link up; then let the RTDE watchdog expire."""
+    control, receive = _connect()
+    result: dict = {"watchdog": control.setWatchdog(20.0)}
+    start = time.perf_counter()
+    frozen_for = 0.0
+    last, last_change = receive.getTimestamp(), time.perf_counter()
+    while time.perf_counter() - start < 2.0:
+        control.kickWatchdog()
+        now_stamp = receive.getTimestamp()
+        now = time.perf_counter()
+        if now_stamp != last:
+            last, last_change = now_stamp, now
+        frozen_for = max(frozen_for, now - last_change)
+        time.sleep(0.005)
+    result["longest_frozen_s"] = frozen_for
+    result["connected"] = receive.isConnected()
+    # Silence: no input packages for 0.3 s > 1/20 Hz, so the script must stop.
+    time.sleep(0.3)
+    result["runtime_after_silence"] = receive.getRuntimeState()
+    return result
+
+
+CLIENTS = {
+    name.removeprefix("client_"): fn
+    for name, fn in dict(globals()).items()
+    if name.startswith("client_")
+}
+
+
+# ======================================================================= helpers
+
+
+@contextlib.contextmanager
+def port_lock(timeout: float = 120.0) -> Iterator[None]:
+    """Serialise emulator tests across processes (fixed ports)."""
+    with open(PORT_LOCK, "w") as handle:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    pytest.fail("another process held the UR emulator port lock too long")
+                time.sleep(0.1)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def emulator(*args: str) -> Iterator[Path]:
+    """Start `python -m apps.emulate_ur ARGS` and wait until it serves; always kill it."""
+    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
+        log_path = Path(log.name)
+        proc = subprocess.Popen(
+            [PYTHON, "-m", "apps.emulate_ur", "--duration", "40", *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + 10.0
+            while "emulator on 127.0.0.1" not in log_path.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
+                time.sleep(0.05)
+            yield log_path
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=3.0)
+            log_path.unlink(missing_ok=True)
+
+
+def run_client(name: str, *args: str, log: Path | None = None) -> dict:
+    """Run one client scenario in a child process with a hard timeout."""
+    try:
+        done = subprocess.run(
+            [PYTHON, str(Path(__file__).resolve()), name, *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=CLIENT_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as err:
+        emu_log = log.read_text() if log else ""
+        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{emu_log}")
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        emu_log = log.read_text() if log else ""
+        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{emu_log}")
+    return json.loads(lines[-1])
+
+
+# ======================================================================= tests with ur_rtde
+
+
+@pytest.mark.parametrize(("version", "dt"), [("3.15", 0.008), ("5.11", 0.002)])
+def test_servoj_stream_is_followed(version: str, dt: float) -> None:
+    with emulator("--controller-version", version) as log:
+        result = run_client("servoj", "1.0", log=log)
+    assert result["dt"] == pytest.approx(dt, abs=1e-4)
+    assert result["watchdog"] is True
+    assert result["target"][0] - result["q0"][0] == pytest.approx(0.2, abs=0.02)
+    np.testing.assert_allclose(result["actual"], result["target"], atol=2e-3)
+    assert result["max_lag"] < 0.02
+    periods = result["periods"]
+    print(f"\nservoJ loop at {1 / dt:.0f} Hz ({version}): {periods}")
+    assert periods["mean"] == pytest.approx(dt, rel=0.05)
+    assert periods["p99"] < 2.0 * dt
+    np.testing.assert_allclose(
+        result["tcp_pose"][:3], ur5_forward_kinematics(result["actual"])[:3, 3], atol=1e-3
+    )
+    assert result["servo_stop"] is True
+    assert result["runtime_after_stop"] == ctl.RUNTIME_STOPPED
+
+
+def test_protective_stop_is_seen_and_refuses_servo_stop() -> None:
+    with emulator("--fault", "protective_stop@0.5") as log:
+        result = run_client("protective_stop", log=log)
+    assert result["watchdog"] is True
+    assert result["protective_stopped"] is True
+    assert result["safety_status_bits"] & (1 << 2)
+    assert result["servo_stop"] is False
+    assert result["servo_stop_s"] < 1.0
+    assert result["moved_after_stop"] < 1e-3
+
+
+def test_program_stopped_fault() -> None:
+    with emulator("--fault", "program_stopped@0.3") as log:
+        result = run_client("program_stopped", log=log)
+    assert result["runtime_state"] == ctl.RUNTIME_STOPPED
+    assert result["servo_stop"] is False
+
+
+def test_link_loss_turns_is_connected_false() -> None:
+    with emulator("--fault", "rtde_link_loss@0.5") as log:
+        result = run_client("link_loss", log=log)
+    assert result["connected_before"] == [True, True]
+    assert result["receive_lost_after_s"] < 3.0
+    assert result["connected_after"] == [False, False]
+    assert result["timestamp_frozen"] is True
+
+
+def test_stale_data_keeps_link_and_watchdog_stops_script() -> None:
+    with emulator("--fault", "stale_data@0.5:0.4") as log:
+        result = run_client("stale_and_watchdog", log=log)
+    assert result["watchdog"] is True
+    assert 0.3 < result["longest_frozen_s"] < 0.6
+    assert result["connected"] is True
+    assert result["runtime_after_silence"] == ctl.RUNTIME_STOPPED
+
+
+# ======================================================================= emulator F/T sensor
+
+
+def _upload_dummy_script() -> float:
+    """Start the emulator's fault clock without ur_rtde (any `def` program will do); returns
+    the host time of the upload, the zero of the fault times."""
+    with socket.create_connection(("127.0.0.1", 30003), timeout=2.0) as sock:
+        sent_at = time.monotonic()
+        sock.sendall(b"def probe():\n  global reg_offset_int = 0\nend\n")
+        time.sleep(0.1)
+    return sent_at
+
+
+def test_emulated_ft_sensor_and_its_faults() -> None:
+    with emulator("--fault", "ft_dropout@0.5:0.4", "--fault", "ft_nan@1.2:0.4"):
+        start = _upload_dummy_script()
+        client = ft.OptoForceEthernetClient(ft.OptoForceEthernetConfig(stale_after_s=0.05))
+        try:
+            client.start()
+            seen: dict[str, float] = {}
+            while time.monotonic() - start < 2.0:
+                sample = client.latest()
+                key = "valid" if sample.valid else sample.reason
+                seen.setdefault(key, time.monotonic() - start)
+                time.sleep(0.005)
+        finally:
+            client.close()
+    assert seen["valid"] < 0.5
+    assert 0.5 < seen["stale"] < 0.7
+    assert 1.2 < seen["non-finite (railed count)"] < 1.4
+
+
+# ======================================================================= command line
+
+
+@pytest.mark.parametrize(
+    ("args", "flag"),
+    [
+        (["--controller-version", "4.0"], "--controller-version"),
+        (["--fault", "meteor@1"], "--fault"),
+        (["--fault", "ft_nan@soon"], "--fault"),
+        (["--duration", "-1"], "--duration"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(args: list[str], flag: str) -> None:
+    done = subprocess.run(
+        [PYTHON, "-m", "apps.emulate_ur", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20.0,
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and flag in lines[0] and "Traceback" not in done.stderr
+
+
+def test_help_mentions_scenario_not_wired() -> None:
+    done = subprocess.run(
+        [PYTHON, "-m", "apps.emulate_ur", "--help"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert done.returncode == 0 and "NOT WIRED YET" in done.stdout
+
+
+# ======================================================================= pure parts
+
+
+def test_fault_parsing() -> None:
+    fault = parse_fault("stale_data@1.5:0.25")
+    assert (fault.kind, fault.at, fault.duration) == ("stale_data", 1.5, 0.25)
+    assert fault.active(1.6) and not fault.active(1.8) and not fault.active(None)
+    assert parse_fault("ft_spike@2").duration == pytest.approx(0.005)
+    for bad in ("ft_nan", "meteor@1", "ft_nan@-1", "ft_nan@1:0"):
+        with pytest.raises(ValueError):
+            parse_fault(bad)
+
+
+def test_ur5_forward_kinematics_at_zero() -> None:
+    # All joints zero: the arm lies along -x; hand-summed from the DH table.
+    position = ur5_forward_kinematics([0.0] * 6)[:3, 3]
+    np.testing.assert_allclose(position, [-0.81725, -0.19145, -0.005491], atol=1e-6)
+
+
+def test_frame_splitter_and_type_table() -> None:
+    frames = rp.pack_frame(rp.REQUEST_PROTOCOL_VERSION, b"\x00\x02") + rp.pack_frame(
+        rp.CONTROL_PACKAGE_START
+    )
+    splitter = rp.FrameSplitter()
+    got = list(splitter.feed(frames[:4])) + list(splitter.feed(frames[4:]))
+    assert got == [(ord("V"), b"\x00\x02"), (ord("S"), b"")]
+    assert rp.output_type("actual_q") == "VECTOR6D"
+    assert rp.output_type("output_int_register_47") == "INT32"
+    assert rp.output_type("output_int_register_48") is None
+    assert rp.input_type("input_double_register_23") == "DOUBLE"
+    assert rp.input_type("output_int_register_0") is None
+
+
+def test_register_protocol_without_sockets() -> None:
+    core = ControllerCore(KinematicArm())
+    core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+    assert core.reply() == ctl.REPLY_READY
+    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
+    servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+    core.on_input(servoj)
+    assert core.reply() == ctl.REPLY_READY
+    core.on_input({"input_int_register_0": ctl.CMD_SET_WATCHDOG, "input_double_register_0": 10})
+    assert core.reply() == ctl.REPLY_DONE
+    core.on_input({"input_int_register_0": ctl.CMD_NONE})
+    assert core.reply() == ctl.REPLY_READY
+    core.protective_stop = True
+    core.on_input({"input_int_register_0": ctl.CMD_SERVO_STOP})
+    assert core.reply() == ctl.REPLY_READY  # a stopped script never answers 'done'
+    assert ctl.parse_register_offset("global reg_offset_int = 24") == 24
+
+
+if __name__ == "__main__":
+    # Client scenario runner: python tests/test_ur_emulator.py NAME [ARGS...]
+    outcome = CLIENTS[sys.argv[1]](*sys.argv[2:])
+    print(json.dumps(outcome), flush=True)
+    # Skip ur_rtde's destructors (each disconnect sleeps 500 ms; after a link loss they retry).
+    os._exit(0)
