@@ -445,6 +445,15 @@ class SwitchBoxMechanics(LeafSystem):
     def estop_params(self) -> EStopParams:
         return self._estop
 
+    def state_rows(self, joint_name: str) -> tuple[int, int]:
+        """Rows of a switch joint's position and velocity in the `switch_box_state` vector."""
+        i = SWITCH_JOINTS.index(joint_name)
+        return int(self._iq[i]), int(self._iv[i])
+
+    def generalized_force_row(self, joint_name: str) -> int:
+        """Row of a switch joint in the `generalized_force` output (its plant velocity index)."""
+        return int(self._v_full[SWITCH_JOINTS.index(joint_name)])
+
     def _check_limits(self, joints: list[Joint]) -> None:
         """The SDF's hard stops must be the configured ones, or the two would fight."""
         expected = (

@@ -12,6 +12,7 @@ In both, the expected value adds the joint's SDF damping times the measured velo
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,7 +68,7 @@ from systems.switches import (
 )
 
 MODEL_URL = "package://ilc_admittance_models/switch_box/switch_box.sdf"
-PACKAGE_XML = "models/package.xml"
+PACKAGE_XML = str(Path(__file__).resolve().parents[1] / "models" / "package.xml")
 DEG = math.pi / 180.0
 ESTOP_TWIST = "estop_twist"
 
@@ -347,8 +348,7 @@ def build_rig(
 
 def joint_slot(rig: Rig, joint: str) -> tuple[int, int]:
     """Rows of a joint's q and v in the logged instance state."""
-    i = SWITCH_JOINTS.index(joint)
-    return int(rig.mechanics._iq[i]), int(rig.mechanics._iv[i])
+    return rig.mechanics.state_rows(joint)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -368,6 +368,9 @@ def test_model_names_poses_and_passive_joints() -> None:
         np.testing.assert_allclose(pose.rotation().matrix(), np.eye(3), atol=1e-12)
     panel = plant.GetFrameByName("panel", instance).CalcPoseInWorld(context)
     np.testing.assert_allclose(panel.translation(), [0.080, 0.0, 0.0], atol=1e-12)
+    for device, y in [("button_1", 0.09), ("button_2", 0.03), ("knob", -0.03), ("estop", -0.09)]:
+        mount = plant.GetFrameByName(f"{device}_mount", instance).CalcPoseInWorld(context)
+        np.testing.assert_allclose(mount.translation(), [0.080, y, 0.0], atol=1e-12)
     for name in SWITCH_JOINTS:
         joint = plant.GetJointByName(name, instance)
         axis = (
@@ -406,8 +409,8 @@ def test_button_press_curve_in_plant(device: str, joint: str) -> None:
     assert q.max() == pytest.approx(4.3e-3, abs=0.02e-3)  # the hard stop
     assert abs(q[-1]) < 2e-6 and not pressed[-1]  # momentary: back at rest when released
     # The other switches did not move.
-    others = [SWITCH_JOINTS.index(j) for j in SWITCH_JOINTS if j != joint]
-    assert np.abs(x[rig.mechanics._iq[others]]).max() < 1e-5
+    others = [rig.mechanics.state_rows(j)[0] for j in SWITCH_JOINTS if j != joint]
+    assert np.abs(x[others]).max() < 1e-5
 
 
 @pytest.mark.parametrize("preset", [PAPER, DATASHEET])
@@ -520,19 +523,72 @@ def test_released_switches_settle_and_stay_stable(preset: str, time_step: float)
         "estop_push": (4.2e-3, 0.0),
         ESTOP_TWIST: (20 * DEG, -1.0),
     }
-    q0, v0 = np.zeros(5), np.zeros(5)
-    for i, name in enumerate(SWITCH_JOINTS):
-        q0[rig.mechanics._iq[i]], v0[rig.mechanics._iv[i] - 5] = start[name]
-    rig.plant.SetPositions(plant_context, rig.instance, q0)
-    rig.plant.SetVelocities(plant_context, rig.instance, v0)
+    rows = {name: rig.mechanics.state_rows(name) for name in SWITCH_JOINTS}
+    x0 = np.zeros(10)
+    for name, (iq, iv) in rows.items():
+        x0[iq], x0[iv] = start[name]
+    rig.plant.SetPositionsAndVelocities(plant_context, rig.instance, x0)
     rig.simulator.AdvanceTo(0.5)
     t, x = rig.log("state")
     _, switch = rig.log("switch")
-    q_end = x[rig.mechanics._iq, -1]
-    v_tail = x[rig.mechanics._iv][:, t > 0.4]
-    np.testing.assert_allclose(q_end[[0, 1, 4]], 0.0, atol=1e-4)
-    assert abs(q_end[2]) < 0.05 * DEG
-    assert q_end[3] == pytest.approx(p.latched_depth_m, abs=0.02e-3)
+    q_end = {name: x[iq, -1] for name, (iq, _) in rows.items()}
+    v_tail = np.array([x[iv, t > 0.4] for _, iv in rows.values()])
+    assert abs(q_end["button_1_press"]) < 5e-6 and abs(q_end["button_2_press"]) < 5e-6
+    assert abs(q_end["knob_turn"]) < 0.05 * DEG and abs(q_end[ESTOP_TWIST]) < 0.05 * DEG
+    assert q_end["estop_push"] == pytest.approx(p.latched_depth_m, abs=0.02e-3)
     assert np.abs(v_tail).max() < 1e-3
     assert switch[4][-1] == LATCHED
     assert np.all(np.isfinite(x))
+
+
+def test_mechanics_ports_signs_and_latch_setter() -> None:
+    rig = build_rig(DATASHEET)
+    mech = rig.mechanics
+    context = mech.CreateDefaultContext()
+    depth = {
+        "button_1_press": 3.0e-3,
+        "button_2_press": 1.0e-3,
+        "knob_turn": 60 * DEG,
+        "estop_push": 2.0e-3,
+        ESTOP_TWIST: 10 * DEG,
+    }
+    x = np.zeros(10)
+    for name, value in depth.items():
+        x[mech.state_rows(name)[0]] = value
+    x[mech.state_rows("button_1_press")[1]] = 0.1  # velocities do not enter the force laws
+    mech.GetInputPort("switch_box_state").FixValue(context, x)
+    tau = mech.GetOutputPort("generalized_force").Eval(context)
+    assert tau.shape == (rig.plant.num_velocities(),)
+    laws = {
+        "button_1_press": button_force(3.0e-3, mech.button_params),
+        "button_2_press": button_force(1.0e-3, mech.button_params),
+        "knob_turn": knob_torque(60 * DEG, mech.knob_params),
+        "estop_push": estop_push_force(2.0e-3, UNLATCHED, mech.estop_params),
+        ESTOP_TWIST: estop_twist_torque(10 * DEG, mech.estop_params),
+    }
+    for name, resistance in laws.items():
+        assert tau[mech.generalized_force_row(name)] == pytest.approx(-resistance)
+    assert tau[mech.generalized_force_row("knob_turn")] > 0.0  # past centre: snaps on to 90°
+    np.testing.assert_allclose(
+        mech.GetOutputPort("switch_state").Eval(context), [1.0, 0.0, 1.0, 0.0, UNLATCHED]
+    )
+    assert mech.GetOutputPort("button_1.pressed").Eval(context)[0] == 1.0
+    assert mech.GetOutputPort("button_2.pressed").Eval(context)[0] == 0.0
+    assert mech.GetOutputPort("knob.position_index").Eval(context)[0] == 1.0
+    np.testing.assert_allclose(
+        mech.GetOutputPort("switch_positions").Eval(context),
+        [depth[name] for name in SWITCH_JOINTS],
+    )
+    mech.set_estop_latched(context, True)
+    assert mech.GetOutputPort("estop.latched").Eval(context)[0] == 1.0
+    latched_force = estop_push_force(2.0e-3, LATCHED, mech.estop_params)
+    assert latched_force < 0.0  # above the latched depth the catch pulls the head back in
+    assert tau[mech.generalized_force_row("estop_push")] != pytest.approx(-latched_force)
+    tau = mech.GetOutputPort("generalized_force").Eval(context)
+    assert tau[mech.generalized_force_row("estop_push")] == pytest.approx(-latched_force)
+    # A box that starts latched (for the e-stop reset task).
+    config = SwitchBoxConfig(preset=DATASHEET, estop_initially_latched=True)
+    starts_latched = SwitchBoxMechanics(rig.plant, rig.instance, config)
+    context = starts_latched.CreateDefaultContext()
+    starts_latched.GetInputPort("switch_box_state").FixValue(context, x)
+    assert starts_latched.GetOutputPort("estop.latched").Eval(context)[0] == 1.0
