@@ -104,14 +104,21 @@ def minimum_jerk(t: np.ndarray, waypoints: list[tuple[float, float]]) -> np.ndar
 
 
 def demonstration(name: str, profile: np.ndarray) -> np.ndarray:
-    """(t, v, x, f) of a demonstration through the switch, filtered zero-phase."""
+    """(t, v, x, f) of a demonstration through the switch, as a slow recorded stroke would give.
+
+    The position is filtered at 15 Hz; the force is what the switch gives back along it, recorded
+    with sensor noise (0.1 % of its peak, seeded) and filtered at 30 Hz — so the reference is
+    slightly inconsistent with the profile, as a real filtered recording is.
+    """
     waypoints = STROKES[name]
     t = np.arange(0.0, waypoints[-1][0] + 0.5 / RATE_HZ, 1.0 / RATE_HZ)
-    x = minimum_jerk(t, waypoints)
-    f = -np.interp(x, profile[:, 0], profile[:, 1])
     b, a = butter(2, 15.0, fs=RATE_HZ)
-    x_f, f_f = filtfilt(b, a, x), filtfilt(b, a, f)
-    return np.column_stack([t, np.gradient(x_f, t), x_f, f_f])
+    x = filtfilt(b, a, minimum_jerk(t, waypoints))
+    f = -np.interp(x, profile[:, 0], profile[:, 1])
+    rng = np.random.default_rng(sorted(STROKES).index(name))
+    recorded = f + rng.normal(0.0, 1e-3 * np.max(np.abs(f)), len(f))
+    b, a = butter(2, 30.0, fs=RATE_HZ)
+    return np.column_stack([t, np.gradient(x, t), x, filtfilt(b, a, recorded)])
 
 
 def write_task_data(directory: Path = TASKS_DIR) -> None:

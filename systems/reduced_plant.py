@@ -93,7 +93,7 @@ class ReducedContactPlant(LeafSystem):
         self._state_index = self.DeclareDiscreteState(2)
         self._noise_index = self.DeclareNumericParameter(BasicVector(np.zeros(self._n)))
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
-        self.DeclareVectorOutputPort(
+        self._measured = self.DeclareVectorOutputPort(
             "measured",
             3,
             self._calc_measured,
@@ -123,7 +123,9 @@ class ReducedContactPlant(LeafSystem):
         return self._a * previous_vx + (1.0 - self._a) * np.array([v_c, x_c])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.set_value(self._state_index, self._servo(context))
+        # The measured output of this tick is cached; its [v, x] is the servo's new state.
+        v, x, _ = self._measured.Eval(context)
+        discrete_state.set_value(self._state_index, [v, x])
 
     def _calc_measured(self, context: Context, output: BasicVector) -> None:
         v, x = self._servo(context)

@@ -93,6 +93,18 @@ class ScheduleLearner(LeafSystem):
     ) -> tuple[Schedule, object]:
         return schedule, memory
 
+    def report(self, schedule: Schedule, memory: object) -> dict:
+        """What a user should see of the learned state (JSON-serialisable)."""
+        m = 1.0 / schedule.parameters[:, 2] if schedule.parameters.shape[1] == 3 else None
+        if m is None:
+            return {}
+        b = schedule.parameters[:, 0] * m
+        k = schedule.parameters[:, 1] * m
+        return {
+            name: {"min": float(np.min(v)), "max": float(np.max(v))}
+            for name, v in (("m", m), ("b", b), ("k", k))
+        }
+
     # -- used by the runner ----------------------------------------------------------------------
     @property
     def n_steps(self) -> int:

@@ -14,29 +14,48 @@ from dataclasses import dataclass
 import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
-from systems.learners.lifted_model import feedforward_update, identify_lag, identify_stiffness
+from systems.learners.lifted_model import (
+    adapted_step_gain,
+    error_scales,
+    feedforward_update,
+    identify_lag,
+    identify_stiffness,
+    trial_cost,
+)
 
 
 @dataclass
 class FeedForwardIlcConfig:
-    """Step gain (0, 1] and relative regularisation of the norm-optimal step."""
+    """Initial and smallest step gain (0, 1] and relative regularisation of the step."""
 
     gain: float = 0.8
+    gain_min: float = 0.1
     regularisation: float = 1e-4
 
 
+@dataclass
+class FeedForwardIlcMemory:
+    gain: float
+    previous_cost: float = np.inf
+    scales: np.ndarray | None = None
+
+
 def feedforward_ilc_update(
-    schedule: Schedule, episode: Episode, config: FeedForwardIlcConfig
-) -> Schedule:
+    schedule: Schedule, memory: FeedForwardIlcMemory, episode: Episode, config: FeedForwardIlcConfig
+) -> tuple[Schedule, FeedForwardIlcMemory]:
+    scales = error_scales(episode) if memory.scales is None else memory.scales
+    cost = trial_cost(episode, scales)
+    gain = adapted_step_gain(memory.gain, cost, memory.previous_cost, config.gain_min)
     feedforward = feedforward_update(
         episode,
         schedule.feedforward,
         identify_lag(episode),
         identify_stiffness(episode),
-        config.gain,
+        gain,
         config.regularisation,
+        scales,
     )
-    return Schedule(schedule.parameters, feedforward)
+    return Schedule(schedule.parameters, feedforward), FeedForwardIlcMemory(gain, cost, scales)
 
 
 class FeedForwardIlc(ScheduleLearner):
@@ -50,7 +69,10 @@ class FeedForwardIlc(ScheduleLearner):
         self._config = config
         super().__init__(u0, n_steps, control_period_s)
 
+    def initial_memory(self) -> FeedForwardIlcMemory:
+        return FeedForwardIlcMemory(self._config.gain)
+
     def update(
-        self, schedule: Schedule, memory: object, episode: Episode
-    ) -> tuple[Schedule, object]:
-        return feedforward_ilc_update(schedule, episode, self._config), memory
+        self, schedule: Schedule, memory: FeedForwardIlcMemory, episode: Episode
+    ) -> tuple[Schedule, FeedForwardIlcMemory]:
+        return feedforward_ilc_update(schedule, memory, episode, self._config)

@@ -179,6 +179,22 @@ def channel_scales(reference: np.ndarray) -> np.ndarray:
     return np.where(rms > 0.0, rms, 1.0)
 
 
+def error_scales(episode: Episode) -> np.ndarray:
+    """Per-channel RMS error [v, x, f] of a trial (t >= Δt), never zero.
+
+    The learners normalise by their first trial's errors, i.e. by the starting controller's: the
+    cost is then the sum of squared relative errors, the quantity the paper's table compares.
+    """
+    rms = np.sqrt(np.mean(episode.error[1:] ** 2, axis=0))
+    return np.where(rms > 0.0, rms, 1.0)
+
+
+def trial_cost(episode: Episode, scales: np.ndarray) -> float:
+    """Squared position and force error of a trial (t >= Δt), normalised by `scales`."""
+    e = episode.error[1:]
+    return float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
+
+
 def feedforward_update(
     episode: Episode,
     feedforward: np.ndarray,
@@ -186,14 +202,14 @@ def feedforward_update(
     k_env: np.ndarray,
     gain: float,
     regularisation: float,
+    scales: np.ndarray,
 ) -> np.ndarray:
     """One norm-optimal ILC step on the feed-forward acceleration, from the identified model.
 
     Minimises the normalised position and force errors of the next trial predicted by the
     linearised loop around this one: e_next ≈ e + G Δa, with e_f reacting as -k_env e_x.
-    `gain` (0, 1] shortens the step against model error.
+    `gain` (0, 1] shortens the step against model error; `scales` normalise the channels.
     """
-    scales = channel_scales(episode.reference)
     m, g = loop_matrices(episode.parameters, k_env, lag, episode.dt)
     response_x = lifted_response(m, g)[:, 1, :]
     response_f = -k_env[1 : len(m) + 1, None] * response_x
@@ -201,3 +217,16 @@ def feedforward_update(
     error = np.concatenate([episode.error[1:, 1] / scales[1], episode.error[1:, 2] / scales[2]])
     step = norm_optimal_step(lifted, error, np.ones(len(error)), regularisation)
     return feedforward + gain * step
+
+
+def adapted_step_gain(
+    gain: float, cost: float, previous_cost: float, minimum: float, progress: float = 0.8
+) -> float:
+    """Halve the ILC step gain (down to `minimum`) once a step no longer cuts the cost by 20 %.
+
+    Near convergence the error left is mostly the trial's noise; a full step would then replay
+    last trial's noise into the feed-forward, so a smaller gain averages it over trials instead.
+    """
+    if previous_cost < float("inf") and cost > progress * previous_cost:
+        return max(0.5 * gain, minimum)
+    return gain

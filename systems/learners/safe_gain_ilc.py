@@ -38,14 +38,16 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
-    channel_scales,
+    adapted_step_gain,
     damping_for,
+    error_scales,
     feedforward_update,
     identify_lag,
     identify_stiffness,
     lag_range,
     robust_gains,
     stability_ceiling,
+    trial_cost,
 )
 
 
@@ -57,7 +59,9 @@ class SgIlcConfig:
     lag_uncertainty: float = 0.25
     ramp_factor: float = 1e3
     regression_tolerance: float = 0.02
+    feedforward_regression_tolerance: float = 0.5
     feedforward_gain: float = 0.8
+    feedforward_gain_min: float = 0.1
     feedforward_regularisation: float = 1e-4
 
 
@@ -75,14 +79,10 @@ class SgIlcMemory:
     best_schedule: Schedule | None = None
     best_k: float = 0.0
     settled: bool = False
+    feedforward_gain: float = 0.0
+    feedforward_cost: float = np.inf
+    scales: np.ndarray | None = None
     history: list[str] = field(default_factory=list)
-
-
-def trial_cost(episode: Episode) -> float:
-    """Normalised squared position and force error of a trial (t >= Δt)."""
-    scales = channel_scales(episode.reference)
-    e = episode.error[1:]
-    return float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
 
 
 def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> float:
@@ -108,13 +108,20 @@ def sg_ilc_update(
 ) -> tuple[Schedule, SgIlcMemory]:
     """One SG-ILC update between trials (see the module docstring)."""
     dt = episode.dt
-    cost = trial_cost(episode)
+    if memory.scales is None:
+        memory.scales = error_scales(episode)
+    cost = trial_cost(episode, memory.scales)
     memory.lag_estimates.append(identify_lag(episode))
     lag = float(np.median(memory.lag_estimates[-5:]))
     k_env = identify_stiffness(episode)[:-1]
     current_k = effective_gain(episode.parameters, k_env, dt)
 
-    if cost > memory.best_cost * (1.0 + config.regression_tolerance) and memory.best_schedule:
+    # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
+    # differ by their noise, so only a clear loss (a step the model got wrong) counts.
+    tolerance = (
+        config.feedforward_regression_tolerance if memory.settled else config.regression_tolerance
+    )
+    if cost > memory.best_cost * (1.0 + tolerance) and memory.best_schedule:
         # The last change did not help: go back to the best schedule and stop raising the gain.
         memory.gain_cap = min(memory.gain_cap, memory.best_k)
         memory.settled = True
@@ -140,13 +147,21 @@ def sg_ilc_update(
 
     if not config.feedforward:
         return schedule, memory
+    if memory.feedforward_cost == np.inf:
+        memory.feedforward_gain = config.feedforward_gain
+    else:
+        memory.feedforward_gain = adapted_step_gain(
+            memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
+        )
+    memory.feedforward_cost = cost
     feedforward = feedforward_update(
         episode,
         schedule.feedforward,
         lag,
         identify_stiffness(episode),
-        config.feedforward_gain,
+        memory.feedforward_gain,
         config.feedforward_regularisation,
+        memory.scales,
     )
     return Schedule(schedule.parameters, feedforward), memory
 
@@ -169,3 +184,19 @@ class SafeGainIlc(ScheduleLearner):
         self, schedule: Schedule, memory: SgIlcMemory, episode: Episode
     ) -> tuple[Schedule, SgIlcMemory]:
         return sg_ilc_update(schedule, memory, episode, self._u0, self._config)
+
+    def report(self, schedule: Schedule, memory: SgIlcMemory) -> dict:
+        lag = float(np.median(memory.lag_estimates[-5:])) if memory.lag_estimates else None
+        tau = -self._dt / np.log(lag) if lag and lag > 0 else 0.0
+        return {
+            **super().report(schedule, memory),
+            "identified_lag_time_constant_s": tau,
+            "identified_ceiling_K": memory.identified_ceiling,
+            "design_K": memory.target_k,
+            "applied_K": memory.gain_k,
+            "applied_B": memory.gain_b,
+            "fraction_of_ceiling": memory.gain_k / memory.identified_ceiling
+            if memory.identified_ceiling
+            else None,
+            "events": memory.history,
+        }

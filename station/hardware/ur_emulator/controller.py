@@ -81,8 +81,14 @@ def classify_command(command: int) -> str:
 
 
 def parse_register_offset(script: str) -> int:
-    """Register offset the uploaded script declares (`reg_offset_int = 24` with upper range)."""
-    match = re.search(r"reg_offset_int\s*=\s*(\d+)", script)
+    """Register offset the uploaded script declares (24 with UPPER_RANGE_REGISTERS, else 0).
+
+    ur_rtde 1.6.5 injects the value after the marker comment `# int register offset` and its
+    newline, so the assignment's value sits at the start of the next line:
+    `global reg_offset_int = # int register offset` / `24    global ...`. A plain
+    `reg_offset_int = 24` is accepted too.
+    """
+    match = re.search(r"reg_offset_int\s*=\s*(?:#[^\n]*\n\s*)?(\d+)", script)
     return int(match.group(1)) if match else 0
 
 

@@ -153,6 +153,13 @@ class UrEmulator:
         self._connections.close_all()
         for thread in self._threads:
             thread.join(timeout=2.0)
+        periods = self.core.servoj_periods()
+        if periods.size:
+            self.log(
+                f"servoJ packages received: {periods.size + 1}, interval mean "
+                f"{periods.mean() * 1e3:.3f} ms, std {periods.std() * 1e3:.3f} ms, "
+                f"max {periods.max() * 1e3:.3f} ms"
+            )
 
     def run(self, duration: float | None = None) -> None:
         """Run in the foreground until `duration` elapses (None: until interrupted)."""

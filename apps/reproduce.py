@@ -1,0 +1,71 @@
+"""Reproduce (and extend) the paper's Table II: every task x every method, K iterations each.
+
+    python -m apps.reproduce --fidelity reduced --iterations 750 --out DIR \
+        [--tasks ...] [--methods ...] [--control-period 0.05|0.008] [--preset paper]
+
+Writes DIR/table.md, DIR/table.csv, DIR/<task>.png and DIR/summary.json (schema in README.md).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from apps.cli import Parser, positive_float, positive_int, run_main
+from station.experiment import Job, run_grid
+from station.report import by_task, plot_task, summarise, write_tables
+from station.tasks import load_task, task_names
+from systems.learners.registry import METHODS
+
+PROG = "reproduce"
+DEFAULT_METHODS = list(METHODS)
+
+
+def parse_args(argv: list[str] | None = None):
+    parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--fidelity", choices=["reduced"], default="reduced")
+    parser.add_argument("--iterations", type=positive_int, default=750)
+    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
+    parser.add_argument("--tasks", nargs="+", default=task_names(), metavar="TASK")
+    parser.add_argument("--methods", nargs="+", default=DEFAULT_METHODS, metavar="METHOD")
+    parser.add_argument(
+        "--control-period", type=positive_float, default=0.008, help="Δt in s (0.008 or 0.05)"
+    )
+    parser.add_argument("--preset", default=None, help="error-source preset (default: paper)")
+    parser.add_argument("--workers", type=positive_int, default=None)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    unknown = [m for m in args.methods if m not in METHODS]
+    if unknown:
+        parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(METHODS)}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    tasks = {name: load_task(name, args.preset) for name in args.tasks}
+    tasks = {task.name: task for task in tasks.values()}
+    jobs = [
+        Job(name, method, args.iterations, args.control_period, args.preset, args.fidelity)
+        for name in tasks
+        for method in args.methods
+    ]
+    start = time.perf_counter()
+    results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
+    wall = time.perf_counter() - start
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(results, args.fidelity, args.iterations, args.control_period)
+    summary["wall_time_s"] = wall
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    write_tables(summary, tasks, args.out)
+    for task, runs in by_task(results).items():
+        plot_task(tasks[task], runs, args.out / f"{task}.png")
+    print((args.out / "table.md").read_text())
+    print(f"wrote {args.out}/ (table.md, table.csv, summary.json, figures) in {wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    run_main(PROG, lambda: main(sys.argv[1:]))

@@ -1,0 +1,209 @@
+"""Turns learning runs into the paper's Table II layout, summary.json and the learning figures."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from station.experiment import JobResult  # noqa: E402
+from station.metrics import (  # noqa: E402
+    PAPER_VS_ADMITTANCE,
+    PAPER_VS_CFDL_MFAC,
+    SIGNALS,
+    iterations_to_level,
+    mdr,
+    mean_improvement,
+)
+from station.tasks import Task  # noqa: E402
+from systems.learners.registry import LABELS  # noqa: E402
+
+PAPER_COLUMNS = (
+    ("admittance", "paper admittance RMSE"),
+    ("cfdl_mfac", "paper CFDL-MFAC RMSE"),
+    ("cfdl_mfac_mdr", "paper CFDL-MFAC MDR"),
+    ("ilc_mbk", "paper ILC-MBK RMSE"),
+    ("ilc_mbk_mdr", "paper ILC-MBK MDR"),
+)
+
+
+def by_task(results: Sequence[JobResult]) -> dict[str, dict[str, JobResult]]:
+    grouped: dict[str, dict[str, JobResult]] = {}
+    for result in results:
+        grouped.setdefault(result.task, {})[result.method] = result
+    return grouped
+
+
+def final_rmse(result: JobResult) -> dict[str, float]:
+    return {s: (result.rmse[s][-1] if result.rmse[s] else math.nan) for s in SIGNALS}
+
+
+def _finals(grouped: Mapping[str, Mapping[str, JobResult]], method: str) -> dict | None:
+    if any(method not in runs or runs[method].diverged for runs in grouped.values()):
+        return None
+    return {task: final_rmse(runs[method]) for task, runs in grouped.items()}
+
+
+def summarise(
+    results: Sequence[JobResult], fidelity: str, iterations: int, control_period_s: float
+) -> dict:
+    """The summary.json document (schema in the README)."""
+    grouped = by_task(results)
+    methods = list(dict.fromkeys(r.method for r in results))
+    admittance = _finals(grouped, "admittance")
+    cfdl = _finals(grouped, "cfdl_mfac")
+    summary: dict = {
+        "fidelity": fidelity,
+        "iterations": iterations,
+        "control_period": control_period_s,
+        "tasks": {},
+        "improvement": {},
+        "iterations_to_paper_level": {},
+        "paper": {"vs_admittance": PAPER_VS_ADMITTANCE, "vs_cfdl_mfac": PAPER_VS_CFDL_MFAC},
+    }
+    for task, runs in grouped.items():
+        summary["tasks"][task] = {
+            method: {
+                "rmse": run.rmse,
+                "final": final_rmse(run),
+                "mdr": {s: mdr(run.rmse[s]) for s in SIGNALS},
+                "diverged": run.diverged,
+                "diverged_at": run.diverged_at,
+                "aborted": run.aborted,
+                "first_trial_ratio_max": {
+                    s: (max(run.rmse[s]) / run.rmse[s][0]) if run.rmse[s] else None for s in SIGNALS
+                },
+                "learner": run.learner,
+            }
+            for method, run in runs.items()
+        }
+    for method in methods:
+        finals = _finals(grouped, method)
+        summary["improvement"][method] = {
+            "vs_admittance": mean_improvement(finals, admittance)
+            if finals and admittance
+            else None,
+            "vs_cfdl_mfac": mean_improvement(finals, cfdl) if finals and cfdl else None,
+        }
+        curves = {task: runs[method].rmse for task, runs in grouped.items() if method in runs}
+        level = None
+        if admittance and cfdl and finals:
+            level = iterations_to_level(curves, admittance, cfdl)
+        summary["iterations_to_paper_level"][method] = level
+    return summary
+
+
+def _fmt(value: float | None) -> str:
+    if value is None or not math.isfinite(value):
+        return "—"
+    return f"{value:.3e}"
+
+
+def table_rows(summary: dict, tasks: Mapping[str, Task]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of Table II: per task and signal, each method's RMSE and MDR, the paper's."""
+    methods = list(summary["improvement"])
+    header = ["task", "signal"]
+    for method in methods:
+        header.append(f"{LABELS.get(method, method)} RMSE")
+        if method != "admittance":
+            header.append(f"{LABELS.get(method, method)} MDR")
+    header += [label for _, label in PAPER_COLUMNS]
+    rows = []
+    for task, runs in summary["tasks"].items():
+        for signal in SIGNALS:
+            unit = (
+                tasks[task].axis.force_unit if signal == "force" else tasks[task].axis.position_unit
+            )
+            row = [task, f"{signal} ({unit})"]
+            for method in methods:
+                run = runs.get(method)
+                diverged = run is not None and run["diverged"]
+                row.append("diverged" if diverged else _fmt(run and run["final"][signal]))
+                if method != "admittance":
+                    row.append(_fmt(run and run["mdr"][signal]))
+            paper = tasks[task].paper_table2
+            for key, _ in PAPER_COLUMNS:
+                row.append(_fmt(getattr(paper[key], signal)) if key in paper else "—")
+            rows.append(row)
+    return header, rows
+
+
+def _pct(value: float | None) -> str:
+    return "—" if value is None else f"{100.0 * value:.2f} %"
+
+
+def write_tables(summary: dict, tasks: Mapping[str, Task], directory: Path) -> None:
+    header, rows = table_rows(summary, tasks)
+    with (directory / "table.csv").open("w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(header)
+        writer.writerows(rows)
+    lines = [
+        f"# Table II layout — fidelity {summary['fidelity']}, {summary['iterations']} iterations,"
+        f" Δt = {summary['control_period']} s",
+        "",
+        "RMSE at the last iteration; MDR = largest single-iteration RMSE drop.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    lines += [
+        "",
+        "Mean improvement (mean over tasks × {position, force} of 1 − RMSE_method / RMSE_baseline"
+        " at the last iteration, as the paper computes it):",
+        "",
+        "| method | vs admittance | vs CFDL-MFAC | first iteration at the paper's level |",
+        "|---|---|---|---|",
+        f"| paper's ILC-MBK (reported) | {_pct(PAPER_VS_ADMITTANCE)} | {_pct(PAPER_VS_CFDL_MFAC)}"
+        " | 750 |",
+    ]
+    for method, gain in summary["improvement"].items():
+        level = summary["iterations_to_paper_level"][method]
+        lines.append(
+            f"| {LABELS.get(method, method)} | {_pct(gain['vs_admittance'])} |"
+            f" {_pct(gain['vs_cfdl_mfac'])} | {level if level is not None else 'not reached'} |"
+        )
+    (directory / "table.md").write_text("\n".join(lines) + "\n")
+
+
+def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
+    """RMSE vs iteration (log) for every method, and force-position tracking, first/last trial."""
+    figure, axes = plt.subplots(2, 2, figsize=(12, 8))
+    for column, signal in enumerate(SIGNALS):
+        axis = axes[0, column]
+        for method, run in runs.items():
+            values = run.rmse[signal]
+            label = LABELS.get(method, method) + (" (diverged)" if run.diverged else "")
+            axis.semilogy(np.arange(1, len(values) + 1), values, label=label)
+        unit = task.axis.force_unit if signal == "force" else task.axis.position_unit
+        axis.set_title(f"{task.name}: {signal} RMSE ({unit})")
+        axis.set_xlabel("iteration")
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    shown = [m for m in ("sg_ilc", "ilc_mbk") if m in runs] or list(runs)[:2]
+    for column, method in enumerate(shown[:2]):
+        axis = axes[1, column]
+        run = runs[method]
+        for name, style in (("first", ":"), ("last", "-")):
+            signals = getattr(run, name)
+            if signals:
+                measured = np.array(signals["measured"])
+                axis.plot(measured[:, 1], measured[:, 2], style, label=f"{name} trial")
+        reference = np.array((run.first or run.last)["reference"])
+        axis.plot(reference[:, 1], reference[:, 2], "k--", lw=1, label="reference")
+        axis.set_title(f"{LABELS.get(method, method)}: force vs position")
+        axis.set_xlabel(f"x ({task.axis.position_unit})")
+        axis.set_ylabel(f"f ({task.axis.force_unit})")
+        axis.legend(fontsize=7)
+        axis.grid(True, alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
