@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 
 from station.hardware.ur_emulator import (
@@ -85,8 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(_signum: int, _frame: object) -> None:
+    # SIGTERM ends the run like Ctrl-C, so the servers close and the summary is logged.
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupt)
     config = EmulatorConfig(
         controller=ControllerConfig(controller_version=args.controller_version),
         serve_ft=not args.no_ft,

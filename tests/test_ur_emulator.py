@@ -30,6 +30,7 @@ import pytest
 from station.hardware import ft_drivers as ft
 from station.hardware.ur_emulator import (
     ControllerCore,
+    EmulatedArm,
     KinematicArm,
     parse_fault,
     ur5_forward_kinematics,
@@ -47,12 +48,18 @@ CLIENT_TIMEOUT_S = 20.0
 # (run in a child process; ur_rtde is imported only there)
 
 
-def _connect():
+def _connect(upper_range: bool = False):
     import rtde_control
     import rtde_receive
 
     receive = rtde_receive.RTDEReceiveInterface("127.0.0.1")
-    control = rtde_control.RTDEControlInterface("127.0.0.1")
+    if upper_range:
+        flags = rtde_control.RTDEControlInterface.Flags
+        control = rtde_control.RTDEControlInterface(
+            "127.0.0.1", -1.0, flags.FLAG_UPLOAD_SCRIPT | flags.FLAG_UPPER_RANGE_REGISTERS
+        )
+    else:
+        control = rtde_control.RTDEControlInterface("127.0.0.1")
     return control, receive
 
 
@@ -67,9 +74,9 @@ def _servo_period(receive) -> float:
     return round(receive.getTimestamp() - t1, 4)
 
 
-def client_servoj(seconds: str = "1.0") -> dict:
+def client_servoj(seconds: str = "1.0", registers: str = "lower") -> dict:
     """Stream a joint-0 ramp with servoJ for `seconds`, measure loop periods and tracking."""
-    control, receive = _connect()
+    control, receive = _connect(upper_range=registers == "upper")
     dt = _servo_period(receive)
     result: dict = {"dt": dt, "watchdog": control.setWatchdog(10.0)}
     q = list(receive.getActualQ())
@@ -269,17 +276,20 @@ def run_client(name: str, *args: str, log: Path | None = None) -> dict:
 # ======================================================================= tests with ur_rtde
 
 
-@pytest.mark.parametrize(("version", "dt"), [("3.15", 0.008), ("5.11", 0.002)])
-def test_servoj_stream_is_followed(version: str, dt: float) -> None:
+@pytest.mark.parametrize(
+    ("version", "dt", "registers"),
+    [("3.15", 0.008, "lower"), ("5.11", 0.002, "lower"), ("3.15", 0.008, "upper")],
+)
+def test_servoj_stream_is_followed(version: str, dt: float, registers: str) -> None:
     with emulator("--controller-version", version) as log:
-        result = run_client("servoj", "1.0", log=log)
+        result = run_client("servoj", "1.0", registers, log=log)
     assert result["dt"] == pytest.approx(dt, abs=1e-4)
     assert result["watchdog"] is True
     assert result["target"][0] - result["q0"][0] == pytest.approx(0.2, abs=0.02)
     np.testing.assert_allclose(result["actual"], result["target"], atol=2e-3)
     assert result["max_lag"] < 0.02
     periods = result["periods"]
-    print(f"\nservoJ loop at {1 / dt:.0f} Hz ({version}): {periods}")
+    print(f"\nservoJ loop at {1 / dt:.0f} Hz ({version}, {registers} registers): {periods}")
     assert periods["mean"] == pytest.approx(dt, rel=0.05)
     assert periods["p99"] < 2.0 * dt
     np.testing.assert_allclose(
@@ -438,6 +448,44 @@ def test_register_protocol_without_sockets() -> None:
     core.on_input({"input_int_register_0": ctl.CMD_SERVO_STOP})
     assert core.reply() == ctl.REPLY_READY  # a stopped script never answers 'done'
     assert ctl.parse_register_offset("global reg_offset_int = 24") == 24
+    # ur_rtde 1.6.5 puts the value after the marker comment's newline.
+    injected = "global reg_offset_int = # int register offset\n24    global force_mode_type = 2"
+    assert ctl.parse_register_offset(injected) == 24
+
+
+def test_kinematic_arm_is_an_emulated_arm_and_tracks() -> None:
+    arm = KinematicArm()
+    assert isinstance(arm, EmulatedArm)
+    target = np.array(arm.q()) + 0.1
+    arm.command_servoj(target, 0.008, 0.1, 300.0)
+    for _ in range(200):
+        arm.step(0.002)
+    np.testing.assert_allclose(arm.q(), target, atol=1e-6)
+    arm.command_servoj(target + 1.0, 0.008, 0.1, 300.0)
+    arm.step(0.002)
+    arm.servo_stop(10.0)
+    for _ in range(400):
+        arm.step(0.002)
+    assert np.all(arm.qd() == 0.0)
+    np.testing.assert_allclose(arm.tcp_pose()[:3], ur5_forward_kinematics(arm.q())[:3, 3])
+
+
+def test_fault_effects_on_the_tcp_wrench() -> None:
+    clock = [0.0]
+    faults = [parse_fault("ft_spike@1:0.1"), parse_fault("ft_nan@2:0.1")]
+    core = ControllerCore(KinematicArm(), faults=faults, clock=lambda: clock[0])
+    np.testing.assert_array_equal(core.tcp_wrench(), np.zeros(6))  # script not started
+    core.script_uploaded("def p():\nend\n")
+    clock[0] = 1.05
+    assert core.tcp_wrench()[2] == pytest.approx(400.0)
+    clock[0] = 2.05
+    assert np.all(np.isnan(core.tcp_wrench()))
+    clock[0] = 3.0
+    np.testing.assert_array_equal(core.tcp_wrench(), np.zeros(6))
+    core.faults.append(parse_fault("protective_stop@3.5"))
+    clock[0] = 3.6
+    core.tick(0.002)
+    assert core.protective_stop and core.runtime_state == ctl.RUNTIME_PAUSED
 
 
 if __name__ == "__main__":
