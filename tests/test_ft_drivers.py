@@ -380,3 +380,27 @@ def test_configs_are_tagged() -> None:
     assert kinds == {"optoforce_ethernet", "ati_netft", "optoforce_usb", "rtde_tcp_force"}
     source = ft.make_ft_source(ft.RtdeTcpForceConfig(), get_force=lambda: [0.0] * 6)
     assert isinstance(source, ft.RtdeTcpForce) and source.latest().valid
+
+
+def test_configs_load_from_yaml_as_a_tagged_union() -> None:
+    import dataclasses
+
+    yaml = pytest.importorskip("pydrake.common.yaml")
+    # Built with make_dataclass: this module's postponed annotations would be strings.
+    hardware = dataclasses.make_dataclass(
+        "Hardware",
+        [
+            (
+                "ft_source",
+                ft.FtSourceConfig,
+                dataclasses.field(default_factory=ft.RtdeTcpForceConfig),
+            )
+        ],
+    )
+    loaded = yaml.yaml_load_typed(
+        schema=hardware, data="ft_source: !OptoForceEthernetConfig {port: 49153, speed: 4}"
+    )
+    assert isinstance(loaded.ft_source, ft.OptoForceEthernetConfig)
+    source = loaded.ft_source
+    assert (source.kind, source.port, source.speed) == ("optoforce_ethernet", 49153, 4)
+    assert yaml.yaml_load_typed(schema=hardware, data="{}").ft_source.kind == "rtde_tcp_force"

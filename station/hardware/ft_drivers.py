@@ -11,8 +11,6 @@ Tool-weight compensation and the bias gate (bias only when stationary and out of
 pure functions at the end of the module.
 """
 
-from __future__ import annotations
-
 import abc
 import ipaddress
 import math

@@ -10,8 +10,6 @@ implementation need not be thread-safe itself.
 limit, plus the UR5 DH forward kinematics for the TCP pose; it has no dynamics and no contact.
 """
 
-from __future__ import annotations
-
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -145,7 +143,7 @@ class KinematicArm:
     def __init__(
         self,
         config: KinematicArmConfig | None = None,
-        wrench_fn: Callable[[KinematicArm], Sequence[float]] | None = None,
+        wrench_fn: "Callable[[KinematicArm], Sequence[float]] | None" = None,
     ) -> None:
         self.config = config or KinematicArmConfig()
         self._q = np.asarray(self.config.initial_q, dtype=float).copy()

@@ -7,8 +7,6 @@ command id with arguments in the int/double input registers; the reply goes to
 command). No URScript is interpreted.
 """
 
-from __future__ import annotations
-
 import random
 import re
 import threading

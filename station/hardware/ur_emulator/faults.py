@@ -8,8 +8,6 @@ ignored. Parsing and the "which faults are active now" question are pure functio
 without sockets.
 """
 
-from __future__ import annotations
-
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass

@@ -5,8 +5,6 @@ OptoForce Ethernet F/T sensor on UDP 49152, plus the physics thread that steps t
 server is a plain thread around blocking sockets with short timeouts, so `stop()` is prompt.
 """
 
-from __future__ import annotations
-
 import contextlib
 import socket
 import struct
