@@ -35,6 +35,7 @@ from station.hardware.ur_emulator import (
     parse_fault,
     ur5_forward_kinematics,
 )
+from station.hardware.ur_emulator import arm as arm_module
 from station.hardware.ur_emulator import controller as ctl
 from station.hardware.ur_emulator import rtde_protocol as rp
 
@@ -468,6 +469,24 @@ def test_kinematic_arm_is_an_emulated_arm_and_tracks() -> None:
         arm.step(0.002)
     assert np.all(arm.qd() == 0.0)
     np.testing.assert_allclose(arm.tcp_pose()[:3], ur5_forward_kinematics(arm.q())[:3, 3])
+
+
+def test_wrench_to_tcp_frame() -> None:
+    # Tool pointing down (rotation pi about x): a base +z push reads -z on the sensor.
+    pose = [0.1, 0.2, 0.3, np.pi, 0.0, 0.0]
+    np.testing.assert_allclose(
+        arm_module.base_wrench_to_tcp_frame(pose, [1.0, 2.0, 10.0, 0.0, 0.0, 0.5]),
+        [1.0, -2.0, -10.0, 0.0, 0.0, -0.5],
+        atol=1e-12,
+    )
+    # Pose round trip, including the home pose whose rotation is (almost exactly) pi.
+    rng = np.random.default_rng(0)
+    for q in [arm_module.UR5_HOME_Q, *rng.uniform(-3.0, 3.0, (200, 6))]:
+        transform = ur5_forward_kinematics(q)
+        pose = arm_module.pose_from_transform(transform)
+        np.testing.assert_allclose(
+            arm_module.axis_angle_to_rotation(pose[3:]), transform[:3, :3], atol=1e-9
+        )
 
 
 def test_fault_effects_on_the_tcp_wrench() -> None:

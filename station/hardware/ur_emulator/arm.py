@@ -82,27 +82,47 @@ def ur5_forward_kinematics(q: Sequence[float], tcp_offset_z: float = 0.0) -> np.
 
 
 def rotation_to_axis_angle(rotation: np.ndarray) -> np.ndarray:
-    """Rotation matrix → rotation vector (UR's rx, ry, rz)."""
+    """Rotation matrix → rotation vector (UR's rx, ry, rz), angle in [0, pi]."""
     cos_angle = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
     angle = float(np.arccos(cos_angle))
-    if angle < 1e-9:
-        return np.zeros(3)
-    if np.pi - angle < 1e-6:
-        # Near 180°, the skew part vanishes: take the axis from the symmetric part.
-        axis = np.sqrt(np.maximum((np.diag(rotation) + 1.0) / 2.0, 0.0))
-        k = int(np.argmax(axis))
-        signs = np.sign(rotation[k, :] + rotation[:, k])
-        signs[k] = 1.0
-        axis = axis * np.where(signs == 0.0, 1.0, signs)
-        return axis / np.linalg.norm(axis) * angle
     skew = np.array(
         [
             rotation[2, 1] - rotation[1, 2],
             rotation[0, 2] - rotation[2, 0],
             rotation[1, 0] - rotation[0, 1],
         ]
-    )
-    return skew / (2.0 * np.sin(angle)) * angle
+    )  # = 2 sin(angle) k
+    if angle < 1e-9:
+        return np.zeros(3)
+    if angle < 2.5:
+        return skew / (2.0 * np.sin(angle)) * angle
+    # Near pi the skew part vanishes: k k^T = (R + R^T - 2 cos I) / (2 (1 - cos)); take the
+    # best-conditioned column and the sign that agrees with what is left of the skew part.
+    outer = (rotation + rotation.T - 2.0 * cos_angle * np.eye(3)) / (2.0 * (1.0 - cos_angle))
+    column = int(np.argmax(np.diag(outer)))
+    axis = outer[:, column] / np.sqrt(outer[column, column])
+    if axis @ skew < 0.0:
+        axis = -axis
+    return axis / np.linalg.norm(axis) * angle
+
+
+def axis_angle_to_rotation(rotation_vector: Sequence[float]) -> np.ndarray:
+    """Rotation vector (UR's rx, ry, rz) → rotation matrix (Rodrigues)."""
+    vector = np.asarray(rotation_vector, dtype=float)
+    angle = float(np.linalg.norm(vector))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = vector / angle
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * skew + (1.0 - np.cos(angle)) * skew @ skew
+
+
+def base_wrench_to_tcp_frame(tcp_pose: Sequence[float], wrench_B: Sequence[float]) -> np.ndarray:
+    """Re-express a TCP wrench given in base axes (as `actual_TCP_force`) in the TCP's axes,
+    which is how a wrist F/T sensor aligned with the flange reports it."""
+    rotation = axis_angle_to_rotation(np.asarray(tcp_pose, dtype=float)[3:6])
+    wrench = np.asarray(wrench_B, dtype=float)
+    return np.concatenate([rotation.T @ wrench[:3], rotation.T @ wrench[3:]])
 
 
 def pose_from_transform(transform: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ from station.hardware.ft_drivers import (
     wrench_to_counts,
 )
 from station.hardware.ur_emulator import rtde_protocol as rp
-from station.hardware.ur_emulator.arm import EmulatedArm, KinematicArm
+from station.hardware.ur_emulator.arm import EmulatedArm, KinematicArm, base_wrench_to_tcp_frame
 from station.hardware.ur_emulator.controller import (
     RUNTIME_PAUSED,
     RUNTIME_PLAYING,
@@ -93,8 +93,8 @@ class _Connections:
 class UrEmulator:
     """The whole emulator. `start()` spawns the threads, `stop()` joins them.
 
-    `wrench_fn` (default: the arm's `tcp_force`) feeds the simulated F/T sensor, in the sensor
-    frame as the sensor would report it.
+    `wrench_fn` feeds the simulated F/T sensor, in the sensor frame as the sensor would report
+    it; the default is the arm's `tcp_force()` re-expressed in the TCP's axes.
     """
 
     def __init__(
@@ -344,8 +344,10 @@ class UrEmulator:
     def _sensor_wrench(self) -> np.ndarray:
         if self._wrench_fn is not None:
             return np.asarray(self._wrench_fn(), dtype=float)
+        # Default: the arm's TCP wrench turned into TCP axes, as a flange-aligned wrist sensor
+        # would see it (no tool weight, no sensor-to-TCP lever arm).
         with self.core.lock:
-            return np.asarray(self.arm.tcp_force(), dtype=float)
+            return base_wrench_to_tcp_frame(self.arm.tcp_pose(), self.arm.tcp_force())
 
     def _serve_ft(self, sock: socket.socket) -> None:
         """OptoForce Ethernet DAQ: stream 36-byte samples to whoever sent 'start'."""
