@@ -303,6 +303,7 @@ def test_servoj_stream_is_followed(version: str, dt: float, registers: str) -> N
 def test_protective_stop_is_seen_and_refuses_servo_stop() -> None:
     with emulator("--fault", "protective_stop@0.5") as log:
         result = run_client("protective_stop", log=log)
+    print(f"\nprotective stop: {result}")
     assert result["watchdog"] is True
     assert result["protective_stopped"] is True
     assert result["safety_status_bits"] & (1 << 2)
@@ -321,6 +322,7 @@ def test_program_stopped_fault() -> None:
 def test_link_loss_turns_is_connected_false() -> None:
     with emulator("--fault", "rtde_link_loss@0.5") as log:
         result = run_client("link_loss", log=log)
+    print(f"\nlink loss: {result}")
     assert result["connected_before"] == [True, True]
     assert result["receive_lost_after_s"] < 3.0
     assert result["connected_after"] == [False, False]
@@ -448,6 +450,9 @@ def test_register_protocol_without_sockets() -> None:
     core.protective_stop = True
     core.on_input({"input_int_register_0": ctl.CMD_SERVO_STOP})
     assert core.reply() == ctl.REPLY_READY  # a stopped script never answers 'done'
+    status = core.status()
+    assert status.commands[ctl.CMD_SERVOJ] == 1 and status.commands[ctl.CMD_SERVO_STOP] == 1
+    assert status.safety_status_bits == ctl.SAFETY_PROTECTIVE_STOP_BIT
     assert ctl.parse_register_offset("global reg_offset_int = 24") == 24
     # ur_rtde 1.6.5 puts the value after the marker comment's newline.
     injected = "global reg_offset_int = # int register offset\n24    global force_mode_type = 2"

@@ -421,6 +421,14 @@ class ControllerCore:
 
     # ---------------------------------------------------------------- measurements
 
+    def status(self) -> ControllerStatus:
+        """Snapshot of the runtime/safety state and of the commands seen so far."""
+        with self.lock:
+            safety = SAFETY_PROTECTIVE_STOP_BIT if self.protective_stop else SAFETY_NORMAL_BIT
+            return ControllerStatus(
+                self.runtime_state, safety, self.script_time(), dict(self.command_counts)
+            )
+
     def servoj_periods(self) -> np.ndarray:
         """Intervals between received servoJ packages (s), for jitter measurements."""
         with self.lock:

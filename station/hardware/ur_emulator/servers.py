@@ -431,7 +431,8 @@ class _RtdeSession:
     def handle(self, message_type: int, payload: bytes) -> None:
         if message_type == rp.REQUEST_PROTOCOL_VERSION:
             (version,) = struct.unpack(">H", payload[:2])
-            self.send(message_type, bytes([1 if version in (1, 2) else 0]))
+            # Only protocol 2 (data packages carry a recipe id), the one ur_rtde asks for.
+            self.send(message_type, bytes([1 if version == 2 else 0]))
         elif message_type == rp.GET_URCONTROL_VERSION:
             self.send(message_type, struct.pack(">IIII", *self.core.version))
         elif message_type == rp.CONTROL_PACKAGE_SETUP_OUTPUTS:
