@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(BIN)/python -m apps.demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench

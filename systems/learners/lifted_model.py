@@ -58,7 +58,7 @@ def identify_stiffness(episode: Episode, n_bins: int = 24) -> np.ndarray:
     counts = np.bincount(which, minlength=n_bins)
     sums = np.bincount(which, weights=f, minlength=n_bins)
     used = counts > 0
-    centres = 0.5 * (edges[:-1] + edges[1:])[used]
+    centres = np.bincount(which, weights=x, minlength=n_bins)[used] / counts[used]
     means = sums[used] / counts[used]
     if len(centres) < 2:
         return np.zeros_like(x)

@@ -113,7 +113,8 @@ def sg_ilc_update(
     cost = trial_cost(episode, memory.scales)
     memory.lag_estimates.append(identify_lag(episode))
     lag = float(np.median(memory.lag_estimates[-5:]))
-    k_env = identify_stiffness(episode)[:-1]
+    k_env_samples = identify_stiffness(episode)
+    k_env = k_env_samples[:-1]
     current_k = effective_gain(episode.parameters, k_env, dt)
 
     # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
@@ -132,10 +133,10 @@ def sg_ilc_update(
         memory.best_schedule = schedule
         memory.best_k = current_k
 
-    target_k, _, _ = robust_gains(lag, dt, config.lag_uncertainty)
-    memory.target_k = target_k
-    memory.identified_ceiling = stability_ceiling(0.0, lag)
     if not memory.settled:
+        target_k, _, _ = robust_gains(lag, dt, config.lag_uncertainty)
+        memory.target_k = target_k
+        memory.identified_ceiling = stability_ceiling(0.0, lag)
         next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
         next_b, _ = damping_for(next_k, lag_range(lag, dt, config.lag_uncertainty))
         # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
@@ -158,7 +159,7 @@ def sg_ilc_update(
         episode,
         schedule.feedforward,
         lag,
-        identify_stiffness(episode),
+        k_env_samples,
         memory.feedforward_gain,
         config.feedforward_regularisation,
         memory.scales,

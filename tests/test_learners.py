@@ -1,0 +1,225 @@
+"""The learners alone (pure update laws against hand computation) and on small reduced runs."""
+
+import numpy as np
+import pytest
+
+from station.iteration_runner import IterationRunner
+from station.reduced_station import build_reduced_station
+from station.tasks import load_task
+from systems.admittance import gain_matrix, parameters_from_mbk, project_to_parameters
+from systems.learners.base import Episode, Schedule
+from systems.learners.cfdl_mfac import CfdlMfacConfig, CfdlMfacMemory, cfdl_mfac_update
+from systems.learners.fixed import FixedParameters
+from systems.learners.ilc_mbk import (
+    IlcMbk,
+    IlcMbkConfig,
+    IlcMbkMemory,
+    delta_gain,
+    estimate_c_hat,
+    ilc_mbk_preset,
+    ilc_mbk_update,
+    initial_c_hat,
+)
+from systems.learners.lifted_model import (
+    identify_lag,
+    identify_stiffness,
+    lifted_response,
+    loop_matrices,
+    spectral_radius,
+    stability_ceiling,
+)
+from systems.learners.registry import METHODS, make_learner
+
+DT = 0.05
+U0 = parameters_from_mbk(12.0, 19.0, 2784.0)
+
+
+def _episode(n: int = 6, seed: int = 0) -> Episode:
+    rng = np.random.default_rng(seed)
+    reference = np.column_stack(
+        [rng.normal(0, 1e-3, n + 1), rng.uniform(0, 3e-3, n + 1), -rng.uniform(1, 4, n + 1)]
+    )
+    measured = reference + rng.normal(0, [1e-4, 1e-4, 0.1], (n + 1, 3))
+    return Episode(
+        dt=DT,
+        reference=reference,
+        measured=measured,
+        command=np.column_stack([measured[:, 1], measured[:, 0]]),
+        parameters=np.tile(U0, (n, 1)),
+        feedforward=np.zeros(n),
+    )
+
+
+def test_schedule_lookup_by_tick():
+    learner = FixedParameters(U0, 5, DT)
+    context = learner.CreateDefaultContext()
+    table = np.arange(15.0).reshape(5, 3)
+    learner.restore(context, (Schedule(table, np.arange(5.0)), None))
+    for i in range(5):
+        context.SetTime(i * DT + 1e-12)
+        np.testing.assert_array_equal(learner.GetOutputPort("parameters").Eval(context), table[i])
+        assert learner.GetOutputPort("feedforward_accel").Eval(context)[0] == i
+    context.SetTime(99.0)  # past the end: the last step holds
+    np.testing.assert_array_equal(learner.GetOutputPort("parameters").Eval(context), table[-1])
+
+
+def test_fixed_parameters_never_change_and_aborted_trials_are_not_learned():
+    learner = IlcMbk(U0, 6, DT, _episode().reference, ilc_mbk_preset("safeguarded"))
+    context = learner.CreateDefaultContext()
+    before = learner.snapshot(context)
+    episode = _episode()
+    episode.aborted = True
+    learner.learn(context, episode)
+    np.testing.assert_array_equal(learner.schedule(context).parameters, before[0].parameters)
+    fixed = FixedParameters(U0, 6, DT)
+    fixed_context = fixed.CreateDefaultContext()
+    fixed.learn(fixed_context, _episode())
+    np.testing.assert_array_equal(fixed.schedule(fixed_context).parameters, np.tile(U0, (6, 1)))
+
+
+def test_ilc_mbk_delta_gain_is_eq_14_by_hand():
+    episode = _episode()
+    config = IlcMbkConfig(epsilon=1e-9)  # the paper's preset with a known ε
+    c_hat = initial_c_hat(episode.reference)
+    got = delta_gain(c_hat, episode, config)
+    e = episode.error
+    for i in range(len(got)):
+        pinv = np.linalg.pinv(c_hat[i + 1])
+        expected = np.outer(pinv @ e[i + 1], e[i] / (e[i] @ e[i] + 1e-9))
+        np.testing.assert_allclose(got[i], expected, rtol=1e-10)
+
+
+def test_ilc_mbk_estimator_is_eq_15_by_hand():
+    episode = _episode()
+    config = IlcMbkConfig(eta=0.7, mu=1e-6)
+    c_hat = initial_c_hat(episode.reference)
+    got = estimate_c_hat(c_hat, episode, config)
+    for i in range(len(got)):
+        phi = -episode.measured[i, :2]
+        residual = episode.measured[i] - c_hat[i] @ phi
+        expected = c_hat[i] + 0.7 * np.outer(residual, phi) / (1e-6 + phi @ phi)
+        np.testing.assert_allclose(got[i], expected, rtol=1e-10)
+    # the first two rows are exact (y = [v, x] = -φ) so only the stiffness row moves
+    np.testing.assert_allclose(got[:, :2], c_hat[:, :2])
+
+
+def test_ilc_mbk_structured_update_projects_and_limits():
+    episode = _episode()
+    paper = ilc_mbk_preset("paper")
+    memory = IlcMbkMemory(initial_c_hat(episode.reference), U0)
+    schedule = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
+    expected_du = [project_to_parameters(d, DT) for d in delta_gain(memory.c_hat, episode, paper)]
+    new, _ = ilc_mbk_update(schedule, memory, episode, paper)
+    np.testing.assert_allclose(new.parameters, U0 + paper.alpha * np.array(expected_du))
+    safe = ilc_mbk_preset("safeguarded")
+    memory = IlcMbkMemory(initial_c_hat(episode.reference), U0)
+    new, _ = ilc_mbk_update(schedule, memory, episode, safe)
+    assert np.all(np.abs(new.parameters - U0) <= safe.step_clip * np.abs(U0) + 1e-12)
+    assert np.all(new.parameters > 0)  # m > 0, b >= 0, k >= 0 inside the trust region
+
+
+def test_ilc_mbk_unstructured_keeps_a_free_gain():
+    learner = make_learner("ilc_mbk_unstructured", U0, 4, DT, _episode(4).reference)
+    context = learner.CreateDefaultContext()
+    assert learner.GetOutputPort("parameters").size() == 6
+    np.testing.assert_allclose(
+        learner.GetOutputPort("parameters").Eval(context), gain_matrix(U0, DT).ravel()
+    )
+    with pytest.raises(ValueError):
+        ilc_mbk_preset("bogus")
+
+
+def test_cfdl_mfac_first_update_by_hand_and_reset_rule():
+    episode = _episode()
+    config = CfdlMfacConfig()
+    phi0 = np.tile(np.eye(3), (6, 1, 1))
+    schedule = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
+    new, memory = cfdl_mfac_update(schedule, CfdlMfacMemory(phi0.copy()), episode, U0, config)
+    scale = np.sqrt(np.mean(episode.reference**2, axis=0))
+    e_n = episode.error[1:] / scale
+    step = config.rho * e_n / (config.lam + 3.0)  # Φ̂ = I: Φ̂ᵀe / (λ + ‖I‖²_F)
+    np.testing.assert_allclose(new.parameters, (1.0 + step) * U0)
+    # second update: a diagonal sign flip of the estimate resets it to Φ̂0
+    memory.phi[:, 0, 0] = 1e-3
+    _, again = cfdl_mfac_update(new, memory, _episode(seed=3), U0, config)
+    assert np.all(np.abs(np.diagonal(again.phi, axis1=1, axis2=2)) > 0)
+
+
+def test_lag_is_identified_from_command_and_motion():
+    rng = np.random.default_rng(4)
+    a = 0.6
+    command = np.column_stack([rng.normal(size=40), rng.normal(size=40)])  # [x_c, v_c]
+    measured = np.zeros((40, 3))
+    for i in range(1, 40):
+        measured[i, :2] = a * measured[i - 1, :2] + (1 - a) * command[i, [1, 0]]
+    episode = Episode(DT, np.zeros((40, 3)), measured, command, np.zeros((39, 3)), np.zeros(39))
+    assert identify_lag(episode) == pytest.approx(a, abs=1e-9)
+
+
+def test_stiffness_is_identified_from_force_position_pairs():
+    x = np.linspace(0.0, 3e-3, 200)
+    measured = np.column_stack([np.zeros(200), x, -1500.0 * x])
+    episode = Episode(DT, measured, measured, np.zeros((200, 2)), np.zeros((199, 3)), np.zeros(199))
+    np.testing.assert_allclose(identify_stiffness(episode)[20:-20], 1500.0, rtol=1e-6)
+
+
+def test_lifted_response_matches_simulation_of_the_error_model():
+    n, a = 12, 0.4
+    rng = np.random.default_rng(5)
+    u = np.tile(U0, (n, 1)) * rng.uniform(0.5, 2.0, (n, 3))
+    k_env = rng.uniform(500, 2000, n + 1)
+    m, g = loop_matrices(u, k_env, a, DT)
+    lifted = lifted_response(m, g)
+    ff = rng.normal(size=n)
+    w = np.zeros(2)
+    for i in range(n):
+        w = m[i] @ w + g * ff[i]
+        np.testing.assert_allclose(lifted[i] @ ff, w, rtol=1e-10, atol=1e-15)
+
+
+def test_stability_ceiling_of_the_lagged_loop():
+    for dt in (0.05, 0.008):
+        a = np.exp(-dt / 0.05)
+        ceiling = stability_ceiling(0.0, a)
+        assert ceiling == pytest.approx(4.0 / (1.0 - a * a), rel=1e-6)
+        assert spectral_radius(0.9 * ceiling, 0.0, a) < 1.0 < spectral_radius(1.1 * ceiling, 0.0, a)
+
+
+@pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
+def test_sg_ilc_learns_fast_and_never_past_its_ceiling(method):
+    task = load_task("press_auto_reset")
+    rig = build_reduced_station(task, method, 0.008)
+    runner = IterationRunner(rig)
+    result = runner.run(8)
+    first = {s: result.rmse[s][0] for s in result.rmse}
+    for signal, values in result.rmse.items():
+        assert max(values) <= 1.05 * first[signal]  # no trial worse than the first
+        assert values[-1] < 0.02 * first[signal]  # > 98 % better than Table I
+    context = runner.learner_context
+    report = rig.learner.report(rig.learner.schedule(context), rig.learner.memory(context))
+    assert 0.0 < report["applied_K"] < report["identified_ceiling_K"]
+    assert report["identified_lag_time_constant_s"] == pytest.approx(0.05, rel=0.05)
+    feedforward = rig.learner.schedule(runner.learner_context).feedforward
+    assert np.any(feedforward) == (method == "sg_ilc")
+
+
+def test_feedforward_ilc_improves_on_table_i():
+    task = load_task("press_estop")
+    rig = build_reduced_station(task, "ff_ilc", 0.05)
+    runner = IterationRunner(rig)
+    result = runner.run(6)
+    assert result.rmse["position"][-1] < 0.2 * result.rmse["position"][0]
+    schedule = rig.learner.schedule(runner.learner_context)
+    np.testing.assert_array_equal(
+        schedule.parameters, np.tile(task.u0, (len(schedule.parameters), 1))
+    )
+    assert np.any(schedule.feedforward)
+
+
+def test_every_registered_method_builds_and_runs():
+    task = load_task("reset_estop")
+    for method in METHODS:
+        result = IterationRunner(build_reduced_station(task, method, 0.05)).run(2)
+        assert len(result.rmse["position"]) == 2 or result.diverged
+    with pytest.raises(KeyError, match="accepted"):
+        make_learner("nope", U0, 3, DT, np.zeros((4, 3)))

@@ -1,0 +1,49 @@
+"""A short end-to-end reproduction: the files, the summary schema, the table layout."""
+
+import json
+
+from apps.reproduce import main
+
+
+def test_short_reproduction_writes_table_figures_and_summary(tmp_path):
+    tasks = ["press_auto_reset", "reset_estop"]
+    methods = ["admittance", "cfdl_mfac", "ilc_mbk", "sg_ilc", "ff_ilc"]
+    code = main(
+        [
+            "--tasks",
+            *tasks,
+            "--methods",
+            *methods,
+            "--iterations",
+            "4",
+            "--out",
+            str(tmp_path),
+            "--control-period",
+            "0.05",
+            "--workers",
+            "2",
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    for name in ("table.md", "table.csv", "summary.json", *(f"{t}.png" for t in tasks)):
+        assert (tmp_path / name).stat().st_size > 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["fidelity"] == "reduced"
+    assert summary["iterations"] == 4 and summary["control_period"] == 0.05
+    assert set(summary["tasks"]) == set(tasks)
+    for task in tasks:
+        assert set(summary["tasks"][task]) == set(methods)
+        for run in summary["tasks"][task].values():
+            assert len(run["rmse"]["position"]) == len(run["rmse"]["force"]) == 4
+            assert set(run["final"]) == set(run["mdr"]) == {"position", "force"}
+            assert isinstance(run["diverged"], bool)
+    assert set(summary["improvement"]) == set(methods)
+    for gains in summary["improvement"].values():
+        assert set(gains) == {"vs_admittance", "vs_cfdl_mfac"}
+    assert summary["improvement"]["admittance"]["vs_admittance"] == 0.0
+    assert set(summary["iterations_to_paper_level"]) == set(methods)
+    table = (tmp_path / "table.md").read_text()
+    assert "paper ILC-MBK RMSE" in table and "98.21 %" in table and "SG-ILC (ours)" in table
+    csv_rows = (tmp_path / "table.csv").read_text().strip().splitlines()
+    assert len(csv_rows) == 1 + 2 * len(tasks)
