@@ -506,6 +506,10 @@ def test_fault_effects_on_the_tcp_wrench() -> None:
     assert np.all(np.isnan(core.tcp_wrench()))
     clock[0] = 3.0
     np.testing.assert_array_equal(core.tcp_wrench(), np.zeros(6))
+    assert core.jitter_delay() == 0.0
+    core.faults.append(parse_fault("latency_jitter@3:0.2"))
+    delays = [core.jitter_delay() for _ in range(50)]
+    assert 0.0 < max(delays) <= ctl.JITTER_MAX_S
     core.faults.append(parse_fault("protective_stop@3.5"))
     clock[0] = 3.6
     core.tick(0.002)
