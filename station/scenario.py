@@ -1,0 +1,265 @@
+"""Scenario: everything that configures one station run, loaded from YAML and validated.
+
+One `Scenario` dataclass (the pattern of Drake's examples/hardware_sim): the task and the device
+and tool end it uses, the control period, the plant (time step, contact model), the switch preset,
+the F/T sensor model, the UR5 servo gains, the learner, visualisation, and `hardware: bool` with a
+placeholder `hardware_interface` section (the real arm's interface is later work; the switch
+between the simulated station and the hardware is this one flag). Files live in
+`station/scenarios/<task>.yaml`; a command-line YAML string may override any field
+(`apply_overrides`). Every problem raises TaskError '<file>: <field>: <what is accepted>'.
+"""
+
+# No `from __future__ import annotations` here: yaml_load_typed needs real field types.
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+
+from station.tasks import TaskError
+from systems.learners.registry import METHODS
+from systems.switches import PRESETS
+
+SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
+
+#: The station's tasks, and the switch-box device and tool end each one uses by default.
+TASK_DEVICES = {
+    "press_auto_reset": ("button_1", "push"),
+    "twist_gear_knob": ("knob", "knob"),
+    "press_estop": ("estop", "cap"),
+    "reset_estop": ("estop", "cap"),
+}
+#: Which devices and tool ends fit each task (the buttons are interchangeable).
+ACCEPTED_DEVICES = {
+    "press_auto_reset": ("button_1", "button_2"),
+    "twist_gear_knob": ("knob",),
+    "press_estop": ("estop",),
+    "reset_estop": ("estop",),
+}
+TOOL_ENDS = ("push", "knob", "cap")
+CONTACT_MODELS = ("hydroelastic_with_fallback", "hydroelastic", "point")
+#: SAP-family discrete solvers only: the UR5's PD-controlled actuators need one (not TAMSI).
+CONTACT_APPROXIMATIONS = ("sap", "similar", "lagged")
+N_JOINTS = 6
+
+
+@dataclass
+class FtSensorSettings:
+    """Simulated F/T sensor (OptoForce-like; PHYSICAL_DATA.md "F/T sensor").
+
+    sample_period_s: the sensor's output period (s); a multiple of the plant time step.
+    force_noise_std_N / torque_noise_std_Nm: white Gaussian noise σ per axis (0 = none).
+    noise_seed: base seed; iteration k draws its noise from seed (noise_seed, k).
+    force_bias_N / torque_bias_Nm: constant offsets in the sensor frame.
+    lowpass_cutoff_hz: first-order low-pass corner (0 = no filter).
+    """
+
+    sample_period_s: float = 0.004
+    force_noise_std_N: float = 0.05
+    torque_noise_std_Nm: float = 0.001
+    noise_seed: int = 0
+    force_bias_N: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    torque_bias_Nm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    lowpass_cutoff_hz: float = 100.0
+
+
+@dataclass
+class ServoGains:
+    """Joint PD gains of the position servo (N·m/rad, N·m·s/rad), shoulder_pan..wrist_3."""
+
+    kp: list[float] = field(default_factory=lambda: [8000.0, 8000.0, 4000.0, 800.0, 800.0, 800.0])
+    kd: list[float] = field(default_factory=lambda: [400.0, 400.0, 200.0, 16.0, 16.0, 16.0])
+    gravity_compensation: bool = True
+
+
+@dataclass
+class SwitchBoxPlacement:
+    """Pose of the switch box's `switch_box` frame in the world (= UR5 base) frame (m, deg)."""
+
+    xyz_m: list[float] = field(default_factory=lambda: [-0.45, 0.0, 0.0])
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, -90.0, 0.0])
+
+
+@dataclass
+class TaskGeometry:
+    """Where a task starts and how it engages, in the task-axis coordinates.
+
+    start_gap_m: presses start this far before contact along the press axis.
+    knob_engage_clearance_m: gap left between the fork's slot floor and the knob bar's top.
+    estop_reset_press_depth_m: constant axial depth of the cap into the latched head while
+        twisting it (friction needs ~6 N of push for the paper preset's reset torque).
+    """
+
+    start_gap_m: float = 0.002
+    knob_engage_clearance_m: float = 0.0005
+    estop_reset_press_depth_m: float = 0.003
+
+
+@dataclass
+class Visualization:
+    """Meshcat output (only used when a Meshcat instance is given to MakeStation)."""
+
+    meshcat: bool = False
+    contact_visualizer: bool = True
+    publish_period_s: float = 0.032
+
+
+@dataclass
+class HardwareInterfaceSettings:
+    """Placeholder for the real arm (the hardware interface is later work)."""
+
+    robot_ip: str = "192.168.1.10"
+    ft_source: str = "optoforce_eth"
+    ft_address: str = "192.168.1.11"
+    servoj_lookahead_s: float = 0.1
+    servoj_gain: float = 300.0
+
+
+@dataclass
+class Scenario:
+    """One station run. `device` and `tool_end` default (empty) to the task's usual ones."""
+
+    task: str = "press_auto_reset"
+    device: str = ""
+    tool_end: str = ""
+    control_period_s: float = 0.008
+    plant_time_step_s: float = 0.004
+    contact_model: str = "hydroelastic_with_fallback"
+    contact_approximation: str = "sap"
+    switch_mesh_resolution_hint_m: float = 0.02
+    tool_mesh_resolution_hint_m: float = 0.006
+    switch_preset: str = "paper"
+    switch_box: SwitchBoxPlacement = field(default_factory=SwitchBoxPlacement)
+    geometry: TaskGeometry = field(default_factory=TaskGeometry)
+    ft_sensor: FtSensorSettings = field(default_factory=FtSensorSettings)
+    servo: ServoGains = field(default_factory=ServoGains)
+    learner: str = "admittance"
+    visualization: Visualization = field(default_factory=Visualization)
+    hardware: bool = False
+    hardware_interface: HardwareInterfaceSettings = field(default_factory=HardwareInterfaceSettings)
+
+    @property
+    def resolved_device(self) -> str:
+        return self.device or TASK_DEVICES[self.task][0]
+
+    @property
+    def resolved_tool_end(self) -> str:
+        return self.tool_end or TASK_DEVICES[self.task][1]
+
+
+def _fail(source: str, field_name: str, problem: str) -> TaskError:
+    return TaskError(f"{source}: {field_name}: {problem}")
+
+
+def _is_multiple(period: float, step: float) -> bool:
+    ratio = period / step
+    return abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1
+
+
+def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
+    """Check every field; raises TaskError naming the source, the field and what is accepted."""
+    if s.task not in TASK_DEVICES:
+        raise _fail(source, "task", f"got {s.task!r}, accepted {', '.join(TASK_DEVICES)}")
+    accepted = ACCEPTED_DEVICES[s.task]
+    if s.resolved_device not in accepted:
+        raise _fail(source, "device", f"got {s.device!r}, accepted {', '.join(accepted)}")
+    if s.resolved_tool_end != TASK_DEVICES[s.task][1]:
+        end = TASK_DEVICES[s.task][1]
+        raise _fail(source, "tool_end", f"got {s.tool_end!r}, accepted {end!r} for {s.task}")
+    positive = {
+        "control_period_s": s.control_period_s,
+        "plant_time_step_s": s.plant_time_step_s,
+        "ft_sensor.sample_period_s": s.ft_sensor.sample_period_s,
+        "visualization.publish_period_s": s.visualization.publish_period_s,
+    }
+    for name, value in positive.items():
+        if not (math.isfinite(value) and value > 0.0):
+            raise _fail(source, name, f"got {value}, accepted a finite number > 0")
+    if not 0.0 < s.plant_time_step_s <= 0.004:
+        # The switch springs are explicit forces: k < 4 m / dt² of the lightest cap (switches.py).
+        raise _fail(source, "plant_time_step_s", f"got {s.plant_time_step_s}, accepted (0, 0.004]")
+    for name, period in (
+        ("control_period_s", s.control_period_s),
+        ("ft_sensor.sample_period_s", s.ft_sensor.sample_period_s),
+    ):
+        if not _is_multiple(period, s.plant_time_step_s):
+            raise _fail(source, name, f"got {period}, accepted a multiple of plant_time_step_s")
+    if s.contact_model not in CONTACT_MODELS:
+        raise _fail(
+            source,
+            "contact_model",
+            f"got {s.contact_model!r}, accepted {', '.join(CONTACT_MODELS)}",
+        )
+    if s.contact_approximation not in CONTACT_APPROXIMATIONS:
+        raise _fail(
+            source,
+            "contact_approximation",
+            f"got {s.contact_approximation!r}, accepted {', '.join(CONTACT_APPROXIMATIONS)}",
+        )
+    if s.switch_preset not in PRESETS:
+        raise _fail(source, "switch_preset", f"got {s.switch_preset!r}, accepted {PRESETS}")
+    if s.learner not in METHODS:
+        raise _fail(source, "learner", f"got {s.learner!r}, accepted {', '.join(METHODS)}")
+    non_negative = {
+        "ft_sensor.force_noise_std_N": s.ft_sensor.force_noise_std_N,
+        "ft_sensor.torque_noise_std_Nm": s.ft_sensor.torque_noise_std_Nm,
+        "ft_sensor.lowpass_cutoff_hz": s.ft_sensor.lowpass_cutoff_hz,
+        "switch_mesh_resolution_hint_m": s.switch_mesh_resolution_hint_m,
+        "tool_mesh_resolution_hint_m": s.tool_mesh_resolution_hint_m,
+        "geometry.start_gap_m": s.geometry.start_gap_m,
+        "geometry.knob_engage_clearance_m": s.geometry.knob_engage_clearance_m,
+        "geometry.estop_reset_press_depth_m": s.geometry.estop_reset_press_depth_m,
+    }
+    for name, value in non_negative.items():
+        if not (math.isfinite(value) and value >= 0.0):
+            raise _fail(source, name, f"got {value}, accepted a finite number >= 0")
+    for name, vector, size in (
+        ("ft_sensor.force_bias_N", s.ft_sensor.force_bias_N, 3),
+        ("ft_sensor.torque_bias_Nm", s.ft_sensor.torque_bias_Nm, 3),
+        ("switch_box.xyz_m", s.switch_box.xyz_m, 3),
+        ("switch_box.rpy_deg", s.switch_box.rpy_deg, 3),
+        ("servo.kp", s.servo.kp, N_JOINTS),
+        ("servo.kd", s.servo.kd, N_JOINTS),
+    ):
+        if len(vector) != size or not all(math.isfinite(v) for v in vector):
+            raise _fail(source, name, f"got {vector}, accepted {size} finite numbers")
+    if any(v <= 0.0 for v in s.servo.kp) or any(v < 0.0 for v in s.servo.kd):
+        raise _fail(source, "servo", "accepted kp > 0 and kd >= 0 for every joint")
+    return s
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """A scenario file by task name (station/scenarios/<name>.yaml) or by path."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml"):
+        return path
+    return SCENARIOS_DIR / f"{name_or_path}.yaml"
+
+
+def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
+    """Load, override (a YAML string, e.g. "{plant_time_step_s: 0.001}") and validate."""
+    path = scenario_path(name_or_path)
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml")))
+        raise TaskError(f"{path}: scenario file not found (known scenarios: {known})")
+    try:
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path))
+    except (RuntimeError, ValueError) as error:
+        raise TaskError(f"{path}: {str(error).splitlines()[0]}") from None
+    validate_scenario(scenario, str(path))
+    return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
+
+
+def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario>") -> Scenario:
+    """A copy of `scenario` with the fields of the YAML string `overrides` replaced."""
+    where = f"{source} (override {overrides!r})"
+    try:
+        result = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
+    except (RuntimeError, ValueError) as error:
+        raise TaskError(f"{where}: {str(error).splitlines()[0]}") from None
+    return validate_scenario(result, where)
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The resolved scenario as YAML (written into every run directory)."""
+    return yaml_dump_typed(scenario)

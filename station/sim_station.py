@@ -1,0 +1,447 @@
+"""The simulated hardware station: UR5 + multi-tool + F/T sensor + switch box in a MultibodyPlant.
+
+`MakeStation(scenario, meshcat)` builds a Diagram that exports the port contract of
+ARCHITECTURE.md with the names the hardware interface will use:
+
+    input   ur5.position (6)            servoJ-like joint position command (rad)
+    outputs ur5.position_measured (6)   rad
+            ur5.velocity_estimated (6)  rad/s
+            ur5.state_estimated (12)    [q; v]
+            ft.wrench (6)               [F (N), T (N·m)] of the environment on the tool, in the
+                                        sensor frame `ft_frame`, tool weight compensated
+            station.status (3)          fault flags [ft_stale, link_lost, protective_stop]: 0
+    sim-only extras (no controller may use them): switch_state (5), switch_positions (5),
+            ft.wrench_ideal (6), contact_results, query_object, body_poses.
+
+The UR5 is position servoed like servoJ: the plant's PD-controlled joint actuators (SAP) track
+[q_c; q̇_c] (q̇_c the discrete derivative of the command), with the arm's and tool's gravity
+torques fed forward within the effort limits (`GravityCompensation`). The switch box lies on the
+table in front of the arm's zero pose with its panel facing up, so every press is downwards and
+every twist is about a vertical axis; `task_frames` gives each task's contact pose of the tool
+tip and `start_positions` the arm's joint angles for the task's start pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import (
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    ProximityProperties,
+    Role,
+    RoleAssign,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    MultibodyPlant,
+    MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
+from pydrake.solvers import Solve
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    StateInterpolatorWithDiscreteDerivative,
+)
+
+from station.scenario import Scenario, validate_scenario
+from systems.ft_sensor import FtSensorConfig, FtSensorModel
+from systems.switches import SwitchBoxConfig, SwitchBoxMechanics, add_switch_box_mechanics
+from systems.task_axis import ROTATION, TRANSLATION, axis_target
+
+PACKAGE_XML = Path(__file__).resolve().parent.parent / "models" / "package.xml"
+UR5_URL = "package://ilc_admittance_models/ur5/ur5.sdf"
+TOOL_URL = "package://ilc_admittance_models/tool/multi_tool.sdf"
+SWITCH_BOX_URL = "package://ilc_admittance_models/switch_box/switch_box.sdf"
+UR5_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+STATUS_FLAGS = ("ft_stale", "link_lost", "protective_stop")
+
+TASK_KIND = {
+    "press_auto_reset": TRANSLATION,
+    "press_estop": TRANSLATION,
+    "twist_gear_knob": ROTATION,
+    "reset_estop": ROTATION,
+}
+TIP_FRAMES = {"push": "push_tip", "knob": "knob_tip", "cap": "cap_tip"}
+#: Turn of each tip frame about its press axis at the contact pose (deg): chosen for comfortable
+#: joint angles with the box in its default place (the knob's fork must also lie along the bar).
+TIP_YAW_DEG = {"push": 0.0, "knob": 180.0, "cap": 90.0}
+#: Contact points on the devices at rest, in the switch_box frame (switch_box.sdf): the centre of
+#: each moving part's outer face (button caps, the knob bar's top, the e-stop head's face).
+DEVICE_FACE = {
+    "button_1": (0.085, 0.090, 0.0),
+    "button_2": (0.085, 0.030, 0.0),
+    "knob": (0.104, -0.030, 0.0),
+    "estop": (0.110, -0.090, 0.0),
+}
+KNOB_SLOT_DEPTH_M = 0.014  # the fork's slot floor is this far behind knob_tip (multi_tool.sdf)
+#: A nominal "elbow up, tool down" pose: the seed and the cost centre of the start-pose IK.
+NOMINAL_Q = np.array([0.0, -1.2, 1.8, -2.2, -1.57, 0.0])
+
+
+def add_package(parser: Parser) -> Parser:
+    parser.package_map().AddPackageXml(str(PACKAGE_XML))
+    return parser
+
+
+def add_arm_and_tool(plant: MultibodyPlant) -> tuple[ModelInstanceIndex, ModelInstanceIndex]:
+    """UR5 welded at the world origin and the multi-tool welded on its flange (identity)."""
+    parser = add_package(Parser(plant))
+    (ur5,) = parser.AddModels(url=UR5_URL)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", ur5))
+    (tool,) = parser.AddModels(url=TOOL_URL)
+    plant.WeldFrames(plant.GetFrameByName("tool0", ur5), plant.GetFrameByName("ft_sensor", tool))
+    return ur5, tool
+
+
+def coarsen_hydroelastic_meshes(
+    plant: MultibodyPlant,
+    scene_graph: SceneGraph,
+    instance: ModelInstanceIndex,
+    hint_m: float,
+    keep: tuple[str, ...] = (),
+) -> None:
+    """Set the hydroelastic mesh resolution hint of every collision geometry of `instance` that
+    has one to `hint_m` (m) -- but never finer than the model file's (0 keeps them all).
+
+    Hydroelastic contact dominates the run time and grows with the number of contact polygons
+    (SAP gets one constraint per polygon). The faces the tool touches are flat, so a coarser prism
+    around a cap, or a coarser tet mesh in a tool tip, changes the contact little; masses,
+    inertias and joints are untouched. Bodies named in `keep` keep their hints.
+    """
+    if hint_m <= 0.0:
+        return
+    inspector = scene_graph.model_inspector()
+    for body_index in plant.GetBodyIndices(instance):
+        body = plant.get_body(body_index)
+        if body.name() in keep:
+            continue
+        for geometry_id in plant.GetCollisionGeometriesForBody(body):
+            props = ProximityProperties(inspector.GetProximityProperties(geometry_id))
+            if not props.HasProperty("hydroelastic", "resolution_hint"):
+                continue
+            current = props.GetProperty("hydroelastic", "resolution_hint")
+            if hint_m > current:
+                props.UpdateProperty("hydroelastic", "resolution_hint", hint_m)
+                scene_graph.AssignRole(
+                    plant.get_source_id(), geometry_id, props, RoleAssign.kReplace
+                )
+
+
+def switch_box_pose(scenario: Scenario) -> RigidTransform:
+    """X_W_box from the scenario (world = UR5 base frame)."""
+    rpy = RollPitchYaw(np.radians(scenario.switch_box.rpy_deg))
+    return RigidTransform(rpy, np.array(scenario.switch_box.xyz_m, dtype=float))
+
+
+def make_controller_plant() -> tuple[MultibodyPlant, ModelInstanceIndex, ModelInstanceIndex]:
+    """The controller's model: UR5 + tool only (the controller must not know the switch box)."""
+    plant = MultibodyPlant(0.0)
+    ur5, tool = add_arm_and_tool(plant)
+    plant.Finalize()
+    return plant, ur5, tool
+
+
+@dataclass
+class TaskFrames:
+    """Where a task happens, in the world (UR5 base) frame.
+
+    kind: "translation" (x along the tip's +z) or "rotation" (x about it).
+    tip_frame: name of the tool's tip frame (in the multi_tool instance).
+    X_WC: the contact pose of the tip frame: x = 0 there.
+    x_start: the task-axis coordinate of the start pose (m or rad).
+    axial_offset_m: for rotations, a constant press depth along +z (the e-stop reset).
+    """
+
+    kind: str
+    tip_frame: str
+    X_WC: RigidTransform
+    x_start: float
+    axial_offset_m: float
+
+
+def task_frames(scenario: Scenario) -> TaskFrames:
+    """The contact pose and start coordinate of the scenario's task."""
+    device = scenario.resolved_device
+    end = scenario.resolved_tool_end
+    face = np.array(DEVICE_FACE[device], dtype=float)
+    geometry = scenario.geometry
+    axial = 0.0
+    if scenario.task == "twist_gear_knob":
+        # Seat the fork's slot floor just above the bar's top: the tip goes into the panel
+        # (-x of the box) by the slot depth, minus the clearance.
+        face[0] += geometry.knob_engage_clearance_m - KNOB_SLOT_DEPTH_M
+    if scenario.task == "reset_estop":
+        # The latched head rests at the latched depth; the cap presses on into it meanwhile.
+        face[0] -= SwitchBoxConfig(preset=scenario.switch_preset).resolved_estop().latched_depth_m
+        axial = geometry.estop_reset_press_depth_m
+    # Tip +z along -x of the box (into the panel); its x along the box's z turned by the yaw.
+    R_box_tip = RotationMatrix.MakeYRotation(-math.pi / 2) @ RotationMatrix.MakeZRotation(
+        math.radians(TIP_YAW_DEG[end])
+    )
+    X_WC = switch_box_pose(scenario) @ RigidTransform(R_box_tip, face)
+    kind = TASK_KIND[scenario.task]
+    x_start = -geometry.start_gap_m if kind == TRANSLATION else 0.0
+    return TaskFrames(kind, TIP_FRAMES[end], X_WC, x_start, axial)
+
+
+def tip_target(frames: TaskFrames, x: float, axial_m: float | None = None) -> RigidTransform:
+    """Pose of the tip frame at task coordinate x (the contact pose shifted/turned by x)."""
+    axial = frames.axial_offset_m if axial_m is None else axial_m
+    return axis_target(frames.kind, frames.X_WC, x, axial)
+
+
+def solve_positions(
+    plant: MultibodyPlant,
+    tool: ModelInstanceIndex,
+    tip_frame: str,
+    X_W_tip: RigidTransform,
+    seed: np.ndarray = NOMINAL_Q,
+) -> np.ndarray:
+    """Joint angles putting the tip frame at X_W_tip (position 1e-6 m, orientation 1e-5 rad),
+    closest to the seed; raises RuntimeError if unreachable."""
+    ik = InverseKinematics(plant)
+    frame = plant.GetFrameByName(tip_frame, tool)
+    p = X_W_tip.translation()
+    ik.AddPositionConstraint(frame, np.zeros(3), plant.world_frame(), p - 1e-6, p + 1e-6)
+    ik.AddOrientationConstraint(
+        frame, RotationMatrix(), plant.world_frame(), X_W_tip.rotation(), 1e-5
+    )
+    q = ik.q()
+    prog = ik.get_mutable_prog()
+    prog.AddQuadraticErrorCost(np.eye(len(seed)), seed, q)
+    prog.SetInitialGuess(q, seed)
+    result = Solve(prog)
+    if not result.is_success():
+        raise RuntimeError(f"no joint solution for {tip_frame} at {p} (IK failed)")
+    return result.GetSolution(q)
+
+
+def start_positions(scenario: Scenario) -> np.ndarray:
+    """The arm's joint angles at the task's start pose (solved once, on the controller plant)."""
+    plant, _, tool = make_controller_plant()
+    frames = task_frames(scenario)
+    start_axial = 0.0  # the e-stop reset starts touching the head and presses in from there
+    return solve_positions(
+        plant, tool, frames.tip_frame, tip_target(frames, frames.x_start, start_axial)
+    )
+
+
+class GravityCompensation(LeafSystem):
+    """Feed-forward gravity torques of the arm + tool, clipped to the joint effort limits.
+
+    Input port `ur5.state` (12): measured [q (rad); v (rad/s)]. Output port `actuation` (6,
+    N·m): -τ_g(q) of the controller plant (UR5 + tool), clipped to ±effort limit, so that the
+    PD servo only has to supply the tracking torques, as in the UR's own joint controllers.
+    """
+
+    def __init__(self, plant: MultibodyPlant, effort_limits: np.ndarray) -> None:
+        super().__init__()
+        self._plant = plant
+        # Scratch context of the controller plant: only its positions are written, per call.
+        self._plant_context = plant.CreateDefaultContext()
+        self._limits = np.asarray(effort_limits, dtype=float)
+        nq = plant.num_positions()
+        self._state = self.DeclareVectorInputPort("ur5.state", 2 * nq)
+        self._nq = nq
+        self.DeclareVectorOutputPort(
+            "actuation", nq, self._calc, prerequisites_of_calc={self._state.ticket()}
+        )
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        q = self._state.Eval(context)[: self._nq]
+        self._plant.SetPositions(self._plant_context, q)
+        tau_g = self._plant.CalcGravityGeneralizedForces(self._plant_context)
+        output.SetFromVector(np.clip(-tau_g, -self._limits, self._limits))
+
+
+@dataclass
+class SimStation:
+    """A built station Diagram and the handles its users need (rig, tests, apps)."""
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    ur5: ModelInstanceIndex
+    tool: ModelInstanceIndex
+    switch_box: ModelInstanceIndex
+    mechanics: SwitchBoxMechanics
+    sensor: FtSensorModel
+    interpolator: StateInterpolatorWithDiscreteDerivative
+    scenario: Scenario
+    frames: TaskFrames
+    q_start: np.ndarray
+
+    def reset(self, root: Context, iteration: int = 0) -> None:
+        """The task's start state: arm at q_start at rest, switches at rest, the e-stop latched
+        for reset_estop, the command path primed with q_start, this iteration's sensor noise."""
+        plant_context = self.plant.GetMyMutableContextFromRoot(root)
+        self.plant.SetPositions(plant_context, self.switch_box, np.zeros(5))
+        self.plant.SetVelocities(plant_context, self.switch_box, np.zeros(5))
+        self.plant.SetPositions(plant_context, self.ur5, self.q_start)
+        self.plant.SetVelocities(plant_context, self.ur5, np.zeros(6))
+        mech_context = self.mechanics.GetMyMutableContextFromRoot(root)
+        latched = self.scenario.task == "reset_estop"
+        self.mechanics.set_estop_latched(mech_context, latched, self.plant, plant_context)
+        self.interpolator.set_initial_position(
+            self.interpolator.GetMyMutableContextFromRoot(root), self.q_start
+        )
+        sensor_context = self.sensor.GetMyMutableContextFromRoot(root)
+        self.sensor.reset(sensor_context)
+        self.sensor.draw_noise(sensor_context, iteration)
+
+
+def sensor_config(scenario: Scenario) -> FtSensorConfig:
+    s = scenario.ft_sensor
+    return FtSensorConfig(
+        sample_period_s=s.sample_period_s,
+        force_noise_std_N=s.force_noise_std_N,
+        torque_noise_std_Nm=s.torque_noise_std_Nm,
+        noise_seed=s.noise_seed,
+        force_bias_N=list(s.force_bias_N),
+        torque_bias_Nm=list(s.torque_bias_Nm),
+        lowpass_cutoff_hz=s.lowpass_cutoff_hz,
+    )
+
+
+def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> SimStation:
+    """Build the station Diagram (named "station") with handles; see the module docstring."""
+    validate_scenario(scenario)
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(
+            time_step=scenario.plant_time_step_s,
+            discrete_contact_approximation=scenario.contact_approximation,
+            contact_model=scenario.contact_model,
+        ),
+        builder,
+    )
+    ur5, tool = add_arm_and_tool(plant)
+    (box,) = add_package(Parser(plant)).AddModels(url=SWITCH_BOX_URL)
+    plant.WeldFrames(
+        plant.world_frame(), plant.GetFrameByName("switch_box", box), switch_box_pose(scenario)
+    )
+    # The e-stop head keeps its fine mesh: the cap's pads ride at 17 mm on its 20 mm rim, and a
+    # coarse prism's flats would come within the pads' reach.
+    coarsen_hydroelastic_meshes(
+        plant, scene_graph, box, scenario.switch_mesh_resolution_hint_m, keep=("estop_head",)
+    )
+    coarsen_hydroelastic_meshes(plant, scene_graph, tool, scenario.tool_mesh_resolution_hint_m)
+    effort = np.zeros(6)
+    for i, name in enumerate(UR5_JOINTS):
+        actuator = plant.GetJointActuatorByName(name, ur5)
+        actuator.set_controller_gains(
+            PdControllerGains(p=scenario.servo.kp[i], d=scenario.servo.kd[i])
+        )
+        effort[i] = actuator.effort_limit()
+    plant.Finalize()
+
+    # The latch state machine runs with the plant: a faster period would only add events.
+    mechanics = add_switch_box_mechanics(
+        builder,
+        plant,
+        box,
+        SwitchBoxConfig(
+            preset=scenario.switch_preset, latch_update_period_s=scenario.plant_time_step_s
+        ),
+    )
+
+    # servoJ: the joint position command -> desired [q; v] of the PD actuators.
+    interpolator = builder.AddNamedSystem(
+        "servo_interpolator",
+        StateInterpolatorWithDiscreteDerivative(6, scenario.control_period_s, True),
+    )
+    builder.Connect(interpolator.GetOutputPort("state"), plant.get_desired_state_input_port(ur5))
+    builder.ExportInput(interpolator.GetInputPort("position"), "ur5.position")
+
+    controller_plant, _, _ = make_controller_plant()
+    state_port = plant.get_state_output_port(ur5)
+    if scenario.servo.gravity_compensation:
+        gravity = builder.AddNamedSystem(
+            "gravity_compensation", GravityCompensation(controller_plant, effort)
+        )
+        builder.Connect(state_port, gravity.get_input_port())
+        builder.Connect(gravity.get_output_port(), plant.get_actuation_input_port(ur5))
+    else:
+        zero = builder.AddNamedSystem("zero_actuation", ConstantVectorSource(np.zeros(6)))
+        builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(ur5))
+
+    demux = builder.AddNamedSystem("ur5_state_demux", Demultiplexer([6, 6]))
+    builder.Connect(state_port, demux.get_input_port())
+    builder.ExportOutput(demux.get_output_port(0), "ur5.position_measured")
+    builder.ExportOutput(demux.get_output_port(1), "ur5.velocity_estimated")
+    builder.ExportOutput(state_port, "ur5.state_estimated")
+
+    weld = plant.GetJointByName("ft_weld", tool)
+    sensor = builder.AddNamedSystem(
+        "ft_sensor", FtSensorModel(plant, weld, sensor_config(scenario))
+    )
+    builder.Connect(plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces"))
+    builder.Connect(plant.get_body_poses_output_port(), sensor.GetInputPort("body_poses"))
+    builder.ExportOutput(sensor.GetOutputPort("wrench"), "ft.wrench")
+    builder.ExportOutput(sensor.GetOutputPort("wrench_ideal"), "ft.wrench_ideal")
+
+    status = builder.AddNamedSystem(
+        "station_status", ConstantVectorSource(np.zeros(len(STATUS_FLAGS)))
+    )
+    builder.ExportOutput(status.get_output_port(), "station.status")
+    builder.ExportOutput(mechanics.GetOutputPort("switch_state"), "switch_state")
+    builder.ExportOutput(mechanics.GetOutputPort("switch_positions"), "switch_positions")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+
+    if meshcat is not None:
+        vis = scenario.visualization
+        MeshcatVisualizer.AddToBuilder(
+            builder,
+            scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(role=Role.kIllustration, publish_period=vis.publish_period_s),
+        )
+        if vis.contact_visualizer:
+            ContactVisualizer.AddToBuilder(
+                builder,
+                plant,
+                meshcat,
+                ContactVisualizerParams(publish_period=vis.publish_period_s, newtons_per_meter=200),
+            )
+
+    diagram = builder.Build()
+    diagram.set_name("station")
+    frames = task_frames(scenario)
+    q_start = start_positions(scenario)
+    plant.SetDefaultPositions(ur5, q_start)
+    return SimStation(
+        diagram=diagram,
+        plant=plant,
+        scene_graph=scene_graph,
+        ur5=ur5,
+        tool=tool,
+        switch_box=box,
+        mechanics=mechanics,
+        sensor=sensor,
+        interpolator=interpolator,
+        scenario=scenario,
+        frames=frames,
+        q_start=q_start,
+    )
+
+
+def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
+    """The station Diagram with the port contract (see the module docstring).
+
+    Use `build_sim_station` for the handles (plant, mechanics, sensor, start pose) as well.
+    """
+    return build_sim_station(scenario, meshcat).diagram

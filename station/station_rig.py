@@ -1,0 +1,360 @@
+"""The full-fidelity rig: the simulated station under the admittance controller and a learner.
+
+`build_station_rig` wires MakeStation's station + ReferenceSource + the learner (registry) +
+AdmittanceController + TaskAxisAdapter + loggers, and satisfies the `Rig` protocol of
+station/iteration_runner.py, so the same IterationRunner and learners run on it unchanged.
+`build_scripted_rig` drives the same station and adapter with an open-loop stroke instead (the
+scripted operations of the tests, and the slow position-controlled probe behind the references).
+
+References (`station_task_reference`) are tables in the task-axis coordinates with the columns of
+models/tasks/*_reference.csv: t_s, v, x, f. Each task's stroke goes from its start pose to
+contact, through the switch and back (presses), or turns the engaged knob / the latched e-stop
+head through its travel; f is either the switch preset's force law along the stroke ("law") or
+what the station measures when the stroke is played slowly in pure position control ("probe").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from scipy.signal import butter, filtfilt
+
+from station.scenario import Scenario
+from station.sim_station import (
+    STATUS_FLAGS,
+    SimStation,
+    build_sim_station,
+    make_controller_plant,
+)
+from systems.admittance import AdmittanceConfig, AdmittanceController
+from systems.learners.base import ScheduleLearner
+from systems.learners.registry import make_learner, parameterisation_of
+from systems.reference import ReferenceSource, tick_index
+from systems.switches import (
+    LATCHED,
+    UNLATCHED,
+    SwitchBoxConfig,
+    button_force,
+    estop_push_force,
+    estop_twist_torque,
+    knob_torque,
+)
+from systems.task_axis import TaskAxisAdapter, TaskAxisConfig
+
+LOGGED = ("reference", "measured", "command", "parameters", "feedforward")
+REFERENCE_COLUMNS = ("t_s", "v", "x", "f")
+DEG = math.pi / 180.0
+
+#: Each task's stroke: knots (t s, x) in task-axis coordinates, joined by minimum-jerk segments.
+#: "gap" stands for -start_gap_m. Presses: 0.2 s still, in to the bottom, hold, back out. The
+#: knob: turn past the detent's centre to 95° (the knob snaps on to its 90° stop), back to 90°
+#: (the fork centred on the bar). The e-stop reset: turn past the 35° reset angle to 40° and hold
+#: there (turning back while still pressing in would latch the head again).
+STROKES: dict[str, list[tuple[float, float | str]]] = {
+    "press_auto_reset": [(0.0, "gap"), (0.2, "gap"), (0.9, 4.5e-3), (1.2, 4.5e-3), (1.8, "gap"),
+                         (2.0, "gap")],
+    "press_estop": [(0.0, "gap"), (0.2, "gap"), (0.9, 5.5e-3), (1.2, 5.5e-3), (1.8, "gap"),
+                    (2.0, "gap")],
+    "twist_gear_knob": [(0.0, 0.0), (0.3, 0.0), (1.8, 95 * DEG), (2.2, 95 * DEG),
+                        (2.7, 90 * DEG), (3.0, 90 * DEG)],
+    "reset_estop": [(0.0, 0.0), (0.4, 0.0), (1.6, 40 * DEG), (2.5, 40 * DEG)],
+}  # fmt: skip
+#: Free play of the knob's bar in the fork (rad), for the force-law reference: the bar is 7 mm
+#: wide in a 12 mm slot, so the fork turns ~10° before a prong meets it.
+KNOB_BACKLASH_RAD = 10 * DEG
+
+
+# --------------------------------------------------------------------------------------------
+# Strokes and references (pure functions)
+# --------------------------------------------------------------------------------------------
+
+
+def min_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-jerk blend 10s³ - 15s⁴ + 6s⁵ on s in [0, 1] and its derivative d/ds."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2), 30 * s**2 * (1 - s) ** 2
+
+
+def stroke_samples(knots: list[tuple[float, float]], dt: float) -> np.ndarray:
+    """(n + 1, 3) [t, x, v] of a stroke through the knots, sampled at dt (n = t_last / dt)."""
+    n = int(round(knots[-1][0] / dt))
+    t = np.arange(n + 1) * dt
+    x = np.full(n + 1, float(knots[0][1]))
+    v = np.zeros(n + 1)
+    for (t0, x0), (t1, x1) in zip(knots[:-1], knots[1:], strict=True):
+        inside = (t >= t0) & (t <= t1)
+        blend, rate = min_jerk((t[inside] - t0) / (t1 - t0))
+        x[inside] = x0 + (x1 - x0) * blend
+        v[inside] = (x1 - x0) * rate / (t1 - t0)
+    return np.column_stack([t, x, v])
+
+
+def task_stroke(scenario: Scenario) -> list[tuple[float, float]]:
+    """The scenario's stroke knots with the start gap filled in."""
+    gap = -scenario.geometry.start_gap_m
+    return [(t, gap if x == "gap" else float(x)) for t, x in STROKES[scenario.task]]
+
+
+def law_force(scenario: Scenario, x: np.ndarray) -> np.ndarray:
+    """f along a stroke x(t) from the switch preset's force laws (f < 0 while resisting).
+
+    The tool is taken as rigid, so x is the switch's travel; the e-stop press follows the latch:
+    once the stroke has reached the trigger depth, the latched law applies.
+    """
+    config = SwitchBoxConfig(preset=scenario.switch_preset)
+    task = scenario.task
+    if task == "press_auto_reset":
+        return np.where(x > 0.0, -button_force(np.maximum(x, 0.0), config.button), 0.0)
+    if task == "press_estop":
+        p = config.resolved_estop()
+        latched = np.maximum.accumulate(x) >= p.trigger_depth_m
+        depth = np.clip(x, 0.0, p.stroke_m)
+        free = estop_push_force(depth, UNLATCHED, p)
+        held = np.maximum(estop_push_force(depth, LATCHED, p), 0.0)
+        return np.where(x > 0.0, -np.where(latched, held, free), 0.0)
+    if task == "twist_gear_knob":
+        knob = config.resolved_knob()
+        angle = x - KNOB_BACKLASH_RAD
+        resisting = (angle > 0.0) & (angle < 0.5 * knob.throw_rad)
+        return np.where(resisting, -np.maximum(knob_torque(angle, knob), 0.0), 0.0)
+    p = config.resolved_estop()
+    return np.where(x > 0.0, -estop_twist_torque(np.clip(x, 0.0, p.twist_max_rad), p), 0.0)
+
+
+def smooth(signal: np.ndarray, dt: float, cutoff_hz: float = 8.0) -> np.ndarray:
+    """Zero-phase low-pass (Butterworth, 2nd order) of a sampled signal."""
+    b, a = butter(2, cutoff_hz * 2.0 * dt)
+    return filtfilt(b, a, signal)
+
+
+def station_task_reference(
+    scenario: Scenario, source: str = "law", control_period_s: float | None = None
+) -> np.ndarray:
+    """(m, 4) [t_s, v, x, f]: the task's reference in task-axis coordinates (m | rad, N | N·m).
+
+    source "law": f from the switch preset's force law along the stroke; "probe": f measured by
+    the station while the stroke is played in pure position control (then low-passed, zero
+    phase). Write it with `save_reference_csv` to get a models/tasks-style CSV.
+    """
+    dt = control_period_s or scenario.control_period_s
+    samples = stroke_samples(task_stroke(scenario), dt)
+    t, x, v = samples.T
+    if source == "law":
+        f = law_force(scenario, x)
+    elif source == "probe":
+        logs = run_scripted(scenario, samples)
+        f = smooth(logs["measured"][:, 2], dt)
+    else:
+        raise ValueError(f"reference source must be 'law' or 'probe', got {source!r}")
+    return np.column_stack([t, v, x, f])
+
+
+def reference_samples(table: np.ndarray, dt: float, n_steps: int) -> np.ndarray:
+    """(n + 1, 3) [v, x, f] at t_i = iΔt from a [t_s, v, x, f] table (linear interpolation)."""
+    t = np.arange(n_steps + 1) * dt
+    return np.column_stack([np.interp(t, table[:, 0], table[:, c]) for c in (1, 2, 3)])
+
+
+def save_reference_csv(table: np.ndarray, path: str) -> None:
+    """Write a [t_s, v, x, f] table in the format of models/tasks/*_reference.csv."""
+    np.savetxt(path, table, delimiter=",", header=",".join(REFERENCE_COLUMNS), comments="",
+               fmt="%.9g")  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Systems and rigs
+# --------------------------------------------------------------------------------------------
+
+
+class StrokeSource(LeafSystem):
+    """Output port `command` (2): [x_c, v_c] of a stroke table (n, 3: t, x, v) at the current
+    control tick, for open-loop (scripted) runs through the task-axis adapter."""
+
+    def __init__(self, samples: np.ndarray, control_period_s: float) -> None:
+        super().__init__()
+        self._samples = np.array(samples, dtype=float)
+        self._dt = float(control_period_s)
+        self.DeclareVectorOutputPort(
+            "command", 2, self._calc, prerequisites_of_calc={self.time_ticket()}
+        )
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        row = self._samples[tick_index(context.get_time(), self._dt, len(self._samples))]
+        output.SetFromVector(row[1:3])
+
+
+def make_adapter(station: SimStation) -> TaskAxisAdapter:
+    """The task-axis adapter of the station's task, on a controller plant (arm + tool only)."""
+    plant, _, tool = make_controller_plant()
+    frames = station.frames
+    config = TaskAxisConfig(
+        kind=frames.kind,
+        X_WC=frames.X_WC,
+        control_period_s=station.scenario.control_period_s,
+        axial_offset_m=frames.axial_offset_m,
+    )
+    return TaskAxisAdapter(
+        plant,
+        plant.GetFrameByName(frames.tip_frame, tool),
+        plant.GetFrameByName("ft_frame", tool),
+        config,
+    )
+
+
+def _connect_station_and_adapter(
+    builder: DiagramBuilder, station: Diagram, adapter: TaskAxisAdapter
+) -> None:
+    for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
+        builder.Connect(station.GetOutputPort(name), adapter.GetInputPort(name))
+    builder.Connect(adapter.GetOutputPort("ur5.position"), station.GetInputPort("ur5.position"))
+
+
+def _status_fault(station: SimStation, root: Context) -> str:
+    context = station.diagram.GetMyContextFromRoot(root)
+    flags = station.diagram.GetOutputPort("station.status").Eval(context)
+    return ",".join(name for name, flag in zip(STATUS_FLAGS, flags, strict=True) if flag != 0.0)
+
+
+@dataclass
+class StationRig:
+    """A built full station under admittance control, with what the iteration runner needs."""
+
+    diagram: Diagram
+    learner: ScheduleLearner
+    admittance: AdmittanceController
+    adapter: TaskAxisAdapter
+    station: SimStation
+    loggers: dict[str, VectorLogSink]
+    reference: np.ndarray
+    duration_s: float
+    control_period_s: float
+
+    def start_episode(self, root: Context, iteration: int) -> None:
+        """Same initial state every iteration (Assumption 1); the learner's state is untouched:
+        plant (arm at the start pose, switches at rest, e-stop latched for its reset), latch,
+        servo and IK state, admittance state, and this iteration's sensor noise."""
+        self.station.reset(root, iteration)
+        self.adapter.reset(root, self.station.q_start)
+        self.admittance.GetMyMutableContextFromRoot(root).SetDiscreteState(np.zeros(2))
+
+    def status_fault(self, root: Context) -> str:
+        """Names of the raised station.status flags ("" when none; always "" in sim)."""
+        return _status_fault(self.station, root)
+
+
+def build_station_rig(
+    scenario: Scenario,
+    method: str,
+    reference: np.ndarray,
+    u0: np.ndarray,
+    meshcat: Meshcat | None = None,
+) -> StationRig:
+    """Build the rig for one task and one learning method.
+
+    reference: (n + 1, 3) r(t_i) = [v_r, x_r, f_r] at the control period (e.g.
+    `reference_samples(station_task_reference(scenario), dt, n)`); u0: the initial admittance
+    parameters [b/m, k/m, 1/m] (e.g. load_task(task).u0).
+    """
+    dt = scenario.control_period_s
+    reference = np.asarray(reference, dtype=float)
+    n = len(reference) - 1
+    station = build_sim_station(scenario, meshcat)
+    adapter = make_adapter(station)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station.diagram)
+    builder.AddNamedSystem("task_axis", adapter)
+    source = builder.AddNamedSystem("reference", ReferenceSource(reference, dt))
+    learner = builder.AddNamedSystem("learner", make_learner(method, u0, n, dt, reference))
+    admittance = builder.AddNamedSystem(
+        "admittance", AdmittanceController(AdmittanceConfig(dt, parameterisation_of(method)))
+    )
+    _connect_station_and_adapter(builder, station.diagram, adapter)
+    builder.Connect(source.get_output_port(), admittance.GetInputPort("reference"))
+    builder.Connect(adapter.GetOutputPort("measured"), admittance.GetInputPort("measured"))
+    builder.Connect(learner.GetOutputPort("parameters"), admittance.GetInputPort("parameters"))
+    builder.Connect(
+        learner.GetOutputPort("feedforward_accel"), admittance.GetInputPort("feedforward_accel")
+    )
+    builder.Connect(admittance.GetOutputPort("command"), adapter.GetInputPort("command"))
+    ports = {
+        "reference": source.get_output_port(),
+        "measured": adapter.GetOutputPort("measured"),
+        "command": admittance.GetOutputPort("command"),
+        "parameters": learner.GetOutputPort("parameters"),
+        "feedforward": learner.GetOutputPort("feedforward_accel"),
+    }
+    loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
+    for name, logger in loggers.items():
+        logger.set_name(f"log_{name}")
+    return StationRig(
+        diagram=builder.Build(),
+        learner=learner,
+        admittance=admittance,
+        adapter=adapter,
+        station=station,
+        loggers=loggers,
+        reference=reference,
+        duration_s=n * dt,
+        control_period_s=dt,
+    )
+
+
+@dataclass
+class ScriptedRig:
+    """The station and adapter driven by an open-loop stroke; logs at the control period."""
+
+    diagram: Diagram
+    adapter: TaskAxisAdapter
+    station: SimStation
+    loggers: dict[str, VectorLogSink]
+    duration_s: float
+
+    def start_episode(self, root: Context, iteration: int = 0) -> None:
+        self.station.reset(root, iteration)
+        self.adapter.reset(root, self.station.q_start)
+
+
+def build_scripted_rig(
+    scenario: Scenario, samples: np.ndarray, meshcat: Meshcat | None = None
+) -> ScriptedRig:
+    """Station + adapter + StrokeSource(samples: (n + 1, 3) [t, x_c, v_c]) + loggers
+    (`measured`, `command`, `switch_state`, `switch_positions`, `wrench_ideal`)."""
+    dt = scenario.control_period_s
+    station = build_sim_station(scenario, meshcat)
+    adapter = make_adapter(station)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station.diagram)
+    builder.AddNamedSystem("task_axis", adapter)
+    stroke = builder.AddNamedSystem("stroke", StrokeSource(samples, dt))
+    _connect_station_and_adapter(builder, station.diagram, adapter)
+    builder.Connect(stroke.get_output_port(), adapter.GetInputPort("command"))
+    ports = {
+        "measured": adapter.GetOutputPort("measured"),
+        "command": stroke.get_output_port(),
+        "switch_state": station.diagram.GetOutputPort("switch_state"),
+        "switch_positions": station.diagram.GetOutputPort("switch_positions"),
+        "wrench_ideal": station.diagram.GetOutputPort("ft.wrench_ideal"),
+        "wrench": station.diagram.GetOutputPort("ft.wrench"),
+    }
+    loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
+    return ScriptedRig(builder.Build(), adapter, station, loggers, float(samples[-1, 0]))
+
+
+def run_scripted(scenario: Scenario, samples: np.ndarray) -> dict[str, np.ndarray]:
+    """Play a stroke open loop on the station; the logs as (n + 1, k) arrays (and "t")."""
+    rig = build_scripted_rig(scenario, samples)
+    simulator = Simulator(rig.diagram)
+    root = simulator.get_mutable_context()
+    rig.start_episode(root)
+    simulator.Initialize()
+    simulator.AdvanceTo(rig.duration_s)
+    n = len(samples)
+    logs = {name: logger.FindLog(root).data().T[:n] for name, logger in rig.loggers.items()}
+    logs["t"] = rig.loggers["measured"].FindLog(root).sample_times()[:n]
+    return logs

@@ -1,0 +1,213 @@
+"""Simulated wrist F/T sensor: a weld's reaction force -> the gravity-compensated sensor reading.
+
+The sensor sits between a sensor body and a tool body joined by a weld. MultibodyPlant reports
+the weld's reaction force F_CJc (`get_reaction_forces_output_port`, indexed by
+int(joint.index())): the spatial force the weld applies on its child body (the tool), about the
+origin of the child joint frame Jc (the sensor's measuring frame), expressed in Jc. It includes
+the tool's weight and is one plant step old. For a tool at rest
+
+    W_env + F_CJc + W_gravity = 0     =>   W_env = -F_CJc - W_gravity,
+
+which is what a tool-weight compensated sensor reports: the wrench the environment exerts on the
+tool, in the sensor frame. (Inertial forces of the tool are not compensated, as on a real sensor.)
+On top of this truth the model adds a constant bias, seeded white noise and a first-order
+low-pass, and holds the result at the sensor's sample period.
+
+Wrench vectors are [Fx, Fy, Fz, Tx, Ty, Tz] in N and N·m (the order of station/hardware).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import Joint
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+STANDARD_GRAVITY_W = np.array([0.0, 0.0, -9.81])
+
+
+# --------------------------------------------------------------------------------------------
+# Pure math
+# --------------------------------------------------------------------------------------------
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors (np.cross costs ~20x more on such small arrays, per sensor sample)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def tool_weight_wrench(
+    R_SW: np.ndarray, mass_kg: float, p_SCm_S: np.ndarray, gravity_W: np.ndarray
+) -> np.ndarray:
+    """Wrench of the tool's weight about the sensor-frame origin, expressed in the sensor frame S.
+
+    R_SW: rotation from world to sensor frame (3x3); p_SCm_S: the tool's centre of mass in S.
+    """
+    f = R_SW @ (mass_kg * np.asarray(gravity_W, dtype=float))
+    wrench = np.empty(6)
+    wrench[:3] = f
+    wrench[3:] = cross3(p_SCm_S, f)
+    return wrench
+
+
+def environment_wrench_from_reaction(reaction_S: np.ndarray, weight_S: np.ndarray) -> np.ndarray:
+    """W_env = -F_reaction - W_weight (tool at rest); all [F, T] in the sensor frame."""
+    return -np.asarray(reaction_S, dtype=float) - np.asarray(weight_S, dtype=float)
+
+
+def spatial_force_to_wrench(force: SpatialForce) -> np.ndarray:
+    """Drake's SpatialForce (rotational first) -> [Fx, Fy, Fz, Tx, Ty, Tz]."""
+    return np.roll(force.get_coeffs(), 3)
+
+
+def lowpass_alpha(cutoff_hz: float, sample_period_s: float) -> float:
+    """Smoothing factor of y += α (u - y), the exact discretisation of a first-order low-pass
+    (pole at -2π f_c) under a zero-order hold; 1 (no filtering) for a cutoff of 0."""
+    if cutoff_hz <= 0.0:
+        return 1.0
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * sample_period_s)
+
+
+def noise_table(
+    seed: int, iteration: int, n_samples: int, force_std: float, torque_std: float
+) -> np.ndarray:
+    """(n_samples, 6) Gaussian noise for one iteration, reproducible from (seed, iteration)."""
+    rng = np.random.default_rng([int(seed), int(iteration)])
+    scale = np.array([force_std] * 3 + [torque_std] * 3)
+    return rng.standard_normal((n_samples, 6)) * scale
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration and the LeafSystem
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class FtSensorConfig:
+    """Sensor model settings (SI units). See station/scenario.py FtSensorSettings."""
+
+    sample_period_s: float = 0.002
+    force_noise_std_N: float = 0.0
+    torque_noise_std_Nm: float = 0.0
+    noise_seed: int = 0
+    force_bias_N: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    torque_bias_Nm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    lowpass_cutoff_hz: float = 0.0
+    noise_table_samples: int = 8192  # noise repeats after this many samples (16 s at 500 Hz)
+
+    @property
+    def bias(self) -> np.ndarray:
+        return np.concatenate([self.force_bias_N, self.torque_bias_Nm]).astype(float)
+
+
+class FtSensorModel(LeafSystem):
+    """Wrist F/T sensor on the weld `sensor_joint` (parent: sensor body, child: tool).
+
+    Input ports:
+        reaction_forces (abstract list of SpatialForce): the plant's reaction forces output.
+        body_poses (abstract list of RigidTransform): the plant's body poses output.
+    Output ports:
+        wrench (6): [F (N), T (N·m)] of the environment on the tool in the sensor frame, tool
+            weight compensated, with bias, noise and low-pass, held at the sample period.
+        wrench_ideal (6): the same compensated wrench without bias, noise, filter or sampling
+            (for tests and plots; no controller may use it).
+    State: the filtered wrench (6) and the sample counter (1). Parameter: the noise table of the
+    current iteration (`draw_noise`).
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        sensor_joint: Joint,
+        config: FtSensorConfig,
+        gravity_W: np.ndarray | None = None,
+    ) -> None:
+        super().__init__()
+        if not config.sample_period_s > 0.0:
+            raise ValueError(f"sample_period_s must be > 0, got {config.sample_period_s}")
+        self._config = config
+        self._joint_index = int(sensor_joint.index())
+        tool = sensor_joint.child_body()
+        self._tool_index = int(tool.index())
+        # The measuring frame Jc is the weld's frame on the tool; the tool's default spatial
+        # inertia gives its mass and CoM, re-expressed in Jc.
+        X_BJc = sensor_joint.frame_on_child().GetFixedPoseInBodyFrame()
+        self._X_BJc = X_BJc
+        inertia = tool.default_spatial_inertia()
+        self._mass = float(inertia.get_mass())
+        self._p_JcCm = X_BJc.inverse() @ inertia.get_com()
+        self._gravity = (
+            np.asarray(gravity_W, dtype=float)
+            if gravity_W is not None
+            else np.asarray(plant.gravity_field().gravity_vector(), dtype=float)
+        )
+        self._alpha = lowpass_alpha(config.lowpass_cutoff_hz, config.sample_period_s)
+        self._bias = config.bias
+        self._reaction = self.DeclareAbstractInputPort(
+            "reaction_forces", AbstractValue.Make([SpatialForce()])
+        )
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self._noise_index = self.DeclareAbstractParameter(
+            AbstractValue.Make(np.zeros((config.noise_table_samples, 6)))
+        )
+        self._filtered = self.DeclareDiscreteState(6)
+        self._counter = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.sample_period_s, 0.0, self._sample)
+        self.DeclareStateOutputPort("wrench", self._filtered)
+        self.DeclareVectorOutputPort(
+            "wrench_ideal",
+            6,
+            self._calc_ideal,
+            prerequisites_of_calc={self._reaction.ticket(), self._poses.ticket()},
+        )
+
+    @property
+    def tool_mass_kg(self) -> float:
+        return self._mass
+
+    def draw_noise(self, context: Context, iteration: int) -> None:
+        """Draw this iteration's noise (from the configured seed and the iteration number)."""
+        c = self._config
+        table = noise_table(
+            c.noise_seed,
+            iteration,
+            c.noise_table_samples,
+            c.force_noise_std_N,
+            c.torque_noise_std_Nm,
+        )
+        context.get_mutable_abstract_parameter(self._noise_index).set_value(table)
+
+    def reset(self, context: Context, wrench: np.ndarray | None = None) -> None:
+        """Restart the sample counter and set the filter state (zero wrench by default)."""
+        start = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float)
+        context.SetDiscreteState(self._filtered, start)
+        context.SetDiscreteState(self._counter, np.zeros(1))
+
+    def compensated_wrench(self, context: Context) -> np.ndarray:
+        """The truth: environment wrench on the tool in the sensor frame (no sensor errors)."""
+        reaction = self._reaction.Eval(context)[self._joint_index]
+        X_WB = self._poses.Eval(context)[self._tool_index]
+        R_SW = (X_WB.rotation() @ self._X_BJc.rotation()).inverse().matrix()
+        weight = tool_weight_wrench(R_SW, self._mass, self._p_JcCm, self._gravity)
+        return environment_wrench_from_reaction(spatial_force_to_wrench(reaction), weight)
+
+    def _calc_ideal(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.compensated_wrench(context))
+
+    def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
+        k = int(context.get_discrete_state(self._counter).GetAtIndex(0))
+        table = context.get_abstract_parameter(self._noise_index).get_value()
+        measured = self.compensated_wrench(context) + self._bias + table[k % len(table)]
+        previous = context.get_discrete_state(self._filtered).get_value()
+        discrete_state.set_value(self._filtered, previous + self._alpha * (measured - previous))
+        discrete_state.set_value(self._counter, np.array([k + 1.0]))

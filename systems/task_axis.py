@@ -1,0 +1,292 @@
+"""Task-axis adapter: between the paper's 1-D signals and a 6-joint arm's port contract.
+
+The task axis is the press axis of a tool tip frame T (its +z) at the task's contact pose C
+(a pose of T in the world, taught with the task; x = 0 there):
+
+- translation (the push buttons, the e-stop press): x = (p_WT - p_WC) · z_C, the travel of the tip
+  along the press axis (m); v its rate (m/s); f = F_env · z_C (N);
+- rotation (the selector knob, the e-stop reset): x = the turn of T about z_C (rad), v = ω_WT · z_C
+  (rad/s), f = the environment's torque on the tool about the axis through the tip (N·m).
+
+Sign (systems/admittance.py): +x is the press/twist direction and f is what the environment exerts
+on the tool along +x, so pressing into a switch gives f < 0.
+
+Measurement side (`TaskAxisMeasurement`): y = [v, x, f] from the measured joint positions and
+velocities and the F/T wrench (sensor frame), using a controller-side MultibodyPlant of the arm
+and the tool only -- the controller does not know the switch. Command side (`TaskAxisTarget`):
+[x_c, v_c] -> the tip's target pose (C shifted along / turned about z_C by x_c, with a constant
+axial press depth for the rotation tasks that need one), the other five DoF held at the task pose;
+Drake's DifferentialInverseKinematicsIntegrator turns it into the joint position command.
+`TaskAxisAdapter` is the Diagram of the three.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsIntegrator,
+    DifferentialInverseKinematicsParameters,
+)
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import Frame, JacobianWrtVariable
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+)
+
+TRANSLATION = "translation"
+ROTATION = "rotation"
+KINDS = (TRANSLATION, ROTATION)
+
+
+# --------------------------------------------------------------------------------------------
+# Pure math
+# --------------------------------------------------------------------------------------------
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def axis_position(kind: str, X_WC: RigidTransform, X_WT: RigidTransform) -> float:
+    """x of the tip pose X_WT relative to the contact pose X_WC (m or rad)."""
+    if kind == TRANSLATION:
+        z_C = X_WC.rotation().col(2)
+        return float((X_WT.translation() - X_WC.translation()) @ z_C)
+    # The turn about z_C: the angle of T's x axis in C's x-y plane (the other DoF are held, so
+    # R_CT is close to a pure z rotation; atan2 keeps it well defined through ±90°).
+    R_CT = (X_WC.rotation().inverse() @ X_WT.rotation()).matrix()
+    return math.atan2(R_CT[1, 0], R_CT[0, 0])
+
+
+def axis_velocity(kind: str, z_C: np.ndarray, V_WT: np.ndarray) -> float:
+    """v from the tip's spatial velocity V_WT = [ω; v] in the world (rad/s or m/s)."""
+    return float((V_WT[3:] if kind == TRANSLATION else V_WT[:3]) @ z_C)
+
+
+def axis_force(
+    kind: str,
+    z_C: np.ndarray,
+    wrench_S: np.ndarray,
+    R_WS: np.ndarray,
+    p_WS: np.ndarray,
+    p_WT: np.ndarray,
+) -> float:
+    """f from the F/T wrench [F; T_S] (environment on the tool, sensor frame S, about S's origin).
+
+    translation: the force along z_C; rotation: the moment about the axis through the tip
+    (T_T = T_S + (p_WS - p_WT) × F, in the world).
+    """
+    force_W = R_WS @ wrench_S[:3]
+    if kind == TRANSLATION:
+        return float(force_W @ z_C)
+    moment_W = R_WS @ wrench_S[3:] + _cross(p_WS - p_WT, force_W)
+    return float(moment_W @ z_C)
+
+
+def axis_target(
+    kind: str, X_WC: RigidTransform, x: float, axial_offset_m: float = 0.0
+) -> RigidTransform:
+    """The tip's target pose at task coordinate x: C moved by x along, or turned by x about, z_C
+    (plus the constant axial press depth for rotations)."""
+    if kind == TRANSLATION:
+        return X_WC @ RigidTransform([0.0, 0.0, x + axial_offset_m])
+    return X_WC @ RigidTransform(RotationMatrix.MakeZRotation(x), [0.0, 0.0, axial_offset_m])
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration and systems
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TaskAxisConfig:
+    """The task axis and the IK limits.
+
+    kind: "translation" or "rotation"; X_WC: the contact pose of the tip frame (world = the arm's
+    base frame); axial_offset_m: constant press depth along z_C for rotations;
+    joint_velocity_limit_rad_s: |q̇| bound of the differential IK (UR5: π; kept lower);
+    tip_speed_limit_m_s, tip_angular_speed_limit_rad_s: Cartesian speed bounds of the tip.
+    """
+
+    kind: str
+    X_WC: RigidTransform
+    control_period_s: float = 0.008
+    axial_offset_m: float = 0.0
+    joint_velocity_limit_rad_s: float = 1.5
+    tip_speed_limit_m_s: float = 0.25
+    tip_angular_speed_limit_rad_s: float = 3.0
+
+    def validate(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"task axis kind must be one of {KINDS}, got {self.kind!r}")
+        if not self.control_period_s > 0.0:
+            raise ValueError(f"control_period_s must be > 0, got {self.control_period_s}")
+
+
+class TaskAxisMeasurement(LeafSystem):
+    """y = [v, x, f] along the task axis from the arm's measured state and the F/T wrench.
+
+    Input ports: ur5.position_measured (nq, rad), ur5.velocity_estimated (nv, rad/s),
+        ft.wrench (6: [F (N), T (N·m)], environment on the tool, sensor frame).
+    Output port: measured (3): [v (m/s | rad/s), x (m | rad), f (N | N·m)].
+    """
+
+    def __init__(
+        self, plant: MultibodyPlant, tip_frame: Frame, sensor_frame: Frame, config: TaskAxisConfig
+    ) -> None:
+        super().__init__()
+        config.validate()
+        self._plant = plant
+        # Scratch context of the controller plant: positions and velocities are written per call.
+        self._plant_context = plant.CreateDefaultContext()
+        self._tip = tip_frame
+        self._sensor = sensor_frame
+        self._kind = config.kind
+        self._X_WC = config.X_WC
+        self._z_C = config.X_WC.rotation().col(2)
+        self._q = self.DeclareVectorInputPort("ur5.position_measured", plant.num_positions())
+        self._v = self.DeclareVectorInputPort("ur5.velocity_estimated", plant.num_velocities())
+        self._wrench = self.DeclareVectorInputPort("ft.wrench", 6)
+        self.DeclareVectorOutputPort(
+            "measured",
+            3,
+            self._calc,
+            prerequisites_of_calc={self._q.ticket(), self._v.ticket(), self._wrench.ticket()},
+        )
+
+    def measure(self, q: np.ndarray, v: np.ndarray, wrench_S: np.ndarray) -> np.ndarray:
+        """[v, x, f] for given joint positions, velocities and sensor wrench."""
+        plant, ctx = self._plant, self._plant_context
+        plant.SetPositions(ctx, q)
+        plant.SetVelocities(ctx, v)
+        world = plant.world_frame()
+        X_WT = self._tip.CalcPoseInWorld(ctx)
+        X_WS = self._sensor.CalcPoseInWorld(ctx)
+        J = plant.CalcJacobianSpatialVelocity(
+            ctx, JacobianWrtVariable.kV, self._tip, np.zeros(3), world, world
+        )
+        V_WT = J @ v
+        return np.array(
+            [
+                axis_velocity(self._kind, self._z_C, V_WT),
+                axis_position(self._kind, self._X_WC, X_WT),
+                axis_force(
+                    self._kind,
+                    self._z_C,
+                    wrench_S,
+                    X_WS.rotation().matrix(),
+                    X_WS.translation(),
+                    X_WT.translation(),
+                ),
+            ]
+        )
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(
+            self.measure(self._q.Eval(context), self._v.Eval(context), self._wrench.Eval(context))
+        )
+
+
+class TaskAxisTarget(LeafSystem):
+    """[x_c, v_c] -> the tip's target pose (abstract RigidTransform, world frame).
+
+    Input port: command (2): [x_c (m | rad), v_c]; v_c is not used (the differential IK derives
+    the motion from successive poses).
+    Output port: X_WT_desired (RigidTransform).
+    """
+
+    def __init__(self, config: TaskAxisConfig) -> None:
+        super().__init__()
+        config.validate()
+        self._config = config
+        self._command = self.DeclareVectorInputPort("command", 2)
+        self.DeclareAbstractOutputPort(
+            "X_WT_desired",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc,
+            prerequisites_of_calc={self._command.ticket()},
+        )
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        x_c = float(self._command.Eval(context)[0])
+        c = self._config
+        output.set_value(axis_target(c.kind, c.X_WC, x_c, c.axial_offset_m))
+
+
+def make_diff_ik_parameters(plant: MultibodyPlant, config: TaskAxisConfig) -> object:
+    """Differential IK limits: joint positions from the plant, joint and tip speeds bounded."""
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    params = DifferentialInverseKinematicsParameters(nq, nv)
+    params.set_time_step(config.control_period_s)
+    params.set_joint_position_limits(
+        (plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits())
+    )
+    v_max = np.full(nv, config.joint_velocity_limit_rad_s)
+    params.set_joint_velocity_limits((-v_max, v_max))
+    params.set_end_effector_translational_velocity_limits(
+        np.full(3, -config.tip_speed_limit_m_s), np.full(3, config.tip_speed_limit_m_s)
+    )
+    params.set_end_effector_angular_speed_limit(config.tip_angular_speed_limit_rad_s)
+    return params
+
+
+class TaskAxisAdapter(Diagram):
+    """TaskAxisMeasurement + TaskAxisTarget + DifferentialInverseKinematicsIntegrator.
+
+    Input ports: ur5.position_measured (nq), ur5.velocity_estimated (nv), ft.wrench (6),
+        command (2): [x_c, v_c] from the admittance controller.
+    Output ports: measured (3): y = [v, x, f]; ur5.position (nq): the joint position command;
+        X_WT_desired: the tip's target pose.
+    `reset(root_context, q)` puts the IK integrator's joint state at q (call it per episode).
+    """
+
+    def __init__(
+        self, plant: MultibodyPlant, tip_frame: Frame, sensor_frame: Frame, config: TaskAxisConfig
+    ) -> None:
+        super().__init__()
+        config.validate()
+        self._plant = plant  # the IK integrator and the measurement keep references to it
+        builder = DiagramBuilder()
+        measurement = builder.AddNamedSystem(
+            "task_axis_measurement", TaskAxisMeasurement(plant, tip_frame, sensor_frame, config)
+        )
+        target = builder.AddNamedSystem("task_axis_target", TaskAxisTarget(config))
+        ik = builder.AddNamedSystem(
+            "diff_ik",
+            DifferentialInverseKinematicsIntegrator(
+                plant,
+                plant.world_frame(),
+                tip_frame,
+                config.control_period_s,
+                make_diff_ik_parameters(plant, config),
+            ),
+        )
+        builder.Connect(target.GetOutputPort("X_WT_desired"), ik.GetInputPort("X_AE_desired"))
+        for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
+            builder.ExportInput(measurement.GetInputPort(name), name)
+        builder.ExportInput(target.GetInputPort("command"), "command")
+        builder.ExportOutput(measurement.GetOutputPort("measured"), "measured")
+        builder.ExportOutput(ik.GetOutputPort("joint_positions"), "ur5.position")
+        builder.ExportOutput(target.GetOutputPort("X_WT_desired"), "X_WT_desired")
+        builder.BuildInto(self)
+        self._measurement = measurement
+        self._ik = ik
+
+    @property
+    def measurement(self) -> TaskAxisMeasurement:
+        return self._measurement
+
+    def reset(self, root_context: Context, q: np.ndarray) -> None:
+        """Start the IK integrator at the joint positions q (the episode's start pose)."""
+        self._ik.SetPositions(self._ik.GetMyMutableContextFromRoot(root_context), q)
