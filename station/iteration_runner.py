@@ -20,7 +20,8 @@ from pydrake.systems.primitives import VectorLogSink
 from station.metrics import episode_rmse
 from systems.learners.base import Episode, ScheduleLearner
 
-#: An episode whose RMSE exceeds this multiple of the first one's has diverged.
+#: An episode whose position or force RMSE exceeds this multiple of the first one's has diverged
+#: (on a real robot such a trial would have been aborted long before).
 DIVERGENCE_FACTOR = 1e3
 
 
@@ -93,13 +94,14 @@ class IterationRunner:
         on_iteration: Callable[[int, Episode, dict[str, float]], None] | None = None,
     ) -> RunResult:
         result = RunResult()
-        first_total = None
+        first = None
         for k in range(iterations):
             episode = self.run_episode(k)
             rmse = episode_rmse(episode)
-            total = rmse["position"] + rmse["force"]
-            first_total = total if first_total is None else first_total
-            if not np.isfinite(total) or total > DIVERGENCE_FACTOR * first_total:
+            first = first or rmse
+            if any(
+                not np.isfinite(rmse[s]) or rmse[s] > DIVERGENCE_FACTOR * first[s] for s in rmse
+            ):
                 result.diverged, result.diverged_at = True, k
                 break
             for signal, value in rmse.items():
@@ -109,7 +111,12 @@ class IterationRunner:
             if episode.aborted:
                 result.aborted.append(k)
             else:
-                self.rig.learner.learn(self.learner_context, episode)
+                try:
+                    self.rig.learner.learn(self.learner_context, episode)
+                except np.linalg.LinAlgError:
+                    # The update law itself broke down numerically: that is divergence too.
+                    result.diverged, result.diverged_at = True, k + 1
+                    break
             if on_iteration is not None:
                 on_iteration(k, episode, rmse)
         return result

@@ -167,9 +167,15 @@ def write_tables(summary: dict, tasks: Mapping[str, Task], directory: Path) -> N
     ]
     for method, gain in summary["improvement"].items():
         level = summary["iterations_to_paper_level"][method]
+        diverged = [
+            f"{task} at iteration {runs[method]['diverged_at'] + 1}"
+            for task, runs in summary["tasks"].items()
+            if method in runs and runs[method]["diverged"]
+        ]
+        reached = "diverged: " + ", ".join(diverged) if diverged else level or "not reached"
         lines.append(
             f"| {LABELS.get(method, method)} | {_pct(gain['vs_admittance'])} |"
-            f" {_pct(gain['vs_cfdl_mfac'])} | {level if level is not None else 'not reached'} |"
+            f" {_pct(gain['vs_cfdl_mfac'])} | {reached} |"
         )
     (directory / "table.md").write_text("\n".join(lines) + "\n")
 

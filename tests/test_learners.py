@@ -223,3 +223,20 @@ def test_every_registered_method_builds_and_runs():
         assert len(result.rmse["position"]) == 2 or result.diverged
     with pytest.raises(KeyError, match="accepted"):
         make_learner("nope", U0, 3, DT, np.zeros((4, 3)))
+
+
+def test_a_diverging_learner_is_stopped_and_reported():
+    """A schedule that blows up is reported as diverged, and learning stops there."""
+    task = load_task("press_auto_reset")
+    rig = build_reduced_station(task, "admittance", 0.05)
+    runner = IterationRunner(rig)
+
+    def break_after_first(k, episode, rmse):
+        if k == 0:  # after a normal first trial: k/m far past the lagged loop's ceiling
+            schedule, memory = rig.learner.snapshot(runner.learner_context)
+            schedule.parameters[:, 1] *= 1e4
+            rig.learner.restore(runner.learner_context, (schedule, memory))
+
+    result = runner.run(5, on_iteration=break_after_first)
+    assert result.diverged and result.diverged_at == 1
+    assert len(result.rmse["position"]) == 1
