@@ -1,0 +1,496 @@
+"""Second, independent safety layer between the controller and the robot (simulation and hardware).
+
+`SafetySupervisor` passes the joint position command through while every check holds; the first
+tick a check fails it trips, latches the fault and from then on outputs a hold command that brings
+the commanded joints to rest with a bounded deceleration. It never resumes by itself: only
+`reset(context)`, called by the runner between iterations, clears the latch. The robot's own safety
+configuration remains the primary layer (HARDWARE.md, safety conventions).
+
+Checks (pure functions below, one tick each):
+    - the station's fault flags (`station.status`, layout `STATUS_*` below);
+    - |F| and |T| of `ft.wrench` against limits, and a non-finite wrench;
+    - the tool position (forward kinematics of the commanded and of the measured joints, on a DH
+      table, nominal UR5 CB3 by default) inside a box around the task pose (robot base frame);
+    - the commanded joint speed, (q_c(k) - q_c(k-1)) / Δt, against a limit;
+    - non-finite commands or measurements.
+
+Timing. `ur5.position`, `fault` and `tripped` are evaluated from the current inputs and the latched
+state (direct feedthrough), so a condition present at an input at tick k already changes the
+outputs at tick k; the periodic update at the same tick latches it. A loop through a station whose
+outputs come from its state (sim station, hardware interface) is therefore not algebraic.
+
+`station.status` layout (the sim station and the hardware interface fill it; 1.0 = set):
+    0 FT_STALE            no fresh F/T sample within the source's staleness window
+    1 LINK_LOST           the controller link is down (isConnected() False)
+    2 PROTECTIVE_STOP     the controller's safety system stopped the arm (protective/safeguard)
+    3 FT_NONFINITE        the F/T sample is NaN/inf or a railed count
+    4 TIMESTAMP_FROZEN    the controller timestamp stopped advancing
+    5 EMERGENCY_STOP      an emergency stop is active
+    6 PROGRAM_NOT_RUNNING the control script is not running (runtime state not PLAYING)
+    7 FT_INVALID          the F/T sample is invalid otherwise (overload, error bits, sequence)
+A shorter status vector (e.g. the first three flags) is accepted: missing flags read as clear.
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    DiscreteValues,
+    LeafSystem,
+    ValueProducer,
+)
+
+# --------------------------------------------------------------------------------------------
+# station.status layout and the supervisor's fault codes
+# --------------------------------------------------------------------------------------------
+
+FT_STALE = 0
+LINK_LOST = 1
+PROTECTIVE_STOP = 2
+FT_NONFINITE = 3
+TIMESTAMP_FROZEN = 4
+EMERGENCY_STOP = 5
+PROGRAM_NOT_RUNNING = 6
+FT_INVALID = 7
+STATUS_SIZE = 8
+
+# Faults found by the supervisor's own checks follow the status flags in the fault vector, so a
+# status flag's index is also its fault code.
+FORCE_LIMIT = 8
+TORQUE_LIMIT = 9
+WORKSPACE = 10
+JOINT_SPEED = 11
+NONFINITE_INPUT = 12
+N_FAULTS = 13
+
+FAULT_NAMES = (
+    "F/T stale",
+    "link lost",
+    "protective stop",
+    "F/T non-finite",
+    "timestamp frozen",
+    "emergency stop",
+    "program not running",
+    "F/T invalid",
+    "force limit",
+    "torque limit",
+    "workspace",
+    "joint speed",
+    "non-finite command or measurement",
+)
+#: How `fault_message` prints the value recorded with each fault.
+_VALUE_FORMATS = {
+    FT_STALE: "{:.0f} stale tick(s)",
+    TIMESTAMP_FROZEN: "{:.0f} frozen tick(s)",
+    FORCE_LIMIT: "|F| = {:.3g} N",
+    TORQUE_LIMIT: "|T| = {:.3g} N·m",
+    WORKSPACE: "{:.3g} m outside the box",
+    JOINT_SPEED: "{:.3g} rad/s",
+}
+
+STALE_FLAGS = (FT_STALE, TIMESTAMP_FROZEN)
+
+# Nominal UR5 (CB3) standard DH table, PHYSICAL_DATA.md; per-unit calibration is not modelled here.
+UR5_DH_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
+UR5_DH_A = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
+UR5_DH_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
+
+
+def status_vector(*flags: int, size: int = STATUS_SIZE) -> np.ndarray:
+    """A `station.status` vector with the given flags set, e.g. status_vector(LINK_LOST)."""
+    status = np.zeros(size)
+    for flag in flags:
+        status[flag] = 1.0
+    return status
+
+
+def fault_names(faults: Sequence[float]) -> list[str]:
+    """Names of the set entries of a fault (or status) vector."""
+    return [FAULT_NAMES[i] for i, v in enumerate(faults) if v > 0.5]
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SafetyConfig:
+    """Limits of the SafetySupervisor (SI units; joint quantities in rad, rad/s, rad/s²).
+
+    max_force / max_torque: on |F| and |T| of the environment's wrench on the tool (about 1.5-2x
+        the expected switch force of the task; the defaults cover the datasheet e-stop).
+    max_joint_speed: on the commanded joint speed, every joint.
+    stop_deceleration: of the hold command after a trip (also the servoStop deceleration).
+    workspace_center: centre of the tool-position box in the robot base frame (m); None takes the
+        tool position at the first tick after construction or reset (the episode's start pose,
+        next to the task pose).
+    workspace_half_extents: half sizes of the box along the base axes (m).
+    tool_offset: the tool point checked against the box, in the flange frame (m).
+    stale_cycles_allowed: consecutive ticks FT_STALE or TIMESTAMP_FROZEN may be set before the
+        supervisor trips (0: trip on the first).
+    dh_d, dh_a, dh_alpha: standard DH table of the arm (nominal UR5 CB3).
+    """
+
+    control_period_s: float = 0.008
+    max_force: float = 90.0
+    max_torque: float = 2.0
+    max_joint_speed: float = 1.0
+    stop_deceleration: float = 10.0
+    workspace_center: list[float] | None = None
+    workspace_half_extents: list[float] = field(default_factory=lambda: [0.15, 0.15, 0.15])
+    tool_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    stale_cycles_allowed: int = 0
+    dh_d: list[float] = field(default_factory=lambda: list(UR5_DH_D))
+    dh_a: list[float] = field(default_factory=lambda: list(UR5_DH_A))
+    dh_alpha: list[float] = field(default_factory=lambda: list(UR5_DH_ALPHA))
+
+
+def validate_safety_config(config: SafetyConfig, prefix: str = "") -> None:
+    """One-line ValueError naming the first bad field and what it accepts."""
+
+    def positive(name: str, value: float) -> None:
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{prefix}{name} = {value!r}; accepted: a finite number > 0")
+
+    for name in ("control_period_s", "max_force", "max_torque", "max_joint_speed"):
+        positive(name, getattr(config, name))
+    positive("stop_deceleration", config.stop_deceleration)
+    vectors = {
+        "workspace_half_extents": config.workspace_half_extents,
+        "tool_offset": config.tool_offset,
+    }
+    if config.workspace_center is not None:
+        vectors["workspace_center"] = config.workspace_center
+    for name, value in vectors.items():
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"{prefix}{name} = {value!r}; accepted: 3 finite numbers (m)")
+    if np.any(np.asarray(config.workspace_half_extents) <= 0):
+        raise ValueError(
+            f"{prefix}workspace_half_extents = {config.workspace_half_extents!r}; accepted: > 0"
+        )
+    if not isinstance(config.stale_cycles_allowed, int) or config.stale_cycles_allowed < 0:
+        raise ValueError(
+            f"{prefix}stale_cycles_allowed = {config.stale_cycles_allowed!r}; accepted: int >= 0"
+        )
+    for name in ("dh_d", "dh_a", "dh_alpha"):
+        arr = np.asarray(getattr(config, name), dtype=float)
+        if arr.shape != (6,) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"{prefix}{name} has {arr.size} entries; accepted: 6 finite numbers")
+
+
+# --------------------------------------------------------------------------------------------
+# Pure checks
+# --------------------------------------------------------------------------------------------
+
+
+def dh_tool_position(
+    q: Sequence[float],
+    d: Sequence[float],
+    a: Sequence[float],
+    alpha: Sequence[float],
+    tool_offset: Sequence[float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """Position of `tool_offset` (flange frame) in the base frame, standard DH chain."""
+    rotation = np.eye(3)
+    position = np.zeros(3)
+    for theta, di, ai, al in zip(q, d, a, alpha, strict=True):
+        ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(al), math.sin(al)
+        link = np.array([[ct, -st * ca, st * sa], [st, ct * ca, -ct * sa], [0.0, sa, ca]])
+        position = position + rotation @ np.array([ai * ct, ai * st, di])
+        rotation = rotation @ link
+    return position + rotation @ np.asarray(tool_offset, dtype=float)
+
+
+def box_violation(point: np.ndarray, center: np.ndarray, half_extents: np.ndarray) -> float:
+    """How far (m, largest axis) `point` lies outside the box; 0 inside, NaN for a NaN point."""
+    excess = np.abs(np.asarray(point) - center) - half_extents
+    return float(max(np.max(excess), 0.0)) if np.all(np.isfinite(excess)) else math.nan
+
+
+def commanded_speed(command: np.ndarray, previous: np.ndarray, dt: float) -> float:
+    """Largest joint speed (rad/s) a servo must reach to go from `previous` to `command` in dt."""
+    return float(np.max(np.abs(np.asarray(command) - previous)) / dt)
+
+
+@dataclass
+class CheckInputs:
+    """One tick's inputs of the checks."""
+
+    command: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    wrench: np.ndarray
+    status: np.ndarray
+
+
+def evaluate_checks(
+    config: SafetyConfig,
+    inputs: CheckInputs,
+    previous_command: np.ndarray,
+    stale_counts: np.ndarray,
+    workspace_center: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which faults this tick's inputs raise.
+
+    Returns (flags, values, stale_counts): flags (N_FAULTS,) 0/1, the value behind each flag
+    (for the message), and the updated consecutive-tick counts of the STALE_FLAGS.
+    """
+    flags = np.zeros(N_FAULTS)
+    values = np.zeros(N_FAULTS)
+    status = np.asarray(inputs.status, dtype=float)
+    for index in range(min(status.size, STATUS_SIZE)):
+        # NaN in a flag means the status itself is broken: treat it as set.
+        if not status[index] < 0.5:
+            flags[index] = values[index] = 1.0
+    counts = np.array(stale_counts, dtype=float)
+    for slot, index in enumerate(STALE_FLAGS):
+        counts[slot] = counts[slot] + 1.0 if flags[index] else 0.0
+        values[index] = counts[slot]
+        flags[index] = 1.0 if counts[slot] > config.stale_cycles_allowed else 0.0
+
+    wrench = np.asarray(inputs.wrench, dtype=float)
+    if not np.all(np.isfinite(wrench)):
+        flags[FT_NONFINITE] = values[FT_NONFINITE] = 1.0
+    else:
+        force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
+        if force > config.max_force:
+            flags[FORCE_LIMIT], values[FORCE_LIMIT] = 1.0, force
+        if torque > config.max_torque:
+            flags[TORQUE_LIMIT], values[TORQUE_LIMIT] = 1.0, torque
+
+    command = np.asarray(inputs.command, dtype=float)
+    q = np.asarray(inputs.q, dtype=float)
+    finite = all(np.all(np.isfinite(x)) for x in (command, q, np.asarray(inputs.qd)))
+    if not finite:
+        flags[NONFINITE_INPUT] = values[NONFINITE_INPUT] = 1.0
+        return flags, values, counts
+
+    speed = commanded_speed(command, previous_command, config.control_period_s)
+    if speed > config.max_joint_speed:
+        flags[JOINT_SPEED], values[JOINT_SPEED] = 1.0, speed
+
+    half = np.asarray(config.workspace_half_extents, dtype=float)
+    dh = (config.dh_d, config.dh_a, config.dh_alpha)
+    outside = max(
+        box_violation(dh_tool_position(joints, *dh, config.tool_offset), workspace_center, half)
+        for joints in (command, q)
+    )
+    if outside > 0.0:
+        flags[WORKSPACE], values[WORKSPACE] = 1.0, outside
+    return flags, values, counts
+
+
+def hold_step(
+    q: np.ndarray, v: np.ndarray, deceleration: float, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Next sample of the stop command: every joint's speed falls by at most deceleration·dt."""
+    v_next = np.sign(v) * np.maximum(np.abs(v) - deceleration * dt, 0.0)
+    return q + 0.5 * (v + v_next) * dt, v_next
+
+
+def format_fault_message(faults: np.ndarray, values: np.ndarray, trip_time: float) -> str:
+    """'' when no fault is set, else one line naming every latched fault."""
+    parts = []
+    for index in np.flatnonzero(np.asarray(faults) > 0.5):
+        fmt = _VALUE_FORMATS.get(int(index))
+        detail = f" ({fmt.format(values[index])})" if fmt else ""
+        parts.append(f"{FAULT_NAMES[index]}{detail}")
+    if not parts:
+        return ""
+    return f"safety supervisor tripped at t = {trip_time:.3f} s: " + "; ".join(parts)
+
+
+# --------------------------------------------------------------------------------------------
+# The LeafSystem
+# --------------------------------------------------------------------------------------------
+
+# Layout of the single discrete state vector.
+_Q = slice(0, 6)  # last output command (rad)
+_V = slice(6, 12)  # its speed (rad/s), the starting speed of the hold ramp
+_FAULTS = slice(12, 12 + N_FAULTS)  # latched fault flags
+_VALUES = slice(12 + N_FAULTS, 12 + 2 * N_FAULTS)  # value behind each latched flag
+_COUNTS = slice(12 + 2 * N_FAULTS, 14 + 2 * N_FAULTS)  # consecutive stale ticks
+_CENTER = slice(14 + 2 * N_FAULTS, 17 + 2 * N_FAULTS)  # workspace box centre (m)
+_PRIMED = 17 + 2 * N_FAULTS  # 1 once the first tick ran (else q_out is not yet meaningful)
+_TRIP_TIME = 18 + 2 * N_FAULTS
+_STATE_SIZE = 19 + 2 * N_FAULTS
+
+
+@dataclass
+class _Evaluation:
+    """What one evaluation of the inputs against the latched state yields (cached)."""
+
+    faults: np.ndarray
+    values: np.ndarray
+    command: np.ndarray
+    velocity: np.ndarray
+    counts: np.ndarray
+    center: np.ndarray
+    trip_time: float
+    tripped: bool
+
+
+def _empty_evaluation() -> _Evaluation:
+    zeros6 = np.zeros(6)
+    return _Evaluation(
+        np.zeros(N_FAULTS), np.zeros(N_FAULTS), zeros6, zeros6, np.zeros(2), np.zeros(3), 0.0, False
+    )
+
+
+class SafetySupervisor(LeafSystem):
+    """Latched safety gate on the joint position command.
+
+    Input ports:
+        ur5.position_command (6, rad): the controller's command
+        ur5.position_measured (6, rad)
+        ur5.velocity_estimated (6, rad/s)
+        ft.wrench (6, N and N·m): environment's wrench on the tool, sensor frame
+        station.status (status_size): fault flags, layout STATUS_* of this module
+    Output ports:
+        ur5.position (6, rad): the command while safe; once tripped the decelerating hold
+        fault (N_FAULTS): latched fault flags (index = fault code, names FAULT_NAMES)
+        tripped (1): 1 once any fault is latched
+    """
+
+    def __init__(self, config: SafetyConfig, status_size: int = STATUS_SIZE) -> None:
+        super().__init__()
+        validate_safety_config(config)
+        if not 1 <= status_size <= STATUS_SIZE:
+            raise ValueError(f"status_size = {status_size}; accepted: 1..{STATUS_SIZE}")
+        self._config = config
+        self._dt = float(config.control_period_s)
+        self._command = self.DeclareVectorInputPort("ur5.position_command", 6)
+        self._q = self.DeclareVectorInputPort("ur5.position_measured", 6)
+        self._qd = self.DeclareVectorInputPort("ur5.velocity_estimated", 6)
+        self._wrench = self.DeclareVectorInputPort("ft.wrench", 6)
+        self._status = self.DeclareVectorInputPort("station.status", status_size)
+        self._state = self.DeclareDiscreteState(_STATE_SIZE)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self._evaluation = self.DeclareCacheEntry(
+            description="safety evaluation",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(_empty_evaluation()),
+                calc=self._calc_evaluation,
+            ),
+            prerequisites_of_calc={
+                self.all_input_ports_ticket(),
+                self.xd_ticket(),
+                self.time_ticket(),  # the trip time is part of the evaluation
+            },
+        )
+        needs = {self._evaluation.ticket()}
+        self.DeclareVectorOutputPort(
+            "ur5.position", 6, self._calc_position, prerequisites_of_calc=needs
+        )
+        self.DeclareVectorOutputPort(
+            "fault", N_FAULTS, self._calc_fault, prerequisites_of_calc=needs
+        )
+        self.DeclareVectorOutputPort("tripped", 1, self._calc_tripped, prerequisites_of_calc=needs)
+
+    @property
+    def config(self) -> SafetyConfig:
+        return self._config
+
+    # ---------------------------------------------------------------- evaluation
+
+    def _evaluate(self, context: Context) -> _Evaluation:
+        return self._evaluation.Eval(context)
+
+    def _calc_evaluation(self, context: Context, value: AbstractValue) -> None:
+        cfg = self._config
+        # A copy: the cached evaluation must not alias the context's state memory.
+        x = np.array(context.get_discrete_state(self._state).get_value())
+        inputs = CheckInputs(
+            command=self._command.Eval(context),
+            q=self._q.Eval(context),
+            qd=self._qd.Eval(context),
+            wrench=self._wrench.Eval(context),
+            status=self._status.Eval(context),
+        )
+        primed = x[_PRIMED] > 0.5
+        q_finite = bool(np.all(np.isfinite(inputs.q)))
+        if primed:
+            previous, velocity, center = x[_Q], x[_V], x[_CENTER]
+        else:
+            # First tick: the arm is where it was measured, at rest.
+            previous = inputs.q.copy() if q_finite else x[_Q]
+            velocity = np.zeros(6)
+            if cfg.workspace_center is not None:
+                center = np.asarray(cfg.workspace_center, dtype=float)
+            elif q_finite:
+                dh = (cfg.dh_d, cfg.dh_a, cfg.dh_alpha)
+                center = dh_tool_position(inputs.q, *dh, cfg.tool_offset)
+            else:
+                center = x[_CENTER]
+        new, values, counts = evaluate_checks(cfg, inputs, previous, x[_COUNTS], center)
+        latched = x[_FAULTS]
+        already = bool(np.any(latched > 0.5))
+        # Only the faults of the trip tick are latched: after it, the hold command departs from
+        # the controller's command and the stop sequence stops the script, which would add
+        # consequences (joint speed, program not running) to the causes.
+        faults = latched if already else new
+        tripped = bool(np.any(faults > 0.5))
+        if tripped:
+            command, velocity = hold_step(previous, velocity, cfg.stop_deceleration, self._dt)
+            values = x[_VALUES] if already else np.where(new > 0.5, values, 0.0)
+            trip_time = float(x[_TRIP_TIME]) if already else context.get_time()
+        else:
+            command = np.array(inputs.command, dtype=float)
+            velocity = np.clip(
+                (command - previous) / self._dt, -cfg.max_joint_speed, cfg.max_joint_speed
+            )
+            values = np.zeros(N_FAULTS)
+            trip_time = 0.0
+        value.set_value(
+            _Evaluation(faults, values, command, velocity, counts, center, trip_time, tripped)
+        )
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        ev = self._evaluate(context)
+        x = discrete_state.get_mutable_vector(self._state).get_mutable_value()
+        x[_Q] = ev.command
+        x[_V] = ev.velocity
+        x[_FAULTS] = ev.faults
+        x[_VALUES] = ev.values
+        x[_COUNTS] = ev.counts
+        x[_CENTER] = ev.center
+        x[_PRIMED] = 1.0
+        x[_TRIP_TIME] = ev.trip_time
+
+    def _calc_position(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._evaluate(context).command)
+
+    def _calc_fault(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._evaluate(context).faults)
+
+    def _calc_tripped(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, 1.0 if self._evaluate(context).tripped else 0.0)
+
+    # ---------------------------------------------------------------- for the runner
+
+    def fault_message(self, context: Context) -> str:
+        """'' while no fault is latched (or present at the inputs), else one line naming them.
+
+        `context` is this system's context (use GetMyContextFromRoot on a Diagram's)."""
+        ev = self._evaluate(context)
+        return format_fault_message(ev.faults, ev.values, ev.trip_time)
+
+    def faults(self, context: Context) -> list[str]:
+        """Names of the latched (or now present) faults."""
+        return fault_names(self._evaluate(context).faults)
+
+    def is_tripped(self, context: Context) -> bool:
+        return self._evaluate(context).tripped
+
+    def reset(self, context: Context) -> None:
+        """Clear the latch and re-prime on the next tick (hold ramp, box centre, stale counts).
+
+        The only way to clear a fault: call it between iterations, never automatically."""
+        context.get_mutable_discrete_state(self._state).SetFromVector(np.zeros(_STATE_SIZE))
