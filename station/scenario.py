@@ -54,22 +54,24 @@ class FtSensorSettings:
     lowpass_cutoff_hz: first-order low-pass corner (0 = no filter).
     """
 
-    sample_period_s: float = 0.004
+    sample_period_s: float = 0.008
     force_noise_std_N: float = 0.05
     torque_noise_std_Nm: float = 0.001
     noise_seed: int = 0
     force_bias_N: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     torque_bias_Nm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    lowpass_cutoff_hz: float = 100.0
+    lowpass_cutoff_hz: float = 40.0
 
 
 @dataclass
 class ServoGains:
-    """Joint PD gains of the position servo (N·m/rad, N·m·s/rad), shoulder_pan..wrist_3."""
+    """The position servo: joint PD gains (N·m/rad, N·m·s/rad), shoulder_pan..wrist_3, the
+    gravity feed-forward, and the time constant of the command smoothing (servoJ's lookahead)."""
 
     kp: list[float] = field(default_factory=lambda: [8000.0, 8000.0, 4000.0, 800.0, 800.0, 800.0])
     kd: list[float] = field(default_factory=lambda: [400.0, 400.0, 200.0, 16.0, 16.0, 16.0])
     gravity_compensation: bool = True
+    lookahead_time_constant_s: float = 0.05
 
 
 @dataclass
@@ -171,6 +173,7 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
         "plant_time_step_s": s.plant_time_step_s,
         "ft_sensor.sample_period_s": s.ft_sensor.sample_period_s,
         "visualization.publish_period_s": s.visualization.publish_period_s,
+        "servo.lookahead_time_constant_s": s.servo.lookahead_time_constant_s,
     }
     for name, value in positive.items():
         if not (math.isfinite(value) and value > 0.0):

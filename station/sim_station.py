@@ -14,8 +14,9 @@ ARCHITECTURE.md with the names the hardware interface will use:
             ft.wrench_ideal (6), contact_results, query_object, body_poses.
 
 The UR5 is position servoed like servoJ: the plant's PD-controlled joint actuators (SAP) track
-[q_c; q̇_c] (q̇_c the discrete derivative of the command), with the arm's and tool's gravity
-torques fed forward within the effort limits (`GravityCompensation`). The switch box lies on the
+the smoothed command, with the arm's and tool's gravity
+torques fed forward within the effort limits (`GravityCompensation`); the command is smoothed
+first by a first-order filter, the role of servoJ's lookahead time. The switch box lies on the
 table in front of the arm's zero pose with its panel facing up, so every press is downwards and
 every twist is about a vertical axis; `task_frames` gives each task's contact pose of the tool
 tip and `start_positions` the arm's joint angles for the task's start pose.
@@ -48,11 +49,17 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
 from pydrake.solvers import Solve
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    DiscreteValues,
+    LeafSystem,
+)
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
-    StateInterpolatorWithDiscreteDerivative,
+    LinearSystem,
 )
 
 from station.scenario import Scenario, validate_scenario
@@ -209,14 +216,14 @@ def solve_positions(
     X_W_tip: RigidTransform,
     seed: np.ndarray = NOMINAL_Q,
 ) -> np.ndarray:
-    """Joint angles putting the tip frame at X_W_tip (position 1e-6 m, orientation 1e-5 rad),
+    """Joint angles putting the tip frame at X_W_tip (position 1e-8 m, orientation 1e-6 rad),
     closest to the seed; raises RuntimeError if unreachable."""
     ik = InverseKinematics(plant)
     frame = plant.GetFrameByName(tip_frame, tool)
     p = X_W_tip.translation()
-    ik.AddPositionConstraint(frame, np.zeros(3), plant.world_frame(), p - 1e-6, p + 1e-6)
+    ik.AddPositionConstraint(frame, np.zeros(3), plant.world_frame(), p - 1e-8, p + 1e-8)
     ik.AddOrientationConstraint(
-        frame, RotationMatrix(), plant.world_frame(), X_W_tip.rotation(), 1e-5
+        frame, RotationMatrix(), plant.world_frame(), X_W_tip.rotation(), 1e-6
     )
     q = ik.q()
     prog = ik.get_mutable_prog()
@@ -238,32 +245,62 @@ def start_positions(scenario: Scenario) -> np.ndarray:
     )
 
 
+def servo_smoothing_filter(n: int, time_constant_s: float, time_step_s: float) -> LinearSystem:
+    """Discrete first-order smoothing of a joint position command, as servoJ's lookahead does.
+
+    State q_d (rad): q_d[k+1] = a q_d[k] + (1 - a) q_c[k], a = exp(-Δt / τ); output the PD
+    actuators' desired state [q_d; (q_c - q_d) / τ] (rad, rad/s). A C++ LinearSystem, so the
+    per-step cost stays out of Python.
+    """
+    a = math.exp(-time_step_s / time_constant_s)
+    eye = np.eye(n)
+    return LinearSystem(
+        A=a * eye,
+        B=(1.0 - a) * eye,
+        C=np.vstack([eye, -eye / time_constant_s]),
+        D=np.vstack([np.zeros((n, n)), eye / time_constant_s]),
+        time_period=time_step_s,
+    )
+
+
 class GravityCompensation(LeafSystem):
     """Feed-forward gravity torques of the arm + tool, clipped to the joint effort limits.
 
     Input port `ur5.state` (12): measured [q (rad); v (rad/s)]. Output port `actuation` (6,
     N·m): -τ_g(q) of the controller plant (UR5 + tool), clipped to ±effort limit, so that the
     PD servo only has to supply the tracking torques, as in the UR's own joint controllers.
+    The torques are refreshed every `update_period_s` and held in between (the arm moves well
+    under 1 rad/s, so they change by far less than a percent within a control period).
     """
 
-    def __init__(self, plant: MultibodyPlant, effort_limits: np.ndarray) -> None:
+    def __init__(
+        self, plant: MultibodyPlant, effort_limits: np.ndarray, update_period_s: float
+    ) -> None:
         super().__init__()
         self._plant = plant
-        # Scratch context of the controller plant: only its positions are written, per call.
+        # Scratch context of the controller plant: only its positions are written, per update.
         self._plant_context = plant.CreateDefaultContext()
         self._limits = np.asarray(effort_limits, dtype=float)
         nq = plant.num_positions()
-        self._state = self.DeclareVectorInputPort("ur5.state", 2 * nq)
         self._nq = nq
-        self.DeclareVectorOutputPort(
-            "actuation", nq, self._calc, prerequisites_of_calc={self._state.ticket()}
-        )
+        self._state = self.DeclareVectorInputPort("ur5.state", 2 * nq)
+        self._torque = self.DeclareDiscreteState(nq)
+        self.DeclarePeriodicDiscreteUpdateEvent(update_period_s, 0.0, self._update)
+        self.DeclareStateOutputPort("actuation", self._torque)
 
-    def _calc(self, context: Context, output: BasicVector) -> None:
-        q = self._state.Eval(context)[: self._nq]
+    def torques(self, q: np.ndarray) -> np.ndarray:
+        """-τ_g(q), clipped to the effort limits (N·m)."""
         self._plant.SetPositions(self._plant_context, q)
         tau_g = self._plant.CalcGravityGeneralizedForces(self._plant_context)
-        output.SetFromVector(np.clip(-tau_g, -self._limits, self._limits))
+        return np.clip(-tau_g, -self._limits, self._limits)
+
+    def reset(self, context: Context, q: np.ndarray) -> None:
+        """Hold the torques of configuration q until the first update."""
+        context.SetDiscreteState(self._torque, self.torques(q))
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        q = self._state.Eval(context)[: self._nq]
+        discrete_state.set_value(self._torque, self.torques(q))
 
 
 @dataclass
@@ -278,7 +315,8 @@ class SimStation:
     switch_box: ModelInstanceIndex
     mechanics: SwitchBoxMechanics
     sensor: FtSensorModel
-    interpolator: StateInterpolatorWithDiscreteDerivative
+    servo_filter: LinearSystem
+    gravity: GravityCompensation | None
     scenario: Scenario
     frames: TaskFrames
     q_start: np.ndarray
@@ -294,9 +332,9 @@ class SimStation:
         mech_context = self.mechanics.GetMyMutableContextFromRoot(root)
         latched = self.scenario.task == "reset_estop"
         self.mechanics.set_estop_latched(mech_context, latched, self.plant, plant_context)
-        self.interpolator.set_initial_position(
-            self.interpolator.GetMyMutableContextFromRoot(root), self.q_start
-        )
+        self.servo_filter.GetMyMutableContextFromRoot(root).SetDiscreteState(self.q_start)
+        if self.gravity is not None:
+            self.gravity.reset(self.gravity.GetMyMutableContextFromRoot(root), self.q_start)
         sensor_context = self.sensor.GetMyMutableContextFromRoot(root)
         self.sensor.reset(sensor_context)
         self.sensor.draw_noise(sensor_context, iteration)
@@ -347,29 +385,35 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
         effort[i] = actuator.effort_limit()
     plant.Finalize()
 
-    # The latch state machine runs with the plant: a faster period would only add events.
+    # The latch state machine runs at the control period: a faster one only adds Python calls
+    # (the latch reacts within 8 ms, well inside a press's 0.1 s at the bottom of its stroke).
     mechanics = add_switch_box_mechanics(
         builder,
         plant,
         box,
         SwitchBoxConfig(
-            preset=scenario.switch_preset, latch_update_period_s=scenario.plant_time_step_s
+            preset=scenario.switch_preset, latch_update_period_s=scenario.control_period_s
         ),
     )
 
-    # servoJ: the joint position command -> desired [q; v] of the PD actuators.
+    # servoJ: the joint position command -> desired [q; v] of the PD actuators, through the
+    # servo's first-order smoothing (what servoJ's lookahead time does on the UR).
     interpolator = builder.AddNamedSystem(
-        "servo_interpolator",
-        StateInterpolatorWithDiscreteDerivative(6, scenario.control_period_s, True),
+        "servo_smoothing",
+        servo_smoothing_filter(
+            6, scenario.servo.lookahead_time_constant_s, scenario.plant_time_step_s
+        ),
     )
-    builder.Connect(interpolator.GetOutputPort("state"), plant.get_desired_state_input_port(ur5))
-    builder.ExportInput(interpolator.GetInputPort("position"), "ur5.position")
+    builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(ur5))
+    builder.ExportInput(interpolator.get_input_port(), "ur5.position")
 
     controller_plant, _, _ = make_controller_plant()
     state_port = plant.get_state_output_port(ur5)
+    gravity = None
     if scenario.servo.gravity_compensation:
         gravity = builder.AddNamedSystem(
-            "gravity_compensation", GravityCompensation(controller_plant, effort)
+            "gravity_compensation",
+            GravityCompensation(controller_plant, effort, scenario.control_period_s),
         )
         builder.Connect(state_port, gravity.get_input_port())
         builder.Connect(gravity.get_output_port(), plant.get_actuation_input_port(ur5))
@@ -432,7 +476,8 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
         switch_box=box,
         mechanics=mechanics,
         sensor=sensor,
-        interpolator=interpolator,
+        servo_filter=interpolator,
+        gravity=gravity,
         scenario=scenario,
         frames=frames,
         q_start=q_start,

@@ -30,6 +30,7 @@ from pydrake.multibody.tree import Joint
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 STANDARD_GRAVITY_W = np.array([0.0, 0.0, -9.81])
+_FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])
 
 
 # --------------------------------------------------------------------------------------------
@@ -65,7 +66,7 @@ def environment_wrench_from_reaction(reaction_S: np.ndarray, weight_S: np.ndarra
 
 def spatial_force_to_wrench(force: SpatialForce) -> np.ndarray:
     """Drake's SpatialForce (rotational first) -> [Fx, Fy, Fz, Tx, Ty, Tz]."""
-    return np.roll(force.get_coeffs(), 3)
+    return force.get_coeffs()[_FORCE_FIRST]
 
 
 def lowpass_alpha(cutoff_hz: float, sample_period_s: float) -> float:

@@ -115,6 +115,9 @@ class TaskAxisConfig:
 
     kind: "translation" or "rotation"; X_WC: the contact pose of the tip frame (world = the arm's
     base frame); axial_offset_m: constant press depth along z_C for rotations;
+    velocity_lead_s: the target leads x_c by v_c times this (s), to make up for a position servo
+    that smooths its command with this time constant (servoJ's lookahead): the servo then ends
+    up at x_c while moving at v_c, as the admittance law expects of the robot;
     joint_velocity_limit_rad_s: |q̇| bound of the differential IK (UR5: π; kept lower);
     tip_speed_limit_m_s, tip_angular_speed_limit_rad_s: Cartesian speed bounds of the tip.
     """
@@ -123,6 +126,7 @@ class TaskAxisConfig:
     X_WC: RigidTransform
     control_period_s: float = 0.008
     axial_offset_m: float = 0.0
+    velocity_lead_s: float = 0.0
     joint_velocity_limit_rad_s: float = 1.5
     tip_speed_limit_m_s: float = 0.25
     tip_angular_speed_limit_rad_s: float = 3.0
@@ -201,8 +205,8 @@ class TaskAxisMeasurement(LeafSystem):
 class TaskAxisTarget(LeafSystem):
     """[x_c, v_c] -> the tip's target pose (abstract RigidTransform, world frame).
 
-    Input port: command (2): [x_c (m | rad), v_c]; v_c is not used (the differential IK derives
-    the motion from successive poses).
+    Input port: command (2): [x_c (m | rad), v_c (m/s | rad/s)]; the target is at
+    x_c + v_c · velocity_lead_s.
     Output port: X_WT_desired (RigidTransform).
     """
 
@@ -219,9 +223,10 @@ class TaskAxisTarget(LeafSystem):
         )
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
-        x_c = float(self._command.Eval(context)[0])
+        x_c, v_c = self._command.Eval(context)
         c = self._config
-        output.set_value(axis_target(c.kind, c.X_WC, x_c, c.axial_offset_m))
+        x = float(x_c + v_c * c.velocity_lead_s)
+        output.set_value(axis_target(c.kind, c.X_WC, x, c.axial_offset_m))
 
 
 def make_diff_ik_parameters(plant: MultibodyPlant, config: TaskAxisConfig) -> object:

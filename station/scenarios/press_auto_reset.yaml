@@ -6,11 +6,11 @@ contact_model: hydroelastic_with_fallback
 contact_approximation: sap
 switch_preset: paper
 ft_sensor:
-  sample_period_s: 0.004
+  sample_period_s: 0.008
   force_noise_std_N: 0.05
   torque_noise_std_Nm: 0.001
   noise_seed: 0
-  lowpass_cutoff_hz: 100.0
+  lowpass_cutoff_hz: 40.0
 learner: admittance
 visualization: {meshcat: false, contact_visualizer: true, publish_period_s: 0.032}
 hardware: false

@@ -1,0 +1,135 @@
+"""Tests of the F/T sensor model: the compensation math by hand, then the sensor in the station.
+
+In the station the oracle is the plant's own hydroelastic contact result: the force the switch
+exerts on the tool, which the gravity-compensated sensor must report (rotated into the sensor
+frame) within 2 % while a button is held pressed; in free space it must read ~0 in any pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.math import SpatialForce
+from pydrake.systems.analysis import Simulator
+
+from station.scenario import apply_overrides, load_scenario
+from station.sim_station import (
+    SimStation,
+    build_sim_station,
+    make_controller_plant,
+    solve_positions,
+    tip_target,
+)
+from systems.ft_sensor import (
+    environment_wrench_from_reaction,
+    lowpass_alpha,
+    noise_table,
+    spatial_force_to_wrench,
+    tool_weight_wrench,
+)
+
+G = np.array([0.0, 0.0, -9.81])
+NO_NOISE = "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0, lowpass_cutoff_hz: 0.0}}"
+
+
+def test_tool_weight_wrench_by_hand() -> None:
+    # Sensor z up: the weight is -m g along z, its moment about the origin is p × F.
+    w = tool_weight_wrench(np.eye(3), 0.25, np.array([0.01, 0.0, 0.02]), G)
+    np.testing.assert_allclose(w[:3], [0.0, 0.0, -2.4525])
+    np.testing.assert_allclose(w[3:], [0.0, 0.01 * 2.4525, 0.0])
+    # Sensor turned 90° about x (its y points down): the weight is +m g along y of the sensor.
+    R_WS = RotationMatrix.MakeXRotation(math.pi / 2)
+    w = tool_weight_wrench(R_WS.inverse().matrix(), 0.25, np.zeros(3), G)
+    np.testing.assert_allclose(w[:3], [0.0, -2.4525, 0.0], atol=1e-12)
+
+
+def test_environment_wrench_balances_reaction_and_weight() -> None:
+    weight = np.array([0.0, 0.0, -2.0, 0.1, 0.0, 0.0])
+    reaction = np.array([1.0, 0.0, 5.0, -0.1, 0.2, 0.0])  # what the weld does on the tool
+    env = environment_wrench_from_reaction(reaction, weight)
+    np.testing.assert_allclose(env + reaction + weight, 0.0)
+    force = SpatialForce([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])  # (torque, force)
+    np.testing.assert_allclose(spatial_force_to_wrench(force), [4, 5, 6, 1, 2, 3])
+
+
+def test_lowpass_and_noise_are_reproducible() -> None:
+    assert lowpass_alpha(0.0, 0.008) == 1.0
+    assert lowpass_alpha(40.0, 0.008) == pytest.approx(1.0 - math.exp(-2 * math.pi * 0.32))
+    a = noise_table(3, 7, 1000, 0.1, 0.002)
+    np.testing.assert_array_equal(a, noise_table(3, 7, 1000, 0.1, 0.002))
+    assert not np.allclose(a, noise_table(3, 8, 1000, 0.1, 0.002))  # a fresh draw per iteration
+    assert np.std(a[:, :3]) == pytest.approx(0.1, rel=0.1)
+    assert np.std(a[:, 3:]) == pytest.approx(0.002, rel=0.1)
+
+
+def _hold(station: SimStation, q_command: np.ndarray, duration_s: float) -> Simulator:
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    station.reset(context)
+    station.diagram.GetInputPort("ur5.position").FixValue(context, q_command)
+    simulator.AdvanceTo(duration_s)
+    return simulator
+
+
+def _contact_force_on_tool_W(station: SimStation, context) -> np.ndarray:
+    """Sum of the hydroelastic and point contact forces on the tool's bodies (world frame)."""
+    plant, inspector = station.plant, station.scene_graph.model_inspector()
+    tool_bodies = {
+        plant.GetBodyByName(name, station.tool).index() for name in ("tool", "ft_sensor")
+    }
+    results = station.diagram.GetOutputPort("contact_results").Eval(context)
+    total = np.zeros(3)
+    for i in range(results.num_hydroelastic_contacts()):
+        info = results.hydroelastic_contact_info(i)
+        # F_Ac_W acts on the body of geometry M; the body of N gets its negative.
+        body_m = plant.GetBodyFromFrameId(inspector.GetFrameId(info.contact_surface().id_M()))
+        sign = 1.0 if body_m.index() in tool_bodies else -1.0
+        total += sign * info.F_Ac_W().translational()
+    for i in range(results.num_point_pair_contacts()):
+        info = results.point_pair_contact_info(i)
+        sign = 1.0 if info.bodyB_index() in tool_bodies else -1.0
+        total += sign * info.contact_force()
+    return total
+
+
+def test_sensor_matches_contact_force_while_pressing_a_button() -> None:
+    scenario = load_scenario("press_auto_reset", NO_NOISE)
+    station = build_sim_station(scenario)
+    plant, _, tool = make_controller_plant()
+    target = tip_target(station.frames, 3.0e-3)
+    q = solve_positions(plant, tool, station.frames.tip_frame, target, station.q_start)
+    simulator = _hold(station, q, 0.6)
+    context = station.diagram.GetMyContextFromRoot(simulator.get_context())
+    contact_W = _contact_force_on_tool_W(station, context)
+    assert np.linalg.norm(contact_W) > 3.0  # really pressing (preload 2.5 N)
+    plant_context = station.plant.GetMyContextFromRoot(simulator.get_context())
+    R_WS = station.plant.GetFrameByName("ft_frame", station.tool).CalcPoseInWorld(plant_context)
+    expected_S = R_WS.rotation().inverse() @ contact_W
+    for port in ("ft.wrench", "ft.wrench_ideal"):
+        measured = station.diagram.GetOutputPort(port).Eval(context)[:3]
+        error = np.linalg.norm(measured - expected_S) / np.linalg.norm(expected_S)
+        assert error < 0.02, (port, measured, expected_S)
+    # The button pushes the tool back along the press axis (-z of the tip frame).
+    tip = station.plant.GetFrameByName(station.frames.tip_frame, station.tool)
+    z_tip_W = tip.CalcPoseInWorld(plant_context).rotation().col(2)
+    assert contact_W @ z_tip_W < -3.0
+
+
+@pytest.mark.parametrize("rpy_deg", [(0, 0, 0), (0, 60, 0), (90, 0, 30), (-45, 120, -60)])
+def test_sensor_reads_zero_in_free_space(rpy_deg: tuple[float, float, float]) -> None:
+    scenario = apply_overrides(load_scenario("press_auto_reset"), NO_NOISE)
+    station = build_sim_station(scenario)
+    # A pose 0.15 m above the box with the tool turned every way: gravity acts along all of the
+    # sensor's axes in turn.
+    X = RigidTransform(RollPitchYaw(np.radians(rpy_deg)), [-0.45, 0.0, 0.35])
+    plant, _, tool = make_controller_plant()
+    q = solve_positions(plant, tool, "ft_frame", X, station.q_start)
+    station.q_start = q  # start the hold at rest in the pose
+    simulator = _hold(station, q, 0.3)
+    context = station.diagram.GetMyContextFromRoot(simulator.get_context())
+    wrench = station.diagram.GetOutputPort("ft.wrench").Eval(context)
+    assert np.abs(wrench[:3]).max() < 0.02, wrench
+    assert np.abs(wrench[3:]).max() < 0.002, wrench

@@ -1,0 +1,212 @@
+"""System tests of the simulated station: scenarios, the port contract, each switch operation with
+a scripted motion through the task-axis adapter, the admittance loop, and one learning iteration.
+
+Success of an operation is read from the switch box's own `switch_state` output (the switch
+mechanics' flags), never from the controller's signals.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from station.iteration_runner import IterationRunner
+from station.metrics import episode_rmse
+from station.scenario import (
+    SCENARIOS_DIR,
+    Scenario,
+    apply_overrides,
+    dump_scenario,
+    load_scenario,
+    validate_scenario,
+)
+from station.sim_station import STATUS_FLAGS, MakeStation, build_sim_station
+from station.station_rig import (
+    build_station_rig,
+    reference_samples,
+    run_scripted,
+    station_task_reference,
+    stroke_samples,
+    task_stroke,
+)
+from station.tasks import TaskError, load_task
+
+TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
+# switch_state rows: button_1.pressed, button_2.pressed, knob.position_index, estop.latched,
+# estop.latch_state (0 unlatched, 1 latched, 2 released).
+BUTTON_1, KNOB, ESTOP_LATCHED, LATCH_STATE = 0, 2, 3, 4
+QUIET = "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenarios
+# ---------------------------------------------------------------------------------------------
+
+
+def test_every_task_has_a_valid_scenario_file() -> None:
+    for task in TASKS:
+        scenario = load_scenario(task)
+        assert scenario.task == task and not scenario.hardware
+        assert (SCENARIOS_DIR / f"{task}.yaml").is_file()
+    assert load_scenario("twist_gear_knob").resolved_tool_end == "knob"
+    assert load_scenario("reset_estop").resolved_device == "estop"
+    assert "plant_time_step_s" in dump_scenario(Scenario())
+
+
+def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
+    scenario = load_scenario("press_auto_reset", "{switch_preset: datasheet, device: button_2}")
+    assert scenario.switch_preset == "datasheet" and scenario.resolved_device == "button_2"
+    assert apply_overrides(scenario, "{hardware: true}").hardware
+    cases = [
+        ("{switch_preset: catalogue}", "switch_preset"),
+        ("{control_period_s: 0.005}", "control_period_s"),
+        ("{learner: magic}", "learner"),
+        ("{device: knob}", "device"),
+        ("{servo: {kp: [1, 2]}}", "servo.kp"),
+        ("{ft_sensor: {force_noise_std_N: -1}}", "ft_sensor.force_noise_std_N"),
+        ("{no_such_field: 1}", "no_such_field"),
+    ]
+    for override, field_name in cases:
+        with pytest.raises(TaskError) as error:
+            load_scenario("press_auto_reset", override)
+        message = str(error.value)
+        assert "press_auto_reset.yaml" in message and field_name in message, message
+        assert "\n" not in message
+    with pytest.raises(TaskError, match="task: got 'juggle', accepted press_auto_reset"):
+        validate_scenario(Scenario(task="juggle"), "cli")
+
+
+# ---------------------------------------------------------------------------------------------
+# The port contract and a smoke run
+# ---------------------------------------------------------------------------------------------
+
+
+def test_port_contract_names_and_sizes() -> None:
+    diagram = MakeStation(load_scenario("press_auto_reset"))
+    inputs = {diagram.get_input_port(i).get_name(): diagram.get_input_port(i)
+              for i in range(diagram.num_input_ports())}  # fmt: skip
+    assert list(inputs) == ["ur5.position"] and inputs["ur5.position"].size() == 6
+    outputs = {diagram.get_output_port(i).get_name(): diagram.get_output_port(i)
+               for i in range(diagram.num_output_ports())}  # fmt: skip
+    sizes = {
+        "ur5.position_measured": 6,
+        "ur5.velocity_estimated": 6,
+        "ur5.state_estimated": 12,
+        "ft.wrench": 6,
+        "station.status": len(STATUS_FLAGS),
+        "switch_state": 5,
+        "switch_positions": 5,
+    }
+    for name, size in sizes.items():
+        assert outputs[name].size() == size, name
+    for name in ("contact_results", "query_object", "body_poses"):
+        assert name in outputs
+
+
+def test_smoke_run_holds_the_start_pose() -> None:
+    station = build_sim_station(load_scenario("press_auto_reset"))
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    station.reset(context)
+    station.diagram.GetInputPort("ur5.position").FixValue(context, station.q_start)
+    simulator.AdvanceTo(0.2)
+    q = station.diagram.GetOutputPort("ur5.position_measured").Eval(context)
+    np.testing.assert_allclose(q, station.q_start, atol=2e-4)  # gravity fed forward: no sag
+    wrench = station.diagram.GetOutputPort("ft.wrench").Eval(context)
+    assert np.all(np.isfinite(wrench)) and np.abs(wrench[:3]).max() < 0.5  # noise σ 0.05 N
+    np.testing.assert_array_equal(station.diagram.GetOutputPort("station.status").Eval(context), 0)
+    np.testing.assert_array_equal(station.diagram.GetOutputPort("switch_state").Eval(context), 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The four operations, scripted (no learning, no admittance) through the task-axis adapter
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scripted() -> dict[str, dict[str, np.ndarray]]:
+    logs = {}
+    for task in TASKS:
+        scenario = load_scenario(task)
+        logs[task] = run_scripted(scenario, stroke_samples(task_stroke(scenario), 0.008))
+    return logs
+
+
+def test_button_is_pressed_then_released(scripted: dict) -> None:
+    state = scripted["press_auto_reset"]["switch_state"]
+    assert state[0, BUTTON_1] == 0 and state[:, BUTTON_1].max() == 1
+    assert state[-1, BUTTON_1] == 0  # momentary: back up once the tool has left
+    f = scripted["press_auto_reset"]["measured"][:, 2]
+    assert f.min() < -3.5  # the spring's ~4 N at the NO point, pushing back: f < 0
+
+
+def test_knob_is_turned_from_0_to_1(scripted: dict) -> None:
+    state = scripted["twist_gear_knob"]["switch_state"]
+    positions = scripted["twist_gear_knob"]["switch_positions"]
+    assert state[0, KNOB] == 0 and state[-1, KNOB] == 1
+    assert positions[-1, 2] == pytest.approx(math.pi / 2, abs=0.01)  # stays put at its stop
+    assert scripted["twist_gear_knob"]["measured"][:, 2].min() < -0.1  # the detent resisted
+
+
+def test_estop_is_pressed_and_latched(scripted: dict) -> None:
+    state = scripted["press_estop"]["switch_state"]
+    assert state[0, ESTOP_LATCHED] == 0 and state[-1, ESTOP_LATCHED] == 1
+    assert scripted["press_estop"]["measured"][-1, 1] < 0.0  # the tool has left the head
+
+
+def test_latched_estop_is_twisted_and_released(scripted: dict) -> None:
+    state = scripted["reset_estop"]["switch_state"]
+    assert state[0, ESTOP_LATCHED] == 1
+    assert state[-1, ESTOP_LATCHED] == 0 and state[-1, LATCH_STATE] == 2  # released
+
+
+# ---------------------------------------------------------------------------------------------
+# The admittance loop on the station
+# ---------------------------------------------------------------------------------------------
+
+
+def _hold_phase(rig, episode) -> np.ndarray:
+    t = np.arange(len(episode.command)) * rig.control_period_s
+    return (t > 1.0) & (t < 1.2)  # the bottom of the press stroke (STROKES)
+
+
+def test_admittance_backs_off_when_the_force_exceeds_the_reference() -> None:
+    scenario = load_scenario("press_auto_reset", QUIET)
+    dt = scenario.control_period_s
+    table = station_task_reference(scenario, "law")
+    n = int(round(table[-1, 0] / dt))
+    law = reference_samples(table, dt, n)
+    soft = law.copy()
+    soft[:, 2] = 0.0  # ask for no force at all: anything the button pushes back is too much
+    u0 = load_task("press_auto_reset").u0
+    results = {}
+    for name, reference in (("law", law), ("soft", soft)):
+        rig = build_station_rig(scenario, "admittance", reference, u0)
+        episode = IterationRunner(rig).run_episode(0)
+        hold = _hold_phase(rig, episode)
+        results[name] = (episode.command[hold, 0].mean(), episode.measured[hold, 2].mean())
+        x_r = episode.reference[hold, 1].mean()
+    (x_law, f_law), (x_soft, f_soft) = results["law"], results["soft"]
+    # Without a force reference the excess force makes the command retreat from x_r...
+    assert x_soft < x_r - 0.8e-3, (x_soft, x_r)
+    assert x_soft < x_law - 0.5e-3, (x_soft, x_law)
+    # ...and the tool pushes less hard (f < 0 while pressing).
+    assert f_law < f_soft < 0.0, (f_law, f_soft)
+
+
+def test_one_learning_iteration_on_the_station_rig() -> None:
+    scenario = load_scenario("press_auto_reset")
+    dt = scenario.control_period_s
+    table = station_task_reference(scenario, "law")
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    rig = build_station_rig(scenario, "admittance", reference, load_task("press_auto_reset").u0)
+    result = IterationRunner(rig).run(1)
+    assert not result.diverged and result.aborted == []
+    assert np.isfinite(result.rmse["position"][0]) and np.isfinite(result.rmse["force"][0])
+    assert result.rmse["position"][0] < 2e-3  # tracks within millimetres
+    episode = result.last
+    assert episode.measured.shape == (len(reference), 3)
+    assert episode_rmse(episode)["force"] == pytest.approx(result.rmse["force"][0])
