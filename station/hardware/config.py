@@ -1,0 +1,246 @@
+"""Configuration of the hardware interface (UR5 over ur_rtde + a wrist F/T sensor).
+
+`HardwareConfig` is loadable with `pydrake.common.yaml.yaml_load_typed` (this module must not
+postpone annotations, or the loader would see strings); the F/T source is the tagged union of
+`station.hardware.ft_drivers` (`ft_source: !OptoForceEthernetConfig {...}`).
+`validate_hardware_config` raises `HardwareConfigError` (a ValueError) with one line naming the
+field and what it accepts.
+
+Kinematics: the arm is modelled with the nominal UR5 CB3 DH table (`safety.dh_*`); per-unit
+calibration is limited to per-joint zero offsets (`kinematics.joint_offsets`).
+"""
+
+import ipaddress
+import math
+import re
+from dataclasses import dataclass, field, fields
+
+from pydrake.common.yaml import yaml_load_typed
+
+from station.hardware.ft_drivers import (
+    AtiNetFtConfig,
+    FtSourceConfig,
+    OptoForceEthernetConfig,
+    OptoForceUsbConfig,
+    RtdeTcpForceConfig,
+)
+from systems.safety_supervisor import SafetyConfig, validate_safety_config
+
+CONTROLLER_RATES_HZ = (125.0, 500.0)  # CB3, e-Series
+LOOKAHEAD_RANGE_S = (0.03, 0.2)
+GAIN_RANGE = (100.0, 2000.0)
+PACING_MODES = ("wait_period", "none")
+FT_KINDS = {
+    OptoForceEthernetConfig: "optoforce_ethernet",
+    AtiNetFtConfig: "ati_netft",
+    OptoForceUsbConfig: "optoforce_usb",
+    RtdeTcpForceConfig: "rtde_tcp_force",
+}
+#: Calibration offsets are corrections of a few mrad; anything large is a unit or sign mistake.
+MAX_JOINT_OFFSET_RAD = 0.1
+
+
+class HardwareConfigError(ValueError):
+    """A hardware configuration value outside what is accepted (one-line message)."""
+
+
+@dataclass
+class RtdeFlags:
+    """ur_rtde RTDEControlInterface flags (HARDWARE.md); the default is FLAG_UPLOAD_SCRIPT."""
+
+    upload_script: bool = True
+    use_ext_ur_cap: bool = False
+    verbose: bool = False
+    upper_range_registers: bool = False
+    no_wait: bool = False
+    custom_script: bool = False
+    # Needed when a URCap owns the controller's external_force_torque input.
+    no_ext_ft: bool = False
+    disable_remote_control_check: bool = False
+
+
+RTDE_FLAG_BITS = {
+    "upload_script": 1,
+    "use_ext_ur_cap": 2,
+    "verbose": 4,
+    "upper_range_registers": 8,
+    "no_wait": 16,
+    "custom_script": 32,
+    "no_ext_ft": 64,
+    "disable_remote_control_check": 128,
+}
+
+
+def rtde_flag_bits(flags: RtdeFlags) -> int:
+    """The integer `flags` argument of RTDEControlInterface."""
+    return sum(bit for name, bit in RTDE_FLAG_BITS.items() if getattr(flags, name))
+
+
+@dataclass
+class ToolConfig:
+    """The tool carried by the F/T sensor, for weight compensation (sensor frame, SI units).
+
+    sensor_rpy_in_tcp: orientation of the sensor frame in the controller's TCP frame (roll,
+    pitch, yaw in rad); zeros for a sensor aligned with the flange and a TCP without rotation.
+    With `rtde_tcp_force`, set mass 0 if the payload is configured on the controller (the UR
+    already removes it).
+    """
+
+    mass: float = 0.0
+    com: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    sensor_rpy_in_tcp: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
+class KinematicsCalibration:
+    """Per-joint zero offsets (rad): q_model = q_robot + joint_offsets. The DH is nominal."""
+
+    joint_offsets: list[float] = field(default_factory=lambda: [0.0] * 6)
+
+
+@dataclass
+class HardwareConfig:
+    """Everything the hardware interface needs.
+
+    robot_ip: the controller; a non-loopback address also needs allow_non_loopback (keeps tests
+        and emulation from reaching a real robot by accident).
+    controller_rate_hz: 125 (CB3) or 500 (e-Series): the RTDE frequency and the control period
+        of the interface and of its safety supervisor (safety.control_period_s is taken from it).
+    servoj_lookahead_s (0.03-0.2), servoj_gain (100-2000): servoJ's smoothing and gain.
+    watchdog_min_frequency_hz: setWatchdog; the script stops if no command arrives this often.
+    connect_timeout_s: reachability probe of the RTDE and dashboard ports before ur_rtde is
+        constructed (ur_rtde itself has no connect timeout).
+    rt_priority: ur_rtde's receive/control thread priority (0: leave alone).
+    stale_cycles: consecutive ticks without a new controller timestamp before TIMESTAMP_FROZEN.
+    pacing: "wait_period" paces every tick on ur_rtde's initPeriod/waitPeriod (one servoJ per
+        control period however fast the Simulator runs); "none" leaves pacing to the caller
+        (e.g. Simulator.set_target_realtime_rate(1.0)).
+    ft_first_sample_timeout_s: how long connecting waits for the first valid F/T sample.
+    """
+
+    robot_ip: str = "127.0.0.1"
+    allow_non_loopback: bool = False
+    controller_rate_hz: float = 125.0
+    servoj_lookahead_s: float = 0.1
+    servoj_gain: float = 300.0
+    watchdog_min_frequency_hz: float = 10.0
+    rtde_flags: RtdeFlags = field(default_factory=RtdeFlags)
+    connect_timeout_s: float = 1.0
+    rt_priority: int = 0
+    ft_source: FtSourceConfig = field(default_factory=OptoForceEthernetConfig)
+    ft_first_sample_timeout_s: float = 0.5
+    tool: ToolConfig = field(default_factory=ToolConfig)
+    kinematics: KinematicsCalibration = field(default_factory=KinematicsCalibration)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    stale_cycles: int = 3
+    pacing: str = "wait_period"
+
+    @property
+    def control_period_s(self) -> float:
+        return 1.0 / self.controller_rate_hz
+
+
+def _error(name: str, value: object, accepted: str) -> HardwareConfigError:
+    return HardwareConfigError(f"hardware.{name} = {value!r}; accepted: {accepted}")
+
+
+def _number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_range(name: str, value: object, low: float, high: float, unit: str = "") -> None:
+    if not (_number(value) and low <= value <= high):  # type: ignore[operator]
+        raise _error(name, value, f"{low:g}-{high:g}{unit}")
+
+
+def _check_vector(name: str, value: object, size: int) -> None:
+    ok = isinstance(value, list | tuple) and len(value) == size and all(map(_number, value))
+    if not ok:
+        raise _error(name, value, f"{size} finite numbers")
+
+
+def validate_ft_source(config: object) -> None:
+    """The F/T source must be one of the tagged configs with its own `kind`."""
+    kinds = ", ".join(FT_KINDS.values())
+    expected = FT_KINDS.get(type(config))
+    kind = getattr(config, "kind", type(config).__name__)
+    if expected is None or kind != expected:
+        raise _error("ft_source.kind", kind, kinds)
+    stale = getattr(config, "stale_after_s", None)
+    if not (_number(stale) and 0 < stale <= 1.0):  # type: ignore[operator]
+        raise _error("ft_source.stale_after_s", stale, "0-1 s (> 0)")
+
+
+def validate_hardware_config(config: HardwareConfig) -> None:
+    """Raise HardwareConfigError (one line: field, value, what is accepted) on the first bad
+    field."""
+    if not isinstance(config, HardwareConfig):
+        raise HardwareConfigError(f"expected a HardwareConfig, got {type(config).__name__}")
+    ip = config.robot_ip
+    try:
+        loopback = ipaddress.ip_address(ip).is_loopback
+    except ValueError:
+        if ip != "localhost":
+            raise _error("robot_ip", ip, "an IPv4/IPv6 address or 'localhost'") from None
+        loopback = True
+    if not loopback and not config.allow_non_loopback:
+        raise _error("robot_ip", ip, "loopback unless allow_non_loopback is true (a real robot)")
+    if config.controller_rate_hz not in CONTROLLER_RATES_HZ:
+        raise _error("controller_rate_hz", config.controller_rate_hz, "125 (CB3) or 500 (e-Series)")
+    _check_range("servoj_lookahead_s", config.servoj_lookahead_s, *LOOKAHEAD_RANGE_S, " s")
+    _check_range("servoj_gain", config.servoj_gain, *GAIN_RANGE)
+    _check_range(
+        "watchdog_min_frequency_hz",
+        config.watchdog_min_frequency_hz,
+        1.0,
+        config.controller_rate_hz,
+        " Hz (at most the controller rate)",
+    )
+    _check_range("connect_timeout_s", config.connect_timeout_s, 0.01, 30.0, " s")
+    _check_range("ft_first_sample_timeout_s", config.ft_first_sample_timeout_s, 0.01, 10.0, " s")
+    if not isinstance(config.rt_priority, int) or not 0 <= config.rt_priority <= 99:
+        raise _error("rt_priority", config.rt_priority, "an int 0-99")
+    if not isinstance(config.rtde_flags, RtdeFlags):
+        raise _error("rtde_flags", config.rtde_flags, "an RtdeFlags mapping of booleans")
+    for flag in fields(RtdeFlags):
+        if not isinstance(getattr(config.rtde_flags, flag.name), bool):
+            raise _error(f"rtde_flags.{flag.name}", getattr(config.rtde_flags, flag.name), "bool")
+    validate_ft_source(config.ft_source)
+    if not (_number(config.tool.mass) and config.tool.mass >= 0):
+        raise _error("tool.mass", config.tool.mass, "a finite number >= 0 (kg)")
+    _check_vector("tool.com", config.tool.com, 3)
+    _check_vector("tool.sensor_rpy_in_tcp", config.tool.sensor_rpy_in_tcp, 3)
+    offsets = config.kinematics.joint_offsets
+    _check_vector("kinematics.joint_offsets", offsets, 6)
+    if any(abs(v) > MAX_JOINT_OFFSET_RAD for v in offsets):
+        raise _error("kinematics.joint_offsets", offsets, f"|offset| <= {MAX_JOINT_OFFSET_RAD} rad")
+    if not isinstance(config.stale_cycles, int) or not 1 <= config.stale_cycles <= 100:
+        raise _error("stale_cycles", config.stale_cycles, "an int 1-100")
+    if config.pacing not in PACING_MODES:
+        raise _error("pacing", config.pacing, " or ".join(PACING_MODES))
+    try:
+        validate_safety_config(config.safety, prefix="hardware.safety.")
+    except ValueError as err:
+        raise HardwareConfigError(str(err)) from None
+
+
+def load_hardware_config(filename: str | None = None, data: str | None = None) -> HardwareConfig:
+    """Load (from a YAML file or string) and validate; errors name the file and the field."""
+    where = filename or "<string>"
+    try:
+        if filename is not None:
+            config = yaml_load_typed(schema=HardwareConfig, filename=filename)
+        else:
+            config = yaml_load_typed(schema=HardwareConfig, data=data or "{}")
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        tag = re.search(r"type tag value '([^']*)' did not match .* for '([^']*)'", first)
+        if tag:
+            tags = ", ".join(f"!{cls.__name__}" for cls in FT_KINDS)
+            first = f"hardware.{tag.group(2)}: unknown tag !{tag.group(1)}; accepted: {tags}"
+        raise HardwareConfigError(f"{where}: {first}") from None
+    try:
+        validate_hardware_config(config)
+    except HardwareConfigError as err:
+        raise HardwareConfigError(f"{where}: {err}") from None
+    return config

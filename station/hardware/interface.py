@@ -1,0 +1,702 @@
+"""The hardware interface: a real (or emulated) UR5 over ur_rtde and a wrist F/T sensor, behind
+the simulated station's port contract (ARCHITECTURE.md).
+
+`MakeHardwareInterface(config)` returns a `HardwareInterface` Diagram with exactly the station's
+ports:
+
+    input   ur5.position (6, rad)            servoJ joint position command
+    outputs ur5.position_measured (6, rad)   getActualQ (+ calibration offsets)
+            ur5.velocity_estimated (6, rad/s) getActualQd
+            ur5.state_estimated (12)         [q; q̇]
+            ft.wrench (6, N, N·m)            environment's wrench on the tool, sensor frame, tool
+                                             weight compensated; NaN while the sample is invalid
+            station.status (8)               fault flags, layout of systems/safety_supervisor.py
+
+Inside, the command goes through a `SafetySupervisor` (the interface never drives the arm without
+the second safety layer) to `UrRtdeDriver`, whose periodic update at the controller rate is the
+whole I/O cycle: pace, read the controller (q, q̇, TCP pose, timestamp, safety bits, runtime state,
+isConnected of both interfaces), poll the F/T source, fill `station.status`, and then either send
+one servoJ (and kick the watchdog) or, on any fault or a supervisor trip, run the stop sequence
+servoStop → stopScript → disconnect. It never resumes by itself: `reconnect()` is explicit.
+
+Pacing: with `pacing: wait_period` each tick starts with ur_rtde's waitPeriod on the previous
+tick's initPeriod, so the I/O points sit on a fixed grid of the control period whatever the rest
+of the Diagram costs (as long as a tick fits in a period) and the Simulator needs no real-time
+rate. waitPeriod releases the GIL (measured), so the F/T receiver thread keeps stamping packets.
+With `pacing: none` the caller paces (Simulator.set_target_realtime_rate(1.0)).
+
+Connection: the build checks the configuration and that the RTDE and dashboard ports accept TCP
+within `connect_timeout_s` (ur_rtde has no timeout of its own), so a bad address fails at once with
+`HardwareConnectionError`. ur_rtde is imported and constructed only in the initialization event
+(`Simulator.Initialize()`), right before the first tick, because setWatchdog must be followed by
+commands within 1/min_frequency. ur_rtde holds the GIL in its constructors: never run a
+controller emulator in the same process.
+
+Frames: the TCP pose is the controller's (base frame); gravity is taken along -z of the robot
+base (an upright base). The UR5 kinematics elsewhere are the nominal DH; only per-joint offsets
+are calibrated (q_model = q_robot + offsets).
+"""
+
+import dataclasses
+import math
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.geometry import Meshcat
+from pydrake.math import RollPitchYaw, RotationMatrix
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    Diagram,
+    DiagramBuilder,
+    DiscreteValues,
+    LeafSystem,
+)
+
+from station.hardware import ft_drivers as ft
+from station.hardware.config import (
+    HardwareConfig,
+    HardwareConfigError,
+    rtde_flag_bits,
+    validate_hardware_config,
+)
+from systems import safety_supervisor as ss
+
+RTDE_PORT = 30004
+DASHBOARD_PORT = 29999
+RUNTIME_PLAYING = 2
+
+# safety_status_bits (UR RTDE guide): which bits mean "the arm was stopped by the safety system".
+SAFETY_PROTECTIVE_BITS = (1 << 2) | (1 << 4) | (1 << 8) | (1 << 9) | (1 << 10)  # protective,
+# safeguard, violation, fault, stopped due to safety
+SAFETY_EMERGENCY_BITS = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, emergency stopped
+
+TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
+TICK_LOG_COLUMNS = (
+    "host_time",
+    "rtde_timestamp",
+    "safety_bits",
+    "runtime_state",
+    "connected",
+    "ft_valid",
+    "status_bits",
+    "servoj_sent",
+    "compute_s",
+)
+
+
+class HardwareConnectionError(ValueError):
+    """The robot or the sensor cannot be reached or does not behave as configured."""
+
+
+# --------------------------------------------------------------------------------------------
+# Pure parts
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RtdeReading:
+    """One tick's reading of the controller (robot units: rad, m, axis-angle, s)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    tcp_pose: np.ndarray
+    timestamp: float
+    safety_bits: int
+    runtime_state: int
+    receive_connected: bool
+    control_connected: bool
+
+
+def probe_reachable(host: str, ports: tuple[int, ...], timeout_s: float) -> None:
+    """Plain TCP connects to each port; HardwareConnectionError (one line) on the first failure."""
+    for port in ports:
+        try:
+            with socket.create_connection((host, port), timeout=timeout_s):
+                pass
+        except OSError as err:
+            why = err.strerror or type(err).__name__
+            raise HardwareConnectionError(
+                f"robot_ip {host}: nothing accepts TCP on port {port} within {timeout_s:g} s "
+                f"({why}); is the controller (or apps.emulate_ur) running?"
+            ) from None
+
+
+def status_from_reading(reading: RtdeReading, frozen_ticks: int, stale_cycles: int) -> np.ndarray:
+    """The controller's part of `station.status`."""
+    status = np.zeros(ss.STATUS_SIZE)
+    if not (reading.receive_connected and reading.control_connected):
+        status[ss.LINK_LOST] = 1.0
+    if frozen_ticks > stale_cycles:
+        status[ss.TIMESTAMP_FROZEN] = 1.0
+    if reading.safety_bits & SAFETY_PROTECTIVE_BITS:
+        status[ss.PROTECTIVE_STOP] = 1.0
+    if reading.safety_bits & SAFETY_EMERGENCY_BITS:
+        status[ss.EMERGENCY_STOP] = 1.0
+    if reading.runtime_state != RUNTIME_PLAYING:
+        status[ss.PROGRAM_NOT_RUNNING] = 1.0
+    return status
+
+
+def status_from_ft(sample: ft.FtSample) -> np.ndarray:
+    """The F/T part of `station.status`: stale, non-finite or otherwise invalid."""
+    status = np.zeros(ss.STATUS_SIZE)
+    if sample.valid:
+        return status
+    if sample.reason in ("stale", "no sample yet"):
+        status[ss.FT_STALE] = 1.0
+    elif sample.reason.startswith("non-finite"):
+        status[ss.FT_NONFINITE] = 1.0
+    else:
+        status[ss.FT_INVALID] = 1.0
+    return status
+
+
+def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """UR axis-angle [rx, ry, rz] → rotation matrix."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.eye(3)
+    return RotationMatrix(AngleAxis(angle, np.asarray(rotvec) / angle)).matrix()
+
+
+@dataclass
+class ToolLoad:
+    """The tool's weight parameters: mass (kg), centre of mass in the sensor frame (m)."""
+
+    mass: float
+    com: np.ndarray
+
+
+def environment_wrench(
+    sample: ft.FtSample,
+    base_axes: bool,
+    R_BT: np.ndarray,
+    R_TS: np.ndarray,
+    tool: ToolLoad,
+    R_BS_at_bias: np.ndarray | None,
+) -> np.ndarray:
+    """The sensor-frame, tool-weight compensated wrench of a sample; NaN when it is invalid.
+
+    `base_axes`: the sample is in robot base axes (the UR's actual_TCP_force), turned into the
+    sensor's axes here (its moment stays about the TCP). Gravity is -z of the base.
+    """
+    if not sample.valid:
+        return np.full(6, np.nan)
+    R_BS = R_BT @ R_TS
+    wrench = np.asarray(sample.wrench, dtype=float)
+    if base_axes:
+        wrench = np.concatenate([R_BS.T @ wrench[:3], R_BS.T @ wrench[3:]])
+    if tool.mass == 0.0:
+        return wrench
+    return ft.compensate_tool_weight(wrench, tool.mass, tool.com, R_BS, R_BS_at_bias)
+
+
+def controller_period(timestamps: list[float]) -> float:
+    """Median step of a controller timestamp sequence (repeats ignored); NaN with too few."""
+    steps = np.diff(np.asarray(timestamps, dtype=float))
+    steps = steps[steps > 0]
+    return float(np.median(steps)) if steps.size else math.nan
+
+
+def first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+# --------------------------------------------------------------------------------------------
+# Connecting (the only place ur_rtde is imported)
+# --------------------------------------------------------------------------------------------
+
+Connector = Callable[[HardwareConfig], tuple[object, object]]
+
+
+def connect_ur_rtde(config: HardwareConfig) -> tuple[object, object]:
+    """(control, receive) ur_rtde interfaces, or HardwareConnectionError with one line."""
+    probe_reachable(config.robot_ip, (RTDE_PORT, DASHBOARD_PORT), config.connect_timeout_s)
+    try:
+        import rtde_control
+        import rtde_receive
+    except ImportError:
+        raise HardwareConnectionError(
+            "ur_rtde is not installed; pip install 'ur-rtde==1.6.5' (extra 'hardware')"
+        ) from None
+    receive = control = None
+    try:
+        receive = rtde_receive.RTDEReceiveInterface(
+            config.robot_ip,
+            config.controller_rate_hz,
+            [],
+            False,
+            config.rtde_flags.upper_range_registers,
+            config.rt_priority,
+        )
+        control = rtde_control.RTDEControlInterface(
+            config.robot_ip,
+            config.controller_rate_hz,
+            rtde_flag_bits(config.rtde_flags),
+            50002,
+            config.rt_priority,
+        )
+    except RuntimeError as err:
+        if receive is not None:
+            receive.disconnect()
+        raise HardwareConnectionError(
+            f"robot_ip {config.robot_ip}: ur_rtde could not connect: {first_line(err)}"
+        ) from None
+    return control, receive
+
+
+def make_ft_for(config: HardwareConfig, control: object, receive: object) -> ft.FtSource:
+    """The configured F/T source, wired to ur_rtde for `rtde_tcp_force`."""
+    source_config = config.ft_source
+    if isinstance(source_config, ft.RtdeTcpForceConfig):
+        return ft.make_ft_source(
+            source_config,
+            get_force=receive.getActualTCPForce,  # type: ignore[attr-defined]
+            get_timestamp=receive.getTimestamp,  # type: ignore[attr-defined]
+            zero=control.zeroFtSensor,  # type: ignore[attr-defined]
+        )
+    if isinstance(source_config, ft.OptoForceUsbConfig):
+        raise HardwareConfigError(
+            "hardware.ft_source.kind = 'optoforce_usb' is not supported by the hardware "
+            "interface yet (it needs a serial reader); accepted: optoforce_ethernet, ati_netft, "
+            "rtde_tcp_force"
+        )
+    return ft.make_ft_source(source_config)
+
+
+# --------------------------------------------------------------------------------------------
+# The driver LeafSystem
+# --------------------------------------------------------------------------------------------
+
+
+class UrRtdeDriver(LeafSystem):
+    """The I/O cycle with the controller and the F/T sensor, one periodic update per period.
+
+    Input ports:
+        ur5.position (6, rad): the (supervised) servoJ command of this tick
+        stop_request (1): > 0.5 runs the stop sequence instead of servoJ
+    Output ports (from state, so loops through this system are not algebraic):
+        ur5.position_measured (6, rad), ur5.velocity_estimated (6, rad/s),
+        ur5.state_estimated (12), ft.wrench (6, N, N·m), station.status (8)
+
+    The ur_rtde objects and the F/T source live on this object, not in the context: one driver
+    talks to one robot, so use one context per driver.
+    """
+
+    def __init__(
+        self,
+        config: HardwareConfig,
+        connector: Connector = connect_ur_rtde,
+        ft_factory: Callable[[HardwareConfig, object, object], ft.FtSource] = make_ft_for,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        super().__init__()
+        self.config = config
+        self._dt = config.control_period_s
+        self._connector = connector
+        self._ft_factory = ft_factory
+        self._clock = clock
+        self._offsets = np.asarray(config.kinematics.joint_offsets, dtype=float)
+        self._R_TS = RollPitchYaw(config.tool.sensor_rpy_in_tcp).ToRotationMatrix().matrix()
+        self._tool = ToolLoad(config.tool.mass, np.asarray(config.tool.com, dtype=float))
+        self._base_axes = isinstance(config.ft_source, ft.RtdeTcpForceConfig)
+        self._R_BS_at_bias: np.ndarray | None = None
+
+        self._command = self.DeclareVectorInputPort("ur5.position", 6)
+        self._stop_request = self.DeclareVectorInputPort("stop_request", 1)
+        nan6 = np.full(6, np.nan)
+        self._q = self.DeclareDiscreteState(nan6)
+        self._qd = self.DeclareDiscreteState(nan6)
+        self._wrench = self.DeclareDiscreteState(nan6)
+        self._status = self.DeclareDiscreteState(np.zeros(ss.STATUS_SIZE))
+        self.DeclareStateOutputPort("ur5.position_measured", self._q)
+        self.DeclareStateOutputPort("ur5.velocity_estimated", self._qd)
+        self.DeclareVectorOutputPort(
+            "ur5.state_estimated", 12, self._calc_state, prerequisites_of_calc={self.xd_ticket()}
+        )
+        self.DeclareStateOutputPort("ft.wrench", self._wrench)
+        self.DeclareStateOutputPort("station.status", self._status)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._tick)
+
+        self._control: object | None = None
+        self._receive: object | None = None
+        self._ft: ft.FtSource | None = None
+        self._stopped = False
+        self.stop_reason = ""
+        self.stop_events: list[tuple[str, object]] = []
+        self.stop_duration_s = 0.0
+        self._latched_status = np.zeros(ss.STATUS_SIZE)
+        self._t_cycle: object | None = None
+        self._last_timestamp: float | None = None
+        self._frozen_ticks = 0
+        self.servoj_count = 0
+        self.detected_controller_period_s = math.nan
+        self._log = np.full((TICK_LOG_ROWS, len(TICK_LOG_COLUMNS)), np.nan)
+        self._log_rows = 0
+
+    # ---------------------------------------------------------------- connection
+
+    @property
+    def connected(self) -> bool:
+        return self._control is not None and not self._stopped
+
+    @property
+    def stopped(self) -> bool:
+        return self._stopped
+
+    def connect(self) -> None:
+        """Open the F/T source and ur_rtde, set the watchdog, check the rate and the first F/T
+        sample. Everything opened is closed again if a step fails."""
+        if self._control is not None:
+            return
+        cfg = self.config
+        control, receive = self._connector(cfg)
+        try:
+            # Right after connecting: without it a crashed client leaves the last command on.
+            control.setWatchdog(cfg.watchdog_min_frequency_hz)  # type: ignore[attr-defined]
+            self._check_rate(control, receive)
+            source = self._ft_factory(cfg, control, receive)
+        except BaseException:
+            self._close_rtde(control, receive)
+            raise
+        try:
+            start = getattr(source, "start", None)
+            if start is not None:
+                start()
+            self._wait_first_sample(source, control)
+        except BaseException:
+            source.close()
+            self._close_rtde(control, receive)
+            raise
+        self._control, self._receive, self._ft = control, receive, source
+        self._stopped = False
+        self.stop_reason = ""
+        self.stop_events = []
+        self._latched_status = np.zeros(ss.STATUS_SIZE)
+        self._t_cycle = None
+        self._last_timestamp = None
+        self._frozen_ticks = 0
+
+    def _check_rate(self, control: object, receive: object) -> None:
+        """The controller streams at its own rate whatever ur_rtde asked for: compare."""
+        stamps = [receive.getTimestamp()]  # type: ignore[attr-defined]
+        deadline = self._clock() + 0.3
+        while len(set(stamps)) < 4 and self._clock() < deadline:
+            control.kickWatchdog()  # type: ignore[attr-defined]
+            time.sleep(0.0005)
+            stamps.append(receive.getTimestamp())  # type: ignore[attr-defined]
+        period = controller_period(stamps)
+        self.detected_controller_period_s = period
+        expected = self._dt
+        if not (abs(period - expected) < 0.25 * expected):
+            seen = f"{1.0 / period:.0f} Hz" if period > 0 else "no new data"
+            raise HardwareConnectionError(
+                f"hardware.controller_rate_hz = {self.config.controller_rate_hz:g} but the "
+                f"controller at {self.config.robot_ip} streams at {seen}; accepted: the "
+                "controller's own rate (125 CB3, 500 e-Series)"
+            )
+
+    def _wait_first_sample(self, source: ft.FtSource, control: object) -> None:
+        deadline = self._clock() + self.config.ft_first_sample_timeout_s
+        sample = source.latest()
+        while not sample.valid and self._clock() < deadline:
+            control.kickWatchdog()  # type: ignore[attr-defined]
+            time.sleep(0.002)
+            sample = source.latest()
+        if not sample.valid:
+            raise HardwareConnectionError(
+                f"hardware.ft_source ({self.config.ft_source.kind}): no valid sample within "
+                f"{self.config.ft_first_sample_timeout_s:g} s ({sample.reason})"
+            )
+
+    @staticmethod
+    def _close_rtde(control: object, receive: object) -> None:
+        for handle in (control, receive):
+            try:
+                handle.disconnect()  # type: ignore[attr-defined]
+            except Exception:  # noqa: BLE001 - closing after a failure: keep the first error
+                pass
+
+    # ---------------------------------------------------------------- the cycle
+
+    def _read(self) -> RtdeReading:
+        receive, control = self._receive, self._control
+        return RtdeReading(
+            q=np.asarray(receive.getActualQ(), dtype=float),  # type: ignore[attr-defined]
+            qd=np.asarray(receive.getActualQd(), dtype=float),  # type: ignore[attr-defined]
+            tcp_pose=np.asarray(receive.getActualTCPPose(), dtype=float),  # type: ignore[attr-defined]
+            timestamp=float(receive.getTimestamp()),  # type: ignore[attr-defined]
+            safety_bits=int(receive.getSafetyStatusBits()),  # type: ignore[attr-defined]
+            runtime_state=int(receive.getRuntimeState()),  # type: ignore[attr-defined]
+            receive_connected=bool(receive.isConnected()),  # type: ignore[attr-defined]
+            control_connected=bool(control.isConnected()),  # type: ignore[attr-defined]
+        )
+
+    def _observe(self) -> tuple[RtdeReading, ft.FtSample, np.ndarray, np.ndarray]:
+        """Read everything once; returns (reading, sample, status, wrench)."""
+        reading = self._read()
+        sample = self._ft.latest()  # type: ignore[union-attr]
+        if self._last_timestamp is not None and reading.timestamp == self._last_timestamp:
+            self._frozen_ticks += 1
+        else:
+            self._frozen_ticks = 0
+        self._last_timestamp = reading.timestamp
+        status = np.maximum(
+            status_from_reading(reading, self._frozen_ticks, self.config.stale_cycles),
+            status_from_ft(sample),
+        )
+        R_BT = rotation_from_rotvec(reading.tcp_pose[3:])
+        wrench = environment_wrench(
+            sample, self._base_axes, R_BT, self._R_TS, self._tool, self._R_BS_at_bias
+        )
+        return reading, sample, status, wrench
+
+    def _write(self, state: DiscreteValues, reading: RtdeReading, wrench, status) -> None:
+        state.get_mutable_vector(self._q).SetFromVector(reading.q + self._offsets)
+        state.get_mutable_vector(self._qd).SetFromVector(reading.qd)
+        state.get_mutable_vector(self._wrench).SetFromVector(wrench)
+        state.get_mutable_vector(self._status).SetFromVector(status)
+
+    def _initialize(self, context: Context, state: DiscreteValues) -> None:
+        if self._stopped:
+            # Never resume by itself: the outputs keep the last reading and the fault flags.
+            state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
+            return
+        self.connect()
+        reading, _sample, status, wrench = self._observe()
+        self._write(state, reading, wrench, status)
+        self._t_cycle = None
+
+    def _tick(self, context: Context, state: DiscreteValues) -> None:
+        if self._control is None or self._stopped:
+            state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
+            return
+        cfg = self.config
+        control = self._control
+        if cfg.pacing == "wait_period":
+            if self._t_cycle is not None:
+                control.waitPeriod(self._t_cycle)  # type: ignore[attr-defined]
+            self._t_cycle = control.initPeriod()  # type: ignore[attr-defined]
+        started = self._clock()
+        reading, sample, status, wrench = self._observe()
+        sent = False
+        if np.any(status > 0.5):
+            compute = self._clock() - started
+            self.stop("station.status: " + ", ".join(ss.fault_names(status)), status)
+        elif self._stop_request.Eval(context)[0] > 0.5:
+            compute = self._clock() - started
+            self.stop("safety supervisor tripped", status)
+        else:
+            command = self._command.Eval(context) - self._offsets
+            if not np.all(np.isfinite(command)):
+                compute = self._clock() - started
+                self.stop("non-finite joint command", status)
+            else:
+                control.servoJ(  # type: ignore[attr-defined]
+                    command.tolist(), 0.0, 0.0, self._dt, cfg.servoj_lookahead_s, cfg.servoj_gain
+                )
+                control.kickWatchdog()  # type: ignore[attr-defined]
+                self.servoj_count += 1
+                sent = True
+                compute = self._clock() - started
+        if self._stopped:
+            status = self._latched_status
+        self._write(state, reading, wrench, status)
+        self._record(reading, sample, status, sent, compute, started)
+
+    def _record(self, reading, sample, status, sent: bool, compute: float, at: float) -> None:
+        bits = int(sum(1 << i for i, v in enumerate(status) if v > 0.5))
+        row = self._log_rows % TICK_LOG_ROWS
+        self._log[row] = (
+            at,
+            reading.timestamp,
+            reading.safety_bits,
+            reading.runtime_state,
+            float(reading.receive_connected and reading.control_connected),
+            float(sample.valid),
+            bits,
+            float(sent),
+            compute,
+        )
+        self._log_rows += 1
+
+    def _calc_state(self, context: Context, output: BasicVector) -> None:
+        q = context.get_discrete_state(self._q).get_value()
+        qd = context.get_discrete_state(self._qd).get_value()
+        output.SetFromVector(np.concatenate([q, qd]))
+
+    # ---------------------------------------------------------------- stopping
+
+    def stop(self, reason: str, status: np.ndarray | None = None) -> None:
+        """servoStop (bounded deceleration) → stopScript → disconnect, once; latches the reason
+        and the status flags. Safe to call at any time (shutdown, faults)."""
+        if self._stopped or self._control is None:
+            return
+        started = time.perf_counter()
+        self._stopped = True
+        self.stop_reason = reason
+        latched = np.zeros(ss.STATUS_SIZE) if status is None else np.array(status)
+        # We stop the script ourselves: from now on it is not running, whatever the cause.
+        latched[ss.PROGRAM_NOT_RUNNING] = 1.0
+        self._latched_status = latched
+        control, receive, events = self._control, self._receive, []
+        try:
+            if control.isConnected():  # type: ignore[attr-defined]
+                decel = self.config.safety.stop_deceleration
+                events.append(("servoStop", bool(control.servoStop(decel))))  # type: ignore[attr-defined]
+                events.append(("stopScript", control.stopScript()))  # type: ignore[attr-defined]
+            else:
+                # With the link down ur_rtde's non-realtime commands block (seen: > 15 s); the
+                # controller's watchdog stops the script instead.
+                events.append(("servoStop", "skipped: control link down"))
+        finally:
+            self._close_rtde(control, receive)
+            events.append(("disconnect", True))
+            if self._ft is not None:
+                self._ft.close()
+            self._control = self._receive = self._ft = None
+            self.stop_events = events
+            self.stop_duration_s = time.perf_counter() - started
+
+    def reconnect(self, context: Context) -> None:
+        """Explicitly connect again after a stop (operator action); re-reads the state into
+        `context` (this system's)."""
+        self._stopped = False
+        self.connect()
+        reading, _sample, status, wrench = self._observe()
+        values = context.get_mutable_discrete_state()
+        self._write(values, reading, wrench, status)
+
+    # ---------------------------------------------------------------- F/T bias
+
+    def bias_ft(self, context: Context, in_contact: bool = False) -> tuple[bool, str]:
+        """Tare the sensor if the arm is stationary and out of contact (ft_drivers.bias_allowed);
+        later compensation then removes only the change of the tool weight's wrench."""
+        if not self.connected:
+            return False, "not connected"
+        reading, _sample, _status, wrench = self._observe()
+        ok, why = ft.request_bias(self._ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
+        if ok:
+            self._R_BS_at_bias = rotation_from_rotvec(reading.tcp_pose[3:]) @ self._R_TS
+        return ok, why
+
+    # ---------------------------------------------------------------- measurements
+
+    def tick_log(self) -> dict[str, np.ndarray]:
+        """Per-tick records (the newest TICK_LOG_ROWS), by column name."""
+        n = min(self._log_rows, TICK_LOG_ROWS)
+        start = self._log_rows % TICK_LOG_ROWS if self._log_rows > TICK_LOG_ROWS else 0
+        rows = np.roll(self._log, -start, axis=0)[:n]
+        return {name: rows[:, i] for i, name in enumerate(TICK_LOG_COLUMNS)}
+
+    def tick_stats(self) -> dict[str, float]:
+        """Compute time per tick (excluding the pacing wait and the stop sequence) and period
+        between ticks, p50/p99/max, in seconds."""
+        log = self.tick_log()
+        compute = log["compute_s"][log["servoj_sent"] > 0.5]
+        periods = np.diff(log["host_time"])
+        out: dict[str, float] = {"ticks": float(len(log["host_time"]))}
+        for name, values in (("compute", compute), ("period", periods)):
+            if values.size:
+                out[f"{name}_p50"] = float(np.percentile(values, 50))
+                out[f"{name}_p99"] = float(np.percentile(values, 99))
+                out[f"{name}_max"] = float(values.max())
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# The Diagram
+# --------------------------------------------------------------------------------------------
+
+EXPORTED_OUTPUTS = (
+    "ur5.position_measured",
+    "ur5.velocity_estimated",
+    "ur5.state_estimated",
+    "ft.wrench",
+    "station.status",
+)
+SUPERVISED = ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench", "station.status")
+
+
+class HardwareInterface(Diagram):
+    """SafetySupervisor → UrRtdeDriver, exporting the simulated station's ports."""
+
+    def __init__(
+        self,
+        config: HardwareConfig,
+        connector: Connector = connect_ur_rtde,
+        ft_factory: Callable[[HardwareConfig, object, object], ft.FtSource] = make_ft_for,
+    ) -> None:
+        super().__init__()
+        self.config = config
+        builder = DiagramBuilder()
+        safety = dataclasses.replace(config.safety, control_period_s=config.control_period_s)
+        self.driver = builder.AddNamedSystem(
+            "ur_rtde_driver", UrRtdeDriver(config, connector, ft_factory)
+        )
+        self.supervisor = builder.AddNamedSystem("safety_supervisor", ss.SafetySupervisor(safety))
+        builder.ExportInput(self.supervisor.GetInputPort("ur5.position_command"), "ur5.position")
+        builder.Connect(
+            self.supervisor.GetOutputPort("ur5.position"), self.driver.GetInputPort("ur5.position")
+        )
+        builder.Connect(
+            self.supervisor.GetOutputPort("tripped"), self.driver.GetInputPort("stop_request")
+        )
+        for name in SUPERVISED:
+            builder.Connect(self.driver.GetOutputPort(name), self.supervisor.GetInputPort(name))
+        for name in EXPORTED_OUTPUTS:
+            builder.ExportOutput(self.driver.GetOutputPort(name), name)
+        builder.BuildInto(self)
+        self.set_name("hardware_interface")
+
+    def fault_message(self, root: Context) -> str:
+        """'' while fine; else one line (the supervisor's trip and the driver's stop reason), for
+        a rig's `status_fault`. `root` is the context of this Diagram or of one containing it."""
+        parts = []
+        supervisor_context = self.supervisor.GetMyContextFromRoot(root)
+        message = self.supervisor.fault_message(supervisor_context)
+        if message:
+            parts.append(message)
+        if self.driver.stopped:
+            parts.append(f"hardware stopped ({self.driver.stop_reason})")
+        return "; ".join(parts)
+
+    def reconnect(self, root: Context) -> None:
+        """Operator action after a fault: reconnect the robot and clear the supervisor's latch."""
+        self.driver.reconnect(self.driver.GetMyMutableContextFromRoot(root))
+        self.supervisor.reset(self.supervisor.GetMyMutableContextFromRoot(root))
+
+    def close(self) -> None:
+        """Stop sequence if still connected (servoStop → stopScript → disconnect)."""
+        self.driver.stop("shutdown")
+
+    def __enter__(self) -> "HardwareInterface":
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def MakeHardwareInterface(  # noqa: N802 - Drake's naming of builders
+    config: HardwareConfig,
+    meshcat: Meshcat | None = None,
+    connector: Connector = connect_ur_rtde,
+    ft_factory: Callable[[HardwareConfig, object, object], ft.FtSource] = make_ft_for,
+) -> HardwareInterface:
+    """Validate, check the robot is reachable, and build the interface (connects on
+    Simulator.Initialize()). `meshcat` is accepted for symmetry with the sim station and is
+    not used yet. `connector`/`ft_factory` replace ur_rtde and the sensor (tests)."""
+    del meshcat
+    validate_hardware_config(config)
+    if isinstance(config.ft_source, ft.OptoForceUsbConfig):
+        make_ft_for(config, None, None)  # raises the one-line 'not supported' error
+    if connector is connect_ur_rtde:
+        probe_reachable(config.robot_ip, (RTDE_PORT, DASHBOARD_PORT), config.connect_timeout_s)
+    return HardwareInterface(config, connector, ft_factory)

@@ -1,0 +1,841 @@
+"""Tests of the hardware interface (station/hardware/interface.py, config.py).
+
+Two kinds:
+- in-process, with fake ur_rtde objects and a fake F/T source (no sockets): the tick logic, the
+  exact tick a fault shows in `station.status`, the stop sequence, calibration, compensation;
+- end to end with the real ur_rtde 1.6.5 against the loopback emulator (`apps.emulate_ur`).
+  The emulator runs in a subprocess, and so does each client scenario (`client_*` below, run as
+  `python tests/test_hardware_interface.py NAME [ARGS]`, printing one JSON line): ur_rtde's
+  constructors hold the GIL and `RTDEReceiveInterface()` blocks without timeout, so a hung
+  client is killed by `subprocess.run(timeout=...)`. The emulator's ports are fixed: the lock
+  file of tests/test_ur_emulator.py serialises both files across pytest processes.
+"""
+
+import contextlib
+import fcntl
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput
+
+from station.hardware import ft_drivers as ft
+from station.hardware import interface as hi
+from station.hardware.config import (
+    HardwareConfig,
+    HardwareConfigError,
+    RtdeFlags,
+    load_hardware_config,
+    rtde_flag_bits,
+    validate_hardware_config,
+)
+from systems import safety_supervisor as ss
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
+CLIENT_TIMEOUT_S = 25.0
+HOME = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
+CONTRACT_INPUTS = {"ur5.position": 6}
+CONTRACT_OUTPUTS = {
+    "ur5.position_measured": 6,
+    "ur5.velocity_estimated": 6,
+    "ur5.state_estimated": 12,
+    "ft.wrench": 6,
+    "station.status": ss.STATUS_SIZE,
+}
+
+
+class JointRamp(LeafSystem):
+    """Command q0 + [speed·t, 0, ...]; q0 is a parameter set after Initialize (the measured
+    start), so that changing it invalidates the cached command."""
+
+    def __init__(self, speed: float) -> None:
+        super().__init__()
+        self.speed = speed
+        self._q0 = self.DeclareNumericParameter(BasicVector(np.full(6, np.nan)))
+        self.DeclareVectorOutputPort("q", 6, self._calc)
+
+    def set_start(self, context: Context, q0: np.ndarray) -> None:
+        context.get_mutable_numeric_parameter(self._q0).SetFromVector(q0)
+
+    def _calc(self, context: Context, output) -> None:
+        q0 = context.get_numeric_parameter(self._q0).get_value()
+        output.SetFromVector(q0 + np.r_[self.speed * context.get_time(), np.zeros(5)])
+
+
+def build_rig(interface: hi.HardwareInterface, speed: float = 0.1):
+    """interface + a joint-0 ramp + loggers; returns (simulator, ramp, loggers)."""
+    builder = DiagramBuilder()
+    builder.AddSystem(interface)
+    ramp = builder.AddSystem(JointRamp(speed))
+    builder.Connect(ramp.get_output_port(), interface.GetInputPort("ur5.position"))
+    dt = interface.config.control_period_s
+    loggers = {
+        "q": LogVectorOutput(interface.GetOutputPort("ur5.position_measured"), builder, dt),
+        "command": LogVectorOutput(ramp.get_output_port(), builder, dt),
+        "wrench": LogVectorOutput(interface.GetOutputPort("ft.wrench"), builder, dt),
+        "status": LogVectorOutput(interface.GetOutputPort("station.status"), builder, dt),
+    }
+    simulator = Simulator(builder.Build())
+    return simulator, ramp, loggers
+
+
+def start(simulator: Simulator, interface: hi.HardwareInterface, ramp: JointRamp) -> np.ndarray:
+    """Initialize (connects) and start the ramp at the measured joints."""
+    simulator.Initialize()
+    context = interface.GetMyContextFromRoot(simulator.get_context())
+    q0 = interface.GetOutputPort("ur5.position_measured").Eval(context).copy()
+    ramp.set_start(ramp.GetMyMutableContextFromRoot(simulator.get_mutable_context()), q0)
+    return q0
+
+
+# ======================================================================= client scenarios
+# (child processes; ur_rtde is imported only there, by the interface)
+
+
+def _timed_connector(times: dict):
+    def connector(config: HardwareConfig):
+        times["connect_start"] = time.perf_counter()
+        handles = hi.connect_ur_rtde(config)
+        times["connected"] = time.perf_counter()
+        return handles
+
+    return connector
+
+
+def _emulated_config(rate: float = 125.0) -> HardwareConfig:
+    return HardwareConfig(
+        controller_rate_hz=rate,
+        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
+    )
+
+
+def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
+    """Ramp joint 0 at 0.1 rad/s for `seconds`; report tracking, wrench, status, timing."""
+    config = _emulated_config(float(rate))
+    times: dict = {}
+    interface = hi.MakeHardwareInterface(config, connector=_timed_connector(times))
+    simulator, ramp, loggers = build_rig(interface, speed=0.1)
+    q0 = start(simulator, interface, ramp)
+    wall = time.perf_counter()
+    simulator.AdvanceTo(float(seconds))
+    wall = time.perf_counter() - wall
+    root = simulator.get_context()
+    logs = {name: log.FindLog(root).data().T for name, log in loggers.items()}
+    stats = interface.driver.tick_stats()
+    message = interface.fault_message(root)
+    interface.close()
+    dt = config.control_period_s
+    # The measured joint lags the command by one tick plus the emulated servo's 20 ms.
+    # (The loggers' first sample is taken in Initialize, before the ramp's start is set.)
+    lag = logs["command"][1:-1, 0] - logs["q"][2:, 0]
+    return {
+        "q0": q0.tolist(),
+        "q_end": logs["q"][-1].tolist(),
+        "command_end": logs["command"][-1].tolist(),
+        "max_lag": float(np.max(np.abs(lag))),
+        "wrench_finite": bool(np.all(np.isfinite(logs["wrench"][1:]))),
+        "status_max": float(np.max(logs["status"])),
+        "message": message,
+        "servoj_count": interface.driver.servoj_count,
+        "ticks_expected": int(round(float(seconds) / dt)),
+        "wall_s": wall,
+        "stats": stats,
+        "stop_events": [list(map(str, e)) for e in interface.driver.stop_events],
+        "stop_reason": interface.driver.stop_reason,
+        "detected_period": interface.driver.detected_controller_period_s,
+    }
+
+
+def client_fault(seconds: str = "1.5") -> dict:
+    """Ramp until the emulator's fault stops it; report how and when it was seen."""
+    config = _emulated_config()
+    config.safety.max_force = 60.0
+    times: dict = {}
+    interface = hi.MakeHardwareInterface(config, connector=_timed_connector(times))
+    simulator, ramp, loggers = build_rig(interface, speed=0.05)
+    start(simulator, interface, ramp)
+    simulator.AdvanceTo(float(seconds))
+    root = simulator.get_context()
+    driver = interface.driver
+    log = driver.tick_log()
+    flagged = np.flatnonzero(log["status_bits"] > 0)
+    first = int(flagged[0]) if flagged.size else -1
+    sent_after = int(np.sum(log["servoj_sent"][first:])) if first >= 0 else -1
+    status_log = loggers["status"].FindLog(root).data().T
+    result = {
+        "first_flag_tick": first,
+        "ticks": len(log["host_time"]),
+        "status_bits_at_flag": int(log["status_bits"][first]) if first >= 0 else 0,
+        "status_bits_before": int(log["status_bits"][first - 1]) if first > 0 else -1,
+        "flag_names": ss.fault_names(status_log[-1]),
+        "servoj_sent_from_flag": sent_after,
+        "tick_gap_at_flag": float(log["host_time"][first] - log["host_time"][first - 1])
+        if first > 0
+        else -1.0,
+        "rtde_step_at_flag": float(log["rtde_timestamp"][first] - log["rtde_timestamp"][first - 1])
+        if first > 0
+        else -1.0,
+        # Fault times count from the script upload, which ends the control constructor.
+        "flag_after_connect_s": float(log["host_time"][first] - times["connected"])
+        if first >= 0
+        else -1.0,
+        "stop_reason": driver.stop_reason,
+        "stop_events": [list(map(str, e)) for e in driver.stop_events],
+        "stop_duration_s": driver.stop_duration_s,
+        "message": interface.fault_message(root),
+        "supervisor_tripped": bool(
+            interface.supervisor.is_tripped(interface.supervisor.GetMyContextFromRoot(root))
+        ),
+        "servoj_count": driver.servoj_count,
+    }
+    # Re-initialising (as the iteration runner does) must not resume.
+    simulator.Initialize()
+    result["resumed_after_initialize"] = driver.connected
+    result["message_after_initialize"] = interface.fault_message(root)
+    return result
+
+
+def client_rate_mismatch() -> dict:
+    """Ask for 500 Hz from the CB3 emulator: the rate check must refuse it."""
+    interface = hi.MakeHardwareInterface(_emulated_config(500.0))
+    simulator, _ramp, _loggers = build_rig(interface)
+    started = time.perf_counter()
+    try:
+        simulator.Initialize()
+    except Exception as err:  # noqa: BLE001 - the test looks at the type
+        return {
+            "type": type(err).__name__,
+            "is_value_error": isinstance(err, ValueError),
+            "message": str(err),
+            "seconds": time.perf_counter() - started,
+        }
+    return {"type": None}
+
+
+CLIENTS = {
+    name.removeprefix("client_"): fn
+    for name, fn in dict(globals()).items()
+    if name.startswith("client_")
+}
+
+
+# ======================================================================= emulator fixtures
+
+
+@contextlib.contextmanager
+def port_lock(timeout: float = 180.0) -> Iterator[None]:
+    """The lock of tests/test_ur_emulator.py: one emulator user at a time (fixed ports)."""
+    with open(PORT_LOCK, "w") as handle:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    pytest.fail("another process held the UR emulator port lock too long")
+                time.sleep(0.1)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def emulator_process(*args: str) -> Iterator[Path]:
+    """`python -m apps.emulate_ur ARGS` in a subprocess, under the port lock; always killed.
+
+    Yields the log file; after the block the log also holds the emulator's servoJ summary."""
+    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
+        log_path = Path(log.name)
+        proc = subprocess.Popen(
+            [PYTHON, "-m", "apps.emulate_ur", "--duration", "60", *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + 10.0
+            while "emulator on 127.0.0.1" not in log_path.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
+                time.sleep(0.05)
+            yield log_path
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=3.0)
+
+
+def run_client(name: str, *args: str, log: Path | None = None) -> dict:
+    """One client scenario in a child process with a hard timeout."""
+    try:
+        done = subprocess.run(
+            [PYTHON, str(Path(__file__).resolve()), name, *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=CLIENT_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as err:
+        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{_read(log)}")
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{_read(log)}")
+    return json.loads(lines[-1])
+
+
+def _read(path: Path | None) -> str:
+    return path.read_text() if path is not None and path.exists() else ""
+
+
+def _servoj_summary(log_text: str) -> str:
+    return next((line for line in log_text.splitlines() if "servoJ packages" in line), "")
+
+
+# ======================================================================= end to end
+
+
+@pytest.mark.parametrize(("version", "rate"), [("3.15", "125"), ("5.11", "500")])
+def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str) -> None:
+    with emulator_process("--controller-version", version) as log:
+        result = run_client("nominal", "1.0", rate, log=log)
+    summary = _servoj_summary(_read(log))
+    log.unlink(missing_ok=True)
+    dt = 1.0 / float(rate)
+    print(f"\n{rate} Hz: ticks {result['stats']}, wall {result['wall_s']:.3f} s\n  emu: {summary}")
+    assert result["message"] == "" and result["status_max"] == 0.0
+    assert result["wrench_finite"]
+    # 1 s of 0.1 rad/s on joint 0: followed within a tick plus the emulated servo's 20 ms lag.
+    assert result["command_end"][0] - result["q0"][0] == pytest.approx(0.1, abs=2 * dt)
+    assert result["q_end"][0] - result["q0"][0] == pytest.approx(0.1, abs=0.006)
+    assert result["max_lag"] < 0.1 * (0.02 + 2 * dt) + 1e-3
+    np.testing.assert_allclose(result["q_end"][1:], result["q0"][1:], atol=1e-9)
+    # One servoJ per control period, on a wall-clock grid (waitPeriod pacing).
+    assert abs(result["servoj_count"] - result["ticks_expected"]) <= 1
+    assert result["wall_s"] == pytest.approx(1.0, abs=0.05)
+    assert result["stats"]["period_p50"] == pytest.approx(dt, rel=0.05)
+    assert result["stats"]["compute_p50"] < dt / 2
+    assert result["detected_period"] == pytest.approx(dt, rel=0.01)
+    assert f"servoJ packages received: {result['servoj_count']}," in summary
+    # The stop sequence ran at close().
+    assert [e[0] for e in result["stop_events"]] == ["servoStop", "stopScript", "disconnect"]
+    assert result["stop_events"][0][1] == "True" and result["stop_reason"] == "shutdown"
+
+
+FAULT_CASES = [
+    ("protective_stop@0.5", "protective stop", True),
+    ("ft_dropout@0.5", "F/T stale", True),
+    ("rtde_link_loss@0.5", "link lost", False),
+    ("stale_data@0.5:0.4", "timestamp frozen", True),
+    ("program_stopped@0.5", "program not running", True),
+    ("ft_nan@0.5", "F/T non-finite", True),
+]
+
+
+@pytest.mark.parametrize(("fault", "name", "control_up"), FAULT_CASES)
+def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control_up: bool) -> None:
+    with emulator_process("--fault", fault) as log:
+        result = run_client("fault", log=log)
+    log.unlink(missing_ok=True)
+    dt = 0.008
+    print(
+        f"\n{fault}: first flag at tick {result['first_flag_tick']}, "
+        f"{result['flag_after_connect_s'] * 1e3:.1f} ms after connect (fault at 500 ms), "
+        f"tick gap {result['tick_gap_at_flag'] * 1e3:.1f} ms, stop sequence "
+        f"{result['stop_duration_s']:.2f} s {result['stop_events']}"
+    )
+    assert name in result["flag_names"]
+    assert result["status_bits_before"] == 0
+    assert result["status_bits_at_flag"] & (1 << ss.FAULT_NAMES.index(name))
+    # Seen on the first tick after it appeared: the tick before was clear and ticks are one
+    # period apart; the fault was injected 0.5 s after the script upload (end of connecting).
+    assert result["tick_gap_at_flag"] < 1.5 * dt
+    delay = result["flag_after_connect_s"] - 0.5
+    allowance = {"F/T stale": 0.02, "timestamp frozen": 3 * dt}.get(name, 0.0)  # debounce
+    assert -0.01 < delay < 2 * dt + allowance + 0.01
+    # No servoJ from the flagged tick on; the stop sequence ran.
+    assert result["servoj_sent_from_flag"] == 0
+    assert name in result["stop_reason"]
+    steps = [e[0] for e in result["stop_events"]]
+    if control_up:
+        assert steps == ["servoStop", "stopScript", "disconnect"]
+    else:
+        assert steps == ["servoStop", "disconnect"] and "skipped" in result["stop_events"][0][1]
+    assert result["stop_duration_s"] < 2.0
+    assert result["supervisor_tripped"] and name in result["message"]
+    assert "hardware stopped" in result["message"]
+    assert not result["resumed_after_initialize"] and name in result["message_after_initialize"]
+
+
+def test_force_spike_trips_the_embedded_supervisor_which_stops_the_arm() -> None:
+    with emulator_process("--fault", "ft_spike@0.5:0.1") as log:
+        result = run_client("fault", log=log)
+    log.unlink(missing_ok=True)
+    assert "force limit" in result["message"]
+    assert result["stop_reason"] == "safety supervisor tripped"
+    assert [e[0] for e in result["stop_events"]] == ["servoStop", "stopScript", "disconnect"]
+    assert result["stop_events"][0][1] == "True"  # the controller was still running: accepted
+
+
+def test_rate_mismatch_with_the_controller_is_a_one_line_error() -> None:
+    with emulator_process() as log:  # a CB3 (125 Hz)
+        result = run_client("rate_mismatch", log=log)
+    log.unlink(missing_ok=True)
+    assert result["type"] == "HardwareConnectionError" and result["is_value_error"]
+    assert "controller_rate_hz = 500" in result["message"] and "125 Hz" in result["message"]
+    assert "\n" not in result["message"] and result["seconds"] < 2.0
+
+
+def test_unreachable_robot_is_a_quick_one_line_error() -> None:
+    with port_lock():  # holding the lock: no emulator is serving the fixed ports now
+        started = time.perf_counter()
+        with pytest.raises(hi.HardwareConnectionError) as err:
+            hi.MakeHardwareInterface(HardwareConfig(robot_ip="127.0.0.1", connect_timeout_s=0.5))
+        elapsed = time.perf_counter() - started
+    message = str(err.value)
+    assert isinstance(err.value, ValueError)
+    assert "127.0.0.1" in message and "30004" in message and "\n" not in message
+    assert elapsed < 1.0
+
+
+# ======================================================================= in process, fakes
+
+
+class FakeReceive:
+    """Enough of RTDEReceiveInterface; the test edits its attributes between ticks."""
+
+    def __init__(self) -> None:
+        self.q = HOME.copy()
+        self.qd = np.zeros(6)
+        self.pose = np.array([0.1, -0.2, 0.4, np.pi, 0.0, 0.0])  # tool pointing down
+        self.timestamp = 0.0
+        self.advance = True
+        self.safety_bits = 1
+        self.runtime_state = 2
+        self.connected = True
+        self.tcp_force = np.zeros(6)
+        self.disconnected = False
+        self.step = 0.008
+
+    def getActualQ(self):  # noqa: N802 - ur_rtde's names
+        return list(self.q)
+
+    def getActualQd(self):  # noqa: N802
+        return list(self.qd)
+
+    def getActualTCPPose(self):  # noqa: N802
+        return list(self.pose)
+
+    def getActualTCPForce(self):  # noqa: N802
+        return list(self.tcp_force)
+
+    def getTimestamp(self):  # noqa: N802
+        if self.advance:
+            self.timestamp += self.step
+        return self.timestamp
+
+    def getSafetyStatusBits(self):  # noqa: N802
+        return self.safety_bits
+
+    def getRuntimeState(self):  # noqa: N802
+        return self.runtime_state
+
+    def isConnected(self):  # noqa: N802
+        return self.connected
+
+    def disconnect(self):
+        self.disconnected = True
+
+
+class FakeControl:
+    def __init__(self, receive: FakeReceive) -> None:
+        self.receive = receive
+        self.calls: list[tuple] = []
+
+    def _call(self, name: str, *args):
+        self.calls.append((name, *args))
+        return True
+
+    def setWatchdog(self, f):  # noqa: N802
+        return self._call("setWatchdog", f)
+
+    def kickWatchdog(self):  # noqa: N802
+        return self._call("kickWatchdog")
+
+    def servoJ(self, q, speed, acc, t, lookahead, gain):  # noqa: N802
+        self.receive.q = np.asarray(q)  # a perfect servo, one tick late
+        return self._call("servoJ", list(q), speed, acc, t, lookahead, gain)
+
+    def servoStop(self, a):  # noqa: N802
+        self.calls.append(("servoStop", a))
+        return self.receive.safety_bits == 1
+
+    def stopScript(self):  # noqa: N802
+        return self._call("stopScript")
+
+    def isConnected(self):  # noqa: N802
+        return self.receive.connected
+
+    def zeroFtSensor(self):  # noqa: N802
+        return self._call("zeroFtSensor")
+
+    def disconnect(self):
+        self._call("disconnect")
+
+    def names(self) -> list[str]:
+        return [c[0] for c in self.calls if c[0] != "kickWatchdog"]
+
+
+class FakeFt(ft.FtSource):
+    def __init__(self) -> None:
+        self.stale_after_s = 0.02
+        self.sample = ft.FtSample(0.0, 1, 0, np.zeros(6), True)
+        self.closed = False
+        self.biased = 0
+
+    def latest(self) -> ft.FtSample:
+        return self.sample
+
+    def bias(self) -> bool:
+        self.biased += 1
+        return True
+
+    def _last_sample(self):
+        return self.sample
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class FakeRig:
+    """HardwareInterface on fakes, stepped one tick per `tick()`."""
+
+    def __init__(self, config: HardwareConfig | None = None, fake_ft: bool = True) -> None:
+        self.config = config or HardwareConfig(pacing="none")
+        self.receive = FakeReceive()
+        self.control = FakeControl(self.receive)
+        self.ft = FakeFt()
+
+        def factory(cfg, control, receive):
+            return self.ft if fake_ft else hi.make_ft_for(cfg, control, receive)
+
+        self.interface = hi.MakeHardwareInterface(
+            self.config, connector=lambda _cfg: (self.control, self.receive), ft_factory=factory
+        )
+        self.simulator, self.ramp, self.loggers = build_rig(self.interface, speed=0.1)
+        self.k = 0
+        start(self.simulator, self.interface, self.ramp)
+
+    @property
+    def context(self) -> Context:
+        return self.interface.GetMyContextFromRoot(self.simulator.get_context())
+
+    def tick(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.k += 1
+            self.simulator.AdvanceTo(self.k * self.config.control_period_s)
+
+    def output(self, name: str) -> np.ndarray:
+        return self.interface.GetOutputPort(name).Eval(self.context).copy()
+
+
+def test_ports_are_exactly_the_station_contract() -> None:
+    rig = FakeRig()
+    iface = rig.interface
+    inputs = {
+        iface.get_input_port(i).get_name(): iface.get_input_port(i).size()
+        for i in range(iface.num_input_ports())
+    }
+    outputs = {
+        iface.get_output_port(i).get_name(): iface.get_output_port(i).size()
+        for i in range(iface.num_output_ports())
+    }
+    assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
+
+
+def test_connect_sets_the_watchdog_first_then_one_servoj_per_tick() -> None:
+    rig = FakeRig()
+    assert rig.control.calls[0] == ("setWatchdog", 10.0)
+    rig.tick(10)
+    servoj = [c for c in rig.control.calls if c[0] == "servoJ"]
+    kicks = [c for c in rig.control.calls if c[0] == "kickWatchdog"]
+    assert len(servoj) == 10 and len(kicks) >= 10
+    _name, q, speed, acc, t, lookahead, gain = servoj[-1]
+    assert (speed, acc, t, lookahead, gain) == (0.0, 0.0, 0.008, 0.1, 300.0)
+    assert q[0] == pytest.approx(HOME[0] + 0.1 * 9 * 0.008)
+    # Each tick reads before it sends: the measurement is the previous tick's servo target.
+    np.testing.assert_allclose(rig.output("ur5.state_estimated")[:6], servoj[-2][1])
+    assert not np.any(rig.output("station.status"))
+
+
+@pytest.mark.parametrize(
+    ("change", "flag"),
+    [
+        ({"safety_bits": 1 << 2}, ss.PROTECTIVE_STOP),
+        ({"safety_bits": 1 << 7}, ss.EMERGENCY_STOP),
+        ({"runtime_state": 1}, ss.PROGRAM_NOT_RUNNING),
+        ({"connected": False}, ss.LINK_LOST),
+        ({"ft": "stale"}, ss.FT_STALE),
+        ({"ft": "non-finite (railed count)"}, ss.FT_NONFINITE),
+        ({"ft": "overload bits 0x10"}, ss.FT_INVALID),
+    ],
+)
+def test_fault_shows_in_status_on_the_tick_it_is_read(change: dict, flag: int) -> None:
+    rig = FakeRig()
+    rig.tick(5)
+    for key, value in change.items():
+        if key == "ft":
+            rig.ft.sample = ft.invalid_sample(0.0, value)
+        else:
+            setattr(rig.receive, key, value)
+    before = len([c for c in rig.control.calls if c[0] == "servoJ"])
+    rig.tick(1)  # the tick that reads it
+    status = rig.output("station.status")
+    assert status[flag] == 1.0
+    assert len([c for c in rig.control.calls if c[0] == "servoJ"]) == before  # none sent
+    assert rig.interface.driver.stopped
+    names = rig.control.names()
+    tail = names[names.index("servoStop") :] if "servoStop" in names else names[-1:]
+    if flag == ss.LINK_LOST:
+        assert tail == ["disconnect"]  # servoStop would block with the link down
+    else:
+        assert tail == ["servoStop", "stopScript", "disconnect"]
+    assert rig.receive.disconnected and rig.ft.closed
+    if flag in (ss.FT_STALE, ss.FT_NONFINITE, ss.FT_INVALID):
+        assert np.all(np.isnan(rig.output("ft.wrench")))  # never the last good wrench
+    assert ss.FAULT_NAMES[flag] in rig.interface.fault_message(rig.simulator.get_context())
+    # Further ticks and a re-Initialize leave it stopped and flagged.
+    rig.tick(5)
+    rig.simulator.Initialize()
+    rig.tick(2)
+    assert rig.output("station.status")[flag] == 1.0 and rig.interface.driver.stopped
+
+
+def test_timestamp_frozen_after_stale_cycles() -> None:
+    rig = FakeRig(HardwareConfig(pacing="none", stale_cycles=3))
+    rig.tick(3)
+    rig.receive.advance = False
+    rig.tick(3)
+    assert not np.any(rig.output("station.status"))
+    rig.tick(1)  # 4th tick without a new timestamp
+    assert rig.output("station.status")[ss.TIMESTAMP_FROZEN] == 1.0
+
+
+def test_supervisor_trip_stops_the_arm_on_the_next_tick() -> None:
+    rig = FakeRig()
+    rig.tick(5)
+    rig.ft.sample = ft.FtSample(0.0, 2, 0, np.array([0.0, 0.0, 150.0, 0, 0, 0]), True)
+    rig.tick(1)  # reads 150 N: the status is clear, the supervisor sees it at once
+    assert not np.any(rig.output("station.status"))
+    assert not rig.interface.driver.stopped
+    rig.tick(1)  # the next tick's stop_request
+    assert rig.interface.driver.stopped
+    assert rig.interface.driver.stop_reason == "safety supervisor tripped"
+    assert rig.control.names()[-3:] == ["servoStop", "stopScript", "disconnect"]
+    assert "force limit (|F| = 150 N)" in rig.interface.fault_message(rig.simulator.get_context())
+
+
+def test_reconnect_is_explicit_and_clears_the_latch() -> None:
+    rig = FakeRig()
+    rig.tick(3)
+    rig.receive.safety_bits = 1 << 2
+    rig.tick(1)
+    root = rig.simulator.get_mutable_context()
+    assert rig.interface.fault_message(root)
+    rig.receive.safety_bits = 1  # the operator cleared the protective stop
+    rig.interface.reconnect(root)
+    assert rig.interface.fault_message(root) == "" and rig.interface.driver.connected
+    q0 = rig.output("ur5.position_measured")
+    q0[0] -= 0.1 * rig.k * 0.008  # the ramp's time keeps running
+    rig.ramp.set_start(rig.ramp.GetMyMutableContextFromRoot(root), q0)
+    rig.tick(5)
+    assert rig.interface.fault_message(root) == ""
+
+
+def test_calibration_offsets_apply_both_ways() -> None:
+    offsets = [0.01, -0.02, 0.0, 0.0, 0.005, 0.0]
+    config = HardwareConfig(pacing="none")
+    config.kinematics.joint_offsets = offsets
+    rig = FakeRig(config)
+    np.testing.assert_allclose(rig.output("ur5.position_measured"), HOME + offsets)
+    rig.tick(1)
+    sent = np.array([c for c in rig.control.calls if c[0] == "servoJ"][-1][1])
+    q0 = rig.ramp.get_output_port().Eval(rig.ramp.GetMyContextFromRoot(rig.simulator.get_context()))
+    # The model's command (the ramp, one tick earlier), less the offsets.
+    np.testing.assert_allclose(sent + offsets, q0 - [0.1 * 0.008, 0, 0, 0, 0, 0])
+
+
+def test_tool_weight_is_compensated_in_the_sensor_frame() -> None:
+    config = HardwareConfig(pacing="none")
+    config.tool.mass = 0.5
+    config.tool.com = [0.0, 0.0, 0.05]
+    rig = FakeRig(config)
+    # Tool pointing down (TCP z = -base z): its weight pulls along +z of the sensor.
+    weight = np.array([0.0, 0.0, 0.5 * 9.81, 0.0, 0.0, 0.0])
+    rig.ft.sample = ft.FtSample(0.0, 2, 0, weight + [1.0, 0, 0, 0, 0, 0], True)
+    rig.tick(1)
+    np.testing.assert_allclose(rig.output("ft.wrench"), [1.0, 0, 0, 0, 0, 0], atol=1e-12)
+
+
+def test_rtde_tcp_force_is_turned_into_sensor_axes() -> None:
+    rig = FakeRig(HardwareConfig(pacing="none", ft_source=ft.RtdeTcpForceConfig()), fake_ft=False)
+    rig.receive.tcp_force = np.array([1.0, 2.0, 10.0, 0.0, 0.0, 0.5])  # base axes
+    rig.tick(1)
+    np.testing.assert_allclose(rig.output("ft.wrench"), [1.0, -2.0, -10.0, 0, 0, -0.5], atol=1e-9)
+
+
+def test_bias_is_gated() -> None:
+    rig = FakeRig()
+    ok, _ = rig.interface.driver.bias_ft(rig.context)
+    assert ok and rig.ft.biased == 1
+    rig.receive.qd = np.full(6, 0.1)
+    ok, why = rig.interface.driver.bias_ft(rig.context)
+    assert not ok and why == "moving"
+
+
+def test_close_is_the_stop_sequence_once() -> None:
+    rig = FakeRig()
+    rig.tick(2)
+    rig.interface.close()
+    rig.interface.close()
+    assert rig.control.names().count("servoStop") == 1
+    assert rig.control.names()[-3:] == ["servoStop", "stopScript", "disconnect"]
+    assert rig.interface.driver.stop_reason == "shutdown"
+
+
+def test_wrong_controller_rate_and_missing_ft_are_one_line_errors() -> None:
+    rig_receive = FakeReceive()
+    rig_receive.step = 0.002  # an e-Series streaming at 500 Hz, configured as a CB3
+    control = FakeControl(rig_receive)
+    interface = hi.MakeHardwareInterface(
+        HardwareConfig(pacing="none"),
+        connector=lambda _c: (control, rig_receive),
+        ft_factory=lambda *_a: FakeFt(),
+    )
+    with pytest.raises(hi.HardwareConnectionError, match="streams at 500 Hz"):
+        interface.driver.connect()
+    assert control.names()[-1] == "disconnect" and rig_receive.disconnected
+
+    silent = FakeFt()
+    silent.sample = ft.invalid_sample(0.0, "no sample yet")
+    receive = FakeReceive()
+    interface = hi.MakeHardwareInterface(
+        HardwareConfig(pacing="none", ft_first_sample_timeout_s=0.05),
+        connector=lambda _c: (FakeControl(receive), receive),
+        ft_factory=lambda *_a: silent,
+    )
+    with pytest.raises(hi.HardwareConnectionError, match="no valid sample within 0.05 s"):
+        interface.driver.connect()
+    assert silent.closed
+
+
+def test_per_tick_cost_on_fakes() -> None:
+    rig = FakeRig()
+    rig.tick(20)
+    times = []
+    for _ in range(500):
+        started = time.perf_counter()
+        rig.tick(1)
+        times.append(time.perf_counter() - started)
+    p50, p99 = np.percentile(times, [50, 99]) * 1e6
+    stats = rig.interface.driver.tick_stats()
+    print(
+        f"\ninterface tick on fakes (whole Simulator step incl. supervisor): p50 {p50:.0f} us, "
+        f"p99 {p99:.0f} us; driver compute p50 {stats['compute_p50'] * 1e6:.0f} us"
+    )
+    assert p50 < 4000.0
+
+
+# ======================================================================= configuration
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ("{controller_rate_hz: 250.0}", "controller_rate_hz"),
+        ("{servoj_lookahead_s: 0.5}", "servoj_lookahead_s"),
+        ("{servoj_gain: 50.0}", "servoj_gain"),
+        ("{watchdog_min_frequency_hz: 0.0}", "watchdog_min_frequency_hz"),
+        ("{robot_ip: 'not an ip'}", "robot_ip"),
+        ("{robot_ip: 192.168.1.10}", "robot_ip"),
+        ("{ft_source: !MagicSensor {}}", "ft_source"),
+        ("{ft_source: !OptoForceEthernetConfig {kind: magic}}", "ft_source.kind"),
+        ("{tool: {mass: -1.0}}", "tool.mass"),
+        ("{kinematics: {joint_offsets: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]}}", "joint_offsets"),
+        ("{safety: {max_force: 0.0}}", "safety.max_force"),
+        ("{stale_cycles: 0}", "stale_cycles"),
+        ("{pacing: realtime}", "pacing"),
+    ],
+)
+def test_bad_config_is_a_one_line_error_naming_the_field(data: str, field: str) -> None:
+    with pytest.raises(HardwareConfigError) as err:
+        load_hardware_config(data=data)
+    message = str(err.value)
+    assert field in message and "accepted" in message and "\n" not in message
+    assert isinstance(err.value, ValueError)
+
+
+def test_unsupported_sensor_kind_fails_at_build() -> None:
+    config = HardwareConfig(ft_source=ft.OptoForceUsbConfig())
+    with pytest.raises(HardwareConfigError, match="optoforce_usb"):
+        hi.MakeHardwareInterface(config, connector=lambda _c: (None, None))
+    config.ft_source = object()  # type: ignore[assignment]
+    with pytest.raises(HardwareConfigError, match="ft_source.kind"):
+        validate_hardware_config(config)
+
+
+def test_config_yaml_round_trip_and_flags() -> None:
+    config = load_hardware_config(
+        data="""
+        controller_rate_hz: 500.0
+        rtde_flags: {upper_range_registers: true, no_ext_ft: true}
+        ft_source: !AtiNetFtConfig {port: 49153}
+        tool: {mass: 0.42, com: [0.0, 0.0, 0.03]}
+        safety: {max_force: 25.0, workspace_half_extents: [0.1, 0.1, 0.05]}
+        """
+    )
+    assert config.control_period_s == pytest.approx(0.002)
+    assert isinstance(config.ft_source, ft.AtiNetFtConfig) and config.ft_source.port == 49153
+    assert rtde_flag_bits(config.rtde_flags) == 1 | 8 | 64
+    assert rtde_flag_bits(RtdeFlags()) == 1
+    assert config.safety.max_force == 25.0 and config.tool.mass == 0.42
+    interface = hi.MakeHardwareInterface(
+        config, connector=lambda _c: (None, None), ft_factory=lambda *_a: FakeFt()
+    )
+    assert interface.supervisor.config.control_period_s == pytest.approx(0.002)
+
+
+def test_pure_status_and_rate_helpers() -> None:
+    reading = hi.RtdeReading(HOME, np.zeros(6), np.zeros(6), 1.0, 1, 2, True, True)
+    assert not np.any(hi.status_from_reading(reading, 0, 3))
+    assert hi.status_from_reading(reading, 4, 3)[ss.TIMESTAMP_FROZEN] == 1.0
+    reading.safety_bits = 1 << 4  # safeguard stop counts as a protective stop
+    assert hi.status_from_reading(reading, 0, 3)[ss.PROTECTIVE_STOP] == 1.0
+    assert hi.controller_period([0.0, 0.0, 0.008, 0.016, 0.016, 0.024]) == pytest.approx(0.008)
+    assert np.isnan(hi.controller_period([1.0, 1.0]))
+    np.testing.assert_allclose(
+        hi.rotation_from_rotvec(np.array([np.pi, 0, 0])), np.diag([1.0, -1.0, -1.0]), atol=1e-12
+    )
+
+
+if __name__ == "__main__":
+    # Client scenario runner: python tests/test_hardware_interface.py NAME [ARGS...]
+    outcome = CLIENTS[sys.argv[1]](*sys.argv[2:])
+    print(json.dumps(outcome), flush=True)
+    # Skip ur_rtde's destructors (each disconnect sleeps 500 ms; after a link loss they retry).
+    os._exit(0)
