@@ -76,7 +76,12 @@ class ServoGains:
 
 @dataclass
 class SwitchBoxPlacement:
-    """Pose of the switch box's `switch_box` frame in the world (= UR5 base) frame (m, deg)."""
+    """Pose of the switch box's `switch_box` frame in the world (= UR5 base) frame (m, deg).
+
+    Default: on the table (the box's back on the UR5's base plane) 0.45 m in front of the arm's
+    zero pose (the arm reaches along -x at q = 0) with its panel facing up, devices along y:
+    every press is downwards, every twist about a vertical axis, all at comfortable angles.
+    """
 
     xyz_m: list[float] = field(default_factory=lambda: [-0.45, 0.0, 0.0])
     rpy_deg: list[float] = field(default_factory=lambda: [0.0, -90.0, 0.0])
@@ -87,12 +92,18 @@ class TaskGeometry:
     """Where a task starts and how it engages, in the task-axis coordinates.
 
     start_gap_m: presses start this far before contact along the press axis.
+    button_press_depth_m / estop_press_depth_m: how far past contact the reference stroke of a
+        press goes (the tool and the arm give way by ~1 mm at the paper preset's forces; the
+        datasheet preset's 44 N e-stop needs about 9 mm).
     knob_engage_clearance_m: gap left between the fork's slot floor and the knob bar's top.
     estop_reset_press_depth_m: constant axial depth of the cap into the latched head while
-        twisting it (friction needs ~6 N of push for the paper preset's reset torque).
+        twisting it (friction needs ~6 N of push for the paper preset's 0.05 N·m reset torque,
+        ~19 N for the datasheet's 0.16 N·m).
     """
 
     start_gap_m: float = 0.002
+    button_press_depth_m: float = 0.0045
+    estop_press_depth_m: float = 0.0055
     knob_engage_clearance_m: float = 0.0005
     estop_reset_press_depth_m: float = 0.003
 
@@ -210,6 +221,8 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
         "switch_mesh_resolution_hint_m": s.switch_mesh_resolution_hint_m,
         "tool_mesh_resolution_hint_m": s.tool_mesh_resolution_hint_m,
         "geometry.start_gap_m": s.geometry.start_gap_m,
+        "geometry.button_press_depth_m": s.geometry.button_press_depth_m,
+        "geometry.estop_press_depth_m": s.geometry.estop_press_depth_m,
         "geometry.knob_engage_clearance_m": s.geometry.knob_engage_clearance_m,
         "geometry.estop_reset_press_depth_m": s.geometry.estop_reset_press_depth_m,
     }

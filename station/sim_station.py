@@ -125,16 +125,20 @@ def coarsen_hydroelastic_meshes(
     Hydroelastic contact dominates the run time and grows with the number of contact polygons
     (SAP gets one constraint per polygon). The faces the tool touches are flat, so a coarser prism
     around a cap, or a coarser tet mesh in a tool tip, changes the contact little; masses,
-    inertias and joints are untouched. Bodies named in `keep` keep their hints.
+    inertias and joints are untouched. Bodies or geometries whose name starts with one of
+    `keep` keep their hints.
     """
     if hint_m <= 0.0:
         return
     inspector = scene_graph.model_inspector()
     for body_index in plant.GetBodyIndices(instance):
         body = plant.get_body(body_index)
-        if body.name() in keep:
+        if body.name().startswith(keep) and keep:
             continue
         for geometry_id in plant.GetCollisionGeometriesForBody(body):
+            name = inspector.GetName(geometry_id).split("::")[-1]
+            if name.startswith(keep) and keep:
+                continue
             props = ProximityProperties(inspector.GetProximityProperties(geometry_id))
             if not props.HasProperty("hydroelastic", "resolution_hint"):
                 continue
@@ -375,7 +379,11 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
     coarsen_hydroelastic_meshes(
         plant, scene_graph, box, scenario.switch_mesh_resolution_hint_m, keep=("estop_head",)
     )
-    coarsen_hydroelastic_meshes(plant, scene_graph, tool, scenario.tool_mesh_resolution_hint_m)
+    # The cap's pads keep theirs: 2 mm spheres meshed at 6 mm let a 44 N push punch through the
+    # e-stop head (the datasheet preset).
+    coarsen_hydroelastic_meshes(
+        plant, scene_graph, tool, scenario.tool_mesh_resolution_hint_m, keep=("cap_end_pad",)
+    )
     effort = np.zeros(6)
     for i, name in enumerate(UR5_JOINTS):
         actuator = plant.GetJointActuatorByName(name, ur5)

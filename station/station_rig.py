@@ -52,14 +52,16 @@ REFERENCE_COLUMNS = ("t_s", "v", "x", "f")
 DEG = math.pi / 180.0
 
 #: Each task's stroke: knots (t s, x) in task-axis coordinates, joined by minimum-jerk segments.
-#: "gap" stands for -start_gap_m. Presses: 0.2 s still, in to the bottom, hold, back out. The
-#: knob: turn past the detent's centre to 95° (the knob snaps on to its 90° stop), back to 90°
-#: (the fork centred on the bar). The e-stop reset: turn past the 35° reset angle to 40° and hold
-#: there (turning back while still pressing in would latch the head again).
+#: "gap" stands for -start_gap_m and "depth" for the scenario's press depth of the task
+#: (geometry.button_press_depth_m / estop_press_depth_m). Presses: 0.2 s still, in to the
+#: bottom, hold, back out. The knob: turn past the detent's centre to 95° (the knob snaps on to
+#: its 90° stop), back to 90° (the fork centred on the bar). The e-stop reset: turn past the 35°
+#: reset angle to 40° and hold there (turning back while still pressing in would latch the head
+#: again).
 STROKES: dict[str, list[tuple[float, float | str]]] = {
-    "press_auto_reset": [(0.0, "gap"), (0.2, "gap"), (0.9, 4.5e-3), (1.2, 4.5e-3), (1.8, "gap"),
-                         (2.0, "gap")],
-    "press_estop": [(0.0, "gap"), (0.2, "gap"), (0.9, 5.5e-3), (1.2, 5.5e-3), (1.8, "gap"),
+    "press_auto_reset": [(0.0, "gap"), (0.2, "gap"), (0.9, "depth"), (1.2, "depth"),
+                         (1.8, "gap"), (2.0, "gap")],
+    "press_estop": [(0.0, "gap"), (0.2, "gap"), (0.9, "depth"), (1.2, "depth"), (1.8, "gap"),
                     (2.0, "gap")],
     "twist_gear_knob": [(0.0, 0.0), (0.3, 0.0), (1.8, 95 * DEG), (2.2, 95 * DEG),
                         (2.7, 90 * DEG), (3.0, 90 * DEG)],
@@ -96,9 +98,11 @@ def stroke_samples(knots: list[tuple[float, float]], dt: float) -> np.ndarray:
 
 
 def task_stroke(scenario: Scenario) -> list[tuple[float, float]]:
-    """The scenario's stroke knots with the start gap filled in."""
-    gap = -scenario.geometry.start_gap_m
-    return [(t, gap if x == "gap" else float(x)) for t, x in STROKES[scenario.task]]
+    """The scenario's stroke knots with the start gap and the press depth filled in."""
+    g = scenario.geometry
+    depth = g.button_press_depth_m if scenario.task == "press_auto_reset" else g.estop_press_depth_m
+    named = {"gap": -g.start_gap_m, "depth": depth}
+    return [(t, named[x] if isinstance(x, str) else float(x)) for t, x in STROKES[scenario.task]]
 
 
 def law_force(scenario: Scenario, x: np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ from pydrake.multibody.inverse_kinematics import (
     DifferentialInverseKinematicsParameters,
 )
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import Frame, JacobianWrtVariable
+from pydrake.multibody.tree import Frame
 from pydrake.systems.framework import (
     BasicVector,
     Context,
@@ -174,13 +174,9 @@ class TaskAxisMeasurement(LeafSystem):
         plant, ctx = self._plant, self._plant_context
         plant.SetPositions(ctx, q)
         plant.SetVelocities(ctx, v)
-        world = plant.world_frame()
         X_WT = self._tip.CalcPoseInWorld(ctx)
         X_WS = self._sensor.CalcPoseInWorld(ctx)
-        J = plant.CalcJacobianSpatialVelocity(
-            ctx, JacobianWrtVariable.kV, self._tip, np.zeros(3), world, world
-        )
-        V_WT = J @ v
+        V_WT = self._tip.CalcSpatialVelocityInWorld(ctx).get_coeffs()  # [ω; v]
         return np.array(
             [
                 axis_velocity(self._kind, self._z_C, V_WT),

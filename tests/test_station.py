@@ -163,6 +163,36 @@ def test_latched_estop_is_twisted_and_released(scripted: dict) -> None:
     assert state[-1, ESTOP_LATCHED] == 0 and state[-1, LATCH_STATE] == 2  # released
 
 
+@pytest.mark.parametrize(
+    "task,override",
+    [
+        ("press_estop", "{geometry: {estop_press_depth_m: 0.008}}"),
+        ("reset_estop", "{geometry: {estop_reset_press_depth_m: 0.004}}"),
+    ],
+)
+def test_estop_operations_with_the_datasheet_preset(task: str, override: str) -> None:
+    # 44 N to latch and 0.16 N·m to reset: deeper presses (scenario geometry) do both.
+    scenario = apply_overrides(load_scenario(task, "{switch_preset: datasheet}"), override)
+    state = run_scripted(scenario, stroke_samples(task_stroke(scenario), 0.008))["switch_state"]
+    latched_at_end = 1 if task == "press_estop" else 0
+    assert state[0, ESTOP_LATCHED] == 1 - latched_at_end
+    assert state[-1, ESTOP_LATCHED] == latched_at_end
+
+
+def test_references_in_task_axis_coordinates() -> None:
+    scenario = load_scenario("press_auto_reset")
+    law = station_task_reference(scenario, "law")
+    probe = station_task_reference(scenario, "probe")
+    for table in (law, probe):
+        assert table.shape[1] == 4 and table[0, 0] == 0.0 and table[-1, 0] == pytest.approx(2.0)
+        np.testing.assert_allclose(table[:, 2], law[:, 2])  # the same stroke x(t)
+        assert table[0, 2] == -scenario.geometry.start_gap_m  # starts before contact
+        assert table[:, 3].min() < -3.0  # the button pushes back while pressed: f < 0
+        assert abs(table[0, 3]) < 0.2 and abs(table[-1, 3]) < 0.2  # free at both ends
+    # v is the rate of x (minimum-jerk segments, sampled at the control period).
+    np.testing.assert_allclose(np.gradient(law[:, 2], law[:, 0]), law[:, 1], atol=2e-4)
+
+
 # ---------------------------------------------------------------------------------------------
 # The admittance loop on the station
 # ---------------------------------------------------------------------------------------------
