@@ -240,3 +240,32 @@ def test_one_learning_iteration_on_the_station_rig() -> None:
     episode = result.last
     assert episode.measured.shape == (len(reference), 3)
     assert episode_rmse(episode)["force"] == pytest.approx(result.rmse["force"][0])
+
+
+def test_every_episode_starts_from_the_same_state() -> None:
+    # Assumption 1: the same iteration replays exactly (noise included); the learner is kept.
+    scenario = load_scenario("reset_estop")
+    dt = scenario.control_period_s
+    table = station_task_reference(scenario, "law")
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    rig = build_station_rig(scenario, "ilc_mbk", reference, load_task("reset_estop").u0)
+    runner = IterationRunner(rig)
+    first = runner.run_episode(3).measured.copy()
+    again = runner.run_episode(3).measured.copy()
+    np.testing.assert_array_equal(first, again)
+    assert abs(first[0, 1]) < 1e-5  # engaged, at 0 rotation
+    fourth = runner.run_episode(4).measured.copy()
+    assert not np.array_equal(first[:, 2], fourth[:, 2])  # a fresh noise draw
+    np.testing.assert_allclose(first[:, 1], fourth[:, 1], atol=0.01)  # same motion otherwise
+    first = runner.run_episode(3)
+    rig.learner.learn(runner.learner_context, first)
+    learned = rig.learner.snapshot(runner.learner_context)
+    state = rig.station.diagram.GetOutputPort("switch_state")
+    context = rig.station.diagram.GetMyContextFromRoot(runner.context)
+    mechanics = rig.station.mechanics
+    mechanics.set_estop_latched(mechanics.GetMyMutableContextFromRoot(runner.context), False)
+    assert state.Eval(context)[ESTOP_LATCHED] == 0  # as if an episode had released it...
+    rig.start_episode(runner.context, 4)
+    assert state.Eval(context)[ESTOP_LATCHED] == 1  # ...latched again for the next one
+    after = rig.learner.snapshot(runner.learner_context)
+    np.testing.assert_array_equal(learned[0].parameters, after[0].parameters)
