@@ -197,15 +197,44 @@ def dh_tool_position(
     alpha: Sequence[float],
     tool_offset: Sequence[float] = (0.0, 0.0, 0.0),
 ) -> np.ndarray:
-    """Position of `tool_offset` (flange frame) in the base frame, standard DH chain."""
-    rotation = np.eye(3)
-    position = np.zeros(3)
+    """Position of `tool_offset` (flange frame) in the base frame, standard DH chain.
+
+    Scalar arithmetic on purpose: it runs twice per control tick and numpy's per-call overhead
+    on 3x3 products would dominate (about 5x slower)."""
+    # Rows of the accumulated rotation and the accumulated position.
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
     for theta, di, ai, al in zip(q, d, a, alpha, strict=True):
         ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(al), math.sin(al)
-        link = np.array([[ct, -st * ca, st * sa], [st, ct * ca, -ct * sa], [0.0, sa, ca]])
-        position = position + rotation @ np.array([ai * ct, ai * st, di])
-        rotation = rotation @ link
-    return position + rotation @ np.asarray(tool_offset, dtype=float)
+        # p += R [a ct, a st, d]
+        lx, ly, lz = ai * ct, ai * st, di
+        px += r00 * lx + r01 * ly + r02 * lz
+        py += r10 * lx + r11 * ly + r12 * lz
+        pz += r20 * lx + r21 * ly + r22 * lz
+        # R = R [[ct, -st ca, st sa], [st, ct ca, -ct sa], [0, sa, ca]]
+        r00, r01, r02 = (
+            r00 * ct + r01 * st,
+            -r00 * st * ca + r01 * ct * ca + r02 * sa,
+            r00 * st * sa - r01 * ct * sa + r02 * ca,
+        )
+        r10, r11, r12 = (
+            r10 * ct + r11 * st,
+            -r10 * st * ca + r11 * ct * ca + r12 * sa,
+            r10 * st * sa - r11 * ct * sa + r12 * ca,
+        )
+        r20, r21, r22 = (
+            r20 * ct + r21 * st,
+            -r20 * st * ca + r21 * ct * ca + r22 * sa,
+            r20 * st * sa - r21 * ct * sa + r22 * ca,
+        )
+    tx, ty, tz = (float(v) for v in tool_offset)
+    return np.array(
+        [
+            px + r00 * tx + r01 * ty + r02 * tz,
+            py + r10 * tx + r11 * ty + r12 * tz,
+            pz + r20 * tx + r21 * ty + r22 * tz,
+        ]
+    )
 
 
 def box_violation(point: np.ndarray, center: np.ndarray, half_extents: np.ndarray) -> float:

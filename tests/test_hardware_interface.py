@@ -223,6 +223,39 @@ def client_rate_mismatch() -> dict:
     return {"type": None}
 
 
+def client_two_episodes(pause: str = "0.5") -> dict:
+    """Two episodes as the iteration runner runs them, with a pause (the learner's update)
+    longer than the watchdog's 0.1 s in between."""
+    config = _emulated_config()
+    interface = hi.MakeHardwareInterface(config)
+    simulator, ramp, loggers = build_rig(interface, speed=0.05)
+    root = simulator.get_mutable_context()
+    messages, q_ends = [], []
+    for _episode in range(2):
+        root.SetTime(0.0)
+        interface.supervisor.reset(interface.supervisor.GetMyMutableContextFromRoot(root))
+        start(simulator, interface, ramp)
+        simulator.AdvanceTo(0.3)
+        messages.append(interface.fault_message(root))
+        q_ends.append(
+            interface.GetOutputPort("ur5.position_measured")
+            .Eval(interface.GetMyContextFromRoot(root))
+            .tolist()
+        )
+        time.sleep(float(pause))
+    status = loggers["status"].FindLog(root).data()
+    result = {
+        "messages": messages,
+        "idle_kicks": interface.driver.idle_kicks,
+        "status_max": float(np.max(status)),
+        "servoj_count": interface.driver.servoj_count,
+        "q_ends": q_ends,
+    }
+    interface.close()
+    result["stop_events"] = [list(map(str, e)) for e in interface.driver.stop_events]
+    return result
+
+
 CLIENTS = {
     name.removeprefix("client_"): fn
     for name, fn in dict(globals()).items()
@@ -390,6 +423,20 @@ def test_force_spike_trips_the_embedded_supervisor_which_stops_the_arm() -> None
     assert result["stop_reason"] == "safety supervisor tripped"
     assert [e[0] for e in result["stop_events"]] == ["servoStop", "stopScript", "disconnect"]
     assert result["stop_events"][0][1] == "True"  # the controller was still running: accepted
+
+
+def test_pause_between_episodes_keeps_the_watchdog_fed() -> None:
+    with emulator_process() as log:
+        result = run_client("two_episodes", "0.5", log=log)
+    text = _read(log)
+    log.unlink(missing_ok=True)
+    assert result["messages"] == ["", ""] and result["status_max"] == 0.0
+    assert result["idle_kicks"] >= 10  # 2 x 0.5 s idle, kicked at least every 50 ms
+    assert "watchdog expired" not in text
+    assert abs(result["servoj_count"] - 2 * 0.3 / 0.008) <= 2
+    # The second episode started where the first ended and moved on from there.
+    assert result["q_ends"][1][0] - result["q_ends"][0][0] == pytest.approx(0.015, abs=0.003)
+    assert result["stop_events"][0] == ["servoStop", "True"]
 
 
 def test_rate_mismatch_with_the_controller_is_a_one_line_error() -> None:
@@ -706,6 +753,19 @@ def test_bias_is_gated() -> None:
     rig.receive.qd = np.full(6, 0.1)
     ok, why = rig.interface.driver.bias_ft(rig.context)
     assert not ok and why == "moving"
+
+
+def test_idle_keeper_kicks_only_between_ticks_and_ends_with_the_stop() -> None:
+    rig = FakeRig()
+    rig.tick(3)
+    assert rig.interface.driver.idle_kicks == 0
+    time.sleep(0.3)  # no ticks: the 10 Hz watchdog needs a kick every 0.1 s
+    assert rig.interface.driver.idle_kicks >= 3
+    rig.interface.close()
+    kicks = rig.interface.driver.idle_kicks
+    time.sleep(0.1)
+    assert rig.interface.driver.idle_kicks == kicks
+    assert not rig.interface.driver._keeper.is_alive()
 
 
 def test_close_is_the_stop_sequence_once() -> None:

@@ -40,6 +40,7 @@ are calibrated (q_model = q_robot + offsets).
 import dataclasses
 import math
 import socket
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -337,7 +338,13 @@ class UrRtdeDriver(LeafSystem):
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
         self.servoj_count = 0
+        self.idle_kicks = 0
         self.detected_controller_period_s = math.nan
+        # Serialises the ur_rtde calls of the ticks, the stop sequence and the idle keeper.
+        self._io_lock = threading.RLock()
+        self._last_io = clock()
+        self._keeper: threading.Thread | None = None
+        self._keeper_stop = threading.Event()
         self._log = np.full((TICK_LOG_ROWS, len(TICK_LOG_COLUMNS)), np.nan)
         self._log_rows = 0
 
@@ -383,6 +390,23 @@ class UrRtdeDriver(LeafSystem):
         self._t_cycle = None
         self._last_timestamp = None
         self._frozen_ticks = 0
+        self._last_io = self._clock()
+        self._keeper_stop = threading.Event()
+        self._keeper = threading.Thread(target=self._keep_alive, name="ur-watchdog", daemon=True)
+        self._keeper.start()
+
+    def _keep_alive(self) -> None:
+        """Kick the watchdog while no tick runs (between episodes, while the learner updates):
+        the controller would otherwise stop the script after 1/min_frequency. It only feeds the
+        watchdog; the arm holds its last servoJ target. If this process dies, the kicks stop."""
+        frequency = self.config.watchdog_min_frequency_hz
+        while not self._keeper_stop.wait(0.25 / frequency):
+            with self._io_lock:
+                if self._stopped or self._control is None or self._keeper_stop.is_set():
+                    return
+                if self._clock() - self._last_io > 0.5 / frequency:
+                    self._control.kickWatchdog()  # type: ignore[attr-defined]
+                    self.idle_kicks += 1
 
     def _check_rate(self, control: object, receive: object) -> None:
         """The controller streams at its own rate whatever ur_rtde asked for: compare."""
@@ -470,11 +494,18 @@ class UrRtdeDriver(LeafSystem):
             state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
             return
         self.connect()
-        reading, _sample, status, wrench = self._observe()
+        with self._io_lock:
+            reading, _sample, status, wrench = self._observe()
+            self._last_io = self._clock()
         self._write(state, reading, wrench, status)
         self._t_cycle = None
 
     def _tick(self, context: Context, state: DiscreteValues) -> None:
+        with self._io_lock:
+            self._tick_locked(context, state)
+            self._last_io = self._clock()
+
+    def _tick_locked(self, context: Context, state: DiscreteValues) -> None:
         if self._control is None or self._stopped:
             state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
             return
@@ -539,6 +570,16 @@ class UrRtdeDriver(LeafSystem):
         and the status flags. Safe to call at any time (shutdown, faults)."""
         if self._stopped or self._control is None:
             return
+        self._keeper_stop.set()
+        with self._io_lock:
+            self._stop_sequence(reason, status)
+        keeper = self._keeper
+        if keeper is not None and keeper is not threading.current_thread():
+            keeper.join(timeout=1.0)
+
+    def _stop_sequence(self, reason: str, status: np.ndarray | None) -> None:
+        if self._stopped or self._control is None:
+            return
         started = time.perf_counter()
         self._stopped = True
         self.stop_reason = reason
@@ -581,7 +622,8 @@ class UrRtdeDriver(LeafSystem):
         later compensation then removes only the change of the tool weight's wrench."""
         if not self.connected:
             return False, "not connected"
-        reading, _sample, _status, wrench = self._observe()
+        with self._io_lock:
+            reading, _sample, _status, wrench = self._observe()
         ok, why = ft.request_bias(self._ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
         if ok:
             self._R_BS_at_bias = rotation_from_rotvec(reading.tcp_pose[3:]) @ self._R_TS
