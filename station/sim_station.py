@@ -13,10 +13,16 @@ ARCHITECTURE.md with the names the hardware interface will use:
     sim-only extras (no controller may use them): switch_state (5), switch_positions (5),
             ft.wrench_ideal (6), contact_results, query_object, body_poses.
 
-The UR5 is position servoed like servoJ: the plant's PD-controlled joint actuators (SAP) track
-the smoothed command, with the arm's and tool's gravity
-torques fed forward within the effort limits (`GravityCompensation`); the command is smoothed
-first by a first-order filter, the role of servoJ's lookahead time. The switch box lies on the
+The UR5 is position servoed like servoJ: the command is smoothed by a first-order filter (the
+role of servoJ's lookahead time; without it the paper's admittance law, which re-bases every
+command on the measured position, turns the servo's delay into a growing 40 Hz oscillation),
+and the plant's PD-controlled joint actuators (SAP) track the smoothed command, with the arm's
+and tool's gravity torques fed forward within the effort limits (`GravityCompensation`).
+
+Speed: the plant steps at 4 ms (the switch springs are explicit forces, stable at that step
+for both presets; 8 ms is not), and the hydroelastic meshes of the button caps, the knob and the
+tool ends are coarsened (`coarsen_hydroelastic_meshes`), which cuts the contact polygons of a
+press from ~107 to ~9. The switch box lies on the
 table in front of the arm's zero pose with its panel facing up, so every press is downwards and
 every twist is about a vertical axis; `task_frames` gives each task's contact pose of the tool
 tip and `start_positions` the arm's joint angles for the task's start pose.
@@ -406,14 +412,14 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
 
     # servoJ: the joint position command -> desired [q; v] of the PD actuators, through the
     # servo's first-order smoothing (what servoJ's lookahead time does on the UR).
-    interpolator = builder.AddNamedSystem(
+    servo_filter = builder.AddNamedSystem(
         "servo_smoothing",
         servo_smoothing_filter(
             6, scenario.servo.lookahead_time_constant_s, scenario.plant_time_step_s
         ),
     )
-    builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(ur5))
-    builder.ExportInput(interpolator.get_input_port(), "ur5.position")
+    builder.Connect(servo_filter.get_output_port(), plant.get_desired_state_input_port(ur5))
+    builder.ExportInput(servo_filter.get_input_port(), "ur5.position")
 
     controller_plant, _, _ = make_controller_plant()
     state_port = plant.get_state_output_port(ur5)
@@ -484,7 +490,7 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
         switch_box=box,
         mechanics=mechanics,
         sensor=sensor,
-        servo_filter=interpolator,
+        servo_filter=servo_filter,
         gravity=gravity,
         scenario=scenario,
         frames=frames,
