@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 
 from station.scenario import apply_overrides, load_scenario
@@ -24,6 +25,8 @@ from station.sim_station import (
     tip_target,
 )
 from systems.ft_sensor import (
+    FtSensorConfig,
+    FtSensorModel,
     environment_wrench_from_reaction,
     lowpass_alpha,
     noise_table,
@@ -133,3 +136,38 @@ def test_sensor_reads_zero_in_free_space(rpy_deg: tuple[float, float, float]) ->
     wrench = station.diagram.GetOutputPort("ft.wrench").Eval(context)
     assert np.abs(wrench[:3]).max() < 0.02, wrench
     assert np.abs(wrench[3:]).max() < 0.002, wrench
+
+
+def test_sensor_system_bias_lowpass_and_sampling() -> None:
+    plant, _, tool = make_controller_plant()
+    weld = plant.GetJointByName("ft_weld", tool)
+    config = FtSensorConfig(
+        sample_period_s=0.008, force_bias_N=[1.0, 0.0, -2.0], torque_bias_Nm=[0.0, 0.1, 0.0],
+        lowpass_cutoff_hz=10.0,
+    )  # fmt: skip
+    sensor = FtSensorModel(plant, weld, config)
+    context = plant.CreateDefaultContext()
+    poses = [plant.EvalBodyPoseInWorld(context, plant.get_body(BodyIndex(i)))
+             for i in range(plant.num_bodies())]  # fmt: skip
+    # The weld holds the tool up against gravity and the environment pushes with 3 N along x of
+    # the sensor frame: F_reaction = -(W_env + W_weight).
+    R_WS = weld.frame_on_child().CalcPoseInWorld(context).rotation()
+    p_com = weld.child_body().default_spatial_inertia().get_com()  # tool frame = sensor frame
+    weight = tool_weight_wrench(R_WS.inverse().matrix(), sensor.tool_mass_kg, p_com, G)
+    env = np.array([3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    reaction = -(env + weight)
+    forces = [SpatialForce() for _ in range(plant.num_joints())]
+    forces[int(weld.index())] = SpatialForce(reaction[3:], reaction[:3])
+    sensor_context = sensor.CreateDefaultContext()
+    sensor.GetInputPort("reaction_forces").FixValue(sensor_context, forces)
+    sensor.GetInputPort("body_poses").FixValue(sensor_context, poses)
+    np.testing.assert_allclose(
+        sensor.GetOutputPort("wrench_ideal").Eval(sensor_context), env, atol=1e-9
+    )
+    simulator = Simulator(sensor, sensor_context)
+    alpha = lowpass_alpha(10.0, 0.008)
+    target = env + np.array([1.0, 0.0, -2.0, 0.0, 0.1, 0.0])
+    for k in range(1, 6):
+        simulator.AdvanceTo(0.008 * (k - 1) + 1e-6)  # k samples taken (at 0, 8, ... ms)
+        expected = target * (1.0 - (1.0 - alpha) ** k)
+        np.testing.assert_allclose(sensor.GetOutputPort("wrench").Eval(sensor_context), expected)
