@@ -133,7 +133,9 @@ class SafetyConfig:
     workspace_half_extents: half sizes of the box along the base axes (m).
     tool_offset: the tool point checked against the box, in the flange frame (m).
     stale_cycles_allowed: consecutive ticks FT_STALE or TIMESTAMP_FROZEN may be set before the
-        supervisor trips (0: trip on the first).
+        supervisor trips (0: trip on the first). A NaN wrench that comes with an F/T flag is
+        taken as explained by it; keep 0 with a station that reports stale samples as NaN
+        (the hardware interface does), or the controller sees NaN for the allowed ticks.
     dh_d, dh_a, dh_alpha: standard DH table of the arm (nominal UR5 CB3).
     """
 
@@ -278,6 +280,8 @@ def evaluate_checks(
         # NaN in a flag means the status itself is broken: treat it as set.
         if not status[index] < 0.5:
             flags[index] = values[index] = 1.0
+    # A station reports an invalid sample's wrench as NaN: the F/T flags explain it.
+    ft_flagged = bool(flags[FT_STALE] or flags[FT_NONFINITE] or flags[FT_INVALID])
     counts = np.array(stale_counts, dtype=float)
     for slot, index in enumerate(STALE_FLAGS):
         counts[slot] = counts[slot] + 1.0 if flags[index] else 0.0
@@ -286,7 +290,8 @@ def evaluate_checks(
 
     wrench = np.asarray(inputs.wrench, dtype=float)
     if not np.all(np.isfinite(wrench)):
-        flags[FT_NONFINITE] = values[FT_NONFINITE] = 1.0
+        if not ft_flagged:
+            flags[FT_NONFINITE] = values[FT_NONFINITE] = 1.0
     else:
         force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
         if force > config.max_force:

@@ -666,6 +666,12 @@ def test_fault_shows_in_status_on_the_tick_it_is_read(change: dict, flag: int) -
     if flag in (ss.FT_STALE, ss.FT_NONFINITE, ss.FT_INVALID):
         assert np.all(np.isnan(rig.output("ft.wrench")))  # never the last good wrench
     assert ss.FAULT_NAMES[flag] in rig.interface.fault_message(rig.simulator.get_context())
+    rig.tick(1)
+    # The supervisor latched the cause alone (not the script stop that followed it).
+    supervisor = rig.interface.supervisor
+    root = rig.simulator.get_context()
+    assert supervisor.faults(supervisor.GetMyContextFromRoot(root)) == [ss.FAULT_NAMES[flag]]
+    assert rig.output("station.status")[ss.PROGRAM_NOT_RUNNING] == 1.0  # now stopped
     # Further ticks and a re-Initialize leave it stopped and flagged.
     rig.tick(5)
     rig.simulator.Initialize()
@@ -765,6 +771,15 @@ def test_idle_keeper_kicks_only_between_ticks_and_ends_with_the_stop() -> None:
     kicks = rig.interface.driver.idle_kicks
     time.sleep(0.1)
     assert rig.interface.driver.idle_kicks == kicks
+    assert not rig.interface.driver._keeper.is_alive()
+
+
+def test_idle_keeper_gives_up_after_idle_keepalive_s() -> None:
+    rig = FakeRig(HardwareConfig(pacing="none", idle_keepalive_s=0.15))
+    rig.tick(2)
+    time.sleep(0.4)
+    kicks = rig.interface.driver.idle_kicks
+    assert 1 <= kicks <= 4  # kicked from 50 ms to 150 ms of idling, then left to the watchdog
     assert not rig.interface.driver._keeper.is_alive()
 
 

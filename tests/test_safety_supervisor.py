@@ -183,11 +183,13 @@ def test_stale_cycles_allowed_counts_consecutive_ticks() -> None:
         h.tick(status=stale)
         h.tick(status=np.zeros(ss.STATUS_SIZE))
         assert not h.tripped_at_tick
-    h.tick(status=stale)
-    h.tick(status=stale)
+    # The station reports the stale sample's wrench as NaN: explained by the flag, no trip yet.
+    nan = np.full(6, np.nan)
+    h.tick(status=stale, wrench=nan)
+    h.tick(status=stale, wrench=nan)
     assert not h.tripped_at_tick
-    h.tick(status=stale)
-    assert h.tripped_at_tick and "F/T stale (3 stale tick(s))" in h.message()
+    h.tick(status=stale, wrench=nan)
+    assert h.tripped_at_tick and h.message().endswith("F/T stale (3 stale tick(s))")
 
 
 def test_nominal_motion_never_trips_and_passes_the_command() -> None:

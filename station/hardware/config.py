@@ -116,6 +116,8 @@ class HardwareConfig:
         control period however fast the Simulator runs); "none" leaves pacing to the caller
         (e.g. Simulator.set_target_realtime_rate(1.0)).
     ft_first_sample_timeout_s: how long connecting waits for the first valid F/T sample.
+    idle_keepalive_s: between episodes (no ticks) the interface kicks the watchdog for at most
+        this long; after that the controller's watchdog stops the script (a forgotten client).
     """
 
     robot_ip: str = "127.0.0.1"
@@ -129,6 +131,7 @@ class HardwareConfig:
     rt_priority: int = 0
     ft_source: FtSourceConfig = field(default_factory=OptoForceEthernetConfig)
     ft_first_sample_timeout_s: float = 0.5
+    idle_keepalive_s: float = 60.0
     tool: ToolConfig = field(default_factory=ToolConfig)
     kinematics: KinematicsCalibration = field(default_factory=KinematicsCalibration)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -198,6 +201,7 @@ def validate_hardware_config(config: HardwareConfig) -> None:
     )
     _check_range("connect_timeout_s", config.connect_timeout_s, 0.01, 30.0, " s")
     _check_range("ft_first_sample_timeout_s", config.ft_first_sample_timeout_s, 0.01, 10.0, " s")
+    _check_range("idle_keepalive_s", config.idle_keepalive_s, 0.0, 3600.0, " s")
     if not isinstance(config.rt_priority, int) or not 0 <= config.rt_priority <= 99:
         raise _error("rt_priority", config.rt_priority, "an int 0-99")
     if not isinstance(config.rtde_flags, RtdeFlags):

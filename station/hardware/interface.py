@@ -404,7 +404,11 @@ class UrRtdeDriver(LeafSystem):
             with self._io_lock:
                 if self._stopped or self._control is None or self._keeper_stop.is_set():
                     return
-                if self._clock() - self._last_io > 0.5 / frequency:
+                idle = self._clock() - self._last_io
+                if idle > self.config.idle_keepalive_s:
+                    # A client that forgot to close(): let the controller's watchdog stop it.
+                    return
+                if idle > 0.5 / frequency:
                     self._control.kickWatchdog()  # type: ignore[attr-defined]
                     self.idle_kicks += 1
 
@@ -501,6 +505,12 @@ class UrRtdeDriver(LeafSystem):
         self._t_cycle = None
 
     def _tick(self, context: Context, state: DiscreteValues) -> None:
+        control = self._control
+        if control is not None and not self._stopped and self.config.pacing == "wait_period":
+            # Outside the lock: waiting is not I/O, and the idle keeper must not queue behind it.
+            if self._t_cycle is not None:
+                control.waitPeriod(self._t_cycle)  # type: ignore[attr-defined]
+            self._t_cycle = control.initPeriod()  # type: ignore[attr-defined]
         with self._io_lock:
             self._tick_locked(context, state)
             self._last_io = self._clock()
@@ -511,10 +521,6 @@ class UrRtdeDriver(LeafSystem):
             return
         cfg = self.config
         control = self._control
-        if cfg.pacing == "wait_period":
-            if self._t_cycle is not None:
-                control.waitPeriod(self._t_cycle)  # type: ignore[attr-defined]
-            self._t_cycle = control.initPeriod()  # type: ignore[attr-defined]
         started = self._clock()
         reading, sample, status, wrench = self._observe()
         sent = False
@@ -537,8 +543,8 @@ class UrRtdeDriver(LeafSystem):
                 self.servoj_count += 1
                 sent = True
                 compute = self._clock() - started
-        if self._stopped:
-            status = self._latched_status
+        # The stop tick reports what was observed; the ticks after it add PROGRAM_NOT_RUNNING
+        # (see _stop_sequence), after the supervisor has latched the cause alone.
         self._write(state, reading, wrench, status)
         self._record(reading, sample, status, sent, compute, started)
 
@@ -570,12 +576,11 @@ class UrRtdeDriver(LeafSystem):
         and the status flags. Safe to call at any time (shutdown, faults)."""
         if self._stopped or self._control is None:
             return
+        # The keeper sees the event once it holds the lock, and exits; no join here, since a
+        # tick calls this with the lock held.
         self._keeper_stop.set()
         with self._io_lock:
             self._stop_sequence(reason, status)
-        keeper = self._keeper
-        if keeper is not None and keeper is not threading.current_thread():
-            keeper.join(timeout=1.0)
 
     def _stop_sequence(self, reason: str, status: np.ndarray | None) -> None:
         if self._stopped or self._control is None:
@@ -605,6 +610,12 @@ class UrRtdeDriver(LeafSystem):
             self._control = self._receive = self._ft = None
             self.stop_events = events
             self.stop_duration_s = time.perf_counter() - started
+
+    def join_keeper(self, timeout_s: float = 1.0) -> None:
+        """Wait for the idle keeper thread to end (after a stop); call without the lock."""
+        keeper = self._keeper
+        if keeper is not None and keeper is not threading.current_thread():
+            keeper.join(timeout=timeout_s)
 
     def reconnect(self, context: Context) -> None:
         """Explicitly connect again after a stop (operator action); re-reads the state into
@@ -718,6 +729,7 @@ class HardwareInterface(Diagram):
     def close(self) -> None:
         """Stop sequence if still connected (servoStop → stopScript → disconnect)."""
         self.driver.stop("shutdown")
+        self.driver.join_keeper()
 
     def __enter__(self) -> "HardwareInterface":
         return self
