@@ -130,7 +130,14 @@ class HardwareInterfaceSettings:
 
 @dataclass
 class Scenario:
-    """One station run. `device` and `tool_end` default (empty) to the task's usual ones."""
+    """One station run. `device` and `tool_end` default (empty) to the task's usual ones.
+
+    Mesh hints (m): hydroelastic contact dominates the run time, so the switch parts' and the
+    tool's meshes are coarsened (sim_station.coarsen_hydroelastic_meshes; 0 keeps the model's).
+    The cap's 2 mm pads at 3 mm have ~5 contact polygons each and hold up to ~50 N; with the
+    datasheet preset (44 N to latch the e-stop) use cap_pad_mesh_resolution_hint_m: 0.002
+    (~20 polygons each, tested to 78 N), or the tool punches through the head.
+    """
 
     task: str = "press_auto_reset"
     device: str = ""
@@ -141,6 +148,7 @@ class Scenario:
     contact_approximation: str = "sap"
     switch_mesh_resolution_hint_m: float = 0.02
     tool_mesh_resolution_hint_m: float = 0.006
+    cap_pad_mesh_resolution_hint_m: float = 0.003
     switch_preset: str = "paper"
     switch_box: SwitchBoxPlacement = field(default_factory=SwitchBoxPlacement)
     geometry: TaskGeometry = field(default_factory=TaskGeometry)
@@ -221,6 +229,7 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
         "ft_sensor.lowpass_cutoff_hz": s.ft_sensor.lowpass_cutoff_hz,
         "switch_mesh_resolution_hint_m": s.switch_mesh_resolution_hint_m,
         "tool_mesh_resolution_hint_m": s.tool_mesh_resolution_hint_m,
+        "cap_pad_mesh_resolution_hint_m": s.cap_pad_mesh_resolution_hint_m,
         "geometry.start_gap_m": s.geometry.start_gap_m,
         "geometry.button_press_depth_m": s.geometry.button_press_depth_m,
         "geometry.estop_press_depth_m": s.geometry.estop_press_depth_m,

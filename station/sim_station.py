@@ -385,10 +385,13 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
     coarsen_hydroelastic_meshes(
         plant, scene_graph, box, scenario.switch_mesh_resolution_hint_m, keep=("estop_head",)
     )
-    # The cap's pads keep theirs: 2 mm spheres meshed at 6 mm let a 44 N push punch through the
-    # e-stop head (the datasheet preset).
+    # The cap's pads get their own hint: 2 mm spheres meshed at 6 mm let a 44 N push punch
+    # through the e-stop head (the datasheet preset).
     coarsen_hydroelastic_meshes(
         plant, scene_graph, tool, scenario.tool_mesh_resolution_hint_m, keep=("cap_end_pad",)
+    )
+    coarsen_hydroelastic_meshes(
+        plant, scene_graph, tool, scenario.cap_pad_mesh_resolution_hint_m, keep=("push", "knob")
     )
     effort = np.zeros(6)
     for i, name in enumerate(UR5_JOINTS):

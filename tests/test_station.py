@@ -172,7 +172,8 @@ def test_latched_estop_is_twisted_and_released(scripted: dict) -> None:
 )
 def test_estop_operations_with_the_datasheet_preset(task: str, override: str) -> None:
     # 44 N to latch and 0.16 N·m to reset: deeper presses (scenario geometry) do both.
-    scenario = apply_overrides(load_scenario(task, "{switch_preset: datasheet}"), override)
+    datasheet = "{switch_preset: datasheet, cap_pad_mesh_resolution_hint_m: 0.002}"
+    scenario = apply_overrides(load_scenario(task, datasheet), override)
     state = run_scripted(scenario, stroke_samples(task_stroke(scenario), 0.008))["switch_state"]
     latched_at_end = 1 if task == "press_estop" else 0
     assert state[0, ESTOP_LATCHED] == 1 - latched_at_end

@@ -10,6 +10,7 @@ contact_model: hydroelastic_with_fallback
 contact_approximation: sap
 switch_mesh_resolution_hint_m: 0.02
 tool_mesh_resolution_hint_m: 0.006
+cap_pad_mesh_resolution_hint_m: 0.003
 switch_preset: paper
 switch_box: {xyz_m: [-0.45, 0.0, 0.0], rpy_deg: [0.0, -90.0, 0.0]}
 geometry:
