@@ -30,6 +30,7 @@ tip and `start_positions` the arm's joint angles for the task's start pose.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,13 +91,13 @@ TIP_FRAMES = {"push": "push_tip", "knob": "knob_tip", "cap": "cap_tip"}
 #: Turn of each tip frame about its press axis at the contact pose (deg): chosen for comfortable
 #: joint angles with the box in its default place (the knob's fork must also lie along the bar).
 TIP_YAW_DEG = {"push": 0.0, "knob": 180.0, "cap": 90.0}
-#: Contact points on the devices at rest, in the switch_box frame (switch_box.sdf): the centre of
-#: each moving part's outer face (button caps, the knob bar's top, the e-stop head's face).
-DEVICE_FACE = {
-    "button_1": (0.085, 0.090, 0.0),
-    "button_2": (0.085, 0.030, 0.0),
-    "knob": (0.104, -0.030, 0.0),
-    "estop": (0.110, -0.090, 0.0),
+#: The moving body a tool touches on each device; its body frame's origin is the centre of its
+#: outer face (switch_box.sdf), which is where the task's contact pose sits.
+DEVICE_BODY = {
+    "button_1": "button_1",
+    "button_2": "button_2",
+    "knob": "knob",
+    "estop": "estop_head",
 }
 KNOB_SLOT_DEPTH_M = 0.014  # the fork's slot floor is this far behind knob_tip (multi_tool.sdf)
 #: A nominal "elbow up, tool down" pose: the seed and the cost centre of the start-pose IK.
@@ -156,6 +157,18 @@ def coarsen_hydroelastic_meshes(
                 )
 
 
+@functools.cache
+def device_face_in_box(device: str) -> tuple[float, float, float]:
+    """Centre of the device's outer face at rest in the switch_box frame, read from the model."""
+    plant = MultibodyPlant(0.0)
+    (box,) = add_package(Parser(plant)).AddModels(url=SWITCH_BOX_URL)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("switch_box", box))
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    X = plant.GetBodyByName(DEVICE_BODY[device], box).body_frame().CalcPoseInWorld(context)
+    return tuple(float(v) for v in X.translation())
+
+
 def switch_box_pose(scenario: Scenario) -> RigidTransform:
     """X_W_box from the scenario (world = UR5 base frame)."""
     rpy = RollPitchYaw(np.radians(scenario.switch_box.rpy_deg))
@@ -192,7 +205,7 @@ def task_frames(scenario: Scenario) -> TaskFrames:
     """The contact pose and start coordinate of the scenario's task."""
     device = scenario.resolved_device
     end = scenario.resolved_tool_end
-    face = np.array(DEVICE_FACE[device], dtype=float)
+    face = np.array(device_face_in_box(device), dtype=float)
     geometry = scenario.geometry
     axial = 0.0
     if scenario.task == "twist_gear_knob":
