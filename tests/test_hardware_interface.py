@@ -615,6 +615,28 @@ def test_ports_are_exactly_the_station_contract() -> None:
     assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
 
 
+def test_meshcat_shows_the_measured_arm() -> None:
+    from pydrake.geometry import Meshcat
+
+    meshcat = Meshcat()  # serves on localhost only
+    receive = FakeReceive()
+    control = FakeControl(receive)
+    interface = hi.MakeHardwareInterface(
+        HardwareConfig(pacing="none"),
+        meshcat=meshcat,
+        connector=lambda _c: (control, receive),
+        ft_factory=lambda *_a: FakeFt(),
+    )
+    simulator, ramp, _loggers = build_rig(interface)
+    start(simulator, interface, ramp)
+    simulator.AdvanceTo(0.1)
+    plant = interface.visual_plant
+    assert plant is not None and plant.num_positions() == 6
+    assert meshcat.HasPath("/drake/visualizer")
+    inputs = {interface.get_input_port(i).get_name() for i in range(interface.num_input_ports())}
+    assert inputs == set(CONTRACT_INPUTS)
+
+
 def test_connect_sets_the_watchdog_first_then_one_servoj_per_tick() -> None:
     rig = FakeRig()
     assert rig.control.calls[0] == ("setWatchdog", 10.0)

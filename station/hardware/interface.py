@@ -32,6 +32,13 @@ within `connect_timeout_s` (ur_rtde has no timeout of its own), so a bad address
 commands within 1/min_frequency. ur_rtde holds the GIL in its constructors: never run a
 controller emulator in the same process.
 
+Between episodes nothing ticks; a keeper thread kicks the watchdog while the driver is idle (at
+most `idle_keepalive_s`), so a learner's update between iterations does not stop the script.
+The stop sequence takes about 1 s (each ur_rtde disconnect sleeps 500 ms) inside the tick that
+runs it; with the control link down servoStop/stopScript are skipped (ur_rtde would block).
+
+Meshcat (optional): a model-only UR5 plant posed from the measured joints.
+
 Frames: the TCP pose is the controller's (base frame); gravity is taken along -z of the robot
 base (an upright base). The UR5 kinematics elsewhere are the nominal DH; only per-joint offsets
 are calibrated (q_model = q_robot + offsets).
@@ -44,11 +51,14 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
-from pydrake.geometry import Meshcat
+from pydrake.geometry import Meshcat, MeshcatVisualizer, SceneGraph
 from pydrake.math import RollPitchYaw, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import (
     BasicVector,
     Context,
@@ -57,6 +67,7 @@ from pydrake.systems.framework import (
     DiscreteValues,
     LeafSystem,
 )
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from station.hardware import ft_drivers as ft
 from station.hardware.config import (
@@ -67,6 +78,8 @@ from station.hardware.config import (
 )
 from systems import safety_supervisor as ss
 
+PACKAGE_XML = Path(__file__).resolve().parents[2] / "models" / "package.xml"
+UR5_URL = "package://ilc_admittance_models/ur5/ur5.sdf"
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
 RUNTIME_PLAYING = 2
@@ -686,9 +699,11 @@ class HardwareInterface(Diagram):
         config: HardwareConfig,
         connector: Connector = connect_ur_rtde,
         ft_factory: Callable[[HardwareConfig, object, object], ft.FtSource] = make_ft_for,
+        meshcat: Meshcat | None = None,
     ) -> None:
         super().__init__()
         self.config = config
+        self.visual_plant: MultibodyPlant | None = None
         builder = DiagramBuilder()
         safety = dataclasses.replace(config.safety, control_period_s=config.control_period_s)
         self.driver = builder.AddNamedSystem(
@@ -706,8 +721,31 @@ class HardwareInterface(Diagram):
             builder.Connect(self.driver.GetOutputPort(name), self.supervisor.GetInputPort(name))
         for name in EXPORTED_OUTPUTS:
             builder.ExportOutput(self.driver.GetOutputPort(name), name)
+        if meshcat is not None:
+            self._add_visualization(builder, meshcat)
         builder.BuildInto(self)
         self.set_name("hardware_interface")
+
+    def _add_visualization(self, builder: DiagramBuilder, meshcat: Meshcat) -> None:
+        """Show the measured arm in Meshcat: a model-only plant (never simulated) posed from
+        `ur5.position_measured` (the nominal model; joint offsets are already applied)."""
+        scene_graph = builder.AddNamedSystem("visual_scene_graph", SceneGraph())
+        plant = MultibodyPlant(0.0)
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+        parser = Parser(plant)
+        parser.package_map().AddPackageXml(str(PACKAGE_XML))
+        (ur5,) = parser.AddModels(url=UR5_URL)
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", ur5))
+        plant.Finalize()
+        self.visual_plant = plant  # MultibodyPositionToGeometryPose keeps a reference
+        to_pose = builder.AddNamedSystem("visual_pose", MultibodyPositionToGeometryPose(plant))
+        builder.Connect(
+            self.driver.GetOutputPort("ur5.position_measured"), to_pose.get_input_port()
+        )
+        builder.Connect(
+            to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+        )
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
 
     def fault_message(self, root: Context) -> str:
         """'' while fine; else one line (the supervisor's trip and the driver's stop reason), for
@@ -745,12 +783,11 @@ def MakeHardwareInterface(  # noqa: N802 - Drake's naming of builders
     ft_factory: Callable[[HardwareConfig, object, object], ft.FtSource] = make_ft_for,
 ) -> HardwareInterface:
     """Validate, check the robot is reachable, and build the interface (connects on
-    Simulator.Initialize()). `meshcat` is accepted for symmetry with the sim station and is
-    not used yet. `connector`/`ft_factory` replace ur_rtde and the sensor (tests)."""
-    del meshcat
+    Simulator.Initialize()). With `meshcat` the measured arm is shown there. `connector` and
+    `ft_factory` replace ur_rtde and the sensor (tests)."""
     validate_hardware_config(config)
     if isinstance(config.ft_source, ft.OptoForceUsbConfig):
         make_ft_for(config, None, None)  # raises the one-line 'not supported' error
     if connector is connect_ur_rtde:
         probe_reachable(config.robot_ip, (RTDE_PORT, DASHBOARD_PORT), config.connect_timeout_s)
-    return HardwareInterface(config, connector, ft_factory)
+    return HardwareInterface(config, connector, ft_factory, meshcat)
