@@ -138,22 +138,30 @@ def smooth(signal: np.ndarray, dt: float, cutoff_hz: float = 8.0) -> np.ndarray:
 
 
 def station_task_reference(
-    scenario: Scenario, source: str = "law", control_period_s: float | None = None
+    scenario: Scenario,
+    source: str = "law",
+    control_period_s: float | None = None,
+    probe_slowdown: float = 4.0,
 ) -> np.ndarray:
     """(m, 4) [t_s, v, x, f]: the task's reference in task-axis coordinates (m | rad, N | N·m).
 
     source "law": f from the switch preset's force law along the stroke; "probe": f measured by
-    the station while the stroke is played in pure position control (then low-passed, zero
-    phase). Write it with `save_reference_csv` to get a models/tasks-style CSV.
+    the station while the stroke is played `probe_slowdown` times slower in pure position control
+    (so damping and inertia hardly enter), low-passed with zero phase and mapped back onto the
+    stroke's time. Write it with `save_reference_csv` to get a models/tasks-style CSV.
     """
     dt = control_period_s or scenario.control_period_s
-    samples = stroke_samples(task_stroke(scenario), dt)
-    t, x, v = samples.T
+    knots = task_stroke(scenario)
+    t, x, v = stroke_samples(knots, dt).T
     if source == "law":
         f = law_force(scenario, x)
     elif source == "probe":
-        logs = run_scripted(scenario, samples)
-        f = smooth(logs["measured"][:, 2], dt)
+        if not probe_slowdown >= 1.0:
+            raise ValueError(f"probe_slowdown must be >= 1, got {probe_slowdown}")
+        slow = [(k * probe_slowdown, xk) for k, xk in knots]
+        logs = run_scripted(scenario, stroke_samples(slow, scenario.control_period_s))
+        f_slow = smooth(logs["measured"][:, 2], scenario.control_period_s)
+        f = np.interp(t * probe_slowdown, logs["t"], f_slow)
     else:
         raise ValueError(f"reference source must be 'law' or 'probe', got {source!r}")
     return np.column_stack([t, v, x, f])
