@@ -52,7 +52,8 @@ class RunResult:
 
 
 def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
-    data = {name: logger.FindLog(root).data().T for name, logger in rig.loggers.items()}
+    # Copies: the loggers reuse their buffers, so views would change under a kept Episode.
+    data = {name: logger.FindLog(root).data().T.copy() for name, logger in rig.loggers.items()}
     return Episode(
         dt=rig.control_period_s,
         reference=data["reference"][: n + 1],

@@ -240,3 +240,11 @@ def test_a_diverging_learner_is_stopped_and_reported():
     result = runner.run(5, on_iteration=break_after_first)
     assert result.diverged and result.diverged_at == 1
     assert len(result.rmse["position"]) == 1
+
+
+def test_kept_episodes_are_not_overwritten_by_later_ones():
+    rig = build_reduced_station(load_task("press_auto_reset"), "sg_ilc", 0.05)
+    result = IterationRunner(rig).run(4)
+    first_rmse = np.sqrt(np.mean(result.first.error[1:, 1] ** 2))
+    assert first_rmse == pytest.approx(result.rmse["position"][0])
+    assert not np.allclose(result.first.measured, result.last.measured)
