@@ -1,9 +1,14 @@
 """Reproduce (and extend) the paper's Table II: every task x every method, K iterations each.
 
-    python -m apps.reproduce --fidelity reduced --iterations 750 --out DIR \
-        [--tasks ...] [--methods ...] [--control-period 0.05|0.008] [--preset paper]
+    python -m apps.reproduce --fidelity reduced|station --iterations 750 --out DIR \
+        [--tasks ...] [--methods ...] [--control-period 0.05|0.008] [--preset paper] \
+        [--override YAML]
 
 Writes DIR/table.md, DIR/table.csv, DIR/<task>.png and DIR/summary.json (schema in README.md).
+--fidelity station runs the full MultibodyPlant station (station/scenarios/<task>.yaml, the
+references of models/tasks/station/) and adds every iteration's switch events to summary.json;
+--override (station only) is a YAML string applied to every task's scenario, --preset (reduced
+only) selects the reduced model's error sources.
 """
 
 from __future__ import annotations
@@ -14,7 +19,15 @@ import time
 from pathlib import Path
 
 from apps.cli import Parser, positive_float, positive_int, run_main
-from station.experiment import Job, run_grid
+from station.experiment import (
+    FIDELITIES,
+    REDUCED,
+    STATION,
+    Job,
+    job_scenario,
+    load_station_reference,
+    run_grid,
+)
 from station.report import by_task, plot_task, summarise, write_tables
 from station.tasks import load_task, task_names
 from systems.learners.registry import METHODS
@@ -25,7 +38,7 @@ DEFAULT_METHODS = list(METHODS)
 
 def parse_args(argv: list[str] | None = None):
     parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--fidelity", choices=["reduced"], default="reduced")
+    parser.add_argument("--fidelity", choices=FIDELITIES, default=REDUCED)
     parser.add_argument("--iterations", type=positive_int, default=750)
     parser.add_argument("--out", type=Path, required=True, help="run directory to write")
     parser.add_argument("--tasks", nargs="+", default=task_names(), metavar="TASK")
@@ -34,12 +47,15 @@ def parse_args(argv: list[str] | None = None):
         "--control-period", type=positive_float, default=0.008, help="Δt in s (0.008 or 0.05)"
     )
     parser.add_argument("--preset", default=None, help="error-source preset (default: paper)")
+    parser.add_argument("--override", default="", help="YAML for the station scenarios")
     parser.add_argument("--workers", type=positive_int, default=None)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown:
         parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(METHODS)}")
+    if args.override and args.fidelity != STATION:
+        parser.error("--override: only with --fidelity station (scenario fields)")
     return args
 
 
@@ -48,10 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     tasks = {name: load_task(name, args.preset) for name in args.tasks}
     tasks = {task.name: task for task in tasks.values()}
     jobs = [
-        Job(name, method, args.iterations, args.control_period, args.preset, args.fidelity)
+        Job(name, method, args.iterations, args.control_period, args.preset, args.fidelity,
+            overrides=args.override)
         for name in tasks
         for method in args.methods
-    ]
+    ]  # fmt: skip
+    if args.fidelity == STATION:
+        # A bad scenario, override or missing reference fails here, before any worker starts.
+        for job in jobs:
+            job_scenario(job)
+            load_station_reference(job.task)
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start

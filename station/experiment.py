@@ -2,7 +2,10 @@
 
 Each job builds its own rig and Simulator (Drake systems are not shared across processes) and
 returns plain data: the RMSE curves, whether it diverged, the first and last episodes' signals and
-the learner's report. The reduced fidelity is built here; other fidelities plug in a builder.
+the learner's report. Two fidelities are built here: "reduced" (the paper's model along one axis,
+from the task file) and "station" (the full MultibodyPlant station of a scenario file, with the
+station reference recorded on it, models/tasks/station/<task>_reference.csv, and the task's
+Table I parameters). Station jobs also report the switch events of every iteration.
 """
 
 from __future__ import annotations
@@ -12,24 +15,41 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from tqdm import tqdm
 
+from station.episode_recording import EpisodeObserver, SwitchEventLog
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import build_reduced_station
-from station.tasks import load_task
+from station.scenario import Scenario, apply_overrides, load_scenario
+from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
+from station.tasks import TASKS_DIR, TaskError, _load_csv, load_task
 from systems.learners.base import Episode
+
+REDUCED = "reduced"
+STATION = "station"
+FIDELITIES = (REDUCED, STATION)
+#: The station's references, recorded on the station by apps/record_reference.py.
+STATION_REFERENCES_DIR = TASKS_DIR / "station"
 
 
 @dataclass
 class Job:
+    """One (task, method) run. preset: the reduced model's error sources (reduced only);
+    scenario: the station's scenario file or name (default: the task's), overrides: a YAML
+    string applied to it (station only)."""
+
     task: str
     method: str
     iterations: int
     control_period_s: float
     preset: str | None = None
-    fidelity: str = "reduced"
+    fidelity: str = REDUCED
+    scenario: str = ""
+    overrides: str = ""
 
 
 @dataclass
@@ -44,6 +64,7 @@ class JobResult:
     last: dict[str, list] = field(default_factory=dict)
     learner: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    switch_events: list[list[str]] = field(default_factory=list)
 
 
 def _signals(episode: Episode | None) -> dict[str, list]:
@@ -60,19 +81,79 @@ def _signals(episode: Episode | None) -> dict[str, list]:
 RigBuilder = Callable[[Job], Rig]
 
 
-def build_rig(job: Job) -> Rig:
-    if job.fidelity != "reduced":
-        raise ValueError(f"fidelity {job.fidelity!r} is not built by this runner")
+def station_reference_path(task: str) -> Path:
+    return STATION_REFERENCES_DIR / f"{task}_reference.csv"
+
+
+def load_station_reference(task: str) -> np.ndarray:
+    """The (m, 4) [t_s, v, x, f] reference of a task on the station; TaskError if missing/bad."""
+    path = station_reference_path(task)
+    if not path.is_file():
+        raise TaskError(
+            f"{path}: station reference not found (record it with python -m"
+            f" apps.record_reference --scenario station/scenarios/{task}.yaml --out {path})"
+        )
+    table = _load_csv(path, list(REFERENCE_COLUMNS), "reference")
+    if table[0, 0] != 0.0:
+        raise TaskError(f"{path}: t_s: must start at 0, got {table[0, 0]}")
+    return table
+
+
+def job_scenario(job: Job) -> Scenario:
+    """The resolved scenario of a station job (its file, the overrides, the job's Δt)."""
+    scenario = load_scenario(job.scenario or job.task, job.overrides)
+    if scenario.task != job.task:
+        raise TaskError(f"{job.scenario}: task: got {scenario.task!r}, the job runs {job.task!r}")
+    if job.control_period_s != scenario.control_period_s:
+        scenario = apply_overrides(
+            scenario, f"{{control_period_s: {job.control_period_s!r}}}", "--control-period"
+        )
+    return scenario
+
+
+def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRig:
+    """The full station under admittance control and the job's learner (see the docstring)."""
+    scenario = job_scenario(job)
+    dt = scenario.control_period_s
+    table = load_station_reference(job.task)
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    return build_station_rig(scenario, job.method, reference, load_task(job.task).u0, meshcat)
+
+
+def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
+    """The rig of a job's fidelity; a Meshcat (station only) shows the station's scene."""
+    if job.fidelity == STATION:
+        return build_station_job_rig(job, meshcat)
+    if job.fidelity != REDUCED:
+        raise ValueError(f"fidelity {job.fidelity!r}: accepted {', '.join(FIDELITIES)}")
     task = load_task(job.task, job.preset)
     return build_reduced_station(task, job.method, job.control_period_s)
 
 
-def run_job(job: Job, progress: Callable[[], None] | None = None) -> JobResult:
+def run_job(
+    job: Job,
+    progress: Callable[[], None] | None = None,
+    observers: Sequence[EpisodeObserver] = (),
+    meshcat: Meshcat | None = None,
+) -> JobResult:
+    """Run one job; observers follow its episodes (station jobs always log switch events)."""
     start = time.perf_counter()
-    runner = IterationRunner(build_rig(job))
-    result = runner.run(
-        job.iterations, on_iteration=(lambda *_: progress()) if progress is not None else None
-    )
+    runner = IterationRunner(build_rig(job, meshcat))
+    events = SwitchEventLog(runner.rig.station) if job.fidelity == STATION else None
+    # The event log first, so that the other observers see an iteration's events complete.
+    watchers = ([events] if events is not None else []) + list(observers)
+    for watcher in watchers:
+        watcher.attach(runner)
+
+    def on_iteration(k: int, episode: Episode, rmse: dict[str, float]) -> None:
+        for watcher in watchers:
+            watcher.after_episode(k, episode, rmse)
+        if progress is not None:
+            progress()
+
+    result = runner.run(job.iterations, on_iteration=on_iteration)
+    for watcher in watchers:
+        watcher.finish(result)
     learner = runner.rig.learner
     context = runner.learner_context
     return JobResult(
@@ -86,6 +167,7 @@ def run_job(job: Job, progress: Callable[[], None] | None = None) -> JobResult:
         last=_signals(result.last),
         learner=learner.report(learner.schedule(context), learner.memory(context)),
         wall_s=time.perf_counter() - start,
+        switch_events=events.per_iteration if events is not None else [],
     )
 
 
@@ -102,15 +184,16 @@ PROGRESS_BATCH = 25
 
 def _run_in_worker(job: Job) -> JobResult:
     done = [0]
+    # Batched: a put per iteration would cost more than a reduced-model episode (not a station's).
+    batch = 1 if job.fidelity == STATION else PROGRESS_BATCH
 
     def tick() -> None:
-        # Batched: a put per iteration would cost more than a reduced-model episode.
         done[0] += 1
-        if done[0] % PROGRESS_BATCH == 0:
-            _queue.put(PROGRESS_BATCH)
+        if done[0] % batch == 0:
+            _queue.put(batch)
 
     result = run_job(job, progress=tick)
-    _queue.put(done[0] % PROGRESS_BATCH)
+    _queue.put(done[0] % batch)
     return result
 
 

@@ -1,4 +1,5 @@
-"""Turns learning runs into the paper's Table II layout, summary.json and the learning figures."""
+"""Turns learning runs into the paper's Table II layout, summary.json and the learning figures;
+for one station run (apps/run_task.py) also its learning curve, tracking and per-iteration CSV."""
 
 from __future__ import annotations
 
@@ -81,6 +82,8 @@ def summarise(
                     s: (max(run.rmse[s]) / run.rmse[s][0]) if run.rmse[s] else None for s in SIGNALS
                 },
                 "learner": run.learner,
+                # Station runs: the switch events of every iteration (episode_recording.py).
+                **({"switch_events": run.switch_events} if fidelity == "station" else {}),
             }
             for method, run in runs.items()
         }
@@ -213,3 +216,79 @@ def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)
+
+
+# --------------------------------------------------------------------------------------------
+# One station run (apps/run_task.py): its learning curve, its tracking and its metrics table
+# --------------------------------------------------------------------------------------------
+
+
+def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
+    """Position and force RMSE per iteration (log scale) of one run."""
+    figure, axes = plt.subplots(1, 2, figsize=(10, 4))
+    label = LABELS.get(run.method, run.method) + (" (diverged)" if run.diverged else "")
+    for axis, signal in zip(axes, SIGNALS, strict=True):
+        values = run.rmse[signal]
+        axis.semilogy(np.arange(1, len(values) + 1), values, "o-", ms=3, label=label)
+        for k in run.aborted:
+            axis.axvline(k + 1, color="r", lw=0.8, alpha=0.5)
+        unit = task.axis.force_unit if signal == "force" else task.axis.position_unit
+        axis.set_title(f"{task.name}: {signal} RMSE ({unit})")
+        axis.set_xlabel("iteration")
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def plot_tracking(task: Task, run: JobResult, path: Path) -> None:
+    """x(t), f(t) and f(x) of the first and the last trial against the reference."""
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4))
+    units = (task.axis.position_unit, task.axis.force_unit)
+    reference = None
+    for name, style in (("first", ":"), ("last", "-")):
+        signals = getattr(run, name)
+        if not signals:
+            continue
+        t = np.array(signals["t_s"])
+        measured = np.array(signals["measured"])
+        reference = np.array(signals["reference"])
+        axes[0].plot(t, measured[:, 1], style, label=f"{name} trial")
+        axes[1].plot(t, measured[:, 2], style, label=f"{name} trial")
+        axes[2].plot(measured[:, 1], measured[:, 2], style, label=f"{name} trial")
+    if reference is not None:
+        axes[0].plot(t, reference[:, 1], "k--", lw=1, label="reference")
+        axes[1].plot(t, reference[:, 2], "k--", lw=1, label="reference")
+        axes[2].plot(reference[:, 1], reference[:, 2], "k--", lw=1, label="reference")
+    for axis, (title, xlabel) in zip(
+        axes,
+        ((f"x ({units[0]})", "t (s)"), (f"f ({units[1]})", "t (s)"),
+         (f"f ({units[1]}) vs x", f"x ({units[0]})")),
+        strict=True,
+    ):  # fmt: skip
+        axis.set_title(f"{task.name}, {LABELS.get(run.method, run.method)}: {title}")
+        axis.set_xlabel(xlabel)
+        axis.grid(True, alpha=0.3)
+        axis.legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+METRICS_COLUMNS = ("iteration", "rmse_position", "rmse_force", "aborted", "wall_s",
+                   "switch_events")  # fmt: skip
+
+
+def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> None:
+    """One row per iteration: RMSE, whether it faulted, its wall time, its switch events."""
+    with path.open("w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(METRICS_COLUMNS)
+        for k, (position, force) in enumerate(zip(*(run.rmse[s] for s in SIGNALS), strict=True)):
+            events = run.switch_events[k] if k < len(run.switch_events) else []
+            wall = f"{wall_s[k]:.3f}" if k < len(wall_s) else ""
+            writer.writerow(
+                [k + 1, f"{position:.6e}", f"{force:.6e}", int(k in run.aborted), wall,
+                 "; ".join(events)]
+            )  # fmt: skip

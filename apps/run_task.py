@@ -1,0 +1,75 @@
+"""Run N learning iterations of one method on the simulated station, with Meshcat replays.
+
+    python -m apps.run_task --scenario station/scenarios/<task>.yaml --method <m> \
+        --iterations N --out DIR [--meshcat] [--graphviz] [--override YAML] [--quiet]
+
+Writes DIR/scenario.yaml, summary.json (with the switch events of every iteration),
+metrics.csv, learning_curve.png, tracking.png, replay_first.html and replay_last.html (open them
+in a browser), and with --graphviz diagram.dot and diagram.svg (station/task_run.py).
+--meshcat starts a live Meshcat (its URL is printed) showing the robot, the switch box, the
+contact forces, the current iteration and the last RMSE.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from apps.cli import Parser, positive_int, run_main
+from station.scenario import load_scenario
+from station.task_run import TaskRunSettings, rmse_table, run_task
+from systems.learners.registry import METHODS
+
+PROG = "run_task"
+
+
+def parse_args(argv: list[str] | None = None):
+    parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", required=True, help="scenario file (or task name)")
+    parser.add_argument("--method", required=True, metavar="METHOD",
+                        help=f"one of {', '.join(METHODS)}")  # fmt: skip
+    parser.add_argument("--iterations", type=positive_int, default=5)
+    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
+    parser.add_argument("--meshcat", action="store_true", help="live Meshcat view")
+    parser.add_argument("--graphviz", action="store_true", help="write the Diagram (dot/SVG)")
+    parser.add_argument("--override", default="", help='YAML, e.g. "{switch_preset: datasheet}"')
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.method not in METHODS:
+        parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out: {args.out} exists and is not a directory")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    load_scenario(args.scenario, args.override)  # a bad file or override fails before building
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    settings = TaskRunSettings(
+        scenario=args.scenario,
+        method=args.method,
+        iterations=args.iterations,
+        out=args.out,
+        overrides=args.override,
+        graphviz=args.graphviz,
+        show_progress=not args.quiet,
+    )
+    outcome = run_task(settings, meshcat)
+    print(rmse_table(outcome))
+    for note in outcome.notes:
+        print(note)
+    print(f"replays: {outcome.files['replay_first']} {outcome.files['replay_last']}")
+    print(f"wrote {args.out}/ in {outcome.summary['wall_time_s']:.1f} s")
+    if meshcat is not None and sys.stdin.isatty():
+        input(f"Meshcat still serving at {meshcat.web_url()} (last episode's replay); Enter quits")
+    return 0
+
+
+if __name__ == "__main__":
+    run_main(PROG, lambda: main(sys.argv[1:]))

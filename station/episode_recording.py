@@ -1,0 +1,270 @@
+"""Recording station episodes: switch events, Meshcat replays, a live label, and references.
+
+Observers follow one learning run on an IterationRunner (`attach` before the first episode,
+`after_episode` after each one, `finish` at the end; station/experiment.py's run_job calls them):
+
+- `SwitchEventLog` samples the station's sim-only `switch_state` output (SWITCH_STATE_NAMES) at
+  every simulator step and turns its changes into events ("button_1 pressed", "knob 0->1",
+  "estop latched", ...), one list per iteration. A simulator monitor, because the rig's loggers
+  are fixed by station_rig and do not include switch_state.
+- `MeshcatReplays` records the first and the last episode, each into its own Meshcat recording
+  (frames at equal times overwrite each other, and every episode restarts at t = 0), and saves
+  each as a self-contained `StaticHtml` file.
+- `MeshcatLabel` shows the current iteration and the last RMSE in the live Meshcat's controls.
+
+`record_reference` plays a task's stroke slowly in pure position control and records the
+measured position and force along the task axis: the station's references
+(models/tasks/station/<task>_reference.csv).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Context, EventStatus
+
+from station.iteration_runner import IterationRunner, RunResult
+from station.scenario import Scenario
+from station.sim_station import SimStation
+from station.station_rig import run_scripted, smooth, stroke_samples, task_stroke
+from systems.learners.base import Episode
+from systems.switches import SWITCH_STATE_NAMES
+
+# Columns of switch_state (SWITCH_STATE_NAMES) and their device names in the events.
+_BUTTONS = {SWITCH_STATE_NAMES.index("button_1.pressed"): "button_1",
+            SWITCH_STATE_NAMES.index("button_2.pressed"): "button_2"}  # fmt: skip
+_KNOB = SWITCH_STATE_NAMES.index("knob.position_index")
+_ESTOP = SWITCH_STATE_NAMES.index("estop.latched")
+_LATCH_STATE = SWITCH_STATE_NAMES.index("estop.latch_state")
+_RELEASED, _UNLATCHED = 2, 0  # systems/switches.py latch states
+
+
+class EpisodeObserver(Protocol):
+    """Follows a learning run: called before the first episode, after each one, and at the end."""
+
+    def attach(self, runner: IterationRunner) -> None: ...
+
+    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None: ...
+
+    def finish(self, result: RunResult) -> None: ...
+
+
+# --------------------------------------------------------------------------------------------
+# Switch events
+# --------------------------------------------------------------------------------------------
+
+
+def state_events(before: np.ndarray, after: np.ndarray) -> list[str]:
+    """The events between two switch_state samples (SWITCH_STATE_NAMES order)."""
+    events = []
+    for column, device in _BUTTONS.items():
+        if before[column] != after[column]:
+            events.append(f"{device} {'pressed' if after[column] else 'released'}")
+    if before[_KNOB] != after[_KNOB]:
+        events.append(f"knob {int(before[_KNOB])}->{int(after[_KNOB])}")
+    if before[_ESTOP] != after[_ESTOP]:
+        events.append(f"estop {'latched' if after[_ESTOP] else 'released'}")
+    if before[_LATCH_STATE] == _RELEASED and after[_LATCH_STATE] == _UNLATCHED:
+        events.append("estop re-armed")  # the twist has sprung back: it would latch again
+    return events
+
+
+def switch_events(states: np.ndarray) -> list[str]:
+    """Events along a sequence of switch_state samples (rows), in order."""
+    states = np.asarray(states)
+    return [e for a, b in zip(states[:-1], states[1:], strict=True) for e in state_events(a, b)]
+
+
+@dataclass
+class SwitchEventLog:
+    """Switch events per iteration, read from the station's `switch_state` at every step."""
+
+    station: SimStation
+    per_iteration: list[list[str]] = field(default_factory=list)
+    times: list[list[float]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._port = self.station.diagram.GetOutputPort("switch_state")
+        self._last: np.ndarray | None = None
+        self._events: list[str] = []
+        self._times: list[float] = []
+
+    def _sample(self, root: Context) -> EventStatus:
+        state = self._port.Eval(self.station.diagram.GetMyContextFromRoot(root))
+        if self._last is not None:
+            for event in state_events(self._last, state):
+                self._events.append(event)
+                self._times.append(root.get_time())
+        self._last = np.array(state)
+        return EventStatus.DidNothing()
+
+    def _new_episode(self) -> None:
+        self._last, self._events, self._times = None, [], []
+
+    def attach(self, runner: IterationRunner) -> None:
+        self._new_episode()
+        runner.simulator.set_monitor(self._sample)
+
+    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
+        self.per_iteration.append(self._events)
+        self.times.append(self._times)
+        self._new_episode()
+
+    def finish(self, result: RunResult) -> None:
+        # A diverged episode is not among the iterations of the result: neither are its events.
+        self._new_episode()
+
+
+# --------------------------------------------------------------------------------------------
+# Meshcat
+# --------------------------------------------------------------------------------------------
+
+
+def quiet_meshcat() -> Meshcat:
+    """A Meshcat server for recording only (no browser needs it): without the INFO line."""
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        return Meshcat()
+    finally:
+        logger.setLevel(level)
+
+
+#: A camera on the arm and the switch box in front of it (world = UR5 base frame, m): the
+#: default view looks from far off along the x axis and shows the station small.
+CAMERA_POSITION = (0.35, -0.95, 0.75)
+CAMERA_TARGET = (-0.3, 0.0, 0.1)
+
+
+def frame_station(meshcat: Meshcat) -> None:
+    """Point the viewer's camera (and thus every replay's) at the arm and the switch box."""
+    meshcat.SetCameraPose(list(CAMERA_POSITION), list(CAMERA_TARGET))
+
+
+def save_recording(meshcat: Meshcat, paths: Sequence[Path]) -> None:
+    """Stop the current recording, publish it and write it as StaticHtml to every path."""
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    html = meshcat.StaticHtml()
+    for path in paths:
+        Path(path).write_text(html)
+
+
+@dataclass
+class MeshcatReplays:
+    """One Meshcat recording per recorded episode (the first and the last), saved as HTML.
+
+    live: also show the recorded episodes in the connected browsers while recording; the last
+    recording is kept in the viewer afterwards (its playback controls), the others deleted.
+    """
+
+    meshcat: Meshcat
+    iterations: int
+    first_path: Path
+    last_path: Path
+    live: bool = False
+    written: list[Path] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._recording = False
+
+    def _start(self) -> None:
+        self.meshcat.StartRecording(set_visualizations_while_recording=self.live)
+        self._recording = True
+
+    def _save(self, paths: list[Path], keep: bool = False) -> None:
+        save_recording(self.meshcat, paths)
+        self.written += paths
+        if not keep:
+            self.meshcat.DeleteRecording()
+        self._recording = False
+
+    def attach(self, runner: IterationRunner) -> None:
+        self._start()
+
+    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
+        last = self.iterations - 1
+        if k == 0 or k == last:
+            paths = ([self.first_path] if k == 0 else []) + ([self.last_path] if k == last else [])
+            self._save(paths, keep=self.live and k == last)
+        if k + 1 == last:
+            self._start()
+
+    def finish(self, result: RunResult) -> None:
+        if self._recording:
+            # The run stopped early (divergence): the episode it stopped on is the last one.
+            self._save([self.last_path] if self.written else [self.first_path, self.last_path],
+                       keep=self.live)  # fmt: skip
+
+
+@dataclass
+class MeshcatLabel:
+    """The current iteration and the last RMSE as labels (buttons) in Meshcat's controls."""
+
+    meshcat: Meshcat
+    iterations: int
+    position_unit: str = "m"
+    force_unit: str = "N"
+
+    def __post_init__(self) -> None:
+        self._labels: list[str] = []
+
+    def _show(self, *labels: str) -> None:
+        for label in self._labels:
+            self.meshcat.DeleteButton(label)
+        for label in labels:
+            self.meshcat.AddButton(label)
+        self._labels = list(labels)
+
+    def attach(self, runner: IterationRunner) -> None:
+        self._show(f"iteration 1/{self.iterations} running")
+
+    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
+        done = f"iteration {k + 1}: RMSE x {rmse['position']:.3e} {self.position_unit}, " \
+               f"f {rmse['force']:.3e} {self.force_unit}"  # fmt: skip
+        running = f"iteration {k + 2}/{self.iterations} running"
+        self._show(*((running, done) if k + 1 < self.iterations else (done,)))
+
+    def finish(self, result: RunResult) -> None:
+        if result.diverged:
+            self._show(*self._labels, f"diverged at iteration {result.diverged_at + 1}")
+
+
+# --------------------------------------------------------------------------------------------
+# References
+# --------------------------------------------------------------------------------------------
+
+
+def record_reference(
+    scenario: Scenario, slowdown: float = 4.0, cutoff_hz: float = 8.0
+) -> np.ndarray:
+    """(m, 4) [t_s, v, x, f]: a reference recorded on the station (m | rad, N | N·m).
+
+    The task's stroke (station_rig.task_stroke) is played `slowdown` times slower in pure
+    position control, so that damping and inertia hardly enter the measured force; the
+    measured task-axis position and force are low-passed with zero phase (Butterworth,
+    `cutoff_hz` on the stroke's own time scale, filtfilt) and mapped back onto the stroke's
+    time at the control period; v is the rate of the filtered position.
+    """
+    if not slowdown >= 1.0:
+        raise ValueError(f"slowdown must be >= 1, got {slowdown}")
+    dt = scenario.control_period_s
+    knots = task_stroke(scenario)
+    if not 0.0 < cutoff_hz / slowdown < 0.5 / dt:
+        raise ValueError(f"cutoff_hz must be in (0, {0.5 * slowdown / dt}), got {cutoff_hz}")
+    logs = run_scripted(scenario, stroke_samples([(t * slowdown, x) for t, x in knots], dt))
+    slow_t = logs["t"]
+    x_slow = smooth(logs["measured"][:, 1], dt, cutoff_hz / slowdown)
+    f_slow = smooth(logs["measured"][:, 2], dt, cutoff_hz / slowdown)
+    v_slow = np.gradient(x_slow, slow_t) * slowdown
+    n = int(round(knots[-1][0] / dt))
+    t = np.arange(n + 1) * dt
+    columns = [np.interp(t * slowdown, slow_t, signal) for signal in (v_slow, x_slow, f_slow)]
+    return np.column_stack([t, *columns])

@@ -1,0 +1,198 @@
+"""One learning run on the simulated station, written to a run directory (apps/run_task.py).
+
+`run_task(settings)` runs N iterations of one method on one scenario with the IterationRunner
+(through experiment.run_job, fidelity "station") and writes into the run directory:
+
+    scenario.yaml        the resolved scenario (file + overrides)
+    summary.json         report.summarise's schema (as the reduced reproduction) plus
+                         "switch_events": one list of event strings per iteration, and the run's
+                         scenario, method, replays, versions and wall time
+    metrics.csv          per iteration: RMSE, aborted, wall time, switch events
+    learning_curve.png   RMSE per iteration;  tracking.png: first and last trial
+    replay_first.html    Meshcat recordings (StaticHtml) of the first and the last episode
+    replay_last.html
+    diagram.dot / .svg   with `graphviz`: the Diagram (SVG when Graphviz's dot is installed)
+
+A Meshcat instance is always used, for the replays; with `meshcat` the caller's live one also
+shows the current iteration and the last RMSE.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+from pydrake.geometry import Meshcat
+from tqdm import tqdm
+
+from station.episode_recording import (
+    MeshcatLabel,
+    MeshcatReplays,
+    frame_station,
+    quiet_meshcat,
+)
+from station.experiment import STATION, Job, JobResult, job_scenario, run_job
+from station.iteration_runner import IterationRunner, RunResult
+from station.report import plot_learning_curve, plot_tracking, summarise, write_metrics_csv
+from station.scenario import dump_scenario, load_scenario
+from station.tasks import load_task
+from systems.learners.base import Episode
+
+DOT = "/usr/bin/dot"
+
+
+@dataclass
+class TaskRunSettings:
+    """What to run: a scenario file (or task name), a method, N iterations, the run directory."""
+
+    scenario: str
+    method: str
+    iterations: int
+    out: Path
+    overrides: str = ""
+    graphviz: bool = False
+    show_progress: bool = True
+
+
+@dataclass
+class TaskRunOutcome:
+    result: JobResult
+    summary: dict
+    files: dict[str, Path] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def write_graphviz(diagram_dot: str, directory: Path) -> tuple[dict[str, Path], str]:
+    """diagram.dot, and diagram.svg when Graphviz's dot is installed; the files and a note."""
+    dot_path = directory / "diagram.dot"
+    dot_path.write_text(diagram_dot)
+    files = {"diagram_dot": dot_path}
+    if not Path(DOT).is_file() and shutil.which("dot") is None:
+        return files, f"Graphviz's dot is not installed: wrote {dot_path} only (no SVG)"
+    svg_path = directory / "diagram.svg"
+    subprocess.run([shutil.which("dot") or DOT, "-Tsvg", str(dot_path), "-o", str(svg_path)],
+                   check=True, timeout=120)  # fmt: skip
+    files["diagram_svg"] = svg_path
+    return files, f"wrote {svg_path}"
+
+
+class _RunProgress:
+    """Per-iteration wall times, the progress bar, and the diagram export at attach."""
+
+    def __init__(self, settings: TaskRunSettings, on_diagram: Callable[[str], None]) -> None:
+        self.wall_s: list[float] = []
+        self._on_diagram = on_diagram
+        self._bar = tqdm(total=settings.iterations, unit="it", desc=settings.method,
+                         disable=not settings.show_progress)  # fmt: skip
+        self._start = time.perf_counter()
+
+    def attach(self, runner: IterationRunner) -> None:
+        self._on_diagram(runner.rig.diagram.GetGraphvizString())
+        self._start = time.perf_counter()
+
+    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
+        now = time.perf_counter()
+        self.wall_s.append(now - self._start)
+        self._start = now
+        self._bar.set_postfix(x=f"{rmse['position']:.2e}", f=f"{rmse['force']:.2e}")
+        self._bar.update(1)
+
+    def finish(self, result: RunResult) -> None:
+        self._bar.close()
+
+
+def _versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for package in ("drake", "numpy", "scipy"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "unknown"
+    return versions
+
+
+def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskRunOutcome:
+    """Run and write the run directory (module docstring); `meshcat`: a live viewer, if any.
+
+    Raises TaskError (one line, naming the file and field) for a bad scenario or reference.
+    """
+    scenario = load_scenario(settings.scenario, settings.overrides)
+    job = Job(
+        task=scenario.task,
+        method=settings.method,
+        iterations=settings.iterations,
+        control_period_s=scenario.control_period_s,
+        fidelity=STATION,
+        scenario=settings.scenario,
+        overrides=settings.overrides,
+    )
+    scenario = job_scenario(job)
+    task = load_task(scenario.task)
+    out = settings.out
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {"scenario": out / "scenario.yaml"}
+    files["scenario"].write_text(dump_scenario(scenario))
+    notes: list[str] = []
+
+    def on_diagram(dot: str) -> None:
+        if settings.graphviz:
+            written, note = write_graphviz(dot, out)
+            files.update(written)
+            notes.append(note)
+
+    viewer = meshcat or quiet_meshcat()
+    frame_station(viewer)
+    replays = MeshcatReplays(viewer, settings.iterations, out / "replay_first.html",
+                             out / "replay_last.html", live=meshcat is not None)  # fmt: skip
+    progress = _RunProgress(settings, on_diagram)
+    observers = [replays, progress]
+    if meshcat is not None:
+        units = (task.axis.position_unit, task.axis.force_unit)
+        observers.append(MeshcatLabel(meshcat, settings.iterations, *units))
+    start = time.perf_counter()
+    result = run_job(job, observers=observers, meshcat=viewer)
+    wall = time.perf_counter() - start
+    files["replay_first"], files["replay_last"] = replays.first_path, replays.last_path
+
+    summary = summarise([result], STATION, settings.iterations, scenario.control_period_s)
+    summary["switch_events"] = result.switch_events
+    summary["scenario"] = str(settings.scenario)
+    summary["overrides"] = settings.overrides
+    summary["method"] = settings.method
+    summary["replays"] = {"first": replays.first_path.name, "last": replays.last_path.name}
+    summary["versions"] = _versions()
+    summary["wall_time_s"] = wall
+    files["summary"] = out / "summary.json"
+    files["summary"].write_text(json.dumps(summary, indent=1, allow_nan=False))
+    files["metrics"] = out / "metrics.csv"
+    write_metrics_csv(result, progress.wall_s, files["metrics"])
+    files["learning_curve"] = out / "learning_curve.png"
+    plot_learning_curve(task, result, files["learning_curve"])
+    files["tracking"] = out / "tracking.png"
+    plot_tracking(task, result, files["tracking"])
+    return TaskRunOutcome(result, summary, files, notes)
+
+
+def rmse_table(outcome: TaskRunOutcome) -> str:
+    """The RMSE per iteration as a Markdown table (with the switch events of each)."""
+    task = load_task(outcome.result.task)
+    rmse = outcome.result.rmse
+    lines = [
+        f"| iteration | position RMSE ({task.axis.position_unit}) |"
+        f" force RMSE ({task.axis.force_unit}) | switch events |",
+        "|---|---|---|---|",
+    ]
+    for k, (x, f) in enumerate(zip(rmse["position"], rmse["force"], strict=True)):
+        events = outcome.result.switch_events[k] if k < len(outcome.result.switch_events) else []
+        flag = " (aborted)" if k in outcome.result.aborted else ""
+        lines.append(f"| {k + 1}{flag} | {x:.4e} | {f:.4e} | {', '.join(events) or '—'} |")
+    if outcome.result.diverged:
+        lines.append(f"\ndiverged at iteration {outcome.result.diverged_at + 1} (stopped there)")
+    return "\n".join(lines)

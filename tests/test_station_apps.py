@@ -1,0 +1,149 @@
+"""The station apps: run_task's run directory, record_reference's CSV, the station reproduction,
+the switch-event extraction, and one-line errors (exit 2) for a user's bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apps import record_reference, reproduce, run_task
+from apps.cli import run_main
+from station.episode_recording import switch_events
+from station.experiment import STATION_REFERENCES_DIR, load_station_reference
+from station.scenario import SCENARIOS_DIR, load_scenario
+from station.tasks import _load_csv
+
+REPO = Path(__file__).resolve().parent.parent
+PRESS = str(SCENARIOS_DIR / "press_auto_reset.yaml")
+TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
+SUMMARY_RUN_KEYS = {"rmse", "final", "mdr", "diverged", "diverged_at", "aborted",
+                    "first_trial_ratio_max", "learner", "switch_events"}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run_task")
+    argv = ["--scenario", PRESS, "--method", "sg_ilc", "--iterations", "2", "--out", str(out)]
+    assert run_task.main([*argv, "--graphviz", "--quiet"]) == 0
+    return out
+
+
+def test_run_task_writes_the_run_directory(run_dir: Path) -> None:
+    names = ["scenario.yaml", "summary.json", "metrics.csv", "learning_curve.png",
+             "tracking.png", "replay_first.html", "replay_last.html", "diagram.dot"]  # fmt: skip
+    for name in names:
+        assert (run_dir / name).stat().st_size > 0, name
+    if Path("/usr/bin/dot").is_file():
+        assert (run_dir / "diagram.svg").read_text().lstrip().startswith("<?xml")
+    for name in ("replay_first.html", "replay_last.html"):
+        html = (run_dir / name).read_text()
+        assert "<html" in html.lower() and "animation" in html.lower()
+    assert load_scenario(str(run_dir / "scenario.yaml")).task == "press_auto_reset"
+    rows = (run_dir / "metrics.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("iteration,rmse_position,rmse_force") and len(rows) == 3
+
+
+def test_run_task_summary_has_the_reduced_schema_and_switch_events(run_dir: Path) -> None:
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["fidelity"] == "station" and summary["iterations"] == 2
+    assert summary["control_period"] == 0.008
+    for key in ("improvement", "iterations_to_paper_level", "paper", "wall_time_s"):
+        assert key in summary
+    run = summary["tasks"]["press_auto_reset"]["sg_ilc"]
+    assert set(run) == SUMMARY_RUN_KEYS
+    assert len(run["rmse"]["position"]) == len(run["rmse"]["force"]) == 2
+    assert all(np.isfinite(run["rmse"]["force"]))
+    events = summary["switch_events"]
+    assert len(events) == 2 and all(isinstance(e, list) for e in events)
+    assert events == run["switch_events"]
+    seen = [event for iteration in events for event in iteration]
+    # The button is read from the switch box's own state; pressing it is momentary.
+    assert "button_1 pressed" in seen and "button_1 released" in seen
+    assert seen.index("button_1 pressed") < seen.index("button_1 released")
+
+
+def test_switch_events_from_state_samples() -> None:
+    # Columns: button_1.pressed, button_2.pressed, knob.position_index, estop.latched,
+    # estop.latch_state (0 unlatched, 1 latched, 2 released).
+    states = np.array([
+        [0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [1, 0, 0, 0, 0], [0, 0, 0, 0, 0],
+        [0, 0, 1, 0, 0], [0, 0, 1, 1, 1], [0, 0, 1, 0, 2], [0, 0, 1, 0, 0],
+    ])  # fmt: skip
+    assert switch_events(states) == [
+        "button_1 pressed", "button_1 released", "knob 0->1", "estop latched",
+        "estop released", "estop re-armed",
+    ]  # fmt: skip
+    assert switch_events(states[:1]) == []
+
+
+def test_record_reference_writes_a_task_file_reference(tmp_path: Path) -> None:
+    out = tmp_path / "press_reference.csv"
+    argv = ["--scenario", PRESS, "--out", str(out), "--slowdown", "2"]
+    assert record_reference.main(argv) == 0
+    table = _load_csv(out, ["t_s", "v", "x", "f"], "reference_csv")  # the task files' loader
+    assert table[0, 0] == 0.0 and table[-1, 0] == pytest.approx(2.0)
+    np.testing.assert_allclose(np.diff(table[:, 0]), 0.008, atol=1e-9)
+    assert table[0, 2] == pytest.approx(-0.002, abs=5e-5)  # starts at the start gap
+    assert table[:, 2].max() > 0.003  # through the switch...
+    assert table[:, 3].min() < -3.0  # ...which pushes back (f < 0)
+    assert abs(table[0, 3]) < 0.2 and abs(table[-1, 3]) < 0.2
+    np.testing.assert_allclose(np.gradient(table[:, 2], table[:, 0]), table[:, 1], atol=2e-3)
+
+
+def test_shipped_station_references_load() -> None:
+    for task in TASKS:
+        table = load_station_reference(task)
+        assert (STATION_REFERENCES_DIR / f"{task}_reference.csv").is_file()
+        assert table[0, 0] == 0.0 and table[-1, 0] >= 2.0 - 1e-9
+        assert np.abs(table[:, 3]).max() > 0.04  # every task meets a resistance
+
+
+def test_reproduce_on_the_station(tmp_path: Path) -> None:
+    argv = ["--fidelity", "station", "--tasks", "press_auto_reset", "--methods", "admittance",
+            "--iterations", "1", "--out", str(tmp_path), "--workers", "1", "--quiet"]  # fmt: skip
+    assert reproduce.main(argv) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["fidelity"] == "station"
+    run = summary["tasks"]["press_auto_reset"]["admittance"]
+    assert len(run["rmse"]["position"]) == 1 and len(run["switch_events"]) == 1
+    for name in ("table.md", "table.csv", "press_auto_reset.png"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "app,argv,names",
+    [
+        (run_task, ["--scenario", "no/such/scenario.yaml", "--method", "sg_ilc"],
+         ["no/such/scenario.yaml", "not found"]),
+        (run_task, ["--scenario", PRESS, "--method", "magic"], ["--method", "magic", "sg_ilc"]),
+        (run_task, ["--scenario", PRESS, "--method", "sg_ilc", "--override", "{learner: x}"],
+         ["press_auto_reset.yaml", "learner"]),
+        (record_reference, ["--scenario", "nowhere.yaml"], ["nowhere.yaml", "not found"]),
+        (record_reference, ["--scenario", PRESS, "--slowdown", "0.5"], ["--slowdown", ">= 1"]),
+    ],
+)  # fmt: skip
+def test_bad_input_is_one_line_and_exit_2(
+    app, argv: list[str], names: list[str], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "out.csv" if app is record_reference else tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(app.PROG, lambda: app.main([*argv, "--out", str(out)]))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for name in names:
+        assert name in err, err
+    assert not out.exists()
+
+
+def test_command_line_error_is_one_line() -> None:
+    command = [sys.executable, "-m", "apps.run_task", "--scenario", "missing.yaml",
+               "--method", "sg_ilc", "--out", "/tmp/never_written"]  # fmt: skip
+    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "missing.yaml" in done.stderr, done.stderr
