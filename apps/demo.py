@@ -1,7 +1,10 @@
-"""`make demo`: the main job on the embedded default, printed and written to runs/demo/.
+"""`make demo`: SG-ILC learning to press the auto-reset button on the simulated station.
 
-Runs our SG-ILC against the paper's baselines on all four tasks of the reduced model for 30
-iterations at the UR5's 125 Hz, then prints the Table II layout.
+Runs apps.run_task on station/scenarios/press_auto_reset.yaml with our SG-ILC for 5 iterations
+(about 10 s), writes runs/demo/ (summary.json, metrics.csv, figures, Meshcat replays), and prints
+the RMSE of every iteration and the replay files to open in a browser. Extra arguments are passed
+on to run_task (e.g. `--iterations 10`, `--meshcat`). The reduced-model Table II is
+`make reproduce`.
 """
 
 from __future__ import annotations
@@ -9,24 +12,19 @@ from __future__ import annotations
 import sys
 
 from apps.cli import run_main
-from apps.reproduce import main as reproduce
+from apps.run_task import main as run_task
 
 DEMO = [
-    "--iterations",
-    "30",
-    "--control-period",
-    "0.008",
-    "--methods",
-    "admittance",
-    "cfdl_mfac",
-    "ilc_mbk",
-    "ff_ilc",
+    "--scenario",
+    "station/scenarios/press_auto_reset.yaml",
+    "--method",
     "sg_ilc",
-    "sg_ilc_params_only",
+    "--iterations",
+    "5",
     "--out",
     "runs/demo",
 ]
 
 
 if __name__ == "__main__":
-    run_main("demo", lambda: reproduce(DEMO + sys.argv[1:]))
+    run_main("demo", lambda: run_task(DEMO + sys.argv[1:]))

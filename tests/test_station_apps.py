@@ -7,15 +7,18 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from apps import record_reference, reproduce, run_task
 from apps.cli import run_main
-from station.episode_recording import switch_events
+from station.episode_recording import SwitchEventLog, switch_events
 from station.experiment import STATION_REFERENCES_DIR, load_station_reference
 from station.scenario import SCENARIOS_DIR, load_scenario
+from station.station_rig import build_scripted_rig, stroke_samples, task_stroke
 from station.tasks import _load_csv
 
 REPO = Path(__file__).resolve().parent.parent
@@ -79,6 +82,23 @@ def test_switch_events_from_state_samples() -> None:
         "estop released", "estop re-armed",
     ]  # fmt: skip
     assert switch_events(states[:1]) == []
+
+
+def test_switch_event_log_reads_the_station(tmp_path: Path) -> None:
+    # A scripted press (position control, no learner) through the event log's monitor.
+    scenario = load_scenario("press_auto_reset")
+    rig = build_scripted_rig(scenario, stroke_samples(task_stroke(scenario), 0.008))
+    simulator = Simulator(rig.diagram)
+    log = SwitchEventLog(rig.station)
+    log.attach(SimpleNamespace(simulator=simulator))
+    for k in range(2):  # two episodes from the same start: one list of events each
+        simulator.get_mutable_context().SetTime(0.0)
+        rig.start_episode(simulator.get_mutable_context())
+        simulator.Initialize()
+        simulator.AdvanceTo(rig.duration_s)
+        log.after_episode(k, None, {})
+    assert log.per_iteration == [["button_1 pressed", "button_1 released"]] * 2
+    assert 0.2 < log.times[0][0] < log.times[0][1] < 2.0
 
 
 def test_record_reference_writes_a_task_file_reference(tmp_path: Path) -> None:
