@@ -28,7 +28,7 @@ from station.experiment import (
     load_station_reference,
     run_grid,
 )
-from station.report import by_task, plot_task, summarise, write_tables
+from station.report import append_switch_events, by_task, plot_task, summarise, write_tables
 from station.tasks import load_task, task_names
 from systems.learners.registry import METHODS
 
@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     summary["wall_time_s"] = wall
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     write_tables(summary, tasks, args.out)
+    append_switch_events(summary, args.out)
     for task, runs in by_task(results).items():
         plot_task(tasks[task], runs, args.out / f"{task}.png")
     print((args.out / "table.md").read_text())

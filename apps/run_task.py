@@ -1,13 +1,13 @@
 """Run N learning iterations of one method on the simulated station, with Meshcat replays.
 
-    python -m apps.run_task --scenario station/scenarios/<task>.yaml --method <m> \
+    python -m apps.run_task --scenario station/scenarios/<task>.yaml [--method <m>] \
         --iterations N --out DIR [--meshcat] [--graphviz] [--override YAML] [--quiet]
 
-Writes DIR/scenario.yaml, summary.json (with the switch events of every iteration),
-metrics.csv, learning_curve.png, tracking.png, replay_first.html and replay_last.html (open them
-in a browser), and with --graphviz diagram.dot and diagram.svg (station/task_run.py).
---meshcat starts a live Meshcat (its URL is printed) showing the robot, the switch box, the
-contact forces, the current iteration and the last RMSE.
+--method defaults to the scenario's `learner` field. Writes DIR/scenario.yaml, summary.json
+(with the switch events of every iteration), metrics.csv, learning_curve.png, tracking.png,
+replay_first.html and replay_last.html (open them in a browser), and with --graphviz diagram.dot
+and diagram.svg (station/task_run.py). --meshcat starts a live Meshcat (its URL is printed)
+showing the robot, the switch box, the contact forces, the current iteration and the last RMSE.
 """
 
 from __future__ import annotations
@@ -26,8 +26,10 @@ PROG = "run_task"
 def parse_args(argv: list[str] | None = None):
     parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True, help="scenario file (or task name)")
-    parser.add_argument("--method", required=True, metavar="METHOD",
-                        help=f"one of {', '.join(METHODS)}")  # fmt: skip
+    methods = ", ".join(METHODS)
+    parser.add_argument(
+        "--method", default=None, help=f"one of {methods} (default: the scenario's learner)"
+    )
     parser.add_argument("--iterations", type=positive_int, default=5)
     parser.add_argument("--out", type=Path, required=True, help="run directory to write")
     parser.add_argument("--meshcat", action="store_true", help="live Meshcat view")
@@ -35,7 +37,7 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument("--override", default="", help='YAML, e.g. "{switch_preset: datasheet}"')
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    if args.method not in METHODS:
+    if args.method is not None and args.method not in METHODS:
         parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out: {args.out} exists and is not a directory")
@@ -44,7 +46,8 @@ def parse_args(argv: list[str] | None = None):
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    load_scenario(args.scenario, args.override)  # a bad file or override fails before building
+    # A bad file or override fails here, before anything is built.
+    scenario = load_scenario(args.scenario, args.override)
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import StartMeshcat
@@ -53,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     settings = TaskRunSettings(
         scenario=args.scenario,
-        method=args.method,
+        method=args.method or scenario.learner,
         iterations=args.iterations,
         out=args.out,
         overrides=args.override,

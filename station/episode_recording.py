@@ -7,9 +7,9 @@ Observers follow one learning run on an IterationRunner (`attach` before the fir
   every simulator step and turns its changes into events ("button_1 pressed", "knob 0->1",
   "estop latched", ...), one list per iteration. A simulator monitor, because the rig's loggers
   are fixed by station_rig and do not include switch_state.
-- `MeshcatReplays` records the first and the last episode, each into its own Meshcat recording
-  (frames at equal times overwrite each other, and every episode restarts at t = 0), and saves
-  each as a self-contained `StaticHtml` file.
+- `MeshcatReplays` records every episode into its own Meshcat recording (frames at equal times
+  overwrite each other, and every episode restarts at t = 0) and saves the first and the last
+  as self-contained `StaticHtml` files.
 - `MeshcatLabel` shows the current iteration and the last RMSE in the live Meshcat's controls.
 
 `record_reference` plays a task's stroke slowly in pure position control and records the
@@ -117,7 +117,11 @@ class SwitchEventLog:
         self._new_episode()
 
     def finish(self, result: RunResult) -> None:
-        # A diverged episode is not among the iterations of the result: neither are its events.
+        # An episode whose RMSE diverged is not among the result's iterations, nor its events;
+        # one kept whose learning update broke down numerically is (its RMSE is finite).
+        if len(self.per_iteration) < len(result.rmse["position"]):
+            self.per_iteration.append(self._events)
+            self.times.append(self._times)
         self._new_episode()
 
 
@@ -159,10 +163,11 @@ def save_recording(meshcat: Meshcat, paths: Sequence[Path]) -> None:
 
 @dataclass
 class MeshcatReplays:
-    """One Meshcat recording per recorded episode (the first and the last), saved as HTML.
+    """Every episode into its own Meshcat recording; the first and the last are saved as HTML.
 
-    live: also show the recorded episodes in the connected browsers while recording; the last
-    recording is kept in the viewer afterwards (its playback controls), the others deleted.
+    The last one is the last episode run: the final iteration, or the one a divergence stopped
+    the run on (`last_iteration`, 0-based). live: also show the episodes in the connected
+    browsers while recording, and keep the last recording in the viewer (its playback controls).
     """
 
     meshcat: Meshcat
@@ -171,17 +176,22 @@ class MeshcatReplays:
     last_path: Path
     live: bool = False
     written: list[Path] = field(default_factory=list)
+    last_iteration: int | None = None
 
     def __post_init__(self) -> None:
         self._recording = False
+        self._episodes = 0
 
     def _start(self) -> None:
         self.meshcat.StartRecording(set_visualizations_while_recording=self.live)
         self._recording = True
 
-    def _save(self, paths: list[Path], keep: bool = False) -> None:
-        save_recording(self.meshcat, paths)
-        self.written += paths
+    def _end(self, paths: list[Path], keep: bool) -> None:
+        if paths:
+            save_recording(self.meshcat, paths)
+            self.written += paths
+        else:
+            self.meshcat.StopRecording()
         if not keep:
             self.meshcat.DeleteRecording()
         self._recording = False
@@ -190,18 +200,21 @@ class MeshcatReplays:
         self._start()
 
     def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
-        last = self.iterations - 1
-        if k == 0 or k == last:
-            paths = ([self.first_path] if k == 0 else []) + ([self.last_path] if k == last else [])
-            self._save(paths, keep=self.live and k == last)
-        if k + 1 == last:
+        self._episodes = k + 1
+        last = k == self.iterations - 1
+        paths = ([self.first_path] if k == 0 else []) + ([self.last_path] if last else [])
+        if last:
+            self.last_iteration = k
+        self._end(paths, keep=self.live and last)
+        if not last:
             self._start()
 
     def finish(self, result: RunResult) -> None:
         if self._recording:
             # The run stopped early (divergence): the episode it stopped on is the last one.
-            self._save([self.last_path] if self.written else [self.first_path, self.last_path],
-                       keep=self.live)  # fmt: skip
+            self.last_iteration = self._episodes
+            first = [] if self.first_path in self.written else [self.first_path]
+            self._end(first + [self.last_path], keep=self.live)
 
 
 @dataclass

@@ -292,3 +292,34 @@ def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> No
                 [k + 1, f"{position:.6e}", f"{force:.6e}", int(k in run.aborted), wall,
                  "; ".join(events)]
             )  # fmt: skip
+
+
+def switch_event_lines(summary: dict) -> list[str]:
+    """Station runs: per task and method, how many iterations operated a switch at all and the
+    events of the last iteration (Markdown lines; none for runs without switch events)."""
+    rows = [
+        f"| {task} | {LABELS.get(method, method)} |"
+        f" {sum(1 for events in run['switch_events'] if events)}/{len(run['switch_events'])} |"
+        f" {', '.join(run['switch_events'][-1]) if run['switch_events'] else ''} |"
+        for task, runs in summary["tasks"].items()
+        for method, run in runs.items()
+        if "switch_events" in run
+    ]
+    if not rows:
+        return []
+    header = [
+        "",
+        "Switch events read from the switch box's own state (the station's `switch_state`):",
+        "",
+        "| task | method | iterations with switch events | events of the last iteration |",
+        "|---|---|---|---|",
+    ]
+    return header + rows
+
+
+def append_switch_events(summary: dict, directory: Path) -> None:
+    """Add the switch-event table of a station reproduction to DIR/table.md."""
+    lines = switch_event_lines(summary)
+    if lines:
+        with (directory / "table.md").open("a") as stream:
+            stream.write("\n".join(lines) + "\n")

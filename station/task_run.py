@@ -166,7 +166,11 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     summary["scenario"] = str(settings.scenario)
     summary["overrides"] = settings.overrides
     summary["method"] = settings.method
-    summary["replays"] = {"first": replays.first_path.name, "last": replays.last_path.name}
+    summary["replays"] = {
+        "first": replays.first_path.name,
+        "last": replays.last_path.name,
+        "last_iteration": None if replays.last_iteration is None else replays.last_iteration + 1,
+    }
     summary["versions"] = _versions()
     summary["wall_time_s"] = wall
     files["summary"] = out / "summary.json"

@@ -15,10 +15,13 @@ from pydrake.systems.analysis import Simulator
 
 from apps import record_reference, reproduce, run_task
 from apps.cli import run_main
-from station.episode_recording import SwitchEventLog, switch_events
+from station.episode_recording import MeshcatReplays, SwitchEventLog, quiet_meshcat, switch_events
 from station.experiment import STATION_REFERENCES_DIR, load_station_reference
+from station.iteration_runner import RunResult
 from station.scenario import SCENARIOS_DIR, load_scenario
 from station.station_rig import build_scripted_rig, stroke_samples, task_stroke
+from station.task_run import TaskRunSettings
+from station.task_run import run_task as run_station_task
 from station.tasks import _load_csv
 
 REPO = Path(__file__).resolve().parent.parent
@@ -68,6 +71,29 @@ def test_run_task_summary_has_the_reduced_schema_and_switch_events(run_dir: Path
     # The button is read from the switch box's own state; pressing it is momentary.
     assert "button_1 pressed" in seen and "button_1 released" in seen
     assert seen.index("button_1 pressed") < seen.index("button_1 released")
+
+
+def test_live_meshcat_shows_the_iteration_and_rmse(tmp_path: Path) -> None:
+    meshcat = quiet_meshcat()
+    settings = TaskRunSettings(PRESS, "admittance", 1, tmp_path, show_progress=False)
+    outcome = run_station_task(settings, meshcat)
+    labels = meshcat.GetButtonNames()
+    assert len(labels) == 1 and labels[0].startswith("iteration 1: RMSE x "), labels
+    assert outcome.summary["replays"]["last_iteration"] == 1
+    assert (tmp_path / "replay_first.html").read_text() == (
+        tmp_path / "replay_last.html"
+    ).read_text()
+
+
+def test_a_diverged_run_still_writes_both_replays(tmp_path: Path) -> None:
+    # Divergence at the 2nd of 5 iterations: its episode (recording) becomes the last replay.
+    first, last = tmp_path / "first.html", tmp_path / "last.html"
+    replays = MeshcatReplays(quiet_meshcat(), 5, first, last)
+    replays.attach(None)
+    replays.after_episode(0, None, {})
+    assert first.is_file() and not last.exists()
+    replays.finish(RunResult(diverged=True, diverged_at=1))
+    assert last.is_file() and replays.last_iteration == 1
 
 
 def test_switch_events_from_state_samples() -> None:
