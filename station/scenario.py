@@ -72,6 +72,9 @@ class ServoGains:
     kd: list[float] = field(default_factory=lambda: [400.0, 400.0, 200.0, 16.0, 16.0, 16.0])
     gravity_compensation: bool = True
     lookahead_time_constant_s: float = 0.05
+    # Aim the IK at x_c + v_c·lead. 0 by default: servoJ smooths but does not lead, and a lead
+    # makes the station track Table I better than the real arm would.
+    velocity_lead_s: float = 0.0
 
 
 @dataclass

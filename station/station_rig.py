@@ -210,7 +210,7 @@ def make_adapter(station: SimStation) -> TaskAxisAdapter:
         X_WC=frames.X_WC,
         control_period_s=station.scenario.control_period_s,
         axial_offset_m=frames.axial_offset_m,
-        velocity_lead_s=station.scenario.servo.lookahead_time_constant_s,
+        velocity_lead_s=station.scenario.servo.velocity_lead_s,
     )
     return TaskAxisAdapter(
         plant,

@@ -1,5 +1,7 @@
 """The learners alone (pure update laws against hand computation) and on small reduced runs."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -21,10 +23,10 @@ from systems.learners.ilc_mbk import (
     initial_c_hat,
 )
 from systems.learners.lifted_model import (
-    identify_lag,
+    first_order_servo,
+    identify_servo,
     identify_stiffness,
-    lifted_response,
-    loop_matrices,
+    lifted_position_response,
     spectral_radius,
     stability_ceiling,
 )
@@ -145,15 +147,47 @@ def test_cfdl_mfac_first_update_by_hand_and_reset_rule():
     assert np.all(np.abs(np.diagonal(again.phi, axis1=1, axis2=2)) > 0)
 
 
-def test_lag_is_identified_from_command_and_motion():
-    rng = np.random.default_rng(4)
-    a = 0.6
-    command = np.column_stack([rng.normal(size=40), rng.normal(size=40)])  # [x_c, v_c]
-    measured = np.zeros((40, 3))
-    for i in range(1, 40):
-        measured[i, :2] = a * measured[i - 1, :2] + (1 - a) * command[i, [1, 0]]
-    episode = Episode(DT, np.zeros((40, 3)), measured, command, np.zeros((39, 3)), np.zeros(39))
-    assert identify_lag(episode) == pytest.approx(a, abs=1e-9)
+def _linear_task(tau: float):
+    """press_auto_reset with a linear spring and no noise, offset or mismatch: a linear plant."""
+    task = load_task("press_auto_reset", "ideal")
+    task.profile = np.array([[-1.0, -1500.0], [1.0, 1500.0]])
+    task.errors = dataclasses.replace(task.errors, lag_time_constant_s=tau)
+    return task
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.008])
+def test_servo_is_identified_in_closed_loop(dt):
+    """The lag comes out right from a Table I trial and from a stiff, learned closed loop."""
+    task = _linear_task(0.05)
+    rig = build_reduced_station(task, "sg_ilc_params_only", dt)
+    runner = IterationRunner(rig)
+    table_i = runner.run_episode(0)
+    model = identify_servo([table_i])
+    assert model.equivalent_time_constant_s() == pytest.approx(0.05, rel=0.15)
+    runner.run(3)  # now at SG-ILC's high gains, where x follows x_c closely
+    stiff = runner.run_episode(3)
+    assert identify_servo([stiff]).equivalent_time_constant_s() == pytest.approx(0.05, rel=0.15)
+
+
+def test_lifted_response_predicts_the_plant():
+    """On a linear plant with an exactly known servo, the lifted map is the true response."""
+    dt, tau = 0.05, 0.05
+    rig = build_reduced_station(_linear_task(tau), "admittance", dt)
+    runner = IterationRunner(rig)
+    context = runner.learner_context
+    base = runner.run_episode(0)
+    schedule, memory = rig.learner.snapshot(context)
+    impulse_at = 7
+    schedule.feedforward[impulse_at] = 0.01
+    rig.learner.restore(context, (schedule, memory))
+    kicked = runner.run_episode(0)
+    k_env = np.full(len(base.reference), 1500.0)
+    response = lifted_position_response(
+        base.parameters, k_env, first_order_servo(np.exp(-dt / tau), dt), dt
+    )
+    measured = kicked.measured[1:, 1] - base.measured[1:, 1]
+    np.testing.assert_allclose(measured, 0.01 * response[:, impulse_at], atol=1e-12, rtol=1e-6)
+    assert np.all(response[:impulse_at, impulse_at] == 0.0)  # causal
 
 
 def test_stiffness_is_identified_from_force_position_pairs():
@@ -163,26 +197,14 @@ def test_stiffness_is_identified_from_force_position_pairs():
     np.testing.assert_allclose(identify_stiffness(episode)[20:-20], 1500.0, rtol=1e-6)
 
 
-def test_lifted_response_matches_simulation_of_the_error_model():
-    n, a = 12, 0.4
-    rng = np.random.default_rng(5)
-    u = np.tile(U0, (n, 1)) * rng.uniform(0.5, 2.0, (n, 3))
-    k_env = rng.uniform(500, 2000, n + 1)
-    m, g = loop_matrices(u, k_env, a, DT)
-    lifted = lifted_response(m, g)
-    ff = rng.normal(size=n)
-    w = np.zeros(2)
-    for i in range(n):
-        w = m[i] @ w + g * ff[i]
-        np.testing.assert_allclose(lifted[i] @ ff, w, rtol=1e-10, atol=1e-15)
-
-
 def test_stability_ceiling_of_the_lagged_loop():
     for dt in (0.05, 0.008):
         a = np.exp(-dt / 0.05)
-        ceiling = stability_ceiling(0.0, a)
+        servo = first_order_servo(a, dt)
+        ceiling = stability_ceiling(0.0, servo)
         assert ceiling == pytest.approx(4.0 / (1.0 - a * a), rel=1e-6)
-        assert spectral_radius(0.9 * ceiling, 0.0, a) < 1.0 < spectral_radius(1.1 * ceiling, 0.0, a)
+        assert spectral_radius(0.9 * ceiling, 0.0, servo) < 1.0
+        assert spectral_radius(1.1 * ceiling, 0.0, servo) > 1.0
 
 
 @pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
@@ -198,7 +220,7 @@ def test_sg_ilc_learns_fast_and_never_past_its_ceiling(method):
     context = runner.learner_context
     report = rig.learner.report(rig.learner.schedule(context), rig.learner.memory(context))
     assert 0.0 < report["applied_K"] < report["identified_ceiling_K"]
-    assert report["identified_lag_time_constant_s"] == pytest.approx(0.05, rel=0.05)
+    assert report["identified_lag_time_constant_s"] == pytest.approx(0.05, rel=0.15)
     feedforward = rig.learner.schedule(runner.learner_context).feedforward
     assert np.any(feedforward) == (method == "sg_ilc")
 

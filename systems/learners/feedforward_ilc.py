@@ -18,7 +18,7 @@ from systems.learners.lifted_model import (
     adapted_step_gain,
     error_scales,
     feedforward_update,
-    identify_lag,
+    identify_servo,
     identify_stiffness,
     trial_cost,
 )
@@ -49,7 +49,7 @@ def feedforward_ilc_update(
     feedforward = feedforward_update(
         episode,
         schedule.feedforward,
-        identify_lag(episode),
+        identify_servo([episode]),
         identify_stiffness(episode),
         gain,
         config.regularisation,

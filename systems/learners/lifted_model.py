@@ -1,45 +1,175 @@
 """Identification and the lifted error model of the admittance loop, from trial data only.
 
 The learners that use a model (the feed-forward ILC and our SG-ILC) know the admittance structure
-(systems/admittance.py) but not the plant: they identify the robot's position-loop lag and the
-environment's local stiffness from the logged episode, then linearise the loop around it.
+(systems/admittance.py) but not the plant. From the logged trials they identify
 
-Loop along one axis, per control tick (Δt), with the robot modelled as a first-order servo
-y(t+Δt) = a y(t) + (1-a) command(t+Δt) and the environment as f ≈ f0 - k_env x (reaction sign):
+- the robot's servo: how the measured [x, v] respond to the commanded [x_c, v_c], as a
+  second-order ARX model (least squares, `identify_servo`). A first-order lag
+  x(t+Δt) = a x(t) + (1-a) x_c(t+Δt) is the special case of the reduced model; the station's
+  PD servo with its smoothing and velocity lead, or a real UR's servoJ, need the general form;
+- the environment's local stiffness k_env(t) = -df/dx along the trajectory (`identify_stiffness`).
 
-    δ(t)       = -u1 e_v - (u2 + u3 k_env) e_x + a_ff        (+ terms that do not depend on e)
-    e_v(t+Δt)  = e_v + (1-a) δ Δt                            + a Δv_r
-    e_x(t+Δt)  = e_x + (1-a)(e_v Δt + δ Δt²)                 + a Δx_r
+Closing the admittance law around them gives, for perturbations of one trial, a linear
+time-varying loop on the state ξ = [x, x⁻, v, v⁻, x_c, v_c] (⁻: one tick earlier):
 
-so the error state w = [e_v, e_x] obeys w(t+Δt) = M(t) w(t) + g a_ff(t) + d(t). Frozen at one step,
-with K = Δt²(u2 + u3 k_env) and B = Δt u1 and the state scaled to [Δt e_v, e_x],
+    δ    = (b/m) Δv + (k/m + (1/m) k_env) Δx + a_ff          (Δe_x = -Δx, Δe_f = +k_env Δx)
+    Δv_c = Δv - δ Δt,  Δx_c = Δx + Δv Δt - δ Δt²             (the law, re-initialised each tick)
+    Δx', Δv' = servo model of (ξ, Δx_c, Δv_c)
 
-    M = [[1 - (1-a)B, -(1-a)K], [(1-a)(1-B), 1 - (1-a)K]],
-
-which is stable only inside a bounded (K, B) region: the lagged loop puts a ceiling on the gains.
+Lifted over the episode it maps the feed-forward schedule to the next trial's errors (the
+norm-optimal ILC step). Frozen at one step, with K = Δt²(k/m + k_env/m) and B = Δt b/m, its
+spectral radius tells where the loop is stable: a lagging servo puts a ceiling on the gains
+(for the first-order lag, K < 4/(1 - a²) at B = 0).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from systems.learners.base import Episode
 
+#: Regressors of the servo model, in order: x(t), x(t-Δt), v(t), v(t-Δt), x_c(t+Δt), x_c(t),
+#: v_c(t+Δt), v_c(t) -> x(t+Δt), v(t+Δt).
+N_REGRESSORS = 8
+STATE_SIZE = 6
 
-def identify_lag(episode: Episode) -> float:
-    """Least-squares a of y(t+Δt) = a y(t) + (1-a) command(t+Δt) over both v and x.
 
-    Rearranged: y(t+Δt) - c(t+Δt) = a (y(t) - c(t+Δt)); returns a in [0, 0.999].
+@dataclass
+class ServoModel:
+    """Identified ARX response of the measured position and velocity to the commands."""
+
+    theta_x: np.ndarray  # (8,) coefficients of x(t+Δt)
+    theta_v: np.ndarray  # (8,) coefficients of v(t+Δt)
+    dt: float
+    dead_time_ticks: int = 0
+
+    def equivalent_time_constant_s(self) -> float:
+        """τ of the slowest pole of the servo with its command held, plus its dead time."""
+        tx, tv = self.theta_x, self.theta_v
+        free = np.array(
+            [
+                [tx[0], tx[1], tx[2], tx[3]],
+                [1.0, 0.0, 0.0, 0.0],
+                [tv[0], tv[1], tv[2], tv[3]],
+                [0.0, 0.0, 1.0, 0.0],
+            ]
+        )
+        pole = float(np.max(np.abs(np.linalg.eigvals(free))))
+        lag = 0.0 if pole <= 1e-9 else float(-self.dt / np.log(min(pole, 1.0 - 1e-12)))
+        return lag + self.dead_time_ticks * self.dt
+
+
+def first_order_servo(a: float, dt: float) -> ServoModel:
+    """The reduced model's servo, x' = a x + (1-a) x_c', v' = a v + (1-a) v_c', as a ServoModel."""
+    theta_x = np.zeros(N_REGRESSORS)
+    theta_v = np.zeros(N_REGRESSORS)
+    theta_x[[0, 4]] = a, 1.0 - a
+    theta_v[[2, 6]] = a, 1.0 - a
+    return ServoModel(theta_x, theta_v, dt)
+
+
+#: Lag factors tried: no lag, then time constants from 0.1 to 100 control periods (log-spaced,
+#: so the resolution is relative to τ at every scale).
+LAG_GRID = np.concatenate([[0.0], np.exp(-1.0 / np.geomspace(0.1, 100.0, 80))])
+LAG = 0  # the velocity lags its own command
+RATE = 1  # the velocity is a low-passed rate of the position
+
+
+#: Velocity leads tried (s): a servo may aim at x_c + lead·v_c to make up for its own smoothing.
+LEAD_GRID = (0.0, 0.025, 0.05, 0.1)
+
+
+def _candidates() -> dict[str, np.ndarray]:
+    """Every servo structure tried: lag a x dead time x velocity form (a_v = a, or a pure rate)
+    x velocity lead."""
+    rows = [
+        (lag, d, f, av, lead)
+        for lag in LAG_GRID
+        for d in (0, 1)
+        for f, av in ((LAG, lag), (RATE, 0.0), (RATE, lag))
+        for lead in LEAD_GRID
+    ]
+    columns = np.array(rows).T
+    return {
+        "a": columns[0],
+        "d": columns[1].astype(int),
+        "form": columns[2].astype(int),
+        "a_v": columns[3],
+        "lead": columns[4],
+    }
+
+
+def _simulate_closed_loop(episode: Episode, k_env: np.ndarray, c: dict) -> np.ndarray:
+    """Replays a trial through the known admittance law and each candidate servo at once.
+
+    Driven by the reference and the applied schedule only, with the measured force corrected by
+    the local stiffness for the simulated position, so the commands are the model's own — which is
+    what makes the fit an honest closed-loop identification: the logged commands are functions
+    of the measurements, and fitting the servo to them would pass any lag off as none.
+    Returns the simulated [v, x] at t_1..t_n, (n, 2, candidates).
     """
-    y_vx = episode.measured[:, [1, 0]]  # [x, v] to match command = [x_c, v_c]
-    c = episode.command
-    scale = np.maximum(np.std(y_vx, axis=0), 1e-12)
-    lhs = ((y_vx[1:] - c[1:]) / scale).ravel()
-    rhs = ((y_vx[:-1] - c[1:]) / scale).ravel()
-    denominator = float(rhs @ rhs)
-    if denominator <= 0.0 or not np.isfinite(denominator):
-        return 0.0
-    return float(np.clip((rhs @ lhs) / denominator, 0.0, 0.999))
+    dt = episode.dt
+    r, y, u, ff = episode.reference, episode.measured, episode.parameters, episode.feedforward
+    x = np.full(len(c["a"]), y[0, 1])
+    v = np.full(len(c["a"]), y[0, 0])
+    previous_x, previous_v = episode.command[0]
+    out = np.empty((len(u), 2, len(c["a"])))
+    for i in range(len(u)):
+        f = y[i, 2] - k_env[i] * (x - y[i, 1])
+        e_v, e_x, e_f = r[i, 0] - v, r[i, 1] - x, r[i, 2] - f
+        delta = -u[i, 0] * e_v - u[i, 1] * e_x + u[i, 2] * e_f + ff[i]
+        s_v = e_v + delta * dt
+        x_c, v_c = r[i + 1, 1] - (e_x + s_v * dt), r[i + 1, 0] - s_v
+        target_x = np.where(c["d"] == 0, x_c, previous_x)
+        target_v = np.where(c["d"] == 0, v_c, previous_v)
+        x_next = c["a"] * x + (1.0 - c["a"]) * (target_x + c["lead"] * target_v)
+        rate_input = np.where(c["form"] == LAG, target_v, (x_next - x) / dt)
+        v = c["a_v"] * v + (1.0 - c["a_v"]) * rate_input
+        x, previous_x, previous_v = x_next, x_c, v_c
+        out[i, 0], out[i, 1] = v, x
+    return out
+
+
+def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
+    """First-order servo with a dead time of 0 or 1 tick, identified in closed loop.
+
+    x(t+Δt) = a x(t) + (1-a) (x_c + lead·v_c)(t+Δt-d), and the velocity either lags its own command,
+    v(t+Δt) = a v(t) + (1-a) v_c(t+Δt-d) (the paper's model keeps v and x apart), or is a
+    (low-passed) rate of the position (a real arm's joint velocities). Each candidate is scored
+    by how well the whole loop, re-simulated under it, reproduces the measured position and
+    velocity of the trials. The structure (unit steady-state gain, one lag) keeps the fit well
+    posed; it contains the reduced model's servo exactly.
+    """
+    c = _candidates()
+    dt = episodes[0].dt
+    score = np.zeros(len(c["a"]))
+    for episode in episodes:
+        # Candidates that make the loop unstable overflow; they just score infinitely badly.
+        with np.errstate(over="ignore", invalid="ignore"):
+            simulated = _simulate_closed_loop(episode, identify_stiffness(episode), c)
+        for column, channel in ((0, 0), (1, 1)):
+            measured = episode.measured[1:, channel]
+            spread = max(float(np.sum((measured - measured.mean()) ** 2)), 1e-300)
+            error = simulated[:, column, :] - measured[:, None]
+            with np.errstate(over="ignore", invalid="ignore"):
+                score += np.nan_to_num(np.sum(error**2, axis=0) / spread, nan=np.inf)
+    best = int(np.argmin(score))
+    a, d, form, a_v = c["a"][best], c["d"][best], c["form"][best], c["a_v"][best]
+    col_x, col_v = (4, 6) if d == 0 else (5, 7)
+    theta_x = np.zeros(N_REGRESSORS)
+    theta_x[0], theta_x[col_x], theta_x[col_v] = a, 1.0 - a, (1.0 - a) * c["lead"][best]
+    if form == LAG:
+        theta_v = np.zeros(N_REGRESSORS)
+        theta_v[2], theta_v[col_v] = a_v, 1.0 - a_v
+    else:
+        rate = theta_x.copy()
+        rate[0] -= 1.0
+        theta_v = (1.0 - a_v) * rate / dt
+        theta_v[2] += a_v
+    return ServoModel(theta_x, theta_v, dt, int(d))
 
 
 def identify_stiffness(episode: Episode, n_bins: int = 24) -> np.ndarray:
@@ -66,34 +196,45 @@ def identify_stiffness(episode: Episode, n_bins: int = 24) -> np.ndarray:
     return np.interp(x, centres, slope)
 
 
-def loop_matrices(
-    u: np.ndarray, k_env: np.ndarray, a: float, dt: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step M(t) (n, 2, 2) and the feed-forward input vector g (2,) of the error model."""
-    lag = 1.0 - a
-    u1 = u[:, 0]
-    stiffness = u[:, 1] + u[:, 2] * k_env[: len(u)]
-    m = np.empty((len(u), 2, 2))
-    m[:, 0, 0] = 1.0 - lag * dt * u1
-    m[:, 0, 1] = -lag * dt * stiffness
-    m[:, 1, 0] = lag * dt * (1.0 - dt * u1)
-    m[:, 1, 1] = 1.0 - lag * dt * dt * stiffness
-    return m, np.array([lag * dt, lag * dt * dt])
+def _step(
+    xi: np.ndarray,
+    feedforward: np.ndarray,
+    u: np.ndarray,
+    k_env: float,
+    model: ServoModel,
+    stiffness: float | None,
+) -> np.ndarray:
+    """One tick of the linearised closed loop on perturbation states xi (6, m).
 
-
-def lifted_response(m: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Lifted map from a_ff(t_0..t_{n-1}) to [e_v, e_x](t_1..t_n): (n, 2, n), lower triangular.
-
-    Column j is the response to a unit feed-forward at step j; it is built for all columns at
-    once by propagating an (2, n) block through the n steps.
+    `stiffness`, if given, replaces u2 + u3 k_env (the frozen-gain analysis uses K/Δt² directly).
     """
-    n = len(m)
-    response = np.zeros((n, 2, n))
-    block = np.zeros((2, n))
+    dt = model.dt
+    x, x_prev, v, v_prev, x_c, v_c = xi
+    total = u[1] + u[2] * k_env if stiffness is None else stiffness
+    delta = u[0] * v + total * x + feedforward
+    v_c_next = v - delta * dt
+    x_c_next = x + v_c_next * dt
+    regressors = np.stack([x, x_prev, v, v_prev, x_c_next, x_c, v_c_next, v_c])
+    return np.stack(
+        [model.theta_x @ regressors, x, model.theta_v @ regressors, v, x_c_next, v_c_next]
+    )
+
+
+def lifted_position_response(
+    u: np.ndarray, k_env: np.ndarray, model: ServoModel, dt: float
+) -> np.ndarray:
+    """Lifted map from a_ff(t_0..t_{n-1}) to Δx(t_1..t_n): (n, n), lower triangular.
+
+    Column j is the response to a unit feed-forward at step j; all columns are propagated at
+    once as a (6, n) block through the n steps.
+    """
+    n = len(u)
+    response = np.zeros((n, n))
+    block = np.zeros((STATE_SIZE, n))
+    impulse = np.eye(n)
     for i in range(n):
-        block = m[i] @ block
-        block[:, i] += g
-        response[i] = block
+        block = _step(block, impulse[i], u[i], float(k_env[i]), model, None)
+        response[i] = block[0]
     return response
 
 
@@ -111,66 +252,76 @@ def norm_optimal_step(
     return -np.linalg.solve(hessian, gw @ error)
 
 
-def spectral_radius(k_gain: np.ndarray | float, b_gain: np.ndarray | float, a: float) -> np.ndarray:
-    """Spectral radius of the frozen loop M(K, B, a); vectorised over K and B."""
-    lag = 1.0 - a
-    k_gain = np.asarray(k_gain, dtype=float)
-    b_gain = np.asarray(b_gain, dtype=float)
-    m00, m01 = 1.0 - lag * b_gain, -lag * k_gain
-    m10, m11 = lag * (1.0 - b_gain), 1.0 - lag * k_gain
-    trace = m00 + m11
-    det = m00 * m11 - m01 * m10
-    root = np.sqrt((trace * trace - 4.0 * det).astype(complex))
-    return np.maximum(np.abs(0.5 * (trace + root)), np.abs(0.5 * (trace - root)))
+def frozen_matrices(model: ServoModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """M(K, B) = M0 + K·MK + B·MB of the loop frozen at constant gains (it is affine in them)."""
+    dt = model.dt
+    identity = np.eye(STATE_SIZE)
+    none = np.zeros(STATE_SIZE)
+
+    def matrix(k_gain: float, b_gain: float) -> np.ndarray:
+        return _step(identity, none, np.array([b_gain / dt, 0.0, 0.0]), 0.0, model, k_gain / dt**2)
+
+    m0 = matrix(0.0, 0.0)
+    return m0, matrix(1.0, 0.0) - m0, matrix(0.0, 1.0) - m0
 
 
-def stability_ceiling(b_gain: float, a: float, k_max: float = 1e3) -> float:
-    """Largest K (at damping B) for which the frozen lagged loop is stable, by bisection."""
-    if spectral_radius(1e-9, b_gain, a) >= 1.0:
+def spectral_radius(
+    k_gain: np.ndarray | float, b_gain: np.ndarray | float, model: ServoModel
+) -> np.ndarray:
+    """Spectral radius of the frozen loop at gains (K, B); vectorised over K and B."""
+    m0, mk, mb = frozen_matrices(model)
+    k_gain, b_gain = np.broadcast_arrays(np.asarray(k_gain, float), np.asarray(b_gain, float))
+    stack = m0 + k_gain[..., None, None] * mk + b_gain[..., None, None] * mb
+    return np.max(np.abs(np.linalg.eigvals(stack)), axis=-1)
+
+
+def stability_ceiling(b_gain: float, model: ServoModel, k_max: float = 1e3) -> float:
+    """Largest K (at damping B) for which the frozen loop is stable, by bisection."""
+    if spectral_radius(1e-9, b_gain, model) >= 1.0:
         return 0.0
     lo, hi = 1e-9, k_max
-    if spectral_radius(hi, b_gain, a) < 1.0:
+    if spectral_radius(hi, b_gain, model) < 1.0:
         return hi
     for _ in range(80):
         mid = np.sqrt(lo * hi)
-        if spectral_radius(mid, b_gain, a) < 1.0:
+        if spectral_radius(mid, b_gain, model) < 1.0:
             lo = mid
         else:
             hi = mid
     return float(lo)
 
 
-def robust_gains(
-    a_estimate: float, dt: float, lag_uncertainty: float
+#: A design is robust when the loop stays this far inside the unit circle at ×gain_margin the gain.
+ROBUST_RADIUS = 0.98
+
+
+def _design(
+    k_gain: np.ndarray, b_gain: np.ndarray, model: ServoModel, gain_margin: float
 ) -> tuple[float, float, float]:
-    """The (K, B) whose worst spectral radius over the lag's uncertainty range is smallest.
+    """Among candidate (K, B), the fastest nominal loop that stays stable (radius <= 0.98)
+    with its stiffness K off by ×gain_margin (model error, a stiffer switch than identified)."""
+    nominal = spectral_radius(k_gain, b_gain, model)
+    robust = spectral_radius(gain_margin * k_gain, b_gain, model)
+    cost = np.where(robust <= ROBUST_RADIUS, nominal, np.inf)
+    best = np.unravel_index(np.argmin(cost), cost.shape)
+    if not np.isfinite(cost[best]):
+        return 0.0, 0.0, float(np.min(nominal))
+    return float(k_gain[best]), float(b_gain[best]), float(nominal[best])
 
-    The lag's time constant τ̂ = -Δt/ln(â) is taken as known only within ×(1 ± lag_uncertainty);
-    the design minimises the largest spectral radius over that range (checked at its ends and
-    middle), which keeps a margin to the ceiling automatically. Returns (K, B, worst radius).
+
+def robust_gains(model: ServoModel, gain_margin: float) -> tuple[float, float, float]:
+    """The margin-safe (K, B) with the fastest nominal loop; returns (K, B, nominal radius).
+
+    The margin keeps K at about 1/gain_margin of the identified ceiling or less.
     """
-    lags = lag_range(a_estimate, dt, lag_uncertainty)
-    k_grid, b_grid = np.meshgrid(np.geomspace(1e-3, 8.0, 240), np.linspace(0.0, 1.5, 151))
-    worst = np.max([spectral_radius(k_grid, b_grid, lag) for lag in lags], axis=0)
-    best = np.unravel_index(np.argmin(worst), worst.shape)
-    return float(k_grid[best]), float(b_grid[best]), float(worst[best])
+    k_grid, b_grid = np.meshgrid(np.geomspace(1e-3, 8.0, 160), np.linspace(0.0, 1.5, 91))
+    return _design(k_grid, b_grid, model, gain_margin)
 
 
-def damping_for(k_gain: float, lags: list[float]) -> tuple[float, float]:
-    """The B that minimises the worst spectral radius at gain K over the given lags."""
-    b_grid = np.linspace(0.0, 1.5, 301)
-    worst = np.max([spectral_radius(k_gain, b_grid, lag) for lag in lags], axis=0)
-    best = int(np.argmin(worst))
-    return float(b_grid[best]), float(worst[best])
-
-
-def lag_range(a_estimate: float, dt: float, lag_uncertainty: float) -> list[float]:
-    """The lag factors at τ̂ × (1 - q), τ̂, τ̂ × (1 + q): the range the designs must tolerate."""
-    tau = -dt / np.log(a_estimate) if a_estimate > 1e-9 else 0.0
-    return [
-        float(np.exp(-dt / (tau * s))) if tau > 0 else 0.0
-        for s in (1.0 - lag_uncertainty, 1.0, 1.0 + lag_uncertainty)
-    ]
+def damping_for(k_gain: float, model: ServoModel, gain_margin: float) -> float:
+    """The margin-safe B with the fastest nominal loop at a given K (0 if none is safe)."""
+    b_grid = np.linspace(0.0, 1.5, 151)
+    return _design(np.full_like(b_grid, k_gain), b_grid, model, gain_margin)[1]
 
 
 def channel_scales(reference: np.ndarray) -> np.ndarray:
@@ -198,7 +349,7 @@ def trial_cost(episode: Episode, scales: np.ndarray) -> float:
 def feedforward_update(
     episode: Episode,
     feedforward: np.ndarray,
-    lag: float,
+    model: ServoModel,
     k_env: np.ndarray,
     gain: float,
     regularisation: float,
@@ -207,13 +358,12 @@ def feedforward_update(
     """One norm-optimal ILC step on the feed-forward acceleration, from the identified model.
 
     Minimises the normalised position and force errors of the next trial predicted by the
-    linearised loop around this one: e_next ≈ e + G Δa, with e_f reacting as -k_env e_x.
+    linearised loop around this one: e_next ≈ e + G Δa, with e_x = -Δx and e_f = +k_env Δx.
     `gain` (0, 1] shortens the step against model error; `scales` normalise the channels.
     """
-    m, g = loop_matrices(episode.parameters, k_env, lag, episode.dt)
-    response_x = lifted_response(m, g)[:, 1, :]
-    response_f = -k_env[1 : len(m) + 1, None] * response_x
-    lifted = np.vstack([response_x / scales[1], response_f / scales[2]])
+    n = len(episode.parameters)
+    response = lifted_position_response(episode.parameters, k_env, model, episode.dt)
+    lifted = np.vstack([-response / scales[1], k_env[1 : n + 1, None] * response / scales[2]])
     error = np.concatenate([episode.error[1:, 1] / scales[1], episode.error[1:, 2] / scales[2]])
     step = norm_optimal_step(lifted, error, np.ones(len(error)), regularisation)
     return feedforward + gain * step

@@ -38,13 +38,13 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
+    ServoModel,
     adapted_step_gain,
     damping_for,
     error_scales,
     feedforward_update,
-    identify_lag,
+    identify_servo,
     identify_stiffness,
-    lag_range,
     robust_gains,
     stability_ceiling,
     trial_cost,
@@ -56,8 +56,9 @@ class SgIlcConfig:
     """Settings of SG-ILC; the defaults are the ones the README's figures were measured with."""
 
     feedforward: bool = True
-    lag_uncertainty: float = 0.25
-    ramp_factor: float = 1e3
+    gain_margin: float = 1.5
+    ramp_factor: float = 1e5
+    identification_trials: int = 3
     regression_tolerance: float = 0.02
     feedforward_regression_tolerance: float = 0.5
     feedforward_gain: float = 0.8
@@ -69,7 +70,8 @@ class SgIlcConfig:
 class SgIlcMemory:
     """What SG-ILC remembers between trials."""
 
-    lag_estimates: list[float] = field(default_factory=list)
+    recent: list[Episode] = field(default_factory=list)
+    servo: ServoModel | None = None
     gain_k: float = 0.0
     gain_b: float = 0.0
     gain_cap: float = np.inf
@@ -111,8 +113,8 @@ def sg_ilc_update(
     if memory.scales is None:
         memory.scales = error_scales(episode)
     cost = trial_cost(episode, memory.scales)
-    memory.lag_estimates.append(identify_lag(episode))
-    lag = float(np.median(memory.lag_estimates[-5:]))
+    memory.recent = [*memory.recent, episode][-config.identification_trials :]
+    memory.servo = identify_servo(memory.recent)
     k_env_samples = identify_stiffness(episode)
     k_env = k_env_samples[:-1]
     current_k = effective_gain(episode.parameters, k_env, dt)
@@ -134,11 +136,11 @@ def sg_ilc_update(
         memory.best_k = current_k
 
     if not memory.settled:
-        target_k, _, _ = robust_gains(lag, dt, config.lag_uncertainty)
+        target_k, _, _ = robust_gains(memory.servo, config.gain_margin)
         memory.target_k = target_k
-        memory.identified_ceiling = stability_ceiling(0.0, lag)
+        memory.identified_ceiling = stability_ceiling(0.0, memory.servo)
         next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
-        next_b, _ = damping_for(next_k, lag_range(lag, dt, config.lag_uncertainty))
+        next_b = damping_for(next_k, memory.servo, config.gain_margin)
         # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
         # comes from a trial that actually ran at that gain.
         memory.settled = memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
@@ -158,7 +160,7 @@ def sg_ilc_update(
     feedforward = feedforward_update(
         episode,
         schedule.feedforward,
-        lag,
+        memory.servo,
         k_env_samples,
         memory.feedforward_gain,
         config.feedforward_regularisation,
@@ -187,8 +189,7 @@ class SafeGainIlc(ScheduleLearner):
         return sg_ilc_update(schedule, memory, episode, self._u0, self._config)
 
     def report(self, schedule: Schedule, memory: SgIlcMemory) -> dict:
-        lag = float(np.median(memory.lag_estimates[-5:])) if memory.lag_estimates else None
-        tau = -self._dt / np.log(lag) if lag and lag > 0 else 0.0
+        tau = memory.servo.equivalent_time_constant_s() if memory.servo else None
         return {
             **super().report(schedule, memory),
             "identified_lag_time_constant_s": tau,
