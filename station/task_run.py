@@ -24,6 +24,7 @@ import platform
 import shutil
 import subprocess
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -184,8 +185,15 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     return TaskRunOutcome(result, summary, files, notes)
 
 
+def _compact(events: list[str]) -> str:
+    """Events in order of first appearance, repeats counted ("button_1 pressed x9")."""
+    counts = Counter(events)
+    return ", ".join(e + (f" x{counts[e]}" if counts[e] > 1 else "") for e in counts) or "—"
+
+
 def rmse_table(outcome: TaskRunOutcome) -> str:
-    """The RMSE per iteration as a Markdown table (with the switch events of each)."""
+    """The RMSE per iteration as a Markdown table, with the switch events of each (summary.json
+    and metrics.csv keep them in full)."""
     task = load_task(outcome.result.task)
     rmse = outcome.result.rmse
     lines = [
@@ -196,7 +204,7 @@ def rmse_table(outcome: TaskRunOutcome) -> str:
     for k, (x, f) in enumerate(zip(rmse["position"], rmse["force"], strict=True)):
         events = outcome.result.switch_events[k] if k < len(outcome.result.switch_events) else []
         flag = " (aborted)" if k in outcome.result.aborted else ""
-        lines.append(f"| {k + 1}{flag} | {x:.4e} | {f:.4e} | {', '.join(events) or '—'} |")
+        lines.append(f"| {k + 1}{flag} | {x:.4e} | {f:.4e} | {_compact(events)} |")
     if outcome.result.diverged:
         lines.append(f"\ndiverged at iteration {outcome.result.diverged_at + 1} (stopped there)")
     return "\n".join(lines)
