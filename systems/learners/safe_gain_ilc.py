@@ -9,25 +9,30 @@ K = Δt²(k/m + k_env/m) grows — but the lagged loop is stable only below a ce
 laws (ILC-MBK, CFDL-MFAC) walk this bilinear surface blindly and either stall far below the ceiling
 or run a trial past it. SG-ILC instead learns the schedule in two parts, both from trial data:
 
-1. Gains, with the ceiling identified. After each trial it identifies the lag a by least squares
-   from the logged command and measured motion, and the environment's local stiffness k_env(t)
-   from the measured force-position pairs. It then chooses the loop gain (K, B) that minimises the
-   worst spectral radius of the frozen loop over a lag uncertainty of ±q (default 25 %): a design
-   that stays stable even if the lag is that far off, i.e. it keeps a margin to the identified
-   ceiling by construction. The per-step schedule realises that gain at every step despite the
-   changing environment: b/m = B/Δt, k/m(t) = K/Δt² - (1/m) k_env(t) (so the knob's negative
-   stiffness past its over-centre point is compensated), 1/m kept at its initial value unless k/m
-   would go negative. The gain is approached in steps of at most ×`ramp_factor` per trial; every
-   intermediate (K, B) is itself margin-safe. If a trial comes out worse than the best so far
-   (by `regression_tolerance`), the learner restores the best schedule and caps the gain there:
-   it never runs a second trial past a gain that did not help.
+1. Gains, with the ceiling identified. After each trial it identifies the servo — a first-order
+   lag with 0 or 1 tick of dead time, the velocity's form and any velocity lead — in closed loop:
+   each candidate is scored by re-simulating the whole trial (the known admittance law, the
+   applied schedule, the reference) under it, so data from a stiff loop cannot pass a slow servo
+   off as an ideal one (lifted_model.identify_servo, over the first and the latest trials). It
+   identifies the environment's local stiffness k_env(t) from the measured force-position pairs.
+   It then chooses the loop gain (K, B) with the fastest frozen loop among those that stay stable
+   (spectral radius <= 0.98) with K off by ×`gain_margin` (default 1.5): a margin to the
+   identified ceiling by construction. The per-step schedule realises that gain at every step
+   despite the changing environment: b/m = B/Δt, k/m(t) = K/Δt² - (1/m) k_env(t) (so the knob's
+   negative stiffness past its over-centre point is compensated), 1/m kept at its initial value
+   unless k/m would go negative. The gain may be approached in steps of at most ×`ramp_factor`
+   per trial (by default it goes to the margin-safe design at once: intermediate gains help
+   little and, on the knob, can be worse than either end). If a trial comes out worse than the
+   best so far (by `regression_tolerance`), the learner restores the best schedule and caps the
+   gain there: it never runs a second trial past a gain that did not help.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
-   loop built from the same identified a and k_env(t) (lifted_model.feedforward_update). It removes
-   the repeatable part of the error that feedback alone leaves (the lag's demand), down to the
-   noise floor. With `feedforward: false` ("parameters only") users see what the gains alone do.
+   loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
+   removes the repeatable part of the error that feedback alone leaves (the lag's demand), down to
+   the noise floor; its step gain halves once a step stops paying. With `feedforward: false`
+   ("parameters only") users see what the gains alone do.
 
-No oracle knowledge: the lag, the stiffness and the ceiling all come from logged trials.
+No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials.
 """
 
 from __future__ import annotations
@@ -70,6 +75,7 @@ class SgIlcConfig:
 class SgIlcMemory:
     """What SG-ILC remembers between trials."""
 
+    first: Episode | None = None
     recent: list[Episode] = field(default_factory=list)
     servo: ServoModel | None = None
     gain_k: float = 0.0
@@ -113,8 +119,12 @@ def sg_ilc_update(
     if memory.scales is None:
         memory.scales = error_scales(episode)
     cost = trial_cost(episode, memory.scales)
-    memory.recent = [*memory.recent, episode][-config.identification_trials :]
-    memory.servo = identify_servo(memory.recent)
+    # The first (Table I) trial is the least closed-loop one, so it always takes part.
+    memory.first = memory.first or episode
+    memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
+    memory.servo = identify_servo(
+        [memory.first, *(e for e in memory.recent if e is not memory.first)]
+    )
     k_env_samples = identify_stiffness(episode)
     k_env = k_env_samples[:-1]
     current_k = effective_gain(episode.parameters, k_env, dt)
