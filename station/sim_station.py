@@ -304,6 +304,7 @@ class GravityCompensation(LeafSystem):
         # Scratch context of the controller plant: only its positions are written, per update.
         self._plant_context = plant.CreateDefaultContext()
         self._limits = np.asarray(effort_limits, dtype=float)
+        self._lower = -self._limits
         nq = plant.num_positions()
         self._nq = nq
         self._state = self.DeclareVectorInputPort("ur5.state", 2 * nq)
@@ -315,7 +316,8 @@ class GravityCompensation(LeafSystem):
         """-τ_g(q), clipped to the effort limits (N·m)."""
         self._plant.SetPositions(self._plant_context, q)
         tau_g = self._plant.CalcGravityGeneralizedForces(self._plant_context)
-        return np.clip(-tau_g, -self._limits, self._limits)
+        # np.clip's own overhead is several µs on 6 entries; minimum/maximum give the same values.
+        return np.minimum(np.maximum(-tau_g, self._lower), self._limits)
 
     def reset(self, context: Context, q: np.ndarray) -> None:
         """Hold the torques of configuration q until the first update."""
@@ -363,6 +365,17 @@ class SimStation:
         self.sensor.draw_noise(sensor_context, iteration)
 
 
+def station_switch_config(scenario: Scenario) -> SwitchBoxConfig:
+    """The switch mechanics' configuration of the station.
+
+    The latch state machine runs at the control period: a faster one only adds Python calls
+    (the latch reacts within 8 ms, well inside a press's 0.1 s at the bottom of its stroke).
+    """
+    return SwitchBoxConfig(
+        preset=scenario.switch_preset, latch_update_period_s=scenario.control_period_s
+    )
+
+
 def sensor_config(scenario: Scenario) -> FtSensorConfig:
     s = scenario.ft_sensor
     return FtSensorConfig(
@@ -376,10 +389,20 @@ def sensor_config(scenario: Scenario) -> FtSensorConfig:
     )
 
 
-def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> SimStation:
-    """Build the station Diagram (named "station") with handles; see the module docstring."""
-    validate_scenario(scenario)
-    builder = DiagramBuilder()
+#: What `add_station_plant` returns: plant, scene graph, ur5, tool, switch box, effort limits.
+StationPlant = tuple[
+    MultibodyPlant, SceneGraph, ModelInstanceIndex, ModelInstanceIndex, ModelInstanceIndex,
+    np.ndarray,
+]  # fmt: skip
+
+
+def add_station_plant(builder: DiagramBuilder, scenario: Scenario) -> StationPlant:
+    """The station's finalized plant and scene graph in `builder`: arm, tool and switch box with
+    the scenario's contact settings, mesh coarsening and PD servo gains.
+
+    Returns (plant, scene_graph, ur5, tool, switch_box, effort limits of the UR5 joints); shared
+    by the station and by the plant-alone benchmark, so that both simulate the same scene.
+    """
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(
             time_step=scenario.plant_time_step_s,
@@ -414,17 +437,16 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
         )
         effort[i] = actuator.effort_limit()
     plant.Finalize()
+    return plant, scene_graph, ur5, tool, box, effort
 
-    # The latch state machine runs at the control period: a faster one only adds Python calls
-    # (the latch reacts within 8 ms, well inside a press's 0.1 s at the bottom of its stroke).
-    mechanics = add_switch_box_mechanics(
-        builder,
-        plant,
-        box,
-        SwitchBoxConfig(
-            preset=scenario.switch_preset, latch_update_period_s=scenario.control_period_s
-        ),
-    )
+
+def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> SimStation:
+    """Build the station Diagram (named "station") with handles; see the module docstring."""
+    validate_scenario(scenario)
+    builder = DiagramBuilder()
+    plant, scene_graph, ur5, tool, box, effort = add_station_plant(builder, scenario)
+
+    mechanics = add_switch_box_mechanics(builder, plant, box, station_switch_config(scenario))
 
     # servoJ: the joint position command -> desired [q; v] of the PD actuators, through the
     # servo's first-order smoothing (what servoJ's lookahead time does on the UR).

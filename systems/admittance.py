@@ -153,12 +153,23 @@ class AdmittanceController(LeafSystem):
         return self._dt
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        e = self._reference.Eval(context) - self._measured.Eval(context)
-        u = self._parameters.Eval(context)
-        a_ff = float(self._feedforward.Eval(context)[0])
-        step = matrix_step if self._matrix else admittance_step
-        discrete_state.set_value(self._state_index, step(e, u, self._dt, a_ff))
+        if self._matrix:
+            e = self._reference.Eval(context) - self._measured.Eval(context)
+            u = self._parameters.Eval(context)
+            a_ff = float(self._feedforward.Eval(context)[0])
+            discrete_state.set_value(self._state_index, matrix_step(e, u, self._dt, a_ff))
+            return
+        # admittance_step on floats, same operations in the same order (every control tick).
+        r0, r1, r2 = self._reference.Eval(context).tolist()
+        y0, y1, y2 = self._measured.Eval(context).tolist()
+        u0, u1, u2 = self._parameters.Eval(context).tolist()
+        a_ff = self._feedforward.Eval(context).tolist()[0]
+        e0, e1, e2 = r0 - y0, r1 - y1, r2 - y2
+        accel = -u0 * e0 - u1 * e1 + u2 * e2 + a_ff
+        dv = e0 + accel * self._dt
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector([dv, e1 + dv * self._dt])
 
     def _calc_command(self, context: Context, output: BasicVector) -> None:
-        s = context.get_discrete_state(self._state_index).get_value()
-        output.SetFromVector(command_from_state(self._reference.Eval(context), s))
+        dv, dx = context.get_discrete_state(self._state_index).get_value().tolist()
+        v_r, x_r, _ = self._reference.Eval(context).tolist()
+        output.SetFromVector([x_r - dx, v_r - dv])

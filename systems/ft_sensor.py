@@ -152,6 +152,11 @@ class FtSensorModel(LeafSystem):
         )
         self._alpha = lowpass_alpha(config.lowpass_cutoff_hz, config.sample_period_s)
         self._bias = config.bias
+        # Per-sample constants: R_JcB (so R_SW = R_JcB R_WBᵀ without building RotationMatrix
+        # objects) and the tool's weight in the world.
+        self._R_JcB = X_BJc.rotation().matrix().T.copy()
+        self._weight_W = self._mass * self._gravity
+        self._p_JcCm_list = np.asarray(self._p_JcCm, dtype=float).tolist()
         self._reaction = self.DeclareAbstractInputPort(
             "reaction_forces", AbstractValue.Make([SpatialForce()])
         )
@@ -196,11 +201,22 @@ class FtSensorModel(LeafSystem):
 
     def compensated_wrench(self, context: Context) -> np.ndarray:
         """The truth: environment wrench on the tool in the sensor frame (no sensor errors)."""
-        reaction = self._reaction.Eval(context)[self._joint_index]
-        X_WB = self._poses.Eval(context)[self._tool_index]
-        R_SW = (X_WB.rotation() @ self._X_BJc.rotation()).inverse().matrix()
-        weight = tool_weight_wrench(R_SW, self._mass, self._p_JcCm, self._gravity)
-        return environment_wrench_from_reaction(spatial_force_to_wrench(reaction), weight)
+        r = self._reaction.Eval(context)[self._joint_index].get_coeffs().tolist()  # [T; F]
+        R_WB = self._poses.Eval(context)[self._tool_index].rotation().matrix()
+        # tool_weight_wrench with R_SW = (R_WB R_BJc)ᵀ and the negations, inlined on floats:
+        # this runs every sample.
+        fx, fy, fz = (self._R_JcB @ (R_WB.T @ self._weight_W)).tolist()
+        px, py, pz = self._p_JcCm_list
+        return np.array(
+            [
+                -r[3] - fx,
+                -r[4] - fy,
+                -r[5] - fz,
+                -r[0] - (py * fz - pz * fy),
+                -r[1] - (pz * fx - px * fz),
+                -r[2] - (px * fy - py * fx),
+            ]
+        )
 
     def _calc_ideal(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self.compensated_wrench(context))
@@ -211,4 +227,4 @@ class FtSensorModel(LeafSystem):
         measured = self.compensated_wrench(context) + self._bias + table[k % len(table)]
         previous = context.get_discrete_state(self._filtered).get_value()
         discrete_state.set_value(self._filtered, previous + self._alpha * (measured - previous))
-        discrete_state.set_value(self._counter, np.array([k + 1.0]))
+        discrete_state.get_mutable_vector(self._counter).SetAtIndex(0, k + 1.0)

@@ -335,6 +335,85 @@ def knob_position_index(angle_rad: float, p: KnobParams) -> int:
 
 
 # --------------------------------------------------------------------------------------------
+# Scalar fast paths (used by the LeafSystem, twice per plant step)
+# --------------------------------------------------------------------------------------------
+#
+# The numpy laws above are the reference (tests, tables, the reduced model). A plant step needs
+# five scalar values, where numpy's per-call overhead (0-d arrays, np.clip, np.asarray) costs
+# ~20 µs a step; these evaluate the same expressions, in the same order, with floats and the math
+# module. `SwitchLaws` holds each law's constants, read once from the parameters.
+
+
+class SwitchLaws:
+    """The five force laws and the latch state machine of one configuration, on Python floats.
+
+    Same formulas and operation order as button_force, knob_torque, estop_push_force,
+    estop_twist_torque and estop_latch_next; only numpy's exp/sin and libm's may differ in the
+    last bit.
+    """
+
+    def __init__(self, button: ButtonParams, knob: KnobParams, estop: EStopParams) -> None:
+        b, k, e = button, knob, estop
+        self._button = (
+            b.preload_N, b.stiffness_N_per_m, b.dip_force_N, b.dip_depth_m, b.dip_width_m,
+            b.travel_m, b.stop_stiffness_N_per_m,
+        )  # fmt: skip
+        self._knob = (
+            k.throw_rad, k.overtravel_rad, k.throw_rad + 2.0 * k.overtravel_rad, k.peak_torque_Nm,
+            k.stop_stiffness_Nm_per_rad,
+        )  # fmt: skip
+        self._push = (
+            e.preload_N, e.stiffness_N_per_m, e.latched_depth_m, e.stroke_m - e.latched_depth_m,
+            e.catch_stiffness_N_per_m, e.stroke_m, e.stop_stiffness_N_per_m,
+        )  # fmt: skip
+        self._twist = (
+            e.twist_max_rad, e.twist_preload_Nm, e.twist_stiffness_Nm_per_rad,
+            e.twist_stop_stiffness_Nm_per_rad,
+        )  # fmt: skip
+        self._latch = (e.trigger_depth_m, e.reset_angle_rad, e.rearm_angle_rad)
+        self.button_pressed_depth_m = b.pressed_depth_m
+        self.knob_half_throw_rad = 0.5 * k.throw_rad
+
+    def button(self, q: float) -> float:
+        preload, stiffness, dip_force, dip_depth, dip_width, travel, stop = self._button
+        spring = preload + stiffness * q
+        z = (q - dip_depth) / dip_width
+        dip = dip_force * math.exp(-0.5 * (z * z))
+        return spring - dip + stop * (min(q, 0.0) + max(q - travel, 0.0))
+
+    def knob(self, theta: float) -> float:
+        throw, overtravel, period, peak, stop = self._knob
+        inside = min(max(theta, 0.0), throw)
+        detent = peak * math.sin(2.0 * math.pi * (inside + overtravel) / period)
+        return detent + stop * (min(theta, 0.0) + max(theta - throw, 0.0))
+
+    def estop_push(self, q: float, latch_state: int) -> float:
+        preload, stiffness, latched, give, catch_k, stroke, stop = self._push
+        spring = preload + stiffness * q
+        if latch_state == LATCHED:
+            ramp = min(max((q - latched) / give, 0.0), 1.0)
+            f = spring * ramp + catch_k * min(q - latched, 0.0)
+        else:
+            f = spring
+        return f + stop * (min(q, 0.0) + max(q - stroke, 0.0))
+
+    def estop_twist(self, phi: float) -> float:
+        twist_max, preload, stiffness, stop = self._twist
+        tau = preload + stiffness * min(max(phi, 0.0), twist_max)
+        return tau + stop * (min(phi, 0.0) + max(phi - twist_max, 0.0))
+
+    def latch_next(self, latch_state: int, depth_m: float, twist_rad: float) -> int:
+        trigger, reset, rearm = self._latch
+        if latch_state == UNLATCHED:
+            return LATCHED if depth_m >= trigger and twist_rad < reset else UNLATCHED
+        if latch_state == LATCHED:
+            return RELEASED if twist_rad >= reset else LATCHED
+        if latch_state == RELEASED:
+            return UNLATCHED if twist_rad < rearm else RELEASED
+        raise ValueError(f"unknown e-stop latch state {latch_state}")
+
+
+# --------------------------------------------------------------------------------------------
 # The LeafSystem
 # --------------------------------------------------------------------------------------------
 
@@ -394,6 +473,12 @@ class SwitchBoxMechanics(LeafSystem):
         self._iq = np.array([list(q_order).index(j.position_start()) for j in joints])
         self._iv = np.array([nq_i + list(v_order).index(j.velocity_start()) for j in joints])
         self._v_full = np.array([j.velocity_start() for j in joints])
+        # Per-step fast path: plain-int rows and float laws, and a scratch force vector whose
+        # other entries stay zero (SetFromVector copies it out).
+        self._laws = SwitchLaws(self._button, self._knob, self._estop)
+        self._rows_q = [int(i) for i in self._iq]
+        self._rows_v_full = [int(i) for i in self._v_full]
+        self._tau = np.zeros(self._nv_full)
 
         self._state_in = self.DeclareVectorInputPort(
             "switch_box_state", nq_i + plant.num_velocities(switch_box_instance)
@@ -498,22 +583,31 @@ class SwitchBoxMechanics(LeafSystem):
         x = self._state_in.Eval(context)
         return x[self._iq], x[self._iv]
 
+    def _switch_q(self, context: Context) -> list[float]:
+        """The five switch positions as floats (one Eval, one tolist)."""
+        x = self._state_in.Eval(context).tolist()
+        return [x[i] for i in self._rows_q]
+
     def _latch_state(self, context: Context) -> int:
         return int(round(context.get_discrete_state(self._latch_index).GetAtIndex(0)))
 
     def _update_latch(self, context: Context, discrete_state: DiscreteValues) -> None:
-        q, _ = self._positions(context)
-        nxt = estop_latch_next(self._latch_state(context), q[3], q[4], self._estop)
-        discrete_state.set_value(self._latch_index, np.array([float(nxt)]))
+        x = self._state_in.Eval(context)
+        i_depth, i_twist = self._rows_q[3], self._rows_q[4]
+        nxt = self._laws.latch_next(
+            self._latch_state(context), float(x[i_depth]), float(x[i_twist])
+        )
+        discrete_state.get_mutable_vector(self._latch_index).SetAtIndex(0, float(nxt))
 
     def _switch_state(self, context: Context) -> np.ndarray:
-        q, _ = self._positions(context)
+        q = self._switch_q(context)
         latch = self._latch_state(context)
+        pressed = self._laws.button_pressed_depth_m
         return np.array(
             [
-                float(q[0] >= self._button.pressed_depth_m),
-                float(q[1] >= self._button.pressed_depth_m),
-                float(knob_position_index(q[2], self._knob)),
+                float(q[0] >= pressed),
+                float(q[1] >= pressed),
+                float(1 if q[2] >= self._laws.knob_half_throw_rad else 0),
                 float(latch == LATCHED),
                 float(latch),
             ]
@@ -523,20 +617,15 @@ class SwitchBoxMechanics(LeafSystem):
         output.SetFromVector(self._switch_state(context))
 
     def _calc_generalized_force(self, context: Context, output: BasicVector) -> None:
-        q, _ = self._positions(context)
+        q = self._switch_q(context)
         latch = self._latch_state(context)
-        resistance = np.array(
-            [
-                button_force(q[0], self._button),
-                button_force(q[1], self._button),
-                knob_torque(q[2], self._knob),
-                estop_push_force(q[3], latch, self._estop),
-                estop_twist_torque(q[4], self._estop),
-            ]
-        )
-        tau = np.zeros(self._nv_full)
+        laws, rows, tau = self._laws, self._rows_v_full, self._tau
         # The resistance pushes back towards rest, i.e. against the joint's positive direction.
-        tau[self._v_full] = -resistance
+        tau[rows[0]] = -laws.button(q[0])
+        tau[rows[1]] = -laws.button(q[1])
+        tau[rows[2]] = -laws.knob(q[2])
+        tau[rows[3]] = -laws.estop_push(q[3], latch)
+        tau[rows[4]] = -laws.estop_twist(q[4])
         output.SetFromVector(tau)
 
 

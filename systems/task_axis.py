@@ -159,6 +159,14 @@ class TaskAxisMeasurement(LeafSystem):
         self._kind = config.kind
         self._X_WC = config.X_WC
         self._z_C = config.X_WC.rotation().col(2)
+        # Per-tick constants: the contact frame's axes and origin as floats, and the sensor
+        # frame's pose in the tip frame (both are frames of the welded tool, so it is fixed).
+        R_WC = config.X_WC.rotation().matrix()
+        self._x_list, self._y_list, self._z_list = (R_WC[:, i].tolist() for i in range(3))
+        self._p_WC_list = config.X_WC.translation().tolist()
+        X_TS = sensor_frame.CalcPose(self._plant_context, tip_frame)
+        self._R_TS = X_TS.rotation().matrix()
+        self._p_TS = X_TS.translation()
         self._q = self.DeclareVectorInputPort("ur5.position_measured", plant.num_positions())
         self._v = self.DeclareVectorInputPort("ur5.velocity_estimated", plant.num_velocities())
         self._wrench = self.DeclareVectorInputPort("ft.wrench", 6)
@@ -170,27 +178,50 @@ class TaskAxisMeasurement(LeafSystem):
         )
 
     def measure(self, q: np.ndarray, v: np.ndarray, wrench_S: np.ndarray) -> np.ndarray:
-        """[v, x, f] for given joint positions, velocities and sensor wrench."""
+        """[v, x, f] for given joint positions, velocities and sensor wrench.
+
+        The same quantities as axis_velocity / axis_position / axis_force, computed with as few
+        pybind calls and temporaries as possible (twice per control tick: for the admittance
+        update and for the logger): the sensor pose from the tip pose and their fixed relative
+        pose, dot products on floats.
+        """
         plant, ctx = self._plant, self._plant_context
         plant.SetPositions(ctx, q)
         plant.SetVelocities(ctx, v)
         X_WT = self._tip.CalcPoseInWorld(ctx)
-        X_WS = self._sensor.CalcPoseInWorld(ctx)
-        V_WT = self._tip.CalcSpatialVelocityInWorld(ctx).get_coeffs()  # [ω; v]
-        return np.array(
-            [
-                axis_velocity(self._kind, self._z_C, V_WT),
-                axis_position(self._kind, self._X_WC, X_WT),
-                axis_force(
-                    self._kind,
-                    self._z_C,
-                    wrench_S,
-                    X_WS.rotation().matrix(),
-                    X_WS.translation(),
-                    X_WT.translation(),
-                ),
-            ]
+        V_WT = self._tip.CalcSpatialVelocityInWorld(ctx).get_coeffs().tolist()  # [ω; v]
+        R_WT = X_WT.rotation().matrix()
+        p_WT = X_WT.translation().tolist()
+        zx, zy, zz = self._z_list
+        F = wrench_S.tolist()
+        # The wrench in the world: R_WS = R_WT R_TS.
+        R_WS = (R_WT @ self._R_TS).tolist()
+        fx = R_WS[0][0] * F[0] + R_WS[0][1] * F[1] + R_WS[0][2] * F[2]
+        fy = R_WS[1][0] * F[0] + R_WS[1][1] * F[1] + R_WS[1][2] * F[2]
+        fz = R_WS[2][0] * F[0] + R_WS[2][1] * F[1] + R_WS[2][2] * F[2]
+        if self._kind == TRANSLATION:
+            cx, cy, cz = self._p_WC_list
+            x = (p_WT[0] - cx) * zx + (p_WT[1] - cy) * zy + (p_WT[2] - cz) * zz
+            rate = V_WT[3] * zx + V_WT[4] * zy + V_WT[5] * zz
+            f = fx * zx + fy * zy + fz * zz
+            return np.array([rate, x, f])
+        # The turn about z_C: the angle of T's x axis in C's x-y plane (R_CT = R_WCᵀ R_WT).
+        x_T = R_WT[:, 0].tolist()
+        (ax, ay, az), (bx, by, bz) = self._x_list, self._y_list
+        x = math.atan2(
+            bx * x_T[0] + by * x_T[1] + bz * x_T[2], ax * x_T[0] + ay * x_T[1] + az * x_T[2]
         )
+        rate = V_WT[0] * zx + V_WT[1] * zy + V_WT[2] * zz
+        # The moment about the axis through the tip: T_S (in the world) + (p_WS - p_WT) × F_W,
+        # with p_WS - p_WT = R_WT p_TS.
+        tx = R_WS[0][0] * F[3] + R_WS[0][1] * F[4] + R_WS[0][2] * F[5]
+        ty = R_WS[1][0] * F[3] + R_WS[1][1] * F[4] + R_WS[1][2] * F[5]
+        tz = R_WS[2][0] * F[3] + R_WS[2][1] * F[4] + R_WS[2][2] * F[5]
+        dx, dy, dz = (R_WT @ self._p_TS).tolist()
+        mx = tx + (dy * fz - dz * fy)
+        my = ty + (dz * fx - dx * fz)
+        mz = tz + (dx * fy - dy * fx)
+        return np.array([rate, x, mx * zx + my * zy + mz * zz])
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(
@@ -210,6 +241,10 @@ class TaskAxisTarget(LeafSystem):
         super().__init__()
         config.validate()
         self._config = config
+        self._R_WC = config.X_WC.rotation()
+        self._p_WC = config.X_WC.translation().copy()
+        self._z_C = config.X_WC.rotation().col(2).copy()
+        self._axial = float(config.axial_offset_m)
         self._command = self.DeclareVectorInputPort("command", 2)
         self.DeclareAbstractOutputPort(
             "X_WT_desired",
@@ -219,9 +254,14 @@ class TaskAxisTarget(LeafSystem):
         )
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
-        x_c, v_c = self._command.Eval(context)
+        x_c, v_c = self._command.Eval(context).tolist()
         c = self._config
-        x = float(x_c + v_c * c.velocity_lead_s)
+        x = x_c + v_c * c.velocity_lead_s
+        if c.kind == TRANSLATION:
+            # axis_target's X_WC · [I, (0, 0, d)] is p_WC + z_C d with C's rotation: one
+            # RigidTransform instead of two and a product (every control tick).
+            output.set_value(RigidTransform(self._R_WC, self._p_WC + self._z_C * (x + self._axial)))
+            return
         output.set_value(axis_target(c.kind, c.X_WC, x, c.axial_offset_m))
 
 

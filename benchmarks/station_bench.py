@@ -1,0 +1,275 @@
+"""Real-time factors of the full simulated station, with and without our systems in the loop.
+
+`station_realtime_factors()` measures, in one process, for each of the four tasks:
+
+- `rtf_full`: a full station episode with contact (build_station_rig + IterationRunner.run_episode:
+  plant, switch mechanics, F/T sensor, gravity feed-forward, servo smoothing, task-axis
+  measurement, differential IK, admittance, learner, reference, loggers);
+- `rtf_plant`: the same scene (the station's own plant and scene graph, `add_station_plant`) with
+  the plant alone under a constant command: the PD servo's desired state held at the joint angles
+  of the stroke's deepest point and the gravity torques of that pose fed as constants, started
+  from the task's start pose. The arm moves into contact within ~0.1 s and stays there, so this
+  run has at least as much contact as the episode (the ratio errs on the low side of our
+  overhead by the contact-free part of the episode, a few ms at most);
+- `overhead`: time of the full episode over the plant-alone run, minus 1 (the target: <= 0.5);
+- `rtf_plant_replay`, `overhead_vs_replay`: the same plant alone, but replaying the joint command
+  the controllers produced in that episode (recorded per tick, held in between; still no switch
+  springs, so the switches move differently). A held command is a nearly static contact that
+  SAP solves in few iterations; the replay moves through contact as the episode does, so it shows
+  how much of `overhead` is plant work rather than our systems.
+
+The RTFs are simulated time over this process's CPU time ("on one core": the figure does not
+depend on what else the machine runs; `*_wall` are the wall-clock ones, equal on an idle core).
+Every figure is the best of `repeats` runs after a warm-up run (the first episode pays for the
+hydroelastic meshes' set-up and Python's first calls), with the two kinds of run interleaved so
+that a changing background load hits both alike. `python -m benchmarks.station_bench` prints
+the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.primitives import ConstantVectorSource, LinearSystem, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from station.iteration_runner import IterationRunner
+from station.scenario import Scenario, load_scenario
+from station.sim_station import (
+    add_station_plant,
+    make_controller_plant,
+    servo_smoothing_filter,
+    solve_positions,
+    start_positions,
+    station_switch_config,
+    task_frames,
+    tip_target,
+)
+from station.station_rig import (
+    StationRig,
+    build_station_rig,
+    reference_samples,
+    station_task_reference,
+)
+from station.tasks import load_task
+from systems.switches import SwitchBoxMechanics, add_switch_box_mechanics
+
+TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
+
+
+def _clock() -> tuple[float, float]:
+    return time.process_time(), time.perf_counter()
+
+
+def _elapsed(start: tuple[float, float]) -> tuple[float, float]:
+    cpu, wall = _clock()
+    return cpu - start[0], wall - start[1]
+
+
+def _reference(scenario: Scenario) -> np.ndarray:
+    dt = scenario.control_period_s
+    table = station_task_reference(scenario, "law")
+    return reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+
+
+def _deepest_command(scenario: Scenario, reference: np.ndarray) -> np.ndarray:
+    """Joint angles of the tip at the reference's extreme x (the bottom of a press, the end of a
+    twist), at the task's axial offset: a pose in contact."""
+    plant, _, tool = make_controller_plant()
+    frames = task_frames(scenario)
+    x_max = float(reference[np.argmax(np.abs(reference[:, 1])), 1])
+    return solve_positions(
+        plant, tool, frames.tip_frame, tip_target(frames, x_max), seed=start_positions(scenario)
+    )
+
+
+@dataclass
+class PlantAlone:
+    """The station's plant with the servo smoothing and a constant command only."""
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    ur5: ModelInstanceIndex
+    box: ModelInstanceIndex
+    servo: LinearSystem
+    mechanics: SwitchBoxMechanics | None = None
+
+    def episode_time_s(
+        self,
+        simulator: Simulator,
+        q_start: np.ndarray,
+        duration_s: float,
+        estop_latched: bool = False,
+    ) -> tuple[float, float]:
+        """(CPU, wall) time of one run from the start pose at rest, switches at rest (the e-stop
+        latched if asked and the switch mechanics are in)."""
+        root = simulator.get_mutable_context()
+        root.SetTime(0.0)
+        plant, context = self.plant, self.plant.GetMyMutableContextFromRoot(root)
+        plant.SetPositions(context, self.box, np.zeros(plant.num_positions(self.box)))
+        plant.SetVelocities(context, self.box, np.zeros(plant.num_velocities(self.box)))
+        if self.mechanics is not None:
+            self.mechanics.set_estop_latched(
+                self.mechanics.GetMyMutableContextFromRoot(root), estop_latched, plant, context
+            )
+        plant.SetPositions(context, self.ur5, q_start)
+        plant.SetVelocities(context, self.ur5, np.zeros(plant.num_velocities(self.ur5)))
+        self.servo.GetMyMutableContextFromRoot(root).SetDiscreteState(q_start)
+        start = _clock()
+        simulator.Initialize()
+        simulator.AdvanceTo(duration_s)
+        return _elapsed(start)
+
+
+def build_plant_alone(
+    scenario: Scenario,
+    q_command: np.ndarray,
+    replay: PiecewisePolynomial | None = None,
+    switch_springs: bool = False,
+) -> PlantAlone:
+    """Plant + scene graph + servo smoothing, the command q_command (or the recorded joint
+    command `replay`, held between ticks) and the gravity torques of q_command held constant
+    (the arm moves by millimetres or a wrist turn, so they hardly change). Only C++ systems,
+    unless `switch_springs` adds the switch box mechanics (Python) as the station has them."""
+    builder = DiagramBuilder()
+    plant, _, ur5, _, box, effort = add_station_plant(builder, scenario)
+    mechanics = None
+    if switch_springs:
+        mechanics = add_switch_box_mechanics(builder, plant, box, station_switch_config(scenario))
+    servo = builder.AddSystem(
+        servo_smoothing_filter(
+            6, scenario.servo.lookahead_time_constant_s, scenario.plant_time_step_s
+        )
+    )
+    command = builder.AddSystem(
+        ConstantVectorSource(q_command) if replay is None else TrajectorySource(replay)
+    )
+    builder.Connect(command.get_output_port(), servo.get_input_port())
+    builder.Connect(servo.get_output_port(), plant.get_desired_state_input_port(ur5))
+    controller, _, _ = make_controller_plant()
+    controller_context = controller.CreateDefaultContext()
+    controller.SetPositions(controller_context, q_command)
+    tau = -controller.CalcGravityGeneralizedForces(controller_context)
+    gravity = builder.AddSystem(ConstantVectorSource(np.clip(tau, -effort, effort)))
+    builder.Connect(gravity.get_output_port(), plant.get_actuation_input_port(ur5))
+    return PlantAlone(builder.Build(), plant, ur5, box, servo, mechanics)
+
+
+def _recorded_command(runner: IterationRunner, rig: StationRig) -> PiecewisePolynomial:
+    """The joint command of one episode, sampled at each control tick (an untimed run)."""
+    port = rig.adapter.GetOutputPort("ur5.position")
+    context = rig.adapter.GetMyContextFromRoot(runner.context)
+    dt = rig.control_period_s
+    samples: dict[int, np.ndarray] = {}
+
+    def record(root: Context) -> EventStatus:
+        tick = int(round(root.get_time() / dt))
+        samples.setdefault(tick, port.Eval(context).copy())
+        return EventStatus.Succeeded()
+
+    runner.simulator.set_monitor(record)
+    runner.run_episode(0)
+    runner.simulator.clear_monitor()
+    ticks = sorted(samples)
+    return PiecewisePolynomial.ZeroOrderHold(
+        np.array(ticks, dtype=float) * dt, np.column_stack([samples[k] for k in ticks])
+    )
+
+
+def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -> dict:
+    """RTF of one task's full episode and of the plant alone (see the module docstring)."""
+    scenario = load_scenario(task)
+    reference = _reference(scenario)
+    rig = build_station_rig(scenario, method, reference, load_task(task).u0)
+    runner = IterationRunner(rig)
+    duration = rig.duration_s
+
+    q_start = rig.station.q_start
+    q_deep = _deepest_command(scenario, reference)
+    alone_rig = build_plant_alone(scenario, q_deep)
+    plant_sim = Simulator(alone_rig.diagram)
+    recorded = _recorded_command(runner, rig)
+    replay_rig = build_plant_alone(scenario, q_deep, recorded)
+    replay_sim = Simulator(replay_rig.diagram)
+    springs_rig = build_plant_alone(scenario, q_deep, recorded, switch_springs=True)
+    springs_sim = Simulator(springs_rig.diagram)
+
+    def full() -> tuple[float, float]:
+        start = _clock()
+        runner.run_episode(0)
+        return _elapsed(start)
+
+    def alone() -> tuple[float, float]:
+        return alone_rig.episode_time_s(plant_sim, q_start, duration)
+
+    def replay() -> tuple[float, float]:
+        return replay_rig.episode_time_s(replay_sim, q_start, duration)
+
+    def springs() -> tuple[float, float]:
+        return springs_rig.episode_time_s(springs_sim, q_start, duration, latched)
+
+    latched = task == "reset_estop"
+    full(), alone(), replay(), springs()  # warm-up
+    runs_full, runs_plant, runs_replay, runs_springs = [], [], [], []
+    for _ in range(repeats):
+        runs_full.append(full())
+        runs_plant.append(alone())
+        runs_replay.append(replay())
+        runs_springs.append(springs())
+    cpu_full, cpu_plant = min(r[0] for r in runs_full), min(r[0] for r in runs_plant)
+    wall_full, wall_plant = min(r[1] for r in runs_full), min(r[1] for r in runs_plant)
+    cpu_replay = min(r[0] for r in runs_replay)
+    cpu_springs = min(r[0] for r in runs_springs)
+    return {
+        "duration_s": duration,
+        "cpu_full_s": cpu_full,
+        "cpu_plant_s": cpu_plant,
+        "rtf_full": duration / cpu_full,
+        "rtf_plant": duration / cpu_plant,
+        "overhead": cpu_full / cpu_plant - 1.0,
+        "wall_full_s": wall_full,
+        "wall_plant_s": wall_plant,
+        "rtf_full_wall": duration / wall_full,
+        "rtf_plant_wall": duration / wall_plant,
+        "cpu_plant_replay_s": cpu_replay,
+        "rtf_plant_replay": duration / cpu_replay,
+        "overhead_vs_replay": cpu_full / cpu_replay - 1.0,
+        "cpu_replay_with_switches_s": cpu_springs,
+        "rtf_replay_with_switches": duration / cpu_springs,
+        "overhead_vs_replay_with_switches": cpu_full / cpu_springs - 1.0,
+    }
+
+
+def station_realtime_factors(
+    method: str = "sg_ilc", repeats: int = 3, tasks: tuple[str, ...] = TASKS
+) -> dict:
+    """{task: {rtf_full, rtf_plant, overhead, ...}} for every task, measured in this process."""
+    return {task: task_realtime_factors(task, method, repeats) for task in tasks}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--method", default="sg_ilc")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--tasks", nargs="*", default=list(TASKS))
+    args = parser.parse_args()
+    report = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "method": args.method,
+        "tasks": station_realtime_factors(args.method, args.repeats, tuple(args.tasks)),
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
