@@ -56,17 +56,18 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
 from pydrake.solvers import Solve
+from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import (
     Context,
     Diagram,
     DiagramBuilder,
-    DiscreteValues,
-    LeafSystem,
 )
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
     LinearSystem,
+    Saturation,
+    ZeroOrderHold,
 )
 
 from station.scenario import Scenario, validate_scenario
@@ -286,7 +287,7 @@ def servo_smoothing_filter(n: int, time_constant_s: float, time_step_s: float) -
     )
 
 
-class GravityCompensation(LeafSystem):
+class GravityCompensation(Diagram):
     """Feed-forward gravity torques of the arm + tool, clipped to the joint effort limits.
 
     Input port `ur5.state` (12): measured [q (rad); v (rad/s)]. Output port `actuation` (6,
@@ -294,38 +295,44 @@ class GravityCompensation(LeafSystem):
     PD servo only has to supply the tracking torques, as in the UR's own joint controllers.
     The torques are refreshed every `update_period_s` and held in between (the arm moves well
     under 1 rad/s, so they change by far less than a percent within a control period).
+
+    Built from C++ systems (InverseDynamics in gravity-compensation mode -> Saturation ->
+    ZeroOrderHold), so the per-tick cost stays out of Python; `torques` computes the same
+    values for one configuration.
     """
 
     def __init__(
         self, plant: MultibodyPlant, effort_limits: np.ndarray, update_period_s: float
     ) -> None:
         super().__init__()
-        self._plant = plant
-        # Scratch context of the controller plant: only its positions are written, per update.
+        self._plant = plant  # InverseDynamics keeps a reference to it
+        # Scratch context of the controller plant for `torques`.
         self._plant_context = plant.CreateDefaultContext()
         self._limits = np.asarray(effort_limits, dtype=float)
-        self._lower = -self._limits
         nq = plant.num_positions()
-        self._nq = nq
-        self._state = self.DeclareVectorInputPort("ur5.state", 2 * nq)
-        self._torque = self.DeclareDiscreteState(nq)
-        self.DeclarePeriodicDiscreteUpdateEvent(update_period_s, 0.0, self._update)
-        self.DeclareStateOutputPort("actuation", self._torque)
+        builder = DiagramBuilder()
+        gravity = builder.AddNamedSystem(
+            "gravity_torques",
+            InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
+        )
+        clip = builder.AddNamedSystem("effort_limits", Saturation(-self._limits, self._limits))
+        self._hold = builder.AddNamedSystem("hold", ZeroOrderHold(update_period_s, nq))
+        builder.Connect(gravity.get_output_port(), clip.get_input_port())
+        builder.Connect(clip.get_output_port(), self._hold.get_input_port())
+        builder.ExportInput(gravity.get_input_port_estimated_state(), "ur5.state")
+        builder.ExportOutput(self._hold.get_output_port(), "actuation")
+        builder.BuildInto(self)
 
     def torques(self, q: np.ndarray) -> np.ndarray:
         """-τ_g(q), clipped to the effort limits (N·m)."""
         self._plant.SetPositions(self._plant_context, q)
         tau_g = self._plant.CalcGravityGeneralizedForces(self._plant_context)
-        # np.clip's own overhead is several µs on 6 entries; minimum/maximum give the same values.
-        return np.minimum(np.maximum(-tau_g, self._lower), self._limits)
+        return np.clip(-tau_g, -self._limits, self._limits)
 
     def reset(self, context: Context, q: np.ndarray) -> None:
         """Hold the torques of configuration q until the first update."""
-        context.SetDiscreteState(self._torque, self.torques(q))
-
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        q = self._state.Eval(context)[: self._nq]
-        discrete_state.set_value(self._torque, self.torques(q))
+        hold_context = self.GetMutableSubsystemContext(self._hold, context)
+        hold_context.SetDiscreteState(self.torques(q))
 
 
 @dataclass
