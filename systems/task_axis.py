@@ -159,14 +159,16 @@ class TaskAxisMeasurement(LeafSystem):
         self._kind = config.kind
         self._X_WC = config.X_WC
         self._z_C = config.X_WC.rotation().col(2)
-        # Per-tick constants: the contact frame's axes and origin as floats, and the sensor
-        # frame's pose in the tip frame (both are frames of the welded tool, so it is fixed).
-        R_WC = config.X_WC.rotation().matrix()
-        self._x_list, self._y_list, self._z_list = (R_WC[:, i].tolist() for i in range(3))
+        # Per-tick constants (see `measure`): R_CW, the contact origin and axis as floats, and
+        # the fixed pose of the sensor frame S in the tip frame T (both are frames of the welded
+        # tool): R_ST and the lever c = p_WS - p_WT expressed in S, which is constant.
+        self._R_CW = config.X_WC.rotation().matrix().T.copy()
+        self._z_list = self._R_CW[2].tolist()
         self._p_WC_list = config.X_WC.translation().tolist()
         X_TS = sensor_frame.CalcPose(self._plant_context, tip_frame)
-        self._R_TS = X_TS.rotation().matrix()
-        self._p_TS = X_TS.translation()
+        R_ST = X_TS.rotation().matrix().T
+        self._R_ST_rows = R_ST.tolist()
+        self._c_S = (R_ST @ X_TS.translation()).tolist()
         self._q = self.DeclareVectorInputPort("ur5.position_measured", plant.num_positions())
         self._v = self.DeclareVectorInputPort("ur5.velocity_estimated", plant.num_velocities())
         self._wrench = self.DeclareVectorInputPort("ft.wrench", 6)
@@ -180,48 +182,41 @@ class TaskAxisMeasurement(LeafSystem):
     def measure(self, q: np.ndarray, v: np.ndarray, wrench_S: np.ndarray) -> np.ndarray:
         """[v, x, f] for given joint positions, velocities and sensor wrench.
 
-        The same quantities as axis_velocity / axis_position / axis_force, computed with as few
-        pybind calls and temporaries as possible (twice per control tick: for the admittance
-        update and for the logger): the sensor pose from the tip pose and their fixed relative
-        pose, dot products on floats.
+        The quantities of axis_velocity / axis_position / axis_force with as few pybind calls
+        and temporaries as possible (this runs twice per control tick: for the admittance update
+        and for the logger). Everything comes from R_CT = R_CW R_WT: x from its first column (the
+        turn) or the tip's offset along z_C; the force along, or the moment about, z_C from the
+        axis in the sensor frame w = R_ST (R_CT's last row)ᵀ: f = w · F_S, or
+        f = w · (T_S + c_S × F_S) with c_S = p_WS - p_WT in S.
         """
         plant, ctx = self._plant, self._plant_context
         plant.SetPositions(ctx, q)
         plant.SetVelocities(ctx, v)
         X_WT = self._tip.CalcPoseInWorld(ctx)
         V_WT = self._tip.CalcSpatialVelocityInWorld(ctx).get_coeffs().tolist()  # [ω; v]
-        R_WT = X_WT.rotation().matrix()
-        p_WT = X_WT.translation().tolist()
+        R_CT = (self._R_CW @ X_WT.rotation().matrix()).tolist()
         zx, zy, zz = self._z_list
-        F = wrench_S.tolist()
-        # The wrench in the world: R_WS = R_WT R_TS.
-        R_WS = (R_WT @ self._R_TS).tolist()
-        fx = R_WS[0][0] * F[0] + R_WS[0][1] * F[1] + R_WS[0][2] * F[2]
-        fy = R_WS[1][0] * F[0] + R_WS[1][1] * F[1] + R_WS[1][2] * F[2]
-        fz = R_WS[2][0] * F[0] + R_WS[2][1] * F[1] + R_WS[2][2] * F[2]
+        ux, uy, uz = R_CT[2]  # z_C in T: R_TW z_C
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._R_ST_rows
+        wx = a0 * ux + a1 * uy + a2 * uz
+        wy = b0 * ux + b1 * uy + b2 * uz
+        wz = c0 * ux + c1 * uy + c2 * uz
+        Fx, Fy, Fz, Tx, Ty, Tz = wrench_S.tolist()
         if self._kind == TRANSLATION:
+            p_WT = X_WT.translation().tolist()
             cx, cy, cz = self._p_WC_list
             x = (p_WT[0] - cx) * zx + (p_WT[1] - cy) * zy + (p_WT[2] - cz) * zz
             rate = V_WT[3] * zx + V_WT[4] * zy + V_WT[5] * zz
-            f = fx * zx + fy * zy + fz * zz
-            return np.array([rate, x, f])
-        # The turn about z_C: the angle of T's x axis in C's x-y plane (R_CT = R_WCᵀ R_WT).
-        x_T = R_WT[:, 0].tolist()
-        (ax, ay, az), (bx, by, bz) = self._x_list, self._y_list
-        x = math.atan2(
-            bx * x_T[0] + by * x_T[1] + bz * x_T[2], ax * x_T[0] + ay * x_T[1] + az * x_T[2]
-        )
+            return np.array([rate, x, wx * Fx + wy * Fy + wz * Fz])
+        # The turn about z_C: the angle of T's x axis in C's x-y plane (the other DoF are held, so
+        # R_CT is close to a pure z rotation; atan2 keeps it well defined through ±90°).
+        x = math.atan2(R_CT[1][0], R_CT[0][0])
         rate = V_WT[0] * zx + V_WT[1] * zy + V_WT[2] * zz
-        # The moment about the axis through the tip: T_S (in the world) + (p_WS - p_WT) × F_W,
-        # with p_WS - p_WT = R_WT p_TS.
-        tx = R_WS[0][0] * F[3] + R_WS[0][1] * F[4] + R_WS[0][2] * F[5]
-        ty = R_WS[1][0] * F[3] + R_WS[1][1] * F[4] + R_WS[1][2] * F[5]
-        tz = R_WS[2][0] * F[3] + R_WS[2][1] * F[4] + R_WS[2][2] * F[5]
-        dx, dy, dz = (R_WT @ self._p_TS).tolist()
-        mx = tx + (dy * fz - dz * fy)
-        my = ty + (dz * fx - dx * fz)
-        mz = tz + (dx * fy - dy * fx)
-        return np.array([rate, x, mx * zx + my * zy + mz * zz])
+        dx, dy, dz = self._c_S
+        mx = Tx + (dy * Fz - dz * Fy)
+        my = Ty + (dz * Fx - dx * Fz)
+        mz = Tz + (dx * Fy - dy * Fx)
+        return np.array([rate, x, wx * mx + wy * my + wz * mz])
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(
