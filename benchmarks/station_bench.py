@@ -8,28 +8,36 @@
 - `rtf_plant`: the same scene (the station's own plant and scene graph, `add_station_plant`) with
   the plant alone under a constant command: the PD servo's desired state held at the joint angles
   of the stroke's deepest point and the gravity torques of that pose fed as constants, started
-  from the task's start pose. The arm moves into contact within ~0.1 s and stays there, so this
-  run has at least as much contact as the episode (the ratio errs on the low side of our
-  overhead by the contact-free part of the episode, a few ms at most);
+  from the task's start pose (the arm moves into contact within ~0.1 s and stays there);
 - `overhead`: time of the full episode over the plant-alone run, minus 1 (the target: <= 0.5);
-- `rtf_plant_replay`, `overhead_vs_replay`: the same plant alone, but replaying the joint command
-  the controllers produced in that episode (recorded per tick, held in between; still no switch
-  springs, so the switches move differently). A held command is a nearly static contact that
-  SAP solves in few iterations; the replay moves through contact as the episode does, so it shows
-  how much of `overhead` is plant work rather than our systems.
+- `rtf_plant_replay`, `overhead_vs_replay`: the plant alone replaying the joint command the
+  controllers produced in that episode (recorded per tick, held in between), still without the
+  switch springs (a pressed button then stays down);
+- `rtf_replay_with_switches`, `overhead_vs_replay_with_switches`: the same replay with the switch
+  mechanics (Python) in, as the station has them: the closest to the episode's own physics.
 
-The RTFs are simulated time over this process's CPU time ("on one core": the figure does not
-depend on what else the machine runs; `*_wall` are the wall-clock ones, equal on an idle core).
-Every figure is the best of `repeats` runs after a warm-up run (the first episode pays for the
-hydroelastic meshes' set-up and Python's first calls), with the two kinds of run interleaved so
-that a changing background load hits both alike. `python -m benchmarks.station_bench` prints
-the JSON.
+Reading them: a held command is a nearly static contact that SAP solves in few iterations, and
+without the springs a press hardly moves the switch; the switch springs' explicit forces make
+every step of a press costlier. So `overhead` counts some plant work as ours (the presses'
+plant costs ~25-50 % more with the springs and the moving contact than under a held command),
+and `overhead_vs_replay_with_switches` is a fairer split of controllers vs physics, though
+not exact either (the replay is the IK's output per tick as the servo got it, but the
+constant gravity torques and the missing closed loop leave a slightly different contact
+history).
+
+The RTFs are simulated time over this process's CPU time ("on one core": much less sensitive
+than wall time to other processes on the machine, though cache and memory contention still
+slow it; `*_wall` are the wall-clock ones). Every figure is the best of `repeats` runs after a
+warm-up run (the first episode pays for the hydroelastic meshes' set-up and Python's first
+calls), with the kinds of run interleaved so that a changing background load hits all alike.
+`python -m benchmarks.station_bench` prints the JSON.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -166,15 +174,16 @@ def build_plant_alone(
 
 
 def _recorded_command(runner: IterationRunner, rig: StationRig) -> PiecewisePolynomial:
-    """The joint command of one episode, sampled at each control tick (an untimed run)."""
+    """The joint command of one episode, one sample per control tick (an untimed run)."""
     port = rig.adapter.GetOutputPort("ur5.position")
     context = rig.adapter.GetMyContextFromRoot(runner.context)
     dt = rig.control_period_s
     samples: dict[int, np.ndarray] = {}
 
     def record(root: Context) -> EventStatus:
-        tick = int(round(root.get_time() / dt))
-        samples.setdefault(tick, port.Eval(context).copy())
+        # The last value seen within a tick is the IK's output after that tick's update, what
+        # the servo is commanded from then until the next tick.
+        samples[int(math.floor(root.get_time() / dt + 1e-9))] = port.Eval(context).copy()
         return EventStatus.Succeeded()
 
     runner.simulator.set_monitor(record)
