@@ -15,6 +15,7 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
+    ServoModel,
     adapted_step_gain,
     error_scales,
     feedforward_update,
@@ -38,6 +39,7 @@ class FeedForwardIlcMemory:
     gain: float
     previous_cost: float = np.inf
     scales: np.ndarray | None = None
+    servo: ServoModel | None = None
 
 
 def feedforward_ilc_update(
@@ -46,16 +48,19 @@ def feedforward_ilc_update(
     scales = error_scales(episode) if memory.scales is None else memory.scales
     cost = trial_cost(episode, scales)
     gain = adapted_step_gain(memory.gain, cost, memory.previous_cost, config.gain_min)
+    # The gains never change, so the loop the first trial identified is the loop for good.
+    servo = memory.servo or identify_servo([episode])
     feedforward = feedforward_update(
         episode,
         schedule.feedforward,
-        identify_servo([episode]),
+        servo,
         identify_stiffness(episode),
         gain,
         config.regularisation,
         scales,
     )
-    return Schedule(schedule.parameters, feedforward), FeedForwardIlcMemory(gain, cost, scales)
+    memory = FeedForwardIlcMemory(gain, cost, scales, servo)
+    return Schedule(schedule.parameters, feedforward), memory
 
 
 class FeedForwardIlc(ScheduleLearner):

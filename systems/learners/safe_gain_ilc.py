@@ -119,12 +119,13 @@ def sg_ilc_update(
     if memory.scales is None:
         memory.scales = error_scales(episode)
     cost = trial_cost(episode, memory.scales)
-    # The first (Table I) trial is the least closed-loop one, so it always takes part.
-    memory.first = memory.first or episode
-    memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
-    memory.servo = identify_servo(
-        [memory.first, *(e for e in memory.recent if e is not memory.first)]
-    )
+    if not memory.settled:
+        # The first (Table I) trial is the least closed-loop one, so it always takes part. Once
+        # the gains have settled the loop no longer changes, and neither does the model.
+        memory.first = memory.first or episode
+        memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
+        others = (e for e in memory.recent if e is not memory.first)
+        memory.servo = identify_servo([memory.first, *others])
     k_env_samples = identify_stiffness(episode)
     k_env = k_env_samples[:-1]
     current_k = effective_gain(episode.parameters, k_env, dt)
