@@ -4,7 +4,9 @@
   iterations, 4 tasks x the paper's 5 methods (admittance, CFDL-MFAC, ILC-MBK, our SG-ILC, the
   feed-forward ILC), and with every registered method variant;
 - per_tick_us: the cost of one control tick of each LeafSystem (discrete update and/or output);
-- learner_update_ms: one between-iteration update of each learner on a logged episode.
+- learner_update_ms: one between-iteration update of each learner on a logged episode;
+- station: real-time factor of a full station episode with contact for each task, all
+  controllers in the loop, against the same scene with the plant alone (benchmarks/station_bench).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from benchmarks.station_bench import station_realtime_factors
 from station.experiment import Job, run_grid
 from station.iteration_runner import IterationRunner
 from station.reduced_station import build_reduced_station
@@ -109,6 +112,7 @@ def main() -> None:
         },
         "per_tick_us": {f"dt={dt}": per_tick_costs(dt) for dt in (0.008, 0.05)},
         "learner_update_ms": {f"dt={dt}": learner_update_costs(dt) for dt in (0.008, 0.05)},
+        "station": station_realtime_factors(),
     }
     print(json.dumps(report, indent=2))
 
