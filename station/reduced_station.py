@@ -11,16 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import VectorLogSink
 
+from station.learning_loop import add_learning_loop
 from station.tasks import Task
-from systems.admittance import AdmittanceConfig, AdmittanceController
+from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
-from systems.learners.registry import make_learner, parameterisation_of
 from systems.reduced_plant import ReducedContactPlant
-from systems.reference import ReferenceSource
-
-LOGGED = ("reference", "measured", "command", "parameters", "feedforward")
 
 
 @dataclass
@@ -53,36 +50,22 @@ def build_reduced_station(task: Task, method: str, control_period_s: float) -> R
     reference = task.reference(dt)
     n = task.n_steps(dt)
     builder = DiagramBuilder()
-    source = builder.AddNamedSystem("reference", ReferenceSource(reference, dt))
-    learner = builder.AddNamedSystem("learner", make_learner(method, task.u0, n, dt, reference))
-    admittance = builder.AddNamedSystem(
-        "admittance",
-        AdmittanceController(AdmittanceConfig(dt, parameterisation_of(method))),
-    )
     plant = builder.AddNamedSystem("plant", ReducedContactPlant(task.plant_config(dt), n + 1))
-    builder.Connect(source.get_output_port(), admittance.GetInputPort("reference"))
-    builder.Connect(plant.GetOutputPort("measured"), admittance.GetInputPort("measured"))
-    builder.Connect(learner.GetOutputPort("parameters"), admittance.GetInputPort("parameters"))
-    builder.Connect(
-        learner.GetOutputPort("feedforward_accel"), admittance.GetInputPort("feedforward_accel")
+    loop = add_learning_loop(
+        builder,
+        method,
+        task.u0,
+        reference,
+        dt,
+        plant.GetOutputPort("measured"),
+        plant.GetInputPort("command"),
     )
-    builder.Connect(admittance.GetOutputPort("command"), plant.GetInputPort("command"))
-    ports = {
-        "reference": source.get_output_port(),
-        "measured": plant.GetOutputPort("measured"),
-        "command": admittance.GetOutputPort("command"),
-        "parameters": learner.GetOutputPort("parameters"),
-        "feedforward": learner.GetOutputPort("feedforward_accel"),
-    }
-    loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
-    for name, logger in loggers.items():
-        logger.set_name(f"log_{name}")
     return ReducedRig(
         diagram=builder.Build(),
-        learner=learner,
-        admittance=admittance,
+        learner=loop.learner,
+        admittance=loop.admittance,
         plant=plant,
-        loggers=loggers,
+        loggers=loop.loggers,
         reference=reference,
         duration_s=n * dt,
         control_period_s=dt,

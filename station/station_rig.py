@@ -25,6 +25,7 @@ from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuil
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from scipy.signal import butter, filtfilt
 
+from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import (
     STATUS_FLAGS,
@@ -32,10 +33,9 @@ from station.sim_station import (
     build_sim_station,
     make_controller_plant,
 )
-from systems.admittance import AdmittanceConfig, AdmittanceController
+from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
-from systems.learners.registry import make_learner, parameterisation_of
-from systems.reference import ReferenceSource, tick_index
+from systems.reference import tick_index
 from systems.switches import (
     LATCHED,
     UNLATCHED,
@@ -47,7 +47,6 @@ from systems.switches import (
 )
 from systems.task_axis import TaskAxisAdapter, TaskAxisConfig
 
-LOGGED = ("reference", "measured", "command", "parameters", "feedforward")
 REFERENCE_COLUMNS = ("t_s", "v", "x", "f")
 DEG = math.pi / 180.0
 
@@ -282,36 +281,23 @@ def build_station_rig(
     builder = DiagramBuilder()
     builder.AddNamedSystem("station", station.diagram)
     builder.AddNamedSystem("task_axis", adapter)
-    source = builder.AddNamedSystem("reference", ReferenceSource(reference, dt))
-    learner = builder.AddNamedSystem("learner", make_learner(method, u0, n, dt, reference))
-    admittance = builder.AddNamedSystem(
-        "admittance", AdmittanceController(AdmittanceConfig(dt, parameterisation_of(method)))
-    )
     _connect_station_and_adapter(builder, station.diagram, adapter)
-    builder.Connect(source.get_output_port(), admittance.GetInputPort("reference"))
-    builder.Connect(adapter.GetOutputPort("measured"), admittance.GetInputPort("measured"))
-    builder.Connect(learner.GetOutputPort("parameters"), admittance.GetInputPort("parameters"))
-    builder.Connect(
-        learner.GetOutputPort("feedforward_accel"), admittance.GetInputPort("feedforward_accel")
+    loop = add_learning_loop(
+        builder,
+        method,
+        u0,
+        reference,
+        dt,
+        adapter.GetOutputPort("measured"),
+        adapter.GetInputPort("command"),
     )
-    builder.Connect(admittance.GetOutputPort("command"), adapter.GetInputPort("command"))
-    ports = {
-        "reference": source.get_output_port(),
-        "measured": adapter.GetOutputPort("measured"),
-        "command": admittance.GetOutputPort("command"),
-        "parameters": learner.GetOutputPort("parameters"),
-        "feedforward": learner.GetOutputPort("feedforward_accel"),
-    }
-    loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
-    for name, logger in loggers.items():
-        logger.set_name(f"log_{name}")
     return StationRig(
         diagram=builder.Build(),
-        learner=learner,
-        admittance=admittance,
+        learner=loop.learner,
+        admittance=loop.admittance,
         adapter=adapter,
         station=station,
-        loggers=loggers,
+        loggers=loop.loggers,
         reference=reference,
         duration_s=n * dt,
         control_period_s=dt,
