@@ -12,7 +12,6 @@ Two kinds:
 """
 
 import contextlib
-import fcntl
 import json
 import os
 import subprocess
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from emulator_lock import port_lock
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
@@ -42,7 +42,6 @@ from systems import safety_supervisor as ss
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
-PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
 CLIENT_TIMEOUT_S = 25.0
 HOME = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 CONTRACT_INPUTS = {"ur5.position": 6}
@@ -264,25 +263,6 @@ CLIENTS = {
 
 
 # ======================================================================= emulator fixtures
-
-
-@contextlib.contextmanager
-def port_lock(timeout: float = 180.0) -> Iterator[None]:
-    """The lock of tests/test_ur_emulator.py: one emulator user at a time (fixed ports)."""
-    with open(PORT_LOCK, "w") as handle:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    pytest.fail("another process held the UR emulator port lock too long")
-                time.sleep(0.1)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager

@@ -13,7 +13,6 @@ across concurrent pytest processes, and they must not run in parallel with each 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import socket
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from emulator_lock import port_lock
 
 from station.hardware import ft_drivers as ft
 from station.hardware.ur_emulator import (
@@ -41,7 +41,6 @@ from station.hardware.ur_emulator import rtde_protocol as rp
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
-PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
 CLIENT_TIMEOUT_S = 20.0
 
 
@@ -205,25 +204,6 @@ CLIENTS = {
 
 
 # ======================================================================= helpers
-
-
-@contextlib.contextmanager
-def port_lock(timeout: float = 120.0) -> Iterator[None]:
-    """Serialise emulator tests across processes (fixed ports)."""
-    with open(PORT_LOCK, "w") as handle:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    pytest.fail("another process held the UR emulator port lock too long")
-                time.sleep(0.1)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager
