@@ -270,3 +270,29 @@ def test_kept_episodes_are_not_overwritten_by_later_ones():
     first_rmse = np.sqrt(np.mean(result.first.error[1:, 1] ** 2))
     assert first_rmse == pytest.approx(result.rmse["position"][0])
     assert not np.allclose(result.first.measured, result.last.measured)
+
+
+def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
+    from systems.learners.lifted_model import error_scales
+    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+
+    episode = _episode()
+    scales = error_scales(episode)
+    cost = 2.0  # this episode's cost with its own scales (1 per channel)
+    best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
+    memory = SgIlcMemory(
+        servo=first_order_servo(0.4, DT),
+        settled=True,
+        scales=scales,
+        best_cost=cost,
+        best_schedule=best,
+        feedforward_cost=cost,
+        gains_only_cost=cost,
+        feedforward_gain=0.8,
+        feedforward_trials=SgIlcConfig().feedforward_patience,
+    )
+    current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
+    assert memory.feedforward_dropped and schedule is best
+    again, _ = sg_ilc_update(schedule, memory, episode, U0, SgIlcConfig())
+    assert again is schedule  # nothing more is learned once dropped

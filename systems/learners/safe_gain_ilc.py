@@ -29,8 +29,10 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
    removes the repeatable part of the error that feedback alone leaves (the lag's demand), down to
-   the noise floor; its step gain halves once a step stops paying. With `feedforward: false`
-   ("parameters only") users see what the gains alone do.
+   the noise floor; its step gain halves once a step stops paying, and if after
+   `feedforward_patience` trials it has not cut the cost by `feedforward_min_gain` (a plant the
+   linear model does not describe well enough), it is dropped and the best schedule kept.
+   With `feedforward: false` ("parameters only") users see what the gains alone do.
 
 No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials.
 """
@@ -68,6 +70,8 @@ class SgIlcConfig:
     feedforward_regression_tolerance: float = 0.5
     feedforward_gain: float = 0.8
     feedforward_gain_min: float = 0.1
+    feedforward_patience: int = 5
+    feedforward_min_gain: float = 0.05
     feedforward_regularisation: float = 1e-4
 
 
@@ -89,6 +93,9 @@ class SgIlcMemory:
     settled: bool = False
     feedforward_gain: float = 0.0
     feedforward_cost: float = np.inf
+    gains_only_cost: float = np.inf
+    feedforward_trials: int = 0
+    feedforward_dropped: bool = False
     scales: np.ndarray | None = None
     history: list[str] = field(default_factory=list)
 
@@ -159,15 +166,26 @@ def sg_ilc_update(
         parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
         return Schedule(parameters, schedule.feedforward), memory
 
-    if not config.feedforward:
+    if not config.feedforward or memory.feedforward_dropped:
         return schedule, memory
     if memory.feedforward_cost == np.inf:
         memory.feedforward_gain = config.feedforward_gain
+        memory.gains_only_cost = cost
     else:
         memory.feedforward_gain = adapted_step_gain(
             memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
         )
     memory.feedforward_cost = cost
+    memory.feedforward_trials += 1
+    if (
+        memory.feedforward_trials > config.feedforward_patience
+        and memory.best_cost > (1.0 - config.feedforward_min_gain) * memory.gains_only_cost
+    ):
+        # The feed-forward has not paid (the model is not good enough for it on this plant):
+        # keep the best schedule and stop learning it, rather than keep trying on the robot.
+        memory.feedforward_dropped = True
+        memory.history.append("feed-forward did not pay: kept the best schedule")
+        return memory.best_schedule, memory
     feedforward = feedforward_update(
         episode,
         schedule.feedforward,
