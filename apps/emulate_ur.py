@@ -1,7 +1,12 @@
 """Run the loopback UR controller emulator in the foreground (127.0.0.1 only).
 
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
-                              [--duration S] [--no-ft] [--verbose]
+                              [--duration S] [--scenario FILE] [--no-ft] [--verbose]
+
+Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
+station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
+MultibodyPlant with the switch box, starting at the task's start pose), and the emulated F/T
+sensor reports the station's `ft.wrench`; the switch activations are logged at exit.
 
 ur_rtde must run in another process (its constructors hold the GIL). Bad arguments print one
 line naming the flag and what it accepts, and exit with code 2.
@@ -13,6 +18,7 @@ import argparse
 import math
 import signal
 import sys
+from typing import TYPE_CHECKING
 
 from station.hardware.ur_emulator import (
     FAULT_KINDS,
@@ -22,6 +28,9 @@ from station.hardware.ur_emulator import (
     parse_fault,
 )
 from station.hardware.ur_emulator.controller import VERSIONS
+
+if TYPE_CHECKING:
+    from station.hardware.plant_arm import PlantArm
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -79,7 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--scenario",
         default=None,
-        help="NOT WIRED YET: accepted and ignored (a scenario file will select the arm model)",
+        metavar="FILE",
+        help="station scenario (e.g. station/scenarios/press_auto_reset.yaml): the arm is that "
+        "scenario's simulated station, at its task's start pose (default: a kinematic arm); its "
+        "visualization and hardware_interface sections are NOT WIRED YET (ignored)",
     )
     parser.add_argument("--no-ft", action="store_true", help="do not serve the F/T sensor")
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
@@ -99,9 +111,21 @@ def main(argv: list[str] | None = None) -> int:
         serve_ft=not args.no_ft,
         verbose=args.verbose,
     )
-    emulator = UrEmulator(config=config, faults=args.fault)
+    plant_arm = None
     if args.scenario is not None:
-        emulator.log(f"--scenario {args.scenario!r} ignored: not wired yet (KinematicArm used)")
+        try:
+            plant_arm = _plant_arm(args.scenario)
+        except (OSError, ValueError) as err:
+            print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
+            return 2
+    emulator = UrEmulator(
+        arm=plant_arm,
+        config=config,
+        faults=args.fault,
+        wrench_fn=None if plant_arm is None else plant_arm.sensor_wrench,
+    )
+    if plant_arm is not None:
+        emulator.log(f"arm: station plant of {args.scenario} at the task's start pose")
     try:
         emulator.run(args.duration)
     except OSError as err:
@@ -109,7 +133,19 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         pass
+    finally:
+        if plant_arm is not None:
+            with emulator.core.lock:
+                emulator.log(plant_arm.switch_summary())
     return 0
+
+
+def _plant_arm(scenario_file: str) -> PlantArm:
+    # Imported here: Drake and the station model are only needed with a scenario.
+    from station.hardware.plant_arm import PlantArm
+    from station.scenario import load_scenario
+
+    return PlantArm(load_scenario(scenario_file))
 
 
 if __name__ == "__main__":

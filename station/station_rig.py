@@ -30,6 +30,7 @@ from station.scenario import Scenario
 from station.sim_station import (
     STATUS_FLAGS,
     SimStation,
+    TaskFrames,
     build_sim_station,
     make_controller_plant,
 )
@@ -202,14 +203,19 @@ class StrokeSource(LeafSystem):
 
 def make_adapter(station: SimStation) -> TaskAxisAdapter:
     """The task-axis adapter of the station's task, on a controller plant (arm + tool only)."""
+    return make_task_adapter(station.scenario, station.frames)
+
+
+def make_task_adapter(scenario: Scenario, frames: TaskFrames) -> TaskAxisAdapter:
+    """The task-axis adapter of a task from its frames alone (no simulated station needed, so
+    the hardware rig builds the same one), on a controller plant (arm + tool only)."""
     plant, _, tool = make_controller_plant()
-    frames = station.frames
     config = TaskAxisConfig(
         kind=frames.kind,
         X_WC=frames.X_WC,
-        control_period_s=station.scenario.control_period_s,
+        control_period_s=scenario.control_period_s,
         axial_offset_m=frames.axial_offset_m,
-        velocity_lead_s=station.scenario.servo.velocity_lead_s,
+        velocity_lead_s=scenario.servo.velocity_lead_s,
     )
     return TaskAxisAdapter(
         plant,

@@ -1,0 +1,148 @@
+"""The station's MultibodyPlant as the arm of the loopback UR controller emulator.
+
+`PlantArm` implements the emulator's `EmulatedArm` protocol (ur_emulator/arm.py) on the
+simulated station of a scenario (`build_sim_station`, with its own Simulator), so that servoJ
+packages sent by ur_rtde move the simulated UR5 and the switch box reacts: the hardware path
+(ur_rtde + HardwareInterface) can then run the same learning loop as the simulated rig.
+
+- `command_servoj(q, ...)` fixes the station's `ur5.position` input; the value is held until
+  the next one (the station's servo smoothing plays servoJ's lookahead; time/gain are ignored).
+- `servo_stop(decel)` holds the measured position as the target (the PD servo brings the arm
+  to rest; the deceleration is not modelled).
+- `step(dt)` advances the station's Simulator by dt and caches what the RTDE stream and the F/T
+  server read (they read every 2 ms, the cache keeps those reads free of Drake calls).
+- `q()`, `qd()`: `ur5.position_measured`, `ur5.velocity_estimated`.
+- `tcp_pose()`: tool0 (the flange, i.e. a UR TCP without offset) in the base frame as
+  [x, y, z, rx, ry, rz]; the station's world is the UR5 base frame.
+- `sensor_wrench()`: the station's `ft.wrench` unchanged: the environment's wrench on the tool in
+  the tool's `ft_frame` (N, N·m, tool weight compensated). Pass it to `UrEmulator(wrench_fn=...)`:
+  the emulated OptoForce then reports exactly what the hardware interface passes on as
+  `ft.wrench` with `tool.mass = 0` and `tool.sensor_rpy_in_tcp = 0` (a sample in the sensor's
+  own axes is not rotated, see interface.environment_wrench), which is the frame the task-axis
+  adapter reads (`ft_frame` of the controller plant).
+- `tcp_force()`: the same wrench as `actual_TCP_force`: base axes, moment about tool0's origin.
+
+The station's sensor noise is drawn once (iteration 0); its switch state is tracked for the
+emulator's summary (`switch_summary`). Not thread-safe: the emulator calls it under its lock.
+"""
+
+from collections.abc import Sequence
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from station.hardware.ur_emulator.arm import pose_from_transform
+from station.scenario import Scenario
+from station.sim_station import build_sim_station
+from systems.switches import SWITCH_STATE_NAMES
+
+
+class PlantArm:
+    """An `EmulatedArm` backed by the simulated station of `scenario` (starts at the task's
+    start pose, at rest, switches at rest)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.station = build_sim_station(scenario)
+        diagram = self.station.diagram
+        self.simulator = Simulator(diagram)
+        self._root = self.simulator.get_mutable_context()
+        self.station.reset(self._root, 0)
+        self._command = diagram.GetInputPort("ur5.position")
+        self._command.FixValue(self._root, self.station.q_start)
+        self.simulator.Initialize()
+        plant = self.station.plant
+        self._plant = plant
+        self._plant_context = plant.GetMyContextFromRoot(self._root)
+        self._tool0 = plant.GetFrameByName("tool0", self.station.ur5)
+        self._ft_frame = plant.GetFrameByName("ft_frame", self.station.tool)
+        self._ports = {
+            name: diagram.GetOutputPort(name)
+            for name in (
+                "ur5.position_measured",
+                "ur5.velocity_estimated",
+                "ft.wrench",
+                "switch_state",
+                "switch_positions",
+            )
+        }
+        self.steps = 0
+        self.servoj_count = 0
+        n = len(SWITCH_STATE_NAMES)
+        self._switch_was = np.zeros(n)
+        self.switch_activations = np.zeros(n, dtype=int)  # rising edges of each state entry
+        self.max_switch_travel = np.zeros(len(self._ports["switch_positions"].Eval(self._root)))
+        self._refresh()
+
+    # ---------------------------------------------------------------- EmulatedArm
+
+    def step(self, dt: float) -> None:
+        self.simulator.AdvanceTo(self._root.get_time() + dt)
+        self.steps += 1
+        self._refresh()
+
+    def command_servoj(
+        self, q: Sequence[float], time: float, lookahead: float, gain: float
+    ) -> None:
+        target = np.asarray(q, dtype=float)
+        if target.shape != (6,) or not np.all(np.isfinite(target)):
+            return  # the UR script would raise; the model ignores it (as KinematicArm does)
+        self._command.FixValue(self._root, target)
+        self.servoj_count += 1
+
+    def servo_stop(self, decel: float) -> None:
+        self._command.FixValue(self._root, self._q.copy())
+
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    def qd(self) -> np.ndarray:
+        return self._qd.copy()
+
+    def tcp_pose(self) -> np.ndarray:
+        return self._pose.copy()
+
+    def tcp_force(self) -> np.ndarray:
+        return self._tcp_force.copy()
+
+    # ---------------------------------------------------------------- extras
+
+    def sensor_wrench(self) -> np.ndarray:
+        """The emulated F/T sensor's reading: the station's `ft.wrench` (ft_frame axes)."""
+        return self._wrench.copy()
+
+    @property
+    def time_s(self) -> float:
+        return self._root.get_time()
+
+    def switch_summary(self) -> str:
+        """One line: simulated time, servoJ targets, activations and max travel per switch."""
+        active = ", ".join(
+            f"{name} x{count}"
+            for name, count in zip(SWITCH_STATE_NAMES, self.switch_activations, strict=True)
+        )
+        travel = ", ".join(f"{1e3 * v:.2f}" for v in self.max_switch_travel)
+        return (
+            f"plant arm: simulated {self.time_s:.3f} s, servoJ targets {self.servoj_count}, "
+            f"switch activations [{active}], max switch travel [{travel}] (mm|mrad)"
+        )
+
+    def _refresh(self) -> None:
+        root = self._root
+        self._q = np.array(self._ports["ur5.position_measured"].Eval(root))
+        self._qd = np.array(self._ports["ur5.velocity_estimated"].Eval(root))
+        self._wrench = np.array(self._ports["ft.wrench"].Eval(root))
+        X_W_tcp = self._tool0.CalcPoseInWorld(self._plant_context)
+        self._pose = pose_from_transform(X_W_tcp.GetAsMatrix4())
+        X_W_ft = self._ft_frame.CalcPoseInWorld(self._plant_context)
+        R = X_W_ft.rotation().matrix()
+        force_W = R @ self._wrench[:3]
+        # Moment about tool0's origin: shift the sensor's moment by the lever arm ft → tool0.
+        lever = X_W_ft.translation() - X_W_tcp.translation()
+        torque_W = R @ self._wrench[3:] + np.cross(lever, force_W)
+        self._tcp_force = np.concatenate([force_W, torque_W])
+        state = np.array(self._ports["switch_state"].Eval(root))
+        on = state > 0.5
+        self.switch_activations += (on & ~(self._switch_was > 0.5)).astype(int)
+        self._switch_was = state
+        travel = np.abs(np.array(self._ports["switch_positions"].Eval(root)))
+        self.max_switch_travel = np.maximum(self.max_switch_travel, travel)

@@ -1,0 +1,247 @@
+"""The hardware rig: the same learning loop as the simulated station, on a UR5 over ur_rtde.
+
+`build_hardware_rig(scenario, method, reference, u0, config)` wires MakeHardwareInterface (ur_rtde
++ F/T sensor + safety supervisor, the station's port contract) + the task's TaskAxisAdapter (on
+the controller plant, arm + tool only, from the scenario's task frames: the controller never
+knows the switch) + `add_learning_loop` (reference, learner, admittance, loggers), and satisfies
+the `Rig` protocol of station/iteration_runner.py, so IterationRunner runs it unchanged. Against
+`python -m apps.emulate_ur --scenario FILE` the robot is the simulated station of that scenario.
+
+Pacing: the interface paces every tick on ur_rtde's initPeriod/waitPeriod (`pacing:
+wait_period`), so the Simulator of IterationRunner runs at real time without a target rate;
+`pacing: none` is refused here (IterationRunner sets no real-time rate).
+
+Episode start (`start_episode`): a real arm ends an episode wherever the trial left it, so before
+every episode the rig connects (first time), drives the arm back to the task's start pose with a
+slow minimum-jerk joint move streamed as servoJ at the controller rate (peak joint speed
+`HomingConfig.max_joint_speed`), waits until it is there and at rest, then resets the safety
+supervisor (its workspace box re-centres on the start pose), the adapter's IK state and the
+admittance state. The interface offers no moveJ, so the move goes through the driver's ur_rtde
+handles under the driver's I/O lock (the idle watchdog keeper waits meanwhile); any fault seen
+while homing runs the interface's stop sequence. After a stop nothing moves again: the episode is
+aborted by `status_fault` (the latched fault), the learner is not updated, and an operator must
+reconnect.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import VectorLogSink
+
+from station.hardware.config import HardwareConfig
+from station.hardware.interface import (
+    RUNTIME_PLAYING,
+    SAFETY_EMERGENCY_BITS,
+    SAFETY_PROTECTIVE_BITS,
+    HardwareInterface,
+    MakeHardwareInterface,
+    UrRtdeDriver,
+)
+from station.learning_loop import add_learning_loop
+from station.scenario import Scenario
+from station.sim_station import start_positions, task_frames
+from station.station_rig import make_task_adapter, min_jerk
+from systems.admittance import AdmittanceController
+from systems.learners.base import ScheduleLearner
+from systems.task_axis import TaskAxisAdapter
+
+
+@dataclass
+class HomingConfig:
+    """The move back to the start pose before each episode (rad, rad/s, s)."""
+
+    max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
+    min_duration_s: float = 0.2
+    settle_tolerance_rad: float = 1e-3
+    settle_speed_rad_s: float = 1e-2
+    settle_timeout_s: float = 2.0
+
+
+@dataclass
+class HomingResult:
+    """What one move to the start pose did."""
+
+    ok: bool
+    duration_s: float
+    distance_rad: float  # largest joint distance at the move's start
+    error_rad: float  # largest joint error at its end
+    why: str = ""
+
+
+def _controller_fault(receive: object, control: object) -> str:
+    """'' while the controller is fine, else what is wrong (the checks of a driver tick)."""
+    if not (receive.isConnected() and control.isConnected()):  # type: ignore[attr-defined]
+        return "link lost"
+    bits = int(receive.getSafetyStatusBits())  # type: ignore[attr-defined]
+    if bits & SAFETY_PROTECTIVE_BITS:
+        return "protective stop"
+    if bits & SAFETY_EMERGENCY_BITS:
+        return "emergency stop"
+    if int(receive.getRuntimeState()) != RUNTIME_PLAYING:  # type: ignore[attr-defined]
+        return "program not running"
+    return ""
+
+
+def move_to_start(driver: UrRtdeDriver, q_model: np.ndarray, homing: HomingConfig) -> HomingResult:
+    """Stream a minimum-jerk servoJ move from the measured joints to `q_model` (model joints,
+    calibration offsets applied as the driver does), then hold until settled. Runs the driver's
+    stop sequence on a controller fault or a refused servoJ."""
+    cfg = driver.config
+    dt = cfg.control_period_s
+    offsets = np.asarray(cfg.kinematics.joint_offsets, dtype=float)
+    target = np.asarray(q_model, dtype=float) - offsets
+    started = time.perf_counter()
+    # The driver's private handles: the interface has no moveJ, and only the driver's lock keeps
+    # the idle keeper's watchdog kicks from interleaving with the move.
+    with driver._io_lock:  # noqa: SLF001
+        control, receive = driver._control, driver._receive  # noqa: SLF001
+        if control is None or receive is None or driver.stopped:
+            return HomingResult(False, 0.0, math.nan, math.nan, "not connected")
+        q0 = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+        delta = target - q0
+        distance = float(np.max(np.abs(delta)))
+        # Minimum jerk peaks at 1.875 x the mean speed.
+        duration = max(homing.min_duration_s, 1.875 * distance / homing.max_joint_speed)
+        n_move = int(math.ceil(duration / dt))
+        n_max = n_move + int(math.ceil(homing.settle_timeout_s / dt))
+        why, error = "", math.nan
+        t_cycle = None
+        for k in range(1, n_max + 1):
+            if t_cycle is not None:
+                control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
+            t_cycle = control.initPeriod()  # type: ignore[attr-defined]
+            why = _controller_fault(receive, control)
+            if why:
+                break
+            blend, _ = min_jerk(np.array(min(k / n_move, 1.0)))
+            command = q0 + delta * float(blend)
+            sent = control.servoJ(  # type: ignore[attr-defined]
+                command.tolist(), 0.0, 0.0, dt, cfg.servoj_lookahead_s, cfg.servoj_gain
+            )
+            control.kickWatchdog()  # type: ignore[attr-defined]
+            if not sent:
+                why = "servoJ refused"
+                break
+            q = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+            qd = np.asarray(receive.getActualQd(), dtype=float)  # type: ignore[attr-defined]
+            error = float(np.max(np.abs(q - target)))
+            if (
+                k >= n_move
+                and error < homing.settle_tolerance_rad
+                and float(np.max(np.abs(qd))) < homing.settle_speed_rad_s
+            ):
+                break
+        else:
+            why = f"not settled within {homing.settle_timeout_s:g} s (error {error:.4f} rad)"
+        if t_cycle is not None and not why:
+            control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
+        if why:
+            driver.stop(f"homing: {why}")
+    return HomingResult(not why, time.perf_counter() - started, distance, error, why)
+
+
+@dataclass
+class HardwareRig:
+    """The learning loop on the hardware interface, with what the iteration runner needs."""
+
+    diagram: Diagram
+    learner: ScheduleLearner
+    admittance: AdmittanceController
+    adapter: TaskAxisAdapter
+    interface: HardwareInterface
+    loggers: dict[str, VectorLogSink]
+    reference: np.ndarray
+    duration_s: float
+    control_period_s: float
+    q_start: np.ndarray
+    homing: HomingConfig = field(default_factory=HomingConfig)
+    homing_log: list[HomingResult] = field(default_factory=list)
+    #: perf_counter() at the start of each episode (after homing), for timing and tests.
+    episode_started_at: list[float] = field(default_factory=list)
+
+    def start_episode(self, root: Context, iteration: int) -> None:
+        """Connect (first time), bring the arm back to the start pose, reset the supervisor,
+        the adapter's IK and the admittance; the learner's state is untouched. After a stop
+        nothing moves and the supervisor keeps its latch (never auto-resume)."""
+        driver = self.interface.driver
+        if not driver.stopped:
+            driver.connect()
+            self.homing_log.append(move_to_start(driver, self.q_start, self.homing))
+        if not driver.stopped:
+            supervisor = self.interface.supervisor
+            supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
+        self.adapter.reset(root, self.q_start)
+        self.admittance.GetMyMutableContextFromRoot(root).SetDiscreteState(np.zeros(2))
+        self.episode_started_at.append(time.perf_counter())
+
+    def status_fault(self, root: Context) -> str:
+        """'' while fine, else the interface's fault message (supervisor trip, driver stop)."""
+        return self.interface.fault_message(root)
+
+    def close(self) -> None:
+        """Stop sequence (servoStop → stopScript → disconnect) if still connected."""
+        self.interface.close()
+
+
+def build_hardware_rig(
+    scenario: Scenario,
+    method: str,
+    reference: np.ndarray,
+    u0: np.ndarray,
+    config: HardwareConfig,
+    homing: HomingConfig | None = None,
+) -> HardwareRig:
+    """Build the rig for one task and one learning method on the robot of `config`.
+
+    reference: (n + 1, 3) r(t_i) = [v_r, x_r, f_r] at the control period; u0: the initial
+    admittance parameters. The controller rate must equal the scenario's control period (the
+    learner's schedule is per control tick). Checks that the robot is reachable; connects in
+    the first `start_episode`. Call `close()` when done.
+    """
+    dt = scenario.control_period_s
+    if not math.isclose(config.control_period_s, dt, rel_tol=1e-9):
+        raise ValueError(
+            f"hardware.controller_rate_hz = {config.controller_rate_hz:g} gives a "
+            f"{config.control_period_s * 1e3:g} ms period but the scenario's control_period_s "
+            f"is {dt:g} s; accepted: equal periods"
+        )
+    if config.pacing != "wait_period":
+        raise ValueError(
+            f"hardware.pacing = {config.pacing!r}; accepted: 'wait_period' for the hardware rig "
+            "(IterationRunner's Simulator does not pace in real time)"
+        )
+    reference = np.asarray(reference, dtype=float)
+    n = len(reference) - 1
+    interface = MakeHardwareInterface(config)
+    adapter = make_task_adapter(scenario, task_frames(scenario))
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("hardware", interface)
+    builder.AddNamedSystem("task_axis", adapter)
+    for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
+        builder.Connect(interface.GetOutputPort(name), adapter.GetInputPort(name))
+    builder.Connect(adapter.GetOutputPort("ur5.position"), interface.GetInputPort("ur5.position"))
+    loop = add_learning_loop(
+        builder,
+        method,
+        u0,
+        reference,
+        dt,
+        adapter.GetOutputPort("measured"),
+        adapter.GetInputPort("command"),
+    )
+    return HardwareRig(
+        diagram=builder.Build(),
+        learner=loop.learner,
+        admittance=loop.admittance,
+        adapter=adapter,
+        interface=interface,
+        loggers=loop.loggers,
+        reference=reference,
+        duration_s=n * dt,
+        control_period_s=dt,
+        q_start=start_positions(scenario),
+        homing=homing or HomingConfig(),
+    )

@@ -1,0 +1,242 @@
+"""The learning loop on the hardware path (station/hardware_rig.py) against the emulated UR whose
+arm is the station's MultibodyPlant (`apps.emulate_ur --scenario`, station/hardware/plant_arm.py).
+
+As in tests/test_hardware_interface.py, the emulator runs in a subprocess under the shared port
+lock, and so does the client (`client_*` below, run as `python tests/test_hardware_rig.py NAME
+[ARGS]`, printing one JSON line): ur_rtde's constructors hold the GIL and RTDEReceiveInterface()
+blocks without timeout, so a hung client is killed by `subprocess.run(timeout=...)`; the
+emulator is always terminated (then killed) when the block ends.
+"""
+
+import contextlib
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from emulator_lock import port_lock
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script: the client child process
+    sys.path.insert(0, str(ROOT))
+
+PYTHON = sys.executable
+SCENARIO = "station/scenarios/press_auto_reset.yaml"
+TASK = "press_auto_reset"
+METHOD = "sg_ilc"
+ITERATIONS = 3
+CLIENT_TIMEOUT_S = 40.0
+EMULATOR_START_TIMEOUT_S = 20.0  # the station model is built before the servers start
+#: Script time of the injected protective stop: the first episode starts ~0.3 s after the
+#: script upload and each one takes ~2.4 s (2.0 s trial, learning, homing), so 3.5 s falls in
+#: the middle of the second (measured: it starts at ~2.7 s, ends at ~4.7 s).
+PROTECTIVE_STOP_AT_S = 3.5
+
+
+# ======================================================================= client scenarios
+
+
+def _build_rig():
+    from station.experiment import load_station_reference
+    from station.hardware import ft_drivers as ft
+    from station.hardware.config import HardwareConfig
+    from station.hardware_rig import build_hardware_rig
+    from station.scenario import load_scenario
+    from station.station_rig import reference_samples
+    from station.tasks import load_task
+
+    scenario = load_scenario(SCENARIO)
+    table = load_station_reference(TASK)
+    dt = scenario.control_period_s
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    config = HardwareConfig(ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152))
+    return build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
+
+
+def _episode_periods(rig) -> dict:
+    """Tick-to-tick periods inside the episodes (the gaps between episodes left out), ms."""
+    host_time = rig.interface.driver.tick_log()["host_time"]
+    periods = np.diff(host_time)
+    periods = periods[periods < 0.1] * 1e3
+    return {
+        "mean_ms": float(periods.mean()),
+        "std_ms": float(periods.std()),
+        "p99_ms": float(np.percentile(periods, 99)),
+        "max_ms": float(periods.max()),
+    }
+
+
+def client_learn() -> dict:
+    """ITERATIONS of the learner on the emulated station; RMSE, timing, what the arm measured."""
+    from station.iteration_runner import IterationRunner
+
+    rig = _build_rig()
+    try:
+        runner = IterationRunner(rig)
+        wall = time.perf_counter()
+        result = runner.run(ITERATIONS)
+        wall = time.perf_counter() - wall
+        message = rig.status_fault(runner.context)
+        last = result.last
+        return {
+            "rmse": result.rmse,
+            "aborted": result.aborted,
+            "diverged": result.diverged,
+            "message": message,
+            "min_force": float(np.min(last.measured[:, 2])),
+            "min_reference_force": float(np.min(last.reference[:, 2])),
+            "max_x": float(np.max(last.measured[:, 1])),
+            "homing": [[h.ok, h.duration_s, h.distance_rad, h.error_rad] for h in rig.homing_log],
+            "periods": _episode_periods(rig),
+            "compute": rig.interface.driver.tick_stats(),
+            "wall_s": wall,
+        }
+    finally:
+        rig.close()
+
+
+def client_fault() -> dict:
+    """ITERATIONS with a protective stop injected by the emulator during the second one."""
+    from station.iteration_runner import IterationRunner
+
+    rig = _build_rig()
+    try:
+        runner = IterationRunner(rig)
+        snapshots = {}
+
+        def keep(k, _episode, _rmse) -> None:
+            snapshots[k] = rig.learner.snapshot(runner.learner_context)
+
+        result = runner.run(ITERATIONS, on_iteration=keep)
+        before, after = snapshots[0][0], rig.learner.schedule(runner.learner_context)
+        initial = rig.learner.initial_schedule()
+        driver = rig.interface.driver
+        return {
+            "rmse": result.rmse,
+            "aborted": result.aborted,
+            "diverged": result.diverged,
+            "message": rig.status_fault(runner.context),
+            "schedule_kept": bool(
+                np.array_equal(before.parameters, after.parameters)
+                and np.array_equal(before.feedforward, after.feedforward)
+            ),
+            "learned_once": not np.array_equal(before.parameters, initial.parameters)
+            or not np.array_equal(before.feedforward, initial.feedforward),
+            "stopped": driver.stopped,
+            "stop_reason": driver.stop_reason,
+            "stop_events": [list(map(str, e)) for e in driver.stop_events],
+            "servoj_count": driver.servoj_count,
+            "homing": [[h.ok, h.why] for h in rig.homing_log],
+        }
+    finally:
+        rig.close()
+
+
+CLIENTS = {
+    name.removeprefix("client_"): fn
+    for name, fn in dict(globals()).items()
+    if name.startswith("client_")
+}
+
+
+# ======================================================================= fixtures
+
+
+@contextlib.contextmanager
+def emulator_process(*args: str) -> Iterator[Path]:
+    """`python -m apps.emulate_ur --scenario SCENARIO ARGS` in a subprocess, under the port lock;
+    always terminated (killed if it does not exit). Yields its log file."""
+    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
+        log_path = Path(log.name)
+        proc = subprocess.Popen(
+            [PYTHON, "-m", "apps.emulate_ur", "--duration", "90", "--scenario", SCENARIO, *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
+            while "emulator on 127.0.0.1" not in log_path.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
+                time.sleep(0.05)
+            yield log_path
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=3.0)
+
+
+def run_client(name: str, log: Path) -> dict:
+    """One client scenario in a child process with a hard timeout."""
+    try:
+        done = subprocess.run(
+            [PYTHON, str(Path(__file__).resolve()), name],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=CLIENT_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as err:
+        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{log.read_text()}")
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{log.read_text()}")
+    return json.loads(lines[-1])
+
+
+def _plant_summary(log_text: str) -> str:
+    return next((line for line in log_text.splitlines() if "plant arm:" in line), "")
+
+
+# ======================================================================= tests
+
+
+def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde() -> None:
+    with emulator_process() as log:
+        result = run_client("learn", log)
+    text = log.read_text()  # complete now: the emulator has exited and logged its summary
+    assert not result["diverged"], result
+    assert result["aborted"] == [], result
+    assert result["message"] == "", result
+    for signal in ("position", "force"):
+        rmse = result["rmse"][signal]
+        assert len(rmse) == ITERATIONS and all(np.isfinite(rmse)), result
+        assert rmse[-1] < rmse[0], (signal, rmse)
+    # The plant behind the emulator had its button pressed (past the switching depth), and the
+    # wrench it reported reached the controller through the emulated F/T sensor.
+    summary = _plant_summary(text)
+    assert "button_1.pressed x0" not in summary and "button_1.pressed x" in summary, text
+    assert result["min_force"] < 0.5 * result["min_reference_force"] < 0.0, result
+    assert all(ok for ok, *_ in result["homing"]), result
+    # Paced on waitPeriod at the CB3's 125 Hz.
+    assert abs(result["periods"]["mean_ms"] - 8.0) < 0.4, result["periods"]
+
+
+def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> None:
+    with emulator_process("--fault", f"protective_stop@{PROTECTIVE_STOP_AT_S}") as log:
+        result = run_client("fault", log)
+    text = log.read_text()
+    assert "fault protective_stop" in text, text
+    # The first iteration ran clean and was learned from; the second was aborted by the stop,
+    # and nothing moved again (the third is aborted too, without homing).
+    assert result["aborted"] == [1, 2], result
+    assert not result["diverged"], result
+    assert result["learned_once"], result
+    assert result["schedule_kept"], result
+    assert result["stopped"], result
+    assert "protective" in result["stop_reason"], result
+    assert "protective" in result["message"], result
+    assert len(result["homing"]) == 2, result  # homed before the first two iterations only
+
+
+if __name__ == "__main__":
+    print(json.dumps(CLIENTS[sys.argv[1]](*sys.argv[2:])), flush=True)
