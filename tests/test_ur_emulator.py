@@ -375,11 +375,12 @@ def test_bad_arguments_exit_2_with_one_line(args: list[str], flag: str) -> None:
     assert len(lines) == 1 and flag in lines[0] and "Traceback" not in done.stderr
 
 
-def test_help_mentions_scenario_not_wired() -> None:
+def test_help_says_what_the_scenario_does() -> None:
     done = subprocess.run(
         [PYTHON, "-m", "apps.emulate_ur", "--help"], cwd=ROOT, capture_output=True, text=True
     )
-    assert done.returncode == 0 and "NOT WIRED YET" in done.stdout
+    help_text = " ".join(done.stdout.split())
+    assert done.returncode == 0 and "the arm is that scenario's simulated station" in help_text
 
 
 # ======================================================================= pure parts
