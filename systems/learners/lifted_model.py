@@ -3,10 +3,11 @@
 The learners that use a model (the feed-forward ILC and our SG-ILC) know the admittance structure
 (systems/admittance.py) but not the plant. From the logged trials they identify
 
-- the robot's servo: how the measured [x, v] respond to the commanded [x_c, v_c], as a
-  second-order ARX model (least squares, `identify_servo`). A first-order lag
-  x(t+Δt) = a x(t) + (1-a) x_c(t+Δt) is the special case of the reduced model; the station's
-  PD servo with its smoothing and velocity lead, or a real UR's servoJ, need the general form;
+- the robot's servo: how the measured [x, v] respond to the commanded [x_c, v_c] — a first-order
+  lag with 0 or 1 tick of dead time, the velocity lagging its own command or being the rate of
+  the position, and any velocity lead, chosen by re-simulating the whole closed-loop trial under
+  each candidate (`identify_servo`; the reduced model's servo x' = a x + (1-a) x_c' is one of
+  them, the station's PD servo with its command smoothing is another);
 - the environment's local stiffness k_env(t) = -df/dx along the trajectory (`identify_stiffness`).
 
 Closing the admittance law around them gives, for perturbations of one trial, a linear
@@ -31,7 +32,7 @@ import numpy as np
 
 from systems.learners.base import Episode
 
-#: Regressors of the servo model, in order: x(t), x(t-Δt), v(t), v(t-Δt), x_c(t+Δt), x_c(t),
+#: The servo model is linear in these, in order: x(t), x(t-Δt), v(t), v(t-Δt), x_c(t+Δt), x_c(t),
 #: v_c(t+Δt), v_c(t) -> x(t+Δt), v(t+Δt).
 N_REGRESSORS = 8
 STATE_SIZE = 6
