@@ -26,7 +26,7 @@ from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import build_reduced_station
 from station.scenario import Scenario, apply_overrides, load_scenario
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
-from station.tasks import TASKS_DIR, TaskError, _load_csv, load_task
+from station.tasks import TASKS_DIR, TaskError, load_csv_table, load_task
 from systems.learners.base import Episode
 
 REDUCED = "reduced"
@@ -93,7 +93,7 @@ def load_station_reference(task: str) -> np.ndarray:
             f"{path}: station reference not found (record it with python -m"
             f" apps.record_reference --scenario station/scenarios/{task}.yaml --out {path})"
         )
-    table = _load_csv(path, list(REFERENCE_COLUMNS), "reference")
+    table = load_csv_table(path, list(REFERENCE_COLUMNS), "reference")
     if table[0, 0] != 0.0:
         raise TaskError(f"{path}: t_s: must start at 0, got {table[0, 0]}")
     return table

@@ -147,7 +147,8 @@ def _fail(path: Path, field_name: str, problem: str) -> TaskError:
     return TaskError(f"{path}: {field_name}: {problem}")
 
 
-def _load_csv(path: Path, columns: list[str], field_name: str) -> np.ndarray:
+def load_csv_table(path: Path, columns: list[str], field_name: str) -> np.ndarray:
+    """A validated numeric CSV: the header, finite values, strictly increasing first column."""
     if not path.is_file():
         raise _fail(path, field_name, "file not found (a CSV path relative to the task file)")
     try:
@@ -219,8 +220,10 @@ def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
         raise _fail(path, where, "initial_offset and stiffness_mismatch must be finite")
     if errors.force_sign not in (REACTION, PAPER):
         raise _fail(path, f"{where}.force_sign", f"accepted {REACTION}, {PAPER}")
-    reference = _load_csv(path.parent / spec.reference_csv, ["t_s", "v", "x", "f"], "reference_csv")
-    profile = _load_csv(path.parent / spec.profile_csv, ["position", "force"], "profile_csv")
+    reference = load_csv_table(
+        path.parent / spec.reference_csv, ["t_s", "v", "x", "f"], "reference_csv"
+    )
+    profile = load_csv_table(path.parent / spec.profile_csv, ["position", "force"], "profile_csv")
     if reference[0, 0] != 0.0 or reference[-1, 0] < spec.duration_s - 1e-9:
         raise _fail(
             path.parent / spec.reference_csv,

@@ -22,7 +22,7 @@ from station.scenario import SCENARIOS_DIR, load_scenario
 from station.station_rig import build_scripted_rig, stroke_samples, task_stroke
 from station.task_run import TaskRunSettings
 from station.task_run import run_task as run_station_task
-from station.tasks import _load_csv
+from station.tasks import load_csv_table
 
 REPO = Path(__file__).resolve().parent.parent
 PRESS = str(SCENARIOS_DIR / "press_auto_reset.yaml")
@@ -131,7 +131,7 @@ def test_record_reference_writes_a_task_file_reference(tmp_path: Path) -> None:
     out = tmp_path / "press_reference.csv"
     argv = ["--scenario", PRESS, "--out", str(out), "--slowdown", "2"]
     assert record_reference.main(argv) == 0
-    table = _load_csv(out, ["t_s", "v", "x", "f"], "reference_csv")  # the task files' loader
+    table = load_csv_table(out, ["t_s", "v", "x", "f"], "reference_csv")  # the task files' loader
     assert table[0, 0] == 0.0 and table[-1, 0] == pytest.approx(2.0)
     np.testing.assert_allclose(np.diff(table[:, 0]), 0.008, atol=1e-9)
     assert table[0, 2] == pytest.approx(-0.002, abs=5e-5)  # starts at the start gap
