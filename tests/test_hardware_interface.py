@@ -294,10 +294,9 @@ def emulator_process(*args: str) -> Iterator[Path]:
                 proc.wait(timeout=3.0)
 
 
-def run_client(name: str, *args: str, log: Path | None = None) -> dict:
-    """One client scenario in a child process with a hard timeout."""
+def _run_client_once(name: str, args: tuple[str, ...], log: Path | None):
     try:
-        done = subprocess.run(
+        return subprocess.run(
             [PYTHON, str(Path(__file__).resolve()), name, *args],
             cwd=ROOT,
             capture_output=True,
@@ -306,10 +305,35 @@ def run_client(name: str, *args: str, log: Path | None = None) -> dict:
         )
     except subprocess.TimeoutExpired as err:
         pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{_read(log)}")
+
+
+def _client_result(name: str, done: subprocess.CompletedProcess, log_text: str) -> dict:
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
-        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{_read(log)}")
+        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{log_text}")
     return json.loads(lines[-1])
+
+
+def run_client(name: str, *args: str, log: Path | None = None) -> dict:
+    """One client scenario in a child process with a hard timeout."""
+    return _client_result(name, _run_client_once(name, args, log), _read(log))
+
+
+def run_fault_client(fault: str) -> dict:
+    """The fault client against a fresh emulator injecting `fault`.
+
+    ur_rtde 1.6.5 itself sometimes dies of a signal (SIGSEGV) in its reconnect thread after the
+    emulator closed the sockets; such a run says nothing about our code, so it is repeated once
+    with a fresh emulator. (On a robot the controller's watchdog then stops the arm.)
+    """
+    for attempt in range(2):
+        with emulator_process("--fault", fault) as log:
+            done = _run_client_once("fault", (), log)
+            log_text = _read(log)
+        log.unlink(missing_ok=True)
+        if done.returncode >= 0 or attempt == 1:
+            break
+    return _client_result("fault", done, log_text)
 
 
 def _read(path: Path | None) -> str:
@@ -363,9 +387,7 @@ FAULT_CASES = [
 
 @pytest.mark.parametrize(("fault", "name", "control_up"), FAULT_CASES)
 def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control_up: bool) -> None:
-    with emulator_process("--fault", fault) as log:
-        result = run_client("fault", log=log)
-    log.unlink(missing_ok=True)
+    result = run_fault_client(fault)
     dt = 0.008
     print(
         f"\n{fault}: first flag at tick {result['first_flag_tick']}, "

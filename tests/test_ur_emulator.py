@@ -234,8 +234,14 @@ def emulator(*args: str) -> Iterator[Path]:
             log_path.unlink(missing_ok=True)
 
 
-def run_client(name: str, *args: str, log: Path | None = None) -> dict:
-    """Run one client scenario in a child process with a hard timeout."""
+def run_client(
+    name: str, *args: str, log: Path | None = None, signal_death_ok: bool = False
+) -> dict | None:
+    """Run one client scenario in a child process with a hard timeout.
+
+    With `signal_death_ok`, a client killed by a signal returns None instead of failing: ur_rtde
+    1.6.5 itself sometimes dies of SIGSEGV reconnecting after the controller closed the sockets.
+    """
     try:
         done = subprocess.run(
             [PYTHON, str(Path(__file__).resolve()), name, *args],
@@ -247,6 +253,8 @@ def run_client(name: str, *args: str, log: Path | None = None) -> dict:
     except subprocess.TimeoutExpired as err:
         emu_log = log.read_text() if log else ""
         pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{emu_log}")
+    if signal_death_ok and done.returncode < 0:
+        return None
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
         emu_log = log.read_text() if log else ""
@@ -300,8 +308,13 @@ def test_program_stopped_fault() -> None:
 
 
 def test_link_loss_turns_is_connected_false() -> None:
-    with emulator("--fault", "rtde_link_loss@0.5") as log:
-        result = run_client("link_loss", log=log)
+    result = None
+    for _ in range(2):  # once more, with a fresh emulator, if ur_rtde itself crashed
+        with emulator("--fault", "rtde_link_loss@0.5") as log:
+            result = run_client("link_loss", log=log, signal_death_ok=True)
+        if result is not None:
+            break
+    assert result is not None, "ur_rtde died of a signal twice after the link loss"
     print(f"\nlink loss: {result}")
     assert result["connected_before"] == [True, True]
     assert result["receive_lost_after_s"] < 3.0
