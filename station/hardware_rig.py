@@ -43,7 +43,7 @@ from station.hardware.interface import (
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import start_positions, task_frames
-from station.station_rig import make_task_adapter, min_jerk
+from station.station_rig import connect_adapter, make_task_adapter, min_jerk
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
 from systems.task_axis import TaskAxisAdapter
@@ -220,9 +220,7 @@ def build_hardware_rig(
     builder = DiagramBuilder()
     builder.AddNamedSystem("hardware", interface)
     builder.AddNamedSystem("task_axis", adapter)
-    for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
-        builder.Connect(interface.GetOutputPort(name), adapter.GetInputPort(name))
-    builder.Connect(adapter.GetOutputPort("ur5.position"), interface.GetInputPort("ur5.position"))
+    connect_adapter(builder, interface, adapter)
     loop = add_learning_loop(
         builder,
         method,

@@ -225,9 +225,8 @@ def make_task_adapter(scenario: Scenario, frames: TaskFrames) -> TaskAxisAdapter
     )
 
 
-def _connect_station_and_adapter(
-    builder: DiagramBuilder, station: Diagram, adapter: TaskAxisAdapter
-) -> None:
+def connect_adapter(builder: DiagramBuilder, station: Diagram, adapter: TaskAxisAdapter) -> None:
+    """Wire the adapter to the port contract (the sim station and the hardware interface)."""
     for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
         builder.Connect(station.GetOutputPort(name), adapter.GetInputPort(name))
     builder.Connect(adapter.GetOutputPort("ur5.position"), station.GetInputPort("ur5.position"))
@@ -287,7 +286,7 @@ def build_station_rig(
     builder = DiagramBuilder()
     builder.AddNamedSystem("station", station.diagram)
     builder.AddNamedSystem("task_axis", adapter)
-    _connect_station_and_adapter(builder, station.diagram, adapter)
+    connect_adapter(builder, station.diagram, adapter)
     loop = add_learning_loop(
         builder,
         method,
@@ -337,7 +336,7 @@ def build_scripted_rig(
     builder.AddNamedSystem("station", station.diagram)
     builder.AddNamedSystem("task_axis", adapter)
     stroke = builder.AddNamedSystem("stroke", StrokeSource(samples, dt))
-    _connect_station_and_adapter(builder, station.diagram, adapter)
+    connect_adapter(builder, station.diagram, adapter)
     builder.Connect(stroke.get_output_port(), adapter.GetInputPort("command"))
     ports = {
         "measured": adapter.GetOutputPort("measured"),

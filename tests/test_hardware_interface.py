@@ -11,19 +11,16 @@ Two kinds:
   file of tests/test_ur_emulator.py serialises both files across pytest processes.
 """
 
-import contextlib
 import json
 import os
-import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
+import emulator_harness as harness
 import numpy as np
 import pytest
-from emulator_lock import port_lock
+from emulator_harness import port_lock
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
@@ -265,58 +262,17 @@ CLIENTS = {
 # ======================================================================= emulator fixtures
 
 
-@contextlib.contextmanager
-def emulator_process(*args: str) -> Iterator[Path]:
-    """`python -m apps.emulate_ur ARGS` in a subprocess, under the port lock; always killed.
-
-    Yields the log file; after the block the log also holds the emulator's servoJ summary."""
-    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
-        log_path = Path(log.name)
-        proc = subprocess.Popen(
-            [PYTHON, "-m", "apps.emulate_ur", "--duration", "60", *args],
-            cwd=ROOT,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            deadline = time.monotonic() + 10.0
-            while "emulator on 127.0.0.1" not in log_path.read_text():
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
-                time.sleep(0.05)
-            yield log_path
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=3.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=3.0)
+def emulator_process(*args: str):
+    return harness.emulator_process(*args, duration_s=60)
 
 
 def _run_client_once(name: str, args: tuple[str, ...], log: Path | None):
-    try:
-        return subprocess.run(
-            [PYTHON, str(Path(__file__).resolve()), name, *args],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=CLIENT_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as err:
-        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{_read(log)}")
-
-
-def _client_result(name: str, done: subprocess.CompletedProcess, log_text: str) -> dict:
-    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
-    if done.returncode != 0 or not lines:
-        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{log_text}")
-    return json.loads(lines[-1])
+    return harness.run_client_script(Path(__file__).resolve(), name, args, CLIENT_TIMEOUT_S, log)
 
 
 def run_client(name: str, *args: str, log: Path | None = None) -> dict:
     """One client scenario in a child process with a hard timeout."""
-    return _client_result(name, _run_client_once(name, args, log), _read(log))
+    return harness.client_result(name, _run_client_once(name, args, log), harness.read_log(log))
 
 
 def run_fault_client(fault: str) -> dict:
@@ -329,11 +285,11 @@ def run_fault_client(fault: str) -> dict:
     for attempt in range(2):
         with emulator_process("--fault", fault) as log:
             done = _run_client_once("fault", (), log)
-            log_text = _read(log)
+            log_text = harness.read_log(log)
         log.unlink(missing_ok=True)
         if done.returncode >= 0 or attempt == 1:
             break
-    return _client_result("fault", done, log_text)
+    return harness.client_result("fault", done, log_text)
 
 
 def _read(path: Path | None) -> str:

@@ -8,18 +8,13 @@ blocks without timeout, so a hung client is killed by `subprocess.run(timeout=..
 emulator is always terminated (then killed) when the block ends.
 """
 
-import contextlib
 import json
-import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
+import emulator_harness as harness
 import numpy as np
-import pytest
-from emulator_lock import port_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: the client child process
@@ -147,50 +142,21 @@ CLIENTS = {
 # ======================================================================= fixtures
 
 
-@contextlib.contextmanager
-def emulator_process(*args: str) -> Iterator[Path]:
-    """`python -m apps.emulate_ur --scenario SCENARIO ARGS` in a subprocess, under the port lock;
-    always terminated (killed if it does not exit). Yields its log file."""
-    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
-        log_path = Path(log.name)
-        proc = subprocess.Popen(
-            [PYTHON, "-m", "apps.emulate_ur", "--duration", "90", "--scenario", SCENARIO, *args],
-            cwd=ROOT,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
-            while "emulator on 127.0.0.1" not in log_path.read_text():
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
-                time.sleep(0.05)
-            yield log_path
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=3.0)
+def emulator_process(*args: str):
+    return harness.emulator_process(
+        *args,
+        "--scenario",
+        SCENARIO,
+        duration_s=90,
+        start_timeout_s=EMULATOR_START_TIMEOUT_S,
+        stop_timeout_s=5.0,
+    )
 
 
 def run_client(name: str, log: Path) -> dict:
     """One client scenario in a child process with a hard timeout."""
-    try:
-        done = subprocess.run(
-            [PYTHON, str(Path(__file__).resolve()), name],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=CLIENT_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as err:
-        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{log.read_text()}")
-    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
-    if done.returncode != 0 or not lines:
-        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{log.read_text()}")
-    return json.loads(lines[-1])
+    done = harness.run_client_script(Path(__file__).resolve(), name, (), CLIENT_TIMEOUT_S, log)
+    return harness.client_result(name, done, harness.read_log(log))
 
 
 def _plant_summary(log_text: str) -> str:

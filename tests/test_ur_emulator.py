@@ -12,20 +12,17 @@ across concurrent pytest processes, and they must not run in parallel with each 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import socket
 import subprocess
 import sys
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
+import emulator_harness as harness
 import numpy as np
 import pytest
-from emulator_lock import port_lock
 
 from station.hardware import ft_drivers as ft
 from station.hardware.ur_emulator import (
@@ -206,32 +203,8 @@ CLIENTS = {
 # ======================================================================= helpers
 
 
-@contextlib.contextmanager
-def emulator(*args: str) -> Iterator[Path]:
-    """Start `python -m apps.emulate_ur ARGS` and wait until it serves; always kill it."""
-    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
-        log_path = Path(log.name)
-        proc = subprocess.Popen(
-            [PYTHON, "-m", "apps.emulate_ur", "--duration", "40", *args],
-            cwd=ROOT,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            deadline = time.monotonic() + 10.0
-            while "emulator on 127.0.0.1" not in log_path.read_text():
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
-                time.sleep(0.05)
-            yield log_path
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=3.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=3.0)
-            log_path.unlink(missing_ok=True)
+def emulator(*args: str):
+    return harness.emulator_process(*args, duration_s=40, remove_log=True)
 
 
 def run_client(
@@ -242,24 +215,10 @@ def run_client(
     With `signal_death_ok`, a client killed by a signal returns None instead of failing: ur_rtde
     1.6.5 itself sometimes dies of SIGSEGV reconnecting after the controller closed the sockets.
     """
-    try:
-        done = subprocess.run(
-            [PYTHON, str(Path(__file__).resolve()), name, *args],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=CLIENT_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as err:
-        emu_log = log.read_text() if log else ""
-        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{emu_log}")
+    done = harness.run_client_script(Path(__file__).resolve(), name, args, CLIENT_TIMEOUT_S, log)
     if signal_death_ok and done.returncode < 0:
         return None
-    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
-    if done.returncode != 0 or not lines:
-        emu_log = log.read_text() if log else ""
-        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{emu_log}")
-    return json.loads(lines[-1])
+    return harness.client_result(name, done, harness.read_log(log))
 
 
 # ======================================================================= tests with ur_rtde

@@ -1,0 +1,105 @@
+"""What the tests that talk to the UR emulator share: the port lock, the emulator subprocess and
+the client subprocess (ur_rtde's constructors hold the GIL, so neither can run in-process)."""
+
+import contextlib
+import fcntl
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PYTHON = sys.executable
+PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
+
+
+@contextlib.contextmanager
+def port_lock(timeout: float = 180.0) -> Iterator[None]:
+    """Hold the emulator port lock (across processes) for the block; fail after `timeout` s.
+
+    The emulator's ports are fixed, so only one test may run one at a time."""
+    with open(PORT_LOCK, "w") as handle:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    pytest.fail("another process held the UR emulator port lock too long")
+                time.sleep(0.1)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def emulator_process(
+    *args: str,
+    duration_s: float,
+    start_timeout_s: float = 10.0,
+    stop_timeout_s: float = 3.0,
+    remove_log: bool = False,
+) -> Iterator[Path]:
+    """`python -m apps.emulate_ur ARGS` under the port lock, until it serves; always stopped.
+
+    Yields its log file; after the block the log also holds what the emulator logs at exit
+    (unless `remove_log`)."""
+    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
+        log_path = Path(log.name)
+        proc = subprocess.Popen(
+            [PYTHON, "-m", "apps.emulate_ur", "--duration", str(duration_s), *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + start_timeout_s
+            while "emulator on 127.0.0.1" not in log_path.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
+                time.sleep(0.05)
+            yield log_path
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=stop_timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=3.0)
+            if remove_log:
+                log_path.unlink(missing_ok=True)
+
+
+def read_log(path: Path | None) -> str:
+    return path.read_text() if path is not None and path.exists() else ""
+
+
+def run_client_script(
+    script: Path, name: str, args: tuple[str, ...], timeout_s: float, log: Path | None
+) -> subprocess.CompletedProcess:
+    """`python SCRIPT NAME ARGS` (a test file's client scenario) with a hard timeout."""
+    try:
+        return subprocess.run(
+            [PYTHON, str(script), name, *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+    except subprocess.TimeoutExpired as err:
+        pytest.fail(f"client {name} hung (killed after {err.timeout} s)\n{read_log(log)}")
+
+
+def client_result(name: str, done: subprocess.CompletedProcess, log_text: str) -> dict:
+    """The JSON result a client scenario printed last; fails the test if it did not finish."""
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        pytest.fail(f"client {name} failed ({done.returncode}):\n{done.stderr}\n{log_text}")
+    return json.loads(lines[-1])
