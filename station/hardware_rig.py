@@ -14,11 +14,11 @@ wait_period`), so the Simulator of IterationRunner runs at real time without a t
 Episode start (`start_episode`): a real arm ends an episode wherever the trial left it, so before
 every episode the rig connects (first time), drives the arm back to the task's start pose with a
 slow minimum-jerk joint move streamed as servoJ at the controller rate (peak joint speed
-`HomingConfig.max_joint_speed`), waits until it is there and at rest, then resets the safety
+`MoveConfig.max_joint_speed`), waits until it is there and at rest, then resets the safety
 supervisor (its workspace box re-centres on the start pose), the adapter's IK state and the
-admittance state. The interface offers no moveJ, so the move goes through the driver's ur_rtde
-handles under the driver's I/O lock (the idle watchdog keeper waits meanwhile); any fault seen
-while homing runs the interface's stop sequence. After a stop nothing moves again: the episode is
+admittance state. The move is the interface's public `move_to` (servoJ at the controller rate
+under the driver's I/O lock, so the idle watchdog keeper waits meanwhile); any fault seen while
+homing runs the interface's stop sequence. After a stop nothing moves again: the episode is
 aborted by `status_fault` (the latched fault), the learner is not updated, and an operator must
 reconnect.
 """
@@ -33,114 +33,18 @@ from pydrake.systems.primitives import VectorLogSink
 
 from station.hardware.config import HardwareConfig
 from station.hardware.interface import (
-    RUNTIME_PLAYING,
-    SAFETY_EMERGENCY_BITS,
-    SAFETY_PROTECTIVE_BITS,
     HardwareInterface,
     MakeHardwareInterface,
-    UrRtdeDriver,
+    MoveConfig,
+    MoveResult,
 )
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import start_positions, task_frames
-from station.station_rig import connect_adapter, make_task_adapter, min_jerk
+from station.station_rig import connect_adapter, make_task_adapter
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
 from systems.task_axis import TaskAxisAdapter
-
-
-@dataclass
-class HomingConfig:
-    """The move back to the start pose before each episode (rad, rad/s, s)."""
-
-    max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
-    min_duration_s: float = 0.2
-    settle_tolerance_rad: float = 1e-3
-    settle_speed_rad_s: float = 1e-2
-    settle_timeout_s: float = 2.0
-
-
-@dataclass
-class HomingResult:
-    """What one move to the start pose did."""
-
-    ok: bool
-    duration_s: float
-    distance_rad: float  # largest joint distance at the move's start
-    error_rad: float  # largest joint error at its end
-    why: str = ""
-
-
-def _controller_fault(receive: object, control: object) -> str:
-    """'' while the controller is fine, else what is wrong (the checks of a driver tick)."""
-    if not (receive.isConnected() and control.isConnected()):  # type: ignore[attr-defined]
-        return "link lost"
-    bits = int(receive.getSafetyStatusBits())  # type: ignore[attr-defined]
-    if bits & SAFETY_PROTECTIVE_BITS:
-        return "protective stop"
-    if bits & SAFETY_EMERGENCY_BITS:
-        return "emergency stop"
-    if int(receive.getRuntimeState()) != RUNTIME_PLAYING:  # type: ignore[attr-defined]
-        return "program not running"
-    return ""
-
-
-def move_to_start(driver: UrRtdeDriver, q_model: np.ndarray, homing: HomingConfig) -> HomingResult:
-    """Stream a minimum-jerk servoJ move from the measured joints to `q_model` (model joints,
-    calibration offsets applied as the driver does), then hold until settled. Runs the driver's
-    stop sequence on a controller fault or a refused servoJ."""
-    cfg = driver.config
-    dt = cfg.control_period_s
-    offsets = np.asarray(cfg.kinematics.joint_offsets, dtype=float)
-    target = np.asarray(q_model, dtype=float) - offsets
-    started = time.perf_counter()
-    # The driver's private handles: the interface has no moveJ, and only the driver's lock keeps
-    # the idle keeper's watchdog kicks from interleaving with the move.
-    with driver._io_lock:  # noqa: SLF001
-        control, receive = driver._control, driver._receive  # noqa: SLF001
-        if control is None or receive is None or driver.stopped:
-            return HomingResult(False, 0.0, math.nan, math.nan, "not connected")
-        q0 = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
-        delta = target - q0
-        distance = float(np.max(np.abs(delta)))
-        # Minimum jerk peaks at 1.875 x the mean speed.
-        duration = max(homing.min_duration_s, 1.875 * distance / homing.max_joint_speed)
-        n_move = int(math.ceil(duration / dt))
-        n_max = n_move + int(math.ceil(homing.settle_timeout_s / dt))
-        why, error = "", math.nan
-        t_cycle = None
-        for k in range(1, n_max + 1):
-            if t_cycle is not None:
-                control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
-            t_cycle = control.initPeriod()  # type: ignore[attr-defined]
-            why = _controller_fault(receive, control)
-            if why:
-                break
-            blend, _ = min_jerk(np.array(min(k / n_move, 1.0)))
-            command = q0 + delta * float(blend)
-            sent = control.servoJ(  # type: ignore[attr-defined]
-                command.tolist(), 0.0, 0.0, dt, cfg.servoj_lookahead_s, cfg.servoj_gain
-            )
-            control.kickWatchdog()  # type: ignore[attr-defined]
-            if not sent:
-                why = "servoJ refused"
-                break
-            q = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
-            qd = np.asarray(receive.getActualQd(), dtype=float)  # type: ignore[attr-defined]
-            error = float(np.max(np.abs(q - target)))
-            if (
-                k >= n_move
-                and error < homing.settle_tolerance_rad
-                and float(np.max(np.abs(qd))) < homing.settle_speed_rad_s
-            ):
-                break
-        else:
-            why = f"not settled within {homing.settle_timeout_s:g} s (error {error:.4f} rad)"
-        if t_cycle is not None and not why:
-            control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
-        if why:
-            driver.stop(f"homing: {why}")
-    return HomingResult(not why, time.perf_counter() - started, distance, error, why)
 
 
 @dataclass
@@ -157,8 +61,8 @@ class HardwareRig:
     duration_s: float
     control_period_s: float
     q_start: np.ndarray
-    homing: HomingConfig = field(default_factory=HomingConfig)
-    homing_log: list[HomingResult] = field(default_factory=list)
+    homing: MoveConfig = field(default_factory=MoveConfig)
+    homing_log: list[MoveResult] = field(default_factory=list)
     #: perf_counter() at the start of each episode (after homing), for timing and tests.
     episode_started_at: list[float] = field(default_factory=list)
 
@@ -169,7 +73,7 @@ class HardwareRig:
         driver = self.interface.driver
         if not driver.stopped:
             driver.connect()
-            self.homing_log.append(move_to_start(driver, self.q_start, self.homing))
+            self.homing_log.append(self.interface.move_to(self.q_start, self.homing))
         if not driver.stopped:
             supervisor = self.interface.supervisor
             supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
@@ -192,7 +96,7 @@ def build_hardware_rig(
     reference: np.ndarray,
     u0: np.ndarray,
     config: HardwareConfig,
-    homing: HomingConfig | None = None,
+    homing: MoveConfig | None = None,
 ) -> HardwareRig:
     """Build the rig for one task and one learning method on the robot of `config`.
 
@@ -241,5 +145,5 @@ def build_hardware_rig(
         duration_s=n * dt,
         control_period_s=dt,
         q_start=start_positions(scenario),
-        homing=homing or HomingConfig(),
+        homing=homing or MoveConfig(),
     )

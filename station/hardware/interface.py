@@ -289,6 +289,42 @@ def make_ft_for(config: HardwareConfig, control: object, receive: object) -> ft.
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass
+class MoveConfig:
+    """A slow joint move streamed as servoJ (`UrRtdeDriver.move_to`): rad, rad/s, s."""
+
+    max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
+    min_duration_s: float = 0.2
+    settle_tolerance_rad: float = 1e-3
+    settle_speed_rad_s: float = 1e-2
+    settle_timeout_s: float = 2.0
+
+
+@dataclass
+class MoveResult:
+    """What one `move_to` did."""
+
+    ok: bool
+    duration_s: float
+    distance_rad: float  # largest joint distance at the move's start
+    error_rad: float  # largest joint error at its end
+    why: str = ""
+
+
+def controller_fault(receive: object, control: object) -> str:
+    """'' while the controller is fine, else what is wrong (the checks of a driver tick)."""
+    if not (receive.isConnected() and control.isConnected()):  # type: ignore[attr-defined]
+        return "link lost"
+    bits = int(receive.getSafetyStatusBits())  # type: ignore[attr-defined]
+    if bits & SAFETY_PROTECTIVE_BITS:
+        return "protective stop"
+    if bits & SAFETY_EMERGENCY_BITS:
+        return "emergency stop"
+    if int(receive.getRuntimeState()) != RUNTIME_PLAYING:  # type: ignore[attr-defined]
+        return "program not running"
+    return ""
+
+
 class UrRtdeDriver(LeafSystem):
     """The I/O cycle with the controller and the F/T sensor, one periodic update per period.
 
@@ -639,6 +675,65 @@ class UrRtdeDriver(LeafSystem):
         values = context.get_mutable_discrete_state()
         self._write(values, reading, wrench, status)
 
+    # ---------------------------------------------------------------- moves between episodes
+
+    def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
+        """Stream a minimum-jerk servoJ move from the measured joints to `q_model` (model joints:
+        the calibration offsets are removed as for every command), then hold until settled.
+        Only between episodes (no tick runs); the idle keeper waits on the I/O lock meanwhile.
+        A controller fault or a refused servoJ runs the stop sequence (never resumes)."""
+        move = move or MoveConfig()
+        dt = self._dt
+        target = np.asarray(q_model, dtype=float) - self._offsets
+        started = time.perf_counter()
+        with self._io_lock:
+            control, receive = self._control, self._receive
+            if control is None or receive is None or self._stopped:
+                return MoveResult(False, 0.0, math.nan, math.nan, "not connected")
+            q0 = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+            delta = target - q0
+            distance = float(np.max(np.abs(delta)))
+            # Minimum jerk peaks at 1.875 x the mean speed.
+            duration = max(move.min_duration_s, 1.875 * distance / move.max_joint_speed)
+            n_move = int(math.ceil(duration / dt))
+            n_max = n_move + int(math.ceil(move.settle_timeout_s / dt))
+            why, error = "", math.nan
+            t_cycle = None
+            for k in range(1, n_max + 1):
+                if t_cycle is not None:
+                    control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
+                t_cycle = control.initPeriod()  # type: ignore[attr-defined]
+                why = controller_fault(receive, control)
+                if why:
+                    break
+                s = min(k / n_move, 1.0)
+                command = q0 + delta * (s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
+                sent = control.servoJ(  # type: ignore[attr-defined]
+                    command.tolist(), 0.0, 0.0, dt, self.config.servoj_lookahead_s,
+                    self.config.servoj_gain,
+                )  # fmt: skip
+                control.kickWatchdog()  # type: ignore[attr-defined]
+                if not sent:
+                    why = "servoJ refused"
+                    break
+                q = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+                qd = np.asarray(receive.getActualQd(), dtype=float)  # type: ignore[attr-defined]
+                error = float(np.max(np.abs(q - target)))
+                if (
+                    k >= n_move
+                    and error < move.settle_tolerance_rad
+                    and float(np.max(np.abs(qd))) < move.settle_speed_rad_s
+                ):
+                    break
+            else:
+                why = f"not settled within {move.settle_timeout_s:g} s (error {error:.4f} rad)"
+            if t_cycle is not None and not why:
+                control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
+            if why:
+                self.stop(f"move: {why}")
+            self._last_io = self._clock()
+        return MoveResult(not why, time.perf_counter() - started, distance, error, why)
+
     # ---------------------------------------------------------------- F/T bias
 
     def bias_ft(self, context: Context, in_contact: bool = False) -> tuple[bool, str]:
@@ -758,6 +853,10 @@ class HardwareInterface(Diagram):
         if self.driver.stopped:
             parts.append(f"hardware stopped ({self.driver.stop_reason})")
         return "; ".join(parts)
+
+    def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
+        """Between episodes: a slow servoJ move to `q_model` (UrRtdeDriver.move_to)."""
+        return self.driver.move_to(q_model, move)
 
     def reconnect(self, root: Context) -> None:
         """Operator action after a fault: reconnect the robot and clear the supervisor's latch."""
