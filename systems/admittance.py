@@ -167,9 +167,10 @@ class AdmittanceController(LeafSystem):
         e0, e1, e2 = r0 - y0, r1 - y1, r2 - y2
         accel = -u0 * e0 - u1 * e1 + u2 * e2 + a_ff
         dv = e0 + accel * self._dt
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector([dv, e1 + dv * self._dt])
+        discrete_state.set_value(self._state_index, [dv, e1 + dv * self._dt])
 
     def _calc_command(self, context: Context, output: BasicVector) -> None:
-        dv, dx = context.get_discrete_state(self._state_index).get_value().tolist()
+        # s is the only discrete state: the one-group accessor is the cheapest read.
+        dv, dx = context.get_discrete_state_vector().get_value().tolist()
         v_r, x_r, _ = self._reference.Eval(context).tolist()
         output.SetFromVector([x_r - dx, v_r - dv])

@@ -151,12 +151,12 @@ class FtSensorModel(LeafSystem):
             else np.asarray(plant.gravity_field().gravity_vector(), dtype=float)
         )
         self._alpha = lowpass_alpha(config.lowpass_cutoff_hz, config.sample_period_s)
-        self._bias = config.bias
-        # Per-sample constants: R_JcB (so R_SW = R_JcB R_WBᵀ without building RotationMatrix
-        # objects) and the tool's weight in the world.
-        self._R_JcB = X_BJc.rotation().matrix().T.copy()
-        self._weight_W = self._mass * self._gravity
+        # Per-sample constants as floats (see `_compensated`): R_JcB (so R_SW = R_JcB R_WBᵀ), the
+        # tool's weight in the world, its centre of mass in Jc and the bias.
+        self._R_JcB_rows = X_BJc.rotation().matrix().T.tolist()
+        self._weight_W_list = (self._mass * self._gravity).tolist()
         self._p_JcCm_list = np.asarray(self._p_JcCm, dtype=float).tolist()
+        self._bias_list = config.bias.tolist()
         self._reaction = self.DeclareAbstractInputPort(
             "reaction_forces", AbstractValue.Make([SpatialForce()])
         )
@@ -201,30 +201,48 @@ class FtSensorModel(LeafSystem):
 
     def compensated_wrench(self, context: Context) -> np.ndarray:
         """The truth: environment wrench on the tool in the sensor frame (no sensor errors)."""
+        return np.array(self._compensated(context))
+
+    def _compensated(self, context: Context) -> list[float]:
+        """compensated_wrench on Python floats: environment_wrench_from_reaction with
+        tool_weight_wrench for R_SW = (R_WB R_BJc)ᵀ, inlined. It runs every sample with the caches
+        cold from the plant's contact solve, where each numpy call costs microseconds."""
         r = self._reaction.Eval(context)[self._joint_index].get_coeffs().tolist()  # [T; F]
-        R_WB = self._poses.Eval(context)[self._tool_index].rotation().matrix()
-        # tool_weight_wrench with R_SW = (R_WB R_BJc)ᵀ and the negations, inlined on floats:
-        # this runs every sample.
-        fx, fy, fz = (self._R_JcB @ (R_WB.T @ self._weight_W)).tolist()
-        px, py, pz = self._p_JcCm_list
-        return np.array(
-            [
-                -r[3] - fx,
-                -r[4] - fy,
-                -r[5] - fz,
-                -r[0] - (py * fz - pz * fy),
-                -r[1] - (pz * fx - px * fz),
-                -r[2] - (px * fy - py * fx),
-            ]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
+            self._poses.Eval(context)[self._tool_index].rotation().matrix().tolist()
         )
+        gx, gy, gz = self._weight_W_list
+        bx = r00 * gx + r10 * gy + r20 * gz  # the weight in the tool frame: R_WBᵀ (m g)
+        by = r01 * gx + r11 * gy + r21 * gz
+        bz = r02 * gx + r12 * gy + r22 * gz
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._R_JcB_rows
+        fx = a0 * bx + a1 * by + a2 * bz
+        fy = b0 * bx + b1 * by + b2 * bz
+        fz = c0 * bx + c1 * by + c2 * bz
+        px, py, pz = self._p_JcCm_list
+        return [
+            -r[3] - fx,
+            -r[4] - fy,
+            -r[5] - fz,
+            -r[0] - (py * fz - pz * fy),
+            -r[1] - (pz * fx - px * fz),
+            -r[2] - (px * fy - py * fx),
+        ]
 
     def _calc_ideal(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.compensated_wrench(context))
+        output.SetFromVector(self._compensated(context))
 
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = int(context.get_discrete_state(self._counter).GetAtIndex(0))
         table = context.get_abstract_parameter(self._noise_index).get_value()
-        measured = self.compensated_wrench(context) + self._bias + table[k % len(table)]
-        previous = context.get_discrete_state(self._filtered).get_value()
-        discrete_state.set_value(self._filtered, previous + self._alpha * (measured - previous))
+        noise = table[k % len(table)].tolist()
+        previous = context.get_discrete_state(self._filtered).get_value().tolist()
+        alpha = self._alpha
+        # measured = truth + bias + noise, then the low-pass y += α (measured - y), per element.
+        truth = self._compensated(context)
+        filtered = [
+            y + alpha * (c + b + n - y)
+            for y, c, b, n in zip(previous, truth, self._bias_list, noise, strict=True)
+        ]
+        discrete_state.set_value(self._filtered, filtered)
         discrete_state.get_mutable_vector(self._counter).SetAtIndex(0, k + 1.0)

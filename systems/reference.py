@@ -1,13 +1,16 @@
 """ReferenceSource: plays the task's reference r(t) = [v_r, x_r, f_r] at the control period.
 
 The reference is a table sampled at the control period (tick i at t = iΔt); the output is a
-zero-order hold of the sample of the current tick, so the per-tick cost is one index lookup.
+zero-order hold of the sample of the current tick. It is a C++ TrajectorySource of that hold,
+so the per-tick lookup stays out of Python.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 
 def tick_index(time_s: float, dt: float, n_samples: int) -> int:
@@ -15,7 +18,18 @@ def tick_index(time_s: float, dt: float, n_samples: int) -> int:
     return min(max(int(round(time_s / dt)), 0), n_samples - 1)
 
 
-class ReferenceSource(LeafSystem):
+def tick_hold(samples: np.ndarray, dt: float) -> PiecewisePolynomial:
+    """Zero-order hold of the rows of `samples` that gives row tick_index(t) at every time t.
+
+    Row i holds on [(i - 1/2)Δt, (i + 1/2)Δt), so a tick time off by rounding still gets its own
+    row, and the first and last rows hold before and after the table.
+    """
+    n = len(samples)
+    breaks = (np.arange(n + 1) - 0.5) * dt
+    return PiecewisePolynomial.ZeroOrderHold(breaks, np.vstack([samples, samples[-1:]]).T)
+
+
+class ReferenceSource(Diagram):
     """Output port `reference` (3): r(t) = [v_r, x_r, f_r] of the tick at the current time.
 
     samples: (n + 1, 3) array, row i is r(iΔt).
@@ -26,16 +40,13 @@ class ReferenceSource(LeafSystem):
         self._samples = np.array(samples, dtype=float)
         if self._samples.ndim != 2 or self._samples.shape[1] != 3:
             raise ValueError(f"reference samples must be (n, 3), got {self._samples.shape}")
-        self._dt = float(control_period_s)
-        self.DeclareVectorOutputPort(
-            "reference", 3, self._calc, prerequisites_of_calc={self.time_ticket()}
+        builder = DiagramBuilder()
+        table = builder.AddNamedSystem(
+            "table", TrajectorySource(tick_hold(self._samples, float(control_period_s)))
         )
+        builder.ExportOutput(table.get_output_port(), "reference")
+        builder.BuildInto(self)
 
     @property
     def samples(self) -> np.ndarray:
         return self._samples
-
-    def _calc(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(
-            self._samples[tick_index(context.get_time(), self._dt, len(self._samples))]
-        )

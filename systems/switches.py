@@ -589,15 +589,16 @@ class SwitchBoxMechanics(LeafSystem):
         return [x[i] for i in self._rows_q]
 
     def _latch_state(self, context: Context) -> int:
-        return int(round(context.get_discrete_state(self._latch_index).GetAtIndex(0)))
+        # The latch is the only discrete state: the one-group accessor is the cheapest read.
+        return int(round(context.get_discrete_state_vector().GetAtIndex(0)))
 
     def _update_latch(self, context: Context, discrete_state: DiscreteValues) -> None:
-        x = self._state_in.Eval(context)
-        i_depth, i_twist = self._rows_q[3], self._rows_q[4]
-        nxt = self._laws.latch_next(
-            self._latch_state(context), float(x[i_depth]), float(x[i_twist])
-        )
-        discrete_state.get_mutable_vector(self._latch_index).SetAtIndex(0, float(nxt))
+        x = self._state_in.Eval(context).tolist()
+        latch = self._latch_state(context)
+        nxt = self._laws.latch_next(latch, x[self._rows_q[3]], x[self._rows_q[4]])
+        # discrete_state starts as a copy of the current state: only a change needs writing.
+        if nxt != latch:
+            discrete_state.get_mutable_vector(self._latch_index).SetAtIndex(0, float(nxt))
 
     def _switch_state(self, context: Context) -> np.ndarray:
         q = self._switch_q(context)

@@ -156,14 +156,11 @@ class TaskAxisMeasurement(LeafSystem):
         self._plant_context = plant.CreateDefaultContext()
         self._tip = tip_frame
         self._sensor = sensor_frame
-        self._kind = config.kind
-        self._X_WC = config.X_WC
-        self._z_C = config.X_WC.rotation().col(2)
-        # Per-tick constants (see `measure`): R_CW, the contact origin and axis as floats, and
-        # the fixed pose of the sensor frame S in the tip frame T (both are frames of the welded
-        # tool): R_ST and the lever c = p_WS - p_WT expressed in S, which is constant.
-        self._R_CW = config.X_WC.rotation().matrix().T.copy()
-        self._z_list = self._R_CW[2].tolist()
+        self._translation = config.kind == TRANSLATION
+        # Per-tick constants (see `_values`): the contact frame's rows R_CW and origin as floats,
+        # and the fixed pose of the sensor frame S in the tip frame T (both are frames of the
+        # welded tool): R_ST and the lever c = p_WS - p_WT expressed in S, which is constant.
+        self._R_CW_rows = config.X_WC.rotation().matrix().T.tolist()
         self._p_WC_list = config.X_WC.translation().tolist()
         X_TS = sensor_frame.CalcPose(self._plant_context, tip_frame)
         R_ST = X_TS.rotation().matrix().T
@@ -180,47 +177,54 @@ class TaskAxisMeasurement(LeafSystem):
         )
 
     def measure(self, q: np.ndarray, v: np.ndarray, wrench_S: np.ndarray) -> np.ndarray:
-        """[v, x, f] for given joint positions, velocities and sensor wrench.
+        """[v, x, f] for given joint positions, velocities and sensor wrench."""
+        return np.array(self._values(q, v, wrench_S))
 
-        The quantities of axis_velocity / axis_position / axis_force with as few pybind calls
-        and temporaries as possible (this runs twice per control tick: for the admittance update
-        and for the logger). Everything comes from R_CT = R_CW R_WT: x from its first column (the
-        turn) or the tip's offset along z_C; the force along, or the moment about, z_C from the
-        axis in the sensor frame w = R_ST (R_CT's last row)ᵀ: f = w · F_S, or
-        f = w · (T_S + c_S × F_S) with c_S = p_WS - p_WT in S.
+    def _values(self, q: np.ndarray, v: np.ndarray, wrench_S: np.ndarray) -> list[float]:
+        """The quantities of axis_velocity / axis_position / axis_force on Python floats.
+
+        This runs twice per control tick (for the admittance update and for the logger), each
+        time with the caches cold from the plant's contact solve, where every distinct pybind or
+        numpy call costs microseconds: so two kinematics calls, one list per quantity, and
+        float arithmetic for the rest. Everything comes from the tip pose [R_WT | p_WT]: x from
+        R_CT = R_CW R_WT (its first column: the turn) or the tip's offset along z_C; the force
+        along, or the moment about, z_C from the axis in the sensor frame
+        w = R_ST R_TW z_C: f = w · F_S, or f = w · (T_S + c_S × F_S) with c_S = p_WS - p_WT in S.
         """
-        plant, ctx = self._plant, self._plant_context
+        plant, ctx, tip = self._plant, self._plant_context, self._tip
         plant.SetPositions(ctx, q)
         plant.SetVelocities(ctx, v)
-        X_WT = self._tip.CalcPoseInWorld(ctx)
-        V_WT = self._tip.CalcSpatialVelocityInWorld(ctx).get_coeffs().tolist()  # [ω; v]
-        R_CT = (self._R_CW @ X_WT.rotation().matrix()).tolist()
-        zx, zy, zz = self._z_list
-        ux, uy, uz = R_CT[2]  # z_C in T: R_TW z_C
+        (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = (
+            tip.CalcPoseInWorld(ctx).GetAsMatrix34().tolist()
+        )
+        V = tip.CalcSpatialVelocityInWorld(ctx).get_coeffs().tolist()  # [ω; v]
+        (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = self._R_CW_rows
+        ux = zx * r00 + zy * r10 + zz * r20  # z_C in T: R_TW z_C
+        uy = zx * r01 + zy * r11 + zz * r21
+        uz = zx * r02 + zy * r12 + zz * r22
         (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._R_ST_rows
         wx = a0 * ux + a1 * uy + a2 * uz
         wy = b0 * ux + b1 * uy + b2 * uz
         wz = c0 * ux + c1 * uy + c2 * uz
         Fx, Fy, Fz, Tx, Ty, Tz = wrench_S.tolist()
-        if self._kind == TRANSLATION:
-            p_WT = X_WT.translation().tolist()
+        if self._translation:
             cx, cy, cz = self._p_WC_list
-            x = (p_WT[0] - cx) * zx + (p_WT[1] - cy) * zy + (p_WT[2] - cz) * zz
-            rate = V_WT[3] * zx + V_WT[4] * zy + V_WT[5] * zz
-            return np.array([rate, x, wx * Fx + wy * Fy + wz * Fz])
+            x = (px - cx) * zx + (py - cy) * zy + (pz - cz) * zz
+            rate = V[3] * zx + V[4] * zy + V[5] * zz
+            return [rate, x, wx * Fx + wy * Fy + wz * Fz]
         # The turn about z_C: the angle of T's x axis in C's x-y plane (the other DoF are held, so
         # R_CT is close to a pure z rotation; atan2 keeps it well defined through ±90°).
-        x = math.atan2(R_CT[1][0], R_CT[0][0])
-        rate = V_WT[0] * zx + V_WT[1] * zy + V_WT[2] * zz
+        x = math.atan2(yx * r00 + yy * r10 + yz * r20, xx * r00 + xy * r10 + xz * r20)
+        rate = V[0] * zx + V[1] * zy + V[2] * zz
         dx, dy, dz = self._c_S
         mx = Tx + (dy * Fz - dz * Fy)
         my = Ty + (dz * Fx - dx * Fz)
         mz = Tz + (dx * Fy - dy * Fx)
-        return np.array([rate, x, wx * mx + wy * my + wz * mz])
+        return [rate, x, wx * mx + wy * my + wz * mz]
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(
-            self.measure(self._q.Eval(context), self._v.Eval(context), self._wrench.Eval(context))
+            self._values(self._q.Eval(context), self._v.Eval(context), self._wrench.Eval(context))
         )
 
 
@@ -235,29 +239,35 @@ class TaskAxisTarget(LeafSystem):
     def __init__(self, config: TaskAxisConfig) -> None:
         super().__init__()
         config.validate()
-        self._config = config
-        self._R_WC = config.X_WC.rotation()
-        self._p_WC = config.X_WC.translation().copy()
-        self._z_C = config.X_WC.rotation().col(2).copy()
+        self._translation = config.kind == TRANSLATION
+        self._lead_s = float(config.velocity_lead_s)
         self._axial = float(config.axial_offset_m)
+        self._R_WC = config.X_WC.rotation()
+        self._p_WC_list = config.X_WC.translation().tolist()
+        self._z_C_list = config.X_WC.rotation().col(2).tolist()
+        # A turn about z_C leaves axis_target's translation X_WC · (0, 0, d) unchanged.
+        self._p_turn = (config.X_WC @ RigidTransform([0.0, 0.0, self._axial])).translation()
         self._command = self.DeclareVectorInputPort("command", 2)
         self.DeclareAbstractOutputPort(
             "X_WT_desired",
-            lambda: AbstractValue.Make(RigidTransform()),
+            lambda: AbstractValue.Make(RigidTransform(config.X_WC)),
             self._calc,
             prerequisites_of_calc={self._command.ticket()},
         )
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
+        # axis_target, written into the output's RigidTransform in place (every control tick,
+        # where each new pybind object costs): a shift along z_C, p_WC + z_C d, or a turn,
+        # R_WC R_z(x), at the fixed translation.
         x_c, v_c = self._command.Eval(context).tolist()
-        c = self._config
-        x = x_c + v_c * c.velocity_lead_s
-        if c.kind == TRANSLATION:
-            # axis_target's X_WC · [I, (0, 0, d)] is p_WC + z_C d with C's rotation: one
-            # RigidTransform instead of two and a product (every control tick).
-            output.set_value(RigidTransform(self._R_WC, self._p_WC + self._z_C * (x + self._axial)))
+        x = x_c + v_c * self._lead_s
+        if self._translation:
+            d = x + self._axial
+            (px, py, pz), (zx, zy, zz) = self._p_WC_list, self._z_C_list
+            output.get_mutable_value().set(self._R_WC, [px + zx * d, py + zy * d, pz + zz * d])
             return
-        output.set_value(axis_target(c.kind, c.X_WC, x, c.axial_offset_m))
+        R_WT = self._R_WC @ RotationMatrix.MakeZRotation(x)
+        output.get_mutable_value().set(R_WT, self._p_turn)
 
 
 def make_diff_ik_parameters(plant: MultibodyPlant, config: TaskAxisConfig) -> object:
