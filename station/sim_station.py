@@ -491,7 +491,7 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
         "ft_sensor", FtSensorModel(plant, weld, sensor_config(scenario))
     )
     builder.Connect(plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces"))
-    builder.Connect(plant.get_body_poses_output_port(), sensor.GetInputPort("body_poses"))
+    builder.Connect(plant.get_state_output_port(), sensor.GetInputPort("plant_state"))
     builder.ExportOutput(sensor.GetOutputPort("wrench"), "ft.wrench")
     builder.ExportOutput(sensor.GetOutputPort("wrench_ideal"), "ft.wrench_ideal")
 

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Joint
@@ -114,7 +113,9 @@ class FtSensorModel(LeafSystem):
 
     Input ports:
         reaction_forces (abstract list of SpatialForce): the plant's reaction forces output.
-        body_poses (abstract list of RigidTransform): the plant's body poses output.
+        plant_state (nq + nv): the plant's state [q; v] (its state output), for the tool's
+            orientation. (Not the plant's body poses output: a list of every body's pose costs
+            more to hand to Python every sample than the tool's pose does to compute here.)
     Output ports:
         wrench (6): [F (N), T (N·m)] of the environment on the tool in the sensor frame, tool
             weight compensated, with bias, noise and low-pass, held at the sample period.
@@ -137,7 +138,10 @@ class FtSensorModel(LeafSystem):
         self._config = config
         self._joint_index = int(sensor_joint.index())
         tool = sensor_joint.child_body()
-        self._tool_index = int(tool.index())
+        self._tool = tool
+        # Scratch context of the plant: the state is written into it per sample.
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
         # The measuring frame Jc is the weld's frame on the tool; the tool's default spatial
         # inertia gives its mass and CoM, re-expressed in Jc.
         X_BJc = sensor_joint.frame_on_child().GetFixedPoseInBodyFrame()
@@ -160,9 +164,7 @@ class FtSensorModel(LeafSystem):
         self._reaction = self.DeclareAbstractInputPort(
             "reaction_forces", AbstractValue.Make([SpatialForce()])
         )
-        self._poses = self.DeclareAbstractInputPort(
-            "body_poses", AbstractValue.Make([RigidTransform()])
-        )
+        self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._noise_index = self.DeclareAbstractParameter(
             AbstractValue.Make(np.zeros((config.noise_table_samples, 6)))
         )
@@ -174,7 +176,7 @@ class FtSensorModel(LeafSystem):
             "wrench_ideal",
             6,
             self._calc_ideal,
-            prerequisites_of_calc={self._reaction.ticket(), self._poses.ticket()},
+            prerequisites_of_calc={self._reaction.ticket(), self._state.ticket()},
         )
 
     @property
@@ -208,8 +210,10 @@ class FtSensorModel(LeafSystem):
         tool_weight_wrench for R_SW = (R_WB R_BJc)ᵀ, inlined. It runs every sample with the caches
         cold from the plant's contact solve, where each numpy call costs microseconds."""
         r = self._reaction.Eval(context)[self._joint_index].get_coeffs().tolist()  # [T; F]
+        plant, plant_context = self._plant, self._plant_context
+        plant.SetPositionsAndVelocities(plant_context, self._state.Eval(context))
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
-            self._poses.Eval(context)[self._tool_index].rotation().matrix().tolist()
+            self._tool.EvalPoseInWorld(plant_context).rotation().matrix().tolist()
         )
         gx, gy, gz = self._weight_W_list
         bx = r00 * gx + r10 * gy + r20 * gz  # the weight in the tool frame: R_WBᵀ (m g)

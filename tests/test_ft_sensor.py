@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.math import SpatialForce
-from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 
 from station.scenario import apply_overrides, load_scenario
@@ -147,8 +146,6 @@ def test_sensor_system_bias_lowpass_and_sampling() -> None:
     )  # fmt: skip
     sensor = FtSensorModel(plant, weld, config)
     context = plant.CreateDefaultContext()
-    poses = [plant.EvalBodyPoseInWorld(context, plant.get_body(BodyIndex(i)))
-             for i in range(plant.num_bodies())]  # fmt: skip
     # The weld holds the tool up against gravity and the environment pushes with 3 N along x of
     # the sensor frame: F_reaction = -(W_env + W_weight).
     R_WS = weld.frame_on_child().CalcPoseInWorld(context).rotation()
@@ -160,7 +157,9 @@ def test_sensor_system_bias_lowpass_and_sampling() -> None:
     forces[int(weld.index())] = SpatialForce(reaction[3:], reaction[:3])
     sensor_context = sensor.CreateDefaultContext()
     sensor.GetInputPort("reaction_forces").FixValue(sensor_context, forces)
-    sensor.GetInputPort("body_poses").FixValue(sensor_context, poses)
+    sensor.GetInputPort("plant_state").FixValue(
+        sensor_context, plant.GetPositionsAndVelocities(context)
+    )
     np.testing.assert_allclose(
         sensor.GetOutputPort("wrench_ideal").Eval(sensor_context), env, atol=1e-9
     )
