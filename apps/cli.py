@@ -6,6 +6,8 @@ import argparse
 import sys
 from collections.abc import Callable
 
+from station.hardware.config import HardwareConfigError
+from station.hardware.interface import HardwareConnectionError
 from station.tasks import TaskError
 
 USAGE_ERROR = 2
@@ -40,10 +42,11 @@ def positive_int(text: str) -> int:
 
 
 def run_main(prog: str, main: Callable[[], int]) -> None:
-    """Run an app's main; a user's mistake (TaskError, KeyError of a name) is one line, exit 2."""
+    """Run an app's main; a user's mistake (a bad file or field, an unreachable or misconfigured
+    robot) is one line, exit 2."""
     try:
         code = main()
-    except TaskError as error:
+    except (TaskError, HardwareConfigError, HardwareConnectionError) as error:
         sys.stderr.write(f"{prog}: error: {error}\n")
         code = USAGE_ERROR
     except KeyboardInterrupt:

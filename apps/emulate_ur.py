@@ -6,7 +6,10 @@
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
 MultibodyPlant with the switch box, starting at the task's start pose), and the emulated F/T
-sensor reports the station's `ft.wrench`; the switch activations are logged at exit.
+sensor reports the station's `ft.wrench`; the switch activations are logged at exit. The
+scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 Hz: 5.11) unless
+--controller-version is given, and whether the OptoForce UDP sensor is served (not for
+rtde_tcp_force); an F/T source the emulator cannot serve (ATI, USB, another port) is refused.
 
 ur_rtde must run in another process (its constructors hold the GIL). Bad arguments print one
 line naming the flag and what it accepts, and exit with code 2.
@@ -30,7 +33,9 @@ from station.hardware.ur_emulator import (
 from station.hardware.ur_emulator.controller import VERSIONS
 
 if TYPE_CHECKING:
+    from station.hardware.config import HardwareConfig
     from station.hardware.plant_arm import PlantArm
+    from station.scenario import Scenario
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -68,8 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--controller-version",
         choices=sorted(VERSIONS),
-        default="3.15",
-        help="reported controller version: 3.15 (CB3, 125 Hz) or 5.11 (e-Series, 500 Hz)",
+        default=None,
+        help="reported controller version: 3.15 (CB3, 125 Hz) or 5.11 (e-Series, 500 Hz); "
+        "default: the one of the scenario's hardware_interface.controller_rate_hz, else 3.15",
     )
     parser.add_argument(
         "--fault",
@@ -91,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="station scenario (e.g. station/scenarios/press_auto_reset.yaml): the arm is that "
         "scenario's simulated station, at its task's start pose (default: a kinematic arm); its "
-        "visualization and hardware_interface sections are NOT WIRED YET (ignored)",
+        "hardware_interface section sets the controller version and the F/T sensor served",
     )
     parser.add_argument("--no-ft", action="store_true", help="do not serve the F/T sensor")
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
@@ -106,18 +112,22 @@ def _interrupt(_signum: int, _frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _interrupt)
-    config = EmulatorConfig(
-        controller=ControllerConfig(controller_version=args.controller_version),
-        serve_ft=not args.no_ft,
-        verbose=args.verbose,
-    )
-    plant_arm = None
+    plant_arm, version, serve_ft = None, args.controller_version or "3.15", not args.no_ft
     if args.scenario is not None:
         try:
-            plant_arm = _plant_arm(args.scenario)
+            scenario = _load(args.scenario)
+            scenario_version, ft_served = _what_to_serve(args.scenario, scenario.hardware_interface)
+            plant_arm = _plant_arm(scenario)
         except (OSError, ValueError) as err:
             print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
             return 2
+        version = args.controller_version or scenario_version
+        serve_ft = serve_ft and ft_served
+    config = EmulatorConfig(
+        controller=ControllerConfig(controller_version=version),
+        serve_ft=serve_ft,
+        verbose=args.verbose,
+    )
     emulator = UrEmulator(
         arm=plant_arm,
         config=config,
@@ -140,12 +150,45 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _plant_arm(scenario_file: str) -> PlantArm:
+def _load(scenario_file: str) -> Scenario:
     # Imported here: Drake and the station model are only needed with a scenario.
-    from station.hardware.plant_arm import PlantArm
     from station.scenario import load_scenario
+    from station.tasks import TaskError
 
-    return PlantArm(load_scenario(scenario_file))
+    try:
+        return load_scenario(scenario_file)
+    except TaskError as err:
+        raise ValueError(str(err)) from None
+
+
+def _what_to_serve(scenario_file: str, hardware: HardwareConfig) -> tuple[str, bool]:
+    """The controller version of the configured rate, and whether to serve the OptoForce UDP
+    sensor (an RTDE TCP force source reads the controller instead); refuses what the
+    emulator cannot serve, so a dry run fails here rather than at connect."""
+    from station.hardware import ft_drivers as ft
+
+    version = {125.0: "3.15", 500.0: "5.11"}.get(hardware.controller_rate_hz)
+    if version is None:
+        raise ValueError(
+            f"hardware_interface.controller_rate_hz = {hardware.controller_rate_hz:g}; accepted:"
+            " 125 or 500"
+        )
+    source = hardware.ft_source
+    if isinstance(source, ft.RtdeTcpForceConfig):
+        return version, False
+    port = EmulatorConfig().ft_port
+    if not isinstance(source, ft.OptoForceEthernetConfig) or source.port != port:
+        raise ValueError(
+            f"hardware_interface.ft_source = {source.kind} on port {getattr(source, 'port', '-')};"
+            f" the emulator serves optoforce_ethernet on UDP {port} or rtde_tcp_force"
+        )
+    return version, True
+
+
+def _plant_arm(scenario: Scenario) -> PlantArm:
+    from station.hardware.plant_arm import PlantArm
+
+    return PlantArm(scenario)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ Writes DIR/table.md, DIR/table.csv, DIR/<task>.png and DIR/summary.json (schema 
 --fidelity station runs the full MultibodyPlant station (station/scenarios/<task>.yaml, the
 references of models/tasks/station/) and adds every iteration's switch events to summary.json;
 --override (station only) is a YAML string applied to every task's scenario, --preset (reduced
-only) selects the reduced model's error sources.
+only) selects the reduced model's error sources. --hardware (station only) runs every job on the
+scenarios' UR5 (`hardware_interface`), one after the other; a job that faults stops there (its
+arm stays stopped) and the reproduction ends with exit status 3 after writing what it has.
 """
 
 from __future__ import annotations
@@ -28,11 +30,19 @@ from station.experiment import (
     load_station_reference,
     run_grid,
 )
-from station.report import append_switch_events, by_task, plot_task, summarise, write_tables
+from station.metrics import json_safe
+from station.report import (
+    append_switch_events,
+    by_task,
+    plot_task,
+    summarise,
+    write_tables,
+)
 from station.tasks import load_task, task_names
 from systems.learners.registry import METHODS
 
 PROG = "reproduce"
+FAULT_EXIT = 3  # a hardware fault stopped the run (2: a usage error)
 DEFAULT_METHODS = list(METHODS)
 
 
@@ -48,6 +58,9 @@ def parse_args(argv: list[str] | None = None):
     )
     parser.add_argument("--preset", default=None, help="error-source preset (default: paper)")
     parser.add_argument("--override", default="", help="YAML for the station scenarios")
+    parser.add_argument(
+        "--hardware", action="store_true", help="station only: on the scenarios' UR5, in turn"
+    )
     parser.add_argument("--workers", type=positive_int, default=None)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -56,6 +69,8 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(METHODS)}")
     if args.override and args.fidelity != STATION:
         parser.error("--override: only with --fidelity station (scenario fields)")
+    if args.hardware and args.fidelity != STATION:
+        parser.error("--hardware: only with --fidelity station (the reduced model is a model)")
     return args
 
 
@@ -65,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     tasks = {task.name: task for task in tasks.values()}
     jobs = [
         Job(name, method, args.iterations, args.control_period, args.preset, args.fidelity,
-            overrides=args.override)
+            overrides=args.override, hardware=args.hardware)
         for name in tasks
         for method in args.methods
     ]  # fmt: skip
@@ -80,13 +95,23 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     summary = summarise(results, args.fidelity, args.iterations, args.control_period)
     summary["wall_time_s"] = wall
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    text = json.dumps(json_safe(summary), indent=1, allow_nan=False)
+    (args.out / "summary.json").write_text(text)
     write_tables(summary, tasks, args.out)
     append_switch_events(summary, args.out)
     for task, runs in by_task(results).items():
         plot_task(tasks[task], runs, args.out / f"{task}.png")
     print((args.out / "table.md").read_text())
     print(f"wrote {args.out}/ (table.md, table.csv, summary.json, figures) in {wall:.1f} s")
+    stopped = [r for r in results if r.stopped_on_fault]
+    if stopped:
+        run = stopped[0]
+        k = run.aborted[-1]
+        sys.stderr.write(
+            f"{PROG}: stopped: {run.task} / {run.method}, iteration {k + 1}: {run.faults[k]};"
+            f" {len(jobs) - len(results)} jobs not run\n"
+        )
+        return FAULT_EXIT
     return 0
 
 

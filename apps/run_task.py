@@ -1,13 +1,22 @@
-"""Run N learning iterations of one method on the simulated station, with Meshcat replays.
+"""Run N learning iterations of one method on the simulated station (or the UR5), with replays.
 
     python -m apps.run_task --scenario station/scenarios/<task>.yaml [--method <m>] \
-        --iterations N --out DIR [--meshcat] [--graphviz] [--override YAML] [--quiet]
+        --iterations N --out DIR [--meshcat] [--graphviz] [--override YAML] [--quiet] \
+        [--hardware]
+    python -m apps.run_task --resume DIR --iterations N     # go on to N iterations in all
 
 --method defaults to the scenario's `learner` field. Writes DIR/scenario.yaml, summary.json
 (with the switch events of every iteration), metrics.csv, learning_curve.png, tracking.png,
-replay_first.html and replay_last.html (open them in a browser), and with --graphviz diagram.dot
-and diagram.svg (station/task_run.py). --meshcat starts a live Meshcat (its URL is printed)
-showing the robot, the switch box, the contact forces, the current iteration and the last RMSE.
+replay_first.html and replay_last.html (open them in a browser), checkpoint.pkl/.json after
+every iteration (station/checkpoint.py), and with --graphviz diagram.dot and diagram.svg
+(station/task_run.py). --meshcat starts a live Meshcat (its URL is printed) showing the robot,
+the switch box, the contact forces, the current iteration and the last RMSE.
+
+--hardware (= the scenario's `hardware: true`) runs the same controllers on the UR5 of the
+scenario's `hardware_interface` (a dry run: start `python -m apps.emulate_ur --scenario FILE`
+first). A fault stops the arm and ends the run: the faulted iteration is not learned from, the
+learner's state from before it stays in DIR/checkpoint.pkl, its signals go to
+DIR/aborted_<k>.npz, the message is printed and the exit status is 3.
 """
 
 from __future__ import annotations
@@ -21,22 +30,35 @@ from station.task_run import TaskRunSettings, rmse_table, run_task
 from systems.learners.registry import METHODS
 
 PROG = "run_task"
+FAULT_EXIT = 3  # a hardware fault stopped the run (2: a usage error)
 
 
 def parse_args(argv: list[str] | None = None):
     parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", required=True, help="scenario file (or task name)")
+    parser.add_argument("--scenario", help="scenario file (or task name)")
     methods = ", ".join(METHODS)
     parser.add_argument(
         "--method", default=None, help=f"one of {methods} (default: the scenario's learner)"
     )
     parser.add_argument("--iterations", type=positive_int, default=5)
-    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
+    parser.add_argument("--out", type=Path, help="run directory to write")
     parser.add_argument("--meshcat", action="store_true", help="live Meshcat view")
     parser.add_argument("--graphviz", action="store_true", help="write the Diagram (dot/SVG)")
     parser.add_argument("--override", default="", help='YAML, e.g. "{switch_preset: datasheet}"')
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--hardware", action="store_true", help="run on the scenario's UR5")
+    parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR")
     args = parser.parse_args(argv)
+    if args.resume is not None:
+        clashes = [flag for flag, given in (("--scenario", args.scenario), ("--out", args.out),
+                   ("--method", args.method), ("--override", args.override)) if given]  # fmt: skip
+        if clashes:
+            parser.error(f"--resume: takes the run's own settings; drop {', '.join(clashes)}")
+        if not args.resume.is_dir():
+            parser.error(f"--resume: {args.resume} is not a run directory")
+        args.out = args.resume
+    elif args.scenario is None or args.out is None:
+        parser.error("--scenario and --out are required (or --resume DIR)")
     if args.method is not None and args.method not in METHODS:
         parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
     if args.out.exists() and not args.out.is_dir():
@@ -47,7 +69,7 @@ def parse_args(argv: list[str] | None = None):
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     # A bad file or override fails here, before anything is built.
-    scenario = load_scenario(args.scenario, args.override)
+    scenario = load_scenario(args.scenario or args.out / "scenario.yaml", args.override)
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import StartMeshcat
@@ -62,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides=args.override,
         graphviz=args.graphviz,
         show_progress=not args.quiet,
+        hardware=args.hardware,
+        resume=args.resume is not None,
     )
     outcome = run_task(settings, meshcat)
     print(rmse_table(outcome))
@@ -69,6 +93,15 @@ def main(argv: list[str] | None = None) -> int:
         print(note)
     print(f"replays: {outcome.files['replay_first']} {outcome.files['replay_last']}")
     print(f"wrote {args.out}/ in {outcome.summary['wall_time_s']:.1f} s")
+    result = outcome.result
+    if result.stopped_on_fault:
+        k = result.aborted[-1]
+        sys.stderr.write(
+            f"{PROG}: stopped at iteration {k + 1}: {result.faults[k]}; not learned from it,"
+            f" the learner state from before it is in {args.out}/checkpoint.pkl (resume with"
+            f" --resume {args.out} once the robot is cleared)\n"
+        )
+        return FAULT_EXIT
     if meshcat is not None and sys.stdin.isatty():
         input(f"Meshcat still serving at {meshcat.web_url()} (last episode's replay); Enter quits")
     return 0

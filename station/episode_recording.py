@@ -85,18 +85,17 @@ def switch_events(states: np.ndarray) -> list[str]:
 class SwitchEventLog:
     """Switch events per iteration, read from the station's `switch_state` at every step."""
 
-    station: SimStation
     per_iteration: list[list[str]] = field(default_factory=list)
     times: list[list[float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self._port = self.station.diagram.GetOutputPort("switch_state")
+        self._station: SimStation | None = None
         self._last: np.ndarray | None = None
         self._events: list[str] = []
         self._times: list[float] = []
 
     def _sample(self, root: Context) -> EventStatus:
-        state = self._port.Eval(self.station.diagram.GetMyContextFromRoot(root))
+        state = self._port.Eval(self._station.diagram.GetMyContextFromRoot(root))  # type: ignore[union-attr]
         if self._last is not None:
             for event in state_events(self._last, state):
                 self._events.append(event)
@@ -108,6 +107,9 @@ class SwitchEventLog:
         self._last, self._events, self._times = None, [], []
 
     def attach(self, runner: IterationRunner) -> None:
+        """Follow the simulated station of the runner's rig (a StationRig)."""
+        self._station = runner.rig.station  # type: ignore[attr-defined]
+        self._port = self._station.diagram.GetOutputPort("switch_state")
         self._new_episode()
         runner.simulator.set_monitor(self._sample)
 
@@ -175,6 +177,8 @@ class MeshcatReplays:
     first_path: Path
     last_path: Path
     live: bool = False
+    #: A resumed run: the first episode's replay is already there, never overwrite it.
+    keep_first: bool = False
     written: list[Path] = field(default_factory=list)
     last_iteration: int | None = None
 
@@ -202,7 +206,8 @@ class MeshcatReplays:
     def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
         self._episodes = k + 1
         last = k == self.iterations - 1
-        paths = ([self.first_path] if k == 0 else []) + ([self.last_path] if last else [])
+        first = k == 0 and not self.keep_first
+        paths = ([self.first_path] if first else []) + ([self.last_path] if last else [])
         if last:
             self.last_iteration = k
         self._end(paths, keep=self.live and last)
@@ -213,7 +218,8 @@ class MeshcatReplays:
         if self._recording:
             # The run stopped early (divergence): the episode it stopped on is the last one.
             self.last_iteration = self._episodes
-            first = [] if self.first_path in self.written else [self.first_path]
+            done = self.keep_first or self.first_path in self.written
+            first = [] if done else [self.first_path]
             self._end(first + [self.last_path], keep=self.live)
 
 

@@ -5,7 +5,10 @@ returns plain data: the RMSE curves, whether it diverged, the first and last epi
 the learner's report. Two fidelities are built here: "reduced" (the paper's model along one axis,
 from the task file) and "station" (the full MultibodyPlant station of a scenario file, with the
 station reference recorded on it, models/tasks/station/<task>_reference.csv, and the task's
-Table I parameters). Station jobs also report the switch events of every iteration.
+Table I parameters). Station jobs also report the switch events of every iteration. A station
+job whose scenario says `hardware: true` (or `Job.hardware`, the apps' --hardware) runs the same
+controllers on the UR5 of the scenario's `hardware_interface` instead (station/hardware_rig.py):
+one job at a time, no switch events (the real box has no sensors), and a fault ends the job.
 """
 
 from __future__ import annotations
@@ -21,10 +24,13 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from tqdm import tqdm
 
+from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
+from station.hardware.interface import HardwareConnectionError
+from station.hardware_rig import HardwareRig, build_hardware_rig
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import build_reduced_station
-from station.scenario import Scenario, apply_overrides, load_scenario
+from station.scenario import Scenario, apply_overrides, load_scenario, scenario_path
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
 from station.tasks import TASKS_DIR, TaskError, load_csv_table, load_task
 from systems.learners.base import Episode
@@ -50,6 +56,7 @@ class Job:
     fidelity: str = REDUCED
     scenario: str = ""
     overrides: str = ""
+    hardware: bool = False  # station only: run on the scenario's hardware_interface (--hardware)
 
 
 @dataclass
@@ -65,6 +72,9 @@ class JobResult:
     learner: dict = field(default_factory=dict)
     wall_s: float = 0.0
     switch_events: list[list[str]] = field(default_factory=list)
+    faults: dict[int, str] = field(default_factory=dict)
+    stopped_on_fault: bool = False
+    hardware: bool = False
 
 
 def _signals(episode: Episode | None) -> dict[str, list]:
@@ -108,16 +118,28 @@ def job_scenario(job: Job) -> Scenario:
         scenario = apply_overrides(
             scenario, f"{{control_period_s: {job.control_period_s!r}}}", "--control-period"
         )
+    if job.hardware and not scenario.hardware:
+        source = f"{scenario_path(job.scenario or job.task)} with --hardware"
+        scenario = apply_overrides(scenario, "{hardware: true}", source)
     return scenario
 
 
-def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRig:
-    """The full station under admittance control and the job's learner (see the docstring)."""
+def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRig | HardwareRig:
+    """The full station under admittance control and the job's learner (see the docstring);
+    with the scenario's `hardware: true`, the same controllers on the real (or emulated) UR5."""
     scenario = job_scenario(job)
     dt = scenario.control_period_s
     table = load_station_reference(job.task)
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    return build_station_rig(scenario, job.method, reference, load_task(job.task).u0, meshcat)
+    u0 = load_task(job.task).u0
+    if scenario.hardware:
+        try:
+            return build_hardware_rig(
+                scenario, job.method, reference, u0, scenario.hardware_interface, meshcat=meshcat
+            )
+        except HardwareConnectionError as error:
+            raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None
+    return build_station_rig(scenario, job.method, reference, u0, meshcat)
 
 
 def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
@@ -135,25 +157,48 @@ def run_job(
     progress: Callable[[], None] | None = None,
     observers: Sequence[EpisodeObserver] = (),
     meshcat: Meshcat | None = None,
+    events: SwitchEventLog | None = None,
+    resume: Checkpoint | None = None,
 ) -> JobResult:
-    """Run one job; observers follow its episodes (station jobs always log switch events)."""
+    """Run one job; observers follow its episodes. Simulated station jobs always log switch
+    events (into `events` if given, e.g. for a checkpoint writer among the observers). A
+    hardware job ends at its first fault (the arm is stopped and stays stopped) and always
+    closes the connection. resume: continue from a checkpoint (learner state and record)."""
     start = time.perf_counter()
-    runner = IterationRunner(build_rig(job, meshcat))
-    events = SwitchEventLog(runner.rig.station) if job.fidelity == STATION else None
-    # The event log first, so that the other observers see an iteration's events complete.
-    watchers = ([events] if events is not None else []) + list(observers)
-    for watcher in watchers:
-        watcher.attach(runner)
-
-    def on_iteration(k: int, episode: Episode, rmse: dict[str, float]) -> None:
+    rig = build_rig(job, meshcat)
+    hardware = isinstance(rig, HardwareRig)
+    try:
+        runner = IterationRunner(rig, halt=rig.halt if hardware else None)
+        if isinstance(rig, StationRig):
+            events = events if events is not None else SwitchEventLog()
+        else:
+            events = None
+        if resume is not None:
+            rig.learner.restore(runner.learner_context, resume.learner_state)
+            if events is not None:
+                events.per_iteration[:] = resume.switch_events
+                events.times[:] = [[] for _ in resume.switch_events]
+        # The event log first, so that the other observers see an iteration's events complete.
+        watchers = ([events] if events is not None else []) + list(observers)
         for watcher in watchers:
-            watcher.after_episode(k, episode, rmse)
-        if progress is not None:
-            progress()
+            watcher.attach(runner)
 
-    result = runner.run(job.iterations, on_iteration=on_iteration)
-    for watcher in watchers:
-        watcher.finish(result)
+        def on_iteration(k: int, episode: Episode, rmse: dict[str, float]) -> None:
+            for watcher in watchers:
+                watcher.after_episode(k, episode, rmse)
+            if progress is not None:
+                progress()
+
+        result = runner.run(
+            job.iterations,
+            on_iteration=on_iteration,
+            resume=resume.result if resume is not None else None,
+        )
+        for watcher in watchers:
+            watcher.finish(result)
+    finally:
+        if hardware:
+            rig.close()
     learner = runner.rig.learner
     context = runner.learner_context
     return JobResult(
@@ -168,6 +213,9 @@ def run_job(
         learner=learner.report(learner.schedule(context), learner.memory(context)),
         wall_s=time.perf_counter() - start,
         switch_events=events.per_iteration if events is not None else [],
+        faults=result.faults,
+        stopped_on_fault=result.stopped_on_fault,
+        hardware=hardware,
     )
 
 
@@ -198,12 +246,19 @@ def _run_in_worker(job: Job) -> JobResult:
 
 
 def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: bool = True):
-    """Run every job; returns the JobResults in the order of `jobs`."""
+    """Run every job; returns the JobResults in the order of `jobs` (on the hardware, only up to
+    the first job a fault stopped)."""
     workers = workers or min(len(jobs), os.cpu_count() or 1)
+    if any(job.fidelity == STATION and job_scenario(job).hardware for job in jobs):
+        workers = 1  # one robot: its jobs run one after the other, in this process
     total = sum(job.iterations for job in jobs)
     bar = tqdm(total=total, unit="it", disable=not show_progress, desc="learning", leave=False)
     if workers <= 1:
-        results = [run_job(job, progress=lambda: bar.update(1)) for job in jobs]
+        results = []
+        for job in jobs:
+            results.append(run_job(job, progress=lambda: bar.update(1)))
+            if results[-1].stopped_on_fault:
+                break  # the arm is stopped and stays so: the remaining jobs are not run
         bar.close()
         return results
     context = multiprocessing.get_context("spawn")

@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
@@ -85,6 +86,12 @@ class HardwareRig:
         """'' while fine, else the interface's fault message (supervisor trip, driver stop)."""
         return self.interface.fault_message(root)
 
+    def halt(self, root: Context) -> None:
+        """Stop the arm now (the stop sequence, once) because of the current fault: the
+        runner ends the episode at the step a fault appears, so a supervisor trip must not wait
+        for the driver's next tick to stop the arm."""
+        self.interface.driver.stop(self.status_fault(root) or "halted")
+
     def close(self) -> None:
         """Stop sequence (servoStop → stopScript → disconnect) if still connected."""
         self.interface.close()
@@ -97,13 +104,15 @@ def build_hardware_rig(
     u0: np.ndarray,
     config: HardwareConfig,
     homing: MoveConfig | None = None,
+    meshcat: Meshcat | None = None,
 ) -> HardwareRig:
     """Build the rig for one task and one learning method on the robot of `config`.
 
     reference: (n + 1, 3) r(t_i) = [v_r, x_r, f_r] at the control period; u0: the initial
     admittance parameters. The controller rate must equal the scenario's control period (the
     learner's schedule is per control tick). Checks that the robot is reachable; connects in
-    the first `start_episode`. Call `close()` when done.
+    the first `start_episode`. Call `close()` when done. With `meshcat`, the measured arm is
+    shown there.
     """
     dt = scenario.control_period_s
     if not math.isclose(config.control_period_s, dt, rel_tol=1e-9):
@@ -119,7 +128,7 @@ def build_hardware_rig(
         )
     reference = np.asarray(reference, dtype=float)
     n = len(reference) - 1
-    interface = MakeHardwareInterface(config)
+    interface = MakeHardwareInterface(config, meshcat)
     adapter = make_task_adapter(scenario, task_frames(scenario))
     builder = DiagramBuilder()
     builder.AddNamedSystem("hardware", interface)

@@ -8,13 +8,14 @@ in which case the learner's state is left exactly as it was before the trial.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram
+from pydrake.systems.framework import Context, Diagram, EventStatus
 from pydrake.systems.primitives import VectorLogSink
 
 from station.metrics import episode_rmse
@@ -23,6 +24,7 @@ from systems.learners.base import Episode, ScheduleLearner
 #: An episode whose position or force RMSE exceeds this multiple of the first one's has diverged
 #: (on a real robot such a trial would have been aborted long before).
 DIVERGENCE_FACTOR = 1e3
+NO_RMSE = {"position": float("nan"), "force": float("nan")}
 
 
 class Rig(Protocol):
@@ -47,8 +49,17 @@ class RunResult:
     diverged: bool = False
     diverged_at: int | None = None
     aborted: list[int] = field(default_factory=list)
+    #: The fault message of each aborted iteration (0-based), as the rig reported it.
+    faults: dict[int, str] = field(default_factory=dict)
+    #: The run ended early on a fault (`run(stop_on_fault=True)`: the real arm is stopped).
+    stopped_on_fault: bool = False
     first: Episode | None = None
     last: Episode | None = None
+
+    @property
+    def completed(self) -> int:
+        """Iterations run so far (a resumed run continues from here)."""
+        return len(self.rmse["position"])
 
 
 def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
@@ -67,11 +78,28 @@ def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
 class IterationRunner:
     """Owns the Simulator of a rig and runs iterations on it."""
 
-    def __init__(self, rig: Rig) -> None:
+    def __init__(self, rig: Rig, halt: Callable[[Context], None] | None = None) -> None:
+        """halt (the hardware, where a stop is never resumed by itself): called at the step
+        a fault appears, to stop the arm at once; the episode ends there, and the run at the
+        first aborted iteration."""
         self.rig = rig
+        self.halt = halt
+        self.stop_on_fault = halt is not None
         self.simulator = Simulator(rig.diagram)
         self.context = self.simulator.get_mutable_context()
+        if self.stop_on_fault:
+            # Nothing after a stop is worth running: the arm is still, the inputs are stale
+            # or non-finite, and the controllers would only act on them.
+            self.simulator.set_monitor(self._end_on_fault)
         self._n = int(round(rig.duration_s / rig.control_period_s))
+        self.last_fault = ""
+        self.result = RunResult()
+
+    def _end_on_fault(self, root: Context) -> EventStatus:
+        if self.rig.status_fault(root):
+            self.halt(root)  # type: ignore[misc]
+            return EventStatus.ReachedTermination(None, "fault")
+        return EventStatus.DidNothing()
 
     @property
     def learner_context(self) -> Context:
@@ -86,31 +114,42 @@ class IterationRunner:
         self.simulator.Initialize()
         self.simulator.AdvanceTo(self.rig.duration_s)
         episode = _episode_from_logs(self.rig, self.context, self._n)
-        episode.aborted = bool(self.rig.status_fault(self.context))
+        self.last_fault = self.rig.status_fault(self.context)
+        episode.aborted = bool(self.last_fault)
         return episode
 
     def run(
         self,
         iterations: int,
         on_iteration: Callable[[int, Episode, dict[str, float]], None] | None = None,
+        resume: RunResult | None = None,
     ) -> RunResult:
-        result = RunResult()
-        first = None
-        for k in range(iterations):
+        """Run up to `iterations` in all (with `stop_on_fault`, only until the first aborted
+        one). resume: the record of the iterations already run (the learner's state restored by
+        the caller); numbering and the divergence test go on from it."""
+        result = copy.deepcopy(resume) if resume is not None else RunResult()
+        self.result = result  # the record so far, for observers (e.g. checkpoints)
+        first = {s: v[0] for s, v in result.rmse.items()} if result.completed else None
+        for k in range(result.completed, iterations):
             episode = self.run_episode(k)
-            rmse = episode_rmse(episode)
-            first = first or rmse
-            if any(
-                not np.isfinite(rmse[s]) or rmse[s] > DIVERGENCE_FACTOR * first[s] for s in rmse
-            ):
-                result.diverged, result.diverged_at = True, k
-                break
+            # An aborted episode ends where its fault did, perhaps before it logged two samples
+            # (its RMSE is then NaN): it is recorded, never taken for divergence.
+            rmse = episode_rmse(episode) if len(episode.reference) > 1 else NO_RMSE
+            if not episode.aborted:
+                first = first or rmse
+                if any(
+                    not np.isfinite(rmse[s]) or rmse[s] > DIVERGENCE_FACTOR * first[s] for s in rmse
+                ):
+                    result.diverged, result.diverged_at = True, k
+                    break
             for signal, value in rmse.items():
                 result.rmse[signal].append(value)
             result.first = result.first or episode
             result.last = episode
             if episode.aborted:
                 result.aborted.append(k)
+                result.faults[k] = self.last_fault
+                result.stopped_on_fault = self.stop_on_fault
             else:
                 try:
                     self.rig.learner.learn(self.learner_context, episode)
@@ -120,4 +159,6 @@ class IterationRunner:
                     break
             if on_iteration is not None:
                 on_iteration(k, episode, rmse)
+            if result.stopped_on_fault:
+                break
         return result

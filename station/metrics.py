@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -60,3 +61,15 @@ def iterations_to_level(
         ):
             return k + 1
     return None
+
+
+def json_safe(value: object) -> object:
+    """`value` with every non-finite float replaced by None (JSON has no NaN): e.g. the RMSE
+    of an iteration a fault aborted before it logged two samples."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(item) for item in value]
+    return value

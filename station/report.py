@@ -43,7 +43,9 @@ def by_task(results: Sequence[JobResult]) -> dict[str, dict[str, JobResult]]:
 
 
 def final_rmse(result: JobResult) -> dict[str, float]:
-    return {s: (result.rmse[s][-1] if result.rmse[s] else math.nan) for s in SIGNALS}
+    """The last iteration's RMSE; on a run a fault ended, the last one not aborted."""
+    kept = [k for k in range(len(result.rmse["position"])) if k not in result.aborted]
+    return {s: (result.rmse[s][kept[-1]] if kept else math.nan) for s in SIGNALS}
 
 
 def _finals(grouped: Mapping[str, Mapping[str, JobResult]], method: str) -> dict | None:
@@ -79,7 +81,8 @@ def summarise(
                 "diverged_at": run.diverged_at,
                 "aborted": run.aborted,
                 "first_trial_ratio_max": {
-                    s: (max(run.rmse[s]) / run.rmse[s][0]) if run.rmse[s] else None for s in SIGNALS
+                    s: (float(np.nanmax(run.rmse[s])) / run.rmse[s][0]) if run.rmse[s] else None
+                    for s in SIGNALS
                 },
                 "learner": run.learner,
                 # Station runs: the switch events of every iteration (episode_recording.py).

@@ -2,9 +2,12 @@
 
 One `Scenario` dataclass (the pattern of Drake's examples/hardware_sim): the task and the device
 and tool end it uses, the control period, the plant (time step, contact model), the switch preset,
-the F/T sensor model, the UR5 servo gains, the learner, visualisation, and `hardware: bool` with a
-placeholder `hardware_interface` section (the real arm's interface is later work; the switch
-between the simulated station and the hardware is this one flag). Files live in
+the F/T sensor model, the UR5 servo gains, the learner, visualisation, and the one switch
+between the simulated station and the real arm: `hardware: bool`, with the arm's connection in
+`hardware_interface` (station/hardware/config.py's HardwareConfig: robot address, controller
+rate, F/T source, safety limits, calibration; checked only when `hardware` is true, so a
+simulation never fails on it, and then its controller rate must match `control_period_s`;
+apps take `--hardware` for `hardware: true`). Files live in
 `station/scenarios/<task>.yaml`; a command-line YAML string may override any field
 (`apply_overrides`). Every problem raises TaskError '<file>: <field>: <what is accepted>'.
 """
@@ -16,6 +19,12 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from station.hardware.config import (
+    HardwareConfig,
+    HardwareConfigError,
+    describe_yaml_error,
+    validate_hardware_config,
+)
 from station.tasks import TaskError
 from systems.learners.registry import METHODS
 from systems.switches import PRESETS
@@ -121,17 +130,6 @@ class Visualization:
 
 
 @dataclass
-class HardwareInterfaceSettings:
-    """Placeholder for the real arm (the hardware interface is later work)."""
-
-    robot_ip: str = "192.168.1.10"
-    ft_source: str = "optoforce_eth"
-    ft_address: str = "192.168.1.11"
-    servoj_lookahead_s: float = 0.1
-    servoj_gain: float = 300.0
-
-
-@dataclass
 class Scenario:
     """One station run. `device` and `tool_end` default (empty) to the task's usual ones.
 
@@ -160,7 +158,7 @@ class Scenario:
     learner: str = "admittance"
     visualization: Visualization = field(default_factory=Visualization)
     hardware: bool = False
-    hardware_interface: HardwareInterfaceSettings = field(default_factory=HardwareInterfaceSettings)
+    hardware_interface: HardwareConfig = field(default_factory=HardwareConfig)
 
     @property
     def resolved_device(self) -> str:
@@ -254,7 +252,34 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
             raise _fail(source, name, f"got {vector}, accepted {size} finite numbers")
     if any(v <= 0.0 for v in s.servo.kp) or any(v < 0.0 for v in s.servo.kd):
         raise _fail(source, "servo", "accepted kp > 0 and kd >= 0 for every joint")
+    if s.hardware:
+        _validate_hardware(s, source)
     return s
+
+
+def _validate_hardware(s: Scenario, source: str) -> None:
+    try:
+        validate_hardware_config(s.hardware_interface)
+    except HardwareConfigError as error:
+        # The config's messages name its fields "hardware.<field>": here they sit in
+        # the scenario's hardware_interface section.
+        text = str(error).removeprefix("hardware.")
+        raise TaskError(f"{source}: hardware_interface.{text}") from None
+    rate = s.hardware_interface.controller_rate_hz
+    if not math.isclose(1.0 / rate, s.control_period_s, rel_tol=1e-9):
+        raise _fail(
+            source,
+            "hardware_interface.controller_rate_hz",
+            f"got {rate:g} Hz with control_period_s {s.control_period_s:g} s; accepted the rate"
+            " of one control period (125 Hz at 0.008 s, 500 Hz at 0.002 s)",
+        )
+    if s.hardware_interface.pacing != "wait_period":
+        raise _fail(
+            source,
+            "hardware_interface.pacing",
+            f"got {s.hardware_interface.pacing!r}, accepted 'wait_period' (the runner's"
+            " Simulator does not pace in real time)",
+        )
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
@@ -274,7 +299,7 @@ def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except (RuntimeError, ValueError) as error:
-        raise TaskError(f"{path}: {str(error).splitlines()[0]}") from None
+        raise TaskError(f"{path}: {describe_yaml_error(error, 'hardware_interface')}") from None
     validate_scenario(scenario, str(path))
     return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
 
@@ -285,7 +310,7 @@ def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario
     try:
         result = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
     except (RuntimeError, ValueError) as error:
-        raise TaskError(f"{where}: {str(error).splitlines()[0]}") from None
+        raise TaskError(f"{where}: {describe_yaml_error(error, 'hardware_interface')}") from None
     return validate_scenario(result, where)
 
 

@@ -26,24 +26,38 @@ import subprocess
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 
 from pydrake.geometry import Meshcat
 from tqdm import tqdm
 
+from station.checkpoint import CHECKPOINT, CheckpointWriter, load_checkpoint
 from station.episode_recording import (
     MeshcatLabel,
     MeshcatReplays,
+    SwitchEventLog,
     frame_station,
     quiet_meshcat,
 )
 from station.experiment import STATION, Job, JobResult, job_scenario, run_job
+from station.hardware.interface import (
+    DASHBOARD_PORT,
+    RTDE_PORT,
+    HardwareConnectionError,
+    probe_reachable,
+)
 from station.iteration_runner import IterationRunner, RunResult
-from station.report import plot_learning_curve, plot_tracking, summarise, write_metrics_csv
+from station.metrics import json_safe
+from station.report import (
+    plot_learning_curve,
+    plot_tracking,
+    summarise,
+    write_metrics_csv,
+)
 from station.scenario import dump_scenario, load_scenario
-from station.tasks import load_task
+from station.tasks import TaskError, load_task
 from systems.learners.base import Episode
 
 DOT = "/usr/bin/dot"
@@ -60,6 +74,8 @@ class TaskRunSettings:
     overrides: str = ""
     graphviz: bool = False
     show_progress: bool = True
+    hardware: bool = False  # run on the scenario's hardware_interface (the apps' --hardware)
+    resume: bool = False  # continue the run in `out` from its checkpoint (scenario, method kept)
 
 
 @dataclass
@@ -87,11 +103,16 @@ def write_graphviz(diagram_dot: str, directory: Path) -> tuple[dict[str, Path], 
 class _RunProgress:
     """Per-iteration wall times, the progress bar, and the diagram export at attach."""
 
-    def __init__(self, settings: TaskRunSettings, on_diagram: Callable[[str], None]) -> None:
-        self.wall_s: list[float] = []
+    def __init__(
+        self,
+        settings: TaskRunSettings,
+        on_diagram: Callable[[str], None],
+        wall_s: list[float] | None = None,
+    ) -> None:
+        self.wall_s: list[float] = list(wall_s or [])
         self._on_diagram = on_diagram
-        self._bar = tqdm(total=settings.iterations, unit="it", desc=settings.method,
-                         disable=not settings.show_progress)  # fmt: skip
+        self._bar = tqdm(total=settings.iterations, initial=len(self.wall_s), unit="it",
+                         desc=settings.method, disable=not settings.show_progress)  # fmt: skip
         self._start = time.perf_counter()
 
     def attach(self, runner: IterationRunner) -> None:
@@ -123,7 +144,20 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     """Run and write the run directory (module docstring); `meshcat`: a live viewer, if any.
 
     Raises TaskError (one line, naming the file and field) for a bad scenario or reference.
+    With `settings.resume` the run in `settings.out` goes on from its checkpoint to
+    `settings.iterations` in all, with the scenario and method it was started with.
     """
+    out = settings.out
+    resume = load_checkpoint(out) if settings.resume else None
+    if resume is not None:
+        done = resume.result.completed
+        if resume.result.diverged or settings.iterations <= done:
+            why = "it diverged" if resume.result.diverged else f"{done} iterations are done"
+            raise TaskError(
+                f"{out / CHECKPOINT}: nothing to resume ({why}); accepted: --iterations > {done}"
+            )
+        settings = replace(settings, scenario=str(out / "scenario.yaml"), method=resume.method,
+                           overrides="")  # fmt: skip
     scenario = load_scenario(settings.scenario, settings.overrides)
     job = Job(
         task=scenario.task,
@@ -133,13 +167,22 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
         fidelity=STATION,
         scenario=settings.scenario,
         overrides=settings.overrides,
+        hardware=settings.hardware,
     )
     scenario = job_scenario(job)
     task = load_task(scenario.task)
-    out = settings.out
+    if scenario.hardware:
+        # An unreachable robot fails here, before the run directory is made.
+        hardware = scenario.hardware_interface
+        try:
+            probe_reachable(hardware.robot_ip, (RTDE_PORT, DASHBOARD_PORT),
+                            hardware.connect_timeout_s)  # fmt: skip
+        except HardwareConnectionError as error:
+            raise TaskError(f"{settings.scenario}: hardware_interface.{error}") from None
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {"scenario": out / "scenario.yaml"}
-    files["scenario"].write_text(dump_scenario(scenario))
+    if resume is None:
+        files["scenario"].write_text(dump_scenario(scenario))
     notes: list[str] = []
 
     def on_diagram(dot: str) -> None:
@@ -151,19 +194,29 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     viewer = meshcat or quiet_meshcat()
     frame_station(viewer)
     replays = MeshcatReplays(viewer, settings.iterations, out / "replay_first.html",
-                             out / "replay_last.html", live=meshcat is not None)  # fmt: skip
-    progress = _RunProgress(settings, on_diagram)
-    observers = [replays, progress]
+                             out / "replay_last.html", live=meshcat is not None,
+                             keep_first=resume is not None)  # fmt: skip
+    progress = _RunProgress(settings, on_diagram, resume.wall_s if resume else None)
+    events = None if scenario.hardware else SwitchEventLog()
+    observers: list = [replays, progress]
     if meshcat is not None:
         units = (task.axis.position_unit, task.axis.force_unit)
         observers.append(MeshcatLabel(meshcat, settings.iterations, *units))
+    # Last: it checkpoints what the others recorded of the iteration.
+    observers.append(CheckpointWriter(out, settings.method, settings.iterations,
+                                      events.per_iteration if events else [], progress.wall_s,
+                                      resume))  # fmt: skip
     start = time.perf_counter()
-    result = run_job(job, observers=observers, meshcat=viewer)
+    result = run_job(job, observers=observers, meshcat=viewer, events=events, resume=resume)
     wall = time.perf_counter() - start
     files["replay_first"], files["replay_last"] = replays.first_path, replays.last_path
 
     summary = summarise([result], STATION, settings.iterations, scenario.control_period_s)
     summary["switch_events"] = result.switch_events
+    summary["hardware"] = result.hardware
+    summary["faults"] = {str(k + 1): message for k, message in result.faults.items()}
+    summary["stopped_on_fault"] = result.stopped_on_fault
+    summary["resumed_at"] = resume.result.completed + 1 if resume is not None else None
     summary["scenario"] = str(settings.scenario)
     summary["overrides"] = settings.overrides
     summary["method"] = settings.method
@@ -175,7 +228,7 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     summary["versions"] = _versions()
     summary["wall_time_s"] = wall
     files["summary"] = out / "summary.json"
-    files["summary"].write_text(json.dumps(summary, indent=1, allow_nan=False))
+    files["summary"].write_text(json.dumps(json_safe(summary), indent=1, allow_nan=False))
     files["metrics"] = out / "metrics.csv"
     write_metrics_csv(result, progress.wall_s, files["metrics"])
     files["learning_curve"] = out / "learning_curve.png"

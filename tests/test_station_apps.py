@@ -4,6 +4,7 @@ the switch-event extraction, and one-line errors (exit 2) for a user's bad input
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -115,8 +116,8 @@ def test_switch_event_log_reads_the_station(tmp_path: Path) -> None:
     scenario = load_scenario("press_auto_reset")
     rig = build_scripted_rig(scenario, stroke_samples(task_stroke(scenario), 0.008))
     simulator = Simulator(rig.diagram)
-    log = SwitchEventLog(rig.station)
-    log.attach(SimpleNamespace(simulator=simulator))
+    log = SwitchEventLog()
+    log.attach(SimpleNamespace(simulator=simulator, rig=rig))
     for k in range(2):  # two episodes from the same start: one list of events each
         simulator.get_mutable_context().SetTime(0.0)
         rig.start_episode(simulator.get_mutable_context())
@@ -169,6 +170,17 @@ def test_reproduce_on_the_station(tmp_path: Path) -> None:
         (run_task, ["--scenario", PRESS, "--method", "magic"], ["--method", "magic", "sg_ilc"]),
         (run_task, ["--scenario", PRESS, "--method", "sg_ilc", "--override", "{learner: x}"],
          ["press_auto_reset.yaml", "learner"]),
+        (run_task, ["--scenario", PRESS, "--hardware", "--override",
+                    "{hardware_interface: {robot_ip: 10.1.2.3}}"],
+         ["press_auto_reset.yaml", "hardware_interface.robot_ip", "allow_non_loopback"]),
+        (run_task, ["--scenario", PRESS, "--hardware", "--override", "{control_period_s: 0.004}"],
+         ["hardware_interface.controller_rate_hz", "0.008 s"]),
+        (run_task, ["--scenario", PRESS, "--hardware", "--override",
+                    "{hardware_interface: {ft_source: !Nope {}}}"],
+         ["hardware_interface.ft_source", "!Nope", "!OptoForceEthernetConfig"]),
+        (run_task, ["--scenario", PRESS, "--hardware", "--override",
+                    "{hardware_interface: {robot_ip: 127.0.0.2, connect_timeout_s: 0.2}}"],
+         ["hardware_interface.robot_ip 127.0.0.2", "port 30004", "emulate_ur"]),
         (record_reference, ["--scenario", "nowhere.yaml"], ["nowhere.yaml", "not found"]),
         (record_reference, ["--scenario", PRESS, "--slowdown", "0.5"], ["--slowdown", ">= 1"]),
     ],
@@ -193,3 +205,52 @@ def test_command_line_error_is_one_line() -> None:
     done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "missing.yaml" in done.stderr, done.stderr
+
+
+def test_resume_goes_on_exactly_as_an_unbroken_run(run_dir: Path, tmp_path: Path) -> None:
+    # run_dir: 2 iterations of SG-ILC. Resumed to 3, it must equal a run of 3 from scratch:
+    # same RMSE and the same learner state after every iteration (noise is seeded by iteration).
+    resumed = tmp_path / "resumed"
+    shutil.copytree(run_dir, resumed)
+    assert run_task.main(["--resume", str(resumed), "--iterations", "3", "--quiet"]) == 0
+    unbroken = tmp_path / "unbroken"
+    argv = ["--scenario", PRESS, "--method", "sg_ilc", "--iterations", "3", "--out", str(unbroken)]
+    assert run_task.main([*argv, "--quiet"]) == 0
+    a, b = (json.loads((d / "checkpoint.json").read_text()) for d in (resumed, unbroken))
+    assert a["iterations_completed"] == b["iterations_completed"] == 3
+    assert a["rmse"] == b["rmse"]
+    assert a["state_sha256"] == b["state_sha256"] and len(set(a["state_sha256"])) == 3
+    assert len(a["switch_events"]) == len(a["wall_s"]) == 3
+    summary = json.loads((resumed / "summary.json").read_text())
+    run = summary["tasks"]["press_auto_reset"]["sg_ilc"]
+    assert summary["resumed_at"] == 3 and run["rmse"] == a["rmse"]
+    # The first episode's replay is the original run's, kept.
+    first = (resumed / "replay_first.html").read_bytes()
+    assert first == (run_dir / "replay_first.html").read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["--iterations", "2"], ["checkpoint.pkl", "nothing to resume", "--iterations > 2"]),
+        (["--iterations", "3", "--method", "cfdl_mfac"], ["--resume", "drop --method"]),
+    ],
+)  # fmt: skip
+def test_resume_errors_are_one_line(
+    run_dir: Path, argv: list[str], names: list[str], capsys: pytest.CaptureFixture
+) -> None:
+    before = (run_dir / "checkpoint.json").read_text()
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(run_task.PROG, lambda: run_task.main(["--resume", str(run_dir), *argv]))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and all(name in err for name in names), err
+    assert (run_dir / "checkpoint.json").read_text() == before  # nothing touched
+
+
+def test_resume_of_a_directory_without_checkpoint(tmp_path: Path, capsys) -> None:
+    (tmp_path / "scenario.yaml").write_text((SCENARIOS_DIR / "press_auto_reset.yaml").read_text())
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(run_task.PROG, lambda: run_task.main(["--resume", str(tmp_path), "--quiet"]))
+    assert exit_info.value.code == 2
+    assert "no checkpoint here" in capsys.readouterr().err

@@ -228,6 +228,16 @@ def validate_hardware_config(config: HardwareConfig) -> None:
         raise HardwareConfigError(str(err)) from None
 
 
+def describe_yaml_error(err: BaseException, section: str = "hardware") -> str:
+    """yaml_load_typed's error as one line; an unknown F/T tag lists the accepted tags."""
+    first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    tag = re.search(r"type tag value '([^']*)' did not match .* for '([^']*)'", first)
+    if tag:
+        tags = ", ".join(f"!{cls.__name__}" for cls in FT_KINDS)
+        first = f"{section}.{tag.group(2)}: unknown tag !{tag.group(1)}; accepted: {tags}"
+    return first
+
+
 def load_hardware_config(filename: str | None = None, data: str | None = None) -> HardwareConfig:
     """Load (from a YAML file or string) and validate; errors name the file and the field."""
     where = filename or "<string>"
@@ -237,12 +247,7 @@ def load_hardware_config(filename: str | None = None, data: str | None = None) -
         else:
             config = yaml_load_typed(schema=HardwareConfig, data=data or "{}")
     except RuntimeError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        tag = re.search(r"type tag value '([^']*)' did not match .* for '([^']*)'", first)
-        if tag:
-            tags = ", ".join(f"!{cls.__name__}" for cls in FT_KINDS)
-            first = f"hardware.{tag.group(2)}: unknown tag !{tag.group(1)}; accepted: {tags}"
-        raise HardwareConfigError(f"{where}: {first}") from None
+        raise HardwareConfigError(f"{where}: {describe_yaml_error(err)}") from None
     try:
         validate_hardware_config(config)
     except HardwareConfigError as err:

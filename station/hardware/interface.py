@@ -382,6 +382,7 @@ class UrRtdeDriver(LeafSystem):
         self.stop_reason = ""
         self.stop_events: list[tuple[str, object]] = []
         self.stop_duration_s = 0.0
+        self.stopped_at = math.nan
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle: object | None = None
         self._last_timestamp: float | None = None
@@ -635,6 +636,7 @@ class UrRtdeDriver(LeafSystem):
         if self._stopped or self._control is None:
             return
         started = time.perf_counter()
+        self.stopped_at = started  # perf_counter() when the stop sequence began
         self._stopped = True
         self.stop_reason = reason
         latched = np.zeros(ss.STATUS_SIZE) if status is None else np.array(status)

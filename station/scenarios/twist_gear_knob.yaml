@@ -34,10 +34,17 @@ servo:
   lookahead_time_constant_s: 0.05
 learner: admittance
 visualization: {meshcat: false, contact_visualizer: true, publish_period_s: 0.032}
-hardware: false
-hardware_interface:     # placeholder: the hardware interface is later work
-  robot_ip: 192.168.1.10
-  ft_source: optoforce_eth
-  ft_address: 192.168.1.11
+hardware: false         # true (or --hardware on the apps): run on the UR5 below instead of the simulation
+hardware_interface:     # station/hardware/config.py (HardwareConfig); checked only when hardware is true
+  # Loopback = the emulator: python -m apps.emulate_ur --scenario <this file> (a dry run).
+  # A real arm: its address and allow_non_loopback: true (README, "Running on the real UR5").
+  robot_ip: 127.0.0.1
+  allow_non_loopback: false
+  controller_rate_hz: 125.0   # CB3; 500 for an e-Series, with control_period_s: 0.002
   servoj_lookahead_s: 0.1
   servoj_gain: 300.0
+  ft_source: !OptoForceEthernetConfig {host: 127.0.0.1, port: 49152}
+  tool: {mass: 0.0, com: [0.0, 0.0, 0.0], sensor_rpy_in_tcp: [0.0, 0.0, 0.0]}
+  kinematics: {joint_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]}
+  safety: {max_force: 90.0, max_torque: 2.0, max_joint_speed: 1.0,
+           workspace_half_extents: [0.15, 0.15, 0.15]}

@@ -1,0 +1,108 @@
+"""Every emulated fault kind, end to end through the user's command: `python -m apps.run_task
+--hardware` (real ur_rtde) against `apps.emulate_ur --scenario` (the arm is the station's plant).
+
+The fault is injected in the middle of the second of three SG-ILC iterations of press_auto_reset.
+Each case checks what a user relies on: the run ends with exit status 3 and a one-line message
+naming the cause; iteration 1 was learned from and iteration 2 was not (the checkpoint's learner
+state after iteration 2 is the state after iteration 1, and differs from the initial one);
+iteration 3 never ran (a stopped arm is never resumed by itself); the aborted iteration's
+signals and the driver's tick log are saved; and the arm was stopped within one control period
+of the tick that showed the fault, with no servoJ from a flagged tick on.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import emulator_harness as harness
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = "station/scenarios/press_auto_reset.yaml"
+DT = 0.008
+#: Script time of the fault: episodes start ~0.3 s after the script upload and take ~2.3-2.6 s
+#: each with learning, replays and homing (iteration 2 measured at ~2.6-4.6 s), so 4.0 s falls
+#: in the second one's trial, with room for a slower machine.
+FAULT_AT_S = 4.0
+RUN_TIMEOUT_S = 90.0
+#: The emulator is not real time: on a loaded machine (CI, other simulations) its F/T packets
+#: are sometimes 20 ms late (the default staleness limit) and its RTDE packages 3 periods (the
+#: default stale_cycles); a dropout is still caught at 50 ms, frozen data after 6 periods.
+STALE_OVERRIDE = (
+    "{hardware_interface: {stale_cycles: 6, ft_source: !OptoForceEthernetConfig"
+    " {host: 127.0.0.1, port: 49152, stale_after_s: 0.05}}}"
+)
+#: kind → (duration, a word the stop message must contain).
+FAULTS = {
+    "ft_dropout": ("", "F/T stale"),
+    "ft_nan": ("", "F/T non-finite"),
+    "ft_spike": (":0.2", "force limit"),
+    "rtde_link_loss": ("", "link lost"),
+    "stale_data": (":1.0", "timestamp frozen"),
+    "protective_stop": ("", "protective stop"),
+    "program_stopped": ("", "program not running"),
+    "latency_jitter": (":2.0", "timestamp frozen"),
+}
+
+
+def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, str]:
+    duration, _ = FAULTS[kind]
+    fault = f"{kind}@{FAULT_AT_S}{duration}"
+    command = [sys.executable, "-m", "apps.run_task", "--scenario", SCENARIO, "--method",
+               "sg_ilc", "--iterations", "3", "--out", str(out), "--hardware", "--quiet",
+               "--override", STALE_OVERRIDE]  # fmt: skip
+    for attempt in range(2):
+        with harness.emulator_process(
+            "--scenario", SCENARIO, "--fault", fault, duration_s=120, start_timeout_s=30.0,
+            stop_timeout_s=5.0,
+        ) as log:  # fmt: skip
+            try:
+                done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True,
+                                      timeout=RUN_TIMEOUT_S)  # fmt: skip
+            except subprocess.TimeoutExpired:
+                pytest.fail(f"run_task hung with {fault}\n{harness.read_log(log)}")
+            log_text = harness.read_log(log)
+        log.unlink(missing_ok=True)
+        # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
+        # loss (tests/test_hardware_interface.py); that says nothing about our code: once more.
+        if done.returncode >= 0 or attempt == 1:
+            break
+    return done, log_text
+
+
+@pytest.mark.parametrize("kind", list(FAULTS))
+def test_fault_stops_the_run_within_a_period_and_nothing_is_learned(
+    kind: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    done, log_text = run_with_fault(kind, out)
+    context = f"{kind}: exit {done.returncode}\n{done.stderr[-3000:]}\n{log_text[-2000:]}"
+    assert done.returncode == 3, context
+    message = done.stderr.strip().splitlines()[-1]
+    assert message.startswith("run_task: stopped at iteration 2: "), context
+    assert FAULTS[kind][1] in message, context
+    assert "Traceback" not in done.stderr, context
+
+    record = json.loads((out / "checkpoint.json").read_text())
+    assert record["iterations_completed"] == 2 and record["aborted"] == [2], record
+    assert record["stopped_on_fault"] and FAULTS[kind][1] in record["faults"]["2"]
+    digests = record["state_sha256"]
+    assert digests[1] == digests[0] != record["initial_state_sha256"], record
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["hardware"] and summary["stopped_on_fault"]
+    aborted = np.load(out / "aborted_2.npz")
+    assert aborted["measured"].shape[1] == 3
+
+    ticks = np.load(out / "hardware_ticks.npz")
+    status, sent, host = ticks["status_bits"], ticks["servoj_sent"], ticks["host_time"]
+    stopped_at = float(ticks["stopped_at"])
+    # The stop sequence began within one period (slack for a loaded CI) of the last tick, which
+    # is where the fault showed: a driver flag stops the arm in that tick (no servoJ), a
+    # supervisor trip (force limit) right after it, before another tick runs.
+    assert np.isfinite(stopped_at) and host[-1] <= stopped_at
+    assert stopped_at - host[-1] < DT + 0.004, stopped_at - host[-1]
+    assert np.all(status[:-1] == 0) and np.all(sent[:-1] > 0.5), (status[-3:], sent[-3:])
+    if status[-1] > 0:
+        assert sent[-1] < 0.5  # flagged: nothing commanded in that tick
