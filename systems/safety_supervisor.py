@@ -192,27 +192,47 @@ def validate_safety_config(config: SafetyConfig, prefix: str = "") -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def dh_tool_position(
-    q: Sequence[float],
-    d: Sequence[float],
-    a: Sequence[float],
-    alpha: Sequence[float],
-    tool_offset: Sequence[float] = (0.0, 0.0, 0.0),
-) -> np.ndarray:
-    """Position of `tool_offset` (flange frame) in the base frame, standard DH chain.
+def dh_rows(
+    d: Sequence[float], a: Sequence[float], alpha: Sequence[float]
+) -> tuple[tuple[float, float, float, float], ...]:
+    """(d, a, cos alpha, sin alpha) per joint: the constant part of the DH chain."""
+    return tuple(
+        (float(di), float(ai), math.cos(al), math.sin(al))
+        for di, ai, al in zip(d, a, alpha, strict=True)
+    )
 
-    Scalar arithmetic on purpose: it runs twice per control tick and numpy's per-call overhead
-    on 3x3 products would dominate (about 5x slower)."""
-    # Rows of the accumulated rotation and the accumulated position.
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    px = py = pz = 0.0
-    for theta, di, ai, al in zip(q, d, a, alpha, strict=True):
-        ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(al), math.sin(al)
+
+def _dh_point(
+    q: Sequence[float],
+    rows: tuple[tuple[float, float, float, float], ...],
+    tx: float,
+    ty: float,
+    tz: float,
+) -> tuple[float, float, float]:
+    """dh_tool_position on a `dh_rows` table, as three floats.
+
+    The first joint starts from the identity and, with no tool offset, the last joint's
+    rotation is never used: both are skipped. That only drops products with an exact 1 or 0
+    (the same values, up to the sign of a zero)."""
+    cos, sin = math.cos, math.sin
+    (d0, a0, ca, sa), *rest = rows
+    ct, st = cos(q[0]), sin(q[0])
+    # After joint 0 (from the identity): p = [a ct, a st, d], R = the joint's own rotation.
+    px, py, pz = a0 * ct, a0 * st, d0
+    r00, r01, r02 = ct, -st * ca, st * sa
+    r10, r11, r12 = st, ct * ca, -ct * sa
+    r20, r21, r22 = 0.0, sa, ca
+    no_tool = tx == 0.0 and ty == 0.0 and tz == 0.0
+    last = len(rest) - 1
+    for i, (theta, (di, ai, ca, sa)) in enumerate(zip(q[1:], rest, strict=True)):
+        ct, st = cos(theta), sin(theta)
         # p += R [a ct, a st, d]
         lx, ly, lz = ai * ct, ai * st, di
         px += r00 * lx + r01 * ly + r02 * lz
         py += r10 * lx + r11 * ly + r12 * lz
         pz += r20 * lx + r21 * ly + r22 * lz
+        if i == last and no_tool:
+            return px, py, pz
         # R = R [[ct, -st ca, st sa], [st, ct ca, -ct sa], [0, sa, ca]]
         r00, r01, r02 = (
             r00 * ct + r01 * st,
@@ -229,14 +249,26 @@ def dh_tool_position(
             -r20 * st * ca + r21 * ct * ca + r22 * sa,
             r20 * st * sa - r21 * ct * sa + r22 * ca,
         )
-    tx, ty, tz = (float(v) for v in tool_offset)
-    return np.array(
-        [
-            px + r00 * tx + r01 * ty + r02 * tz,
-            py + r10 * tx + r11 * ty + r12 * tz,
-            pz + r20 * tx + r21 * ty + r22 * tz,
-        ]
+    return (
+        px + r00 * tx + r01 * ty + r02 * tz,
+        py + r10 * tx + r11 * ty + r12 * tz,
+        pz + r20 * tx + r21 * ty + r22 * tz,
     )
+
+
+def dh_tool_position(
+    q: Sequence[float],
+    d: Sequence[float],
+    a: Sequence[float],
+    alpha: Sequence[float],
+    tool_offset: Sequence[float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """Position of `tool_offset` (flange frame) in the base frame, standard DH chain.
+
+    Scalar arithmetic on purpose: it runs twice per control tick and numpy's per-call overhead
+    on 3x3 products would dominate (about 5x slower)."""
+    tx, ty, tz = (float(v) for v in tool_offset)
+    return np.array(_dh_point([float(v) for v in q], dh_rows(d, a, alpha), tx, ty, tz))
 
 
 def box_violation(point: np.ndarray, center: np.ndarray, half_extents: np.ndarray) -> float:
@@ -261,6 +293,111 @@ class CheckInputs:
     status: np.ndarray
 
 
+def _all_finite(values: Sequence[float]) -> bool:
+    isfinite = math.isfinite
+    for v in values:
+        if not isfinite(v):
+            return False
+    return True
+
+
+def _max_abs_diff(a: Sequence[float], b: Sequence[float]) -> float:
+    """max |a - b| with numpy's NaN propagation (NaN if any difference is NaN)."""
+    out = -math.inf
+    for x, y in zip(a, b, strict=True):
+        d = abs(x - y)
+        if d != d:
+            return math.nan
+        if d > out:
+            out = d
+    return out
+
+
+def _box_excess(point: Sequence[float], center: Sequence[float], half: Sequence[float]) -> float:
+    """box_violation on floats."""
+    ex = [abs(p - c) - h for p, c, h in zip(point, center, half, strict=True)]
+    if not _all_finite(ex):
+        return math.nan
+    return max(max(ex), 0.0)
+
+
+class _Checks:
+    """`evaluate_checks` with the configuration turned into floats once (the per-tick path).
+
+    The checks work on Python floats: on 6-vectors, numpy's per-call overhead is most of the
+    cost. Same arithmetic, same order, same NaN handling as the array formulas they replace."""
+
+    def __init__(self, config: SafetyConfig) -> None:
+        self.dt = float(config.control_period_s)
+        self.max_force = float(config.max_force)
+        self.max_torque = float(config.max_torque)
+        self.max_joint_speed = float(config.max_joint_speed)
+        self.stale_allowed = config.stale_cycles_allowed
+        self.half = [float(v) for v in config.workspace_half_extents]
+        self.rows = dh_rows(config.dh_d, config.dh_a, config.dh_alpha)
+        self.tool = tuple(float(v) for v in config.tool_offset)
+
+    def tool_position(self, q: Sequence[float]) -> tuple[float, float, float]:
+        return _dh_point(q, self.rows, *self.tool)
+
+    def run(
+        self,
+        command: list[float],
+        q: list[float],
+        qd: list[float],
+        wrench: list[float],
+        status: list[float],
+        previous: list[float],
+        stale_counts: list[float],
+        center: list[float],
+    ) -> tuple[list[float], list[float], list[float]]:
+        """(flags, values, counts) as lists; see evaluate_checks."""
+        flags = [0.0] * N_FAULTS
+        values = [0.0] * N_FAULTS
+        for index in range(min(len(status), STATUS_SIZE)):
+            # NaN in a flag means the status itself is broken: treat it as set.
+            if not status[index] < 0.5:
+                flags[index] = values[index] = 1.0
+        # A station reports an invalid sample's wrench as NaN: the F/T flags explain it.
+        ft_flagged = bool(flags[FT_STALE] or flags[FT_NONFINITE] or flags[FT_INVALID])
+        counts = list(stale_counts)
+        for slot, index in enumerate(STALE_FLAGS):
+            counts[slot] = counts[slot] + 1.0 if flags[index] else 0.0
+            values[index] = counts[slot]
+            flags[index] = 1.0 if counts[slot] > self.stale_allowed else 0.0
+
+        if not _all_finite(wrench):
+            if not ft_flagged:
+                flags[FT_NONFINITE] = values[FT_NONFINITE] = 1.0
+        else:
+            fx, fy, fz, tx, ty, tz = wrench
+            force = math.sqrt(fx * fx + fy * fy + fz * fz)
+            torque = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if force > self.max_force:
+                flags[FORCE_LIMIT], values[FORCE_LIMIT] = 1.0, force
+            if torque > self.max_torque:
+                flags[TORQUE_LIMIT], values[TORQUE_LIMIT] = 1.0, torque
+
+        if not (_all_finite(command) and _all_finite(q) and _all_finite(qd)):
+            flags[NONFINITE_INPUT] = values[NONFINITE_INPUT] = 1.0
+            return flags, values, counts
+
+        speed = _max_abs_diff(command, previous) / self.dt
+        if speed > self.max_joint_speed:
+            flags[JOINT_SPEED], values[JOINT_SPEED] = 1.0, speed
+
+        outside = max(
+            _box_excess(self.tool_position(joints), center, self.half) for joints in (command, q)
+        )
+        if outside > 0.0:
+            flags[WORKSPACE], values[WORKSPACE] = 1.0, outside
+        return flags, values, counts
+
+
+def _floats(values: object) -> list[float]:
+    return np.asarray(values, dtype=float).ravel().tolist()
+
+
 def evaluate_checks(
     config: SafetyConfig,
     inputs: CheckInputs,
@@ -273,52 +410,17 @@ def evaluate_checks(
     Returns (flags, values, stale_counts): flags (N_FAULTS,) 0/1, the value behind each flag
     (for the message), and the updated consecutive-tick counts of the STALE_FLAGS.
     """
-    flags = np.zeros(N_FAULTS)
-    values = np.zeros(N_FAULTS)
-    status = np.asarray(inputs.status, dtype=float)
-    for index in range(min(status.size, STATUS_SIZE)):
-        # NaN in a flag means the status itself is broken: treat it as set.
-        if not status[index] < 0.5:
-            flags[index] = values[index] = 1.0
-    # A station reports an invalid sample's wrench as NaN: the F/T flags explain it.
-    ft_flagged = bool(flags[FT_STALE] or flags[FT_NONFINITE] or flags[FT_INVALID])
-    counts = np.array(stale_counts, dtype=float)
-    for slot, index in enumerate(STALE_FLAGS):
-        counts[slot] = counts[slot] + 1.0 if flags[index] else 0.0
-        values[index] = counts[slot]
-        flags[index] = 1.0 if counts[slot] > config.stale_cycles_allowed else 0.0
-
-    wrench = np.asarray(inputs.wrench, dtype=float)
-    if not np.all(np.isfinite(wrench)):
-        if not ft_flagged:
-            flags[FT_NONFINITE] = values[FT_NONFINITE] = 1.0
-    else:
-        force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
-        if force > config.max_force:
-            flags[FORCE_LIMIT], values[FORCE_LIMIT] = 1.0, force
-        if torque > config.max_torque:
-            flags[TORQUE_LIMIT], values[TORQUE_LIMIT] = 1.0, torque
-
-    command = np.asarray(inputs.command, dtype=float)
-    q = np.asarray(inputs.q, dtype=float)
-    finite = all(np.all(np.isfinite(x)) for x in (command, q, np.asarray(inputs.qd)))
-    if not finite:
-        flags[NONFINITE_INPUT] = values[NONFINITE_INPUT] = 1.0
-        return flags, values, counts
-
-    speed = commanded_speed(command, previous_command, config.control_period_s)
-    if speed > config.max_joint_speed:
-        flags[JOINT_SPEED], values[JOINT_SPEED] = 1.0, speed
-
-    half = np.asarray(config.workspace_half_extents, dtype=float)
-    dh = (config.dh_d, config.dh_a, config.dh_alpha)
-    outside = max(
-        box_violation(dh_tool_position(joints, *dh, config.tool_offset), workspace_center, half)
-        for joints in (command, q)
+    flags, values, counts = _Checks(config).run(
+        _floats(inputs.command),
+        _floats(inputs.q),
+        _floats(inputs.qd),
+        _floats(inputs.wrench),
+        _floats(inputs.status),
+        _floats(previous_command),
+        _floats(stale_counts),
+        _floats(workspace_center),
     )
-    if outside > 0.0:
-        flags[WORKSPACE], values[WORKSPACE] = 1.0, outside
-    return flags, values, counts
+    return np.array(flags), np.array(values), np.array(counts)
 
 
 def hold_step(
@@ -369,12 +471,21 @@ class _Evaluation:
     center: np.ndarray
     trip_time: float
     tripped: bool
+    state: np.ndarray  # the next discrete state (the fields above are views of it)
 
 
 def _empty_evaluation() -> _Evaluation:
-    zeros6 = np.zeros(6)
+    state = np.zeros(_STATE_SIZE)
     return _Evaluation(
-        np.zeros(N_FAULTS), np.zeros(N_FAULTS), zeros6, zeros6, np.zeros(2), np.zeros(3), 0.0, False
+        state[_FAULTS],
+        state[_VALUES],
+        state[_Q],
+        state[_V],
+        state[_COUNTS],
+        state[_CENTER],
+        0.0,
+        False,
+        state,
     )
 
 
@@ -399,6 +510,7 @@ class SafetySupervisor(LeafSystem):
         if not 1 <= status_size <= STATUS_SIZE:
             raise ValueError(f"status_size = {status_size}; accepted: 1..{STATUS_SIZE}")
         self._config = config
+        self._checks = _Checks(config)
         self._dt = float(config.control_period_s)
         self._command = self.DeclareVectorInputPort("ur5.position_command", 6)
         self._q = self.DeclareVectorInputPort("ur5.position_measured", 6)
@@ -439,64 +551,81 @@ class SafetySupervisor(LeafSystem):
 
     def _calc_evaluation(self, context: Context, value: AbstractValue) -> None:
         cfg = self._config
-        # A copy: the cached evaluation must not alias the context's state memory.
-        x = np.array(context.get_discrete_state(self._state).get_value())
-        inputs = CheckInputs(
-            command=self._command.Eval(context),
-            q=self._q.Eval(context),
-            qd=self._qd.Eval(context),
-            wrench=self._wrench.Eval(context),
-            status=self._status.Eval(context),
-        )
+        checks = self._checks
+        # Lists (copies): the cached evaluation must not alias the context's state memory, and
+        # the checks run on Python floats (numpy's per-call overhead dominates on 6-vectors).
+        x = context.get_discrete_state(self._state).get_value().tolist()
+        command_in = self._command.Eval(context).tolist()
+        q = self._q.Eval(context).tolist()
         primed = x[_PRIMED] > 0.5
-        q_finite = bool(np.all(np.isfinite(inputs.q)))
         if primed:
             previous, velocity, center = x[_Q], x[_V], x[_CENTER]
         else:
             # First tick: the arm is where it was measured, at rest.
-            previous = inputs.q.copy() if q_finite else x[_Q]
-            velocity = np.zeros(6)
+            q_finite = _all_finite(q)
+            previous = list(q) if q_finite else x[_Q]
+            velocity = [0.0] * 6
             if cfg.workspace_center is not None:
-                center = np.asarray(cfg.workspace_center, dtype=float)
+                center = [float(v) for v in cfg.workspace_center]
             elif q_finite:
-                dh = (cfg.dh_d, cfg.dh_a, cfg.dh_alpha)
-                center = dh_tool_position(inputs.q, *dh, cfg.tool_offset)
+                center = list(checks.tool_position(q))
             else:
                 center = x[_CENTER]
-        new, values, counts = evaluate_checks(cfg, inputs, previous, x[_COUNTS], center)
+        new, values, counts = checks.run(
+            command_in,
+            q,
+            self._qd.Eval(context).tolist(),
+            self._wrench.Eval(context).tolist(),
+            self._status.Eval(context).tolist(),
+            previous,
+            x[_COUNTS],
+            center,
+        )
         latched = x[_FAULTS]
-        already = bool(np.any(latched > 0.5))
+        already = any(v > 0.5 for v in latched)
         # Only the faults of the trip tick are latched: after it, the hold command departs from
         # the controller's command and the stop sequence stops the script, which would add
         # consequences (joint speed, program not running) to the causes.
         faults = latched if already else new
-        tripped = bool(np.any(faults > 0.5))
+        tripped = any(v > 0.5 for v in faults)
         if tripped:
-            command, velocity = hold_step(previous, velocity, cfg.stop_deceleration, self._dt)
-            values = x[_VALUES] if already else np.where(new > 0.5, values, 0.0)
+            hold_q, hold_v = hold_step(
+                np.array(previous), np.array(velocity), cfg.stop_deceleration, self._dt
+            )
+            command, velocity = hold_q.tolist(), hold_v.tolist()
+            if already:
+                values = x[_VALUES]
+            else:
+                values = [v if f > 0.5 else 0.0 for f, v in zip(new, values, strict=True)]
             trip_time = float(x[_TRIP_TIME]) if already else context.get_time()
         else:
-            command = np.array(inputs.command, dtype=float)
-            velocity = np.clip(
-                (command - previous) / self._dt, -cfg.max_joint_speed, cfg.max_joint_speed
-            )
-            values = np.zeros(N_FAULTS)
+            command = command_in
+            dt, limit = self._dt, cfg.max_joint_speed
+            # np.clip((command - previous) / dt, -limit, limit), NaN kept.
+            velocity = [
+                min(max((c - p) / dt, -limit), limit)
+                for c, p in zip(command, previous, strict=True)
+            ]
+            values = [0.0] * N_FAULTS
             trip_time = 0.0
+        # The next state in one vector (its layout, _Q ... _TRIP_TIME); the fields are views.
+        state = np.array(command + velocity + faults + values + counts + center + [1.0, trip_time])
         value.set_value(
-            _Evaluation(faults, values, command, velocity, counts, center, trip_time, tripped)
+            _Evaluation(
+                state[_FAULTS],
+                state[_VALUES],
+                state[_Q],
+                state[_V],
+                state[_COUNTS],
+                state[_CENTER],
+                trip_time,
+                tripped,
+                state,
+            )
         )
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        ev = self._evaluate(context)
-        x = discrete_state.get_mutable_vector(self._state).get_mutable_value()
-        x[_Q] = ev.command
-        x[_V] = ev.velocity
-        x[_FAULTS] = ev.faults
-        x[_VALUES] = ev.values
-        x[_COUNTS] = ev.counts
-        x[_CENTER] = ev.center
-        x[_PRIMED] = 1.0
-        x[_TRIP_TIME] = ev.trip_time
+        discrete_state.get_mutable_vector(self._state).SetFromVector(self._evaluate(context).state)
 
     def _calc_position(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._evaluate(context).command)
@@ -514,6 +643,8 @@ class SafetySupervisor(LeafSystem):
 
         `context` is this system's context (use GetMyContextFromRoot on a Diagram's)."""
         ev = self._evaluate(context)
+        if not ev.tripped:  # the common case, every step of a runner that watches for faults
+            return ""
         return format_fault_message(ev.faults, ev.values, ev.trip_time)
 
     def faults(self, context: Context) -> list[str]:

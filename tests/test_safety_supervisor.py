@@ -406,3 +406,104 @@ def test_per_tick_cost() -> None:
         f"\nsupervisor tick (5 FixValue, output Eval, update): p50 {p50:.0f} us, p99 {p99:.0f} us"
     )
     assert p50 < 2000.0
+
+
+# ------------------------------------------------------------------ fast path = array formulas
+
+
+def _array_checks(cfg, inputs, previous, stale_counts, center):
+    """The checks as numpy array formulas (the supervisor's former implementation): the oracle
+    of the scalar per-tick path."""
+    flags, values = np.zeros(ss.N_FAULTS), np.zeros(ss.N_FAULTS)
+    status = np.asarray(inputs.status, dtype=float)
+    for index in range(min(status.size, ss.STATUS_SIZE)):
+        if not status[index] < 0.5:
+            flags[index] = values[index] = 1.0
+    ft_flagged = bool(flags[ss.FT_STALE] or flags[ss.FT_NONFINITE] or flags[ss.FT_INVALID])
+    counts = np.array(stale_counts, dtype=float)
+    for slot, index in enumerate(ss.STALE_FLAGS):
+        counts[slot] = counts[slot] + 1.0 if flags[index] else 0.0
+        values[index] = counts[slot]
+        flags[index] = 1.0 if counts[slot] > cfg.stale_cycles_allowed else 0.0
+    wrench = np.asarray(inputs.wrench, dtype=float)
+    if not np.all(np.isfinite(wrench)):
+        if not ft_flagged:
+            flags[ss.FT_NONFINITE] = values[ss.FT_NONFINITE] = 1.0
+    else:
+        force, torque = np.linalg.norm(wrench[:3]), np.linalg.norm(wrench[3:])
+        if force > cfg.max_force:
+            flags[ss.FORCE_LIMIT], values[ss.FORCE_LIMIT] = 1.0, force
+        if torque > cfg.max_torque:
+            flags[ss.TORQUE_LIMIT], values[ss.TORQUE_LIMIT] = 1.0, torque
+    command, q = np.asarray(inputs.command), np.asarray(inputs.q)
+    if not all(np.all(np.isfinite(x)) for x in (command, q, np.asarray(inputs.qd))):
+        flags[ss.NONFINITE_INPUT] = values[ss.NONFINITE_INPUT] = 1.0
+        return flags, values, counts
+    speed = float(np.max(np.abs(command - previous)) / cfg.control_period_s)
+    if speed > cfg.max_joint_speed:
+        flags[ss.JOINT_SPEED], values[ss.JOINT_SPEED] = 1.0, speed
+    half = np.asarray(cfg.workspace_half_extents, dtype=float)
+    dh = (cfg.dh_d, cfg.dh_a, cfg.dh_alpha)
+    outside = max(
+        ss.box_violation(ur5_tool(joints, dh, cfg.tool_offset), center, half)
+        for joints in (command, q)
+    )
+    if outside > 0.0:
+        flags[ss.WORKSPACE], values[ss.WORKSPACE] = 1.0, outside
+    return flags, values, counts
+
+
+def ur5_tool(q, dh, tool_offset) -> np.ndarray:
+    """Standard DH chain with 4x4 matrices (independent of the scalar code)."""
+    T = np.eye(4)
+    for theta, d, a, alpha in zip(q, *dh, strict=True):
+        ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+        T = T @ np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0, sa, ca, d],
+                [0, 0, 0, 1],
+            ]
+        )
+    return (T @ np.r_[tool_offset, 1.0])[:3]
+
+
+def test_scalar_checks_match_the_array_formulas_on_random_inputs() -> None:
+    """Flags and stale counts exactly, values to rounding (the FK is computed two ways), with
+    NaN/inf in every input, short and NaN status vectors, every limit crossed now and then."""
+    rng = np.random.default_rng(7)
+    for _ in range(3000):
+        cfg = ss.SafetyConfig(
+            stale_cycles_allowed=int(rng.integers(0, 3)),
+            max_force=float(rng.uniform(1.0, 100.0)),
+            max_torque=float(rng.uniform(0.1, 3.0)),
+            max_joint_speed=float(rng.uniform(0.1, 2.0)),
+            tool_offset=list(rng.uniform(-0.1, 0.1, 3)) if rng.random() < 0.3 else [0.0] * 3,
+        )
+
+        def vec(n: int, scale: float, p_bad: float = 0.05) -> np.ndarray:
+            v = rng.normal(0.0, scale, n)
+            if rng.random() < p_bad:
+                v[rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf])
+            return v
+
+        previous = HOME + vec(6, 0.05, 0.02)
+        if rng.random() < 0.5:
+            status = (rng.random(int(rng.integers(1, 9))) < 0.1).astype(float)
+        else:
+            status = np.where(rng.random(8) < 0.05, np.nan, 0.0)
+        inputs = ss.CheckInputs(
+            command=previous + vec(6, 0.01),
+            q=HOME + vec(6, 0.05),
+            qd=vec(6, 0.1),
+            wrench=vec(6, 30.0),
+            status=status,
+        )
+        counts = rng.integers(0, 3, 2).astype(float)
+        center = ur5_tool(HOME, (cfg.dh_d, cfg.dh_a, cfg.dh_alpha), [0, 0, 0])
+        center = center + rng.normal(0.0, 0.1, 3)
+        want = _array_checks(cfg, inputs, previous, counts, center)
+        got = ss.evaluate_checks(cfg, inputs, previous, counts, center)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[2], want[2])
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-12, atol=1e-15)

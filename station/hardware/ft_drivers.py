@@ -14,6 +14,7 @@ pure functions at the end of the module.
 import abc
 import ipaddress
 import math
+import operator
 import socket
 import struct
 import threading
@@ -154,13 +155,19 @@ def counts_to_wrench(
 ) -> tuple[np.ndarray, str]:
     """Scale raw counts; a railed count (`sentinel`, the integer type's minimum, which no
     calibrated reading can take) or a non-finite result is reported through the reason."""
-    raw = np.asarray(counts, dtype=float)
-    scale = np.asarray(per_unit, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        wrench = raw / scale
-    if any(int(c) == sentinel for c in counts):
+    try:
+        # Python floats: the same IEEE division, without numpy's per-call overhead (this runs
+        # for every packet, in the receiver thread, which shares the GIL with the control tick).
+        values = list(map(operator.truediv, map(float, counts), map(float, per_unit)))
+    except ZeroDivisionError:
+        raw = np.asarray(counts, dtype=float)
+        scale = np.asarray(per_unit, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = (raw / scale).tolist()
+    wrench = np.array(values)
+    if sentinel in counts:
         return wrench, "non-finite (railed count)"
-    if not np.all(np.isfinite(wrench)):
+    if not all(map(math.isfinite, values)):
         return wrench, "non-finite"
     return wrench, ""
 

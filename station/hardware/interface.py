@@ -54,9 +54,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.geometry import Meshcat, MeshcatVisualizer, SceneGraph
-from pydrake.math import RollPitchYaw, RotationMatrix
+from pydrake.math import RollPitchYaw
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import (
@@ -100,7 +99,15 @@ TICK_LOG_COLUMNS = (
     "status_bits",
     "servoj_sent",
     "compute_s",
+    "observe_s",
+    "wait_start",
+    "wait_end",
+    "wait_start_cpu",
+    "wait_end_cpu",
 )
+
+
+_NAN6 = (math.nan,) * 6
 
 
 class HardwareConnectionError(ValueError):
@@ -114,7 +121,8 @@ class HardwareConnectionError(ValueError):
 
 @dataclass
 class RtdeReading:
-    """One tick's reading of the controller (robot units: rad, m, axis-angle, s)."""
+    """One tick's reading of the controller (robot units: rad, m, axis-angle, s). `tcp_pose` is
+    NaN in the ticks that do not need it (F/T in the sensor's axes and no tool weight)."""
 
     q: np.ndarray
     qd: np.ndarray
@@ -171,11 +179,21 @@ def status_from_ft(sample: ft.FtSample) -> np.ndarray:
 
 
 def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
-    """UR axis-angle [rx, ry, rz] → rotation matrix."""
-    angle = float(np.linalg.norm(rotvec))
+    """UR axis-angle [rx, ry, rz] → rotation matrix (Rodrigues' formula)."""
+    rx, ry, rz = (float(v) for v in rotvec)
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
     if angle < 1e-12:
         return np.eye(3)
-    return RotationMatrix(AngleAxis(angle, np.asarray(rotvec) / angle)).matrix()
+    x, y, z = rx / angle, ry / angle, rz / angle
+    c, s = math.cos(angle), math.sin(angle)
+    t = 1.0 - c
+    return np.array(
+        [
+            [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+            [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+            [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+        ]
+    )
 
 
 @dataclass
@@ -201,8 +219,10 @@ def environment_wrench(
     """
     if not sample.valid:
         return np.full(6, np.nan)
-    R_BS = R_BT @ R_TS
     wrench = np.asarray(sample.wrench, dtype=float)
+    if not base_axes and tool.mass == 0.0:
+        return wrench  # in the sensor's axes already, nothing to compensate: no rotation needed
+    R_BS = R_BT @ R_TS
     if base_axes:
         wrench = np.concatenate([R_BS.T @ wrench[:3], R_BS.T @ wrench[3:]])
     if tool.mass == 0.0:
@@ -356,6 +376,8 @@ class UrRtdeDriver(LeafSystem):
         self._R_TS = RollPitchYaw(config.tool.sensor_rpy_in_tcp).ToRotationMatrix().matrix()
         self._tool = ToolLoad(config.tool.mass, np.asarray(config.tool.com, dtype=float))
         self._base_axes = isinstance(config.ft_source, ft.RtdeTcpForceConfig)
+        # The wrench needs the TCP orientation only in base axes or with a tool weight.
+        self._needs_pose = self._base_axes or self._tool.mass != 0.0
         self._R_BS_at_bias: np.ndarray | None = None
 
         self._command = self.DeclareVectorInputPort("ur5.position", 6)
@@ -385,6 +407,10 @@ class UrRtdeDriver(LeafSystem):
         self.stopped_at = math.nan
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle: object | None = None
+        # When this tick's waitPeriod started and ended (NaN: no wait, e.g. an episode's first),
+        # on the clock and on the ticking thread's CPU clock.
+        self._wait_start = self._wait_end = math.nan
+        self._wait_start_cpu = self._wait_end_cpu = math.nan
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
         self.servoj_count = 0
@@ -504,12 +530,14 @@ class UrRtdeDriver(LeafSystem):
 
     # ---------------------------------------------------------------- the cycle
 
-    def _read(self) -> RtdeReading:
+    def _read(self, with_pose: bool = True) -> RtdeReading:
+        """One getter call per quantity; the TCP pose only `with_pose` (else NaN)."""
         receive, control = self._receive, self._control
+        pose = receive.getActualTCPPose() if with_pose else _NAN6  # type: ignore[attr-defined]
         return RtdeReading(
-            q=np.asarray(receive.getActualQ(), dtype=float),  # type: ignore[attr-defined]
-            qd=np.asarray(receive.getActualQd(), dtype=float),  # type: ignore[attr-defined]
-            tcp_pose=np.asarray(receive.getActualTCPPose(), dtype=float),  # type: ignore[attr-defined]
+            q=np.array(receive.getActualQ(), dtype=float),  # type: ignore[attr-defined]
+            qd=np.array(receive.getActualQd(), dtype=float),  # type: ignore[attr-defined]
+            tcp_pose=np.array(pose, dtype=float),
             timestamp=float(receive.getTimestamp()),  # type: ignore[attr-defined]
             safety_bits=int(receive.getSafetyStatusBits()),  # type: ignore[attr-defined]
             runtime_state=int(receive.getRuntimeState()),  # type: ignore[attr-defined]
@@ -517,22 +545,31 @@ class UrRtdeDriver(LeafSystem):
             control_connected=bool(control.isConnected()),  # type: ignore[attr-defined]
         )
 
-    def _observe(self) -> tuple[RtdeReading, ft.FtSample, np.ndarray, np.ndarray]:
-        """Read everything once; returns (reading, sample, status, wrench)."""
-        reading = self._read()
+    def _observe(
+        self, with_pose: bool | None = None
+    ) -> tuple[RtdeReading, ft.FtSample, np.ndarray, np.ndarray]:
+        """Read everything once; returns (reading, sample, status, wrench). The TCP pose is read
+        only when the wrench needs it (base axes or tool weight) or `with_pose`."""
+        if with_pose is None:
+            with_pose = self._needs_pose
+        reading = self._read(with_pose)
         sample = self._ft.latest()  # type: ignore[union-attr]
         if self._last_timestamp is not None and reading.timestamp == self._last_timestamp:
             self._frozen_ticks += 1
         else:
             self._frozen_ticks = 0
         self._last_timestamp = reading.timestamp
-        status = np.maximum(
-            status_from_reading(reading, self._frozen_ticks, self.config.stale_cycles),
-            status_from_ft(sample),
-        )
-        R_BT = rotation_from_rotvec(reading.tcp_pose[3:])
+        status = status_from_reading(reading, self._frozen_ticks, self.config.stale_cycles)
+        if not sample.valid:
+            status = np.maximum(status, status_from_ft(sample))
+        R_BT = rotation_from_rotvec(reading.tcp_pose[3:]) if self._needs_pose else None
         wrench = environment_wrench(
-            sample, self._base_axes, R_BT, self._R_TS, self._tool, self._R_BS_at_bias
+            sample,
+            self._base_axes,
+            R_BT,  # type: ignore[arg-type]
+            self._R_TS,
+            self._tool,
+            self._R_BS_at_bias,
         )
         return reading, sample, status, wrench
 
@@ -556,10 +593,16 @@ class UrRtdeDriver(LeafSystem):
 
     def _tick(self, context: Context, state: DiscreteValues) -> None:
         control = self._control
+        self._wait_start = self._wait_end = math.nan
+        self._wait_start_cpu = self._wait_end_cpu = math.nan
         if control is not None and not self._stopped and self.config.pacing == "wait_period":
             # Outside the lock: waiting is not I/O, and the idle keeper must not queue behind it.
             if self._t_cycle is not None:
+                self._wait_start_cpu = time.thread_time()
+                self._wait_start = self._clock()
                 control.waitPeriod(self._t_cycle)  # type: ignore[attr-defined]
+                self._wait_end = self._clock()
+                self._wait_end_cpu = time.thread_time()
             self._t_cycle = control.initPeriod()  # type: ignore[attr-defined]
         with self._io_lock:
             self._tick_locked(context, state)
@@ -573,8 +616,9 @@ class UrRtdeDriver(LeafSystem):
         control = self._control
         started = self._clock()
         reading, sample, status, wrench = self._observe()
+        observed = self._clock() - started
         sent = False
-        if np.any(status > 0.5):
+        if (status > 0.5).any():
             compute = self._clock() - started
             self.stop("station.status: " + ", ".join(ss.fault_names(status)), status)
         elif self._stop_request.Eval(context)[0] > 0.5:
@@ -582,7 +626,7 @@ class UrRtdeDriver(LeafSystem):
             self.stop("safety supervisor tripped", status)
         else:
             command = self._command.Eval(context) - self._offsets
-            if not np.all(np.isfinite(command)):
+            if not np.isfinite(command).all():
                 compute = self._clock() - started
                 self.stop("non-finite joint command", status)
             else:
@@ -596,10 +640,14 @@ class UrRtdeDriver(LeafSystem):
         # The stop tick reports what was observed; the ticks after it add PROGRAM_NOT_RUNNING
         # (see _stop_sequence), after the supervisor has latched the cause alone.
         self._write(state, reading, wrench, status)
-        self._record(reading, sample, status, sent, compute, started)
+        self._record(reading, sample, status, sent, compute, observed, started)
 
-    def _record(self, reading, sample, status, sent: bool, compute: float, at: float) -> None:
-        bits = int(sum(1 << i for i, v in enumerate(status) if v > 0.5))
+    def _record(
+        self, reading, sample, status, sent: bool, compute: float, observed: float, at: float
+    ) -> None:
+        bits = 0
+        if (status > 0.5).any():
+            bits = int(sum(1 << i for i, v in enumerate(status) if v > 0.5))
         row = self._log_rows % TICK_LOG_ROWS
         self._log[row] = (
             at,
@@ -611,6 +659,11 @@ class UrRtdeDriver(LeafSystem):
             bits,
             float(sent),
             compute,
+            observed,
+            self._wait_start,
+            self._wait_end,
+            self._wait_start_cpu,
+            self._wait_end_cpu,
         )
         self._log_rows += 1
 
@@ -679,6 +732,15 @@ class UrRtdeDriver(LeafSystem):
 
     # ---------------------------------------------------------------- moves between episodes
 
+    def measured_positions(self) -> np.ndarray:
+        """getActualQ now, as model joints (calibration offsets applied); NaN if not connected.
+        For use between episodes (a tick's reading is the `ur5.position_measured` output)."""
+        with self._io_lock:
+            if self._receive is None or self._stopped:
+                return np.full(6, np.nan)
+            q = np.asarray(self._receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+        return q + self._offsets
+
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Stream a minimum-jerk servoJ move from the measured joints to `q_model` (model joints:
         the calibration offsets are removed as for every command), then hold until settled.
@@ -744,7 +806,7 @@ class UrRtdeDriver(LeafSystem):
         if not self.connected:
             return False, "not connected"
         with self._io_lock:
-            reading, _sample, _status, wrench = self._observe()
+            reading, _sample, _status, wrench = self._observe(with_pose=True)
         ok, why = ft.request_bias(self._ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
         if ok:
             self._R_BS_at_bias = rotation_from_rotvec(reading.tcp_pose[3:]) @ self._R_TS
@@ -760,13 +822,42 @@ class UrRtdeDriver(LeafSystem):
         return {name: rows[:, i] for i, name in enumerate(TICK_LOG_COLUMNS)}
 
     def tick_stats(self) -> dict[str, float]:
-        """Compute time per tick (excluding the pacing wait and the stop sequence) and period
-        between ticks, p50/p99/max, in seconds."""
+        """Per-tick figures, p50/p99/max, in seconds:
+
+        - compute: the driver's own tick (read, F/T, status, the command's evaluation, servoJ),
+          excluding the pacing wait and the stop sequence;
+        - observe: its reading part (controller, F/T, status flags, wrench);
+        - host_work: everything the process did between the end of one waitPeriod and the start
+          of the next (the whole Diagram's tick: this driver, the supervisor, and every other
+          system's updates, outputs and publishes), only for consecutive paced ticks, wall
+          time; host_cpu: the same interval on the ticking thread's CPU clock (without the time
+          the OS gave to other threads and processes);
+        - period: host-time step between ticks; paced_period: step between the ends of
+          consecutive waitPeriods (paced ticks only), and jitter_p99 = p99 of
+          |paced_period - control period|.
+        """
         log = self.tick_log()
-        compute = log["compute_s"][log["servoj_sent"] > 0.5]
+        sent = log["servoj_sent"] > 0.5
+        compute = log["compute_s"][sent]
+        observe = log["observe_s"][sent]
         periods = np.diff(log["host_time"])
+        host_work = log["wait_start"][1:] - log["wait_end"][:-1]
+        host_work = host_work[np.isfinite(host_work)]
+        host_cpu = log["wait_start_cpu"][1:] - log["wait_end_cpu"][:-1]
+        host_cpu = host_cpu[np.isfinite(host_cpu)]
+        paced = np.diff(log["wait_end"])
+        paced = paced[np.isfinite(paced)]
         out: dict[str, float] = {"ticks": float(len(log["host_time"]))}
-        for name, values in (("compute", compute), ("period", periods)):
+        if paced.size:
+            out["jitter_p99"] = float(np.percentile(np.abs(paced - self._dt), 99))
+        for name, values in (
+            ("compute", compute),
+            ("observe", observe),
+            ("host_work", host_work),
+            ("host_cpu", host_cpu),
+            ("period", periods),
+            ("paced_period", paced),
+        ):
             if values.size:
                 out[f"{name}_p50"] = float(np.percentile(values, 50))
                 out[f"{name}_p99"] = float(np.percentile(values, 99))
@@ -859,6 +950,10 @@ class HardwareInterface(Diagram):
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Between episodes: a slow servoJ move to `q_model` (UrRtdeDriver.move_to)."""
         return self.driver.move_to(q_model, move)
+
+    def measured_positions(self) -> np.ndarray:
+        """Between episodes: the arm's joints now (model joints, rad; NaN if not connected)."""
+        return self.driver.measured_positions()
 
     def reconnect(self, root: Context) -> None:
         """Operator action after a fault: reconnect the robot and clear the supervisor's latch."""

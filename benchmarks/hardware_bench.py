@@ -1,0 +1,389 @@
+"""Hardware-mode benchmark (part of `make bench`): per-tick compute and control-period jitter of
+the hardware rig (station/hardware_rig.py) over the real ur_rtde 1.6.5 client against the
+loopback UR emulator whose arm is the station's MultibodyPlant.
+
+    python -m benchmarks.hardware_bench [--episodes 3] [--repeats 2] [--rates 125 500]
+
+For each rate (125 Hz: `--controller-version 3.15`; 500 Hz: `5.11`, with the scenario's
+`control_period_s` overridden to 0.002) and each repeat: `python -m apps.emulate_ur --scenario
+station/scenarios/press_auto_reset.yaml` runs in one subprocess, and a client subprocess builds
+`build_hardware_rig` (SG-ILC, the station reference, OptoForce Ethernet from the emulator) and
+runs `episodes` iterations with IterationRunner (each: homing move, one trial, the learner's
+update). Both processes share the machine's cores (and with whatever else runs there): the
+figures carry the load conditions.
+
+What is measured, from the driver's tick log (UrRtdeDriver.tick_log, perf_counter), over the
+ticks inside the episodes (homing and the learner's update between episodes are not ticks):
+
+- host_work (the whole controller tick): from the end of one tick's waitPeriod to the start of
+  the next tick's waitPeriod, i.e. everything the client process does in one control period
+  except the pacing wait: the driver's read of the controller (q, q̇, TCP pose, timestamp, safety
+  bits, runtime state, isConnected), F/T poll, status flags and wrench, the evaluation of the
+  supervised command (SafetySupervisor on the task-axis adapter's differential IK on the
+  admittance command, which reads the learner's schedule and the reference), servoJ and
+  kickWatchdog, then the remaining discrete updates of the step (supervisor latch, adapter IK
+  state, admittance state), the loggers' publishes and the Simulator's own bookkeeping. The pairs
+  across an episode boundary are left out (an episode's first tick has no wait). It also holds
+  whatever time the OS gave to other processes and to the client's own threads (ur_rtde's
+  receive thread, the F/T receiver thread) in that interval: on a loaded 2-core machine it is an
+  upper bound of the compute.
+- host_cpu: the same interval on the client's ticking-thread CPU clock (time.thread_time), i.e.
+  without the time the OS gave to other processes or threads: the compute itself.
+- driver_compute: the driver's own part (UrRtdeDriver `compute_s`: after waitPeriod/initPeriod
+  to after servoJ + kickWatchdog; includes the upstream evaluation of the command through the
+  supervisor, the adapter and the admittance, which the driver pulls), and driver_observe: its
+  reading part (ur_rtde getters, F/T poll, status, wrench).
+- period: the step between the ends of consecutive waitPeriods (the pacing as the controller
+  link sees it); jitter = |period - nominal|.
+
+The client also reports the cost of each controller part, measured in-process after the
+episodes on the rig's own context (`parts_us`, median µs: the state marked changed and the time
+moved before each sample so that no cache serves it, the part's inputs evaluated untimed, only
+the part itself timed; no I/O). Nothing is asserted: the figures are printed as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import fcntl
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = "station/scenarios/press_auto_reset.yaml"
+TASK = "press_auto_reset"
+METHOD = "sg_ilc"
+VERSIONS = {125: "3.15", 500: "5.11"}
+#: The same lock file as tests/emulator_harness.py: the emulator's ports are fixed, so a bench
+#: run and the emulator tests (other engineers' pytest runs) take turns.
+PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
+EMULATOR_PORTS = (30004, 29999, 30003)
+EMULATOR_START_TIMEOUT_S = 30.0
+CLIENT_TIMEOUT_S = 120.0
+PART_REPEATS = 2000
+
+
+# ======================================================================= the client (child process)
+
+
+def _percentiles(values: np.ndarray, scale: float = 1e3) -> dict[str, float]:
+    if values.size == 0:
+        return {}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {
+        "p50": float(p50 * scale),
+        "p99": float(p99 * scale),
+        "max": float(values.max() * scale),
+        "n": int(values.size),
+    }
+
+
+def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
+    """The figures of the docstring from a tick log, in ms."""
+    sent = log["servoj_sent"] > 0.5
+    host_work = log["wait_start"][1:] - log["wait_end"][:-1]
+    host_work = host_work[np.isfinite(host_work)]
+    host_cpu = log["wait_start_cpu"][1:] - log["wait_end_cpu"][:-1]
+    host_cpu = host_cpu[np.isfinite(host_cpu)]
+    period = np.diff(log["wait_end"])
+    period = period[np.isfinite(period)]
+    jitter = np.abs(period - dt)
+    out = {
+        "host_work_ms": _percentiles(host_work),
+        "host_cpu_ms": _percentiles(host_cpu),
+        "driver_compute_ms": _percentiles(log["compute_s"][sent]),
+        "driver_observe_ms": _percentiles(log["observe_s"][sent]),
+        "period_ms": _percentiles(period),
+        "jitter_ms": _percentiles(jitter),
+    }
+    if period.size:
+        out["period_ms"]["mean"] = float(period.mean() * 1e3)
+        out["periods_over_nominal_plus_1ms"] = int(np.sum(jitter > 1e-3))
+    return out
+
+
+def _part_costs(rig, root) -> dict[str, float]:
+    """Median µs of each controller part's own work in one tick, on the rig's context after the
+    episodes (no I/O): before every sample the discrete state of the whole Diagram is marked
+    changed and the time moved on (so no cache serves it), then the part's inputs are evaluated
+    untimed and only the part itself is timed."""
+    adapter = rig.adapter
+    parts = {
+        "reference (output)": (rig.diagram.GetSubsystemByName("reference"), "reference"),
+        "learner lookup (parameters output)": (rig.learner, "parameters"),
+        "admittance (command output)": (rig.admittance, "command"),
+        "admittance (update)": (rig.admittance, None),
+        "task-axis measurement (measured output)": (adapter.measurement, "measured"),
+        "task-axis target (X_WT_desired output)": (
+            adapter.GetSubsystemByName("task_axis_target"),
+            "X_WT_desired",
+        ),
+        "differential IK (joint_positions output)": (
+            adapter.GetSubsystemByName("diff_ik"),
+            "joint_positions",
+        ),
+        "differential IK (update)": (adapter.GetSubsystemByName("diff_ik"), None),
+        "safety supervisor (evaluation: outputs + update)": (rig.interface.supervisor, None),
+    }
+    costs: dict[str, float] = {}
+    times = iter(np.arange(100 * PART_REPEATS) * 1e-6 + root.get_time())
+    for name, (system, port) in parts.items():
+        context = system.GetMyContextFromRoot(root)
+        inputs = [
+            system.get_input_port(i, warn_deprecated=False) for i in range(system.num_input_ports())
+        ]
+        samples = np.empty(PART_REPEATS)
+        for k in range(PART_REPEATS):
+            root.SetTime(next(times))
+            root.get_mutable_discrete_state()  # marks every state-dependent value stale
+            for port_in in inputs:
+                if port_in.HasValue(context):
+                    port_in.EvalAbstract(context)
+            started = time.perf_counter_ns()
+            if port is None:
+                system.EvalUniquePeriodicDiscreteUpdate(context)
+            else:
+                system.GetOutputPort(port).EvalAbstract(context)
+            samples[k] = time.perf_counter_ns() - started
+        costs[name] = float(np.median(samples)) / 1e3
+    return costs
+
+
+def client(rate: int, episodes: int) -> dict:
+    """Build the hardware rig against the running emulator, run `episodes`, report."""
+    from station.experiment import load_station_reference
+    from station.hardware import ft_drivers as ft
+    from station.hardware.config import HardwareConfig
+    from station.hardware_rig import build_hardware_rig
+    from station.iteration_runner import IterationRunner
+    from station.scenario import load_scenario
+    from station.station_rig import reference_samples
+    from station.tasks import load_task
+
+    dt = 1.0 / rate
+    overrides = "" if rate == 125 else f"{{control_period_s: {dt}}}"
+    scenario = load_scenario(SCENARIO, overrides=overrides)
+    table = load_station_reference(TASK)
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    config = HardwareConfig(
+        controller_rate_hz=float(rate),
+        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
+    )
+    rig = build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
+    cpu_start, wall = time.process_time(), time.perf_counter()
+    try:
+        runner = IterationRunner(rig)
+        result = runner.run(episodes)
+        wall = time.perf_counter() - wall
+        cpu = time.process_time() - cpu_start
+        driver = rig.interface.driver
+        out = {
+            "rate_hz": rate,
+            "episodes": episodes,
+            "aborted": result.aborted,
+            "message": rig.status_fault(runner.context),
+            "rmse_position": [float(v) for v in result.rmse["position"]],
+            "wall_s": wall,
+            "client_cpu_s": cpu,
+            "ticks": int(driver.servoj_count),
+            **_tick_figures(driver.tick_log(), dt),
+        }
+        out["parts_us"] = _part_costs(rig, runner.context)
+        return out
+    finally:
+        rig.close()
+
+
+# ======================================================================= the parent
+
+
+@contextlib.contextmanager
+def _port_lock(timeout_s: float = 600.0) -> Iterator[None]:
+    with open(PORT_LOCK, "w") as handle:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise TimeoutError("another process held the UR emulator port lock") from None
+                time.sleep(0.1)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (and its reaped children), s; NaN if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    ticks = os.sysconf("SC_CLK_TCK")
+    return sum(int(v) for v in fields[11:15]) / ticks
+
+
+def _machine_busy() -> tuple[float, float]:
+    """(busy, total) jiffies of all cores, from /proc/stat."""
+    values = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    idle = values[3] + values[4]
+    return float(sum(values) - idle), float(sum(values))
+
+
+def _wait_ports_free(timeout_s: float = 300.0) -> None:
+    """Wait until nothing listens on the emulator's ports (an emulator started by hand takes
+    them without the lock)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        busy = []
+        for port in EMULATOR_PORTS:
+            with socket.socket() as probe:
+                probe.settimeout(0.2)
+                if probe.connect_ex(("127.0.0.1", port)) == 0:
+                    busy.append(port)
+        if not busy:
+            return
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"ports {busy} stayed in use for {timeout_s:g} s")
+        time.sleep(0.5)
+
+
+@contextlib.contextmanager
+def _emulator(version: str, duration_s: float) -> Iterator[tuple[subprocess.Popen, Path]]:
+    """The emulator until it serves; always stopped. Yields it and its log (removed after)."""
+    _wait_ports_free()
+    with tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
+        log_path = Path(log.name)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "apps.emulate_ur",
+                "--scenario",
+                SCENARIO,
+                "--controller-version",
+                version,
+                "--duration",
+                str(duration_s),
+            ],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
+            while "emulator on 127.0.0.1" not in log_path.read_text():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"emulator did not start:\n{log_path.read_text()}")
+                time.sleep(0.05)
+            yield proc, log_path
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=3.0)
+            log_path.unlink(missing_ok=True)
+
+
+def run_once(rate: int, episodes: int) -> dict:
+    """One emulator + client pair; the client's figures plus the load during the run."""
+    load_before = os.getloadavg()
+    with (
+        _port_lock(),
+        _emulator(VERSIONS[rate], duration_s=CLIENT_TIMEOUT_S + 30.0) as (emu, emu_log),
+    ):
+        emu_cpu0, (busy0, total0) = _cpu_seconds(emu.pid), _machine_busy()
+        started = time.perf_counter()
+        try:
+            done = subprocess.run(
+                [sys.executable, "-m", "benchmarks.hardware_bench", "client", str(rate)]
+                + [str(episodes)],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=CLIENT_TIMEOUT_S,
+            )
+        except subprocess.TimeoutExpired:
+            return {"rate_hz": rate, "error": f"client hung (killed after {CLIENT_TIMEOUT_S} s)"}
+        wall = time.perf_counter() - started
+        emu_cpu, (busy1, total1) = _cpu_seconds(emu.pid) - emu_cpu0, _machine_busy()
+        emu_text = emu_log.read_text()
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        tail = "\n".join(done.stderr.splitlines()[-5:])
+        return {"rate_hz": rate, "error": f"client failed ({done.returncode}): {tail}"}
+    result = json.loads(lines[-1])
+    if result["aborted"] or result["message"]:
+        # What the emulator saw (faults, watchdog, stops), to explain an aborted episode.
+        notes = ("watchdog", "stop", "fault", "STOPPED")
+        result["emulator_log"] = [x for x in emu_text.splitlines() if any(n in x for n in notes)]
+    cores = os.cpu_count() or 1
+    result["load"] = {
+        "loadavg_1min_before": load_before[0],
+        "machine_busy_cores": cores * (busy1 - busy0) / max(total1 - total0, 1.0),
+        "emulator_cpu_cores": emu_cpu / wall,
+        "client_cpu_cores": result["client_cpu_s"] / result["wall_s"],
+        "cores": cores,
+    }
+    return result
+
+
+def _best_of(runs: list[dict]) -> dict:
+    """The best (lowest) figure of each statistic over the repeats."""
+    good = [r for r in runs if "error" not in r]
+    best: dict = {}
+    for key in (
+        "host_work_ms",
+        "host_cpu_ms",
+        "driver_compute_ms",
+        "driver_observe_ms",
+        "period_ms",
+        "jitter_ms",
+    ):
+        stats = [r[key] for r in good if r.get(key)]
+        if stats:
+            best[key] = {s: min(x[s] for x in stats) for s in ("p50", "p99", "max")}
+    return best
+
+
+def hardware_figures(episodes: int = 3, repeats: int = 2, rates=(125, 500)) -> dict:
+    """The figures of the docstring for each rate: every repeat, and the best of them."""
+    out = {}
+    for rate in rates:
+        runs = [run_once(rate, episodes) for _ in range(repeats)]
+        out[f"{rate}Hz"] = {
+            "controller_version": VERSIONS[rate],
+            "best_of": _best_of(runs),
+            "runs": runs,
+        }
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--rates", type=int, nargs="+", default=[125, 500], choices=[125, 500])
+    args = parser.parse_args()
+    print(json.dumps(hardware_figures(args.episodes, args.repeats, args.rates), indent=2))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "client":
+        print(json.dumps(client(int(sys.argv[2]), int(sys.argv[3]))), flush=True)
+    else:
+        main()
