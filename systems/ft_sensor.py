@@ -165,9 +165,8 @@ class FtSensorModel(LeafSystem):
             "reaction_forces", AbstractValue.Make([SpatialForce()])
         )
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
-        # The noise table as rows of floats: a sample then reads one row without numpy.
         self._noise_index = self.DeclareAbstractParameter(
-            AbstractValue.Make(np.zeros((config.noise_table_samples, 6)).tolist())
+            AbstractValue.Make(np.zeros((config.noise_table_samples, 6)))
         )
         self._filtered = self.DeclareDiscreteState(6)
         self._counter = self.DeclareDiscreteState(1)
@@ -194,7 +193,7 @@ class FtSensorModel(LeafSystem):
             c.force_noise_std_N,
             c.torque_noise_std_Nm,
         )
-        context.get_mutable_abstract_parameter(self._noise_index).set_value(table.tolist())
+        context.get_mutable_abstract_parameter(self._noise_index).set_value(table)
 
     def reset(self, context: Context, wrench: np.ndarray | None = None) -> None:
         """Restart the sample counter and set the filter state (zero wrench by default)."""
@@ -240,7 +239,7 @@ class FtSensorModel(LeafSystem):
     def _sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         k = int(context.get_discrete_state(self._counter).GetAtIndex(0))
         table = context.get_abstract_parameter(self._noise_index).get_value()
-        noise = table[k % len(table)]
+        noise = table[k % len(table)].tolist()
         previous = context.get_discrete_state(self._filtered).get_value().tolist()
         alpha = self._alpha
         # measured = truth + bias + noise, then the low-pass y += α (measured - y), per element.
