@@ -12,9 +12,11 @@ wait_period`), so the Simulator of IterationRunner runs at real time without a t
 `pacing: none` is refused here (IterationRunner sets no real-time rate).
 
 Episode start (`start_episode`): a real arm ends an episode wherever the trial left it, so before
-every episode the rig connects (first time), drives the arm back to the task's start pose with a
-slow minimum-jerk joint move streamed as servoJ at the controller rate (peak joint speed
-`MoveConfig.max_joint_speed`), waits until it is there and at rest, then resets the safety
+every episode the rig connects (first time), drives the arm back to the task's start pose with
+slow minimum-jerk joint moves streamed as servoJ at the controller rate (peak joint speed
+`MoveConfig.max_joint_speed`) — from afar by way of poses lifted off the panel
+(`ApproachPlanner`), so the tool never sweeps through the switch box — waits until it is there
+and at rest, then resets the safety
 supervisor (its workspace box re-centres on the start pose), the adapter's IK state and the
 admittance state. The move is the interface's public `move_to` (servoJ at the controller rate
 under the driver's I/O lock, so the idle watchdog keeper waits meanwhile); any fault seen while
@@ -29,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
@@ -41,11 +44,67 @@ from station.hardware.interface import (
 )
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
-from station.sim_station import start_positions, task_frames
+from station.sim_station import (
+    make_controller_plant,
+    solve_positions,
+    start_positions,
+    switch_box_pose,
+    task_frames,
+)
 from station.station_rig import connect_adapter, make_task_adapter
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
 from systems.task_axis import TaskAxisAdapter
+
+
+@dataclass
+class ApproachConfig:
+    """How the arm reaches the start pose from afar: out of the panel, across, back in.
+
+    clearance_m: height above the panel (along its outward normal) of the way across.
+    near_start_rad: within this of the start pose (every joint) the arm moves there directly
+        (the usual case between episodes: a trial ends at its start pose).
+    """
+
+    clearance_m: float = 0.08
+    near_start_rad: float = 0.02
+
+
+class ApproachPlanner:
+    """Joint waypoints to the task's start pose that keep the tool off the switch box.
+
+    A joint-space move between two poses near the panel can sweep the tool through the devices
+    (another task's start pose, where a previous job left the arm, or wherever an operator
+    jogged it). From afar the path is: the tool lifted from where it is along the panel's
+    outward normal (same orientation), the start pose lifted likewise, the start pose, each
+    reached by a joint move (MoveConfig). Poses from Drake's InverseKinematics on the
+    controller plant, seeded at the previous waypoint.
+    """
+
+    def __init__(self, scenario: Scenario, q_start: np.ndarray, approach: ApproachConfig) -> None:
+        self._plant, _, self._tool = make_controller_plant()
+        self._context = self._plant.CreateDefaultContext()
+        frames = task_frames(scenario)
+        self._tip = frames.tip_frame
+        # Out of the panel: the box's +x (the tip's +z points into it).
+        normal = np.array(switch_box_pose(scenario).rotation().matrix()[:, 0])
+        self._lift = RigidTransform(approach.clearance_m * normal)
+        self._approach = approach
+        self.q_start = np.asarray(q_start, dtype=float)
+        self.q_above_start = self._lifted(self.q_start)
+
+    def _lifted(self, q: np.ndarray) -> np.ndarray:
+        self._plant.SetPositions(self._context, q)
+        frame = self._plant.GetFrameByName(self._tip, self._tool)
+        X_W_tip = frame.CalcPoseInWorld(self._context)
+        return solve_positions(self._plant, self._tool, self._tip, self._lift @ X_W_tip, seed=q)
+
+    def path(self, q_now: np.ndarray) -> list[np.ndarray]:
+        """The waypoints from the measured joints `q_now` (model joints) to the start pose."""
+        q_now = np.asarray(q_now, dtype=float)
+        if float(np.max(np.abs(q_now - self.q_start))) <= self._approach.near_start_rad:
+            return [self.q_start]
+        return [self._lifted(q_now), self.q_above_start, self.q_start]
 
 
 @dataclass
@@ -62,6 +121,7 @@ class HardwareRig:
     duration_s: float
     control_period_s: float
     q_start: np.ndarray
+    planner: ApproachPlanner
     homing: MoveConfig = field(default_factory=MoveConfig)
     homing_log: list[MoveResult] = field(default_factory=list)
     #: perf_counter() at the start of each episode (after homing), for timing and tests.
@@ -74,7 +134,10 @@ class HardwareRig:
         driver = self.interface.driver
         if not driver.stopped:
             driver.connect()
-            self.homing_log.append(self.interface.move_to(self.q_start, self.homing))
+            for q in self.planner.path(self.interface.measured_positions()):
+                self.homing_log.append(self.interface.move_to(q, self.homing))
+                if driver.stopped:
+                    break
         if not driver.stopped:
             supervisor = self.interface.supervisor
             supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
@@ -105,6 +168,7 @@ def build_hardware_rig(
     config: HardwareConfig,
     homing: MoveConfig | None = None,
     meshcat: Meshcat | None = None,
+    approach: ApproachConfig | None = None,
 ) -> HardwareRig:
     """Build the rig for one task and one learning method on the robot of `config`.
 
@@ -128,6 +192,7 @@ def build_hardware_rig(
         )
     reference = np.asarray(reference, dtype=float)
     n = len(reference) - 1
+    q_start = start_positions(scenario)
     interface = MakeHardwareInterface(config, meshcat)
     adapter = make_task_adapter(scenario, task_frames(scenario))
     builder = DiagramBuilder()
@@ -153,6 +218,7 @@ def build_hardware_rig(
         reference=reference,
         duration_s=n * dt,
         control_period_s=dt,
-        q_start=start_positions(scenario),
+        q_start=q_start,
+        planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
         homing=homing or MoveConfig(),
     )

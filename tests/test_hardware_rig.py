@@ -72,7 +72,7 @@ def client_learn() -> dict:
 
     rig = _build_rig()
     try:
-        runner = IterationRunner(rig)
+        runner = IterationRunner(rig, halt=rig.halt)  # as experiment.run_job builds it
         wall = time.perf_counter()
         result = runner.run(ITERATIONS)
         wall = time.perf_counter() - wall
@@ -101,7 +101,7 @@ def client_fault() -> dict:
 
     rig = _build_rig()
     try:
-        runner = IterationRunner(rig)
+        runner = IterationRunner(rig, halt=rig.halt)  # as experiment.run_job builds it
         snapshots = {}
 
         def keep(k, _episode, _rmse) -> None:
@@ -193,15 +193,69 @@ def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> 
     text = log.read_text()
     assert "fault protective_stop" in text, text
     # The first iteration ran clean and was learned from; the second was aborted by the stop,
-    # and nothing moved again (the third is aborted too, without homing).
-    assert result["aborted"] == [1, 2], result
+    # which ended the run (the third never ran: a stopped arm is not resumed by itself).
     assert not result["diverged"], result
     assert result["learned_once"], result
     assert result["schedule_kept"], result
     assert result["stopped"], result
     assert "protective" in result["stop_reason"], result
     assert "protective" in result["message"], result
-    assert len(result["homing"]) == 2, result  # homed before the first two iterations only
+    assert result["aborted"] == [1] and len(result["rmse"]["position"]) == 2, result
+    assert len(result["homing"]) == 2, result  # homed before the two iterations run
+
+
+# ======================================================================= approach path (pure)
+
+
+def _tip_heights(scenario, path_q: list[np.ndarray], samples: int = 40) -> np.ndarray:
+    """(segments, samples, 3): heights of the three tool ends' tips above the box's back plane
+    along the panel's outward normal (m), along straight joint-space moves between consecutive
+    waypoints (MoveConfig moves blend along exactly these lines)."""
+    from station.sim_station import TIP_FRAMES, make_controller_plant, switch_box_pose
+
+    plant, _, tool = make_controller_plant()
+    context = plant.CreateDefaultContext()
+    frames = [plant.GetFrameByName(name, tool) for name in TIP_FRAMES.values()]
+    X_WB = switch_box_pose(scenario)
+    normal, origin = X_WB.rotation().matrix()[:, 0], X_WB.translation()
+    heights = np.zeros((len(path_q) - 1, samples, len(frames)))
+    for k, (q0, q1) in enumerate(zip(path_q[:-1], path_q[1:], strict=True)):
+        for i, s in enumerate(np.linspace(0.0, 1.0, samples)):
+            plant.SetPositions(context, q0 + s * (q1 - q0))
+            for j, frame in enumerate(frames):
+                p = frame.CalcPoseInWorld(context).translation()
+                heights[k, i, j] = float(normal @ (p - origin))
+    return heights
+
+
+def test_approach_from_another_task_goes_over_the_panel_not_through_it() -> None:
+    from station.hardware_rig import ApproachConfig, ApproachPlanner
+    from station.scenario import load_scenario
+    from station.sim_station import start_positions
+
+    scenario = load_scenario(SCENARIO)
+    q_start = start_positions(scenario)
+    clearance = 0.08
+    planner = ApproachPlanner(scenario, q_start, ApproachConfig(clearance_m=clearance))
+    # Near the start pose (the end of a trial): straight there.
+    assert len(planner.path(q_start + 0.005)) == 1
+    # From the e-stop's start pose (where a previous job of a reproduction leaves the arm).
+    q_estop = start_positions(load_scenario("station/scenarios/press_estop.yaml"))
+    path = planner.path(q_estop)
+    assert len(path) == 3 and np.allclose(path[-1], q_start)
+    heights = _tip_heights(scenario, [q_estop, *path])  # lift, across, down
+    # The lift and the descent translate the whole tool along the normal by the clearance.
+    np.testing.assert_allclose(heights[0, -1] - heights[0, 0], clearance, atol=2e-3)
+    np.testing.assert_allclose(heights[2, 0] - heights[2, -1], clearance, atol=2e-3)
+    # Lift and descent hardly leave the straight line (joint moves between nearby poses).
+    for segment in (heights[0], heights[2]):
+        low = np.minimum(segment[0], segment[-1])
+        assert np.all(segment >= low - 0.002), (segment.min(axis=0), low)
+    # Across, the lowest tool end stays most of the clearance above the lowest one at either
+    # start pose (the joint move sags in the middle): never down among the devices.
+    lowest = heights.min(axis=2)
+    floor = min(lowest[0, 0], lowest[2, -1]) + clearance - 0.02
+    assert np.all(lowest[1] >= floor), (lowest[1].min(), floor)
 
 
 if __name__ == "__main__":

@@ -741,6 +741,15 @@ class UrRtdeDriver(LeafSystem):
             q = np.asarray(self._receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
         return q + self._offsets
 
+    def measured_positions(self) -> np.ndarray:
+        """getActualQ now, as model joints (calibration offsets applied); NaN if not connected.
+        For use between episodes (a tick's reading is the `ur5.position_measured` output)."""
+        with self._io_lock:
+            if self._receive is None or self._stopped:
+                return np.full(6, np.nan)
+            q = np.asarray(self._receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+        return q + self._offsets
+
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Stream a minimum-jerk servoJ move from the measured joints to `q_model` (model joints:
         the calibration offsets are removed as for every command), then hold until settled.
@@ -950,6 +959,10 @@ class HardwareInterface(Diagram):
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Between episodes: a slow servoJ move to `q_model` (UrRtdeDriver.move_to)."""
         return self.driver.move_to(q_model, move)
+
+    def measured_positions(self) -> np.ndarray:
+        """Between episodes: the arm's joints now (model joints, rad; NaN if not connected)."""
+        return self.driver.measured_positions()
 
     def measured_positions(self) -> np.ndarray:
         """Between episodes: the arm's joints now (model joints, rad; NaN if not connected)."""
