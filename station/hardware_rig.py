@@ -16,9 +16,9 @@ every episode the rig connects (first time), drives the arm back to the task's s
 slow minimum-jerk joint moves streamed as servoJ at the controller rate (peak joint speed
 `MoveConfig.max_joint_speed`) — from afar by way of poses lifted off the panel
 (`ApproachPlanner`), so the tool never sweeps through the switch box — waits until it is there
-and at rest, then resets the safety
-supervisor (its workspace box re-centres on the start pose), the adapter's IK state and the
-admittance state. The move is the interface's public `move_to` (servoJ at the controller rate
+and at rest, tares the F/T sensor there (out of contact, at rest: the sensor's own gate), then
+resets the safety supervisor (its workspace box re-centres on the start pose), the adapter's IK
+state and the admittance state. The move is the interface's public `move_to` (servoJ at the controller rate
 under the driver's I/O lock, so the idle watchdog keeper waits meanwhile); any fault seen while
 homing runs the interface's stop sequence. After a stop nothing moves again: the episode is
 aborted by `status_fault` (the latched fault), the learner is not updated, and an operator must
@@ -124,6 +124,10 @@ class HardwareRig:
     planner: ApproachPlanner
     homing: MoveConfig = field(default_factory=MoveConfig)
     homing_log: list[MoveResult] = field(default_factory=list)
+    #: Tare the F/T sensor at the start pose before every episode (out of contact, at rest;
+    #: refused, and logged, otherwise): sensor drift does not add up over a learning run.
+    bias_each_episode: bool = True
+    bias_log: list[tuple[bool, str]] = field(default_factory=list)
     #: perf_counter() at the start of each episode (after homing), for timing and tests.
     episode_started_at: list[float] = field(default_factory=list)
 
@@ -138,6 +142,9 @@ class HardwareRig:
                 self.homing_log.append(self.interface.move_to(q, self.homing))
                 if driver.stopped:
                     break
+        if self.bias_each_episode and not driver.stopped:
+            context = driver.GetMyMutableContextFromRoot(root)
+            self.bias_log.append(driver.bias_ft(context, in_contact=False))
         if not driver.stopped:
             supervisor = self.interface.supervisor
             supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))

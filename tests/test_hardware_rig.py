@@ -87,6 +87,7 @@ def client_learn() -> dict:
             "min_reference_force": float(np.min(last.reference[:, 2])),
             "max_x": float(np.max(last.measured[:, 1])),
             "homing": [[h.ok, h.duration_s, h.distance_rad, h.error_rad] for h in rig.homing_log],
+            "bias": rig.bias_log,
             "periods": _episode_periods(rig),
             "compute": rig.interface.driver.tick_stats(),
             "wall_s": wall,
@@ -183,6 +184,8 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde() -> None:
     assert "button_1.pressed x0" not in summary and "button_1.pressed x" in summary, text
     assert result["min_force"] < 0.5 * result["min_reference_force"] < 0.0, result
     assert all(ok for ok, *_ in result["homing"]), result
+    # Tared at the start pose before every episode (at rest, out of contact).
+    assert result["bias"] == [[True, ""]] * ITERATIONS, result["bias"]
     # Paced on waitPeriod at the CB3's 125 Hz.
     assert abs(result["periods"]["mean_ms"] - 8.0) < 0.4, result["periods"]
 
