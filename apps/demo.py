@@ -23,6 +23,7 @@ DEMO = [
     "5",
     "--out",
     "runs/demo",
+    "--overwrite",  # the demo's own directory: each `make demo` starts afresh
 ]
 
 

@@ -2,7 +2,7 @@
 
     python -m apps.run_task --scenario station/scenarios/<task>.yaml [--method <m>] \
         --iterations N --out DIR [--meshcat] [--graphviz] [--override YAML] [--quiet] \
-        [--hardware]
+        [--hardware] [--overwrite]
     python -m apps.run_task --resume DIR --iterations N     # go on to N iterations in all
 
 --method defaults to the scenario's `learner` field. Writes DIR/scenario.yaml, summary.json
@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from apps.cli import Parser, positive_int, run_main
+from station.checkpoint import CHECKPOINT
 from station.scenario import load_scenario
 from station.task_run import TaskRunSettings, rmse_table, run_task
 from systems.learners.registry import METHODS
@@ -48,6 +49,9 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--hardware", action="store_true", help="run on the scenario's UR5")
     parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace a run already in --out (else refused)"
+    )
     args = parser.parse_args(argv)
     if args.resume is not None:
         clashes = [flag for flag, given in (("--scenario", args.scenario), ("--out", args.out),
@@ -59,6 +63,11 @@ def parse_args(argv: list[str] | None = None):
         args.out = args.resume
     elif args.scenario is None or args.out is None:
         parser.error("--scenario and --out are required (or --resume DIR)")
+    elif (args.out / CHECKPOINT).exists() and not args.overwrite:
+        parser.error(
+            f"--out: {args.out} holds a run already; --resume {args.out} continues it,"
+            " --overwrite replaces it"
+        )
     if args.method is not None and args.method not in METHODS:
         parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
     if args.out.exists() and not args.out.is_dir():

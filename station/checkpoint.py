@@ -134,6 +134,15 @@ def load_checkpoint(directory: Path) -> Checkpoint:
     return checkpoint
 
 
+def clear_run_files(directory: Path) -> None:
+    """Remove a previous run's checkpoint, aborted episodes and tick log from `directory` (a run
+    started afresh there must not leave the old one's behind to be mistaken for its own)."""
+    directory = Path(directory)
+    for path in [directory / CHECKPOINT, directory / CHECKPOINT_JSON,
+                 directory / HARDWARE_TICKS, *directory.glob("aborted_*.npz")]:  # fmt: skip
+        path.unlink(missing_ok=True)
+
+
 def save_episode(path: Path, episode: Episode) -> None:
     """An episode's logged signals as .npz (reference, measured, command, parameters, ...)."""
     np.savez(path, dt=episode.dt, reference=episode.reference, measured=episode.measured,

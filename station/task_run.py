@@ -33,7 +33,7 @@ from pathlib import Path
 from pydrake.geometry import Meshcat
 from tqdm import tqdm
 
-from station.checkpoint import CHECKPOINT, CheckpointWriter, load_checkpoint
+from station.checkpoint import CHECKPOINT, CheckpointWriter, clear_run_files, load_checkpoint
 from station.episode_recording import (
     MeshcatLabel,
     MeshcatReplays,
@@ -182,6 +182,7 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {"scenario": out / "scenario.yaml"}
     if resume is None:
+        clear_run_files(out)
         files["scenario"].write_text(dump_scenario(scenario))
     notes: list[str] = []
 

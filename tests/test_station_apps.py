@@ -254,3 +254,14 @@ def test_resume_of_a_directory_without_checkpoint(tmp_path: Path, capsys) -> Non
         run_main(run_task.PROG, lambda: run_task.main(["--resume", str(tmp_path), "--quiet"]))
     assert exit_info.value.code == 2
     assert "no checkpoint here" in capsys.readouterr().err
+
+
+def test_a_run_directory_is_not_overwritten_by_accident(run_dir: Path, capsys) -> None:
+    before = (run_dir / "checkpoint.json").read_text()
+    argv = ["--scenario", PRESS, "--iterations", "1", "--out", str(run_dir), "--quiet"]
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(run_task.PROG, lambda: run_task.main(argv))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a run already" in err and "--overwrite" in err, err
+    assert (run_dir / "checkpoint.json").read_text() == before
