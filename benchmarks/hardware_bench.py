@@ -70,6 +70,13 @@ PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock
 EMULATOR_PORTS = (30004, 29999, 30003)
 EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
+#: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority; 0 none)
+VARIANTS = {"default": (0, 0), "rt": (80, 70)}
+VARIANT_NOTES = {
+    "default": "rt_priority 0 (the default): client and emulator at normal scheduling",
+    "rt": "client rt_priority 80 (the driver's ticking thread at SCHED_FIFO 80 while it ticks) "
+    "and the emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box)",
+}
 PART_REPEATS = 2000
 
 
@@ -109,6 +116,14 @@ def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
     if period.size:
         out["period_ms"]["mean"] = float(period.mean() * 1e3)
         out["periods_over_nominal_plus_1ms"] = int(np.sum(jitter > 1e-3))
+    # The longest run of ticks that saw the same controller timestamp (the emulator's stream
+    # gaps; the driver flags TIMESTAMP_FROZEN past stale_cycles).
+    stamps = log["rtde_timestamp"]
+    run = longest = 0
+    for repeated in stamps[1:] == stamps[:-1]:
+        run = run + 1 if repeated else 0
+        longest = max(longest, run)
+    out["rtde_frozen_ticks_max"] = longest
     return out
 
 
@@ -159,8 +174,10 @@ def _part_costs(rig, root) -> dict[str, float]:
     return costs
 
 
-def client(rate: int, episodes: int) -> dict:
+def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
     """Build the hardware rig against the running emulator, run `episodes`, report."""
+    import dataclasses
+
     from station.experiment import load_station_reference
     from station.hardware import ft_drivers as ft
     from station.hardware.config import HardwareConfig
@@ -171,24 +188,39 @@ def client(rate: int, episodes: int) -> dict:
     from station.tasks import load_task
 
     dt = 1.0 / rate
-    overrides = "" if rate == 125 else f"{{control_period_s: {dt}}}"
+    overrides = "" if rate == 125 else f"{{control_period_s: {dt}, plant_time_step_s: {dt}}}"
     scenario = load_scenario(SCENARIO, overrides=overrides)
     table = load_station_reference(TASK)
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    config = HardwareConfig(
+    # The scenario's own hardware section (what `--hardware` runs), at this rate.
+    base = getattr(scenario, "hardware_interface", None) or HardwareConfig(
+        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152)
+    )
+    config = dataclasses.replace(
+        base,
         controller_rate_hz=float(rate),
-        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
+        rt_priority=rt_priority,
+        pacing="wait_period",
+        # The same time budget for a frozen controller clock at both rates (3 ticks = 24 ms
+        # at 125 Hz): the emulator's stream has gaps of several ms at 500 Hz (its physics step
+        # and its stream share one Python process), which 3 ticks = 6 ms would trip on.
+        stale_cycles=max(base.stale_cycles, int(round(base.stale_cycles * rate / 125))),
     )
     rig = build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
     cpu_start, wall = time.process_time(), time.perf_counter()
     try:
-        runner = IterationRunner(rig)
+        # As in hardware mode (station/experiment.py): a fault stops the arm at the step it
+        # appears, which puts the rig's fault check in every step.
+        halt = getattr(rig, "halt", None)
+        runner = IterationRunner(rig, halt=halt) if halt is not None else IterationRunner(rig)
         result = runner.run(episodes)
         wall = time.perf_counter() - wall
         cpu = time.process_time() - cpu_start
         driver = rig.interface.driver
         out = {
             "rate_hz": rate,
+            "rt_priority": rt_priority,
+            "rt_error": getattr(driver, "rt_error", ""),
             "episodes": episodes,
             "aborted": result.aborted,
             "message": rig.status_fault(runner.context),
@@ -196,6 +228,7 @@ def client(rate: int, episodes: int) -> dict:
             "wall_s": wall,
             "client_cpu_s": cpu,
             "ticks": int(driver.servoj_count),
+            "stale_cycles": config.stale_cycles,
             **_tick_figures(driver.tick_log(), dt),
         }
         out["parts_us"] = _part_costs(rig, runner.context)
@@ -261,8 +294,15 @@ def _wait_ports_free(timeout_s: float = 300.0) -> None:
 
 
 @contextlib.contextmanager
-def _emulator(version: str, duration_s: float) -> Iterator[tuple[subprocess.Popen, Path]]:
-    """The emulator until it serves; always stopped. Yields it and its log (removed after)."""
+def _emulator(
+    version: str, duration_s: float, rt_priority: int = 0
+) -> Iterator[tuple[subprocess.Popen, Path]]:
+    """The emulator until it serves; always stopped. Yields it and its log (removed after).
+    With `rt_priority` it runs at SCHED_FIFO (its threads inherit it)."""
+
+    def realtime() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+
     _wait_ports_free()
     with tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
         log_path = Path(log.name)
@@ -281,6 +321,7 @@ def _emulator(version: str, duration_s: float) -> Iterator[tuple[subprocess.Pope
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
+            preexec_fn=realtime if rt_priority > 0 else None,  # noqa: PLW1509 - no threads yet
         )
         try:
             deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
@@ -299,19 +340,20 @@ def _emulator(version: str, duration_s: float) -> Iterator[tuple[subprocess.Pope
             log_path.unlink(missing_ok=True)
 
 
-def run_once(rate: int, episodes: int) -> dict:
+def run_once(rate: int, episodes: int, variant: str) -> dict:
     """One emulator + client pair; the client's figures plus the load during the run."""
+    client_rt, emulator_rt = VARIANTS[variant]
     load_before = os.getloadavg()
     with (
         _port_lock(),
-        _emulator(VERSIONS[rate], duration_s=CLIENT_TIMEOUT_S + 30.0) as (emu, emu_log),
+        _emulator(VERSIONS[rate], CLIENT_TIMEOUT_S + 30.0, emulator_rt) as (emu, emu_log),
     ):
         emu_cpu0, (busy0, total0) = _cpu_seconds(emu.pid), _machine_busy()
         started = time.perf_counter()
+        command = [sys.executable, "-m", "benchmarks.hardware_bench", "client"]
         try:
             done = subprocess.run(
-                [sys.executable, "-m", "benchmarks.hardware_bench", "client", str(rate)]
-                + [str(episodes)],
+                [*command, str(rate), str(episodes), str(client_rt)],
                 cwd=ROOT,
                 capture_output=True,
                 text=True,
@@ -360,16 +402,20 @@ def _best_of(runs: list[dict]) -> dict:
     return best
 
 
-def hardware_figures(episodes: int = 3, repeats: int = 2, rates=(125, 500)) -> dict:
-    """The figures of the docstring for each rate: every repeat, and the best of them."""
+def hardware_figures(
+    episodes: int = 3, repeats: int = 2, rates=(125, 500), variants=tuple(VARIANTS)
+) -> dict:
+    """The figures of the docstring for each rate and variant: every repeat, and the best."""
     out = {}
     for rate in rates:
-        runs = [run_once(rate, episodes) for _ in range(repeats)]
-        out[f"{rate}Hz"] = {
-            "controller_version": VERSIONS[rate],
-            "best_of": _best_of(runs),
-            "runs": runs,
-        }
+        for variant in variants:
+            runs = [run_once(rate, episodes, variant) for _ in range(repeats)]
+            out[f"{rate}Hz_{variant}"] = {
+                "controller_version": VERSIONS[rate],
+                "variant": VARIANT_NOTES[variant],
+                "best_of": _best_of(runs),
+                "runs": runs,
+            }
     return out
 
 
@@ -378,12 +424,15 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--rates", type=int, nargs="+", default=[125, 500], choices=[125, 500])
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     args = parser.parse_args()
-    print(json.dumps(hardware_figures(args.episodes, args.repeats, args.rates), indent=2))
+    figures = hardware_figures(args.episodes, args.repeats, args.rates, args.variants)
+    print(json.dumps(figures, indent=2))
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "client":
-        print(json.dumps(client(int(sys.argv[2]), int(sys.argv[3]))), flush=True)
+        args = [int(v) for v in sys.argv[2:5]]
+        print(json.dumps(client(*args)), flush=True)
     else:
         main()

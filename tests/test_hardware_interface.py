@@ -14,7 +14,9 @@ Two kinds:
 import json
 import os
 import sys
+import threading
 import time
+import warnings
 from pathlib import Path
 
 import emulator_harness as harness
@@ -753,6 +755,58 @@ def test_idle_keeper_kicks_only_between_ticks_and_ends_with_the_stop() -> None:
     time.sleep(0.1)
     assert rig.interface.driver.idle_kicks == kicks
     assert not rig.interface.driver._keeper.is_alive()
+
+
+class SchedCalls:
+    """os.sched_* stand-ins: records what the driver asks for; `fail` raises PermissionError."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, fail: bool = False) -> None:
+        self.calls: list[tuple[int, int, int]] = []
+        self.fail = fail
+        monkeypatch.setattr(hi.os, "sched_getscheduler", lambda _pid: os.SCHED_OTHER)
+        monkeypatch.setattr(hi.os, "sched_getparam", lambda _pid: os.sched_param(0))
+        monkeypatch.setattr(hi.os, "sched_setscheduler", self._set)
+
+    def _set(self, pid: int, policy: int, param: os.sched_param) -> None:
+        if self.fail:
+            raise PermissionError(1, "Operation not permitted")
+        self.calls.append((pid, policy, param.sched_priority))
+
+
+def test_rt_priority_raises_the_ticking_thread_only_while_it_ticks(monkeypatch) -> None:
+    sched = SchedCalls(monkeypatch)
+    rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))
+    rig.tick(5)
+    assert sched.calls == [(0, os.SCHED_FIFO, 40)]  # once, for the calling (ticking) thread
+    time.sleep(0.3)  # no ticks: the idle keeper lowers it again (it kicks the watchdog too)
+    assert sched.calls[1:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
+    rig.tick(2)  # the next episode's ticks raise it again
+    assert sched.calls[2:] == [(0, os.SCHED_FIFO, 40)]
+    rig.interface.close()  # and the stop sequence lowers it
+    assert sched.calls[3:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
+    assert rig.interface.driver.rt_error == ""
+
+
+def test_rt_priority_zero_leaves_scheduling_alone_and_a_refusal_is_one_warning(
+    monkeypatch,
+) -> None:
+    sched = SchedCalls(monkeypatch)
+    rig = FakeRig()
+    rig.tick(3)
+    time.sleep(0.2)
+    rig.interface.close()
+    assert sched.calls == []
+    sched.fail = True
+    rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))
+    with pytest.warns(UserWarning, match="rt_priority 40: .*not permitted; ticking without it"):
+        rig.tick(3)
+    assert "not permitted" in rig.interface.driver.rt_error
+    assert rig.control.names().count("servoJ") == 3  # the ticks went on
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rig.tick(3)  # not tried again
+    assert caught == []
+    rig.interface.close()
 
 
 def test_idle_keeper_gives_up_after_idle_keepalive_s() -> None:

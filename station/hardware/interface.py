@@ -46,9 +46,11 @@ are calibrated (q_model = q_robot + offsets).
 
 import dataclasses
 import math
+import os
 import socket
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -423,6 +425,10 @@ class UrRtdeDriver(LeafSystem):
         self._keeper_stop = threading.Event()
         self._log = np.full((TICK_LOG_ROWS, len(TICK_LOG_COLUMNS)), np.nan)
         self._log_rows = 0
+        # Real-time scheduling of the ticking thread (rt_priority > 0): while it ticks only.
+        self._rt_tid: int | None = None  # the thread raised to SCHED_FIFO, None while not
+        self._rt_restore: tuple[int, object] | None = None  # its policy and param before
+        self.rt_error = ""  # why raising it failed (then it is not tried again)
 
     # ---------------------------------------------------------------- connection
 
@@ -487,6 +493,33 @@ class UrRtdeDriver(LeafSystem):
                 if idle > 0.5 / frequency:
                     self._control.kickWatchdog()  # type: ignore[attr-defined]
                     self.idle_kicks += 1
+                    # Between episodes the thread runs the learner: not at real-time priority.
+                    self._lower_priority()
+
+    def _raise_priority(self) -> None:
+        """SCHED_FIFO at `rt_priority` for the thread that ticks (the pacing wait's wake-up is
+        then not queued behind other processes). Lowered again when the ticks pause (the idle
+        keeper) and by the stop sequence; raised again by the next tick."""
+        tid = threading.get_native_id()
+        try:
+            restore = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority))
+        except (OSError, AttributeError) as err:  # no permission, or not Linux
+            self.rt_error = f"rt_priority {self.config.rt_priority}: {err}"
+            warnings.warn(f"hardware interface: {self.rt_error}; ticking without it", stacklevel=2)
+            return
+        self._rt_restore, self._rt_tid = restore, tid
+
+    def _lower_priority(self) -> None:
+        """Back to the ticking thread's scheduling before `_raise_priority` (from any thread)."""
+        tid, restore = self._rt_tid, self._rt_restore
+        self._rt_tid = None
+        if tid is None or restore is None:
+            return
+        try:
+            os.sched_setscheduler(tid, restore[0], restore[1])  # type: ignore[arg-type]
+        except OSError:  # the thread is gone
+            pass
 
     def _check_rate(self, control: object, receive: object) -> None:
         """The controller streams at its own rate whatever ur_rtde asked for: compare."""
@@ -593,6 +626,8 @@ class UrRtdeDriver(LeafSystem):
 
     def _tick(self, context: Context, state: DiscreteValues) -> None:
         control = self._control
+        if self._rt_tid is None and self.config.rt_priority > 0 and not self.rt_error:
+            self._raise_priority()
         self._wait_start = self._wait_end = math.nan
         self._wait_start_cpu = self._wait_end_cpu = math.nan
         if control is not None and not self._stopped and self.config.pacing == "wait_period":
@@ -691,6 +726,7 @@ class UrRtdeDriver(LeafSystem):
         started = time.perf_counter()
         self.stopped_at = started  # perf_counter() when the stop sequence began
         self._stopped = True
+        self._lower_priority()
         self.stop_reason = reason
         latched = np.zeros(ss.STATUS_SIZE) if status is None else np.array(status)
         # We stop the script ourselves: from now on it is not running, whatever the cause.
@@ -731,15 +767,6 @@ class UrRtdeDriver(LeafSystem):
         self._write(values, reading, wrench, status)
 
     # ---------------------------------------------------------------- moves between episodes
-
-    def measured_positions(self) -> np.ndarray:
-        """getActualQ now, as model joints (calibration offsets applied); NaN if not connected.
-        For use between episodes (a tick's reading is the `ur5.position_measured` output)."""
-        with self._io_lock:
-            if self._receive is None or self._stopped:
-                return np.full(6, np.nan)
-            q = np.asarray(self._receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
-        return q + self._offsets
 
     def measured_positions(self) -> np.ndarray:
         """getActualQ now, as model joints (calibration offsets applied); NaN if not connected.
@@ -959,10 +986,6 @@ class HardwareInterface(Diagram):
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Between episodes: a slow servoJ move to `q_model` (UrRtdeDriver.move_to)."""
         return self.driver.move_to(q_model, move)
-
-    def measured_positions(self) -> np.ndarray:
-        """Between episodes: the arm's joints now (model joints, rad; NaN if not connected)."""
-        return self.driver.measured_positions()
 
     def measured_positions(self) -> np.ndarray:
         """Between episodes: the arm's joints now (model joints, rad; NaN if not connected)."""
