@@ -6,7 +6,10 @@
 - per_tick_us: the cost of one control tick of each LeafSystem (discrete update and/or output);
 - learner_update_ms: one between-iteration update of each learner on a logged episode;
 - station: real-time factor of a full station episode with contact for each task, all
-  controllers in the loop, against the same scene with the plant alone (benchmarks/station_bench).
+  controllers in the loop, against the same scene with the plant alone (benchmarks/station_bench);
+- hardware: the hardware rig over ur_rtde against the loopback UR emulator at 125 Hz (3.15) and
+  500 Hz (5.11): the whole controller tick's host-side time and CPU, the driver's part, the
+  control period and its jitter, with the load of the machine (benchmarks/hardware_bench).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from benchmarks.hardware_bench import hardware_figures
 from benchmarks.station_bench import station_realtime_factors
 from station.experiment import Job, run_grid
 from station.iteration_runner import IterationRunner
@@ -113,6 +117,7 @@ def main() -> None:
         "per_tick_us": {f"dt={dt}": per_tick_costs(dt) for dt in (0.008, 0.05)},
         "learner_update_ms": {f"dt={dt}": learner_update_costs(dt) for dt in (0.008, 0.05)},
         "station": station_realtime_factors(),
+        "hardware": hardware_figures(),
     }
     print(json.dumps(report, indent=2))
 

@@ -3,14 +3,21 @@ the hardware rig (station/hardware_rig.py) over the real ur_rtde 1.6.5 client ag
 loopback UR emulator whose arm is the station's MultibodyPlant.
 
     python -m benchmarks.hardware_bench [--episodes 3] [--repeats 2] [--rates 125 500]
+                                        [--variants default rt]
 
-For each rate (125 Hz: `--controller-version 3.15`; 500 Hz: `5.11`, with the scenario's
-`control_period_s` overridden to 0.002) and each repeat: `python -m apps.emulate_ur --scenario
-station/scenarios/press_auto_reset.yaml` runs in one subprocess, and a client subprocess builds
-`build_hardware_rig` (SG-ILC, the station reference, OptoForce Ethernet from the emulator) and
-runs `episodes` iterations with IterationRunner (each: homing move, one trial, the learner's
-update). Both processes share the machine's cores (and with whatever else runs there): the
-figures carry the load conditions.
+For each rate, variant and repeat: `python -m apps.emulate_ur --scenario
+station/scenarios/press_auto_reset.yaml --controller-version V` runs in one subprocess (V = 3.15
+at 125 Hz, 5.11 at 500 Hz), and a client subprocess builds `build_hardware_rig` (SG-ILC, the
+station reference, the scenario's own hardware section: OptoForce Ethernet from the emulator)
+and runs `episodes` iterations with IterationRunner, halting on a fault as hardware mode does
+(each: homing move, one trial, the learner's update). At 500 Hz the scenario's control_period_s
+(and plant_time_step_s, which must divide it; the client does not simulate the plant) is 0.002
+and stale_cycles is 12 (the 24 ms frozen-clock budget of 125 Hz: the emulator's own stream has
+gaps of a few ticks at 500 Hz). Variants: `default`, rt_priority 0 and nothing real-time;
+`rt`, the client's rt_priority 80 (the driver's ticking thread at SCHED_FIFO while it ticks)
+and the emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box).
+Emulator and client share the machine's cores, with whatever else runs there: every run reports
+the load (machine busy cores over the run, the emulator's and the client's CPU, load average).
 
 What is measured, from the driver's tick log (UrRtdeDriver.tick_log, perf_counter), over the
 ticks inside the episodes (homing and the learner's update between episodes are not ticks):
