@@ -1,17 +1,26 @@
-"""Record a task's reference on the simulated station: a slow position-controlled stroke.
+"""Record a task's reference on the simulated station: a demonstration in position control.
 
     python -m apps.record_reference --scenario station/scenarios/<task>.yaml --out FILE \
-        [--slowdown S] [--cutoff HZ] [--override YAML]
+        [--slowdown S] [--repeats N] [--cutoff HZ] [--override YAML]
 
-Plays the task's stroke S times slower in position control through the switch, records the
-measured position and force along the task axis, low-passes both with zero phase (filtfilt) and
-writes them on the stroke's own time base in the task-file format (t_s,v,x,f). The shipped
-station references were written with (models/tasks/station/README.md):
+Plays the task's stroke in pure position control through the switch — at the task's own timing
+by default (--slowdown 1: a demonstration at the operating speed, as the paper's are, so the
+recorded position and force are a pair the station really produces at that speed, contact
+onsets and the switches' dynamics included) — N times with independent sensor noise, averages
+the measured position and force along the task axis, low-passes them with zero phase (filtfilt,
+by default at the F/T sensor's own low-pass corner) and writes them on the stroke's own time
+base in the task-file format (t_s,v,x,f) (station_rig.demonstration_reference). The shipped
+station references (models/tasks/station/README.md) were written with exactly:
 
     for t in press_auto_reset twist_gear_knob press_estop reset_estop; do
       python -m apps.record_reference --scenario station/scenarios/$t.yaml \
-          --out models/tasks/station/${t}_reference.csv --slowdown 4
+          --out models/tasks/station/${t}_reference.csv --slowdown 1 --repeats 16
     done
+
+(the cutoff defaulting to the scenarios' ft_sensor.lowpass_cutoff_hz, 40 Hz). Earlier ones were
+a single stroke played 4x slower (--slowdown 4 --repeats 1 --cutoff 8): at the operating speed
+its force no longer matched its position, and the 8 Hz filter smeared the contact onsets, which
+capped the force tracking any learner could reach on the station.
 """
 
 from __future__ import annotations
@@ -23,9 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from apps.cli import Parser, positive_float, run_main
-from station.episode_recording import record_reference
 from station.scenario import load_scenario
-from station.station_rig import save_reference_csv
+from station.station_rig import demonstration_reference, save_reference_csv
 
 PROG = "record_reference"
 
@@ -34,14 +42,24 @@ def parse_args(argv: list[str] | None = None):
     parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True, help="scenario file (or task name)")
     parser.add_argument("--out", type=Path, required=True, help="reference CSV to write")
-    parser.add_argument("--slowdown", type=positive_float, default=4.0, help=">= 1 (default 4)")
     parser.add_argument(
-        "--cutoff", type=positive_float, default=8.0, help="low-pass corner in Hz (default 8)"
+        "--slowdown", type=positive_float, default=1.0, help=">= 1 (default 1: operating speed)"
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=16, help="demonstrations averaged (default 16)"
+    )
+    parser.add_argument(
+        "--cutoff",
+        type=positive_float,
+        default=None,
+        help="low-pass corner in Hz (default: the scenario's F/T sensor low-pass)",
     )
     parser.add_argument("--override", default="", help='YAML, e.g. "{switch_preset: datasheet}"')
     args = parser.parse_args(argv)
     if args.slowdown < 1.0:
         parser.error(f"--slowdown: got {args.slowdown}, accepted a number >= 1")
+    if args.repeats < 1:
+        parser.error(f"--repeats: got {args.repeats}, accepted an integer >= 1")
     if not args.out.parent.is_dir():
         parser.error(f"--out: directory {args.out.parent} does not exist")
     return args
@@ -51,10 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     scenario = load_scenario(args.scenario, args.override)
     limit = 0.5 * args.slowdown / scenario.control_period_s
-    if args.cutoff >= limit:
-        Parser(prog=PROG).error(f"--cutoff: got {args.cutoff}, accepted (0, {limit:g}) Hz")
+    cutoff = args.cutoff or scenario.ft_sensor.lowpass_cutoff_hz or 8.0
+    if cutoff >= limit:
+        Parser(prog=PROG).error(f"--cutoff: got {cutoff}, accepted (0, {limit:g}) Hz")
     start = time.perf_counter()
-    table = record_reference(scenario, args.slowdown, args.cutoff)
+    table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
     save_reference_csv(table, str(args.out))
     wall = time.perf_counter() - start
     f = table[:, 3]

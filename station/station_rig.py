@@ -10,11 +10,15 @@ References (`station_task_reference`) are tables in the task-axis coordinates wi
 models/tasks/*_reference.csv: t_s, v, x, f. Each task's stroke goes from its start pose to
 contact, through the switch and back (presses), or turns the engaged knob / the latched e-stop
 head through its travel; f is either the switch preset's force law along the stroke ("law") or
-what the station measures when the stroke is played slowly in pure position control ("probe").
+what the station measures when the stroke is played slowly in pure position control ("probe");
+or x and f are both what the station measures when the stroke is played at its own speed in
+position control, averaged over repeats ("demonstration", `demonstration_reference`: the
+shipped station references, apps/record_reference.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -137,6 +141,60 @@ def smooth(signal: np.ndarray, dt: float, cutoff_hz: float = 8.0) -> np.ndarray:
     return filtfilt(b, a, signal)
 
 
+#: Sensor-noise seeds of the demonstrations: offset from the scenario's seed so that no
+#: demonstration shares its noise with a learning trial (those draw (seed, iteration)).
+DEMONSTRATION_SEED_OFFSET = 1000
+
+
+def demonstration_reference(
+    scenario: Scenario,
+    slowdown: float = 1.0,
+    cutoff_hz: float | None = None,
+    repeats: int = 16,
+    control_period_s: float | None = None,
+) -> np.ndarray:
+    """(m, 4) [t_s, v, x, f]: a demonstrated reference, recorded on the station (m | rad, N | N·m).
+
+    The task's stroke is played in pure position control, `slowdown` times slower than the
+    task's own timing (1 = at the operating speed, as the paper's demonstrations: the recorded
+    position and force are then a pair the station really produces at that speed, contact
+    onsets and the switches' dynamics included), `repeats` times, each with its own sensor noise
+    (seeds DEMONSTRATION_SEED_OFFSET + i past the scenario's); the runs are averaged (the
+    motion repeats exactly, the noise averages down by √repeats), low-passed with zero phase
+    (Butterworth, `cutoff_hz` on the stroke's own time scale, filtfilt; default: the F/T
+    sensor's own low-pass corner, so the filter removes no more of the signal than the sensor
+    already did) and mapped back onto the stroke's time at the control period; v is the rate of
+    the filtered position.
+    """
+    if not slowdown >= 1.0:
+        raise ValueError(f"slowdown must be >= 1, got {slowdown}")
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    dt = scenario.control_period_s
+    cutoff = cutoff_hz or scenario.ft_sensor.lowpass_cutoff_hz or 8.0
+    if not 0.0 < cutoff / slowdown < 0.5 / dt:
+        raise ValueError(f"cutoff_hz must be in (0, {0.5 * slowdown / dt}), got {cutoff}")
+    knots = task_stroke(scenario)
+    samples = stroke_samples([(t * slowdown, x) for t, x in knots], dt)
+    seed = scenario.ft_sensor.noise_seed + DEMONSTRATION_SEED_OFFSET
+    runs = []
+    for i in range(repeats):
+        demo = dataclasses.replace(
+            scenario, ft_sensor=dataclasses.replace(scenario.ft_sensor, noise_seed=seed + i)
+        )
+        logs = run_scripted(demo, samples)
+        runs.append(logs["measured"])
+    slow_t = logs["t"]
+    mean = np.mean(runs, axis=0)
+    x_slow = smooth(mean[:, 1], dt, cutoff / slowdown)
+    f_slow = smooth(mean[:, 2], dt, cutoff / slowdown)
+    v_slow = np.gradient(x_slow, slow_t) * slowdown
+    step = control_period_s or dt
+    t = np.arange(int(round(knots[-1][0] / step)) + 1) * step
+    columns = [np.interp(t * slowdown, slow_t, signal) for signal in (v_slow, x_slow, f_slow)]
+    return np.column_stack([t, *columns])
+
+
 def station_task_reference(
     scenario: Scenario,
     source: str = "law",
@@ -148,9 +206,13 @@ def station_task_reference(
     source "law": f from the switch preset's force law along the stroke; "probe": f measured by
     the station while the stroke is played `probe_slowdown` times slower in pure position control
     (so damping and inertia hardly enter), low-passed with zero phase and mapped back onto the
-    stroke's time. Write it with `save_reference_csv` to get a models/tasks-style CSV.
+    stroke's time; "demonstration": the stroke played at its own speed in position control,
+    x and f both as measured (`demonstration_reference`, what the shipped station references
+    are). Write it with `save_reference_csv` to get a models/tasks-style CSV.
     """
     dt = control_period_s or scenario.control_period_s
+    if source == "demonstration":
+        return demonstration_reference(scenario, control_period_s=dt)
     knots = task_stroke(scenario)
     t, x, v = stroke_samples(knots, dt).T
     if source == "law":
@@ -163,7 +225,9 @@ def station_task_reference(
         f_slow = smooth(logs["measured"][:, 2], scenario.control_period_s)
         f = np.interp(t * probe_slowdown, logs["t"], f_slow)
     else:
-        raise ValueError(f"reference source must be 'law' or 'probe', got {source!r}")
+        raise ValueError(
+            f"reference source must be 'law', 'probe' or 'demonstration', got {source!r}"
+        )
     return np.column_stack([t, v, x, f])
 
 

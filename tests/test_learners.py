@@ -296,3 +296,45 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
     assert memory.feedforward_dropped and schedule is best
     again, _ = sg_ilc_update(schedule, memory, episode, U0, SgIlcConfig())
     assert again is schedule  # nothing more is learned once dropped
+
+
+def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
+    from systems.learners.lifted_model import error_scales
+    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+
+    episode = _episode()
+    config = SgIlcConfig()
+    best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
+    memory = SgIlcMemory(
+        servo=first_order_servo(0.4, DT),
+        settled=True,
+        scales=error_scales(episode),
+        best_cost=1.0,  # this episode costs 2: a clear regression
+        best_schedule=best,
+        feedforward_cost=1.0,
+        gains_only_cost=1.0,
+        feedforward_gain=0.8,
+    )
+    current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
+    assert schedule is best and memory.feedforward_gain == pytest.approx(0.4)
+    assert not memory.feedforward_dropped
+    memory.feedforward_gain = config.feedforward_gain_min
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
+    assert schedule is best and memory.feedforward_dropped
+
+
+def test_q_filter_is_zero_phase_low_pass():
+    from systems.learners.lifted_model import q_filter
+
+    dt = 0.008
+    t = np.arange(400) * dt
+    slow = np.sin(2 * np.pi * 1.0 * t)
+    fast = 0.5 * np.sin(2 * np.pi * 40.0 * t)
+    filtered = q_filter(slow + fast, dt, 10.0)
+    inner = slice(50, -50)
+    np.testing.assert_allclose(filtered[inner], slow[inner], atol=0.03)  # no lag at 1 Hz
+    assert q_filter(slow + fast, dt, None) is not None
+    np.testing.assert_array_equal(q_filter(slow + fast, dt, None), slow + fast)
+    # At or above Nyquist (e.g. 10 Hz at Δt = 0.05 s) there is nothing to remove.
+    np.testing.assert_array_equal(q_filter(slow, 0.05, 10.0), slow)

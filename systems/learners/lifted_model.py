@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import butter, filtfilt
 
 from systems.learners.base import Episode
 
@@ -347,6 +348,20 @@ def trial_cost(episode: Episode, scales: np.ndarray) -> float:
     return float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
 
 
+def q_filter(signal: np.ndarray, dt: float, cutoff_hz: float | None) -> np.ndarray:
+    """The ILC's Q-filter: a zero-phase low-pass (2nd-order Butterworth, filtfilt) of a schedule.
+
+    Above the cutoff the lifted model (a first-order servo, a binned k_env) no longer describes
+    the plant — contact onsets, the arm's own modes, the sensor's filter — and a model-based step
+    there replays the last trial's transients and noise; Q removes that band from the learned
+    input, which keeps the iteration robust (a standard Q-filtered ILC). None: no filter.
+    """
+    if cutoff_hz is None or not 0.0 < cutoff_hz * 2.0 * dt < 1.0 or len(signal) < 16:
+        return signal
+    b, a = butter(2, cutoff_hz * 2.0 * dt)
+    return filtfilt(b, a, signal)
+
+
 def feedforward_update(
     episode: Episode,
     feedforward: np.ndarray,
@@ -355,19 +370,23 @@ def feedforward_update(
     gain: float,
     regularisation: float,
     scales: np.ndarray,
+    cutoff_hz: float | None = None,
+    force_weight: float = 1.0,
 ) -> np.ndarray:
     """One norm-optimal ILC step on the feed-forward acceleration, from the identified model.
 
     Minimises the normalised position and force errors of the next trial predicted by the
     linearised loop around this one: e_next ≈ e + G Δa, with e_x = -Δx and e_f = +k_env Δx.
-    `gain` (0, 1] shortens the step against model error; `scales` normalise the channels.
+    `gain` (0, 1] shortens the step against model error; `scales` normalise the channels;
+    `cutoff_hz` is the Q-filter's corner (`q_filter`), applied to the updated schedule.
     """
     n = len(episode.parameters)
     response = lifted_position_response(episode.parameters, k_env, model, episode.dt)
     lifted = np.vstack([-response / scales[1], k_env[1 : n + 1, None] * response / scales[2]])
     error = np.concatenate([episode.error[1:, 1] / scales[1], episode.error[1:, 2] / scales[2]])
-    step = norm_optimal_step(lifted, error, np.ones(len(error)), regularisation)
-    return feedforward + gain * step
+    weight = np.concatenate([np.ones(n), np.full(n, force_weight)])
+    step = norm_optimal_step(lifted, error, weight, regularisation)
+    return q_filter(feedforward + gain * step, episode.dt, cutoff_hz)
 
 
 def adapted_step_gain(

@@ -29,9 +29,22 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
    removes the repeatable part of the error that feedback alone leaves (the lag's demand), down to
-   the noise floor; its step gain halves once a step stops paying, and if after
-   `feedforward_patience` trials it has not cut the cost by `feedforward_min_gain` (a plant the
-   linear model does not describe well enough), it is dropped and the best schedule kept.
+   the noise floor; its step gain halves once a step stops paying or a step makes the trial
+   worse (the best schedule is then restored), and it is dropped, the best schedule kept, if a
+   step at the smallest gain still makes it worse, or if after `feedforward_patience` trials it
+   has not cut the cost by `feedforward_min_gain` (a plant the linear model does not describe
+   well enough). Two choices make it work on the full station, not only on the reduced model:
+   - the step targets the position error only (`feedforward_force_weight` 0): the references
+     are demonstrations — position and force recorded together, at the task's speed — so
+     tracking the demonstrated position makes the environment produce the demonstrated force,
+     while the linearised force channel (e_f = k_env Δx with a binned k_env) is wrong exactly
+     where the force error is (contact onsets, the knob's backlash and detent, the latch): with
+     the force rows weighted like the position rows the knob's step made it worse every time;
+   - the schedule is Q-filtered (`feedforward_cutoff_hz`, zero-phase low-pass, the standard
+     robust ILC): above ~10 Hz the first-order servo model does not describe the arm (its PD
+     joints, the IK, contact transients), and an unfiltered step there replayed the last trial's
+     transients and noise (the button regressed every third trial). At Δt = 0.05 s the corner
+     is at Nyquist and the filter does nothing.
    With `feedforward: false` ("parameters only") users see what the gains alone do.
 
 No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials.
@@ -73,6 +86,8 @@ class SgIlcConfig:
     feedforward_patience: int = 5
     feedforward_min_gain: float = 0.05
     feedforward_regularisation: float = 1e-4
+    feedforward_cutoff_hz: float | None = 10.0
+    feedforward_force_weight: float = 0.0
 
 
 @dataclass
@@ -96,6 +111,7 @@ class SgIlcMemory:
     gains_only_cost: float = np.inf
     feedforward_trials: int = 0
     feedforward_dropped: bool = False
+    feedforward_backed_off: bool = False
     scales: np.ndarray | None = None
     history: list[str] = field(default_factory=list)
 
@@ -147,6 +163,16 @@ def sg_ilc_update(
         memory.gain_cap = min(memory.gain_cap, memory.best_k)
         memory.settled = True
         memory.history.append(f"regressed at K={current_k:.3g}: restored the best schedule")
+        if memory.feedforward_cost < np.inf:
+            # A feed-forward step made it worse: the next one is shorter, and one that fails
+            # even at the shortest step means the model does not describe this plant.
+            if memory.feedforward_gain <= config.feedforward_gain_min:
+                memory.feedforward_dropped = True
+                memory.history.append("feed-forward regressed at its smallest step: dropped it")
+            memory.feedforward_gain = max(
+                0.5 * memory.feedforward_gain, config.feedforward_gain_min
+            )
+            memory.feedforward_backed_off = True
         return memory.best_schedule, memory
     if cost < memory.best_cost:
         memory.best_cost = cost
@@ -171,6 +197,8 @@ def sg_ilc_update(
     if memory.feedforward_cost == np.inf:
         memory.feedforward_gain = config.feedforward_gain
         memory.gains_only_cost = cost
+    elif memory.feedforward_backed_off:
+        memory.feedforward_backed_off = False  # already shortened when it regressed
     else:
         memory.feedforward_gain = adapted_step_gain(
             memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
@@ -194,6 +222,8 @@ def sg_ilc_update(
         memory.feedforward_gain,
         config.feedforward_regularisation,
         memory.scales,
+        config.feedforward_cutoff_hz,
+        config.feedforward_force_weight,
     )
     return Schedule(schedule.parameters, feedforward), memory
 
