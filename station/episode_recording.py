@@ -1,4 +1,4 @@
-"""Recording station episodes: switch events, Meshcat replays, a live label, and references.
+"""Recording station episodes: switch events, Meshcat replays and a live label.
 
 Observers follow one learning run on an IterationRunner (`attach` before the first episode,
 `after_episode` after each one, `finish` at the end; station/experiment.py's run_job calls them):
@@ -11,10 +11,6 @@ Observers follow one learning run on an IterationRunner (`attach` before the fir
   overwrite each other, and every episode restarts at t = 0) and saves the first and the last
   as self-contained `StaticHtml` files.
 - `MeshcatLabel` shows the current iteration and the last RMSE in the live Meshcat's controls.
-
-`record_reference` plays a task's stroke slowly in pure position control and records the
-measured position and force along the task axis: the station's references
-(models/tasks/station/<task>_reference.csv).
 """
 
 from __future__ import annotations
@@ -30,9 +26,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Context, EventStatus
 
 from station.iteration_runner import IterationRunner, RunResult
-from station.scenario import Scenario
 from station.sim_station import SimStation
-from station.station_rig import run_scripted, smooth, stroke_samples, task_stroke
 from systems.learners.base import Episode
 from systems.switches import SWITCH_STATE_NAMES
 
@@ -254,36 +248,3 @@ class MeshcatLabel:
     def finish(self, result: RunResult) -> None:
         if result.diverged:
             self._show(*self._labels, f"diverged at iteration {result.diverged_at + 1}")
-
-
-# --------------------------------------------------------------------------------------------
-# References
-# --------------------------------------------------------------------------------------------
-
-
-def record_reference(
-    scenario: Scenario, slowdown: float = 4.0, cutoff_hz: float = 8.0
-) -> np.ndarray:
-    """(m, 4) [t_s, v, x, f]: a reference recorded on the station (m | rad, N | N·m).
-
-    The task's stroke (station_rig.task_stroke) is played `slowdown` times slower in pure
-    position control, so that damping and inertia hardly enter the measured force; the
-    measured task-axis position and force are low-passed with zero phase (Butterworth,
-    `cutoff_hz` on the stroke's own time scale, filtfilt) and mapped back onto the stroke's
-    time at the control period; v is the rate of the filtered position.
-    """
-    if not slowdown >= 1.0:
-        raise ValueError(f"slowdown must be >= 1, got {slowdown}")
-    dt = scenario.control_period_s
-    knots = task_stroke(scenario)
-    if not 0.0 < cutoff_hz / slowdown < 0.5 / dt:
-        raise ValueError(f"cutoff_hz must be in (0, {0.5 * slowdown / dt}), got {cutoff_hz}")
-    logs = run_scripted(scenario, stroke_samples([(t * slowdown, x) for t, x in knots], dt))
-    slow_t = logs["t"]
-    x_slow = smooth(logs["measured"][:, 1], dt, cutoff_hz / slowdown)
-    f_slow = smooth(logs["measured"][:, 2], dt, cutoff_hz / slowdown)
-    v_slow = np.gradient(x_slow, slow_t) * slowdown
-    n = int(round(knots[-1][0] / dt))
-    t = np.arange(n + 1) * dt
-    columns = [np.interp(t * slowdown, slow_t, signal) for signal in (v_slow, x_slow, f_slow)]
-    return np.column_stack([t, *columns])

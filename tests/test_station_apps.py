@@ -130,7 +130,7 @@ def test_switch_event_log_reads_the_station(tmp_path: Path) -> None:
 
 def test_record_reference_writes_a_task_file_reference(tmp_path: Path) -> None:
     out = tmp_path / "press_reference.csv"
-    argv = ["--scenario", PRESS, "--out", str(out), "--slowdown", "2"]
+    argv = ["--scenario", PRESS, "--out", str(out), "--slowdown", "2", "--repeats", "2"]
     assert record_reference.main(argv) == 0
     table = load_csv_table(out, ["t_s", "v", "x", "f"], "reference_csv")  # the task files' loader
     assert table[0, 0] == 0.0 and table[-1, 0] == pytest.approx(2.0)
