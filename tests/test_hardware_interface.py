@@ -686,6 +686,30 @@ def test_supervisor_trip_stops_the_arm_on_the_next_tick() -> None:
     assert "force limit (|F| = 150 N)" in rig.interface.fault_message(rig.simulator.get_context())
 
 
+def test_a_stop_before_the_first_tick_keeps_the_last_measured_joints() -> None:
+    """E.g. a fault while homing: the outputs are the joints measured when connecting or moving
+    (never NaN, which aborts Drake's kinematics downstream), the status latched, no servoJ."""
+    receive = FakeReceive()
+    control = FakeControl(receive)
+    config = HardwareConfig(pacing="none")
+    config.kinematics.joint_offsets = [0.01] + [0.0] * 5
+    interface = hi.MakeHardwareInterface(
+        config, connector=lambda _cfg: (control, receive), ft_factory=lambda *_a: FakeFt()
+    )
+    simulator, _ramp, _loggers = build_rig(interface)
+    interface.driver.connect()
+    interface.driver.stop("move: program not running")
+    simulator.Initialize()
+    context = interface.GetMyContextFromRoot(simulator.get_context())
+    q = interface.GetOutputPort("ur5.position_measured").Eval(context)
+    np.testing.assert_allclose(q, HOME + np.r_[0.01, np.zeros(5)])
+    assert np.all(interface.GetOutputPort("ur5.velocity_estimated").Eval(context) == 0.0)
+    status = interface.GetOutputPort("station.status").Eval(context)
+    assert status[ss.PROGRAM_NOT_RUNNING] == 1.0
+    simulator.AdvanceTo(0.05)
+    assert "servoJ" not in control.names()
+
+
 def test_reconnect_is_explicit_and_clears_the_latch() -> None:
     rig = FakeRig()
     rig.tick(3)

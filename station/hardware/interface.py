@@ -429,6 +429,9 @@ class UrRtdeDriver(LeafSystem):
         self._rt_tid: int | None = None  # the thread raised to SCHED_FIFO, None while not
         self._rt_restore: tuple[int, object] | None = None  # its policy and param before
         self.rt_error = ""  # why raising it failed (then it is not tried again)
+        # The last measured joints (robot units), from a tick or a move: what the outputs keep
+        # after a stop.
+        self._last_joints: tuple[np.ndarray, np.ndarray] | None = None
 
     # ---------------------------------------------------------------- connection
 
@@ -465,6 +468,10 @@ class UrRtdeDriver(LeafSystem):
             self._close_rtde(control, receive)
             raise
         self._control, self._receive, self._ft = control, receive, source
+        self._last_joints = (
+            np.asarray(receive.getActualQ(), dtype=float),  # type: ignore[attr-defined]
+            np.asarray(receive.getActualQd(), dtype=float),  # type: ignore[attr-defined]
+        )
         self._stopped = False
         self.stop_reason = ""
         self.stop_events = []
@@ -607,6 +614,7 @@ class UrRtdeDriver(LeafSystem):
         return reading, sample, status, wrench
 
     def _write(self, state: DiscreteValues, reading: RtdeReading, wrench, status) -> None:
+        self._last_joints = (reading.q, reading.qd)
         state.get_mutable_vector(self._q).SetFromVector(reading.q + self._offsets)
         state.get_mutable_vector(self._qd).SetFromVector(reading.qd)
         state.get_mutable_vector(self._wrench).SetFromVector(wrench)
@@ -615,6 +623,12 @@ class UrRtdeDriver(LeafSystem):
     def _initialize(self, context: Context, state: DiscreteValues) -> None:
         if self._stopped:
             # Never resume by itself: the outputs keep the last reading and the fault flags.
+            # The joints are the last ones measured even if the stop came before the first
+            # tick (e.g. while homing): NaN joints would abort Drake's kinematics downstream.
+            if self._last_joints is not None:
+                q, qd = self._last_joints
+                state.get_mutable_vector(self._q).SetFromVector(q + self._offsets)
+                state.get_mutable_vector(self._qd).SetFromVector(qd)
             state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
             return
         self.connect()
@@ -791,6 +805,8 @@ class UrRtdeDriver(LeafSystem):
             if control is None or receive is None or self._stopped:
                 return MoveResult(False, 0.0, math.nan, math.nan, "not connected")
             q0 = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
+            qd0 = np.asarray(receive.getActualQd(), dtype=float)  # type: ignore[attr-defined]
+            self._last_joints = (q0, qd0)
             delta = target - q0
             distance = float(np.max(np.abs(delta)))
             # Minimum jerk peaks at 1.875 x the mean speed.
@@ -818,6 +834,7 @@ class UrRtdeDriver(LeafSystem):
                     break
                 q = np.asarray(receive.getActualQ(), dtype=float)  # type: ignore[attr-defined]
                 qd = np.asarray(receive.getActualQd(), dtype=float)  # type: ignore[attr-defined]
+                self._last_joints = (q, qd)
                 error = float(np.max(np.abs(q - target)))
                 if (
                     k >= n_move
