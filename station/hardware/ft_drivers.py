@@ -504,8 +504,10 @@ class _UdpRdtClient(FtSource):
                     return
                 continue
             arrived = self._clock()
+            # Parsed outside the lock (only this thread writes _last_seq), so that the control
+            # tick's latest() never waits for a parse.
+            sample = self._parse(packet, arrived, self._last_seq)
             with self._lock:
-                sample = self._parse(packet, arrived, self._last_seq)
                 self.received += 1
                 # An out-of-order packet must not move the reference sequence backwards.
                 if sample.sequence >= 0 and (sample.valid or "sequence" not in sample.reason):
