@@ -14,8 +14,12 @@ and runs `episodes` iterations with IterationRunner, halting on a fault as hardw
 (and plant_time_step_s, which must divide it; the client does not simulate the plant) is 0.002
 and stale_cycles is 12 (the 24 ms frozen-clock budget of 125 Hz: the emulator's own stream has
 gaps of a few ticks at 500 Hz). Variants: `default`, rt_priority 0 and nothing real-time;
-`rt`, the client's rt_priority 80 (the driver's ticking thread at SCHED_FIFO while it ticks)
-and the emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box).
+`rt`, the client's rt_priority 80 (the driver's ticking thread at SCHED_FIFO while it ticks;
+ur_rtde's threads, its watchdog keeper and F/T receiver thread for the connection) and the
+emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box). At 500 Hz the
+emulator (one Python process: its physics step of the contact model and its RTDE/F/T servers
+share the GIL) falls behind in contact on this 2-core machine: an episode may end on a stale
+F/T or frozen-clock trip, and the figures then cover the ticks before it (see `aborted`).
 Emulator and client share the machine's cores, with whatever else runs there: every run reports
 the load (machine busy cores over the run, the emulator's and the client's CPU, load average).
 
@@ -80,9 +84,10 @@ CLIENT_TIMEOUT_S = 120.0
 #: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority; 0 none)
 VARIANTS = {"default": (0, 0), "rt": (80, 70)}
 VARIANT_NOTES = {
-    "default": "rt_priority 0 (the default): client and emulator at normal scheduling",
-    "rt": "client rt_priority 80 (the driver's ticking thread at SCHED_FIFO 80 while it ticks) "
-    "and the emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box)",
+    "default": "rt_priority 0 (the default): nothing real-time",
+    "rt": "rt_priority 80: the driver's ticking thread at SCHED_FIFO 80 while it ticks, ur_rtde's "
+    "threads, the watchdog keeper and the F/T receiver for the whole connection; the emulator "
+    "at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box)",
 }
 PART_REPEATS = 2000
 

@@ -800,15 +800,44 @@ class SchedCalls:
 def test_rt_priority_raises_the_ticking_thread_only_while_it_ticks(monkeypatch) -> None:
     sched = SchedCalls(monkeypatch)
     rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))
+    keeper = rig.interface.driver._keeper.native_id
+    assert sched.calls == [(keeper, os.SCHED_FIFO, 40)]  # at connect, for the whole connection
     rig.tick(5)
-    assert sched.calls == [(0, os.SCHED_FIFO, 40)]  # once, for the calling (ticking) thread
+    assert sched.calls[1:] == [(0, os.SCHED_FIFO, 40)]  # once, for the calling (ticking) thread
     time.sleep(0.3)  # no ticks: the idle keeper lowers it again (it kicks the watchdog too)
-    assert sched.calls[1:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
+    assert sched.calls[2:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
     rig.tick(2)  # the next episode's ticks raise it again
-    assert sched.calls[2:] == [(0, os.SCHED_FIFO, 40)]
+    assert sched.calls[3:] == [(0, os.SCHED_FIFO, 40)]
     rig.interface.close()  # and the stop sequence lowers it
-    assert sched.calls[3:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
+    assert sched.calls[4:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
     assert rig.interface.driver.rt_error == ""
+
+
+def test_rt_priority_raises_the_ur_rtde_and_ft_receiver_threads(monkeypatch) -> None:
+    """ur_rtde 1.6.5 leaves its own threads at normal scheduling: the driver raises the threads
+    its constructors started, and the F/T receiver, for the connection."""
+    sched = SchedCalls(monkeypatch)
+    source = FakeFt()
+    source._thread = threading.Thread(target=time.sleep, args=(0.3,))  # a UDP client's receiver
+    source._thread.start()
+    receive = FakeReceive()
+    started: list[threading.Thread] = []
+
+    def connector(_cfg):
+        started.append(threading.Thread(target=time.sleep, args=(0.3,)))  # like ur_rtde's
+        started[0].start()
+        return FakeControl(receive), receive
+
+    interface = hi.MakeHardwareInterface(
+        HardwareConfig(pacing="none", rt_priority=30),
+        connector=connector,
+        ft_factory=lambda *_a: source,
+    )
+    interface.driver.connect()
+    raised = {pid for pid, policy, prio in sched.calls if policy == os.SCHED_FIFO and prio == 30}
+    assert {source._thread.native_id, started[0].native_id} <= raised
+    assert threading.get_native_id() not in raised  # the caller only once it ticks
+    interface.close()
 
 
 def test_rt_priority_zero_leaves_scheduling_alone_and_a_refusal_is_one_warning(
@@ -821,15 +850,14 @@ def test_rt_priority_zero_leaves_scheduling_alone_and_a_refusal_is_one_warning(
     rig.interface.close()
     assert sched.calls == []
     sched.fail = True
-    rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))
-    with pytest.warns(UserWarning, match="rt_priority 40: .*not permitted; ticking without it"):
-        rig.tick(3)
+    with pytest.warns(UserWarning, match="rt_priority 40: .*not permitted; without it"):
+        rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))  # connects: the keeper
     assert "not permitted" in rig.interface.driver.rt_error
-    assert rig.control.names().count("servoJ") == 3  # the ticks went on
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        rig.tick(3)  # not tried again
+        rig.tick(3)  # not tried again, not for the ticking thread either
     assert caught == []
+    assert rig.control.names().count("servoJ") == 3  # the ticks went on
     rig.interface.close()
 
 

@@ -232,6 +232,14 @@ def environment_wrench(
     return ft.compensate_tool_weight(wrench, tool.mass, tool.com, R_BS, R_BS_at_bias)
 
 
+def _thread_ids() -> set[int]:
+    """Native ids of this process's threads (Linux; empty elsewhere)."""
+    try:
+        return {int(tid) for tid in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
 def controller_period(timestamps: list[float]) -> float:
     """Median step of a controller timestamp sequence (repeats ignored); NaN with too few."""
     steps = np.diff(np.asarray(timestamps, dtype=float))
@@ -449,7 +457,11 @@ class UrRtdeDriver(LeafSystem):
         if self._control is not None:
             return
         cfg = self.config
+        threads_before = _thread_ids()
         control, receive = self._connector(cfg)
+        # ur_rtde's own threads (receive, control): 1.6.5 leaves them at normal scheduling
+        # whatever rt_priority it is given (measured), so raise them here.
+        ur_rtde_threads = sorted(_thread_ids() - threads_before)
         try:
             # Right after connecting: without it a crashed client leaves the last command on.
             control.setWatchdog(cfg.watchdog_min_frequency_hz)  # type: ignore[attr-defined]
@@ -483,6 +495,13 @@ class UrRtdeDriver(LeafSystem):
         self._keeper_stop = threading.Event()
         self._keeper = threading.Thread(target=self._keep_alive, name="ur-watchdog", daemon=True)
         self._keeper.start()
+        if cfg.rt_priority > 0:
+            # ur_rtde's threads, the watchdog keeper and the F/T receiver do little, but late is
+            # a fault (stale data, script stopped, F/T stale): real-time for the whole
+            # connection, not only while ticking.
+            helpers = [self._keeper, getattr(source, "_thread", None)]
+            tids = [t.native_id for t in helpers if t is not None and t.native_id]
+            self._raise_threads(ur_rtde_threads + tids)
 
     def _keep_alive(self) -> None:
         """Kick the watchdog while no tick runs (between episodes, while the learner updates):
@@ -506,7 +525,8 @@ class UrRtdeDriver(LeafSystem):
     def _raise_priority(self) -> None:
         """SCHED_FIFO at `rt_priority` for the thread that ticks (the pacing wait's wake-up is
         then not queued behind other processes). Lowered again when the ticks pause (the idle
-        keeper) and by the stop sequence; raised again by the next tick."""
+        keeper) and by the stop sequence; raised again by the next tick. (The keeper and the
+        F/T receiver thread are raised for the whole connection, in `connect`.)"""
         tid = threading.get_native_id()
         try:
             restore = (os.sched_getscheduler(0), os.sched_getparam(0))
@@ -516,6 +536,17 @@ class UrRtdeDriver(LeafSystem):
             warnings.warn(f"hardware interface: {self.rt_error}; ticking without it", stacklevel=2)
             return
         self._rt_restore, self._rt_tid = restore, tid
+
+    def _raise_threads(self, tids: list[int]) -> None:
+        """SCHED_FIFO at `rt_priority` for other threads of this process (by native id)."""
+        param = os.sched_param(self.config.rt_priority)
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            except (OSError, AttributeError) as err:
+                self.rt_error = f"rt_priority {self.config.rt_priority}: {err}"
+                warnings.warn(f"hardware interface: {self.rt_error}; without it", stacklevel=2)
+                return
 
     def _lower_priority(self) -> None:
         """Back to the ticking thread's scheduling before `_raise_priority` (from any thread)."""
