@@ -4,7 +4,8 @@
         [--tasks ...] [--methods ...] [--control-period 0.05|0.008] [--preset paper] \
         [--override YAML]
 
-Writes DIR/table.md, DIR/table.csv, DIR/<task>.png and DIR/summary.json (schema in README.md).
+Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in README.md; with
+the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration).
 --fidelity station runs the full MultibodyPlant station (station/scenarios/<task>.yaml, the
 references of models/tasks/station/) and adds every iteration's switch events to summary.json;
 --override (station only) is a YAML string applied to every task's scenario, --preset (reduced
@@ -36,6 +37,7 @@ from station.report import (
     by_task,
     plot_task,
     summarise,
+    write_metrics_csv,
     write_tables,
 )
 from station.tasks import load_task, task_names
@@ -99,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "summary.json").write_text(text)
     write_tables(summary, tasks, args.out)
     append_switch_events(summary, args.out)
+    (args.out / "metrics").mkdir(exist_ok=True)
+    for run in results:
+        write_metrics_csv(run, [], args.out / "metrics" / f"{run.task}__{run.method}.csv")
     for task, runs in by_task(results).items():
         plot_task(tasks[task], runs, args.out / f"{task}.png")
     print((args.out / "table.md").read_text())

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import csv
 import math
+import platform
 from collections.abc import Mapping, Sequence
+from importlib import metadata
 from pathlib import Path
 
 import matplotlib
@@ -54,6 +56,17 @@ def _finals(grouped: Mapping[str, Mapping[str, JobResult]], method: str) -> dict
     return {task: final_rmse(runs[method]) for task, runs in grouped.items()}
 
 
+def versions() -> dict[str, str]:
+    """The versions a run was made with (summary.json's "versions")."""
+    versions = {"python": platform.python_version()}
+    for package in ("drake", "numpy", "scipy"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "unknown"
+    return versions
+
+
 def summarise(
     results: Sequence[JobResult], fidelity: str, iterations: int, control_period_s: float
 ) -> dict:
@@ -70,6 +83,7 @@ def summarise(
         "improvement": {},
         "iterations_to_paper_level": {},
         "paper": {"vs_admittance": PAPER_VS_ADMITTANCE, "vs_cfdl_mfac": PAPER_VS_CFDL_MFAC},
+        "versions": versions(),
     }
     for task, runs in grouped.items():
         summary["tasks"][task] = {

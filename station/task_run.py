@@ -20,14 +20,12 @@ shows the current iteration and the last RMSE.
 from __future__ import annotations
 
 import json
-import platform
 import shutil
 import subprocess
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from importlib import metadata
 from pathlib import Path
 
 from pydrake.geometry import Meshcat
@@ -130,16 +128,6 @@ class _RunProgress:
         self._bar.close()
 
 
-def _versions() -> dict[str, str]:
-    versions = {"python": platform.python_version()}
-    for package in ("drake", "numpy", "scipy"):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = "unknown"
-    return versions
-
-
 def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskRunOutcome:
     """Run and write the run directory (module docstring); `meshcat`: a live viewer, if any.
 
@@ -226,7 +214,6 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
         "last": replays.last_path.name,
         "last_iteration": None if replays.last_iteration is None else replays.last_iteration + 1,
     }
-    summary["versions"] = _versions()
     summary["wall_time_s"] = wall
     files["summary"] = out / "summary.json"
     files["summary"].write_text(json.dumps(json_safe(summary), indent=1, allow_nan=False))

@@ -47,3 +47,8 @@ def test_short_reproduction_writes_table_figures_and_summary(tmp_path):
     assert "paper ILC-MBK RMSE" in table and "98.21 %" in table and "SG-ILC (ours)" in table
     csv_rows = (tmp_path / "table.csv").read_text().strip().splitlines()
     assert len(csv_rows) == 1 + 2 * len(tasks)
+    assert {"drake", "numpy", "scipy", "python"} <= set(summary["versions"])
+    for task in tasks:
+        for method in methods:
+            rows = (tmp_path / "metrics" / f"{task}__{method}.csv").read_text().splitlines()
+            assert rows[0].startswith("iteration,rmse_position,rmse_force") and len(rows) == 5
