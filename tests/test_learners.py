@@ -157,12 +157,16 @@ def _linear_task(tau: float):
 
 @pytest.mark.parametrize("dt", [0.05, 0.008])
 def test_servo_is_identified_in_closed_loop(dt):
-    """The lag comes out right from a Table I trial and from a stiff, learned closed loop."""
+    """The lag comes out right from a Table I trial, from the prior's first trial and from a
+    stiff, learned closed loop."""
     task = _linear_task(0.05)
+    table_i = IterationRunner(build_reduced_station(task, "admittance", dt)).run_episode(0)
+    model = identify_servo([table_i])
+    assert model.equivalent_time_constant_s() == pytest.approx(0.05, rel=0.15)
     rig = build_reduced_station(task, "sg_ilc_params_only", dt)
     runner = IterationRunner(rig)
-    table_i = runner.run_episode(0)
-    model = identify_servo([table_i])
+    prior_trial = runner.run_episode(0)
+    model = identify_servo([prior_trial])
     assert model.equivalent_time_constant_s() == pytest.approx(0.05, rel=0.15)
     runner.run(3)  # now at SG-ILC's high gains, where x follows x_c closely
     stiff = runner.run_episode(3)
@@ -210,13 +214,14 @@ def test_stability_ceiling_of_the_lagged_loop():
 @pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
 def test_sg_ilc_learns_fast_and_never_past_its_ceiling(method):
     task = load_task("press_auto_reset")
+    table_i = IterationRunner(build_reduced_station(task, "admittance", 0.008)).run(1)
     rig = build_reduced_station(task, method, 0.008)
     runner = IterationRunner(rig)
     result = runner.run(8)
     first = {s: result.rmse[s][0] for s in result.rmse}
     for signal, values in result.rmse.items():
         assert max(values) <= 1.05 * first[signal]  # no trial worse than the first
-        assert values[-1] < 0.02 * first[signal]  # > 98 % better than Table I
+        assert values[-1] < 0.02 * table_i.rmse[signal][0]  # > 98 % better than Table I
     context = runner.learner_context
     report = rig.learner.report(rig.learner.schedule(context), rig.learner.memory(context))
     assert 0.0 < report["applied_K"] < report["identified_ceiling_K"]
@@ -338,3 +343,111 @@ def test_q_filter_is_zero_phase_low_pass():
     np.testing.assert_array_equal(q_filter(slow + fast, dt, None), slow + fast)
     # At or above Nyquist (e.g. 10 Hz at Δt = 0.05 s) there is nothing to remove.
     np.testing.assert_array_equal(q_filter(slow, 0.05, 10.0), slow)
+
+
+def test_prior_design_is_margin_safe_over_the_whole_prior_range():
+    """The first trial's gain is stable with K off by ×gain_margin for every servo of the prior,
+    sampled far more densely than the design did, at both control periods."""
+    from systems.learners.lifted_model import ROBUST_RADIUS, prior_servos
+    from systems.learners.safe_gain_ilc import ServoPrior, SgIlcConfig, prior_gains
+
+    prior, margin = ServoPrior(), SgIlcConfig().gain_margin
+    for dt in (0.05, 0.008):
+        k_gain, b_gain = prior_gains(prior, dt, margin)
+        assert k_gain > 1.0  # far above Table I's (K ~ 1e-4..0.02)
+        dense = prior_servos(prior.lag_time_constant_s, prior.max_dead_time_s, dt, 60)
+        assert len(dense) == 60 * 2 * (2 if dt == 0.008 else 1)  # dead time: 1 tick at 8 ms
+        radius = [spectral_radius(margin * k_gain, b_gain, m) for m in dense]
+        assert max(radius) <= ROBUST_RADIUS
+
+
+def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
+    from systems.learners.lifted_model import reference_stiffness
+    from systems.learners.safe_gain_ilc import (
+        SafeGainIlc,
+        SgIlcConfig,
+        gain_schedule,
+        prior_gains,
+    )
+
+    task = load_task("press_auto_reset")
+    rig = build_reduced_station(task, "sg_ilc", DT)
+    reference = IterationRunner(rig).run_episode(0).reference
+    n = len(reference) - 1
+    config = SgIlcConfig()
+    learner = SafeGainIlc(task.u0, n, DT, config, reference)
+    context = learner.CreateDefaultContext()
+    k_gain, b_gain = prior_gains(config.prior, DT, config.gain_margin)
+    expected = gain_schedule(k_gain, b_gain, task.u0[2], reference_stiffness(reference)[:n], DT)
+    schedule = learner.schedule(context)
+    np.testing.assert_allclose(schedule.parameters, expected)
+    assert not np.any(schedule.feedforward)
+    np.testing.assert_allclose(schedule.parameters[:, 0], b_gain / DT)  # b/m = B/Δt
+    np.testing.assert_allclose(schedule.parameters[:, 2], task.u0[2])  # 1/m kept (k_env > 0)
+    report = learner.report(schedule, learner.memory(context))
+    assert report["prior_K"] == report["applied_K"] == k_gain
+    # No prior, or no reference: Table I's u0, as the paper starts.
+    for table_i in (
+        SafeGainIlc(task.u0, n, DT, dataclasses.replace(config, prior=None), reference),
+        SafeGainIlc(task.u0, n, DT, config),
+    ):
+        parameters = table_i.schedule(table_i.CreateDefaultContext()).parameters
+        np.testing.assert_array_equal(parameters, np.tile(task.u0, (n, 1)))
+
+
+@pytest.mark.parametrize("task_name", ["press_auto_reset", "twist_gear_knob"])
+def test_prior_first_trial_is_stable_and_better_than_table_i(task_name):
+    task = load_task(task_name)
+    table_i = IterationRunner(build_reduced_station(task, "admittance", DT)).run(1)
+    result = IterationRunner(build_reduced_station(task, "sg_ilc", DT)).run(4)
+    assert not result.diverged and not result.aborted
+    for signal, values in result.rmse.items():
+        assert values[0] < 0.6 * table_i.rmse[signal][0]  # Table I: K ~ 0.9 (press), 0.02 (knob)
+        assert max(values) <= 1.05 * values[0]
+
+
+def test_predicted_trial_is_the_plants_on_a_linear_plant():
+    """With the true servo and stiffness, re-simulating a trial under another schedule gives
+    exactly what the plant does with it (what SG-ILC compares a kept gain with)."""
+    from systems.learners.lifted_model import predict_trial
+
+    dt, tau = 0.05, 0.05
+    rig = build_reduced_station(_linear_task(tau), "admittance", dt)
+    runner = IterationRunner(rig)
+    context = runner.learner_context
+    base = runner.run_episode(0)
+    schedule, memory = rig.learner.snapshot(context)
+    schedule.parameters[:, 1] *= 3.0  # a stiffer loop (K 0.9 -> 2.1, below its ceiling 4.6)
+    rig.learner.restore(context, (schedule, memory))
+    stiffer = runner.run_episode(0)
+    k_env = np.full(len(base.reference), 1500.0)
+    servo = first_order_servo(np.exp(-dt / tau), dt)
+    predicted = predict_trial(base, stiffer.parameters, servo, k_env)
+    np.testing.assert_allclose(predicted, stiffer.measured[1:], rtol=1e-6, atol=1e-12)
+
+
+def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
+    """If the prior's gain predicts (and is) better than the identified design, SG-ILC keeps it
+    and settles, instead of trading it for a worse trial."""
+    from systems.learners.lifted_model import error_scales
+    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+
+    dt, tau = 0.05, 0.05
+    task = _linear_task(tau)
+    rig = build_reduced_station(task, "sg_ilc_params_only", dt)
+    runner = IterationRunner(rig)
+    episode = runner.run_episode(0)
+    schedule, memory = rig.learner.snapshot(runner.learner_context)
+    assert memory.prior_k > 0.0 and memory.gain_k == memory.prior_k
+    config = SgIlcConfig(feedforward=False)
+    _, updated = sg_ilc_update(schedule, memory, episode, task.u0, config)
+    kept = any("kept the running gain" in event for event in updated.history)
+    # Whatever it decides, it is what the identified model predicts is no worse.
+    assert kept == updated.settled
+    memory = SgIlcMemory(gain_k=memory.gain_k, gain_b=memory.gain_b, scales=error_scales(episode))
+    # Force the design far below the running gain: the running one is then kept.
+    low = dataclasses.replace(config, ramp_factor=1.0)
+    memory.gain_cap = 0.05
+    new, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
+    assert new is schedule and memory.settled
+    assert "kept the running gain" in memory.history[-1]

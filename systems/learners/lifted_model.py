@@ -159,10 +159,22 @@ def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
             with np.errstate(over="ignore", invalid="ignore"):
                 score += np.nan_to_num(np.sum(error**2, axis=0) / spread, nan=np.inf)
     best = int(np.argmin(score))
-    a, d, form, a_v = c["a"][best], c["d"][best], c["form"][best], c["a_v"][best]
-    col_x, col_v = (4, 6) if d == 0 else (5, 7)
+    return servo_model(
+        c["a"][best], int(c["d"][best]), int(c["form"][best]), c["a_v"][best], c["lead"][best], dt
+    )
+
+
+def servo_model(
+    a: float, dead_ticks: int, form: int, a_v: float, lead: float, dt: float
+) -> ServoModel:
+    """The ServoModel of one structure of `identify_servo`'s family (see there).
+
+    a: the position's lag factor e^(-Δt/τ); dead_ticks: 0 or 1; form: LAG (v lags v_c with a_v)
+    or RATE (v is the rate of x, low-passed by a_v); lead: the velocity lead (s).
+    """
+    col_x, col_v = (4, 6) if dead_ticks == 0 else (5, 7)
     theta_x = np.zeros(N_REGRESSORS)
-    theta_x[0], theta_x[col_x], theta_x[col_v] = a, 1.0 - a, (1.0 - a) * c["lead"][best]
+    theta_x[0], theta_x[col_x], theta_x[col_v] = a, 1.0 - a, (1.0 - a) * lead
     if form == LAG:
         theta_v = np.zeros(N_REGRESSORS)
         theta_v[2], theta_v[col_v] = a_v, 1.0 - a_v
@@ -171,7 +183,29 @@ def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
         rate[0] -= 1.0
         theta_v = (1.0 - a_v) * rate / dt
         theta_v[2] += a_v
-    return ServoModel(theta_x, theta_v, dt, int(d))
+    return ServoModel(theta_x, theta_v, dt, int(dead_ticks))
+
+
+def prior_servos(
+    lag_range_s: tuple[float, float], max_dead_time_s: float, dt: float, samples: int
+) -> list[ServoModel]:
+    """The servos a prior admits before any trial: first-order lags with τ log-spaced over
+    `lag_range_s` (`samples` of them, both ends included), each with every whole-tick dead time
+    up to `max_dead_time_s` (rounded to the nearest tick: 1 tick at Δt = 8 ms for 8 ms, none at
+    Δt = 50 ms, where such a delay is a fraction of the lag range; at most 1 tick, the family's
+    structure), and the velocity in both of `identify_servo`'s forms (lagging its own command,
+    or the rate of the position), no lead.
+    """
+    lo, hi = lag_range_s
+    if not 0.0 < lo <= hi:
+        raise ValueError(f"prior lag range {lag_range_s}: need 0 < lo <= hi")
+    dead_max = min(int(round(max_dead_time_s / dt)), 1)
+    return [
+        servo_model(a, d, form, a if form == LAG else 0.0, 0.0, dt)
+        for a in np.exp(-dt / np.geomspace(lo, hi, samples))
+        for d in range(dead_max + 1)
+        for form in (LAG, RATE)
+    ]
 
 
 def identify_stiffness(episode: Episode, n_bins: int = 24) -> np.ndarray:
@@ -180,8 +214,20 @@ def identify_stiffness(episode: Episode, n_bins: int = 24) -> np.ndarray:
     Bins the measured (x, f) pairs by x, averages f per bin (which averages the noise out), and
     differentiates the binned profile; outside the visited range the slope is held.
     """
-    x = episode.measured[:, 1]
-    f = episode.measured[:, 2]
+    return stiffness_profile(episode.measured[:, 1], episode.measured[:, 2], n_bins)
+
+
+def reference_stiffness(reference: np.ndarray, n_bins: int = 24) -> np.ndarray:
+    """k_env(t_i) along a reference [v, x, f] (n + 1, 3), from its own position-force pairs.
+
+    Before any trial this is all the learner knows of the environment: the reference is a
+    demonstration (position and force recorded together), so its pairs are the environment's.
+    """
+    return stiffness_profile(reference[:, 1], reference[:, 2], n_bins)
+
+
+def stiffness_profile(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> np.ndarray:
+    """-df/dx at every sample of the (x, f) pairs, binned by x (see `identify_stiffness`)."""
     lo, hi = float(np.min(x)), float(np.max(x))
     if not hi > lo:
         return np.zeros_like(x)
@@ -298,12 +344,16 @@ ROBUST_RADIUS = 0.98
 
 
 def _design(
-    k_gain: np.ndarray, b_gain: np.ndarray, model: ServoModel, gain_margin: float
+    k_gain: np.ndarray, b_gain: np.ndarray, models: Sequence[ServoModel], gain_margin: float
 ) -> tuple[float, float, float]:
     """Among candidate (K, B), the fastest nominal loop that stays stable (radius <= 0.98)
-    with its stiffness K off by ×gain_margin (model error, a stiffer switch than identified)."""
-    nominal = spectral_radius(k_gain, b_gain, model)
-    robust = spectral_radius(gain_margin * k_gain, b_gain, model)
+    with its stiffness K off by ×gain_margin (model error, a stiffer switch than identified).
+
+    With several servo models (a prior's range) both hold for the worst of them: the radius is
+    the largest over the models, nominal and at ×gain_margin.
+    """
+    nominal = np.max([spectral_radius(k_gain, b_gain, m) for m in models], axis=0)
+    robust = np.max([spectral_radius(gain_margin * k_gain, b_gain, m) for m in models], axis=0)
     cost = np.where(robust <= ROBUST_RADIUS, nominal, np.inf)
     best = np.unravel_index(np.argmin(cost), cost.shape)
     if not np.isfinite(cost[best]):
@@ -311,19 +361,29 @@ def _design(
     return float(k_gain[best]), float(b_gain[best]), float(nominal[best])
 
 
-def robust_gains(model: ServoModel, gain_margin: float) -> tuple[float, float, float]:
+def _models(model: ServoModel | Sequence[ServoModel]) -> Sequence[ServoModel]:
+    return [model] if isinstance(model, ServoModel) else model
+
+
+def robust_gains(
+    model: ServoModel | Sequence[ServoModel], gain_margin: float
+) -> tuple[float, float, float]:
     """The margin-safe (K, B) with the fastest nominal loop; returns (K, B, nominal radius).
 
-    The margin keeps K at about 1/gain_margin of the identified ceiling or less.
+    The margin keeps K at about 1/gain_margin of the identified ceiling or less. Given a set of
+    servos (a prior), the design is the min-max one: margin-safe for every one of them, with the
+    fastest loop for the slowest-decaying of them.
     """
     k_grid, b_grid = np.meshgrid(np.geomspace(1e-3, 8.0, 160), np.linspace(0.0, 1.5, 91))
-    return _design(k_grid, b_grid, model, gain_margin)
+    return _design(k_grid, b_grid, _models(model), gain_margin)
 
 
-def damping_for(k_gain: float, model: ServoModel, gain_margin: float) -> float:
+def damping_for(
+    k_gain: float, model: ServoModel | Sequence[ServoModel], gain_margin: float
+) -> float:
     """The margin-safe B with the fastest nominal loop at a given K (0 if none is safe)."""
     b_grid = np.linspace(0.0, 1.5, 151)
-    return _design(np.full_like(b_grid, k_gain), b_grid, model, gain_margin)[1]
+    return _design(np.full_like(b_grid, k_gain), b_grid, _models(model), gain_margin)[1]
 
 
 def channel_scales(reference: np.ndarray) -> np.ndarray:
@@ -346,6 +406,46 @@ def trial_cost(episode: Episode, scales: np.ndarray) -> float:
     """Squared position and force error of a trial (t >= Δt), normalised by `scales`."""
     e = episode.error[1:]
     return float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
+
+
+def predict_trial(
+    episode: Episode, parameters: np.ndarray, model: ServoModel, k_env: np.ndarray
+) -> np.ndarray:
+    """The measured [v, x, f] (t_1..t_n, (n, 3)) that `model` predicts for `episode` re-run with
+    another schedule's `parameters` (its feed-forward kept): the closed-loop replay of
+    `identify_servo`, under one identified servo, with the force corrected from the measured one
+    by the local stiffness k_env(t) for the predicted position."""
+    dt = episode.dt
+    r, y, ff = episode.reference, episode.measured, episode.feedforward
+    x, v = y[0, 1], y[0, 0]
+    x_prev, v_prev = x, v
+    x_c_old, v_c_old = episode.command[0]
+    out = np.empty((len(parameters), 3))
+    for i, u in enumerate(parameters):
+        f = y[i, 2] - k_env[i] * (x - y[i, 1])
+        e_v, e_x, e_f = r[i, 0] - v, r[i, 1] - x, r[i, 2] - f
+        delta = -u[0] * e_v - u[1] * e_x + u[2] * e_f + ff[i]
+        s_v = e_v + delta * dt
+        x_c, v_c = r[i + 1, 1] - (e_x + s_v * dt), r[i + 1, 0] - s_v
+        regressors = np.array([x, x_prev, v, v_prev, x_c, x_c_old, v_c, v_c_old])
+        x_next, v_next = model.theta_x @ regressors, model.theta_v @ regressors
+        x_prev, v_prev, x, v, x_c_old, v_c_old = x, v, x_next, v_next, x_c, v_c
+        out[i] = v, x, y[i + 1, 2] - k_env[i + 1] * (x - y[i + 1, 1])
+    return out
+
+
+def predicted_cost(
+    episode: Episode,
+    parameters: np.ndarray,
+    model: ServoModel,
+    k_env: np.ndarray,
+    scales: np.ndarray,
+) -> float:
+    """`trial_cost` of the trial `predict_trial` predicts (inf if the prediction blows up)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        e = episode.reference[1:] - predict_trial(episode, parameters, model, k_env)
+        cost = float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
+    return cost if np.isfinite(cost) else np.inf
 
 
 def q_filter(signal: np.ndarray, dt: float, cutoff_hz: float | None) -> np.ndarray:

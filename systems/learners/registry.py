@@ -25,9 +25,9 @@ METHODS: dict[str, Factory] = {
         u0, n, dt, ref, ilc_mbk_preset("unstructured")
     ),
     "ff_ilc": lambda u0, n, dt, ref: FeedForwardIlc(u0, n, dt, FeedForwardIlcConfig()),
-    "sg_ilc": lambda u0, n, dt, ref: SafeGainIlc(u0, n, dt, SgIlcConfig(feedforward=True)),
+    "sg_ilc": lambda u0, n, dt, ref: SafeGainIlc(u0, n, dt, SgIlcConfig(feedforward=True), ref),
     "sg_ilc_params_only": lambda u0, n, dt, ref: SafeGainIlc(
-        u0, n, dt, SgIlcConfig(feedforward=False)
+        u0, n, dt, SgIlcConfig(feedforward=False), ref
     ),
 }
 

@@ -24,7 +24,13 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    per trial (by default it goes to the margin-safe design at once: intermediate gains help
    little and, on the knob, can be worse than either end). If a trial comes out worse than the
    best so far (by `regression_tolerance`), the learner restores the best schedule and caps the
-   gain there: it never runs a second trial past a gain that did not help.
+   gain there: it never runs a second trial past a gain that did not help. Before leaving a
+   running gain for the design it also predicts both (lifted_model.predicted_cost: the trial
+   re-simulated under the identified servo with either schedule) and keeps the running one if
+   it is margin-safe under that servo and predicted no worse. The design picks the fastest
+   decaying loop, not the smallest tracking error; on the station the prior's first-trial gain
+   (K 3.24, B 0.35) tracks better than the identified design (K 2.6-2.9, B 1.2-1.4), and
+   swapping it in made the second trial 9 % worse in position than the first.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
@@ -47,17 +53,34 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
      is at Nyquist and the filter does nothing.
    With `feedforward: false` ("parameters only") users see what the gains alone do.
 
-No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials.
+The first trial. Before any trial there are no data to identify from, but there is prior
+knowledge (`SgIlcConfig.prior`, a `ServoPrior`): a position-servoed arm follows its command with
+some lag and dead time within a stated range — for a UR's servoJ, a lookahead (smoothing) of
+0.03-0.2 s per its documentation (we take 0.03-0.15 s: the station's command smoothing is 50 ms
+and its servo, identified from trials, 61 ms equivalent; the reduced model's is 50 ms) and one
+controller cycle (8 ms at 125 Hz) of dead time — and the reference is a demonstration whose own
+position-force pairs give the environment's stiffness k_env(t) (`reference_stiffness`). The
+first trial runs the same margin-safe design as later ones, done for the whole range at once
+(`robust_gains` over `prior_servos`: stable with K off by ×`gain_margin` for every servo in the
+range, the fastest loop for the worst of them), realised on the reference's k_env(t) like any
+other schedule. It replaces Table I's parameters, with which the measured-error law barely
+follows a lagging servo (K ≈ 1e-4..0.02 on the station: no switch operates). `prior: None`
+starts from Table I's u0 as before. From the second trial on, everything is identified.
+
+No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials and,
+for the first trial, from a stated prior and the reference.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
+    ROBUST_RADIUS,
     ServoModel,
     adapted_step_gain,
     damping_for,
@@ -65,16 +88,46 @@ from systems.learners.lifted_model import (
     feedforward_update,
     identify_servo,
     identify_stiffness,
+    predicted_cost,
+    prior_servos,
+    reference_stiffness,
     robust_gains,
+    spectral_radius,
     stability_ceiling,
     trial_cost,
 )
 
 
+@dataclass(frozen=True)
+class ServoPrior:
+    """What SG-ILC assumes of the robot's servo before its first trial (see the module docstring).
+
+    lag_time_constant_s: the range of the servo's first-order lag. A UR's servoJ smooths its
+    target over its lookahead time, documented as 0.03-0.2 s; the station smooths over 50 ms and
+    its servo was identified from trials at 61 ms equivalent (53 ms lag + one 8 ms tick); the
+    reduced model's paper preset is 50 ms. The design must hold over the whole range: in this
+    loop a fast servo has the lowest gain ceiling (K < 4/(1 - a²)), and the damping that suits
+    a fast, delayed servo (B 1.1 at τ = 30 ms) leaves a slow one's loop slow (radius 0.95 at
+    τ = 0.15 s), so the min-max design takes less (K 3.24, B 0.35 at Δt = 8 ms; K 1.74,
+    B 0.88 at Δt = 50 ms).
+    max_dead_time_s: transport delay from command to measurement, one CB3 controller cycle
+    (125 Hz); in whole control ticks, rounded (none at Δt = 0.05 s).
+    samples: lags sampled over the range (log-spaced, ends included) for the design.
+    """
+
+    lag_time_constant_s: tuple[float, float] = (0.03, 0.15)
+    max_dead_time_s: float = 0.008
+    samples: int = 6
+
+
 @dataclass
 class SgIlcConfig:
-    """Settings of SG-ILC; the defaults are the ones the README's figures were measured with."""
+    """Settings of SG-ILC; the defaults are the ones the README's figures were measured with.
 
+    prior: the servo prior that designs the first trial; None starts from Table I's u0.
+    """
+
+    prior: ServoPrior | None = field(default_factory=ServoPrior)
     feedforward: bool = True
     gain_margin: float = 1.5
     ramp_factor: float = 1e5
@@ -99,6 +152,9 @@ class SgIlcMemory:
     servo: ServoModel | None = None
     gain_k: float = 0.0
     gain_b: float = 0.0
+    designed: bool = False  # a trial has run at a gain designed from identified data
+    prior_k: float | None = None
+    prior_b: float | None = None
     gain_cap: float = np.inf
     identified_ceiling: float = 0.0
     target_k: float = 0.0
@@ -134,6 +190,52 @@ def gain_schedule(
     return np.column_stack([np.full(n, b_gain / dt), u2, u3])
 
 
+@functools.lru_cache(maxsize=16)
+def prior_gains(prior: ServoPrior, dt: float, gain_margin: float) -> tuple[float, float]:
+    """The margin-safe loop gain (K, B) for every servo the prior admits (`robust_gains`)."""
+    servos = prior_servos(prior.lag_time_constant_s, prior.max_dead_time_s, dt, prior.samples)
+    k_gain, b_gain, _ = robust_gains(servos, gain_margin)
+    return k_gain, b_gain
+
+
+def prior_schedule(
+    u0: np.ndarray, reference: np.ndarray, dt: float, config: SgIlcConfig
+) -> tuple[Schedule, float, float]:
+    """The first trial's schedule: the prior's design on the reference's own k_env(t)."""
+    k_gain, b_gain = prior_gains(config.prior, dt, config.gain_margin)
+    n = len(reference) - 1
+    k_env = reference_stiffness(reference)[:n]
+    parameters = gain_schedule(k_gain, b_gain, float(u0[2]), k_env, dt)
+    return Schedule(parameters, np.zeros(n)), k_gain, b_gain
+
+
+def running_gain_is_no_worse(
+    episode: Episode,
+    parameters: np.ndarray,
+    memory: SgIlcMemory,
+    k_env: np.ndarray,
+    running_k: float,
+    running_b: float,
+    gain_margin: float,
+) -> bool:
+    """Whether the schedule that ran is margin-safe under the identified servo (radius <= 0.98
+    at ×gain_margin its K) and predicted, by re-simulating the trial under that servo, to cost
+    no more than a new schedule's `parameters` (lifted_model.predicted_cost)."""
+    if spectral_radius(gain_margin * running_k, running_b, memory.servo) > ROBUST_RADIUS:
+        return False
+    ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
+    new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales)
+    return ran <= new
+
+
+def _same_schedule(a: Schedule, b: Schedule | None) -> bool:
+    return (
+        b is not None
+        and np.array_equal(a.parameters, b.parameters)
+        and np.array_equal(a.feedforward, b.feedforward)
+    )
+
+
 def sg_ilc_update(
     schedule: Schedule, memory: SgIlcMemory, episode: Episode, u0: np.ndarray, config: SgIlcConfig
 ) -> tuple[Schedule, SgIlcMemory]:
@@ -143,8 +245,9 @@ def sg_ilc_update(
         memory.scales = error_scales(episode)
     cost = trial_cost(episode, memory.scales)
     if not memory.settled:
-        # The first (Table I) trial is the least closed-loop one, so it always takes part. Once
-        # the gains have settled the loop no longer changes, and neither does the model.
+        # The first trial (the prior's design, or Table I's) is the least stiff one, so it
+        # always takes part. Once the gains have settled the loop no longer changes, and
+        # neither does the model.
         memory.first = memory.first or episode
         memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
         others = (e for e in memory.recent if e is not memory.first)
@@ -158,6 +261,9 @@ def sg_ilc_update(
     tolerance = (
         config.feedforward_regression_tolerance if memory.settled else config.regression_tolerance
     )
+    if memory.feedforward_dropped and _same_schedule(schedule, memory.best_schedule):
+        # Nothing is learned any more and the best schedule ran: a worse trial is its noise.
+        return schedule, memory
     if cost > memory.best_cost * (1.0 + tolerance) and memory.best_schedule:
         # The last change did not help: go back to the best schedule and stop raising the gain.
         memory.gain_cap = min(memory.gain_cap, memory.best_k)
@@ -186,11 +292,29 @@ def sg_ilc_update(
         next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
         next_b = damping_for(next_k, memory.servo, config.gain_margin)
         # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
-        # comes from a trial that actually ran at that gain.
-        memory.settled = memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
-        memory.gain_k, memory.gain_b = next_k, next_b
+        # comes from a trial that actually ran at that gain (the prior's gain, even if higher,
+        # was not designed from data: the identified design always gets its own trial).
+        memory.settled = memory.designed and memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
+        memory.designed = True
         parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
-        return Schedule(parameters, schedule.feedforward), memory
+        running_k, running_b = memory.gain_k, memory.gain_b
+        if running_k <= 0.0:  # Table I's schedule: its gain as it ran
+            running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
+        changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
+        if changed and running_gain_is_no_worse(
+            episode, parameters, memory, k_env_samples, running_k, running_b, config.gain_margin
+        ):
+            # The schedule that ran is margin-safe under the identified servo and predicted to
+            # do at least as well as the new design: keep it rather than trade it for a worse
+            # one. Its gains are final, so the feed-forward can start now.
+            memory.settled = True
+            memory.history.append(
+                f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
+                f" than the design K={next_k:.3g}, B={next_b:.3g}"
+            )
+        else:
+            memory.gain_k, memory.gain_b = next_k, next_b
+            return Schedule(parameters, schedule.feedforward), memory
 
     if not config.feedforward or memory.feedforward_dropped:
         return schedule, memory
@@ -234,13 +358,36 @@ class SafeGainIlc(ScheduleLearner):
     method_name = "sg_ilc"
 
     def __init__(
-        self, u0: np.ndarray, n_steps: int, control_period_s: float, config: SgIlcConfig
+        self,
+        u0: np.ndarray,
+        n_steps: int,
+        control_period_s: float,
+        config: SgIlcConfig,
+        reference: np.ndarray | None = None,
     ) -> None:
+        """reference: (n_steps + 1, 3) [v, x, f]; with `config.prior` it designs the first
+        trial (without a reference, or with `prior: None`, the first trial is Table I's u0)."""
         self._config = config
+        self._prior = None
+        if config.prior is not None and reference is not None:
+            if len(reference) != n_steps + 1:
+                raise ValueError(f"reference: {len(reference)} samples, need n_steps + 1")
+            self._prior = prior_schedule(
+                np.asarray(u0, float), np.asarray(reference, float), control_period_s, config
+            )
         super().__init__(u0, n_steps, control_period_s)
 
+    def initial_schedule(self) -> Schedule:
+        if self._prior is None:
+            return super().initial_schedule()
+        schedule = self._prior[0]
+        return Schedule(schedule.parameters.copy(), schedule.feedforward.copy())
+
     def initial_memory(self) -> SgIlcMemory:
-        return SgIlcMemory()
+        if self._prior is None:
+            return SgIlcMemory()
+        _, k_gain, b_gain = self._prior
+        return SgIlcMemory(gain_k=k_gain, gain_b=b_gain, prior_k=k_gain, prior_b=b_gain)
 
     def update(
         self, schedule: Schedule, memory: SgIlcMemory, episode: Episode
@@ -256,6 +403,8 @@ class SafeGainIlc(ScheduleLearner):
             "design_K": memory.target_k,
             "applied_K": memory.gain_k,
             "applied_B": memory.gain_b,
+            "prior_K": memory.prior_k,
+            "prior_B": memory.prior_b,
             "fraction_of_ceiling": memory.gain_k / memory.identified_ceiling
             if memory.identified_ceiling
             else None,
