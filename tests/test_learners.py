@@ -163,7 +163,7 @@ def test_servo_is_identified_in_closed_loop(dt):
     table_i = IterationRunner(build_reduced_station(task, "admittance", dt)).run_episode(0)
     model = identify_servo([table_i])
     assert model.equivalent_time_constant_s() == pytest.approx(0.05, rel=0.15)
-    rig = build_reduced_station(task, "sg_ilc_params_only", dt)
+    rig = build_reduced_station(task, "sg_ilc_prior_params_only", dt)
     runner = IterationRunner(rig)
     prior_trial = runner.run_episode(0)
     model = identify_servo([prior_trial])
@@ -211,7 +211,9 @@ def test_stability_ceiling_of_the_lagged_loop():
         assert spectral_radius(1.1 * ceiling, 0.0, servo) > 1.0
 
 
-@pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
+@pytest.mark.parametrize(
+    "method", ["sg_ilc", "sg_ilc_params_only", "sg_ilc_prior", "sg_ilc_prior_params_only"]
+)
 def test_sg_ilc_learns_fast_and_never_past_its_ceiling(method):
     task = load_task("press_auto_reset")
     table_i = IterationRunner(build_reduced_station(task, "admittance", 0.008)).run(1)
@@ -227,7 +229,7 @@ def test_sg_ilc_learns_fast_and_never_past_its_ceiling(method):
     assert 0.0 < report["applied_K"] < report["identified_ceiling_K"]
     assert report["identified_lag_time_constant_s"] == pytest.approx(0.05, rel=0.15)
     feedforward = rig.learner.schedule(runner.learner_context).feedforward
-    assert np.any(feedforward) == (method == "sg_ilc")
+    assert np.any(feedforward) == (method in ("sg_ilc", "sg_ilc_prior"))
 
 
 def test_feedforward_ilc_improves_on_table_i():
@@ -365,6 +367,7 @@ def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
     from systems.learners.lifted_model import reference_stiffness
     from systems.learners.safe_gain_ilc import (
         SafeGainIlc,
+        ServoPrior,
         SgIlcConfig,
         gain_schedule,
         prior_gains,
@@ -374,7 +377,7 @@ def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
     rig = build_reduced_station(task, "sg_ilc", DT)
     reference = IterationRunner(rig).run_episode(0).reference
     n = len(reference) - 1
-    config = SgIlcConfig()
+    config = SgIlcConfig(prior=ServoPrior())
     learner = SafeGainIlc(task.u0, n, DT, config, reference)
     context = learner.CreateDefaultContext()
     k_gain, b_gain = prior_gains(config.prior, DT, config.gain_margin)
@@ -399,7 +402,7 @@ def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
 def test_prior_first_trial_is_stable_and_better_than_table_i(task_name):
     task = load_task(task_name)
     table_i = IterationRunner(build_reduced_station(task, "admittance", DT)).run(1)
-    result = IterationRunner(build_reduced_station(task, "sg_ilc", DT)).run(4)
+    result = IterationRunner(build_reduced_station(task, "sg_ilc_prior", DT)).run(4)
     assert not result.diverged and not result.aborted
     for signal, values in result.rmse.items():
         assert values[0] < 0.6 * table_i.rmse[signal][0]  # Table I: K ~ 0.9 (press), 0.02 (knob)
@@ -427,27 +430,31 @@ def test_predicted_trial_is_the_plants_on_a_linear_plant():
 
 
 def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
-    """If the prior's gain predicts (and is) better than the identified design, SG-ILC keeps it
-    and settles, instead of trading it for a worse trial."""
+    """A running (prior) gain that is margin-safe and predicted no worse than the identified
+    design is kept, not traded for a worse trial; the gains settle once it is kept again."""
     from systems.learners.lifted_model import error_scales
     from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
 
     dt, tau = 0.05, 0.05
     task = _linear_task(tau)
-    rig = build_reduced_station(task, "sg_ilc_params_only", dt)
+    rig = build_reduced_station(task, "sg_ilc_prior_params_only", dt)
     runner = IterationRunner(rig)
     episode = runner.run_episode(0)
     schedule, memory = rig.learner.snapshot(runner.learner_context)
     assert memory.prior_k > 0.0 and memory.gain_k == memory.prior_k
     config = SgIlcConfig(feedforward=False)
-    _, updated = sg_ilc_update(schedule, memory, episode, task.u0, config)
-    kept = any("kept the running gain" in event for event in updated.history)
-    # Whatever it decides, it is what the identified model predicts is no worse.
-    assert kept == updated.settled
-    memory = SgIlcMemory(gain_k=memory.gain_k, gain_b=memory.gain_b, scales=error_scales(episode))
-    # Force the design far below the running gain: the running one is then kept.
+    memory = SgIlcMemory(
+        gain_k=memory.gain_k,
+        gain_b=memory.gain_b,
+        prior_k=memory.prior_k,
+        scales=error_scales(episode),
+    )
+    # Force the design far below the running gain: the running one is then kept, and the gains
+    # settle once a second trial has confirmed it.
     low = dataclasses.replace(config, ramp_factor=1.0)
     memory.gain_cap = 0.05
     new, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
-    assert new is schedule and memory.settled
+    assert new is schedule and not memory.settled
     assert "kept the running gain" in memory.history[-1]
+    again, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
+    assert again is schedule and memory.settled

@@ -12,7 +12,7 @@ from systems.learners.cfdl_mfac import CfdlMfac, CfdlMfacConfig
 from systems.learners.feedforward_ilc import FeedForwardIlc, FeedForwardIlcConfig
 from systems.learners.fixed import FixedParameters
 from systems.learners.ilc_mbk import IlcMbk, ilc_mbk_preset
-from systems.learners.safe_gain_ilc import SafeGainIlc, SgIlcConfig
+from systems.learners.safe_gain_ilc import SafeGainIlc, ServoPrior, SgIlcConfig
 
 Factory = Callable[[np.ndarray, int, float, np.ndarray], ScheduleLearner]
 
@@ -29,6 +29,13 @@ METHODS: dict[str, Factory] = {
     "sg_ilc_params_only": lambda u0, n, dt, ref: SafeGainIlc(
         u0, n, dt, SgIlcConfig(feedforward=False), ref
     ),
+    # The first trial designed from the servo prior and the reference (SgIlcConfig.prior).
+    "sg_ilc_prior": lambda u0, n, dt, ref: SafeGainIlc(
+        u0, n, dt, SgIlcConfig(prior=ServoPrior(), feedforward=True), ref
+    ),
+    "sg_ilc_prior_params_only": lambda u0, n, dt, ref: SafeGainIlc(
+        u0, n, dt, SgIlcConfig(prior=ServoPrior(), feedforward=False), ref
+    ),
 }
 
 #: Human-readable labels for tables and figures.
@@ -41,6 +48,8 @@ LABELS = {
     "ff_ilc": "Feed-forward ILC",
     "sg_ilc": "SG-ILC (ours)",
     "sg_ilc_params_only": "SG-ILC, parameters only (ours)",
+    "sg_ilc_prior": "SG-ILC, prior first trial (ours)",
+    "sg_ilc_prior_params_only": "SG-ILC, prior first trial, parameters only (ours)",
 }
 
 

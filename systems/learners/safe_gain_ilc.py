@@ -65,7 +65,8 @@ first trial runs the same margin-safe design as later ones, done for the whole r
 range, the fastest loop for the worst of them), realised on the reference's k_env(t) like any
 other schedule. It replaces Table I's parameters, with which the measured-error law barely
 follows a lagging servo (K ≈ 1e-4..0.02 on the station: no switch operates). `prior: None`
-starts from Table I's u0 as before. From the second trial on, everything is identified.
+starts from Table I's u0 (the default; see SgIlcConfig). From the second trial on, everything is
+identified.
 
 No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials and,
 for the first trial, from a stated prior and the reference.
@@ -124,10 +125,14 @@ class ServoPrior:
 class SgIlcConfig:
     """Settings of SG-ILC; the defaults are the ones the README's figures were measured with.
 
-    prior: the servo prior that designs the first trial; None starts from Table I's u0.
+    prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
+    `sg_ilc_prior*` methods); None (the default, `sg_ilc*`) starts from Table I's u0. Not the
+    default yet: on the emulated UR over ur_rtde (tests/test_hardware_rig.py) the first trial
+    is as good as on the station, but the feed-forward steps that follow regress there (as they
+    do after a Table I start, where they stay below a far worse first trial).
     """
 
-    prior: ServoPrior | None = field(default_factory=ServoPrior)
+    prior: ServoPrior | None = None
     feedforward: bool = True
     gain_margin: float = 1.5
     ramp_factor: float = 1e5
@@ -153,6 +158,7 @@ class SgIlcMemory:
     gain_k: float = 0.0
     gain_b: float = 0.0
     designed: bool = False  # a trial has run at a gain designed from identified data
+    kept_running: bool = False  # the running (prior) gain was kept once over the design
     prior_k: float | None = None
     prior_b: float | None = None
     gain_cap: float = np.inf
@@ -301,17 +307,28 @@ def sg_ilc_update(
         if running_k <= 0.0:  # Table I's schedule: its gain as it ran
             running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
         changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
-        if changed and running_gain_is_no_worse(
-            episode, parameters, memory, k_env_samples, running_k, running_b, config.gain_margin
+        # Only a prior's running gain is weighed against the design (from Table I the design
+        # is always taken, as before the prior existed).
+        if (
+            changed
+            and memory.prior_k is not None
+            and running_gain_is_no_worse(
+                episode, parameters, memory, k_env_samples, running_k, running_b, config.gain_margin
+            )
         ):
             # The schedule that ran is margin-safe under the identified servo and predicted to
             # do at least as well as the new design: keep it rather than trade it for a worse
-            # one. Its gains are final, so the feed-forward can start now.
-            memory.settled = True
+            # one. As with a design, the gains settle only once a second trial has confirmed
+            # the choice (identified over both): a model from one trial is not yet trusted for
+            # the feed-forward (on the emulated UR its steps from there regressed).
             memory.history.append(
                 f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
                 f" than the design K={next_k:.3g}, B={next_b:.3g}"
             )
+            if not memory.kept_running:
+                memory.kept_running = True
+                return schedule, memory
+            memory.settled = True
         else:
             memory.gain_k, memory.gain_b = next_k, next_b
             return Schedule(parameters, schedule.feedforward), memory
