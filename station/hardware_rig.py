@@ -18,11 +18,11 @@ slow minimum-jerk joint moves streamed as servoJ at the controller rate (peak jo
 (`ApproachPlanner`), so the tool never sweeps through the switch box — waits until it is there
 and at rest, tares the F/T sensor there (out of contact, at rest: the sensor's own gate), then
 resets the safety supervisor (its workspace box re-centres on the start pose), the adapter's IK
-state and the admittance state. The move is the interface's public `move_to` (servoJ at the controller rate
-under the driver's I/O lock, so the idle watchdog keeper waits meanwhile); any fault seen while
-homing runs the interface's stop sequence. After a stop nothing moves again: the episode is
-aborted by `status_fault` (the latched fault), the learner is not updated, and an operator must
-reconnect.
+state and the admittance state. The moves are the interface's public `move_to` (servoJ at the
+controller rate under the driver's I/O lock, so the idle watchdog keeper waits meanwhile); any
+fault seen while homing runs the interface's stop sequence. After a stop nothing moves again:
+the episode is aborted by `status_fault` (the latched fault), the learner is not updated, and
+an operator must reconnect (`run_task --resume`).
 """
 
 import math

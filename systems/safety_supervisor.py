@@ -73,7 +73,7 @@ FAULT_NAMES = (
     "link lost",
     "protective stop",
     "F/T non-finite",
-    "timestamp frozen",
+    "RTDE data stale",
     "emergency stop",
     "program not running",
     "F/T invalid",
@@ -86,7 +86,7 @@ FAULT_NAMES = (
 #: How `fault_message` prints the value recorded with each fault.
 _VALUE_FORMATS = {
     FT_STALE: "{:.0f} stale tick(s)",
-    TIMESTAMP_FROZEN: "{:.0f} frozen tick(s)",
+    TIMESTAMP_FROZEN: "{:.0f} stale tick(s)",
     FORCE_LIMIT: "|F| = {:.3g} N",
     TORQUE_LIMIT: "|T| = {:.3g} N·m",
     WORKSPACE: "{:.3g} m outside the box",

@@ -29,9 +29,11 @@ FAULT_AT_S = 4.0
 RUN_TIMEOUT_S = 90.0
 #: The emulator is not real time: on a loaded machine (CI, other simulations) its F/T packets
 #: are sometimes 20 ms late (the default staleness limit) and its RTDE packages 3 periods (the
-#: default stale_cycles); a dropout is still caught at 50 ms, frozen data after 6 periods.
+#: default stale_cycles and data delay); a dropout is still caught at 50 ms, frozen or late
+#: data after 6 periods (48 ms).
 STALE_OVERRIDE = (
-    "{hardware_interface: {stale_cycles: 6, ft_source: !OptoForceEthernetConfig"
+    "{hardware_interface: {stale_cycles: 6, max_data_delay_s: 0.048,"
+    " ft_source: !OptoForceEthernetConfig"
     " {host: 127.0.0.1, port: 49152, stale_after_s: 0.05}}}"
 )
 #: kind → (duration, a word the stop message must contain).
@@ -40,10 +42,10 @@ FAULTS = {
     "ft_nan": ("", "F/T non-finite"),
     "ft_spike": (":0.2", "force limit"),
     "rtde_link_loss": ("", "link lost"),
-    "stale_data": (":1.0", "timestamp frozen"),
+    "stale_data": (":1.0", "RTDE data stale"),
     "protective_stop": ("", "protective stop"),
     "program_stopped": ("", "program not running"),
-    "latency_jitter": (":2.0", "timestamp frozen"),
+    "latency_jitter": (":2.0", "RTDE data stale"),
 }
 
 

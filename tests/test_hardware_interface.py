@@ -11,6 +11,7 @@ Two kinds:
   file of tests/test_ur_emulator.py serialises both files across pytest processes.
 """
 
+import dataclasses
 import json
 import os
 import sys
@@ -337,7 +338,7 @@ FAULT_CASES = [
     ("protective_stop@0.5", "protective stop", True),
     ("ft_dropout@0.5", "F/T stale", True),
     ("rtde_link_loss@0.5", "link lost", False),
-    ("stale_data@0.5:0.4", "timestamp frozen", True),
+    ("stale_data@0.5:0.4", "RTDE data stale", True),
     ("program_stopped@0.5", "program not running", True),
     ("ft_nan@0.5", "F/T non-finite", True),
 ]
@@ -360,7 +361,7 @@ def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control
     # period apart; the fault was injected 0.5 s after the script upload (end of connecting).
     assert result["tick_gap_at_flag"] < 1.5 * dt
     delay = result["flag_after_connect_s"] - 0.5
-    allowance = {"F/T stale": 0.02, "timestamp frozen": 3 * dt}.get(name, 0.0)  # debounce
+    allowance = {"F/T stale": 0.02, "RTDE data stale": 3 * dt}.get(name, 0.0)  # debounce
     assert -0.01 < delay < 2 * dt + allowance + 0.01
     # No servoJ from the flagged tick on; the stop sequence ran.
     assert result["servoj_sent_from_flag"] == 0
@@ -392,7 +393,7 @@ def test_pause_between_episodes_keeps_the_watchdog_fed() -> None:
     text = _read(log)
     log.unlink(missing_ok=True)
     assert result["messages"] == ["", ""] and result["status_max"] == 0.0
-    assert result["idle_kicks"] >= 10  # 2 x 0.5 s idle, kicked at least every 50 ms
+    assert result["idle_kicks"] >= 10  # 2 x 0.5 s idle, kicked at least every 60 ms
     assert "watchdog expired" not in text
     assert abs(result["servoj_count"] - 2 * 0.3 / 0.008) <= 2
     # The second episode started where the first ended and moved on from there.
@@ -534,7 +535,12 @@ class FakeRig:
     """HardwareInterface on fakes, stepped one tick per `tick()`."""
 
     def __init__(self, config: HardwareConfig | None = None, fake_ft: bool = True) -> None:
-        self.config = config or HardwareConfig(pacing="none")
+        # The fake controller's clock advances per read, not in real time, so the data-delay
+        # check (tested on its own and against the emulator) would take every pause between
+        # ticks for late data: widest limit here.
+        self.config = dataclasses.replace(
+            config or HardwareConfig(pacing="none"), max_data_delay_s=1.0
+        )
         self.receive = FakeReceive()
         self.control = FakeControl(self.receive)
         self.ft = FakeFt()
@@ -670,6 +676,24 @@ def test_timestamp_frozen_after_stale_cycles() -> None:
     assert not np.any(rig.output("station.status"))
     rig.tick(1)  # 4th tick without a new timestamp
     assert rig.output("station.status")[ss.TIMESTAMP_FROZEN] == 1.0
+
+
+def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
+    # ur_rtde raises from servoJ when the socket closes between a tick's read and its command.
+    rig = FakeRig()
+    rig.tick(5)
+
+    def broken(*_args):
+        rig.receive.connected = False
+        raise RuntimeError("End of file")
+
+    rig.control.servoJ = broken
+    rig.tick(1)
+    driver = rig.interface.driver
+    assert driver.stopped and driver.stop_reason == "station.status: link lost (End of file)"
+    assert rig.output("station.status")[ss.LINK_LOST] == 1.0
+    # With the link down, servoStop/stopScript are skipped (they would block), then disconnect.
+    assert [e[0] for e in driver.stop_events] == ["servoStop", "disconnect"]
 
 
 def test_supervisor_trip_stops_the_arm_on_the_next_tick() -> None:
@@ -866,7 +890,8 @@ def test_idle_keeper_gives_up_after_idle_keepalive_s() -> None:
     rig.tick(2)
     time.sleep(0.4)
     kicks = rig.interface.driver.idle_kicks
-    assert 1 <= kicks <= 4  # kicked from 50 ms to 150 ms of idling, then left to the watchdog
+    # Kicked from 50 ms to 150 ms of idling (polled every 10 ms), then left to the watchdog.
+    assert 3 <= kicks <= 11, kicks
     assert not rig.interface.driver._keeper.is_alive()
 
 
@@ -993,6 +1018,29 @@ def test_pure_status_and_rate_helpers() -> None:
     np.testing.assert_allclose(
         hi.rotation_from_rotvec(np.array([np.pi, 0, 0])), np.diag([1.0, -1.0, -1.0]), atol=1e-12
     )
+
+    assert hi.status_from_reading(reading, 0, 3, 0.030, 0.024)[ss.TIMESTAMP_FROZEN] == 1.0
+    assert hi.status_from_reading(reading, 0, 3, 0.020, 0.024)[ss.TIMESTAMP_FROZEN] == 0.0
+
+
+def test_data_delay_sees_late_packages_but_not_clock_offset_or_drift() -> None:
+    delay = hi.DataDelay(window_s=2.0)
+    # Host and controller clocks 1000 s apart and drifting 100 ppm; packages every 8 ms, read
+    # 0-8 ms after they arrived: the delay stays within a period.
+    dt, seen = 0.008, []
+    for k in range(2000):
+        controller = 5.0 + k * dt
+        host = 1005.0 + k * dt * (1 + 1e-4) + (k % 7) * 0.001
+        seen.append(delay.update(host, controller))
+    assert max(seen) < dt
+    # One package 30 ms late shows as 30 ms (plus the read phase), and then clears.
+    late = delay.update(1005.0 + 2000 * dt * (1 + 1e-4) + 0.030, 5.0 + 2000 * dt)
+    assert 0.029 < late < 0.030 + dt
+    on_time = delay.update(1005.0 + 2001 * dt * (1 + 1e-4), 5.0 + 2001 * dt)
+    assert on_time < dt
+    # A frozen stream: the same timestamp while the host clock runs on.
+    frozen = [delay.update(1030.0 + k * dt, 5.0 + 2001 * dt) for k in range(5)]
+    assert frozen[-1] > frozen[0] + 3 * dt
 
 
 if __name__ == "__main__":

@@ -82,7 +82,7 @@ STATUS_CASES = [
     (ss.FT_STALE, "F/T stale"),
     (ss.FT_NONFINITE, "F/T non-finite"),
     (ss.LINK_LOST, "link lost"),
-    (ss.TIMESTAMP_FROZEN, "timestamp frozen"),
+    (ss.TIMESTAMP_FROZEN, "RTDE data stale"),
     (ss.PROTECTIVE_STOP, "protective stop"),
     (ss.EMERGENCY_STOP, "emergency stop"),
     (ss.PROGRAM_NOT_RUNNING, "program not running"),

@@ -110,8 +110,17 @@ class HardwareConfig:
     watchdog_min_frequency_hz: setWatchdog; the script stops if no command arrives this often.
     connect_timeout_s: reachability probe of the RTDE and dashboard ports before ur_rtde is
         constructed (ur_rtde itself has no connect timeout).
-    rt_priority: ur_rtde's receive/control thread priority (0: leave alone).
-    stale_cycles: consecutive ticks without a new controller timestamp before TIMESTAMP_FROZEN.
+    rt_priority: 1-99 runs the ticking thread at SCHED_FIFO with this priority while it ticks
+        (lowered between episodes and by the stop sequence), and ur_rtde's own threads, the
+        watchdog keeper and the F/T receiver for the connection; 0 leaves scheduling alone.
+        Needs root or an rtprio limit (`ulimit -r`); refused, it warns once and goes on. Under
+        load it is what keeps the period jitter below 1 ms: use 80 on a real arm.
+    stale_cycles: consecutive ticks without a new controller timestamp before the data counts
+        as stale (TIMESTAMP_FROZEN, "RTDE data stale").
+    max_data_delay_s: the data also counts as stale when it is this much later than usual (host
+        clock minus controller timestamp, over its minimum of the last 2 s): packages delayed
+        on the link or a receive thread falling behind (latency jitter), which a moving
+        timestamp alone does not show. 24 ms = 3 periods of a CB3.
     pacing: "wait_period" paces every tick on ur_rtde's initPeriod/waitPeriod (one servoJ per
         control period however fast the Simulator runs); "none" leaves pacing to the caller
         (e.g. Simulator.set_target_realtime_rate(1.0)).
@@ -136,6 +145,7 @@ class HardwareConfig:
     kinematics: KinematicsCalibration = field(default_factory=KinematicsCalibration)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     stale_cycles: int = 3
+    max_data_delay_s: float = 0.024
     pacing: str = "wait_period"
 
     @property
@@ -220,6 +230,10 @@ def validate_hardware_config(config: HardwareConfig) -> None:
         raise _error("kinematics.joint_offsets", offsets, f"|offset| <= {MAX_JOINT_OFFSET_RAD} rad")
     if not isinstance(config.stale_cycles, int) or not 1 <= config.stale_cycles <= 100:
         raise _error("stale_cycles", config.stale_cycles, "an int 1-100")
+    _check_range(
+        "max_data_delay_s", config.max_data_delay_s, 2.0 / config.controller_rate_hz, 1.0,
+        " s (at least two control periods)",
+    )  # fmt: skip
     if config.pacing not in PACING_MODES:
         raise _error("pacing", config.pacing, " or ".join(PACING_MODES))
     try:

@@ -44,6 +44,7 @@ base (an upright base). The UR5 kinematics elsewhere are the nominal DH; only pe
 are calibrated (q_model = q_robot + offsets).
 """
 
+import collections
 import dataclasses
 import math
 import os
@@ -150,12 +151,43 @@ def probe_reachable(host: str, ports: tuple[int, ...], timeout_s: float) -> None
             ) from None
 
 
-def status_from_reading(reading: RtdeReading, frozen_ticks: int, stale_cycles: int) -> np.ndarray:
-    """The controller's part of `station.status`."""
+class DataDelay:
+    """How much later than usual the controller's data is (s), tick by tick.
+
+    The host clock minus the controller's timestamp of the newest package, over its smallest
+    value in the last `window_s` of host time: the clocks' offset and their slow drift cancel,
+    and what remains is how much older this package is than the freshest ones were (packages
+    delayed on the link, a receive thread falling behind, a frozen stream).
+    """
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self._window = window_s
+        self._minima: collections.deque[tuple[float, float]] = collections.deque()
+
+    def reset(self) -> None:
+        self._minima.clear()
+
+    def update(self, host_time_s: float, controller_time_s: float) -> float:
+        offset = host_time_s - controller_time_s
+        minima = self._minima
+        while minima and minima[-1][1] >= offset:
+            minima.pop()
+        minima.append((host_time_s, offset))
+        while minima[0][0] < host_time_s - self._window:
+            minima.popleft()
+        return offset - minima[0][1]
+
+
+def status_from_reading(
+    reading: RtdeReading, frozen_ticks: int, stale_cycles: int, delay_s: float = 0.0,
+    max_delay_s: float = math.inf,
+) -> np.ndarray:  # fmt: skip
+    """The controller's part of `station.status`: data stale when the timestamp stood still for
+    more than `stale_cycles` ticks or the data is `max_delay_s` later than usual (DataDelay)."""
     status = np.zeros(ss.STATUS_SIZE)
     if not (reading.receive_connected and reading.control_connected):
         status[ss.LINK_LOST] = 1.0
-    if frozen_ticks > stale_cycles:
+    if frozen_ticks > stale_cycles or delay_s > max_delay_s:
         status[ss.TIMESTAMP_FROZEN] = 1.0
     if reading.safety_bits & SAFETY_PROTECTIVE_BITS:
         status[ss.PROTECTIVE_STOP] = 1.0
@@ -423,6 +455,7 @@ class UrRtdeDriver(LeafSystem):
         self._wait_start_cpu = self._wait_end_cpu = math.nan
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
+        self._delay = DataDelay()
         self.servoj_count = 0
         self.idle_kicks = 0
         self.detected_controller_period_s = math.nan
@@ -491,6 +524,7 @@ class UrRtdeDriver(LeafSystem):
         self._t_cycle = None
         self._last_timestamp = None
         self._frozen_ticks = 0
+        self._delay.reset()
         self._last_io = self._clock()
         self._keeper_stop = threading.Event()
         self._keeper = threading.Thread(target=self._keep_alive, name="ur-watchdog", daemon=True)
@@ -508,7 +542,10 @@ class UrRtdeDriver(LeafSystem):
         the controller would otherwise stop the script after 1/min_frequency. It only feeds the
         watchdog; the arm holds its last servoJ target. If this process dies, the kicks stop."""
         frequency = self.config.watchdog_min_frequency_hz
-        while not self._keeper_stop.wait(0.25 / frequency):
+        # Kick after half the watchdog's period of idling, polling at a tenth (not a quarter):
+        # a loaded machine delays this thread by tens of ms, and the kick must still come well
+        # before the watchdog's period is out.
+        while not self._keeper_stop.wait(0.1 / frequency):
             with self._io_lock:
                 if self._stopped or self._control is None or self._keeper_stop.is_set():
                     return
@@ -630,7 +667,11 @@ class UrRtdeDriver(LeafSystem):
         else:
             self._frozen_ticks = 0
         self._last_timestamp = reading.timestamp
-        status = status_from_reading(reading, self._frozen_ticks, self.config.stale_cycles)
+        delay = self._delay.update(self._clock(), reading.timestamp)
+        status = status_from_reading(
+            reading, self._frozen_ticks, self.config.stale_cycles, delay,
+            self.config.max_data_delay_s,
+        )  # fmt: skip
         if not sample.valid:
             status = np.maximum(status, status_from_ft(sample))
         R_BT = rotation_from_rotvec(reading.tcp_pose[3:]) if self._needs_pose else None
@@ -671,8 +712,17 @@ class UrRtdeDriver(LeafSystem):
 
     def _tick(self, context: Context, state: DiscreteValues) -> None:
         control = self._control
-        if self._rt_tid is None and self.config.rt_priority > 0 and not self.rt_error:
-            self._raise_priority()
+        if (
+            self._rt_tid is None
+            and self.config.rt_priority > 0
+            and not self.rt_error
+            and not self._stopped
+        ):
+            # Under the lock and marked as I/O: the idle keeper must not take this first tick
+            # for idling and lower the priority just raised.
+            with self._io_lock:
+                self._last_io = self._clock()
+                self._raise_priority()
         self._wait_start = self._wait_end = math.nan
         self._wait_start_cpu = self._wait_end_cpu = math.nan
         if control is not None and not self._stopped and self.config.pacing == "wait_period":
@@ -710,13 +760,23 @@ class UrRtdeDriver(LeafSystem):
                 compute = self._clock() - started
                 self.stop("non-finite joint command", status)
             else:
-                control.servoJ(  # type: ignore[attr-defined]
-                    command.tolist(), 0.0, 0.0, self._dt, cfg.servoj_lookahead_s, cfg.servoj_gain
-                )
-                control.kickWatchdog()  # type: ignore[attr-defined]
-                self.servoj_count += 1
-                sent = True
-                compute = self._clock() - started
+                try:
+                    control.servoJ(  # type: ignore[attr-defined]
+                        command.tolist(), 0.0, 0.0, self._dt, cfg.servoj_lookahead_s,
+                        cfg.servoj_gain,
+                    )  # fmt: skip
+                    control.kickWatchdog()  # type: ignore[attr-defined]
+                except RuntimeError as error:
+                    # ur_rtde raises ("End of file", "Broken pipe") when the link drops between
+                    # this tick's read and its command: that is a link loss, seen this tick.
+                    compute = self._clock() - started
+                    status = status.copy()
+                    status[ss.LINK_LOST] = 1.0
+                    self.stop(f"station.status: link lost ({error})", status)
+                else:
+                    self.servoj_count += 1
+                    sent = True
+                    compute = self._clock() - started
         # The stop tick reports what was observed; the ticks after it add PROGRAM_NOT_RUNNING
         # (see _stop_sequence), after the supervisor has latched the cause alone.
         self._write(state, reading, wrench, status)
