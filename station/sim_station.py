@@ -9,7 +9,9 @@ ARCHITECTURE.md with the names the hardware interface will use:
             ur5.state_estimated (12)    [q; v]
             ft.wrench (6)               [F (N), T (N·m)] of the environment on the tool, in the
                                         sensor frame `ft_frame`, tool weight compensated
-            station.status (3)          fault flags [ft_stale, link_lost, protective_stop]: 0
+            station.status (8)          fault flags, the hardware's layout (safety_supervisor
+                                        STATUS_SIZE / FAULT_NAMES: F/T stale, link lost,
+                                        protective stop, ...): always 0 in simulation
     sim-only extras (no controller may use them): switch_state (5), switch_positions (5),
             ft.wrench_ideal (6), contact_results, query_object, body_poses.
 
@@ -72,6 +74,7 @@ from pydrake.systems.primitives import (
 
 from station.scenario import Scenario, validate_scenario
 from systems.ft_sensor import FtSensorConfig, FtSensorModel
+from systems.safety_supervisor import FAULT_NAMES, STATUS_SIZE
 from systems.switches import SwitchBoxConfig, SwitchBoxMechanics, add_switch_box_mechanics
 from systems.task_axis import ROTATION, TRANSLATION, axis_target
 
@@ -80,7 +83,8 @@ UR5_URL = "package://ilc_admittance_models/ur5/ur5.sdf"
 TOOL_URL = "package://ilc_admittance_models/tool/multi_tool.sdf"
 SWITCH_BOX_URL = "package://ilc_admittance_models/switch_box/switch_box.sdf"
 UR5_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
-STATUS_FLAGS = ("ft_stale", "link_lost", "protective_stop")
+#: station.status: the hardware interface's flags, so both branches export the same port.
+STATUS_FLAGS = FAULT_NAMES[:STATUS_SIZE]
 
 TASK_KIND = {
     "press_auto_reset": TRANSLATION,

@@ -23,7 +23,7 @@ from station.scenario import (
     load_scenario,
     validate_scenario,
 )
-from station.sim_station import STATUS_FLAGS, MakeStation, build_sim_station
+from station.sim_station import MakeStation, build_sim_station
 from station.station_rig import (
     build_station_rig,
     reference_samples,
@@ -33,6 +33,7 @@ from station.station_rig import (
     task_stroke,
 )
 from station.tasks import TaskError, load_task
+from systems import safety_supervisor as ss
 
 TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
 # switch_state rows: button_1.pressed, button_2.pressed, knob.position_index, estop.latched,
@@ -96,7 +97,7 @@ def test_port_contract_names_and_sizes() -> None:
         "ur5.velocity_estimated": 6,
         "ur5.state_estimated": 12,
         "ft.wrench": 6,
-        "station.status": len(STATUS_FLAGS),
+        "station.status": ss.STATUS_SIZE,  # the hardware interface's width and layout
         "switch_state": 5,
         "switch_positions": 5,
     }
