@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import fcntl
 import json
 import os
 import socket
@@ -70,6 +69,8 @@ from pathlib import Path
 
 import numpy as np
 
+from station.hardware.ur_emulator.port_lock import emulator_port_lock
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
 TASK = "press_auto_reset"
@@ -77,7 +78,6 @@ METHOD = "sg_ilc"
 VERSIONS = {125: "3.15", 500: "5.11"}
 #: The same lock file as tests/emulator_harness.py: the emulator's ports are fixed, so a bench
 #: run and the emulator tests (other engineers' pytest runs) take turns.
-PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
 EMULATOR_PORTS = (30004, 29999, 30003)
 EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
@@ -252,24 +252,6 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
 # ======================================================================= the parent
 
 
-@contextlib.contextmanager
-def _port_lock(timeout_s: float = 600.0) -> Iterator[None]:
-    with open(PORT_LOCK, "w") as handle:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    raise TimeoutError("another process held the UR emulator port lock") from None
-                time.sleep(0.1)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 def _cpu_seconds(pid: int) -> float:
     """utime + stime of a process (and its reaped children), s; NaN if it is gone."""
     try:
@@ -357,7 +339,7 @@ def run_once(rate: int, episodes: int, variant: str) -> dict:
     client_rt, emulator_rt = VARIANTS[variant]
     load_before = os.getloadavg()
     with (
-        _port_lock(),
+        emulator_port_lock(600.0),
         _emulator(VERSIONS[rate], CLIENT_TIMEOUT_S + 30.0, emulator_rt) as (emu, emu_log),
     ):
         emu_cpu0, (busy0, total0) = _cpu_seconds(emu.pid), _machine_busy()

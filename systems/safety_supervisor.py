@@ -474,8 +474,8 @@ class _Evaluation:
     state: np.ndarray  # the next discrete state (the fields above are views of it)
 
 
-def _empty_evaluation() -> _Evaluation:
-    state = np.zeros(_STATE_SIZE)
+def _evaluation_of(state: np.ndarray, trip_time: float, tripped: bool) -> _Evaluation:
+    """An evaluation whose fields are views into `state` (its layout, _Q ... _TRIP_TIME)."""
     return _Evaluation(
         state[_FAULTS],
         state[_VALUES],
@@ -483,10 +483,14 @@ def _empty_evaluation() -> _Evaluation:
         state[_V],
         state[_COUNTS],
         state[_CENTER],
-        0.0,
-        False,
+        trip_time,
+        tripped,
         state,
     )
+
+
+def _empty_evaluation() -> _Evaluation:
+    return _evaluation_of(np.zeros(_STATE_SIZE), 0.0, False)
 
 
 class SafetySupervisor(LeafSystem):
@@ -610,19 +614,7 @@ class SafetySupervisor(LeafSystem):
             trip_time = 0.0
         # The next state in one vector (its layout, _Q ... _TRIP_TIME); the fields are views.
         state = np.array(command + velocity + faults + values + counts + center + [1.0, trip_time])
-        value.set_value(
-            _Evaluation(
-                state[_FAULTS],
-                state[_VALUES],
-                state[_Q],
-                state[_V],
-                state[_COUNTS],
-                state[_CENTER],
-                trip_time,
-                tripped,
-                state,
-            )
-        )
+        value.set_value(_evaluation_of(state, trip_time, tripped))
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         discrete_state.get_mutable_vector(self._state).SetFromVector(self._evaluate(context).state)

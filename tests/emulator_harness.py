@@ -2,7 +2,6 @@
 the client subprocess (ur_rtde's constructors hold the GIL, so neither can run in-process)."""
 
 import contextlib
-import fcntl
 import json
 import subprocess
 import sys
@@ -15,7 +14,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
-PORT_LOCK = Path(tempfile.gettempdir()) / "ilc_admittance_ur_emulator_ports.lock"
 
 
 @contextlib.contextmanager
@@ -23,20 +21,15 @@ def port_lock(timeout: float = 180.0) -> Iterator[None]:
     """Hold the emulator port lock (across processes) for the block; fail after `timeout` s.
 
     The emulator's ports are fixed, so only one test may run one at a time."""
-    with open(PORT_LOCK, "w") as handle:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    pytest.fail("another process held the UR emulator port lock too long")
-                time.sleep(0.1)
-        try:
+    # Here, not at the top: the client scripts import this module before the repository is on
+    # their sys.path.
+    from station.hardware.ur_emulator.port_lock import emulator_port_lock
+
+    try:
+        with emulator_port_lock(timeout):
             yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    except TimeoutError:
+        pytest.fail("another process held the UR emulator port lock too long")
 
 
 @contextlib.contextmanager
