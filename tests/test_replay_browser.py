@@ -34,7 +34,13 @@ def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
         "--window-size=800,600", "--virtual-time-budget=5000", f"--screenshot={png}",
         f"file://{html}",
     ]  # fmt: skip
-    subprocess.run(command, capture_output=True, timeout=90, check=True)
+    try:
+        subprocess.run(command, capture_output=True, timeout=60, check=True)
+    except subprocess.TimeoutExpired:
+        # Headless Chromium now and then never finishes a --virtual-time-budget run (seen once
+        # in a clean-clone CI run; the same page takes ~3 s otherwise): once more, new profile.
+        command[command.index(f"--user-data-dir={profile}")] = f"--user-data-dir={profile}_retry"
+        subprocess.run(command, capture_output=True, timeout=60, check=True)
     assert png.is_file(), f"chromium wrote no screenshot of {html}"
     return imread(str(png))[:, :, :3]
 
