@@ -69,6 +69,7 @@ from pathlib import Path
 
 import numpy as np
 
+from station.hardware.interface import tick_intervals
 from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,19 +110,14 @@ def _percentiles(values: np.ndarray, scale: float = 1e3) -> dict[str, float]:
 
 def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
     """The figures of the docstring from a tick log, in ms."""
-    sent = log["servoj_sent"] > 0.5
-    host_work = log["wait_start"][1:] - log["wait_end"][:-1]
-    host_work = host_work[np.isfinite(host_work)]
-    host_cpu = log["wait_start_cpu"][1:] - log["wait_end_cpu"][:-1]
-    host_cpu = host_cpu[np.isfinite(host_cpu)]
-    period = np.diff(log["wait_end"])
-    period = period[np.isfinite(period)]
+    intervals = tick_intervals(log)
+    period = intervals["paced_period"]
     jitter = np.abs(period - dt)
     out = {
-        "host_work_ms": _percentiles(host_work),
-        "host_cpu_ms": _percentiles(host_cpu),
-        "driver_compute_ms": _percentiles(log["compute_s"][sent]),
-        "driver_observe_ms": _percentiles(log["observe_s"][sent]),
+        "host_work_ms": _percentiles(intervals["host_work"]),
+        "host_cpu_ms": _percentiles(intervals["host_cpu"]),
+        "driver_compute_ms": _percentiles(intervals["compute"]),
+        "driver_observe_ms": _percentiles(intervals["observe"]),
         "period_ms": _percentiles(period),
         "jitter_ms": _percentiles(jitter),
     }

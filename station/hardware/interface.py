@@ -198,6 +198,25 @@ def status_from_reading(
     return status
 
 
+def tick_intervals(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The per-tick durations of a tick log (UrRtdeDriver.tick_log), s: compute and observe
+    of the ticks that sent a servoJ, host_work / host_cpu from one pacing wait's end to the
+    next one's start (wall / thread CPU), period between ticks, paced_period between the ends
+    of consecutive waits."""
+    sent = log["servoj_sent"] > 0.5
+    host_work = log["wait_start"][1:] - log["wait_end"][:-1]
+    host_cpu = log["wait_start_cpu"][1:] - log["wait_end_cpu"][:-1]
+    paced = np.diff(log["wait_end"])
+    return {
+        "compute": log["compute_s"][sent],
+        "observe": log["observe_s"][sent],
+        "host_work": host_work[np.isfinite(host_work)],
+        "host_cpu": host_cpu[np.isfinite(host_cpu)],
+        "period": np.diff(log["host_time"]),
+        "paced_period": paced[np.isfinite(paced)],
+    }
+
+
 def status_from_ft(sample: ft.FtSample) -> np.ndarray:
     """The F/T part of `station.status`: stale, non-finite or otherwise invalid."""
     status = np.zeros(ss.STATUS_SIZE)
@@ -981,27 +1000,12 @@ class UrRtdeDriver(LeafSystem):
           |paced_period - control period|.
         """
         log = self.tick_log()
-        sent = log["servoj_sent"] > 0.5
-        compute = log["compute_s"][sent]
-        observe = log["observe_s"][sent]
-        periods = np.diff(log["host_time"])
-        host_work = log["wait_start"][1:] - log["wait_end"][:-1]
-        host_work = host_work[np.isfinite(host_work)]
-        host_cpu = log["wait_start_cpu"][1:] - log["wait_end_cpu"][:-1]
-        host_cpu = host_cpu[np.isfinite(host_cpu)]
-        paced = np.diff(log["wait_end"])
-        paced = paced[np.isfinite(paced)]
+        intervals = tick_intervals(log)
+        paced = intervals["paced_period"]
         out: dict[str, float] = {"ticks": float(len(log["host_time"]))}
         if paced.size:
             out["jitter_p99"] = float(np.percentile(np.abs(paced - self._dt), 99))
-        for name, values in (
-            ("compute", compute),
-            ("observe", observe),
-            ("host_work", host_work),
-            ("host_cpu", host_cpu),
-            ("period", periods),
-            ("paced_period", paced),
-        ):
+        for name, values in intervals.items():
             if values.size:
                 out[f"{name}_p50"] = float(np.percentile(values, 50))
                 out[f"{name}_p99"] = float(np.percentile(values, 99))
