@@ -11,6 +11,7 @@ from station.hardware.interface import HardwareConnectionError
 from station.tasks import TaskError
 
 USAGE_ERROR = 2
+FAULT_EXIT = 3  # a hardware fault stopped the run (its state is saved)
 
 
 class Parser(argparse.ArgumentParser):

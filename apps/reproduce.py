@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from apps.cli import Parser, positive_float, positive_int, run_main
+from apps.cli import FAULT_EXIT, Parser, positive_float, positive_int, run_main
 from station.experiment import (
     FIDELITIES,
     REDUCED,
@@ -44,7 +44,6 @@ from station.tasks import load_task, task_names
 from systems.learners.registry import METHODS
 
 PROG = "reproduce"
-FAULT_EXIT = 3  # a hardware fault stopped the run (2: a usage error)
 DEFAULT_METHODS = list(METHODS)
 
 

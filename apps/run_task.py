@@ -24,14 +24,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from apps.cli import Parser, positive_int, run_main
+from apps.cli import FAULT_EXIT, Parser, positive_int, run_main
 from station.checkpoint import CHECKPOINT
 from station.scenario import load_scenario
 from station.task_run import TaskRunSettings, rmse_table, run_task
 from systems.learners.registry import METHODS
 
 PROG = "run_task"
-FAULT_EXIT = 3  # a hardware fault stopped the run (2: a usage error)
 
 
 def parse_args(argv: list[str] | None = None):
