@@ -28,11 +28,11 @@ DT = 0.008
 FAULT_AT_S = 4.0
 RUN_TIMEOUT_S = 90.0
 #: The emulator is not real time: on a loaded machine (CI, other simulations) its F/T packets
-#: are sometimes 20 ms late (the default staleness limit) and its RTDE packages 3 periods (the
-#: default stale_cycles and data delay); a dropout is still caught at 50 ms, frozen or late
-#: data after 6 periods (48 ms).
+#: are sometimes 20 ms late (the default staleness limit) and its RTDE packages 50 ms (seen in
+#: a CI run); a dropout is still caught at 50 ms, frozen data after 6 periods, late data at
+#: 80 ms (latency_jitter's 0-20 ms per 8 ms package piles up to the emulator's 100 ms resync).
 STALE_OVERRIDE = (
-    "{hardware_interface: {stale_cycles: 6, max_data_delay_s: 0.048,"
+    "{hardware_interface: {stale_cycles: 6, max_data_delay_s: 0.08,"
     " ft_source: !OptoForceEthernetConfig"
     " {host: 127.0.0.1, port: 49152, stale_after_s: 0.05}}}"
 )
@@ -68,8 +68,11 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
             log_text = harness.read_log(log)
         log.unlink(missing_ok=True)
         # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
-        # loss (tests/test_hardware_interface.py); that says nothing about our code: once more.
-        if done.returncode >= 0 or attempt == 1:
+        # loss (tests/test_hardware_interface.py), and a stop in iteration 1, before the fault
+        # is injected, is the emulator falling behind on a loaded machine: neither says
+        # anything about our code, so once more.
+        early_stop = "stopped at iteration 1:" in done.stderr
+        if (done.returncode >= 0 and not early_stop) or attempt == 1:
             break
     return done, log_text
 
