@@ -1,10 +1,11 @@
 """`make demo`: SG-ILC learning to press the auto-reset button on the simulated station.
 
 Runs apps.run_task on station/scenarios/press_auto_reset.yaml with our SG-ILC for 5 iterations
-(about 10 s), writes runs/demo/ (summary.json, metrics.csv, figures, Meshcat replays), and prints
-the RMSE of every iteration and the replay files to open in a browser. Extra arguments are passed
-on to run_task (e.g. `--iterations 10`, `--meshcat`). The reduced-model Table II is
-`make reproduce`.
+(about 10 s), its first trial designed from the servo prior (`sg_ilc_prior`: the button is
+pressed in every iteration; `sg_ilc` starts from Table I, as the paper does), writes runs/demo/
+(summary.json, metrics.csv, figures, Meshcat replays), and prints the RMSE of every iteration
+and the replay files to open in a browser. Extra arguments are passed on to run_task (e.g.
+`--iterations 10`, `--meshcat`). The reduced-model Table II is `make reproduce`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ DEMO = [
     "--scenario",
     "station/scenarios/press_auto_reset.yaml",
     "--method",
-    "sg_ilc",
+    "sg_ilc_prior",
     "--iterations",
     "5",
     "--out",

@@ -162,8 +162,13 @@ def _part_costs(rig, root) -> dict[str, float]:
     times = iter(np.arange(100 * PART_REPEATS) * 1e-6 + root.get_time())
     for name, (system, port) in parts.items():
         context = system.GetMyContextFromRoot(root)
+        # The IK integrator's X_WE_desired is a deprecated alias of X_AE_desired (unconnected;
+        # asking it for a value prints Drake's deprecation warning).
         inputs = [
-            system.get_input_port(i, warn_deprecated=False) for i in range(system.num_input_ports())
+            port
+            for i in range(system.num_input_ports())
+            if (port := system.get_input_port(i, warn_deprecated=False)).get_name()
+            != "X_WE_desired"
         ]
         samples = np.empty(PART_REPEATS)
         for k in range(PART_REPEATS):

@@ -299,9 +299,12 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
         feedforward_trials=SgIlcConfig().feedforward_patience,
     )
     current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
-    schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
+    # This trial is its own first trial's error level, which the first-trial guard alone would
+    # take for a regression: the patience rule is what is tested here.
+    config = SgIlcConfig(first_trial_guard=None)
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert memory.feedforward_dropped and schedule is best
-    again, _ = sg_ilc_update(schedule, memory, episode, U0, SgIlcConfig())
+    again, _ = sg_ilc_update(schedule, memory, episode, U0, config)
     assert again is schedule  # nothing more is learned once dropped
 
 
@@ -329,6 +332,41 @@ def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
     memory.feedforward_gain = config.feedforward_gain_min
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.feedforward_dropped
+
+
+@pytest.mark.parametrize(
+    ("force_ratio", "guard", "restored"),
+    [(0.95, 0.9, True), (0.5, 0.9, False), (0.95, None, False)],
+)
+def test_sg_ilc_backs_off_a_feed_forward_step_that_brings_a_channel_near_its_first_trial(
+    force_ratio, guard, restored
+):
+    """The total cost fell (position much better), but the force channel came back to
+    `force_ratio` × the first trial's error: at the guard that is a regression."""
+    from systems.learners.lifted_model import error_scales
+    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+
+    episode = _episode()
+    rms = error_scales(episode)
+    # The first trial's errors: position 100× this one's, force this one's / force_ratio.
+    scales = np.array([rms[0], 100.0 * rms[1], rms[2] / force_ratio])
+    config = SgIlcConfig(first_trial_guard=guard)
+    best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
+    memory = SgIlcMemory(
+        servo=first_order_servo(0.4, DT),
+        settled=True,
+        scales=scales,
+        best_cost=2.0,  # this trial costs 1e-4 + force_ratio² < 1: better in total
+        best_schedule=best,
+        feedforward_cost=2.0,
+        gains_only_cost=2.0,
+        feedforward_gain=0.8,
+    )
+    current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
+    assert (schedule is best) == restored
+    assert memory.feedforward_backed_off == restored
+    assert any("near its first-trial error" in h for h in memory.history) == restored
 
 
 def test_q_filter_is_zero_phase_low_pass():

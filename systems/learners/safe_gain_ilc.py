@@ -126,10 +126,18 @@ class SgIlcConfig:
     """Settings of SG-ILC; the defaults are the ones the README's figures were measured with.
 
     prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
-    `sg_ilc_prior*` methods); None (the default, `sg_ilc*`) starts from Table I's u0. Not the
-    default yet: on the emulated UR over ur_rtde (tests/test_hardware_rig.py) the first trial
-    is as good as on the station, but the feed-forward steps that follow regress there (as they
-    do after a Table I start, where they stay below a far worse first trial).
+    `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
+    paper does. On the emulated UR over ur_rtde the prior's first trial is as good as on the
+    station, but the feed-forward steps that follow regress there (position up to 1.87× the
+    first trial; the emulator's repeats of one schedule alone spread 0.97-1.04× in position and
+    1.0-1.22× in force); after a Table I start they stay far below the first trial.
+
+    first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
+    reaches this fraction of the first trial's counts as a regression, whatever the total cost
+    did (None: only the total counts). The step targets position; a channel it does not target
+    can drift up while the total still falls, and where the first trial is already near that
+    channel's noise floor (the e-stop reset's torque after a prior start: 0.98-1.0× the first
+    on a repeat of the same schedule) the drift reached 1.13× the first trial in three steps.
     """
 
     prior: ServoPrior | None = None
@@ -146,6 +154,7 @@ class SgIlcConfig:
     feedforward_regularisation: float = 1e-4
     feedforward_cutoff_hz: float | None = 10.0
     feedforward_force_weight: float = 0.0
+    first_trial_guard: float | None = 0.9
 
 
 @dataclass
@@ -234,6 +243,14 @@ def running_gain_is_no_worse(
     return ran <= new
 
 
+def _near_first_trial(episode: Episode, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
+    """Whether a channel's RMSE reached `first_trial_guard` × the first trial's (the scales)."""
+    if config.first_trial_guard is None or memory.scales is None:
+        return False
+    ratio = np.sqrt(np.mean(episode.error[1:, 1:] ** 2, axis=0)) / memory.scales[1:]
+    return bool(np.any(ratio >= config.first_trial_guard))
+
+
 def _same_schedule(a: Schedule, b: Schedule | None) -> bool:
     return (
         b is not None
@@ -270,11 +287,13 @@ def sg_ilc_update(
     if memory.feedforward_dropped and _same_schedule(schedule, memory.best_schedule):
         # Nothing is learned any more and the best schedule ran: a worse trial is its noise.
         return schedule, memory
-    if cost > memory.best_cost * (1.0 + tolerance) and memory.best_schedule:
+    near_first = memory.feedforward_cost < np.inf and _near_first_trial(episode, memory, config)
+    if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and memory.best_schedule:
         # The last change did not help: go back to the best schedule and stop raising the gain.
         memory.gain_cap = min(memory.gain_cap, memory.best_k)
         memory.settled = True
-        memory.history.append(f"regressed at K={current_k:.3g}: restored the best schedule")
+        cause = "a channel near its first-trial error" if near_first else "regressed"
+        memory.history.append(f"{cause} at K={current_k:.3g}: restored the best schedule")
         if memory.feedforward_cost < np.inf:
             # A feed-forward step made it worse: the next one is shorter, and one that fails
             # even at the shortest step means the model does not describe this plant.
