@@ -50,7 +50,10 @@ ticks inside the episodes (homing and the learner's update between episodes are 
 The client also reports the cost of each controller part, measured in-process after the
 episodes on the rig's own context (`parts_us`, median µs: the state marked changed and the time
 moved before each sample so that no cache serves it, the part's inputs evaluated untimed, only
-the part itself timed; no I/O). Nothing is asserted: the figures are printed as JSON.
+the part itself timed; no I/O), and `controller_compute_us`, the per-tick compute of those parts
+together (sample k of each part summed, p50 / p99 / max): what the controllers cost a tick without
+ur_rtde's I/O, the loggers and the Simulator's own bookkeeping, which `host_cpu` holds. Nothing is
+asserted: the figures are printed as JSON.
 """
 
 from __future__ import annotations
@@ -135,11 +138,13 @@ def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
     return out
 
 
-def _part_costs(rig, root) -> dict[str, float]:
+def _part_costs(rig, root) -> tuple[dict[str, float], dict[str, float]]:
     """Median µs of each controller part's own work in one tick, on the rig's context after the
     episodes (no I/O): before every sample the discrete state of the whole Diagram is marked
     changed and the time moved on (so no cache serves it), then the part's inputs are evaluated
-    untimed and only the part itself is timed."""
+    untimed and only the part itself is timed. Also the per-tick compute of the issue's list
+    (task-axis adapter, admittance, learner lookup, safety, IK; plus the reference): sample k of
+    every part summed, p50 / p99 / max in µs over the samples."""
     adapter = rig.adapter
     parts = {
         "reference (output)": (rig.diagram.GetSubsystemByName("reference"), "reference"),
@@ -159,17 +164,16 @@ def _part_costs(rig, root) -> dict[str, float]:
         "safety supervisor (evaluation: outputs + update)": (rig.interface.supervisor, None),
     }
     costs: dict[str, float] = {}
+    per_tick = np.zeros(PART_REPEATS)
     times = iter(np.arange(100 * PART_REPEATS) * 1e-6 + root.get_time())
     for name, (system, port) in parts.items():
         context = system.GetMyContextFromRoot(root)
         # The IK integrator's X_WE_desired is a deprecated alias of X_AE_desired (unconnected;
         # asking it for a value prints Drake's deprecation warning).
         inputs = [
-            port
-            for i in range(system.num_input_ports())
-            if (port := system.get_input_port(i, warn_deprecated=False)).get_name()
-            != "X_WE_desired"
+            system.get_input_port(i, warn_deprecated=False) for i in range(system.num_input_ports())
         ]
+        inputs = [port_in for port_in in inputs if port_in.get_name() != "X_WE_desired"]
         samples = np.empty(PART_REPEATS)
         for k in range(PART_REPEATS):
             root.SetTime(next(times))
@@ -184,7 +188,8 @@ def _part_costs(rig, root) -> dict[str, float]:
                 system.GetOutputPort(port).EvalAbstract(context)
             samples[k] = time.perf_counter_ns() - started
         costs[name] = float(np.median(samples)) / 1e3
-    return costs
+        per_tick += samples / 1e3
+    return costs, _percentiles(per_tick, scale=1.0)
 
 
 def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
@@ -244,7 +249,7 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
             "stale_cycles": config.stale_cycles,
             **_tick_figures(driver.tick_log(), dt),
         }
-        out["parts_us"] = _part_costs(rig, runner.context)
+        out["parts_us"], out["controller_compute_us"] = _part_costs(rig, runner.context)
         return out
     finally:
         rig.close()
@@ -390,6 +395,7 @@ def _best_of(runs: list[dict]) -> dict:
         "driver_observe_ms",
         "period_ms",
         "jitter_ms",
+        "controller_compute_us",
     ):
         stats = [r[key] for r in good if r.get(key)]
         if stats:
