@@ -112,16 +112,24 @@ def _timed_connector(times: dict):
     return connector
 
 
-def _emulated_config(rate: float = 125.0) -> HardwareConfig:
+#: The late-data limit of the clients that expect a clear status throughout: the emulator is not
+#: real time, and on a loaded machine its RTDE stream falls more than the default 24 ms behind
+#: now and then (seen at 500 Hz in a full-suite run); the fault clients keep the defaults, whose
+#: detection times they check.
+CLEAR_RUN_DATA_DELAY_S = 0.08
+
+
+def _emulated_config(rate: float = 125.0, max_data_delay_s: float = 0.024) -> HardwareConfig:
     return HardwareConfig(
         controller_rate_hz=rate,
         ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
+        max_data_delay_s=max_data_delay_s,
     )
 
 
 def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
     """Ramp joint 0 at 0.1 rad/s for `seconds`; report tracking, wrench, status, timing."""
-    config = _emulated_config(float(rate))
+    config = _emulated_config(float(rate), CLEAR_RUN_DATA_DELAY_S)
     times: dict = {}
     interface = hi.MakeHardwareInterface(config, connector=_timed_connector(times))
     simulator, ramp, loggers = build_rig(interface, speed=0.1)
@@ -225,7 +233,7 @@ def client_rate_mismatch() -> dict:
 def client_two_episodes(pause: str = "0.5") -> dict:
     """Two episodes as the iteration runner runs them, with a pause (the learner's update)
     longer than the watchdog's 0.1 s in between."""
-    config = _emulated_config()
+    config = _emulated_config(max_data_delay_s=CLEAR_RUN_DATA_DELAY_S)
     interface = hi.MakeHardwareInterface(config)
     simulator, ramp, loggers = build_rig(interface, speed=0.05)
     root = simulator.get_mutable_context()
@@ -282,16 +290,21 @@ def run_fault_client(fault: str) -> dict:
     """The fault client against a fresh emulator injecting `fault`.
 
     ur_rtde 1.6.5 itself sometimes dies of a signal (SIGSEGV) in its reconnect thread after the
-    emulator closed the sockets; such a run says nothing about our code, so it is repeated once
-    with a fresh emulator. (On a robot the controller's watchdog then stops the arm.)
+    emulator closed the sockets, and on a loaded machine the emulator (not real time) sometimes
+    falls behind far enough to trip a default limit before the fault is injected at 0.5 s; such
+    a run says nothing about our code, so it is repeated once with a fresh emulator. (On a robot
+    the controller's watchdog stops the arm in the first case.)
     """
     for attempt in range(2):
         with emulator_process("--fault", fault) as log:
             done = _run_client_once("fault", (), log)
             log_text = harness.read_log(log)
         log.unlink(missing_ok=True)
-        if done.returncode >= 0 or attempt == 1:
-            break
+        if attempt == 1 or done.returncode < 0:
+            continue
+        result = harness.client_result("fault", done, log_text)
+        if not 0.0 <= result["flag_after_connect_s"] < 0.49:
+            return result
     return harness.client_result("fault", done, log_text)
 
 
