@@ -14,6 +14,7 @@ Two kinds:
 import dataclasses
 import json
 import os
+import re
 import sys
 import threading
 import time
@@ -549,12 +550,16 @@ class FakeFt(ft.FtSource):
 class FakeRig:
     """HardwareInterface on fakes, stepped one tick per `tick()`."""
 
-    def __init__(self, config: HardwareConfig | None = None, fake_ft: bool = True) -> None:
+    def __init__(
+        self,
+        config: HardwareConfig | None = None,
+        fake_ft: bool = True,
+        max_data_delay_s: float = 1.0,
+    ) -> None:
         # The fake controller's clock advances per read, not in real time, so the data-delay
-        # check (tested on its own and against the emulator) would take every pause between
-        # ticks for late data: widest limit here.
+        # check would take every pause between ticks for late data: widest limit by default.
         self.config = dataclasses.replace(
-            config or HardwareConfig(pacing="none"), max_data_delay_s=1.0
+            config or HardwareConfig(pacing="none"), max_data_delay_s=max_data_delay_s
         )
         self.receive = FakeReceive()
         self.control = FakeControl(self.receive)
@@ -691,6 +696,22 @@ def test_timestamp_frozen_after_stale_cycles() -> None:
     assert not np.any(rig.output("station.status"))
     rig.tick(1)  # 4th tick without a new timestamp
     assert rig.output("station.status")[ss.TIMESTAMP_FROZEN] == 1.0
+    assert "RTDE data stale (timestamp unchanged for 4 ticks)" in rig.interface.driver.stop_reason
+
+
+def test_late_data_stops_and_says_how_late() -> None:
+    # The fake controller's clock moves one period per read: a 0.1 s pause between two ticks
+    # makes the next package ~92 ms later than the freshest ones were.
+    rig = FakeRig(max_data_delay_s=0.05)
+    rig.tick(5)
+    assert not np.any(rig.output("station.status"))
+    time.sleep(0.1)
+    rig.tick(1)
+    assert rig.output("station.status")[ss.TIMESTAMP_FROZEN] == 1.0
+    reason = rig.interface.driver.stop_reason
+    assert re.search(r"RTDE data stale \(data \d+ ms later than usual, limit 50 ms\)", reason)
+    late_ms = int(re.search(r"data (\d+) ms", reason).group(1))
+    assert 90 <= late_ms < 200, reason
 
 
 def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:

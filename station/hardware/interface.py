@@ -475,6 +475,7 @@ class UrRtdeDriver(LeafSystem):
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
         self._delay = DataDelay()
+        self._last_delay_s = 0.0
         self.servoj_count = 0
         self.idle_kicks = 0
         self.detected_controller_period_s = math.nan
@@ -686,7 +687,7 @@ class UrRtdeDriver(LeafSystem):
         else:
             self._frozen_ticks = 0
         self._last_timestamp = reading.timestamp
-        delay = self._delay.update(self._clock(), reading.timestamp)
+        delay = self._last_delay_s = self._delay.update(self._clock(), reading.timestamp)
         status = status_from_reading(
             reading, self._frozen_ticks, self.config.stale_cycles, delay,
             self.config.max_data_delay_s,
@@ -757,6 +758,22 @@ class UrRtdeDriver(LeafSystem):
             self._tick_locked(context, state)
             self._last_io = self._clock()
 
+    def _status_reason(self, status: np.ndarray) -> str:
+        """The flags' names; for stale RTDE data also which of its two causes it was, which is
+        where one looks next (a stalled controller stream, or a late link or receive thread)."""
+        names = ss.fault_names(status)
+        if status[ss.TIMESTAMP_FROZEN] > 0.5:
+            if self._frozen_ticks > self.config.stale_cycles:
+                detail = f"timestamp unchanged for {self._frozen_ticks} ticks"
+            else:
+                detail = (
+                    f"data {self._last_delay_s * 1e3:.0f} ms later than usual, limit "
+                    f"{self.config.max_data_delay_s * 1e3:.0f} ms"
+                )
+            stale = ss.FAULT_NAMES[ss.TIMESTAMP_FROZEN]
+            names = [f"{n} ({detail})" if n == stale else n for n in names]
+        return ", ".join(names)
+
     def _tick_locked(self, context: Context, state: DiscreteValues) -> None:
         if self._control is None or self._stopped:
             state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
@@ -769,7 +786,7 @@ class UrRtdeDriver(LeafSystem):
         sent = False
         if (status > 0.5).any():
             compute = self._clock() - started
-            self.stop("station.status: " + ", ".join(ss.fault_names(status)), status)
+            self.stop("station.status: " + self._status_reason(status), status)
         elif self._stop_request.Eval(context)[0] > 0.5:
             compute = self._clock() - started
             self.stop("safety supervisor tripped", status)
