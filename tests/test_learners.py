@@ -279,26 +279,35 @@ def test_kept_episodes_are_not_overwritten_by_later_ones():
     assert not np.allclose(result.first.measured, result.last.measured)
 
 
-def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
-    from systems.learners.lifted_model import error_scales
-    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+def _feedforward_phase(scales: np.ndarray, best_cost: float, **fields):
+    """SG-ILC's memory once its gains have settled and a feed-forward step has run, with the
+    best schedule so far (no feed-forward) and its cost; and the schedule that ran (with one)."""
+    from systems.learners.safe_gain_ilc import SgIlcMemory
 
-    episode = _episode()
-    scales = error_scales(episode)
-    cost = 2.0  # this episode's cost with its own scales (1 per channel)
     best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
     memory = SgIlcMemory(
         servo=first_order_servo(0.4, DT),
         settled=True,
         scales=scales,
-        best_cost=cost,
+        best_cost=best_cost,
         best_schedule=best,
-        feedforward_cost=cost,
-        gains_only_cost=cost,
+        feedforward_cost=best_cost,
+        gains_only_cost=best_cost,
         feedforward_gain=0.8,
-        feedforward_trials=SgIlcConfig().feedforward_patience,
+        **fields,
     )
-    current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
+    return memory, best, Schedule(np.tile(U0, (6, 1)), np.ones(6))
+
+
+def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
+    from systems.learners.lifted_model import error_scales
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+
+    episode = _episode()
+    # This episode's cost with its own scales is 2 (1 per channel).
+    memory, best, current = _feedforward_phase(
+        error_scales(episode), 2.0, feedforward_trials=SgIlcConfig().feedforward_patience
+    )
     # This trial is its own first trial's error level, which the first-trial guard alone would
     # take for a regression: the patience rule is what is tested here.
     config = SgIlcConfig(first_trial_guard=None)
@@ -310,22 +319,12 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
 
 def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
     from systems.learners.lifted_model import error_scales
-    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     episode = _episode()
     config = SgIlcConfig()
-    best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
-    memory = SgIlcMemory(
-        servo=first_order_servo(0.4, DT),
-        settled=True,
-        scales=error_scales(episode),
-        best_cost=1.0,  # this episode costs 2: a clear regression
-        best_schedule=best,
-        feedforward_cost=1.0,
-        gains_only_cost=1.0,
-        feedforward_gain=0.8,
-    )
-    current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
+    # Best cost 1; this episode costs 2: a clear regression.
+    memory, best, current = _feedforward_phase(error_scales(episode), 1.0)
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.feedforward_gain == pytest.approx(0.4)
     assert not memory.feedforward_dropped
@@ -344,25 +343,15 @@ def test_sg_ilc_backs_off_a_feed_forward_step_that_brings_a_channel_near_its_fir
     """The total cost fell (position much better), but the force channel came back to
     `force_ratio` × the first trial's error: at the guard that is a regression."""
     from systems.learners.lifted_model import error_scales
-    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     episode = _episode()
     rms = error_scales(episode)
     # The first trial's errors: position 100× this one's, force this one's / force_ratio.
     scales = np.array([rms[0], 100.0 * rms[1], rms[2] / force_ratio])
     config = SgIlcConfig(first_trial_guard=guard)
-    best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
-    memory = SgIlcMemory(
-        servo=first_order_servo(0.4, DT),
-        settled=True,
-        scales=scales,
-        best_cost=2.0,  # this trial costs 1e-4 + force_ratio² < 1: better in total
-        best_schedule=best,
-        feedforward_cost=2.0,
-        gains_only_cost=2.0,
-        feedforward_gain=0.8,
-    )
-    current = Schedule(np.tile(U0, (6, 1)), np.ones(6))
+    # Best cost 2; this trial costs 1e-4 + force_ratio² < 1: better in total.
+    memory, best, current = _feedforward_phase(scales, 2.0)
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert (schedule is best) == restored
     assert memory.feedforward_backed_off == restored
