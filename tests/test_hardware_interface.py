@@ -732,6 +732,46 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     assert [e[0] for e in driver.stop_events] == ["servoStop", "disconnect"]
 
 
+class _SampleEveryTick(LeafSystem):
+    """Keeps joint 0 of its input at every control tick, in a discrete update (as the
+    controllers downstream of the interface do)."""
+
+    def __init__(self, period_s: float) -> None:
+        super().__init__()
+        self._q = self.DeclareVectorInputPort("q", 6)
+        self._seen = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+
+    def _update(self, context: Context, state) -> None:
+        state.get_mutable_vector(self._seen).SetAtIndex(0, self._q.Eval(context)[0])
+
+
+def test_controllers_see_the_reading_of_their_own_tick() -> None:
+    # The driver ticks in an unrestricted update, applied before the discrete updates of the
+    # same instant: a controller updating at tick k works on reading k, not on reading k - 1.
+    config = HardwareConfig(pacing="none", max_data_delay_s=1.0)
+    receive, fake_ft = FakeReceive(), FakeFt()
+    control = FakeControl(receive)
+    interface = hi.MakeHardwareInterface(
+        config, connector=lambda _cfg: (control, receive), ft_factory=lambda *_: fake_ft
+    )
+    builder = DiagramBuilder()
+    builder.AddSystem(interface)
+    ramp = builder.AddSystem(JointRamp(0.0))
+    builder.Connect(ramp.get_output_port(), interface.GetInputPort("ur5.position"))
+    probe = builder.AddSystem(_SampleEveryTick(config.control_period_s))
+    builder.Connect(interface.GetOutputPort("ur5.position_measured"), probe.get_input_port())
+    simulator = Simulator(builder.Build())
+    start(simulator, interface, ramp)
+    probe_context = probe.GetMyContextFromRoot(simulator.get_context())
+    for k in range(1, 6):
+        reported = HOME[0] + 1e-3 * k  # what the arm reports at tick k
+        receive.q[0] = reported
+        simulator.AdvanceTo(k * config.control_period_s)
+        seen = probe_context.get_discrete_state_vector().GetAtIndex(0)
+        assert seen == pytest.approx(reported, abs=1e-12), (k, seen, reported)
+
+
 def test_supervisor_trip_stops_the_arm_on_the_next_tick() -> None:
     rig = FakeRig()
     rig.tick(5)

@@ -68,6 +68,7 @@ from pydrake.systems.framework import (
     DiagramBuilder,
     DiscreteValues,
     LeafSystem,
+    State,
 )
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
@@ -456,7 +457,11 @@ class UrRtdeDriver(LeafSystem):
         self.DeclareStateOutputPort("ft.wrench", self._wrench)
         self.DeclareStateOutputPort("station.status", self._status)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._tick)
+        # An unrestricted update, which the Simulator runs (and applies) before the discrete
+        # updates of the same instant: the controllers' updates of this tick (supervisor,
+        # admittance, IK) see this tick's reading, not the previous one's, as the station's
+        # plant (Drake's discrete MultibodyPlant also steps in an unrestricted update) does.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick_event)
 
         self._control: object | None = None
         self._receive: object | None = None
@@ -729,6 +734,9 @@ class UrRtdeDriver(LeafSystem):
             self._last_io = self._clock()
         self._write(state, reading, wrench, status)
         self._t_cycle = None
+
+    def _tick_event(self, context: Context, state: State) -> None:
+        self._tick(context, state.get_mutable_discrete_state())
 
     def _tick(self, context: Context, state: DiscreteValues) -> None:
         control = self._control
