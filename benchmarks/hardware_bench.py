@@ -161,7 +161,11 @@ def _part_costs(rig, root) -> tuple[dict[str, float], dict[str, float]]:
             "joint_positions",
         ),
         "differential IK (update)": (adapter.GetSubsystemByName("diff_ik"), None),
-        "safety supervisor (evaluation: outputs + update)": (rig.interface.supervisor, None),
+        # One cached evaluation gives its outputs and its next state (the update copies it).
+        "safety supervisor (evaluation: outputs + next state)": (
+            rig.interface.supervisor,
+            "tripped",
+        ),
     }
     costs: dict[str, float] = {}
     per_tick = np.zeros(PART_REPEATS)

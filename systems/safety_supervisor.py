@@ -40,8 +40,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (
     BasicVector,
     Context,
-    DiscreteValues,
     LeafSystem,
+    State,
     ValueProducer,
 )
 
@@ -522,7 +522,10 @@ class SafetySupervisor(LeafSystem):
         self._wrench = self.DeclareVectorInputPort("ft.wrench", 6)
         self._status = self.DeclareVectorInputPort("station.status", status_size)
         self._state = self.DeclareDiscreteState(_STATE_SIZE)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        # An unrestricted update, as the hardware interface's tick: both are computed from the
+        # state before the tick and applied together, so the latch records the evaluation the
+        # driver acted on (its cause), not the consequences of the stop it requested.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
         self._evaluation = self.DeclareCacheEntry(
             description="safety evaluation",
             value_producer=ValueProducer(
@@ -616,8 +619,8 @@ class SafetySupervisor(LeafSystem):
         state = np.array(command + velocity + faults + values + counts + center + [1.0, trip_time])
         value.set_value(_evaluation_of(state, trip_time, tripped))
 
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.get_mutable_vector(self._state).SetFromVector(self._evaluate(context).state)
+    def _update(self, context: Context, state: State) -> None:
+        state.get_mutable_discrete_state(self._state).SetFromVector(self._evaluate(context).state)
 
     def _calc_position(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._evaluate(context).command)
