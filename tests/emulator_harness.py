@@ -15,6 +15,15 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 
+#: Staleness limits for the emulator tests whose subject is not staleness. The emulator is not
+#: real time (physics and servers in one Python process): on a loaded machine (CI, other
+#: simulations) its F/T packets are sometimes 20 ms late (the default limit) and its RTDE data
+#: 50 ms behind (seen in CI runs). With these a dropout is still caught at 50 ms, frozen data
+#: after 6 periods, late data at 80 ms.
+WIDE_STALE_CYCLES = 6
+WIDE_DATA_DELAY_S = 0.08
+WIDE_FT_STALE_AFTER_S = 0.05
+
 
 @contextlib.contextmanager
 def port_lock(timeout: float = 180.0) -> Iterator[None]:

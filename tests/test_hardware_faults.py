@@ -27,14 +27,14 @@ DT = 0.008
 #: in the second one's trial, with room for a slower machine.
 FAULT_AT_S = 4.0
 RUN_TIMEOUT_S = 90.0
-#: The emulator is not real time: on a loaded machine (CI, other simulations) its F/T packets
-#: are sometimes 20 ms late (the default staleness limit) and its RTDE packages 50 ms (seen in
-#: a CI run); a dropout is still caught at 50 ms, frozen data after 6 periods, late data at
-#: 80 ms (latency_jitter's 0-20 ms per 8 ms package piles up to the emulator's 100 ms resync).
+#: The harness's wide staleness limits (the emulator is not real time), as a scenario override;
+#: latency_jitter still trips them: its 0-20 ms per 8 ms package piles up to the emulator's
+#: 100 ms resync.
 STALE_OVERRIDE = (
-    "{hardware_interface: {stale_cycles: 6, max_data_delay_s: 0.08,"
+    f"{{hardware_interface: {{stale_cycles: {harness.WIDE_STALE_CYCLES},"
+    f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S},"
     " ft_source: !OptoForceEthernetConfig"
-    " {host: 127.0.0.1, port: 49152, stale_after_s: 0.05}}}"
+    f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.WIDE_FT_STALE_AFTER_S}}}}}}}"
 )
 #: kind → (duration, a word the stop message must contain).
 FAULTS = {

@@ -113,14 +113,15 @@ def _timed_connector(times: dict):
     return connector
 
 
-#: The late-data limit of the clients that expect a clear status throughout: the emulator is not
-#: real time, and on a loaded machine its RTDE stream falls more than the default 24 ms behind
-#: now and then (seen at 500 Hz in a full-suite run); the fault clients keep the defaults, whose
-#: detection times they check.
-CLEAR_RUN_DATA_DELAY_S = 0.08
+#: The late-data limit of the clients that expect a clear status throughout (the harness's wide
+#: one: at 500 Hz a full-suite run saw the emulator more than the default 24 ms behind); the
+#: fault clients keep the defaults, whose detection times they check.
+CLEAR_RUN_DATA_DELAY_S = harness.WIDE_DATA_DELAY_S
 
 
-def _emulated_config(rate: float = 125.0, max_data_delay_s: float = 0.024) -> HardwareConfig:
+def _emulated_config(
+    rate: float = 125.0, max_data_delay_s: float = HardwareConfig.max_data_delay_s
+) -> HardwareConfig:
     return HardwareConfig(
         controller_rate_hz=rate,
         ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),

@@ -49,11 +49,16 @@ def _build_rig():
     table = load_station_reference(TASK)
     dt = scenario.control_period_s
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    # The emulator is not real time: on a loaded machine its F/T packets are sometimes 20 ms
-    # late (the default staleness limit) and its RTDE packages 50 ms (as in
-    # tests/test_hardware_faults.py): wider limits, so that only the injected fault stops it.
-    source = ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152, stale_after_s=0.05)
-    config = HardwareConfig(ft_source=source, stale_cycles=6, max_data_delay_s=0.08)
+    # The harness's wide staleness limits (the emulator is not real time), so that only the
+    # injected fault stops it.
+    source = ft.OptoForceEthernetConfig(
+        host="127.0.0.1", port=49152, stale_after_s=harness.WIDE_FT_STALE_AFTER_S
+    )
+    config = HardwareConfig(
+        ft_source=source,
+        stale_cycles=harness.WIDE_STALE_CYCLES,
+        max_data_delay_s=harness.WIDE_DATA_DELAY_S,
+    )
     return build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
 
 

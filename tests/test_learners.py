@@ -1,6 +1,7 @@
 """The learners alone (pure update laws against hand computation) and on small reduced runs."""
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -173,19 +174,33 @@ def test_servo_is_identified_in_closed_loop(dt):
     assert identify_servo([stiff]).equivalent_time_constant_s() == pytest.approx(0.05, rel=0.15)
 
 
-def test_lifted_response_predicts_the_plant():
-    """On a linear plant with an exactly known servo, the lifted map is the true response."""
-    dt, tau = 0.05, 0.05
-    rig = build_reduced_station(_linear_task(tau), "admittance", dt)
+LINEAR_DT = LINEAR_TAU = 0.05
+LINEAR_K_ENV = 1500.0
+
+
+def _linear_trial_and_changed(change: Callable[[Schedule], None]) -> tuple[Episode, Episode]:
+    """A Table I trial on the linear plant (servo lag LINEAR_TAU, stiffness LINEAR_K_ENV) and
+    the same trial with its schedule changed in place by `change`."""
+    rig = build_reduced_station(_linear_task(LINEAR_TAU), "admittance", LINEAR_DT)
     runner = IterationRunner(rig)
     context = runner.learner_context
     base = runner.run_episode(0)
     schedule, memory = rig.learner.snapshot(context)
-    impulse_at = 7
-    schedule.feedforward[impulse_at] = 0.01
+    change(schedule)
     rig.learner.restore(context, (schedule, memory))
-    kicked = runner.run_episode(0)
-    k_env = np.full(len(base.reference), 1500.0)
+    return base, runner.run_episode(0)
+
+
+def test_lifted_response_predicts_the_plant():
+    """On a linear plant with an exactly known servo, the lifted map is the true response."""
+    impulse_at = 7
+
+    def kick(schedule: Schedule) -> None:
+        schedule.feedforward[impulse_at] = 0.01
+
+    dt, tau = LINEAR_DT, LINEAR_TAU
+    base, kicked = _linear_trial_and_changed(kick)
+    k_env = np.full(len(base.reference), LINEAR_K_ENV)
     response = lifted_position_response(
         base.parameters, k_env, first_order_servo(np.exp(-dt / tau), dt), dt
     )
@@ -441,16 +456,12 @@ def test_predicted_trial_is_the_plants_on_a_linear_plant():
     exactly what the plant does with it (what SG-ILC compares a kept gain with)."""
     from systems.learners.lifted_model import predict_trial
 
-    dt, tau = 0.05, 0.05
-    rig = build_reduced_station(_linear_task(tau), "admittance", dt)
-    runner = IterationRunner(rig)
-    context = runner.learner_context
-    base = runner.run_episode(0)
-    schedule, memory = rig.learner.snapshot(context)
-    schedule.parameters[:, 1] *= 3.0  # a stiffer loop (K 0.9 -> 2.1, below its ceiling 4.6)
-    rig.learner.restore(context, (schedule, memory))
-    stiffer = runner.run_episode(0)
-    k_env = np.full(len(base.reference), 1500.0)
+    def stiffer_loop(schedule: Schedule) -> None:
+        schedule.parameters[:, 1] *= 3.0  # K 0.9 -> 2.1, below its ceiling 4.6
+
+    dt, tau = LINEAR_DT, LINEAR_TAU
+    base, stiffer = _linear_trial_and_changed(stiffer_loop)
+    k_env = np.full(len(base.reference), LINEAR_K_ENV)
     servo = first_order_servo(np.exp(-dt / tau), dt)
     predicted = predict_trial(base, stiffer.parameters, servo, k_env)
     np.testing.assert_allclose(predicted, stiffer.measured[1:], rtol=1e-6, atol=1e-12)

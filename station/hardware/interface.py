@@ -461,7 +461,7 @@ class UrRtdeDriver(LeafSystem):
         # updates of the same instant: the controllers' updates of this tick (supervisor,
         # admittance, IK) see this tick's reading, not the previous one's, as the station's
         # plant (Drake's discrete MultibodyPlant also steps in an unrestricted update) does.
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick_event)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick)
 
         self._control: object | None = None
         self._receive: object | None = None
@@ -735,10 +735,8 @@ class UrRtdeDriver(LeafSystem):
         self._write(state, reading, wrench, status)
         self._t_cycle = None
 
-    def _tick_event(self, context: Context, state: State) -> None:
-        self._tick(context, state.get_mutable_discrete_state())
-
-    def _tick(self, context: Context, state: DiscreteValues) -> None:
+    def _tick(self, context: Context, full_state: State) -> None:
+        state = full_state.get_mutable_discrete_state()
         control = self._control
         if (
             self._rt_tid is None
