@@ -48,12 +48,20 @@ ticks inside the episodes (homing and the learner's update between episodes are 
   link sees it); jitter = |period - nominal|.
 
 The client also reports the cost of each controller part, measured in-process after the
-episodes on the rig's own context (`parts_us`, median µs: the state marked changed and the time
-moved before each sample so that no cache serves it, the part's inputs evaluated untimed, only
-the part itself timed; no I/O), and `controller_compute_us`, the per-tick compute of those parts
-together (sample k of each part summed, p50 / p99 / max): what the controllers cost a tick without
-ur_rtde's I/O, the loggers and the Simulator's own bookkeeping, which `host_cpu` holds. Nothing is
-asserted: the figures are printed as JSON.
+episodes on a copy of the rig's context from the end of the last episode that was not aborted
+(`parts_us`, median µs: the state marked changed and the time moved before each sample so that
+no cache serves it, the part's inputs evaluated untimed, only the part itself timed; no I/O), and
+`controller_compute_us`, the per-tick compute of those parts together (sample k of each part
+summed, p50 / p99 / max): what the controllers cost a tick without ur_rtde's I/O, the loggers
+and the Simulator's own bookkeeping, which `host_cpu` holds. Both `warm` (one part's samples
+back to back: the least it costs) and `cold` (each sample after a sleep of one control period,
+as the loop runs them after its pacing wait; `cold_cpu` on the thread's CPU clock), because on
+this machine a part costs several times more cold than warm (e.g. the task-axis measurement
+~8 µs warm, ~55 µs after a 7 ms sleep). Nothing is asserted: the figures are printed as JSON.
+
+The `pinned` variant runs the emulator on the machine's last core and the client on its first
+(sched_setaffinity; nothing real-time): a stand-in for a controller on its own computer, as the
+UR's is, without needing a real-time scheduling limit.
 """
 
 from __future__ import annotations
@@ -85,15 +93,19 @@ VERSIONS = {125: "3.15", 500: "5.11"}
 EMULATOR_PORTS = (30004, 29999, 30003)
 EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
-#: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority; 0 none)
-VARIANTS = {"default": (0, 0), "rt": (80, 70)}
+#: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority (0
+#: none), whether the two are pinned to cores of their own)
+VARIANTS = {"default": (0, 0, False), "rt": (80, 70, False), "pinned": (0, 0, True)}
 VARIANT_NOTES = {
     "default": "rt_priority 0 (the default): nothing real-time",
     "rt": "rt_priority 80: the driver's ticking thread at SCHED_FIFO 80 while it ticks, ur_rtde's "
     "threads, the watchdog keeper and the F/T receiver for the whole connection; the emulator "
     "at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box)",
+    "pinned": "rt_priority 0; the client on the first core, the emulator on the last "
+    "(a stand-in for a controller on its own computer)",
 }
 PART_REPEATS = 2000
+PART_COLD_REPEATS = 300
 
 
 # ======================================================================= the client (child process)
@@ -138,13 +150,24 @@ def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
     return out
 
 
-def _part_costs(rig, root) -> tuple[dict[str, float], dict[str, float]]:
-    """Median µs of each controller part's own work in one tick, on the rig's context after the
-    episodes (no I/O): before every sample the discrete state of the whole Diagram is marked
-    changed and the time moved on (so no cache serves it), then the part's inputs are evaluated
-    untimed and only the part itself is timed. Also the per-tick compute of the issue's list
-    (task-axis adapter, admittance, learner lookup, safety, IK; plus the reference): sample k of
-    every part summed, p50 / p99 / max in µs over the samples."""
+def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]], dict]:
+    """What each controller part costs in one tick, on a context holding the state at the end
+    of the last episode that was not aborted (no I/O).
+
+    Before every sample the discrete state of the whole Diagram is marked changed and the time
+    moved on (so no cache serves it), then the part's inputs are evaluated untimed and only the
+    part itself is timed, on the wall clock and on the thread's CPU clock. Two ways:
+
+    - warm: `PART_REPEATS` samples of one part back to back, its code and data in the CPU's
+      caches (the least it can cost);
+    - cold: `PART_COLD_REPEATS` samples, each after a sleep of one control period, as in the
+      loop, where the parts run after the pacing wait and after each other (and the other
+      processes' work) has evicted them from the caches.
+
+    Returns the per-part medians (µs, `warm`, `cold`, `cold_cpu`) and the per-tick compute of
+    the issue's list (task-axis adapter, admittance, learner lookup, safety, IK; plus the
+    reference): sample k of every part summed, p50 / p99 / max in µs, for each way.
+    """
     adapter = rig.adapter
     parts = {
         "reference (output)": (rig.diagram.GetSubsystemByName("reference"), "reference"),
@@ -167,9 +190,14 @@ def _part_costs(rig, root) -> tuple[dict[str, float], dict[str, float]]:
             "tripped",
         ),
     }
-    costs: dict[str, float] = {}
-    per_tick = np.zeros(PART_REPEATS)
-    times = iter(np.arange(100 * PART_REPEATS) * 1e-6 + root.get_time())
+    ways = {"warm": (PART_REPEATS, 0.0), "cold": (PART_COLD_REPEATS, period_s)}
+    costs: dict[str, dict[str, float]] = {}
+    per_tick = {
+        "warm": np.zeros(PART_REPEATS),
+        "cold": np.zeros(PART_COLD_REPEATS),
+        "cold_cpu": np.zeros(PART_COLD_REPEATS),
+    }
+    times = iter(np.arange(1000 * PART_REPEATS) * 1e-6 + root.get_time())
     for name, (system, port) in parts.items():
         context = system.GetMyContextFromRoot(root)
         # The IK integrator's X_WE_desired is a deprecated alias of X_AE_desired (unconnected;
@@ -178,22 +206,30 @@ def _part_costs(rig, root) -> tuple[dict[str, float], dict[str, float]]:
             system.get_input_port(i, warn_deprecated=False) for i in range(system.num_input_ports())
         ]
         inputs = [port_in for port_in in inputs if port_in.get_name() != "X_WE_desired"]
-        samples = np.empty(PART_REPEATS)
-        for k in range(PART_REPEATS):
-            root.SetTime(next(times))
-            root.get_mutable_discrete_state()  # marks every state-dependent value stale
-            for port_in in inputs:
-                if port_in.HasValue(context):
-                    port_in.EvalAbstract(context)
-            started = time.perf_counter_ns()
-            if port is None:
-                system.EvalUniquePeriodicDiscreteUpdate(context)
-            else:
-                system.GetOutputPort(port).EvalAbstract(context)
-            samples[k] = time.perf_counter_ns() - started
-        costs[name] = float(np.median(samples)) / 1e3
-        per_tick += samples / 1e3
-    return costs, _percentiles(per_tick, scale=1.0)
+        costs[name] = {}
+        for way, (repeats, sleep_s) in ways.items():
+            wall, cpu = np.empty(repeats), np.empty(repeats)
+            for k in range(repeats):
+                if sleep_s:
+                    time.sleep(sleep_s)
+                root.SetTime(next(times))
+                root.get_mutable_discrete_state()  # marks every state-dependent value stale
+                for port_in in inputs:
+                    if port_in.HasValue(context):
+                        port_in.EvalAbstract(context)
+                cpu0, wall0 = time.thread_time_ns(), time.perf_counter_ns()
+                if port is None:
+                    system.EvalUniquePeriodicDiscreteUpdate(context)
+                else:
+                    system.GetOutputPort(port).EvalAbstract(context)
+                wall[k] = (time.perf_counter_ns() - wall0) / 1e3
+                cpu[k] = (time.thread_time_ns() - cpu0) / 1e3
+            costs[name][way] = float(np.median(wall))
+            per_tick[way] += wall
+            if way == "cold":
+                costs[name]["cold_cpu"] = float(np.median(cpu))
+                per_tick["cold_cpu"] += cpu
+    return costs, {way: _percentiles(v, scale=1.0) for way, v in per_tick.items()}
 
 
 def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
@@ -235,7 +271,16 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
         # appears, which puts the rig's fault check in every step.
         halt = getattr(rig, "halt", None)
         runner = IterationRunner(rig, halt=halt) if halt is not None else IterationRunner(rig)
-        result = runner.run(episodes)
+        # The parts are timed on the state of the last episode that ran to its end: after a
+        # stop the admittance state may hold the NaN of a faulted reading, which Drake's IK
+        # refuses (the stopped rig never evaluates it again).
+        clean: list = []
+
+        def keep_clean(k: int, episode, rmse) -> None:
+            if not episode.aborted:
+                clean[:] = [runner.context.Clone()]
+
+        result = runner.run(episodes, on_iteration=keep_clean)
         wall = time.perf_counter() - wall
         cpu = time.process_time() - cpu_start
         driver = rig.interface.driver
@@ -253,7 +298,8 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
             "stale_cycles": config.stale_cycles,
             **_tick_figures(driver.tick_log(), dt),
         }
-        out["parts_us"], out["controller_compute_us"] = _part_costs(rig, runner.context)
+        if clean:
+            out["parts_us"], out["controller_compute_us"] = _part_costs(rig, clean[0], dt)
         return out
     finally:
         rig.close()
@@ -299,13 +345,17 @@ def _wait_ports_free(timeout_s: float = 300.0) -> None:
 
 @contextlib.contextmanager
 def _emulator(
-    version: str, duration_s: float, rt_priority: int = 0
+    version: str, duration_s: float, rt_priority: int = 0, cores: set[int] | None = None
 ) -> Iterator[tuple[subprocess.Popen, Path]]:
     """The emulator until it serves; always stopped. Yields it and its log (removed after).
-    With `rt_priority` it runs at SCHED_FIFO (its threads inherit it)."""
+    With `rt_priority` it runs at SCHED_FIFO, with `cores` on those cores only (its threads
+    inherit both)."""
 
-    def realtime() -> None:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+    def place() -> None:
+        if rt_priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+        if cores:
+            os.sched_setaffinity(0, cores)
 
     _wait_ports_free()
     with tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
@@ -325,7 +375,7 @@ def _emulator(
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
-            preexec_fn=realtime if rt_priority > 0 else None,  # noqa: PLW1509 - no threads yet
+            preexec_fn=place if rt_priority > 0 or cores else None,  # noqa: PLW1509 - no threads
         )
         try:
             deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
@@ -346,11 +396,16 @@ def _emulator(
 
 def run_once(rate: int, episodes: int, variant: str) -> dict:
     """One emulator + client pair; the client's figures plus the load during the run."""
-    client_rt, emulator_rt = VARIANTS[variant]
+    client_rt, emulator_rt, pinned = VARIANTS[variant]
+    last = (os.cpu_count() or 1) - 1
+    emulator_cores, client_cores = ({last}, {0}) if pinned and last > 0 else (None, None)
     load_before = os.getloadavg()
     with (
         emulator_port_lock(600.0),
-        _emulator(VERSIONS[rate], CLIENT_TIMEOUT_S + 30.0, emulator_rt) as (emu, emu_log),
+        _emulator(VERSIONS[rate], CLIENT_TIMEOUT_S + 30.0, emulator_rt, emulator_cores) as (
+            emu,
+            emu_log,
+        ),
     ):
         emu_cpu0, (busy0, total0) = _cpu_seconds(emu.pid), _machine_busy()
         started = time.perf_counter()
@@ -362,6 +417,9 @@ def run_once(rate: int, episodes: int, variant: str) -> dict:
                 capture_output=True,
                 text=True,
                 timeout=CLIENT_TIMEOUT_S,
+                preexec_fn=(lambda: os.sched_setaffinity(0, client_cores))
+                if client_cores
+                else None,  # noqa: PLW1509
             )
         except subprocess.TimeoutExpired:
             return {"rate_hz": rate, "error": f"client hung (killed after {CLIENT_TIMEOUT_S} s)"}
@@ -392,6 +450,10 @@ def _best_of(runs: list[dict]) -> dict:
     """The best (lowest) figure of each statistic over the repeats."""
     good = [r for r in runs if "error" not in r]
     best: dict = {}
+
+    def lowest(stats: list[dict]) -> dict:
+        return {s: min(x[s] for x in stats) for s in ("p50", "p99", "max")}
+
     for key in (
         "host_work_ms",
         "host_cpu_ms",
@@ -399,11 +461,15 @@ def _best_of(runs: list[dict]) -> dict:
         "driver_observe_ms",
         "period_ms",
         "jitter_ms",
-        "controller_compute_us",
     ):
         stats = [r[key] for r in good if r.get(key)]
         if stats:
-            best[key] = {s: min(x[s] for x in stats) for s in ("p50", "p99", "max")}
+            best[key] = lowest(stats)
+    computes = [r["controller_compute_us"] for r in good if r.get("controller_compute_us")]
+    if computes:
+        best["controller_compute_us"] = {
+            way: lowest([c[way] for c in computes]) for way in computes[0]
+        }
     return best
 
 
