@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import socket
@@ -75,7 +76,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -88,8 +89,8 @@ SCENARIO = "station/scenarios/press_auto_reset.yaml"
 TASK = "press_auto_reset"
 METHOD = "sg_ilc"
 VERSIONS = {125: "3.15", 500: "5.11"}
-#: The same lock file as tests/emulator_harness.py: the emulator's ports are fixed, so a bench
-#: run and the emulator tests (other engineers' pytest runs) take turns.
+#: The emulator's fixed ports: a bench run and the emulator tests (other engineers' pytest
+#: runs) take turns on them through emulator_port_lock.
 EMULATOR_PORTS = (30004, 29999, 30003)
 EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
@@ -197,7 +198,7 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
         "cold": np.zeros(PART_COLD_REPEATS),
         "cold_cpu": np.zeros(PART_COLD_REPEATS),
     }
-    times = iter(np.arange(1000 * PART_REPEATS) * 1e-6 + root.get_time())
+    t0, sample = root.get_time(), itertools.count()
     for name, (system, port) in parts.items():
         context = system.GetMyContextFromRoot(root)
         # The IK integrator's X_WE_desired is a deprecated alias of X_AE_desired (unconnected;
@@ -212,7 +213,7 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
             for k in range(repeats):
                 if sleep_s:
                     time.sleep(sleep_s)
-                root.SetTime(next(times))
+                root.SetTime(t0 + next(sample) * 1e-6)
                 root.get_mutable_discrete_state()  # marks every state-dependent value stale
                 for port_in in inputs:
                     if port_in.HasValue(context):
@@ -343,13 +344,11 @@ def _wait_ports_free(timeout_s: float = 300.0) -> None:
         time.sleep(0.5)
 
 
-@contextlib.contextmanager
-def _emulator(
-    version: str, duration_s: float, rt_priority: int = 0, cores: set[int] | None = None
-) -> Iterator[tuple[subprocess.Popen, Path]]:
-    """The emulator until it serves; always stopped. Yields it and its log (removed after).
-    With `rt_priority` it runs at SCHED_FIFO, with `cores` on those cores only (its threads
-    inherit both)."""
+def _placement(rt_priority: int, cores: set[int] | None) -> Callable[[], None] | None:
+    """A subprocess `preexec_fn` that puts the child at SCHED_FIFO `rt_priority` (0: leave it)
+    and on `cores` (None: any); None when there is nothing to do. Its threads inherit both."""
+    if rt_priority <= 0 and not cores:
+        return None
 
     def place() -> None:
         if rt_priority > 0:
@@ -357,6 +356,15 @@ def _emulator(
         if cores:
             os.sched_setaffinity(0, cores)
 
+    return place
+
+
+@contextlib.contextmanager
+def _emulator(
+    version: str, duration_s: float, rt_priority: int = 0, cores: set[int] | None = None
+) -> Iterator[tuple[subprocess.Popen, Path]]:
+    """The emulator until it serves; always stopped. Yields it and its log (removed after).
+    With `rt_priority` it runs at SCHED_FIFO, with `cores` on those cores only (_placement)."""
     _wait_ports_free()
     with tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
         log_path = Path(log.name)
@@ -375,7 +383,7 @@ def _emulator(
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
-            preexec_fn=place if rt_priority > 0 or cores else None,  # noqa: PLW1509 - no threads
+            preexec_fn=_placement(rt_priority, cores),  # noqa: PLW1509 - no threads yet
         )
         try:
             deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
@@ -417,9 +425,7 @@ def run_once(rate: int, episodes: int, variant: str) -> dict:
                 capture_output=True,
                 text=True,
                 timeout=CLIENT_TIMEOUT_S,
-                preexec_fn=(lambda: os.sched_setaffinity(0, client_cores))
-                if client_cores
-                else None,  # noqa: PLW1509
+                preexec_fn=_placement(0, client_cores),  # noqa: PLW1509 - no threads yet
             )
         except subprocess.TimeoutExpired:
             return {"rate_hz": rate, "error": f"client hung (killed after {CLIENT_TIMEOUT_S} s)"}

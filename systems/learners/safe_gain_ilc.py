@@ -128,9 +128,10 @@ class SgIlcConfig:
     prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
     `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
     paper does. On the emulated UR over ur_rtde the prior's first trial is as good as on the
-    station, but the feed-forward steps that follow regress there (position up to 1.87× the
-    first trial; the emulator's repeats of one schedule alone spread 0.97-1.04× in position and
-    1.0-1.22× in force); after a Table I start they stay far below the first trial.
+    station, but the feed-forward steps that follow do not settle there (position 0.35-1.65× the
+    first trial over 10 iterations; parameters only, its trials stay at 0.86-0.91× in position
+    and 0.79-1.07× in force: the emulator is not real time); after a Table I start they stay far
+    below the first trial.
 
     first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
     reaches this fraction of the first trial's counts as a regression, whatever the total cost
