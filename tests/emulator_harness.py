@@ -3,6 +3,7 @@ the client subprocess (ur_rtde's constructors hold the GIL, so neither can run i
 
 import contextlib
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -18,11 +19,17 @@ PYTHON = sys.executable
 #: Staleness limits for the emulator tests whose subject is not staleness. The emulator is not
 #: real time (physics and servers in one Python process): on a loaded machine (CI, other
 #: simulations) its F/T packets are sometimes 20 ms late (the default limit) and its RTDE data
-#: 50 ms behind (seen in CI runs). With these a dropout is still caught at 50 ms, frozen data
-#: after 6 periods, late data at 80 ms.
-WIDE_STALE_CYCLES = 6
+#: 50 ms behind (seen in CI runs), and at 500 Hz its RTDE clock once stood still for 4 periods
+#: (8 ms; a CI run, servoJ gap 11.5 ms). With these a dropout is still caught at 50 ms, frozen
+#: data after 48 ms, late data at 80 ms.
+WIDE_FROZEN_S = 0.048
 WIDE_DATA_DELAY_S = 0.08
 WIDE_FT_STALE_AFTER_S = 0.05
+
+
+def wide_stale_cycles(rate_hz: float) -> int:
+    """`stale_cycles` for WIDE_FROZEN_S at `rate_hz` (6 at 125 Hz, 24 at 500 Hz)."""
+    return math.ceil(WIDE_FROZEN_S * rate_hz - 1e-9)
 
 
 @contextlib.contextmanager

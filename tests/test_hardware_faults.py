@@ -31,7 +31,7 @@ RUN_TIMEOUT_S = 90.0
 #: latency_jitter still trips them: its 0-20 ms per 8 ms package piles up to the emulator's
 #: 100 ms resync.
 STALE_OVERRIDE = (
-    f"{{hardware_interface: {{stale_cycles: {harness.WIDE_STALE_CYCLES},"
+    f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(125.0)},"
     f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S},"
     " ft_source: !OptoForceEthernetConfig"
     f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.WIDE_FT_STALE_AFTER_S}}}}}}}"

@@ -113,25 +113,20 @@ def _timed_connector(times: dict):
     return connector
 
 
-#: The late-data limit of the clients that expect a clear status throughout (the harness's wide
-#: one: at 500 Hz a full-suite run saw the emulator more than the default 24 ms behind); the
-#: fault clients keep the defaults, whose detection times they check.
-CLEAR_RUN_DATA_DELAY_S = harness.WIDE_DATA_DELAY_S
-
-
-def _emulated_config(
-    rate: float = 125.0, max_data_delay_s: float = HardwareConfig.max_data_delay_s
-) -> HardwareConfig:
-    return HardwareConfig(
-        controller_rate_hz=rate,
-        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
-        max_data_delay_s=max_data_delay_s,
+def _emulated_config(rate: float = 125.0, *, wide: bool = False) -> HardwareConfig:
+    """The loopback robot at `rate`; `wide`: the harness's wide RTDE staleness limits."""
+    config = HardwareConfig(
+        controller_rate_hz=rate, ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152)
     )
+    if wide:
+        config.stale_cycles = harness.wide_stale_cycles(rate)
+        config.max_data_delay_s = harness.WIDE_DATA_DELAY_S
+    return config
 
 
 def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
     """Ramp joint 0 at 0.1 rad/s for `seconds`; report tracking, wrench, status, timing."""
-    config = _emulated_config(float(rate), CLEAR_RUN_DATA_DELAY_S)
+    config = _emulated_config(float(rate), wide=True)
     times: dict = {}
     interface = hi.MakeHardwareInterface(config, connector=_timed_connector(times))
     simulator, ramp, loggers = build_rig(interface, speed=0.1)
@@ -235,7 +230,7 @@ def client_rate_mismatch() -> dict:
 def client_two_episodes(pause: str = "0.5") -> dict:
     """Two episodes as the iteration runner runs them, with a pause (the learner's update)
     longer than the watchdog's 0.1 s in between."""
-    config = _emulated_config(max_data_delay_s=CLEAR_RUN_DATA_DELAY_S)
+    config = _emulated_config(wide=True)
     interface = hi.MakeHardwareInterface(config)
     simulator, ramp, loggers = build_rig(interface, speed=0.05)
     root = simulator.get_mutable_context()

@@ -56,7 +56,7 @@ def _build_rig():
     )
     config = HardwareConfig(
         ft_source=source,
-        stale_cycles=harness.WIDE_STALE_CYCLES,
+        stale_cycles=harness.wide_stale_cycles(1.0 / dt),
         max_data_delay_s=harness.WIDE_DATA_DELAY_S,
     )
     return build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
