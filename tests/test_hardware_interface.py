@@ -333,8 +333,10 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     np.testing.assert_allclose(result["q_end"][1:], result["q0"][1:], atol=1e-9)
     # One servoJ per control period, on a wall-clock grid (waitPeriod pacing).
     assert abs(result["servoj_count"] - result["ticks_expected"]) <= 1
-    # (wide: a loaded machine delays the client's start and end, not the pacing itself)
-    assert result["wall_s"] == pytest.approx(1.0, abs=0.15)
+    # Never faster than the grid. (No upper bound: a tick the machine's load makes late pushes
+    # the grid back by its overrun rather than squeezing the next periods, so a busy machine
+    # lengthens the run; a wrong period shows in period_p50.)
+    assert result["wall_s"] > 0.95
     assert result["stats"]["period_p50"] == pytest.approx(dt, rel=0.05)
     assert result["stats"]["compute_p50"] < dt / 2
     assert result["detected_period"] == pytest.approx(dt, rel=0.01)

@@ -98,6 +98,7 @@ def client_servoj(seconds: str = "1.0", registers: str = "lower") -> dict:
     result["periods"] = {
         "n": len(periods),
         "mean": float(periods.mean()),
+        "p50": float(np.median(periods)),
         "std": float(periods.std()),
         "p99": float(np.percentile(periods, 99)),
         "max": float(periods.max()),
@@ -156,17 +157,26 @@ def client_link_loss() -> dict:
     q = list(receive.getActualQ())
     start = time.perf_counter()
     result: dict = {"connected_before": [receive.isConnected(), control.isConnected()]}
+    result["servoj_raised"] = ""
     while receive.isConnected() and time.perf_counter() - start < 5.0:
+        if result["servoj_raised"]:
+            time.sleep(0.008)
+            continue
         t_cycle = control.initPeriod()
         q[0] += 0.0005
-        control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
+        try:
+            control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
+        except RuntimeError as err:
+            # ur_rtde's other way of seeing the closed socket (when its write comes first, as
+            # on a busy machine): "End of file". The receive side must still see the loss.
+            result["servoj_raised"] = str(err) or type(err).__name__
+            continue
         control.waitPeriod(t_cycle)
     result["receive_lost_after_s"] = time.perf_counter() - start
     stamp = receive.getTimestamp()
     time.sleep(0.3)
     result["timestamp_frozen"] = receive.getTimestamp() == stamp
     result["connected_after"] = [receive.isConnected(), control.isConnected()]
-    result["servoj_after"] = control.servoJ(q, 0.5, 0.5, 0.008, 0.1, 300.0)
     return result
 
 
@@ -238,7 +248,10 @@ def test_servoj_stream_is_followed(version: str, dt: float, registers: str) -> N
     assert result["max_lag"] < 0.02
     periods = result["periods"]
     print(f"\nservoJ loop at {1 / dt:.0f} Hz ({version}, {registers} registers): {periods}")
-    assert periods["mean"] == pytest.approx(dt, rel=0.05)
+    # The median: a period a busy machine stretches is not made up by shorter ones (waitPeriod
+    # sleeps from each cycle's own start), so the mean grows with the load (2.18 ms seen at
+    # 500 Hz with both cores kept busy by other processes).
+    assert periods["p50"] == pytest.approx(dt, rel=0.05)
     assert periods["p99"] < 2.0 * dt
     np.testing.assert_allclose(
         result["tcp_pose"][:3], ur5_forward_kinematics(result["actual"])[:3, 3], atol=1e-3
