@@ -11,6 +11,8 @@ of the tick that showed the fault, with no servoJ from a flagged tick on.
 """
 
 import json
+import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -68,13 +70,21 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
             log_text = harness.read_log(log)
         log.unlink(missing_ok=True)
         # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
-        # loss (tests/test_hardware_interface.py), and a stop in iteration 1, before the fault
-        # is injected, is the emulator falling behind on a loaded machine: neither says
-        # anything about our code, so once more.
-        early_stop = "stopped at iteration 1:" in done.stderr
-        if (done.returncode >= 0 and not early_stop) or attempt == 1:
+        # loss (tests/test_hardware_interface.py), and a stop before the fault is injected is
+        # the machine falling behind: in iteration 1, or the emulator's RTDE watchdog expiring
+        # before the fault (a busy machine starved the client for its 100 ms). Neither says
+        # anything about our code, so once more, into a fresh directory.
+        if (done.returncode >= 0 and not _stopped_before_fault(done.stderr, log_text)) or attempt:
             break
+        shutil.rmtree(out, ignore_errors=True)
     return done, log_text
+
+
+def _stopped_before_fault(stderr: str, log_text: str) -> bool:
+    expired = re.search(r"RTDE watchdog expired .* at script time ([0-9.]+) s", log_text)
+    return "stopped at iteration 1:" in stderr or (
+        expired is not None and float(expired.group(1)) < FAULT_AT_S
+    )
 
 
 @pytest.mark.parametrize("kind", list(FAULTS))

@@ -334,7 +334,11 @@ class ControllerCore:
                 and now - self._last_input_at > self._watchdog_period
             ):
                 self._watchdog_period = None
-                self.stop_program("RTDE watchdog expired (no input package in time)")
+                script_time = self.script_time() or 0.0
+                self.stop_program(
+                    "RTDE watchdog expired (no input package in time)"
+                    f" at script time {script_time:.3f} s"
+                )
             self.arm.step(dt)
             pose = self.arm.tcp_pose()
             self._tcp_speed = (pose - self._last_pose) / dt
