@@ -71,20 +71,21 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
         log.unlink(missing_ok=True)
         # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
         # loss (tests/test_hardware_interface.py), and a stop before the fault is injected is
-        # the machine falling behind: in iteration 1, or the emulator's RTDE watchdog expiring
-        # before the fault (a busy machine starved the client for its 100 ms). Neither says
+        # the machine falling behind (seen with both cores kept busy: frozen RTDE data, or the
+        # emulator's 100 ms watchdog expiring, while the client was starved). Neither says
         # anything about our code, so once more, into a fresh directory.
-        if (done.returncode >= 0 and not _stopped_before_fault(done.stderr, log_text)) or attempt:
+        if (done.returncode >= 0 and not _stopped_before_fault(kind, log_text)) or attempt:
             break
         shutil.rmtree(out, ignore_errors=True)
     return done, log_text
 
 
-def _stopped_before_fault(stderr: str, log_text: str) -> bool:
-    expired = re.search(r"RTDE watchdog expired .* at script time ([0-9.]+) s", log_text)
-    return "stopped at iteration 1:" in stderr or (
-        expired is not None and float(expired.group(1)) < FAULT_AT_S
-    )
+def _stopped_before_fault(kind: str, log_text: str) -> bool:
+    """Whether the emulator's log shows the script stopped (by our stop sequence or its
+    watchdog) before it announced the fault, or never announced it."""
+    stop = re.search(r"stopScript: |program stopped: RTDE watchdog", log_text)
+    fault = log_text.find(f"] fault {kind} from script time")
+    return fault < 0 or (stop is not None and stop.start() < fault)
 
 
 @pytest.mark.parametrize("kind", list(FAULTS))

@@ -483,6 +483,22 @@ def test_fault_effects_on_the_tcp_wrench() -> None:
     assert core.protective_stop and core.runtime_state == ctl.RUNTIME_PAUSED
 
 
+def test_each_fault_is_logged_once_when_it_starts() -> None:
+    # The fault-run tests tell a busy machine's stop from the fault's by this line.
+    clock, lines = [0.0], []
+    faults = [parse_fault("stale_data@1:0.5"), parse_fault("protective_stop@2")]
+    core = ControllerCore(KinematicArm(), faults=faults, clock=lambda: clock[0], log=lines.append)
+    core.script_uploaded("def p():\nend\n")
+    for t in (0.5, 1.2, 1.3, 2.1, 2.2):
+        clock[0] = t
+        core.tick(0.002)
+    announced = [line for line in lines if line.startswith("fault ")]
+    assert announced == [
+        "fault stale_data from script time 1.200 s",
+        "fault protective_stop from script time 2.100 s",
+    ], lines
+
+
 if __name__ == "__main__":
     # Client scenario runner: python tests/test_ur_emulator.py NAME [ARGS...]
     outcome = CLIENTS[sys.argv[1]](*sys.argv[2:])

@@ -173,6 +173,7 @@ class ControllerCore:
         self._tcp_speed = np.zeros(6)
         self._ft_offset = np.zeros(6)
         self._latched_seen: set[int] = set()
+        self._announced: set[int] = set()
         self.command_counts: dict[int, int] = {}
         self._unsupported_logged: set[int] = set()
         self._servoj_times: list[float] = []
@@ -326,6 +327,7 @@ class ControllerCore:
     def tick(self, dt: float) -> None:
         """Advance the arm and the faults by one emulator tick."""
         with self.lock:
+            self._announce_faults()
             self._apply_latched_faults()
             now = self._clock()
             if (
@@ -334,11 +336,7 @@ class ControllerCore:
                 and now - self._last_input_at > self._watchdog_period
             ):
                 self._watchdog_period = None
-                script_time = self.script_time() or 0.0
-                self.stop_program(
-                    "RTDE watchdog expired (no input package in time)"
-                    f" at script time {script_time:.3f} s"
-                )
+                self.stop_program("RTDE watchdog expired (no input package in time)")
             self.arm.step(dt)
             pose = self.arm.tcp_pose()
             self._tcp_speed = (pose - self._last_pose) / dt
@@ -348,6 +346,15 @@ class ControllerCore:
                 if error < 1e-3 and np.max(np.abs(self.arm.qd())) < 1e-2:
                     self._move_target = None
                     self._set_reply(REPLY_DONE)
+
+    def _announce_faults(self) -> None:
+        # One line per fault when it first becomes active, so that a log tells what happened
+        # before the fault (a test tells a busy machine's stop from the fault's) and after.
+        script_time = self.script_time()
+        for index, fault in enumerate(self.faults):
+            if index not in self._announced and fault.active(script_time):
+                self._announced.add(index)
+                self._log(f"fault {fault.kind} from script time {script_time:.3f} s")
 
     def _apply_latched_faults(self) -> None:
         script_time = self.script_time()
@@ -361,9 +368,7 @@ class ControllerCore:
                 self.protective_stop = True
                 self.runtime_state = RUNTIME_PAUSED
                 self.arm.servo_stop(10.0)
-                self._log(f"fault protective_stop at script time {script_time:.3f} s")
             else:
-                self._log(f"fault program_stopped at script time {script_time:.3f} s")
                 self.stop_program("fault program_stopped")
 
     # ---------------------------------------------------------------- RTDE output
