@@ -370,8 +370,9 @@ def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control
     assert result["status_bits_before"] == 0
     assert result["status_bits_at_flag"] & (1 << ss.FAULT_NAMES.index(name))
     # Seen on the first tick after it appeared: the tick before was clear and ticks are one
-    # period apart; the fault was injected 0.5 s after the script upload (end of connecting).
-    assert result["tick_gap_at_flag"] < 1.5 * dt
+    # period apart (up to two: a busy machine stretches a tick, 12.2 ms seen with both cores
+    # kept busy by other processes); the fault was injected 0.5 s after the script upload.
+    assert result["tick_gap_at_flag"] < 2.0 * dt
     delay = result["flag_after_connect_s"] - 0.5
     allowance = {"F/T stale": 0.02, "RTDE data stale": 3 * dt}.get(name, 0.0)  # debounce
     assert -0.01 < delay < 2 * dt + allowance + 0.01

@@ -196,10 +196,10 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde() -> None:
     assert all(ok for ok, *_ in result["homing"]), result
     # Tared at the start pose before every episode (at rest, out of contact).
     assert result["bias"] == [[True, ""]] * ITERATIONS, result["bias"]
-    # Paced on waitPeriod at the CB3's 125 Hz. (The median: a tick that a busy machine makes late
-    # pushes the grid back by its overrun, which lengthens the mean: 8.5 ms seen with one core
-    # kept busy by another process.)
-    assert abs(result["periods"]["p50_ms"] - 8.0) < 0.2, result["periods"]
+    # Paced on waitPeriod at the CB3's 125 Hz. (The median, within 5 %: a tick that a busy
+    # machine makes late pushes the grid back by its overrun, which lengthens the mean: 8.5 ms
+    # seen with one core kept busy by another process, 9.1 ms (median 8.2) with both.)
+    assert abs(result["periods"]["p50_ms"] - 8.0) < 0.4, result["periods"]
 
 
 def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> None:
