@@ -1089,6 +1089,8 @@ def test_pure_status_and_rate_helpers() -> None:
     reading.safety_bits = 1 << 4  # safeguard stop counts as a protective stop
     assert hi.status_from_reading(reading, 0, 3)[ss.PROTECTIVE_STOP] == 1.0
     assert hi.controller_period([0.0, 0.0, 0.008, 0.016, 0.016, 0.024]) == pytest.approx(0.008)
+    # A 500 Hz stream polled by a held-up client: mostly double steps, one single one.
+    assert hi.controller_period([0.0, 0.004, 0.008, 0.010, 0.014, 0.018]) == pytest.approx(0.002)
     assert np.isnan(hi.controller_period([1.0, 1.0]))
     np.testing.assert_allclose(
         hi.rotation_from_rotvec(np.array([np.pi, 0, 0])), np.diag([1.0, -1.0, -1.0]), atol=1e-12

@@ -293,10 +293,13 @@ def _thread_ids() -> set[int]:
 
 
 def controller_period(timestamps: list[float]) -> float:
-    """Median step of a controller timestamp sequence (repeats ignored); NaN with too few."""
+    """The controller's period from polled timestamps: their smallest step (repeats ignored);
+    NaN with too few. The controller stamps every package on its cycle grid, so a poller that
+    a busy host holds up sees whole multiples of the period, never less (a median of a few
+    steps once read a 500 Hz stream as 250 Hz)."""
     steps = np.diff(np.asarray(timestamps, dtype=float))
     steps = steps[steps > 0]
-    return float(np.median(steps)) if steps.size else math.nan
+    return float(np.min(steps)) if steps.size else math.nan
 
 
 def first_line(err: BaseException) -> str:
@@ -625,7 +628,7 @@ class UrRtdeDriver(LeafSystem):
         """The controller streams at its own rate whatever ur_rtde asked for: compare."""
         stamps = [receive.getTimestamp()]  # type: ignore[attr-defined]
         deadline = self._clock() + 0.3
-        while len(set(stamps)) < 4 and self._clock() < deadline:
+        while len(set(stamps)) < 8 and self._clock() < deadline:
             control.kickWatchdog()  # type: ignore[attr-defined]
             time.sleep(0.0005)
             stamps.append(receive.getTimestamp())  # type: ignore[attr-defined]
