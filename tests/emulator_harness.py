@@ -4,6 +4,7 @@ the client subprocess (ur_rtde's constructors hold the GIL, so neither can run i
 import contextlib
 import json
 import math
+import re
 import subprocess
 import sys
 import tempfile
@@ -30,6 +31,15 @@ WIDE_FT_STALE_AFTER_S = 0.05
 def wide_stale_cycles(rate_hz: float) -> int:
     """`stale_cycles` for WIDE_FROZEN_S at `rate_hz` (6 at 125 Hz, 24 at 500 Hz)."""
     return math.ceil(WIDE_FROZEN_S * rate_hz - 1e-9)
+
+
+def stopped_before_fault(kind: str, log_text: str) -> bool:
+    """Whether the emulator's log shows the script stopped (by our stop sequence or its
+    watchdog) before it announced the fault `kind`, or never announced it: the machine, not
+    the fault, stopped that run."""
+    stop = re.search(r"stopScript: |program stopped: RTDE watchdog", log_text)
+    fault = log_text.find(f"] fault {kind} from script time")
+    return fault < 0 or (stop is not None and stop.start() < fault)
 
 
 @contextlib.contextmanager

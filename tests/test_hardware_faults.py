@@ -11,7 +11,6 @@ of the tick that showed the fault, with no servoJ from a flagged tick on.
 """
 
 import json
-import re
 import shutil
 import subprocess
 import sys
@@ -74,18 +73,10 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
         # the machine falling behind (seen with both cores kept busy: frozen RTDE data, or the
         # emulator's 100 ms watchdog expiring, while the client was starved). Neither says
         # anything about our code, so once more, into a fresh directory.
-        if (done.returncode >= 0 and not _stopped_before_fault(kind, log_text)) or attempt:
+        if (done.returncode >= 0 and not harness.stopped_before_fault(kind, log_text)) or attempt:
             break
         shutil.rmtree(out, ignore_errors=True)
     return done, log_text
-
-
-def _stopped_before_fault(kind: str, log_text: str) -> bool:
-    """Whether the emulator's log shows the script stopped (by our stop sequence or its
-    watchdog) before it announced the fault, or never announced it."""
-    stop = re.search(r"stopScript: |program stopped: RTDE watchdog", log_text)
-    fault = log_text.find(f"] fault {kind} from script time")
-    return fault < 0 or (stop is not None and stop.start() < fault)
 
 
 @pytest.mark.parametrize("kind", list(FAULTS))

@@ -203,9 +203,12 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde() -> None:
 
 
 def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> None:
-    with emulator_process("--fault", f"protective_stop@{PROTECTIVE_STOP_AT_S}") as log:
-        result = run_client("fault", log)
-    text = log.read_text()
+    for _attempt in range(2):  # once more if the machine, not the fault, stopped the run
+        with emulator_process("--fault", f"protective_stop@{PROTECTIVE_STOP_AT_S}") as log:
+            result = run_client("fault", log)
+        text = log.read_text()
+        if not harness.stopped_before_fault("protective_stop", text):
+            break
     assert "fault protective_stop" in text, text
     # The first iteration ran clean and was learned from; the second was aborted by the stop,
     # which ended the run (the third never ran: a stopped arm is not resumed by itself).
