@@ -11,9 +11,9 @@ at 125 Hz, 5.11 at 500 Hz), and a client subprocess builds `build_hardware_rig` 
 station reference, the scenario's own hardware section: OptoForce Ethernet from the emulator)
 and runs `episodes` iterations with IterationRunner, halting on a fault as hardware mode does
 (each: homing move, one trial, the learner's update). At 500 Hz the scenario's control_period_s
-(and plant_time_step_s, which must divide it; the client does not simulate the plant) is 0.002
-and stale_cycles is 12 (the 24 ms frozen-clock budget of 125 Hz: the emulator's own stream has
-gaps of a few ticks at 500 Hz). Variants: `default`, rt_priority 0 and nothing real-time;
+(and plant_time_step_s, which must divide it; the client does not simulate the plant) is 0.002,
+and the frozen-clock limit the default 24 ms, 12 ticks (the emulator's own stream has gaps of a
+few ticks at 500 Hz). Variants: `default`, rt_priority 0 and nothing real-time;
 `rt`, the client's rt_priority 80 (the driver's ticking thread at SCHED_FIFO while it ticks;
 ur_rtde's threads, its watchdog keeper and F/T receiver thread for the connection) and the
 emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box). At 500 Hz the
@@ -260,10 +260,6 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
         controller_rate_hz=float(rate),
         rt_priority=rt_priority,
         pacing="wait_period",
-        # The same time budget for a frozen controller clock at both rates (3 ticks = 24 ms
-        # at 125 Hz): the emulator's stream has gaps of several ms at 500 Hz (its physics step
-        # and its stream share one Python process), which 3 ticks = 6 ms would trip on.
-        stale_cycles=max(base.stale_cycles, int(round(base.stale_cycles * rate / 125))),
     )
     rig = build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
     cpu_start, wall = time.process_time(), time.perf_counter()
@@ -296,7 +292,7 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
             "wall_s": wall,
             "client_cpu_s": cpu,
             "ticks": int(driver.servoj_count),
-            "stale_cycles": config.stale_cycles,
+            "stale_cycles": config.frozen_tick_limit,
             **_tick_figures(driver.tick_log(), dt),
         }
         if clean:

@@ -562,6 +562,7 @@ class FakeRig:
             config or HardwareConfig(pacing="none"), max_data_delay_s=max_data_delay_s
         )
         self.receive = FakeReceive()
+        self.receive.step = self.config.control_period_s  # streams at the configured rate
         self.control = FakeControl(self.receive)
         self.ft = FakeFt()
 
@@ -686,6 +687,19 @@ def test_fault_shows_in_status_on_the_tick_it_is_read(change: dict, flag: int) -
     rig.simulator.Initialize()
     rig.tick(2)
     assert rig.output("station.status")[flag] == 1.0 and rig.interface.driver.stopped
+
+
+def test_frozen_clock_budget_is_24_ms_at_either_rate_unless_set() -> None:
+    assert HardwareConfig().frozen_tick_limit == 3
+    assert HardwareConfig(controller_rate_hz=500.0).frozen_tick_limit == 12
+    assert HardwareConfig(controller_rate_hz=500.0, stale_cycles=5).frozen_tick_limit == 5
+    rig = FakeRig(HardwareConfig(controller_rate_hz=500.0, pacing="none"))
+    rig.tick(3)
+    rig.receive.advance = False
+    rig.tick(12)
+    assert not np.any(rig.output("station.status"))
+    rig.tick(1)
+    assert "RTDE data stale (timestamp unchanged for 13 ticks)" in rig.interface.driver.stop_reason
 
 
 def test_timestamp_frozen_after_stale_cycles() -> None:

@@ -30,6 +30,8 @@ CONTROLLER_RATES_HZ = (125.0, 500.0)  # CB3, e-Series
 LOOKAHEAD_RANGE_S = (0.03, 0.2)
 GAIN_RANGE = (100.0, 2000.0)
 PACING_MODES = ("wait_period", "none")
+#: The default frozen-clock budget: 3 periods of a CB3, the same time at 500 Hz.
+DEFAULT_FROZEN_CLOCK_S = 0.024
 FT_KINDS = {
     OptoForceEthernetConfig: "optoforce_ethernet",
     AtiNetFtConfig: "ati_netft",
@@ -116,7 +118,9 @@ class HardwareConfig:
         Needs root or an rtprio limit (`ulimit -r`); refused, it warns once and goes on. Under
         load it is what keeps the period jitter below 1 ms: use 80 on a real arm.
     stale_cycles: consecutive ticks without a new controller timestamp before the data counts
-        as stale (TIMESTAMP_FROZEN, "RTDE data stale").
+        as stale (TIMESTAMP_FROZEN, "RTDE data stale"); None (the default): the ticks of 24 ms
+        at the controller's rate, 3 on a CB3 and 12 on an e-Series at 500 Hz, so that both
+        get the same frozen-clock budget (`frozen_tick_limit`).
     max_data_delay_s: the data also counts as stale when it is this much later than usual (host
         clock minus controller timestamp, over its minimum of the last 2 s): packages delayed
         on the link or a receive thread falling behind (latency jitter), which a moving
@@ -144,13 +148,20 @@ class HardwareConfig:
     tool: ToolConfig = field(default_factory=ToolConfig)
     kinematics: KinematicsCalibration = field(default_factory=KinematicsCalibration)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    stale_cycles: int = 3
+    stale_cycles: int | None = None
     max_data_delay_s: float = 0.024
     pacing: str = "wait_period"
 
     @property
     def control_period_s(self) -> float:
         return 1.0 / self.controller_rate_hz
+
+    @property
+    def frozen_tick_limit(self) -> int:
+        """`stale_cycles`, or the ticks of DEFAULT_FROZEN_CLOCK_S at the controller's rate."""
+        if self.stale_cycles is not None:
+            return self.stale_cycles
+        return max(1, round(DEFAULT_FROZEN_CLOCK_S * self.controller_rate_hz))
 
 
 def _error(name: str, value: object, accepted: str) -> HardwareConfigError:
@@ -228,8 +239,9 @@ def validate_hardware_config(config: HardwareConfig) -> None:
     _check_vector("kinematics.joint_offsets", offsets, 6)
     if any(abs(v) > MAX_JOINT_OFFSET_RAD for v in offsets):
         raise _error("kinematics.joint_offsets", offsets, f"|offset| <= {MAX_JOINT_OFFSET_RAD} rad")
-    if not isinstance(config.stale_cycles, int) or not 1 <= config.stale_cycles <= 100:
-        raise _error("stale_cycles", config.stale_cycles, "an int 1-100")
+    stale = config.stale_cycles
+    if stale is not None and (not isinstance(stale, int) or not 1 <= stale <= 100):
+        raise _error("stale_cycles", stale, "an int 1-100, or null for 24 ms of ticks")
     _check_range(
         "max_data_delay_s", config.max_data_delay_s, 2.0 / config.controller_rate_hz, 1.0,
         " s (at least two control periods)",

@@ -697,7 +697,7 @@ class UrRtdeDriver(LeafSystem):
         self._last_timestamp = reading.timestamp
         delay = self._last_delay_s = self._delay.update(self._clock(), reading.timestamp)
         status = status_from_reading(
-            reading, self._frozen_ticks, self.config.stale_cycles, delay,
+            reading, self._frozen_ticks, self.config.frozen_tick_limit, delay,
             self.config.max_data_delay_s,
         )  # fmt: skip
         if not sample.valid:
@@ -772,7 +772,7 @@ class UrRtdeDriver(LeafSystem):
         where one looks next (a stalled controller stream, or a late link or receive thread)."""
         names = ss.fault_names(status)
         if status[ss.TIMESTAMP_FROZEN] > 0.5:
-            if self._frozen_ticks > self.config.stale_cycles:
+            if self._frozen_ticks > self.config.frozen_tick_limit:
                 detail = f"timestamp unchanged for {self._frozen_ticks} ticks"
             else:
                 detail = (
