@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from station.hardware import ft_drivers as ft
+from station.hardware.interface import controller_period
 from station.hardware.ur_emulator import (
     ControllerCore,
     EmulatedArm,
@@ -61,14 +62,14 @@ def _connect(upper_range: bool = False):
 
 
 def _servo_period(receive) -> float:
-    # The emulator's controller version decides the rate: wait two packages to see it.
-    t0 = receive.getTimestamp()
-    while receive.getTimestamp() == t0:
+    # The emulator's controller version decides the rate: poll until 8 distinct stamps and
+    # take the smallest step (one step alone read 4 ms at 500 Hz in a CI run: a late poll).
+    stamps = [receive.getTimestamp()]
+    deadline = time.perf_counter() + 1.0
+    while len(set(stamps)) < 8 and time.perf_counter() < deadline:
         time.sleep(0.0005)
-    t1 = receive.getTimestamp()
-    while receive.getTimestamp() == t1:
-        time.sleep(0.0005)
-    return round(receive.getTimestamp() - t1, 4)
+        stamps.append(receive.getTimestamp())
+    return round(controller_period(stamps), 4)
 
 
 def client_servoj(seconds: str = "1.0", registers: str = "lower") -> dict:
