@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
+import signal
 import sys
 from collections.abc import Callable
 
@@ -44,7 +46,10 @@ def positive_int(text: str) -> int:
 
 def run_main(prog: str, main: Callable[[], int]) -> None:
     """Run an app's main; a user's mistake (a bad file or field, an unreachable or misconfigured
-    robot) is one line, exit 2."""
+    robot) is one line, exit 2. `kill -USR1 PID` prints every thread's Python stack to stderr
+    (and the run goes on): where a run that hangs waits, e.g. in a ur_rtde call."""
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         code = main()
     except (TaskError, HardwareConfigError, HardwareConnectionError) as error:

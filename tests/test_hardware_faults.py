@@ -12,8 +12,10 @@ of the tick that showed the fault, with no servoJ from a flagged tick on.
 
 import json
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import emulator_harness as harness
@@ -50,6 +52,23 @@ FAULTS = {
 }
 
 
+def _run_app(command: list[str]) -> subprocess.CompletedProcess | None:
+    """The app to its end, or None after RUN_TIMEOUT_S, printing where it hung: its threads'
+    stacks (SIGUSR1, apps/cli.py) before it is killed."""
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    try:
+        out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(2.0)
+        proc.kill()
+        out, err = proc.communicate()
+        print(f"run_task hung; its stderr, with every thread's stack:\n{err[-6000:]}")
+        return None
+    return subprocess.CompletedProcess(command, proc.returncode, out, err)
+
+
 def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, str]:
     duration, _ = FAULTS[kind]
     fault = f"{kind}@{FAULT_AT_S}{duration}"
@@ -61,12 +80,10 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
             "--scenario", SCENARIO, "--fault", fault, duration_s=120, start_timeout_s=30.0,
             stop_timeout_s=5.0,
         ) as log:  # fmt: skip
-            try:
-                done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True,
-                                      timeout=RUN_TIMEOUT_S)  # fmt: skip
-            except subprocess.TimeoutExpired:
-                pytest.fail(f"run_task hung with {fault}\n{harness.read_log(log)}")
+            done = _run_app(command)
             log_text = harness.read_log(log)
+            if done is None:
+                pytest.fail(f"run_task hung with {fault}\n{harness.read_log(log)}")
         log.unlink(missing_ok=True)
         # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
         # loss (tests/test_hardware_interface.py), and a stop before the fault is injected is

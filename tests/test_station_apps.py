@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -205,6 +207,23 @@ def test_command_line_error_is_one_line() -> None:
     done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "missing.yaml" in done.stderr, done.stderr
+
+
+def test_sigusr1_prints_where_the_run_is_and_the_run_goes_on(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "apps.run_task", "--scenario",
+               "station/scenarios/press_auto_reset.yaml", "--iterations", "15", "--out", str(out),
+               "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 60.0
+    while not (out / "checkpoint.json").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)  # past the first iteration: in main, the handler registered
+    proc.send_signal(signal.SIGUSR1)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "Current thread" in err and "iteration_runner.py" in err, err
+    assert json.loads((out / "summary.json").read_text())["iterations"] == 15
 
 
 def test_resume_goes_on_exactly_as_an_unbroken_run(run_dir: Path, tmp_path: Path) -> None:
