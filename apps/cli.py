@@ -48,8 +48,10 @@ def run_main(prog: str, main: Callable[[], int]) -> None:
     """Run an app's main; a user's mistake (a bad file or field, an unreachable or misconfigured
     robot) is one line, exit 2. `kill -USR1 PID` prints every thread's Python stack to stderr
     (and the run goes on): where a run that hangs waits, e.g. in a ur_rtde call."""
-    if hasattr(signal, "SIGUSR1"):
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    # The process's own stderr, not sys.stderr: that may be a stream without a file descriptor
+    # (a caller capturing the output), which faulthandler cannot write to from a signal.
+    if hasattr(signal, "SIGUSR1") and sys.__stderr__ is not None:
+        faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
     try:
         code = main()
     except (TaskError, HardwareConfigError, HardwareConnectionError) as error:
