@@ -746,6 +746,21 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     assert [e[0] for e in driver.stop_events] == ["servoStop", "disconnect"]
 
 
+def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
+    # The control side still says connected, the receive side has seen the loss: servoStop
+    # on that link would wait for good (seen on the emulator with both cores busy).
+    rig = FakeRig()
+    rig.tick(5)
+    rig.receive.connected = False
+    rig.control.isConnected = lambda: True
+    rig.tick(1)
+    driver = rig.interface.driver
+    assert driver.stopped and "link lost" in driver.stop_reason
+    assert [e[0] for e in driver.stop_events] == ["servoStop", "disconnect"]
+    assert "skipped" in str(driver.stop_events[0][1])
+    assert "servoStop" not in rig.control.names()
+
+
 class _SampleEveryTick(LeafSystem):
     """Keeps joint 0 of its input at every control tick, in a discrete update (as the
     controllers downstream of the interface do)."""

@@ -35,7 +35,7 @@ controller emulator in the same process.
 Between episodes nothing ticks; a keeper thread kicks the watchdog while the driver is idle (at
 most `idle_keepalive_s`), so a learner's update between iterations does not stop the script.
 The stop sequence takes about 1 s (each ur_rtde disconnect sleeps 500 ms) inside the tick that
-runs it; with the control link down servoStop/stopScript are skipped (ur_rtde would block).
+runs it; with either link down servoStop/stopScript are skipped (ur_rtde would block).
 
 Meshcat (optional): a model-only UR5 plant posed from the measured joints.
 
@@ -883,15 +883,19 @@ class UrRtdeDriver(LeafSystem):
         latched[ss.PROGRAM_NOT_RUNNING] = 1.0
         self._latched_status = latched
         control, receive, events = self._control, self._receive, []
+        # Either side lost counts, and the tick's own LINK_LOST flag: with both cores busy,
+        # after the emulator closed every connection the control side still said connected
+        # and servoStop waited on the dead link for good (the app never ended).
+        link_up = not (status is not None and status[ss.LINK_LOST] > 0.5)
         try:
-            if control.isConnected():  # type: ignore[attr-defined]
+            if link_up and receive.isConnected() and control.isConnected():  # type: ignore[attr-defined]
                 decel = self.config.safety.stop_deceleration
                 events.append(("servoStop", bool(control.servoStop(decel))))  # type: ignore[attr-defined]
                 events.append(("stopScript", control.stopScript()))  # type: ignore[attr-defined]
             else:
-                # With the link down ur_rtde's non-realtime commands block (seen: > 15 s); the
-                # controller's watchdog stops the script instead.
-                events.append(("servoStop", "skipped: control link down"))
+                # With a link down ur_rtde's non-realtime commands block (seen: > 15 s, and for
+                # good); the controller's watchdog stops the script instead.
+                events.append(("servoStop", "skipped: link down"))
         finally:
             self._close_rtde(control, receive)
             events.append(("disconnect", True))
