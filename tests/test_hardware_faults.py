@@ -34,7 +34,7 @@ RUN_TIMEOUT_S = 90.0
 #: latency_jitter still trips them: its 0-20 ms per 8 ms package piles up to the emulator's
 #: 100 ms resync.
 STALE_OVERRIDE = (
-    f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(125.0)},"
+    f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(1.0 / DT)},"
     f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S},"
     " ft_source: !OptoForceEthernetConfig"
     f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.WIDE_FT_STALE_AFTER_S}}}}}}}"
@@ -83,7 +83,7 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
             done = _run_app(command)
             log_text = harness.read_log(log)
             if done is None:
-                pytest.fail(f"run_task hung with {fault}\n{harness.read_log(log)}")
+                pytest.fail(f"run_task hung with {fault}\n{log_text}")
         log.unlink(missing_ok=True)
         # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
         # loss (tests/test_hardware_interface.py), and a stop before the fault is injected is
