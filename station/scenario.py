@@ -200,7 +200,7 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
             raise _fail(source, name, f"got {value}, accepted a finite number > 0")
     if not 0.0 < s.plant_time_step_s <= 0.004:
         # The switch springs are explicit forces, stable up to ~4 ms with the joints' implicit
-        # damping (k dt² < 4 m + 2 c dt for the e-stop's 20 kN/m catch; switches.py).
+        # damping (k dt² < 4 m + 2 c dt for the e-stop's stiff latched law; systems/switches.py).
         raise _fail(source, "plant_time_step_s", f"got {s.plant_time_step_s}, accepted (0, 0.004]")
     for name, period in (
         ("control_period_s", s.control_period_s),

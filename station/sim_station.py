@@ -75,7 +75,12 @@ from pydrake.systems.primitives import (
 from station.scenario import Scenario, validate_scenario
 from systems.ft_sensor import FtSensorConfig, FtSensorModel
 from systems.safety_supervisor import FAULT_NAMES, STATUS_SIZE
-from systems.switches import SwitchBoxConfig, SwitchBoxMechanics, add_switch_box_mechanics
+from systems.switches import (
+    SwitchBoxConfig,
+    SwitchBoxMechanics,
+    add_switch_box_mechanics,
+    apply_switch_damping,
+)
 from systems.task_axis import ROTATION, TRANSLATION, axis_target
 
 PACKAGE_XML = Path(__file__).resolve().parent.parent / "models" / "package.xml"
@@ -447,6 +452,7 @@ def add_station_plant(builder: DiagramBuilder, scenario: Scenario) -> StationPla
             PdControllerGains(p=scenario.servo.kp[i], d=scenario.servo.kd[i])
         )
         effort[i] = actuator.effort_limit()
+    apply_switch_damping(plant, box, station_switch_config(scenario))
     plant.Finalize()
     return plant, scene_graph, ur5, tool, box, effort
 

@@ -17,7 +17,10 @@ The laws also contain penalty end stops, so that a plant without joint limits (t
 model, a table F(x) made from these functions) sees the hard stops too; in the MultibodyPlant the
 SDF's joint limits (rigid SAP constraints) do the real stopping, the penalties barely engage. The
 penalty stiffnesses are bounded by the explicit-force stability limit k < 4 m / dt² of the
-lightest part at dt = 2 ms, because applied generalized forces are not treated implicitly.
+lightest part at dt = 2 ms, because applied generalized forces are not treated implicitly. The
+joints' damping (implicit) widens that to k dt² < 4 m + 2 c dt, which holds every law at the
+station's 4 ms step with the model file's damping, except the datasheet e-stop's stiff latched law:
+its preset carries more push damping (`apply_switch_damping` puts it in the plant).
 
 Presets ("paper" / "datasheet", shared/design/PHYSICAL_DATA.md, "Switch box") differ in the knob
 detent and the e-stop's latching force and reset torque; the push buttons are the same in both
@@ -149,6 +152,9 @@ class EStopParams:
     twist_preload_Nm: float = 0.01  # twist spring torque at 0 (assumed)
     reset_torque_Nm: float = 0.05  # twist torque at the reset angle: "paper" 0.05, "datasheet" 0.16
     twist_stop_stiffness_Nm_per_rad: float = 1.0  # penalty end stops
+    #: Damping of the push joint (N·s/m) where the model file's (8 N·s/m) is not enough; None
+    #: keeps the file's. Apply it with `apply_switch_damping` before the plant is finalized.
+    push_damping_N_s_per_m: float | None = None
 
     @property
     def stiffness_N_per_m(self) -> float:
@@ -178,6 +184,10 @@ class EStopParams:
             0.0 <= self.twist_preload_Nm <= self.reset_torque_Nm,
             "estop torques must satisfy 0 <= twist_preload_Nm <= reset_torque_Nm",
         )
+        _require(
+            self.push_damping_N_s_per_m is None or self.push_damping_N_s_per_m > 0.0,
+            f"estop.push_damping_N_s_per_m must be > 0 or null, got {self.push_damping_N_s_per_m}",
+        )
 
 
 def knob_preset(preset: str) -> KnobParams:
@@ -191,7 +201,12 @@ def estop_preset(preset: str) -> EStopParams:
 
     "paper": a low-force type (IDEC-like) matching the paper's ≈ 1831 N/m: 8 N at the trigger,
     0.05 N·m reset torque. "datasheet": XB4BS8445's 44 N latching force, with IDEC's 0.16 N·m
-    reset torque and a high preload (30 N, assumed) as snap-action heads have.
+    reset torque and a high preload (30 N, assumed) as snap-action heads have. Its latched law
+    is stiff (the catch's give: 41.5 N over 1.1 mm, 37.7 kN/m), which the file's push damping
+    does not hold at the station's 4 ms plant step: a free latched head went round a numerical
+    cycle 1.8-3.7 mm deep. An explicit spring k with implicit damping c on a mass m is stable for
+    k dt² < 4 m + 2 c dt; with the head and stem's 0.06 kg that asks for c > 45 N·s/m (32 still
+    cycled, 48 settled), so 50 (1-2 % of the push force at 10 mm/s).
     """
     _require(preset in PRESETS, f"preset must be one of {PRESETS}, got {preset!r}")
     if preset == PAPER:
@@ -199,7 +214,11 @@ def estop_preset(preset: str) -> EStopParams:
             preload_N=0.7, latching_force_N=8.0, twist_preload_Nm=0.01, reset_torque_Nm=0.05
         )
     return EStopParams(
-        preload_N=30.0, latching_force_N=44.0, twist_preload_Nm=0.08, reset_torque_Nm=0.16
+        preload_N=30.0,
+        latching_force_N=44.0,
+        twist_preload_Nm=0.08,
+        reset_torque_Nm=0.16,
+        push_damping_N_s_per_m=50.0,
     )
 
 
@@ -461,6 +480,7 @@ class SwitchBoxMechanics(LeafSystem):
 
         joints = [plant.GetJointByName(name, switch_box_instance) for name in SWITCH_JOINTS]
         self._check_limits(joints)
+        self._check_damping(joints[SWITCH_JOINTS.index(ESTOP_PUSH_JOINT)])
         # Where each switch joint's q and v sit in the instance's state vector [q_i; v_i]: map
         # the joints' plant-wide indices through the plant's own instance selection.
         nq_i = plant.num_positions(switch_box_instance)
@@ -557,6 +577,18 @@ class SwitchBoxMechanics(LeafSystem):
                 f"expects [0, {upper}]",
             )
 
+    def _check_damping(self, push: Joint) -> None:
+        """A configured push damping must be the plant's (else the latched head can chatter)."""
+        wanted = self._estop.push_damping_N_s_per_m
+        if wanted is None:
+            return
+        have = float(push.default_damping_vector()[0])
+        _require(
+            abs(have - wanted) < 1e-9,
+            f"joint {push.name()} has damping {have} N·s/m but the switch configuration expects "
+            f"{wanted}: call apply_switch_damping before the plant is finalized",
+        )
+
     def set_estop_latched(
         self,
         context: Context,
@@ -628,6 +660,17 @@ class SwitchBoxMechanics(LeafSystem):
         tau[rows[3]] = -laws.estop_push(q[3], latch)
         tau[rows[4]] = -laws.estop_twist(q[4])
         output.SetFromVector(tau)
+
+
+def apply_switch_damping(
+    plant: MultibodyPlant, switch_box_instance: ModelInstanceIndex, config: SwitchBoxConfig
+) -> None:
+    """Give the switch joints the damping the configuration asks for, where it differs from the
+    model file's (the datasheet e-stop's push joint); call before `plant.Finalize()`."""
+    damping = config.resolved_estop().push_damping_N_s_per_m
+    if damping is not None:
+        joint = plant.GetMutableJointByName(ESTOP_PUSH_JOINT, switch_box_instance)
+        joint.set_default_damping(damping)  # type: ignore[attr-defined]
 
 
 def add_switch_box_mechanics(

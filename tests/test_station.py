@@ -34,6 +34,7 @@ from station.station_rig import (
 )
 from station.tasks import TaskError, load_task
 from systems import safety_supervisor as ss
+from systems.switches import DATASHEET, estop_preset
 
 TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
 # switch_state rows: button_1.pressed, button_2.pressed, knob.position_index, estop.latched,
@@ -175,10 +176,16 @@ def test_estop_operations_with_the_datasheet_preset(task: str, override: str) ->
     # 44 N to latch and 0.16 N·m to reset: deeper presses (scenario geometry) do both.
     datasheet = "{switch_preset: datasheet, cap_pad_mesh_resolution_hint_m: 0.002}"
     scenario = apply_overrides(load_scenario(task, datasheet), override)
-    state = run_scripted(scenario, stroke_samples(task_stroke(scenario), 0.008))["switch_state"]
+    logs = run_scripted(scenario, stroke_samples(task_stroke(scenario), 0.008))
+    state = logs["switch_state"]
     latched_at_end = 1 if task == "press_estop" else 0
     assert state[0, ESTOP_LATCHED] == 1 - latched_at_end
     assert state[-1, ESTOP_LATCHED] == latched_at_end
+    if task == "press_estop":
+        # The tool has left: the latched head rests on its catch. (Without the preset's push
+        # damping it went round a numerical cycle 1.8-3.7 mm deep at the 4 ms plant step.)
+        depth = logs["switch_positions"][-25:, 3]
+        assert np.abs(depth - estop_preset(DATASHEET).latched_depth_m).max() < 0.05e-3, depth
 
 
 def test_references_in_task_axis_coordinates() -> None:

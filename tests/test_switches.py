@@ -56,6 +56,7 @@ from systems.switches import (
     SwitchBoxConfig,
     SwitchBoxMechanics,
     add_switch_box_mechanics,
+    apply_switch_damping,
     button_force,
     estop_latch_next,
     estop_preset,
@@ -315,10 +316,12 @@ def build_rig(
         plant.RegisterCollisionGeometry(
             body, RigidTransform(), Sphere(probe.radius_m), "tip", props
         )
+    config = SwitchBoxConfig(preset=preset)
+    apply_switch_damping(plant, instance, config)
     plant.Finalize()
 
     mechanics = add_switch_box_mechanics(
-        builder, plant, instance, SwitchBoxConfig(preset=preset), connect_applied_force=hand is None
+        builder, plant, instance, config, connect_applied_force=hand is None
     )
     logs = {
         "state": LogVectorOutput(plant.get_state_output_port(instance), builder, time_step),
@@ -381,6 +384,12 @@ def test_model_names_poses_and_passive_joints() -> None:
     bad = SwitchBoxConfig(button=ButtonParams(travel_m=5e-3))
     with pytest.raises(ValueError, match="button_1_press"):
         SwitchBoxMechanics(plant, instance, bad)
+    # The datasheet e-stop needs its own push damping in the plant (apply_switch_damping); a
+    # plant without it is refused, and the paper plant keeps the file's damping.
+    assert rig.damping("estop_push") == 8.0
+    with pytest.raises(ValueError, match="estop_push has damping 8.0 .* expects 50.0"):
+        SwitchBoxMechanics(plant, instance, SwitchBoxConfig(preset=DATASHEET))
+    assert build_rig(DATASHEET).damping("estop_push") == 50.0
 
 
 @pytest.mark.parametrize(
@@ -507,7 +516,16 @@ def test_knob_detent_curve_and_stay_put_in_plant() -> None:
     assert theta[(t > 2.3) & (t < 2.7)].min() < 65 * DEG  # it really went back to ~60°
 
 
-@pytest.mark.parametrize("preset,time_step", [(PAPER, 1e-3), (PAPER, 2e-3), (DATASHEET, 2e-3)])
+#: The station's plant step (station/scenarios/*.yaml) must be among these: the springs are
+#: explicit forces, so their stability depends on it.
+STATION_TIME_STEP = 4e-3
+
+
+@pytest.mark.parametrize(
+    "preset,time_step",
+    [(PAPER, 1e-3), (PAPER, 2e-3), (DATASHEET, 2e-3), (PAPER, STATION_TIME_STEP),
+     (DATASHEET, STATION_TIME_STEP)],
+)  # fmt: skip
 def test_released_switches_settle_and_stay_stable(preset: str, time_step: float) -> None:
     rig = build_rig(preset, time_step)
     context = rig.simulator.get_mutable_context()
