@@ -9,7 +9,9 @@ recorded position and force are a pair the station really produces at that speed
 onsets and the switches' dynamics included) — N times with independent sensor noise, averages
 the measured position and force along the task axis, low-passes them with zero phase (filtfilt,
 by default at the F/T sensor's own low-pass corner) and writes them on the stroke's own time
-base in the task-file format (t_s,v,x,f) (station_rig.demonstration_reference). The shipped
+base in the task-file format (t_s,v,x,f) (station_rig.demonstration_reference), and beside it
+FILE's `<name>.scenario.yaml`: the resolved scenario it was recorded with, which run_task and
+reproduce check a run's scenario against (station/reference_recording.py). The shipped
 station references (models/tasks/station/README.md) were written with exactly:
 
     for t in press_auto_reset twist_gear_knob press_estop reset_estop; do
@@ -25,6 +27,7 @@ capped the force tracking any learner could reach on the station.
 
 from __future__ import annotations
 
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -32,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from apps.cli import Parser, positive_float, run_main
+from station.reference_recording import write_recording
 from station.scenario import load_scenario
 from station.station_rig import demonstration_reference, save_reference_csv
 
@@ -75,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
     save_reference_csv(table, str(args.out))
+    given = sys.argv[1:] if argv is None else argv
+    command = shlex.join(["python", "-m", f"apps.{PROG}", *given])
+    write_recording(args.out, scenario, command)
     wall = time.perf_counter() - start
     f = table[:, 3]
     print(

@@ -2,16 +2,19 @@
 
     python -m apps.reproduce --fidelity reduced|station --iterations 750 --out DIR \
         [--tasks ...] [--methods ...] [--control-period 0.05|0.008] [--preset paper] \
-        [--override YAML]
+        [--override YAML] [--references DIR]
 
 Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in README.md; with
 the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration).
 --fidelity station runs the full MultibodyPlant station (station/scenarios/<task>.yaml, the
 references of models/tasks/station/) and adds every iteration's switch events to summary.json;
---override (station only) is a YAML string applied to every task's scenario, --preset (reduced
-only) selects the reduced model's error sources. --hardware (station only) runs every job on the
-scenarios' UR5 (`hardware_interface`), one after the other; a job that faults stops there (its
-arm stays stopped) and the reproduction ends with exit status 3 after writing what it has.
+--override (station only) is a YAML string applied to every task's scenario, and --references DIR
+(station only) takes the references DIR/<task>_reference.csv instead (record them for the
+overridden scenarios with apps.record_reference: a reference recorded for another scenario is
+refused); --preset (reduced only) selects the reduced model's error sources. --hardware
+(station only) runs every job on the scenarios' UR5 (`hardware_interface`), one after the other;
+a job that faults stops there (its arm stays stopped) and the reproduction ends with exit status
+3 after writing what it has.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from station.experiment import (
     STATION,
     Job,
     job_scenario,
-    load_station_reference,
+    load_job_reference,
     run_grid,
 )
 from station.metrics import json_safe
@@ -60,6 +63,10 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument("--preset", default=None, help="error-source preset (default: paper)")
     parser.add_argument("--override", default="", help="YAML for the station scenarios")
     parser.add_argument(
+        "--references", type=Path, default=None, metavar="DIR",
+        help="station only: DIR/<task>_reference.csv instead of models/tasks/station/",
+    )  # fmt: skip
+    parser.add_argument(
         "--hardware", action="store_true", help="station only: on the scenarios' UR5, in turn"
     )
     parser.add_argument("--workers", type=positive_int, default=None)
@@ -70,6 +77,10 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(METHODS)}")
     if args.override and args.fidelity != STATION:
         parser.error("--override: only with --fidelity station (scenario fields)")
+    if args.references is not None and args.fidelity != STATION:
+        parser.error("--references: only with --fidelity station")
+    if args.references is not None and not args.references.is_dir():
+        parser.error(f"--references: {args.references} is not a directory")
     if args.hardware and args.fidelity != STATION:
         parser.error("--hardware: only with --fidelity station (the reduced model is a model)")
     return args
@@ -81,15 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     tasks = {task.name: task for task in tasks.values()}
     jobs = [
         Job(name, method, args.iterations, args.control_period, args.preset, args.fidelity,
-            overrides=args.override, hardware=args.hardware)
+            overrides=args.override, hardware=args.hardware,
+            reference=str(args.references / f"{name}_reference.csv") if args.references else "")
         for name in tasks
         for method in args.methods
     ]  # fmt: skip
     if args.fidelity == STATION:
         # A bad scenario, override or missing reference fails here, before any worker starts.
         for job in jobs:
-            job_scenario(job)
-            load_station_reference(job.task)
+            load_job_reference(job, job_scenario(job))
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start

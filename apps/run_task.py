@@ -2,7 +2,7 @@
 
     python -m apps.run_task --scenario station/scenarios/<task>.yaml [--method <m>] \
         --iterations N --out DIR [--meshcat] [--graphviz] [--override YAML] [--quiet] \
-        [--hardware] [--overwrite]
+        [--hardware] [--overwrite] [--reference FILE]
     python -m apps.run_task --resume DIR --iterations N     # go on to N iterations in all
 
 --method defaults to the scenario's `learner` field. Writes DIR/scenario.yaml, summary.json
@@ -11,6 +11,11 @@ replay_first.html and replay_last.html (open them in a browser), checkpoint.pkl/
 every iteration (station/checkpoint.py), and with --graphviz diagram.dot and diagram.svg
 (station/task_run.py). --meshcat starts a live Meshcat (its URL is printed) showing the robot,
 the switch box, the contact forces, the current iteration and the last RMSE.
+
+The run tracks the task's station reference (models/tasks/station/<task>_reference.csv, copied
+into DIR), or --reference FILE. A reference is recorded for one scenario (apps.record_reference
+writes it beside the CSV): a run whose scenario plays another stroke or another switch (e.g.
+--override "{switch_preset: datasheet}") is refused with the command that records a fitting one.
 
 --hardware (= the scenario's `hardware: true`) runs the same controllers on the UR5 of the
 scenario's `hardware_interface` (a dry run: start `python -m apps.emulate_ur --scenario FILE`
@@ -51,10 +56,15 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument(
         "--overwrite", action="store_true", help="replace a run already in --out (else refused)"
     )
+    parser.add_argument(
+        "--reference", type=Path, default=None, metavar="FILE",
+        help="station reference CSV (default: the task's, models/tasks/station/)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if args.resume is not None:
         clashes = [flag for flag, given in (("--scenario", args.scenario), ("--out", args.out),
-                   ("--method", args.method), ("--override", args.override)) if given]  # fmt: skip
+                   ("--method", args.method), ("--override", args.override),
+                   ("--reference", args.reference)) if given]  # fmt: skip
         if clashes:
             parser.error(f"--resume: takes the run's own settings; drop {', '.join(clashes)}")
         if not args.resume.is_dir():
@@ -67,6 +77,8 @@ def parse_args(argv: list[str] | None = None):
             f"--out: {args.out} holds a run already; --resume {args.out} continues it,"
             " --overwrite replaces it"
         )
+    if args.reference is not None and not args.reference.is_file():
+        parser.error(f"--reference: {args.reference} is not a file")
     if args.method is not None and args.method not in METHODS:
         parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
     if args.out.exists() and not args.out.is_dir():
@@ -94,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         show_progress=not args.quiet,
         hardware=args.hardware,
         resume=args.resume is not None,
+        reference=str(args.reference) if args.reference else "",
     )
     outcome = run_task(settings, meshcat)
     print(rmse_table(outcome))

@@ -30,6 +30,7 @@ from station.hardware.interface import HardwareConnectionError
 from station.hardware_rig import HardwareRig, build_hardware_rig
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import build_reduced_station
+from station.reference_recording import check_reference
 from station.scenario import Scenario, apply_overrides, load_scenario, scenario_path
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
 from station.tasks import TASKS_DIR, TaskError, load_csv_table, load_task
@@ -46,7 +47,8 @@ STATION_REFERENCES_DIR = TASKS_DIR / "station"
 class Job:
     """One (task, method) run. preset: the reduced model's error sources (reduced only);
     scenario: the station's scenario file or name (default: the task's), overrides: a YAML
-    string applied to it (station only)."""
+    string applied to it, reference: a station reference CSV (default: the task's shipped one)
+    (station only)."""
 
     task: str
     method: str
@@ -57,6 +59,7 @@ class Job:
     scenario: str = ""
     overrides: str = ""
     hardware: bool = False  # station only: run on the scenario's hardware_interface (--hardware)
+    reference: str = ""
 
 
 @dataclass
@@ -95,9 +98,15 @@ def station_reference_path(task: str) -> Path:
     return STATION_REFERENCES_DIR / f"{task}_reference.csv"
 
 
-def load_station_reference(task: str) -> np.ndarray:
-    """The (m, 4) [t_s, v, x, f] reference of a task on the station; TaskError if missing/bad."""
-    path = station_reference_path(task)
+def job_reference_path(job: Job) -> Path:
+    """The station reference CSV a job uses: its own, or the task's shipped one."""
+    return Path(job.reference) if job.reference else station_reference_path(job.task)
+
+
+def load_station_reference(task: str, path: Path | None = None) -> np.ndarray:
+    """The (m, 4) [t_s, v, x, f] station reference of a task (default: the shipped one);
+    TaskError if missing/bad."""
+    path = path if path is not None else station_reference_path(task)
     if not path.is_file():
         raise TaskError(
             f"{path}: station reference not found (record it with python -m"
@@ -124,12 +133,21 @@ def job_scenario(job: Job) -> Scenario:
     return scenario
 
 
+def load_job_reference(job: Job, scenario: Scenario) -> np.ndarray:
+    """The job's station reference, refused (TaskError) if it was recorded for another scenario
+    (station/reference_recording.py)."""
+    path = job_reference_path(job)
+    table = load_station_reference(job.task, path)
+    check_reference(path, scenario, str(scenario_path(job.scenario or job.task)))
+    return table
+
+
 def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRig | HardwareRig:
     """The full station under admittance control and the job's learner (see the docstring);
     with the scenario's `hardware: true`, the same controllers on the real (or emulated) UR5."""
     scenario = job_scenario(job)
     dt = scenario.control_period_s
-    table = load_station_reference(job.task)
+    table = load_job_reference(job, scenario)
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
     u0 = load_task(job.task).u0
     if scenario.hardware:

@@ -4,6 +4,9 @@
 (through experiment.run_job, fidelity "station") and writes into the run directory:
 
     scenario.yaml        the resolved scenario (file + overrides)
+    reference.csv        the station reference the run tracks (the task's shipped one or
+                         --reference FILE), with reference.scenario.yaml, the scenario it was
+                         recorded with (station/reference_recording.py); a resumed run keeps it
     summary.json         report.summarise's schema (as the reduced reproduction) plus
                          "switch_events": one list of event strings per iteration, and the run's
                          scenario, method, replays, versions and wall time
@@ -39,7 +42,16 @@ from station.episode_recording import (
     frame_station,
     quiet_meshcat,
 )
-from station.experiment import STATION, Job, JobResult, job_scenario, run_job
+from station.experiment import (
+    STATION,
+    Job,
+    JobResult,
+    job_reference_path,
+    job_scenario,
+    load_job_reference,
+    run_job,
+    station_reference_path,
+)
 from station.hardware.interface import (
     DASHBOARD_PORT,
     RTDE_PORT,
@@ -48,6 +60,7 @@ from station.hardware.interface import (
 )
 from station.iteration_runner import IterationRunner, RunResult
 from station.metrics import json_safe
+from station.reference_recording import recording_path
 from station.report import (
     plot_learning_curve,
     plot_tracking,
@@ -59,6 +72,7 @@ from station.tasks import TaskError, load_task
 from systems.learners.base import Episode
 
 DOT = "/usr/bin/dot"
+RUN_REFERENCE = "reference.csv"
 
 
 @dataclass
@@ -74,6 +88,7 @@ class TaskRunSettings:
     show_progress: bool = True
     hardware: bool = False  # run on the scenario's hardware_interface (the apps' --hardware)
     resume: bool = False  # continue the run in `out` from its checkpoint (scenario, method kept)
+    reference: str = ""  # station reference CSV (default: the task's shipped one)
 
 
 @dataclass
@@ -82,6 +97,19 @@ class TaskRunOutcome:
     summary: dict
     files: dict[str, Path] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+
+
+def keep_reference(source: Path, out: Path) -> Path:
+    """Copy a reference CSV and its recording (if any) into the run directory; the copy's path.
+    A stale recording from an earlier run there is removed, so it cannot vouch for the copy."""
+    kept = out / RUN_REFERENCE
+    recording = recording_path(kept)
+    if source.resolve() != kept.resolve():
+        recording.unlink(missing_ok=True)
+        shutil.copyfile(source, kept)
+        if recording_path(source).is_file():
+            shutil.copyfile(recording_path(source), recording)
+    return kept
 
 
 def write_graphviz(diagram_dot: str, directory: Path) -> tuple[dict[str, Path], str]:
@@ -144,8 +172,9 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
             raise TaskError(
                 f"{out / CHECKPOINT}: nothing to resume ({why}); accepted: --iterations > {done}"
             )
+        kept = out / RUN_REFERENCE
         settings = replace(settings, scenario=str(out / "scenario.yaml"), method=resume.method,
-                           overrides="")  # fmt: skip
+                           overrides="", reference=str(kept) if kept.is_file() else "")  # fmt: skip
     scenario = load_scenario(settings.scenario, settings.overrides)
     job = Job(
         task=scenario.task,
@@ -156,8 +185,11 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
         scenario=settings.scenario,
         overrides=settings.overrides,
         hardware=settings.hardware,
+        reference=settings.reference,
     )
     scenario = job_scenario(job)
+    # A reference recorded for another scenario fails here, before the run directory is made.
+    load_job_reference(job, scenario)
     task = load_task(scenario.task)
     if scenario.hardware:
         # An unreachable robot fails here, before the run directory is made.
@@ -172,6 +204,8 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     if resume is None:
         clear_run_files(out)
         files["scenario"].write_text(dump_scenario(scenario))
+        job = replace(job, reference=str(keep_reference(job_reference_path(job), out)))
+    files["reference"] = job_reference_path(job)
     notes: list[str] = []
 
     def on_diagram(dot: str) -> None:
@@ -208,6 +242,7 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     summary["resumed_at"] = resume.result.completed + 1 if resume is not None else None
     summary["scenario"] = str(settings.scenario)
     summary["overrides"] = settings.overrides
+    summary["reference"] = settings.reference or str(station_reference_path(scenario.task))
     summary["method"] = settings.method
     summary["replays"] = {
         "first": replays.first_path.name,

@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
 
 from apps import record_reference, reproduce, run_task
@@ -21,15 +22,21 @@ from apps.cli import run_main
 from station.episode_recording import MeshcatReplays, SwitchEventLog, quiet_meshcat, switch_events
 from station.experiment import STATION_REFERENCES_DIR, load_station_reference
 from station.iteration_runner import RunResult
-from station.scenario import SCENARIOS_DIR, load_scenario
+from station.reference_recording import check_reference, recording_path
+from station.scenario import SCENARIOS_DIR, Scenario, apply_overrides, load_scenario
 from station.station_rig import build_scripted_rig, stroke_samples, task_stroke
 from station.task_run import TaskRunSettings
 from station.task_run import run_task as run_station_task
-from station.tasks import load_csv_table
+from station.tasks import TaskError, load_csv_table
 
 REPO = Path(__file__).resolve().parent.parent
 PRESS = str(SCENARIOS_DIR / "press_auto_reset.yaml")
 TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
+#: Scenario fields a run may set without a reference of its own.
+OTHER_RUN_SETTINGS = ("{control_period_s: 0.002, plant_time_step_s: 0.002, learner: sg_ilc,"
+                      " hardware: true, hardware_interface: {controller_rate_hz: 500.0},"
+                      " ft_sensor: {force_noise_std_N: 0.2, noise_seed: 5,"
+                      " sample_period_s: 0.002}, visualization: {meshcat: true}}")  # fmt: skip
 SUMMARY_RUN_KEYS = {"rmse", "final", "mdr", "diverged", "diverged_at", "aborted",
                     "first_trial_ratio_max", "learner", "switch_events"}  # fmt: skip
 
@@ -142,14 +149,58 @@ def test_record_reference_writes_a_task_file_reference(tmp_path: Path) -> None:
     assert table[:, 3].min() < -3.0  # ...which pushes back (f < 0)
     assert abs(table[0, 3]) < 0.2 and abs(table[-1, 3]) < 0.2
     np.testing.assert_allclose(np.gradient(table[:, 2], table[:, 0]), table[:, 1], atol=2e-3)
+    # Beside it, the scenario it was recorded with, headed by the command.
+    recording = recording_path(out)
+    assert recording.name == "press_reference.scenario.yaml"
+    text = recording.read_text()
+    assert "python -m apps.record_reference --scenario" in text.splitlines()[1]
+    assert yaml_load_typed(schema=Scenario, data=text) == load_scenario(PRESS)
 
 
-def test_shipped_station_references_load() -> None:
+def test_shipped_station_references_load_and_fit_their_scenarios() -> None:
     for task in TASKS:
         table = load_station_reference(task)
-        assert (STATION_REFERENCES_DIR / f"{task}_reference.csv").is_file()
+        path = STATION_REFERENCES_DIR / f"{task}_reference.csv"
+        assert path.is_file() and recording_path(path).is_file()
         assert table[0, 0] == 0.0 and table[-1, 0] >= 2.0 - 1e-9
         assert np.abs(table[:, 3]).max() > 0.04  # every task meets a resistance
+        scenario = load_scenario(task)
+        check_reference(path, scenario, task)  # recorded for the shipped scenario
+        # ... which a 500 Hz e-Series run on hardware, noise and the learner may change.
+        check_reference(path, apply_overrides(scenario, OTHER_RUN_SETTINGS), task)
+        for override, field in [("{switch_preset: datasheet}", "switch_preset"),
+                                ("{geometry: {start_gap_m: 0.003}}", "geometry")]:  # fmt: skip
+            with pytest.raises(TaskError, match=f"recorded with {field} "):
+                check_reference(path, apply_overrides(scenario, override), task)
+    knob = STATION_REFERENCES_DIR / "twist_gear_knob_reference.csv"
+    with pytest.raises(TaskError, match="recorded with task 'twist_gear_knob'"):
+        check_reference(knob, load_scenario("press_auto_reset"), "press_auto_reset")
+
+
+def test_a_run_with_its_own_reference_keeps_it_and_resumes_on_it(tmp_path: Path) -> None:
+    """The datasheet e-stop (44 N to latch): the shipped reference (paper, 8 N) is refused
+    (test_bad_input_is_one_line_and_exit_2); with one recorded for the scenario the learner
+    latches it, and a resumed run goes on with the run's copy."""
+    datasheet = ("{switch_preset: datasheet, cap_pad_mesh_resolution_hint_m: 0.002,"
+                 " geometry: {estop_press_depth_m: 0.008}}")  # fmt: skip
+    estop = str(SCENARIOS_DIR / "press_estop.yaml")
+    reference = tmp_path / "press_estop_reference.csv"
+    argv = ["--scenario", estop, "--out", str(reference), "--repeats", "1", "--override", datasheet]
+    assert record_reference.main(argv) == 0
+    out = tmp_path / "run"
+    argv = ["--scenario", estop, "--method", "sg_ilc_prior", "--iterations", "3", "--out",
+            str(out), "--override", datasheet, "--reference", str(reference),
+            "--quiet"]  # fmt: skip
+    assert run_task.main(argv) == 0
+    assert (out / "reference.csv").read_bytes() == reference.read_bytes()
+    assert (out / "reference.scenario.yaml").read_text() == recording_path(reference).read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reference"] == str(reference)
+    assert "estop latched" in summary["switch_events"][-1]  # learned to push 44 N
+    reference.unlink()  # the run goes on with its own copy
+    assert run_task.main(["--resume", str(out), "--iterations", "4", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["switch_events"]) == 4 and "estop latched" in summary["switch_events"][-1]
 
 
 def test_reproduce_on_the_station(tmp_path: Path) -> None:
@@ -162,6 +213,21 @@ def test_reproduce_on_the_station(tmp_path: Path) -> None:
     assert len(run["rmse"]["position"]) == 1 and len(run["switch_events"]) == 1
     for name in ("table.md", "table.csv", "press_auto_reset.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -> None:
+    override = "{switch_preset: datasheet}"  # refused with the shipped (paper) references
+    references = tmp_path / "references"
+    references.mkdir()
+    argv = ["--scenario", PRESS, "--out", str(references / "press_auto_reset_reference.csv"),
+            "--repeats", "1", "--override", override]  # fmt: skip
+    assert record_reference.main(argv) == 0
+    argv = ["--fidelity", "station", "--tasks", "press_auto_reset", "--methods", "admittance",
+            "--iterations", "1", "--out", str(tmp_path / "out"), "--workers", "1", "--quiet",
+            "--override", override, "--references", str(references)]  # fmt: skip
+    assert reproduce.main(argv) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert len(summary["tasks"]["press_auto_reset"]["admittance"]["rmse"]["position"]) == 1
 
 
 @pytest.mark.parametrize(
@@ -183,6 +249,15 @@ def test_reproduce_on_the_station(tmp_path: Path) -> None:
         (run_task, ["--scenario", PRESS, "--hardware", "--override",
                     "{hardware_interface: {robot_ip: 127.0.0.2, connect_timeout_s: 0.2}}"],
          ["hardware_interface.robot_ip 127.0.0.2", "port 30004", "emulate_ur"]),
+        (run_task, ["--scenario", PRESS, "--override", "{switch_preset: datasheet}"],
+         ["press_auto_reset_reference.csv", "recorded with switch_preset 'paper'",
+          "'datasheet'", "python -m apps.record_reference --scenario", "--reference FILE"]),
+        (run_task, ["--scenario", PRESS, "--reference", "nowhere.csv"],
+         ["--reference", "nowhere.csv", "not a file"]),
+        (reproduce, ["--references", str(REPO / "models")], ["--references", "--fidelity station"]),
+        (reproduce, ["--fidelity", "station", "--tasks", "press_estop", "--override",
+                     "{geometry: {estop_press_depth_m: 0.007}}"],
+         ["press_estop_reference.csv", "recorded with geometry", "--references DIR"]),
         (record_reference, ["--scenario", "nowhere.yaml"], ["nowhere.yaml", "not found"]),
         (record_reference, ["--scenario", PRESS, "--slowdown", "0.5"], ["--slowdown", ">= 1"]),
     ],
