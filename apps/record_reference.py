@@ -11,7 +11,9 @@ the measured position and force along the task axis, low-passes them with zero p
 by default at the F/T sensor's own low-pass corner) and writes them on the stroke's own time
 base in the task-file format (t_s,v,x,f) (station_rig.demonstration_reference), and beside it
 FILE's `<name>.scenario.yaml`: the resolved scenario it was recorded with, which run_task and
-reproduce check a run's scenario against (station/reference_recording.py). The shipped
+reproduce check a run's scenario against (station/reference_recording.py). A demonstration
+that does not operate its switch (station_rig.OPERATIONS) is an error and nothing is written. The
+shipped
 station references (models/tasks/station/README.md) were written with exactly:
 
     for t in press_auto_reset twist_gear_knob press_estop reset_estop; do
@@ -36,8 +38,9 @@ import numpy as np
 
 from apps.cli import Parser, positive_float, run_main
 from station.reference_recording import write_recording
-from station.scenario import load_scenario
-from station.station_rig import demonstration_reference, save_reference_csv
+from station.scenario import load_scenario, scenario_path
+from station.station_rig import DemonstrationError, demonstration_reference, save_reference_csv
+from station.tasks import TaskError
 
 PROG = "record_reference"
 
@@ -77,7 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     if cutoff >= limit:
         Parser(prog=PROG).error(f"--cutoff: got {cutoff}, accepted (0, {limit:g}) Hz")
     start = time.perf_counter()
-    table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
+    try:
+        table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
+    except DemonstrationError as error:
+        where = scenario_path(args.scenario)
+        raise TaskError(f"{where}{f' (override {args.override!r})' if args.override else ''}:"
+                        f" {error}; nothing written") from None  # fmt: skip
     save_reference_csv(table, str(args.out))
     given = sys.argv[1:] if argv is None else argv
     command = shlex.join(["python", "-m", f"apps.{PROG}", *given])

@@ -29,6 +29,7 @@ from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuil
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from scipy.signal import butter, filtfilt
 
+from station.episode_recording import switch_events
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import (
@@ -38,6 +39,7 @@ from station.sim_station import (
     build_sim_station,
     make_controller_plant,
 )
+from station.tasks import TaskError
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
 from systems.reference import tick_index
@@ -71,6 +73,14 @@ STROKES: dict[str, list[tuple[float, float | str]]] = {
                         (2.7, 90 * DEG), (3.0, 90 * DEG)],
     "reset_estop": [(0.0, 0.0), (0.4, 0.0), (1.6, 40 * DEG), (2.5, 40 * DEG)],
 }  # fmt: skip
+#: What each task's stroke must do to its switch: the switch events, in order ("{device}": the
+#: scenario's device), and the geometry field that sets how far the stroke goes into it.
+OPERATIONS: dict[str, tuple[tuple[str, ...], str | None]] = {
+    "press_auto_reset": (("{device} pressed", "{device} released"), "button_press_depth_m"),
+    "twist_gear_knob": (("knob 0->1",), None),
+    "press_estop": (("estop latched",), "estop_press_depth_m"),
+    "reset_estop": (("estop released",), "estop_reset_press_depth_m"),
+}
 #: Free play of the knob's bar in the fork (rad), for the force-law reference: the bar is 7 mm
 #: wide in a 12 mm slot, so the fork turns ~10° before a prong meets it.
 KNOB_BACKLASH_RAD = 10 * DEG
@@ -107,6 +117,30 @@ def task_stroke(scenario: Scenario) -> list[tuple[float, float]]:
     depth = g.button_press_depth_m if scenario.task == "press_auto_reset" else g.estop_press_depth_m
     named = {"gap": -g.start_gap_m, "depth": depth}
     return [(t, named[x] if isinstance(x, str) else float(x)) for t, x in STROKES[scenario.task]]
+
+
+class DemonstrationError(TaskError):
+    """A demonstration's stroke did not operate its switch (so it is no reference)."""
+
+
+def check_operated(scenario: Scenario, events: list[str]) -> None:
+    """DemonstrationError unless `events` contain the task's operation (OPERATIONS), in order."""
+    expected, depth_field = OPERATIONS[scenario.task]
+    wanted = [event.format(device=scenario.resolved_device) for event in expected]
+    remaining = iter(events)
+    if all(any(seen == event for seen in remaining) for event in wanted):
+        return
+    hint = ""
+    if depth_field is not None:
+        depth = getattr(scenario.geometry, depth_field)
+        hint = (
+            f"; the stroke goes geometry.{depth_field} = {depth:g} m past contact, a stiffer"
+            f" switch (switch_preset {scenario.switch_preset}) may need it deeper"
+        )
+    raise DemonstrationError(
+        f"the demonstration did not operate the switch: expected {', '.join(wanted)}, got"
+        f" {', '.join(events) or 'no switch event'}{hint}"
+    )
 
 
 def law_force(scenario: Scenario, x: np.ndarray) -> np.ndarray:
@@ -153,7 +187,8 @@ def demonstration_reference(
     repeats: int = 16,
     control_period_s: float | None = None,
 ) -> np.ndarray:
-    """(m, 4) [t_s, v, x, f]: a demonstrated reference, recorded on the station (m | rad, N | N·m).
+    """(m, 4) [t_s, v, x, f]: a demonstrated reference, recorded on the station (m | rad, N | N·m);
+    DemonstrationError if a demonstration does not operate its switch (`check_operated`).
 
     The task's stroke is played in pure position control, `slowdown` times slower than the
     task's own timing (1 = at the operating speed, as the paper's demonstrations: the recorded
@@ -183,6 +218,7 @@ def demonstration_reference(
             scenario, ft_sensor=dataclasses.replace(scenario.ft_sensor, noise_seed=seed + i)
         )
         logs = run_scripted(demo, samples)
+        check_operated(demo, switch_events(logs["switch_state"]))
         runs.append(logs["measured"])
     slow_t = logs["t"]
     mean = np.mean(runs, axis=0)

@@ -258,6 +258,10 @@ def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -
         (reproduce, ["--fidelity", "station", "--tasks", "press_estop", "--override",
                      "{geometry: {estop_press_depth_m: 0.007}}"],
          ["press_estop_reference.csv", "recorded with geometry", "--references DIR"]),
+        (record_reference, ["--scenario", str(SCENARIOS_DIR / "press_estop.yaml"), "--repeats",
+                            "1", "--override", "{switch_preset: datasheet}"],
+         ["press_estop.yaml", "did not operate the switch: expected estop latched",
+          "geometry.estop_press_depth_m", "nothing written"]),
         (record_reference, ["--scenario", "nowhere.yaml"], ["nowhere.yaml", "not found"]),
         (record_reference, ["--scenario", PRESS, "--slowdown", "0.5"], ["--slowdown", ">= 1"]),
     ],
@@ -273,6 +277,7 @@ def test_bad_input_is_one_line_and_exit_2(
     assert err.count("\n") == 1 and "Traceback" not in err, err
     for name in names:
         assert name in err, err
+    assert not out.exists()  # nothing written
     assert not out.exists()
 
 

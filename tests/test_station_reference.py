@@ -7,7 +7,13 @@ import pytest
 
 from station.experiment import load_station_reference
 from station.scenario import load_scenario
-from station.station_rig import demonstration_reference, stroke_samples, task_stroke
+from station.station_rig import (
+    DemonstrationError,
+    check_operated,
+    demonstration_reference,
+    stroke_samples,
+    task_stroke,
+)
 
 
 def test_demonstration_at_operating_speed_is_what_position_control_measures() -> None:
@@ -20,6 +26,22 @@ def test_demonstration_at_operating_speed_is_what_position_control_measures() ->
     assert 0.003 < table[:, 2].max() < stroke[:, 1].max()
     assert table[:, 3].min() < -3.0 and abs(table[0, 3]) < 0.2 and abs(table[-1, 3]) < 0.2
     np.testing.assert_allclose(np.gradient(table[:, 2], table[:, 0]), table[:, 1], atol=1e-9)
+
+
+def test_a_demonstration_must_operate_its_switch() -> None:
+    press = load_scenario("press_auto_reset", "{device: button_2}")
+    check_operated(press, ["button_2 pressed", "knob 0->1", "button_2 released"])
+    for events in (["button_2 pressed"], ["button_2 released", "button_2 pressed"],
+                   ["button_1 pressed", "button_1 released"]):  # fmt: skip
+        with pytest.raises(DemonstrationError, match="geometry.button_press_depth_m = 0.0045"):
+            check_operated(press, events)
+    check_operated(load_scenario("twist_gear_knob"), ["knob 0->1"])
+    with pytest.raises(DemonstrationError, match="expected knob 0->1, got no switch event$"):
+        check_operated(load_scenario("twist_gear_knob"), [])
+    # The datasheet e-stop (0.16 N·m to reset) is not released at the paper's press depth.
+    datasheet = load_scenario("reset_estop", "{switch_preset: datasheet}")
+    with pytest.raises(DemonstrationError, match="expected estop released, got no switch event"):
+        demonstration_reference(datasheet, repeats=1)
 
 
 def test_demonstration_arguments_are_checked() -> None:
