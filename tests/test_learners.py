@@ -1,6 +1,8 @@
 """The learners alone (pure update laws against hand computation) and on small reduced runs."""
 
 import dataclasses
+import math
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -10,7 +12,7 @@ from station.iteration_runner import IterationRunner
 from station.reduced_station import build_reduced_station
 from station.tasks import load_task
 from systems.admittance import gain_matrix, parameters_from_mbk, project_to_parameters
-from systems.learners.base import Episode, Schedule
+from systems.learners.base import Episode, Schedule, mbk_ranges
 from systems.learners.cfdl_mfac import CfdlMfacConfig, CfdlMfacMemory, cfdl_mfac_update
 from systems.learners.fixed import FixedParameters
 from systems.learners.ilc_mbk import (
@@ -496,3 +498,16 @@ def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
     assert "kept the running gain" in memory.history[-1]
     again, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
     assert again is schedule and memory.settled
+
+
+def test_mbk_ranges_of_a_schedule_with_the_force_channel_off():
+    # u = [b/m, k/m, 1/m]: tick 0 is m = 2, b = 4, k = 6; tick 1 turns the force channel off.
+    parameters = np.array([[2.0, 3.0, 0.5], [1.0, 1.0, 0.0], [10.0, 1.0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no division warnings for the user to read
+        ranges = mbk_ranges(parameters)
+    assert ranges["m"] == {"min": 1.0, "max": math.inf}
+    assert ranges["b"] == {"min": 4.0, "max": 10.0} and ranges["k"] == {"min": 1.0, "max": 6.0}
+    assert ranges["infinite_m_ticks"] == 1
+    off = mbk_ranges(np.array([[1.0, 1.0, 0.0]]))
+    assert off["b"] == off["k"] == {"min": None, "max": None} and off["infinite_m_ticks"] == 1

@@ -52,6 +52,27 @@ class Schedule:
     feedforward: np.ndarray
 
 
+def mbk_ranges(parameters: np.ndarray) -> dict:
+    """Ranges of m, b and k over an (n, 3) schedule of u = [b/m, k/m, 1/m].
+
+    A tick with 1/m = 0 has the force channel off (a learner may turn it down to nothing): its
+    m is infinite (m's max is then inf) and its b and k are not defined, so they leave b's and
+    k's ranges (None when no tick defines them); `infinite_m_ticks` counts such ticks.
+    """
+    inverse_m = parameters[:, 2]
+    defined = inverse_m != 0.0
+    m = np.full(len(parameters), np.inf)
+    m[defined] = 1.0 / inverse_m[defined]
+    b = parameters[defined, 0] * m[defined]
+    k = parameters[defined, 1] * m[defined]
+    ranges = {
+        name: {"min": float(np.min(v)), "max": float(np.max(v))} if v.size else
+        {"min": None, "max": None}
+        for name, v in (("m", m), ("b", b), ("k", k))
+    }  # fmt: skip
+    return {**ranges, "infinite_m_ticks": int(np.count_nonzero(~defined))}
+
+
 class ScheduleLearner(LeafSystem):
     """Base LeafSystem of the learners.
 
@@ -95,15 +116,9 @@ class ScheduleLearner(LeafSystem):
 
     def report(self, schedule: Schedule, memory: object) -> dict:
         """What a user should see of the learned state (JSON-serialisable)."""
-        m = 1.0 / schedule.parameters[:, 2] if schedule.parameters.shape[1] == 3 else None
-        if m is None:
+        if schedule.parameters.shape[1] != 3:
             return {}
-        b = schedule.parameters[:, 0] * m
-        k = schedule.parameters[:, 1] * m
-        return {
-            name: {"min": float(np.min(v)), "max": float(np.max(v))}
-            for name, v in (("m", m), ("b", b), ("k", k))
-        }
+        return mbk_ranges(schedule.parameters)
 
     # -- used by the runner ----------------------------------------------------------------------
     @property
