@@ -15,7 +15,8 @@ the switch box, the contact forces, the current iteration and the last RMSE.
 The run tracks the task's station reference (models/tasks/station/<task>_reference.csv, copied
 into DIR), or --reference FILE. A reference is recorded for one scenario (apps.record_reference
 writes it beside the CSV): a run whose scenario plays another stroke or another switch (e.g.
---override "{switch_preset: datasheet}") is refused with the command that records a fitting one.
+--override "{switch_preset: datasheet}" on an e-stop task) is refused with the command that
+records a fitting one.
 
 --hardware (= the scenario's `hardware: true`) runs the same controllers on the UR5 of the
 scenario's `hardware_interface` (a dry run: start `python -m apps.emulate_ur --scenario FILE`

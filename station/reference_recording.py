@@ -4,11 +4,12 @@ A station reference (`apps.record_reference`) is a demonstration: the task's str
 position control on the station of one scenario. It fits only runs that play the same stroke
 against the same switch: so `record_reference` writes the resolved scenario next to the CSV
 (`<name>.scenario.yaml`, `write_recording`), and before a run uses a reference `check_reference`
-compares the fields that decide the stroke and the switch's force law (`REFERENCE_FIELDS`: the
-task, the switch preset, the task geometry's start gap and press depths). A run with another
-preset or press depth is refused with a one-line error that says how to record a fitting
-reference, instead of learning to track forces its switch does not have (the datasheet e-stop's
-44 N against the paper reference's 8 N: the head is never latched).
+compares what decides the stroke and the switch's force law: the task, the task geometry (start
+gap, press depths) and the parameters the switch preset gives the task's device (the push
+buttons are the same in both presets, the knob and the e-stop are not). A run with another
+press depth or a switch of other parameters is refused with a one-line error that says how to
+record a fitting reference, instead of learning to track forces its switch does not have (the
+datasheet e-stop's 44 N against the paper reference's 8 N: the head is never latched).
 
 The rest of the scenario may differ: the control period (references are tables in time, sampled
 at the run's period), the plant step, contact and mesh settings, servo gains and sensor model
@@ -20,15 +21,17 @@ next to it (written by hand or elsewhere) is used as given, unchecked.
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
 from station.scenario import Scenario, dump_scenario
 from station.tasks import TaskError
+from systems.switches import ButtonParams, EStopParams, KnobParams, SwitchBoxConfig
 
-#: The scenario fields a demonstration depends on (dotted paths).
-REFERENCE_FIELDS = ("task", "switch_preset", "geometry")
+#: The scenario fields a demonstration depends on, besides its device's switch parameters.
+REFERENCE_FIELDS = ("task", "geometry")
 
 
 def recording_path(reference_csv: Path) -> Path:
@@ -44,11 +47,13 @@ def write_recording(reference_csv: Path, scenario: Scenario, command: str) -> Pa
     return path
 
 
-def _field(scenario: Scenario, dotted: str) -> object:
-    value: object = scenario
-    for name in dotted.split("."):
-        value = getattr(value, name)
-    return value
+def device_parameters(scenario: Scenario) -> ButtonParams | KnobParams | EStopParams:
+    """The parameters the scenario's switch preset gives the device its task operates."""
+    config = SwitchBoxConfig(preset=scenario.switch_preset)
+    device = scenario.resolved_device
+    if device.startswith("button"):
+        return config.button
+    return config.resolved_knob() if device == "knob" else config.resolved_estop()
 
 
 def check_reference(reference_csv: Path, scenario: Scenario, scenario_source: str) -> None:
@@ -61,12 +66,24 @@ def check_reference(reference_csv: Path, scenario: Scenario, scenario_source: st
         recorded = yaml_load_typed(schema=Scenario, filename=str(path))
     except (RuntimeError, ValueError) as error:
         raise TaskError(f"{path}: not a scenario ({str(error).splitlines()[0]})") from None
-    for name in REFERENCE_FIELDS:
-        was, now = _field(recorded, name), _field(scenario, name)
-        if was != now:
-            raise TaskError(
-                f"{reference_csv}: recorded with {name} {was!r}, this run has {now!r}; record a"
-                f" reference for this scenario (python -m apps.record_reference --scenario"
-                f" {scenario_source} [--override YAML] --out FILE) and pass it: run_task"
-                f" --reference FILE, reproduce --references DIR (<task>_reference.csv)"
-            )
+    differences = [
+        f"{name} {getattr(recorded, name)!r}, this run has {getattr(scenario, name)!r}"
+        for name in REFERENCE_FIELDS
+        if getattr(recorded, name) != getattr(scenario, name)
+    ]
+    was, now = device_parameters(recorded), device_parameters(scenario)
+    if type(was) is type(now):  # (another task's device is another kind of switch)
+        differences += [
+            f"switch_preset {recorded.switch_preset!r} ({scenario.resolved_device} {f.name}"
+            f" {getattr(was, f.name)!r}), this run has {scenario.switch_preset!r}"
+            f" ({getattr(now, f.name)!r})"
+            for f in fields(was)
+            if getattr(was, f.name) != getattr(now, f.name)
+        ][:1]
+    if differences:
+        raise TaskError(
+            f"{reference_csv}: recorded with {differences[0]}; record a reference for this"
+            f" scenario (python -m apps.record_reference --scenario {scenario_source}"
+            " [--override YAML] --out FILE) and pass it: run_task --reference FILE, reproduce"
+            " --references DIR (<task>_reference.csv)"
+        )

@@ -168,10 +168,18 @@ def test_shipped_station_references_load_and_fit_their_scenarios() -> None:
         check_reference(path, scenario, task)  # recorded for the shipped scenario
         # ... which a 500 Hz e-Series run on hardware, noise and the learner may change.
         check_reference(path, apply_overrides(scenario, OTHER_RUN_SETTINGS), task)
-        for override, field in [("{switch_preset: datasheet}", "switch_preset"),
-                                ("{geometry: {start_gap_m: 0.003}}", "geometry")]:  # fmt: skip
-            with pytest.raises(TaskError, match=f"recorded with {field} "):
-                check_reference(path, apply_overrides(scenario, override), task)
+        with pytest.raises(TaskError, match="recorded with geometry "):
+            check_reference(path, apply_overrides(scenario, "{geometry: {start_gap_m: 0.003}}"),
+                            task)  # fmt: skip
+        # The datasheet preset's knob and e-stop are other switches; its buttons are the same.
+        datasheet = apply_overrides(scenario, "{switch_preset: datasheet}")
+        if task == "press_auto_reset":
+            check_reference(path, datasheet, task)
+        else:
+            with pytest.raises(
+                TaskError, match=r"recorded with switch_preset 'paper' \((knob|estop) "
+            ):
+                check_reference(path, datasheet, task)
     knob = STATION_REFERENCES_DIR / "twist_gear_knob_reference.csv"
     with pytest.raises(TaskError, match="recorded with task 'twist_gear_knob'"):
         check_reference(knob, load_scenario("press_auto_reset"), "press_auto_reset")
@@ -216,7 +224,7 @@ def test_reproduce_on_the_station(tmp_path: Path) -> None:
 
 
 def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -> None:
-    override = "{switch_preset: datasheet}"  # refused with the shipped (paper) references
+    override = "{geometry: {button_press_depth_m: 0.005}}"  # refused with the shipped reference
     references = tmp_path / "references"
     references.mkdir()
     argv = ["--scenario", PRESS, "--out", str(references / "press_auto_reset_reference.csv"),
@@ -249,9 +257,11 @@ def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -
         (run_task, ["--scenario", PRESS, "--hardware", "--override",
                     "{hardware_interface: {robot_ip: 127.0.0.2, connect_timeout_s: 0.2}}"],
          ["hardware_interface.robot_ip 127.0.0.2", "port 30004", "emulate_ur"]),
-        (run_task, ["--scenario", PRESS, "--override", "{switch_preset: datasheet}"],
-         ["press_auto_reset_reference.csv", "recorded with switch_preset 'paper'",
-          "'datasheet'", "python -m apps.record_reference --scenario", "--reference FILE"]),
+        (run_task, ["--scenario", str(SCENARIOS_DIR / "press_estop.yaml"), "--override",
+                    "{switch_preset: datasheet}"],
+         ["press_estop_reference.csv", "recorded with switch_preset 'paper' (estop preload_N 0.7)",
+          "this run has 'datasheet' (30.0)", "python -m apps.record_reference --scenario",
+          "--reference FILE"]),
         (run_task, ["--scenario", PRESS, "--reference", "nowhere.csv"],
          ["--reference", "nowhere.csv", "not a file"]),
         (reproduce, ["--references", str(REPO / "models")], ["--references", "--fidelity station"]),
