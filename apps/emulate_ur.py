@@ -1,7 +1,8 @@
 """Run the loopback UR controller emulator in the foreground (127.0.0.1 only).
 
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
-                              [--duration S] [--scenario FILE] [--no-ft] [--verbose]
+                              [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
+                              [--verbose]
 
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
@@ -10,6 +11,8 @@ sensor reports the station's `ft.wrench`; the switch activations are logged at e
 scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 Hz: 5.11) unless
 --controller-version is given, and whether the OptoForce UDP sensor is served (not for
 rtde_tcp_force); an F/T source the emulator cannot serve (ATI, USB, another port) is refused.
+--override takes the same YAML as run_task's, so a dry run emulates the scenario the run uses
+(e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series).
 
 ur_rtde must run in another process (its constructors hold the GIL). Bad arguments print one
 line naming the flag and what it accepts, and exit with code 2.
@@ -99,6 +102,13 @@ def build_parser() -> argparse.ArgumentParser:
         "scenario's simulated station, at its task's start pose (default: a kinematic arm); its "
         "hardware_interface section sets the controller version and the F/T sensor served",
     )
+    parser.add_argument(
+        "--override",
+        default="",
+        metavar="YAML",
+        help='with --scenario: YAML applied to it, as run_task --override (e.g. "{switch_preset:'
+        ' datasheet}")',
+    )
     parser.add_argument("--no-ft", action="store_true", help="do not serve the F/T sensor")
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
     return parser
@@ -110,12 +120,15 @@ def _interrupt(_signum: int, _frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.override and args.scenario is None:
+        parser.error("--override: only with --scenario (it changes the scenario's fields)")
     signal.signal(signal.SIGTERM, _interrupt)
     plant_arm, version, serve_ft = None, args.controller_version or "3.15", not args.no_ft
     if args.scenario is not None:
         try:
-            scenario = _load(args.scenario)
+            scenario = _load(args.scenario, args.override)
             scenario_version, ft_served = _what_to_serve(args.scenario, scenario.hardware_interface)
             plant_arm = _plant_arm(scenario)
         except (OSError, ValueError) as err:
@@ -135,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         wrench_fn=None if plant_arm is None else plant_arm.sensor_wrench,
     )
     if plant_arm is not None:
-        emulator.log(f"arm: station plant of {args.scenario} at the task's start pose")
+        overridden = f" with {args.override}" if args.override else ""
+        emulator.log(f"arm: station plant of {args.scenario}{overridden} at the task's start pose")
     try:
         emulator.run(args.duration)
     except OSError as err:
@@ -150,13 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _load(scenario_file: str) -> Scenario:
+def _load(scenario_file: str, overrides: str = "") -> Scenario:
     # Imported here: Drake and the station model are only needed with a scenario.
     from station.scenario import load_scenario
     from station.tasks import TaskError
 
     try:
-        return load_scenario(scenario_file)
+        return load_scenario(scenario_file, overrides)
     except TaskError as err:
         raise ValueError(str(err)) from None
 

@@ -347,8 +347,11 @@ def test_emulated_ft_sensor_and_its_faults() -> None:
         (["--fault", "meteor@1"], "--fault"),
         (["--fault", "ft_nan@soon"], "--fault"),
         (["--duration", "-1"], "--duration"),
+        (["--override", "{switch_preset: datasheet}"], "--override: only with --scenario"),
+        (["--scenario", "station/scenarios/press_estop.yaml", "--override",
+          "{switch_preset: firm}"], "switch_preset"),
     ],
-)
+)  # fmt: skip
 def test_bad_arguments_exit_2_with_one_line(args: list[str], flag: str) -> None:
     done = subprocess.run(
         [PYTHON, "-m", "apps.emulate_ur", *args],
@@ -360,6 +363,13 @@ def test_bad_arguments_exit_2_with_one_line(args: list[str], flag: str) -> None:
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and flag in lines[0] and "Traceback" not in done.stderr
+
+
+def test_the_emulated_station_takes_the_run_s_overrides() -> None:
+    from apps.emulate_ur import _load
+
+    scenario = _load(str(ROOT / "station/scenarios/press_estop.yaml"), "{switch_preset: datasheet}")
+    assert scenario.switch_preset == "datasheet" and scenario.task == "press_estop"
 
 
 def test_help_says_what_the_scenario_does() -> None:
