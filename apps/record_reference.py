@@ -12,9 +12,8 @@ by default at the F/T sensor's own low-pass corner) and writes them on the strok
 base in the task-file format (t_s,v,x,f) (station_rig.demonstration_reference), and beside it
 FILE's `<name>.scenario.yaml`: the resolved scenario it was recorded with, which run_task and
 reproduce check a run's scenario against (station/reference_recording.py). A demonstration
-that does not operate its switch (station_rig.OPERATIONS) is an error and nothing is written. The
-shipped
-station references (models/tasks/station/README.md) were written with exactly:
+that does not operate its switch (station_rig.OPERATIONS) is an error and nothing is written.
+The shipped station references (models/tasks/station/README.md) were written with exactly:
 
     for t in press_auto_reset twist_gear_knob press_estop reset_estop; do
       python -m apps.record_reference --scenario station/scenarios/$t.yaml \
