@@ -27,7 +27,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_load_typed
 
 from station.scenario import Scenario, dump_scenario
-from station.tasks import TaskError
+from station.tasks import YAML_ERRORS, TaskError, yaml_error_line
 from systems.switches import ButtonParams, EStopParams, KnobParams, SwitchBoxConfig
 
 #: The scenario fields a demonstration depends on, besides its device's switch parameters.
@@ -64,8 +64,8 @@ def check_reference(reference_csv: Path, scenario: Scenario, scenario_source: st
         return
     try:
         recorded = yaml_load_typed(schema=Scenario, filename=str(path))
-    except (RuntimeError, ValueError) as error:
-        raise TaskError(f"{path}: not a scenario ({str(error).splitlines()[0]})") from None
+    except YAML_ERRORS as error:
+        raise TaskError(f"{path}: not a scenario ({yaml_error_line(error)})") from None
     differences = [
         f"{name} {getattr(recorded, name)!r}, this run has {getattr(scenario, name)!r}"
         for name in REFERENCE_FIELDS

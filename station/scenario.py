@@ -25,7 +25,7 @@ from station.hardware.config import (
     describe_yaml_error,
     validate_hardware_config,
 )
-from station.tasks import TaskError
+from station.tasks import YAML_ERRORS, TaskError
 from systems.learners.registry import METHODS
 from systems.switches import PRESETS
 
@@ -298,7 +298,7 @@ def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
         raise TaskError(f"{path}: scenario file not found (known scenarios: {known})")
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
-    except (RuntimeError, ValueError) as error:
+    except YAML_ERRORS as error:
         raise TaskError(f"{path}: {describe_yaml_error(error, 'hardware_interface')}") from None
     validate_scenario(scenario, str(path))
     return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
@@ -309,7 +309,7 @@ def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario
     where = f"{source} (override {overrides!r})"
     try:
         result = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
-    except (RuntimeError, ValueError) as error:
+    except YAML_ERRORS as error:
         raise TaskError(f"{where}: {describe_yaml_error(error, 'hardware_interface')}") from None
     return validate_scenario(result, where)
 

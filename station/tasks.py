@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from systems.admittance import parameters_from_mbk
@@ -28,6 +29,20 @@ AXIS_KINDS = ("translation", "rotation")
 
 class TaskError(ValueError):
     """A task file problem, phrased for the user: '<file>: <field>: <what is accepted>'."""
+
+
+#: What yaml_load_typed raises for a user's bad YAML: Drake's schema errors, and PyYAML's syntax
+#: errors (a missing bracket in a file or an --override), which are neither of those.
+YAML_ERRORS = (RuntimeError, ValueError, yaml.YAMLError)
+
+
+def yaml_error_line(error: BaseException) -> str:
+    """A YAML load error as one line: a syntax error's problem and where, else its first line."""
+    mark = getattr(error, "problem_mark", None)
+    if isinstance(error, yaml.MarkedYAMLError) and mark is not None:
+        return f"YAML syntax: {error.problem} at line {mark.line + 1}, column {mark.column + 1}"
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 @dataclass
@@ -189,8 +204,8 @@ def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
         raise TaskError(f"{path}: task file not found (known tasks: {known})")
     try:
         spec = yaml_load_typed(schema=TaskFile, filename=str(path))
-    except (RuntimeError, ValueError) as error:
-        raise TaskError(f"{path}: {str(error).splitlines()[0]}") from None
+    except YAML_ERRORS as error:
+        raise TaskError(f"{path}: {yaml_error_line(error)}") from None
     if not spec.name:
         raise _fail(path, "name", "missing (a task name)")
     if spec.axis.kind not in AXIS_KINDS:

@@ -1082,6 +1082,12 @@ def test_bad_config_is_a_one_line_error_naming_the_field(data: str, field: str) 
     assert isinstance(err.value, ValueError)
 
 
+def test_a_yaml_syntax_error_in_the_config_is_one_line_too() -> None:
+    with pytest.raises(HardwareConfigError) as err:
+        load_hardware_config(data="{robot_ip: [127.0.0.1}")
+    assert "<string>: YAML syntax: " in str(err.value) and "\n" not in str(err.value)
+
+
 def test_unsupported_sensor_kind_fails_at_build() -> None:
     config = HardwareConfig(ft_source=ft.OptoForceUsbConfig())
     with pytest.raises(HardwareConfigError, match="optoforce_usb"):

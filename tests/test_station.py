@@ -70,6 +70,7 @@ def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
         ("{servo: {kp: [1, 2]}}", "servo.kp"),
         ("{ft_sensor: {force_noise_std_N: -1}}", "ft_sensor.force_noise_std_N"),
         ("{no_such_field: 1}", "no_such_field"),
+        ("{geometry: {start_gap_m: 0.003}", "YAML syntax: expected ',' or '}'"),  # no brace
     ]
     for override, field_name in cases:
         with pytest.raises(TaskError) as error:

@@ -55,6 +55,7 @@ def _edit(path: Path, old: str, new: str) -> None:
         ("default_preset: paper", "default_preset: wild", "presets"),
         ("force_sign: reaction", "force_sign: up", "force_sign"),
         ("name: press_auto_reset\n", "", "name"),
+        ("duration_s: 2.0", "duration_s: [2.0", "YAML syntax"),  # a syntax error: one line too
     ],
 )
 def test_bad_fields_name_the_field(task_copy, old, new, field):

@@ -24,6 +24,7 @@ from station.hardware.ft_drivers import (
     OptoForceUsbConfig,
     RtdeTcpForceConfig,
 )
+from station.tasks import YAML_ERRORS, yaml_error_line
 from systems.safety_supervisor import SafetyConfig, validate_safety_config
 
 CONTROLLER_RATES_HZ = (125.0, 500.0)  # CB3, e-Series
@@ -256,7 +257,7 @@ def validate_hardware_config(config: HardwareConfig) -> None:
 
 def describe_yaml_error(err: BaseException, section: str = "hardware") -> str:
     """yaml_load_typed's error as one line; an unknown F/T tag lists the accepted tags."""
-    first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    first = yaml_error_line(err)
     tag = re.search(r"type tag value '([^']*)' did not match .* for '([^']*)'", first)
     if tag:
         tags = ", ".join(f"!{cls.__name__}" for cls in FT_KINDS)
@@ -272,7 +273,7 @@ def load_hardware_config(filename: str | None = None, data: str | None = None) -
             config = yaml_load_typed(schema=HardwareConfig, filename=filename)
         else:
             config = yaml_load_typed(schema=HardwareConfig, data=data or "{}")
-    except RuntimeError as err:
+    except YAML_ERRORS as err:
         raise HardwareConfigError(f"{where}: {describe_yaml_error(err)}") from None
     try:
         validate_hardware_config(config)
