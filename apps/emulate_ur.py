@@ -12,9 +12,9 @@ scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 
 --controller-version is given, and whether the OptoForce UDP sensor is served (not for
 rtde_tcp_force); an F/T source the emulator cannot serve (ATI, USB, another port) is refused.
 --override takes the same YAML as run_task's, so a dry run emulates the scenario the run uses
-(e.g. "{switch_preset: datasheet}" for the stiffer e-stop). For a 500 Hz e-Series pass
---controller-version 5.11 and keep the file's plant step, and run the client with rt_priority 0:
-on a small machine a real-time client starves the emulator (README, "The real UR5: one flag").
+(e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
+run also needs the client at rt_priority 0: on a small machine a real-time client starves the
+emulator (README, "The real UR5: one flag").
 
 ur_rtde must run in another process (its constructors hold the GIL). Bad arguments print one
 line naming the flag and what it accepts, and exit with code 2.
