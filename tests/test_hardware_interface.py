@@ -702,6 +702,31 @@ def test_frozen_clock_budget_is_24_ms_at_either_rate_unless_set() -> None:
     assert "RTDE data stale (timestamp unchanged for 13 ticks)" in rig.interface.driver.stop_reason
 
 
+@pytest.mark.parametrize(
+    ("config", "hint"),
+    [
+        (HardwareConfig(pacing="none"), "widen its staleness limits (README"),
+        (HardwareConfig(pacing="none", controller_rate_hz=500.0, rt_priority=80),
+         "and set rt_priority: 0"),
+        (HardwareConfig(pacing="none", robot_ip="10.0.0.5", allow_non_loopback=True), None),
+    ],
+)  # fmt: skip
+def test_a_stale_stop_against_the_emulator_says_what_a_dry_run_takes(
+    config: HardwareConfig, hint: str | None
+) -> None:
+    rig = FakeRig(config)
+    rig.tick(3)
+    rig.receive.advance = False
+    rig.tick(config.frozen_tick_limit + 1)
+    message = rig.interface.fault_message(rig.simulator.get_context())
+    assert "RTDE data stale" in message and "\n" not in message
+    if hint is None:  # a real robot: the limits are its own
+        assert "dry run" not in message
+    else:
+        assert "a dry run against the emulator?" in message and hint in message
+        assert ("rt_priority" in message) == (config.controller_rate_hz == 500.0)
+
+
 def test_timestamp_frozen_after_stale_cycles() -> None:
     rig = FakeRig(HardwareConfig(pacing="none", stale_cycles=3))
     rig.tick(3)
@@ -812,7 +837,8 @@ def test_supervisor_trip_stops_the_arm_on_the_next_tick() -> None:
     assert rig.interface.driver.stopped
     assert rig.interface.driver.stop_reason == "safety supervisor tripped"
     assert rig.control.names()[-3:] == ["servoStop", "stopScript", "disconnect"]
-    assert "force limit (|F| = 150 N)" in rig.interface.fault_message(rig.simulator.get_context())
+    message = rig.interface.fault_message(rig.simulator.get_context())
+    assert "force limit (|F| = 150 N)" in message and "dry run" not in message  # not a stale stop
 
 
 def test_a_stop_before_the_first_tick_keeps_the_last_measured_joints() -> None:

@@ -23,6 +23,7 @@ from station.hardware.ft_drivers import (
     OptoForceEthernetConfig,
     OptoForceUsbConfig,
     RtdeTcpForceConfig,
+    is_loopback,
 )
 from station.tasks import YAML_ERRORS, yaml_error_line
 from systems.safety_supervisor import SafetyConfig, validate_safety_config
@@ -203,12 +204,11 @@ def validate_hardware_config(config: HardwareConfig) -> None:
         raise HardwareConfigError(f"expected a HardwareConfig, got {type(config).__name__}")
     ip = config.robot_ip
     try:
-        loopback = ipaddress.ip_address(ip).is_loopback
+        ipaddress.ip_address(ip)
     except ValueError:
         if ip != "localhost":
             raise _error("robot_ip", ip, "an IPv4/IPv6 address or 'localhost'") from None
-        loopback = True
-    if not loopback and not config.allow_non_loopback:
+    if not is_loopback(ip) and not config.allow_non_loopback:
         raise _error("robot_ip", ip, "loopback unless allow_non_loopback is true (a real robot)")
     if config.controller_rate_hz not in CONTROLLER_RATES_HZ:
         raise _error("controller_rate_hz", config.controller_rate_hz, "125 (CB3) or 500 (e-Series)")

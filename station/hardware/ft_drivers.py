@@ -433,15 +433,19 @@ def _mark_stale(sample: FtSample | None, now: float, stale_after_s: float) -> Ft
     return sample
 
 
+def is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or "localhost": this machine (an emulator); anything else is a device."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def _check_loopback(host: str, allowed: bool) -> None:
     """Refuse non-loopback addresses unless the configuration explicitly allows a real sensor."""
     if allowed:
         return
-    try:
-        loopback = ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        loopback = host == "localhost"
-    if not loopback:
+    if not is_loopback(host):
         raise ValueError(
             f"F/T host {host!r} is not loopback; set allow_non_loopback=True for a real sensor"
         )

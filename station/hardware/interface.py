@@ -1123,7 +1123,19 @@ class HardwareInterface(Diagram):
             parts.append(message)
         if self.driver.stopped:
             parts.append(f"hardware stopped ({self.driver.stop_reason})")
-        return "; ".join(parts)
+        text = "; ".join(parts)
+        return text + self._dry_run_hint(text)
+
+    def _dry_run_hint(self, message: str) -> str:
+        """Against the loopback emulator (not real time) a stale-data stop is most often the
+        machine, not the code: say which settings a dry run takes."""
+        config = self.config
+        if "stale" not in message or not ft.is_loopback(config.robot_ip):
+            return ""
+        hint = "; a dry run against the emulator? widen its staleness limits"
+        if config.controller_rate_hz == 500.0 and config.rt_priority > 0:
+            hint += " and set rt_priority: 0 (a real-time client starves an emulator beside it)"
+        return hint + ' (README, "The real UR5: one flag")'
 
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Between episodes: a slow servoJ move to `q_model` (UrRtdeDriver.move_to)."""
