@@ -203,10 +203,10 @@ def validate_hardware_config(config: HardwareConfig) -> None:
     if not isinstance(config, HardwareConfig):
         raise HardwareConfigError(f"expected a HardwareConfig, got {type(config).__name__}")
     ip = config.robot_ip
-    try:
-        ipaddress.ip_address(ip)
-    except ValueError:
-        if ip != "localhost":
+    if ip != "localhost":
+        try:
+            ipaddress.ip_address(ip)
+        except ValueError:
             raise _error("robot_ip", ip, "an IPv4/IPv6 address or 'localhost'") from None
     if not is_loopback(ip) and not config.allow_non_loopback:
         raise _error("robot_ip", ip, "loopback unless allow_non_loopback is true (a real robot)")

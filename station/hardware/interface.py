@@ -1130,7 +1130,8 @@ class HardwareInterface(Diagram):
         """Against the loopback emulator (not real time) a stale-data stop is most often the
         machine, not the code: say which settings a dry run takes."""
         config = self.config
-        if "stale" not in message or not ft.is_loopback(config.robot_ip):
+        stale = (ss.FAULT_NAMES[ss.FT_STALE], ss.FAULT_NAMES[ss.TIMESTAMP_FROZEN])
+        if not any(name in message for name in stale) or not ft.is_loopback(config.robot_ip):
             return ""
         hint = "; a dry run against the emulator? widen its staleness limits"
         if config.controller_rate_hz == 500.0 and config.rt_priority > 0:
