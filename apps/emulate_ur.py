@@ -9,8 +9,10 @@ station scenario file the arm is the simulated station of that scenario (PlantAr
 MultibodyPlant with the switch box, starting at the task's start pose), and the emulated F/T
 sensor reports the station's `ft.wrench`; the switch activations are logged at exit. The
 scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 Hz: 5.11) unless
---controller-version is given, and whether the OptoForce UDP sensor is served (not for
-rtde_tcp_force); an F/T source the emulator cannot serve (ATI, USB, another port) is refused.
+--controller-version is given, and its `ft_source` the F/T sensor served: an OptoForce Ethernet
+DAQ or an ATI Net F/T (RDT) on that source's UDP port with its counts per unit, or none for
+rtde_tcp_force (the emulated controller's TCP force); a USB sensor or a host other than 127.0.0.1
+is refused.
 --override takes the same YAML as run_task's, so a dry run emulates the scenario the run uses
 (e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
 run also needs the client at rt_priority 0: on a small machine a real-time client starves the
@@ -36,9 +38,11 @@ from station.hardware.ur_emulator import (
     parse_fault,
 )
 from station.hardware.ur_emulator.controller import VERSIONS
+from station.hardware.ur_emulator.servers import FT_PROTOCOLS
 
 if TYPE_CHECKING:
     from station.hardware.config import HardwareConfig
+    from station.hardware.ft_drivers import AtiNetFtConfig, OptoForceEthernetConfig
     from station.hardware.plant_arm import PlantArm
     from station.scenario import Scenario
 
@@ -73,7 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(
         prog="python -m apps.emulate_ur",
         description="Loopback UR controller emulator for ur_rtde 1.6.5 (RTDE 30004, dashboard "
-        "29999, script 30003, OptoForce F/T UDP 49152), bound to 127.0.0.1 only.",
+        "29999, script 30003, F/T sensor on UDP 49152: OptoForce Ethernet, or with --scenario "
+        "its ft_source: OptoForce Ethernet or ATI Net F/T on its port), bound to 127.0.0.1 only.",
     )
     parser.add_argument(
         "--controller-version",
@@ -128,21 +133,24 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--override: only with --scenario (it changes the scenario's fields)")
     signal.signal(signal.SIGTERM, _interrupt)
     plant_arm, version, serve_ft = None, args.controller_version or "3.15", not args.no_ft
+    sensor = None
     if args.scenario is not None:
         try:
             scenario = _load(args.scenario, args.override)
-            scenario_version, ft_served = _what_to_serve(args.scenario, scenario.hardware_interface)
+            scenario_version, sensor = _what_to_serve(scenario.hardware_interface)
             plant_arm = _plant_arm(scenario)
         except (OSError, ValueError) as err:
             print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
             return 2
         version = args.controller_version or scenario_version
-        serve_ft = serve_ft and ft_served
+        serve_ft = serve_ft and sensor is not None
     config = EmulatorConfig(
         controller=ControllerConfig(controller_version=version),
         serve_ft=serve_ft,
         verbose=args.verbose,
     )
+    if serve_ft and sensor is not None:
+        config = config.serving(sensor)
     emulator = UrEmulator(
         arm=plant_arm,
         config=config,
@@ -177,10 +185,12 @@ def _load(scenario_file: str, overrides: str = "") -> Scenario:
         raise ValueError(str(err)) from None
 
 
-def _what_to_serve(scenario_file: str, hardware: HardwareConfig) -> tuple[str, bool]:
-    """The controller version of the configured rate, and whether to serve the OptoForce UDP
-    sensor (an RTDE TCP force source reads the controller instead); refuses what the
-    emulator cannot serve, so a dry run fails here rather than at connect."""
+def _what_to_serve(
+    hardware: HardwareConfig,
+) -> tuple[str, OptoForceEthernetConfig | AtiNetFtConfig | None]:
+    """The controller version of the configured rate, and the F/T sensor to serve (its
+    protocol, port and scale), or None for an RTDE TCP force source (it reads the controller);
+    refuses what the emulator cannot serve, so a dry run fails here rather than at connect."""
     from station.hardware import ft_drivers as ft
 
     version = {125.0: "3.15", 500.0: "5.11"}.get(hardware.controller_rate_hz)
@@ -191,14 +201,19 @@ def _what_to_serve(scenario_file: str, hardware: HardwareConfig) -> tuple[str, b
         )
     source = hardware.ft_source
     if isinstance(source, ft.RtdeTcpForceConfig):
-        return version, False
-    port = EmulatorConfig().ft_port
-    if not isinstance(source, ft.OptoForceEthernetConfig) or source.port != port:
+        return version, None
+    if not isinstance(source, ft.OptoForceEthernetConfig | ft.AtiNetFtConfig):
         raise ValueError(
-            f"hardware_interface.ft_source = {source.kind} on port {getattr(source, 'port', '-')};"
-            f" the emulator serves optoforce_ethernet on UDP {port} or rtde_tcp_force"
+            f"hardware_interface.ft_source = {source.kind}; the emulator serves "
+            f"{', '.join(FT_PROTOCOLS)} (UDP) or rtde_tcp_force"
         )
-    return version, True
+    if not ft.is_loopback(source.host):
+        raise ValueError(
+            f"hardware_interface.ft_source.host = {source.host}; the emulator serves the sensor "
+            'on 127.0.0.1 only (for a dry run: --override "{hardware_interface: {ft_source: '
+            '{host: 127.0.0.1}}}")'
+        )
+    return version, source
 
 
 def _plant_arm(scenario: Scenario) -> PlantArm:

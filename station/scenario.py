@@ -311,7 +311,25 @@ def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario
         result = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
     except YAML_ERRORS as error:
         raise TaskError(f"{where}: {describe_yaml_error(error, 'hardware_interface')}") from None
+    _check_variant_kept(scenario, result, overrides, where)
     return validate_scenario(result, where)
+
+
+def _check_variant_kept(before: Scenario, after: Scenario, overrides: str, where: str) -> None:
+    """Refuse an override that changed the F/T source's kind without naming the new one.
+
+    An untagged mapping for a tagged-union field is read as its first variant: on a scenario
+    with an ATI sensor, `{ft_source: {stale_after_s: 0.05}}` would silently become a default
+    OptoForce (another protocol, a 100x other scale) rather than the ATI with a wider limit."""
+    old, new = before.hardware_interface.ft_source, after.hardware_interface.ft_source
+    if type(new) is type(old) or f"!{type(new).__name__}" in overrides:
+        return
+    raise _fail(
+        where,
+        "hardware_interface.ft_source",
+        f"an untagged mapping replaces the scenario's !{type(old).__name__} ({old.kind}) by a "
+        f"default !{type(new).__name__}; name the kind: ft_source: !{type(old).__name__} {{...}}",
+    )
 
 
 def dump_scenario(scenario: Scenario) -> str:

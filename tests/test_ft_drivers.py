@@ -71,8 +71,8 @@ def test_optoforce_eth_bad_packets(name: str, reason: str) -> None:
 def test_optoforce_eth_request_layout() -> None:
     assert ft.optoforce_eth_request(ft.OPTO_ETH_CMD_START, 0) == bytes.fromhex("1234000200000000")
     assert ft.optoforce_eth_request(ft.OPTO_ETH_CMD_BIAS, 0xFF) == bytes.fromhex("12340042000000ff")
-    assert ft.parse_optoforce_eth_request(bytes.fromhex("1234008200000004")) == (0x82, 4)
-    assert ft.parse_optoforce_eth_request(bytes.fromhex("4321008200000004")) is None
+    assert ft.parse_rdt_request(bytes.fromhex("1234008200000004")) == (0x82, 4)
+    assert ft.parse_rdt_request(bytes.fromhex("4321008200000004")) is None
 
 
 def test_encoder_matches_recorded_packet() -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import emulator_harness as harness
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: the client child process
@@ -36,7 +37,15 @@ PROTECTIVE_STOP_AT_S = 3.5
 # ======================================================================= client scenarios
 
 
-def _build_rig():
+#: The emulator's --override for each F/T source the learning test runs with (OptoForce is the
+#: scenario's own; ATI's Net F/T at its default 1e6 counts per unit, on the same port).
+FT_OVERRIDES = {
+    "optoforce_ethernet": "",
+    "ati_netft": "{hardware_interface: {ft_source: !AtiNetFtConfig {}}}",
+}
+
+
+def _build_rig(ft_kind: str = "optoforce_ethernet"):
     from station.experiment import load_station_reference
     from station.hardware import ft_drivers as ft
     from station.hardware.config import HardwareConfig
@@ -51,7 +60,8 @@ def _build_rig():
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
     # The harness's wide staleness limits (the emulator is not real time), so that only the
     # injected fault stops it.
-    source = ft.OptoForceEthernetConfig(
+    source_config = ft.AtiNetFtConfig if ft_kind == "ati_netft" else ft.OptoForceEthernetConfig
+    source = source_config(
         host="127.0.0.1", port=49152, stale_after_s=harness.WIDE_FT_STALE_AFTER_S
     )
     config = HardwareConfig(
@@ -76,11 +86,12 @@ def _episode_periods(rig) -> dict:
     }
 
 
-def client_learn() -> dict:
-    """ITERATIONS of the learner on the emulated station; RMSE, timing, what the arm measured."""
+def client_learn(ft_kind: str) -> dict:
+    """ITERATIONS of the learner on the emulated station, reading the F/T sensor `ft_kind`
+    (FT_OVERRIDES); RMSE, timing, what the arm measured."""
     from station.iteration_runner import IterationRunner
 
-    rig = _build_rig()
+    rig = _build_rig(ft_kind)
     try:
         runner = IterationRunner(rig, halt=rig.halt)  # as experiment.run_job builds it
         wall = time.perf_counter()
@@ -153,20 +164,21 @@ CLIENTS = {
 # ======================================================================= fixtures
 
 
-def emulator_process(*args: str):
+def emulator_process(*args: str, override: str = ""):
     return harness.emulator_process(
         *args,
         "--scenario",
         SCENARIO,
+        *(("--override", override) if override else ()),
         duration_s=90,
         start_timeout_s=EMULATOR_START_TIMEOUT_S,
         stop_timeout_s=5.0,
     )
 
 
-def run_client(name: str, log: Path) -> dict:
+def run_client(name: str, log: Path, *args: str) -> dict:
     """One client scenario in a child process with a hard timeout."""
-    done = harness.run_client_script(Path(__file__).resolve(), name, (), CLIENT_TIMEOUT_S, log)
+    done = harness.run_client_script(Path(__file__).resolve(), name, args, CLIENT_TIMEOUT_S, log)
     return harness.client_result(name, done, harness.read_log(log))
 
 
@@ -177,9 +189,10 @@ def _plant_summary(log_text: str) -> str:
 # ======================================================================= tests
 
 
-def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde() -> None:
-    with emulator_process() as log:
-        result = run_client("learn", log)
+@pytest.mark.parametrize("ft_kind", sorted(FT_OVERRIDES))
+def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde(ft_kind: str) -> None:
+    with emulator_process(override=FT_OVERRIDES[ft_kind]) as log:
+        result = run_client("learn", log, ft_kind)
     text = log.read_text()  # complete now: the emulator has exited and logged its summary
     assert not result["diverged"], result
     assert result["aborted"] == [], result

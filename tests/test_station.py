@@ -78,6 +78,27 @@ def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
         message = str(error.value)
         assert "press_auto_reset.yaml" in message and field_name in message, message
         assert "\n" not in message
+
+
+def test_an_ft_source_override_keeps_its_kind_unless_it_names_another() -> None:
+    ati = load_scenario(
+        "press_auto_reset",
+        "{hardware_interface: {ft_source: !AtiNetFtConfig {counts_per_force: 1000.0}}}",
+    )
+    widened = apply_overrides(ati, "{hardware_interface: {ft_source: !AtiNetFtConfig {port: 1}}}")
+    source = widened.hardware_interface.ft_source
+    assert (source.kind, source.port, source.counts_per_force) == ("ati_netft", 1, 1000.0)
+    opto = apply_overrides(ati, "{hardware_interface: {ft_source: !OptoForceEthernetConfig {}}}")
+    assert opto.hardware_interface.ft_source.kind == "optoforce_ethernet"
+    # Untagged: yaml_load_typed would read it as a default OptoForce; refused, in one line.
+    with pytest.raises(TaskError) as error:
+        apply_overrides(ati, "{hardware_interface: {ft_source: {stale_after_s: 0.05}}}")
+    message = str(error.value)
+    assert "hardware_interface.ft_source" in message and "!AtiNetFtConfig" in message, message
+    assert "\n" not in message
+    # An untagged mapping on the first variant's own kind merges, as before.
+    shipped = load_scenario("press_auto_reset", "{hardware_interface: {ft_source: {port: 2}}}")
+    assert shipped.hardware_interface.ft_source.port == 2
     with pytest.raises(TaskError, match="task: got 'juggle', accepted press_auto_reset"):
         validate_scenario(Scenario(task="juggle"), "cli")
 

@@ -337,6 +337,83 @@ def test_emulated_ft_sensor_and_its_faults() -> None:
     assert 1.2 < seen["non-finite (railed count)"] < 1.4
 
 
+#: F/T sources other than the emulator's default, each on a port and with counts per unit of
+#: its own: `--scenario` must serve them as the client reads them, or a dry run reads the forces
+#: off by the ratio of the scales (before, it served every OptoForce at 10000 counts/N on 49152
+#: and refused ATI).
+SCENARIO_FT_SOURCES = {
+    "ati_netft": "!AtiNetFtConfig {port: 49153, counts_per_force: 1000.0, counts_per_torque: "
+    "2000.0, stale_after_s: 0.05}",
+    "optoforce_ethernet": "!OptoForceEthernetConfig {port: 49154, counts_per_force: 1000.0, "
+    "counts_per_torque: 2000.0, stale_after_s: 0.05}",
+}
+
+
+@pytest.mark.parametrize("kind", sorted(SCENARIO_FT_SOURCES))
+def test_the_scenario_s_ft_source_is_served_as_its_client_reads_it(kind: str) -> None:
+    from station.scenario import load_scenario
+
+    # The station's sensor reads 5 N along z at rest: the tare has something to take away.
+    override = (
+        f"{{hardware_interface: {{ft_source: {SCENARIO_FT_SOURCES[kind]}}}, "
+        "ft_sensor: {force_bias_N: [0.0, 0.0, 5.0]}}"
+    )
+    source = load_scenario("press_auto_reset", override).hardware_interface.ft_source
+    assert source.kind == kind
+    scenario = str(ROOT / "station/scenarios/press_auto_reset.yaml")
+    readings: list[tuple[float, bool, float, str]] = []
+    biased = False
+    with emulator(
+        "--scenario", scenario, "--override", override,
+        "--fault", "ft_spike@0.4:0.3", "--fault", "ft_nan@1.3:0.2",
+    ):  # fmt: skip
+        start = _upload_dummy_script()
+        client = ft.make_ft_source(source)
+        try:
+            client.start()
+            while (t := time.monotonic() - start) < 1.6:
+                if not biased and t > 0.85:
+                    biased = client.bias()
+                sample = client.latest()
+                readings.append((t, sample.valid, float(sample.wrench[2]), sample.reason))
+                time.sleep(0.005)
+        finally:
+            client.close()
+
+    def fz(t0: float, t1: float) -> np.ndarray:
+        values = np.array([f for t, ok, f, _ in readings if t0 < t < t1 and ok])
+        assert values.size > 10, (t0, t1, readings[:5])
+        return values
+
+    assert biased
+    np.testing.assert_allclose(fz(0.15, 0.35), 5.0, atol=0.5)  # at the client's scale
+    np.testing.assert_allclose(fz(0.5, 0.65), 405.0, atol=0.5)  # the spike on top
+    np.testing.assert_allclose(fz(0.95, 1.25), 0.0, atol=0.5)  # tared (ATI's bias takes no data)
+    assert any(
+        r == "non-finite (railed count)" for t, ok, _, r in readings if 1.3 < t < 1.55 and not ok
+    )
+
+
+def test_ft_requests_mean_what_each_protocol_says() -> None:
+    from station.hardware.ur_emulator.servers import ft_request_action
+
+    def ati(command: int, count: int = 0) -> tuple[str, int] | None:
+        return ft_request_action("ati_netft", ft.ati_rdt_request(command, count))
+
+    def opto(command: int, data: int = 0) -> tuple[str, int] | None:
+        return ft_request_action("optoforce_ethernet", ft.optoforce_eth_request(command, data))
+
+    assert ati(ft.ATI_CMD_START_REALTIME, 0) == ("start", 0)
+    assert ati(ft.ATI_CMD_STOP) == ("stop", 0)
+    assert ati(ft.ATI_CMD_SET_SOFTWARE_BIAS) == ("bias", 1)
+    assert ati(ft.OPTO_ETH_CMD_SPEED, 4) is None  # no such RDT command
+    assert opto(ft.OPTO_ETH_CMD_START, 5) == ("start", 5)
+    assert opto(ft.OPTO_ETH_CMD_BIAS, 0xFF) == ("bias", 1)
+    assert opto(ft.OPTO_ETH_CMD_BIAS, 0) == ("bias", 0)
+    assert opto(ft.OPTO_ETH_CMD_SPEED, 4) == ("speed", 4)
+    assert ft_request_action("ati_netft", bytes.fromhex("4321000200000000")) is None
+
+
 # ======================================================================= command line
 
 
@@ -350,6 +427,10 @@ def test_emulated_ft_sensor_and_its_faults() -> None:
         (["--override", "{switch_preset: datasheet}"], "--override: only with --scenario"),
         (["--scenario", "station/scenarios/press_estop.yaml", "--override",
           "{switch_preset: firm}"], "switch_preset"),
+        (["--scenario", "station/scenarios/press_estop.yaml", "--override",
+          "{hardware_interface: {ft_source: {host: 192.168.1.5}}}"], "ft_source.host"),
+        (["--scenario", "station/scenarios/press_estop.yaml", "--override",
+          "{hardware_interface: {ft_source: !OptoForceUsbConfig {}}}"], "optoforce_usb"),
     ],
 )  # fmt: skip
 def test_bad_arguments_exit_2_with_one_line(args: list[str], flag: str) -> None:

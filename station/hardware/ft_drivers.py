@@ -208,8 +208,10 @@ def optoforce_eth_request(command: int, data: int = 0) -> bytes:
     return OPTO_ETH_REQUEST.pack(OPTO_ETH_HEADER, command, data)
 
 
-def parse_optoforce_eth_request(packet: bytes) -> tuple[int, int] | None:
-    """(command, data) of a request, or None when it is not a well-formed request."""
+def parse_rdt_request(packet: bytes) -> tuple[int, int] | None:
+    """(command, data) of a request, or None when it is not a well-formed request. The OptoForce
+    DAQ's requests and ATI's RDT requests share this layout (header 0x1234, command, data); the
+    devices only differ in what the commands mean (a sensor emulator reads them)."""
     if len(packet) != OPTO_ETH_REQUEST.size:
         return None
     header, command, data = OPTO_ETH_REQUEST.unpack(packet)

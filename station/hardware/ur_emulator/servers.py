@@ -1,9 +1,12 @@
 """Socket servers of the loopback UR controller emulator (all bound to 127.0.0.1 only).
 
 RTDE on TCP 30004, the dashboard on TCP 29999, the script port on TCP 30003 and a simulated
-OptoForce Ethernet F/T sensor on UDP 49152, plus the physics thread that steps the arm. Each
-server is a plain thread around blocking sockets with short timeouts, so `stop()` is prompt.
+F/T sensor on UDP 49152 (an OptoForce Ethernet DAQ or an ATI Net F/T's RDT), plus the physics
+thread that steps the arm. Each server is a plain thread around blocking sockets with short
+timeouts, so `stop()` is prompt.
 """
+
+from __future__ import annotations
 
 import contextlib
 import socket
@@ -12,17 +15,23 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from station.hardware.ft_drivers import (
+    ATI_CMD_SET_SOFTWARE_BIAS,
+    ATI_CMD_START_REALTIME,
+    ATI_CMD_STOP,
     OPTO_ETH_CMD_BIAS,
     OPTO_ETH_CMD_SPEED,
     OPTO_ETH_CMD_START,
     OPTO_ETH_CMD_STOP,
+    AtiNetFtConfig,
+    OptoForceEthernetConfig,
+    encode_ati_rdt_response,
     encode_optoforce_eth_response,
-    parse_optoforce_eth_request,
+    parse_rdt_request,
     wrench_to_counts,
 )
 from station.hardware.ur_emulator import rtde_protocol as rp
@@ -37,11 +46,17 @@ from station.hardware.ur_emulator.controller import (
 from station.hardware.ur_emulator.faults import FaultSpec
 
 LOOPBACK = "127.0.0.1"
+OPTOFORCE_ETHERNET = OptoForceEthernetConfig().kind
+ATI_NETFT = AtiNetFtConfig().kind
+#: The F/T wire protocols served, by the `kind` of their ft_source configurations.
+FT_PROTOCOLS = (OPTOFORCE_ETHERNET, ATI_NETFT)
 
 
 @dataclass
 class EmulatorConfig:
-    """Ports and rates of the emulator. Ports are those ur_rtde hard-codes."""
+    """Ports and rates of the emulator. The RTDE, dashboard and script ports are those ur_rtde
+    hard-codes; the F/T sensor's protocol, port and scale are those of the client's ft_source
+    (`serving`)."""
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     rtde_port: int = 30004
@@ -49,11 +64,50 @@ class EmulatorConfig:
     script_port: int = 30003
     ft_port: int = 49152
     serve_ft: bool = True
-    # OptoForce 'speed' setting: samples at 1000/speed Hz until the client sets another.
+    ft_protocol: str = OPTOFORCE_ETHERNET
+    # Samples at 1000/speed Hz: the OptoForce 'speed' setting, until the client sets another (an
+    # ATI Net F/T streams at the RDT rate set on its web page; the emulator uses this one).
     ft_speed: int = 2
     ft_counts_per_force: float = 10000.0
     ft_counts_per_torque: float = 100000.0
     verbose: bool = False
+
+    def serving(self, source: OptoForceEthernetConfig | AtiNetFtConfig) -> EmulatorConfig:
+        """This configuration, serving the sensor `source` describes: its protocol, port and
+        counts per N and N·m (a client decodes with its own, so they must be the same)."""
+        return replace(
+            self,
+            serve_ft=True,
+            ft_protocol=source.kind,
+            ft_port=source.port,
+            ft_counts_per_force=source.counts_per_force,
+            ft_counts_per_torque=source.counts_per_torque,
+        )
+
+
+def ft_request_action(protocol: str, packet: bytes) -> tuple[str, int] | None:
+    """What a request to the sensor asks for: ("start", samples; 0 = endless), ("stop", 0),
+    ("bias", 1 = tare now | 0 = bias off) or ("speed", 1000/Hz); None to ignore it. The two
+    protocols frame requests alike but differ in meaning: ATI's software bias takes no data (it
+    always tares), OptoForce's bias takes on/off, and only OptoForce has a speed command."""
+    request = parse_rdt_request(packet)
+    if request is None:
+        return None
+    command, data = request
+    if protocol == ATI_NETFT:
+        actions = {
+            ATI_CMD_START_REALTIME: ("start", data),
+            ATI_CMD_STOP: ("stop", 0),
+            ATI_CMD_SET_SOFTWARE_BIAS: ("bias", 1),
+        }
+    else:
+        actions = {
+            OPTO_ETH_CMD_START: ("start", data),
+            OPTO_ETH_CMD_STOP: ("stop", 0),
+            OPTO_ETH_CMD_BIAS: ("bias", 1 if data else 0),
+            OPTO_ETH_CMD_SPEED: ("speed", data),
+        }
+    return actions.get(command)
 
 
 def _listen_tcp(port: int) -> socket.socket:
@@ -126,6 +180,11 @@ class UrEmulator:
 
     def start(self) -> None:
         cfg = self.config
+        if cfg.serve_ft and cfg.ft_protocol not in FT_PROTOCOLS:
+            raise ValueError(
+                f"EmulatorConfig.ft_protocol = {cfg.ft_protocol!r}; accepted: "
+                + ", ".join(FT_PROTOCOLS)
+            )
         # Bind everything first so a port clash fails before any thread runs.
         listeners = [
             (_listen_tcp(cfg.rtde_port), self._serve_rtde, "rtde"),
@@ -143,7 +202,7 @@ class UrEmulator:
         self.log(
             f"UR controller {cfg.controller.controller_version} emulator on {LOOPBACK}: RTDE "
             f"{cfg.rtde_port}, dashboard {cfg.dashboard_port}, script {cfg.script_port}"
-            + (f", F/T UDP {cfg.ft_port}" if cfg.serve_ft else "")
+            + (f", F/T {cfg.ft_protocol} UDP {cfg.ft_port}" if cfg.serve_ft else "")
         )
 
     def stop(self) -> None:
@@ -350,8 +409,10 @@ class UrEmulator:
             return base_wrench_to_tcp_frame(self.arm.tcp_pose(), self.arm.tcp_force())
 
     def _serve_ft(self, sock: socket.socket) -> None:
-        """OptoForce Ethernet DAQ: stream 36-byte samples to whoever sent 'start'."""
+        """The F/T sensor: stream 36-byte records (`ft_protocol`'s) to whoever sent 'start'."""
         cfg = self.config
+        ati = cfg.ft_protocol == ATI_NETFT
+        encode = encode_ati_rdt_response if ati else encode_optoforce_eth_response
         peer = None
         remaining = 0  # samples left; 0 with endless=True means endless
         endless = False
@@ -367,17 +428,17 @@ class UrEmulator:
                     packet, address = b"", None
                 except OSError:
                     packet, address = b"", None
-                request = parse_optoforce_eth_request(packet) if packet else None
-                if request is not None:
-                    command, data = request
-                    if command == OPTO_ETH_CMD_START:
+                action = ft_request_action(cfg.ft_protocol, packet) if packet else None
+                if action is not None:
+                    kind, data = action
+                    if kind == "start":
                         peer, endless, remaining = address, data == 0, data
                         next_send = time.perf_counter()
-                    elif command == OPTO_ETH_CMD_STOP:
+                    elif kind == "stop":
                         peer = None
-                    elif command == OPTO_ETH_CMD_BIAS:
+                    elif kind == "bias":
                         bias = self._sensor_wrench() if data else np.zeros(6)
-                    elif command == OPTO_ETH_CMD_SPEED and data > 0:
+                    elif kind == "speed" and data > 0:
                         period = data / 1000.0
                 now = time.perf_counter()
                 if peer is None or now < next_send:
@@ -396,7 +457,7 @@ class UrEmulator:
                     wrench = np.full(6, np.nan)
                 counts = wrench_to_counts(wrench, cfg.ft_counts_per_force, cfg.ft_counts_per_torque)
                 with contextlib.suppress(OSError):
-                    sock.sendto(encode_optoforce_eth_response(sequence, sequence, 0, counts), peer)
+                    sock.sendto(encode(sequence, sequence, 0, counts), peer)
                 self.ft_samples_sent += 1
                 if not endless:
                     remaining -= 1
