@@ -38,10 +38,18 @@ PROTECTIVE_STOP_AT_S = 3.5
 
 
 #: The emulator's --override for each F/T source the learning test runs with (OptoForce is the
-#: scenario's own; ATI's Net F/T at its default 1e6 counts per unit, on the same port).
+#: scenario's own; ATI's Net F/T at its default 1e6 counts per unit, on the same port; the
+#: controller's TCP force, base axes, over RTDE).
 FT_OVERRIDES = {
     "optoforce_ethernet": "",
     "ati_netft": "{hardware_interface: {ft_source: !AtiNetFtConfig {}}}",
+    "rtde_tcp_force": "{hardware_interface: {ft_source: !RtdeTcpForceConfig {}}}",
+}
+#: The client's own ft_source (ft_drivers) for each.
+SOURCE_CONFIGS = {
+    "optoforce_ethernet": "OptoForceEthernetConfig",
+    "ati_netft": "AtiNetFtConfig",
+    "rtde_tcp_force": "RtdeTcpForceConfig",
 }
 
 
@@ -60,10 +68,7 @@ def _build_rig(ft_kind: str = "optoforce_ethernet"):
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
     # The harness's wide staleness limits (the emulator is not real time), so that only the
     # injected fault stops it.
-    source_config = ft.AtiNetFtConfig if ft_kind == "ati_netft" else ft.OptoForceEthernetConfig
-    source = source_config(
-        host="127.0.0.1", port=49152, stale_after_s=harness.WIDE_FT_STALE_AFTER_S
-    )
+    source = getattr(ft, SOURCE_CONFIGS[ft_kind])(stale_after_s=harness.WIDE_FT_STALE_AFTER_S)
     config = HardwareConfig(
         ft_source=source,
         stale_cycles=harness.wide_stale_cycles(1.0 / dt),
