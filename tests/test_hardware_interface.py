@@ -1093,6 +1093,26 @@ def test_per_tick_cost_on_fakes() -> None:
         ("{robot_ip: 192.168.1.10}", "robot_ip"),
         ("{ft_source: !MagicSensor {}}", "ft_source"),
         ("{ft_source: !OptoForceEthernetConfig {kind: magic}}", "ft_source.kind"),
+        (
+            "{ft_source: !OptoForceEthernetConfig {host: 192.168.1.1}}",
+            "loopback unless ft_source.allow_non_loopback",
+        ),
+        (
+            "{ft_source: !AtiNetFtConfig {host: netft.local, allow_non_loopback: true}}",
+            "ft_source.host",
+        ),
+        ("{ft_source: !AtiNetFtConfig {port: 70000}}", "ft_source.port"),
+        ("{ft_source: !AtiNetFtConfig {counts_per_force: 0.0}}", "ft_source.counts_per_force"),
+        (
+            "{ft_source: !OptoForceEthernetConfig {counts_per_torque: -1.0}}",
+            "ft_source.counts_per_torque",
+        ),
+        ("{ft_source: !OptoForceEthernetConfig {speed: 0}}", "ft_source.speed"),
+        ("{ft_source: !OptoForceEthernetConfig {filter: 9}}", "ft_source.filter"),
+        (
+            "{ft_source: !OptoForceUsbConfig {counts_per_unit: [1, 1, 1, 1, 1]}}",
+            "ft_source.counts_per_unit",
+        ),
         ("{tool: {mass: -1.0}}", "tool.mass"),
         ("{kinematics: {joint_offsets: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]}}", "joint_offsets"),
         ("{safety: {max_force: 0.0}}", "safety.max_force"),

@@ -185,8 +185,24 @@ def _check_vector(name: str, value: object, size: int) -> None:
         raise _error(name, value, f"{size} finite numbers")
 
 
+def _is_int(value: object, low: int, high: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+
+
+def _check_address(name: str, host: object, allowed: bool, allow_field: str, what: str) -> None:
+    """An IP address or 'localhost', and loopback unless `allow_field` is true."""
+    if host != "localhost":
+        try:
+            ipaddress.ip_address(host)  # type: ignore[arg-type]
+        except ValueError:
+            raise _error(name, host, "an IPv4/IPv6 address or 'localhost'") from None
+    if not is_loopback(host) and not allowed:  # type: ignore[arg-type]
+        raise _error(name, host, f"loopback unless {allow_field} is true (a real {what})")
+
+
 def validate_ft_source(config: object) -> None:
-    """The F/T source must be one of the tagged configs with its own `kind`."""
+    """The F/T source must be one of the tagged configs with its own `kind`, and its fields
+    usable: checked here at load time, not when the run has already connected to the arm."""
     kinds = ", ".join(FT_KINDS.values())
     expected = FT_KINDS.get(type(config))
     kind = getattr(config, "kind", type(config).__name__)
@@ -195,6 +211,30 @@ def validate_ft_source(config: object) -> None:
     stale = getattr(config, "stale_after_s", None)
     if not (_number(stale) and 0 < stale <= 1.0):  # type: ignore[operator]
         raise _error("ft_source.stale_after_s", stale, "0-1 s (> 0)")
+    if isinstance(config, OptoForceEthernetConfig | AtiNetFtConfig):
+        _check_address(
+            "ft_source.host",
+            config.host,
+            config.allow_non_loopback,
+            "ft_source.allow_non_loopback",
+            "sensor",
+        )
+        if not _is_int(config.port, 1, 65535):
+            raise _error("ft_source.port", config.port, "an int 1-65535")
+        for name, unit in (("counts_per_force", "N"), ("counts_per_torque", "N·m")):
+            value = getattr(config, name)
+            if not (_number(value) and value > 0):
+                raise _error(f"ft_source.{name}", value, f"counts per {unit} > 0 (calibration)")
+    if isinstance(config, OptoForceEthernetConfig):
+        if config.speed is not None and not _is_int(config.speed, 1, 1000):
+            raise _error("ft_source.speed", config.speed, "null or an int 1-1000 (1000/speed Hz)")
+        if config.filter is not None and not _is_int(config.filter, 0, 6):
+            raise _error("ft_source.filter", config.filter, "null or an int 0-6")
+    if isinstance(config, OptoForceUsbConfig):
+        scales = config.counts_per_unit
+        _check_vector("ft_source.counts_per_unit", scales, 6)
+        if any(v <= 0 for v in scales):
+            raise _error("ft_source.counts_per_unit", scales, "6 counts per unit > 0")
 
 
 def validate_hardware_config(config: HardwareConfig) -> None:
@@ -202,14 +242,9 @@ def validate_hardware_config(config: HardwareConfig) -> None:
     field."""
     if not isinstance(config, HardwareConfig):
         raise HardwareConfigError(f"expected a HardwareConfig, got {type(config).__name__}")
-    ip = config.robot_ip
-    if ip != "localhost":
-        try:
-            ipaddress.ip_address(ip)
-        except ValueError:
-            raise _error("robot_ip", ip, "an IPv4/IPv6 address or 'localhost'") from None
-    if not is_loopback(ip) and not config.allow_non_loopback:
-        raise _error("robot_ip", ip, "loopback unless allow_non_loopback is true (a real robot)")
+    _check_address(
+        "robot_ip", config.robot_ip, config.allow_non_loopback, "allow_non_loopback", "robot"
+    )
     if config.controller_rate_hz not in CONTROLLER_RATES_HZ:
         raise _error("controller_rate_hz", config.controller_rate_hz, "125 (CB3) or 500 (e-Series)")
     _check_range("servoj_lookahead_s", config.servoj_lookahead_s, *LOOKAHEAD_RANGE_S, " s")
