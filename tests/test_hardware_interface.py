@@ -13,6 +13,7 @@ Two kinds:
 
 import dataclasses
 import json
+import math
 import os
 import re
 import sys
@@ -513,6 +514,12 @@ class FakeControl:
     def stopScript(self):  # noqa: N802
         return self._call("stopScript")
 
+    def initPeriod(self):  # noqa: N802
+        return 0.0
+
+    def waitPeriod(self, _t_cycle):  # noqa: N802
+        return None
+
     def isConnected(self):  # noqa: N802
         return self.receive.connected
 
@@ -555,6 +562,7 @@ class FakeRig:
         config: HardwareConfig | None = None,
         fake_ft: bool = True,
         max_data_delay_s: float = 1.0,
+        ft_fake: "FakeFt | None" = None,
     ) -> None:
         # The fake controller's clock advances per read, not in real time, so the data-delay
         # check would take every pause between ticks for late data: widest limit by default.
@@ -564,7 +572,7 @@ class FakeRig:
         self.receive = FakeReceive()
         self.receive.step = self.config.control_period_s  # streams at the configured rate
         self.control = FakeControl(self.receive)
-        self.ft = FakeFt()
+        self.ft = ft_fake or FakeFt()
 
         def factory(cfg, control, receive):
             return self.ft if fake_ft else hi.make_ft_for(cfg, control, receive)
@@ -587,6 +595,62 @@ class FakeRig:
 
     def output(self, name: str) -> np.ndarray:
         return self.interface.GetOutputPort(name).Eval(self.context).copy()
+
+
+class SwitchingFt(FakeFt):
+    """A FakeFt reading `first`, then `later` from the n-th read after `switch_after(n)`."""
+
+    def __init__(self, first: ft.FtSample, later: ft.FtSample) -> None:
+        super().__init__()
+        self.reads, self.switch_at, self.sample, self.later = 0, math.inf, first, later
+
+    def switch_after(self, n: int) -> None:
+        self.switch_at = self.reads + n
+
+    def latest(self) -> ft.FtSample:
+        self.reads += 1
+        return self.later if self.reads >= self.switch_at else self.sample
+
+
+def _ft(wrench: list[float]) -> ft.FtSample:
+    return ft.FtSample(0.0, 1, 0, np.array(wrench, dtype=float), True)
+
+
+#: An untared sensor's offset: a move watches the change from its start, not the reading.
+OFFSET = [20.0, -5.0, 30.0, 0.4, 0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("after", "later", "why"),
+    [
+        (5, _ft([20.0, -5.0, 18.0, 0.4, 0.0, 0.0]), "contact: the F/T force changed by 12.0 N"),
+        (5, _ft([20.0, -5.0, 30.0, 0.4, 0.0, 1.5]), "torque by 1.50 N·m"),
+        (5, ft.invalid_sample(0.0, "stale"), "F/T stale during the move"),
+        (1, ft.invalid_sample(0.0, "no sample yet"), "F/T no sample yet at the move's start"),
+    ],
+)
+def test_a_move_stops_on_contact_or_a_blind_sensor(
+    after: int, later: ft.FtSample, why: str
+) -> None:
+    rig = FakeRig(ft_fake=SwitchingFt(_ft(OFFSET), later))
+    rig.ft.switch_after(after)  # counted from the move's first read
+    sent_before = rig.control.names().count("servoJ")
+    result = rig.interface.move_to(HOME + 0.3)
+    sent = rig.control.names().count("servoJ") - sent_before
+    assert not result.ok and why in result.why, result
+    assert rig.interface.driver.stopped and why in rig.interface.driver.stop_reason
+    assert "servoStop" in rig.control.names()
+    # The move's first read is its start; every tick reads once before its servoJ, so the
+    # tick that sees the change sends nothing more.
+    assert sent == max(after - 2, 0), sent
+
+
+def test_a_move_ignores_the_sensor_s_offset_and_changes_within_the_limits() -> None:
+    # 7.2 N and 0.5 N·m of change (an uncompensated tool weight turning, say): limits 10 and 1.
+    rig = FakeRig(ft_fake=SwitchingFt(_ft(OFFSET), _ft([26.0, -5.0, 34.0, 0.4, 0.5, 0.0])))
+    rig.ft.switch_after(3)
+    result = rig.interface.move_to(HOME + 0.3)
+    assert result.ok and not rig.interface.driver.stopped, result
 
 
 def test_ports_are_exactly_the_station_contract() -> None:

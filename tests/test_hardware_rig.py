@@ -159,6 +159,27 @@ def client_fault() -> dict:
         rig.close()
 
 
+def client_collide() -> dict:
+    """One iteration with the switch box 10 mm nearer than the client's scenario puts it (the
+    emulator's own scenario is shifted): the homing move runs into the button."""
+    from station.iteration_runner import IterationRunner
+
+    rig = _build_rig()
+    try:
+        runner = IterationRunner(rig, halt=rig.halt)
+        result = runner.run(1)
+        driver = rig.interface.driver
+        return {
+            "aborted": result.aborted,
+            "message": rig.status_fault(runner.context),
+            "stopped": driver.stopped,
+            "stop_reason": driver.stop_reason,
+            "homing": [[h.ok, h.why] for h in rig.homing_log],
+        }
+    finally:
+        rig.close()
+
+
 CLIENTS = {
     name.removeprefix("client_"): fn
     for name, fn in dict(globals()).items()
@@ -238,6 +259,26 @@ def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> 
     assert "protective" in result["message"], result
     assert result["aborted"] == [1] and len(result["rmse"]["position"]) == 2, result
     assert len(result["homing"]) == 2, result  # homed before the two iterations run
+
+
+#: The emulated switch box, its panel 10 mm higher than the shipped scenario's (the press axis
+#: is -z): the model's start pose, 2 mm above the modeled button cap, is 8 mm into the real one.
+BOX_NEARER = "{switch_box: {xyz_m: [-0.45, 0.0, 0.01]}}"
+
+
+def test_a_homing_move_that_runs_into_the_box_stops_at_contact() -> None:
+    with emulator_process(override=BOX_NEARER) as log:
+        result = run_client("collide", log)
+    assert result["stopped"] and "move: contact" in result["stop_reason"], result
+    assert "switch_box" in result["stop_reason"], result  # says what to check
+    assert result["homing"][-1][0] is False and "contact" in result["homing"][-1][1], result
+    assert result["aborted"] == [0], result  # nothing ran, nothing learned
+    assert result["message"].startswith("hardware stopped (move: contact"), result  # the cause
+    # Stopped at the first tick past the limit (the force jumps by several N a tick once the
+    # button, 4.3 mm of travel and 4.7 N at its end, bottoms out), not held against the stop:
+    # without the check the move pushed on for its 2 s settle time ("not settled").
+    change = float(result["stop_reason"].split("changed by ", 1)[1].split(" N", 1)[0])
+    assert 10.0 < change < 30.0, result["stop_reason"]
 
 
 # ======================================================================= approach path (pure)

@@ -376,13 +376,22 @@ def make_ft_for(config: HardwareConfig, control: object, receive: object) -> ft.
 
 @dataclass
 class MoveConfig:
-    """A slow joint move streamed as servoJ (`UrRtdeDriver.move_to`): rad, rad/s, s."""
+    """A slow joint move streamed as servoJ (`UrRtdeDriver.move_to`): rad, rad/s, s, N, N·m.
+
+    A move touches nothing (it ends start_gap_m short of the switch): a change of the
+    compensated F/T force or torque since the move's start beyond `max_force_change_N` /
+    `max_torque_change_Nm` is a collision, and so is a move the sensor cannot watch (an invalid
+    or stale sample). Either runs the stop sequence. The change, not the reading, so that an
+    untared sensor's offset does not count; the limits leave room for an uncompensated tool
+    weight turning with the wrist (0.35 kg: up to 7 N)."""
 
     max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
     min_duration_s: float = 0.2
     settle_tolerance_rad: float = 1e-3
     settle_speed_rad_s: float = 1e-2
     settle_timeout_s: float = 2.0
+    max_force_change_N: float = 10.0
+    max_torque_change_Nm: float = 1.0
 
 
 @dataclass
@@ -935,7 +944,8 @@ class UrRtdeDriver(LeafSystem):
         """Stream a minimum-jerk servoJ move from the measured joints to `q_model` (model joints:
         the calibration offsets are removed as for every command), then hold until settled.
         Only between episodes (no tick runs); the idle keeper waits on the I/O lock meanwhile.
-        A controller fault or a refused servoJ runs the stop sequence (never resumes)."""
+        A controller fault, a refused servoJ, or contact or a blind sensor (MoveConfig) runs the
+        stop sequence (never resumes)."""
         move = move or MoveConfig()
         dt = self._dt
         target = np.asarray(q_model, dtype=float) - self._offsets
@@ -953,13 +963,20 @@ class UrRtdeDriver(LeafSystem):
             duration = max(move.min_duration_s, 1.875 * distance / move.max_joint_speed)
             n_move = int(math.ceil(duration / dt))
             n_max = n_move + int(math.ceil(move.settle_timeout_s / dt))
-            why, error = "", math.nan
+            error = math.nan
+            start_wrench, why = self._move_wrench(receive)
+            if why:
+                why = f"{why} at the move's start"
             t_cycle = None
             for k in range(1, n_max + 1):
+                if why:
+                    break
                 if t_cycle is not None:
                     control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
                 t_cycle = control.initPeriod()  # type: ignore[attr-defined]
-                why = controller_fault(receive, control)
+                why = controller_fault(receive, control) or self._move_contact(
+                    receive, start_wrench, move
+                )
                 if why:
                     break
                 s = min(k / n_move, 1.0)
@@ -990,6 +1007,40 @@ class UrRtdeDriver(LeafSystem):
                 self.stop(f"move: {why}")
             self._last_io = self._clock()
         return MoveResult(not why, time.perf_counter() - started, distance, error, why)
+
+    def _move_wrench(self, receive: object) -> tuple[np.ndarray, str]:
+        """The compensated F/T wrench now (sensor frame), or NaN and why it cannot be trusted."""
+        sample = self._ft.latest()  # type: ignore[union-attr]
+        if not sample.valid:
+            return np.full(6, np.nan), f"F/T {sample.reason}"
+        R_BT = None
+        if self._needs_pose:
+            pose = np.asarray(receive.getActualTCPPose(), dtype=float)  # type: ignore[attr-defined]
+            R_BT = rotation_from_rotvec(pose[3:])
+        wrench = environment_wrench(
+            sample,
+            self._base_axes,
+            R_BT,
+            self._R_TS,
+            self._tool,
+            self._R_BS_at_bias,  # type: ignore[arg-type]
+        )
+        return wrench, ""
+
+    def _move_contact(self, receive: object, start: np.ndarray, move: MoveConfig) -> str:
+        """'' while the move touches nothing, else the collision or the blind sensor."""
+        wrench, why = self._move_wrench(receive)
+        if why:
+            return f"{why} during the move"
+        force = float(np.linalg.norm(wrench[:3] - start[:3]))
+        torque = float(np.linalg.norm(wrench[3:] - start[3:]))
+        if force > move.max_force_change_N or torque > move.max_torque_change_Nm:
+            return (
+                f"contact: the F/T force changed by {force:.1f} N and the torque by {torque:.2f} "
+                f"N·m (limits {move.max_force_change_N:g}, {move.max_torque_change_Nm:g}); is the "
+                "switch box where the scenario's switch_box puts it?"
+            )
+        return ""
 
     # ---------------------------------------------------------------- F/T bias
 
@@ -1116,14 +1167,16 @@ class HardwareInterface(Diagram):
     def fault_message(self, root: Context) -> str:
         """'' while fine; else one line (the supervisor's trip and the driver's stop reason), for
         a rig's `status_fault`. `root` is the context of this Diagram or of one containing it."""
-        parts = []
-        supervisor_context = self.supervisor.GetMyContextFromRoot(root)
-        message = self.supervisor.fault_message(supervisor_context)
-        if message:
-            parts.append(message)
-        if self.driver.stopped:
-            parts.append(f"hardware stopped ({self.driver.stop_reason})")
-        text = "; ".join(parts)
+        message = self.supervisor.fault_message(self.supervisor.GetMyContextFromRoot(root))
+        reason = self.driver.stop_reason
+        if not self.driver.stopped:
+            text = message
+        elif message and reason.startswith(message):
+            text = f"{message}; hardware stopped"  # the rig halted the arm on this trip
+        else:
+            # The driver stopped on its own (a controller fault, a homing move): the cause comes
+            # first; a trip that followed only lists the stopped arm's flags.
+            text = "; ".join(part for part in (f"hardware stopped ({reason})", message) if part)
         return text + self._dry_run_hint(text)
 
     def _dry_run_hint(self, message: str) -> str:
