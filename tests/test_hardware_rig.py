@@ -9,6 +9,7 @@ emulator is always terminated (then killed) when the block ends.
 """
 
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -279,6 +280,21 @@ def test_a_homing_move_that_runs_into_the_box_stops_at_contact() -> None:
     # without the check the move pushed on for its 2 s settle time ("not settled").
     change = float(result["stop_reason"].split("changed by ", 1)[1].split(" N", 1)[0])
     assert 10.0 < change < 30.0, result["stop_reason"]
+
+
+def test_locate_switch_box_measures_the_emulated_box() -> None:
+    # The emulated arm waits at its own task's start pose: start_gap_m (2 mm) short of the real
+    # (emulated) button, so that is the standoff. The model is 10 mm off.
+    command = [PYTHON, "-m", "apps.locate_switch_box", "--scenario", SCENARIO, "--standoff-m",
+               "0.002"]  # fmt: skip
+    with emulator_process(override=BOX_NEARER):
+        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert "10.00 mm short of the modeled device along the press axis" in lines[0], lines
+    assert "0.00 mm across it; tilt 0.0 deg" in lines[0], lines
+    assert lines[1].endswith('"{switch_box: {xyz_m: [-0.45, 0, 0.01]}}"'), lines
+    assert len(lines) == 2, lines  # no warning
 
 
 # ======================================================================= approach path (pure)

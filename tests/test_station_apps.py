@@ -15,9 +15,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from apps import record_reference, reproduce, run_task
+from apps import locate_switch_box, record_reference, reproduce, run_task
 from apps.cli import run_main
 from station.episode_recording import MeshcatReplays, SwitchEventLog, quiet_meshcat, switch_events
 from station.experiment import STATION_REFERENCES_DIR, load_station_reference
@@ -293,6 +294,63 @@ def test_bad_input_is_one_line_and_exit_2(
         assert name in err, err
     assert not out.exists()  # nothing written
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv,names",
+    [
+        (["--scenario", PRESS, "--standoff-m", "0.5"], ["--standoff-m", "0-0.05"]),
+        (["--scenario", PRESS, "--override", "{hardware_interface: {robot_ip: 10.1.2.3}}"],
+         ["press_auto_reset.yaml", "hardware_interface.robot_ip", "allow_non_loopback"]),
+        (["--scenario", PRESS, "--override",
+          "{hardware_interface: {robot_ip: 127.0.0.2, connect_timeout_s: 0.2}}"],
+         ["robot_ip 127.0.0.2", "port 30004", "emulate_ur"]),
+        (["--scenario", "nowhere.yaml"], ["nowhere.yaml", "not found"]),
+    ],
+)  # fmt: skip
+def test_locate_switch_box_bad_input_is_one_line_and_exit_2(
+    argv: list[str], names: list[str], capsys: pytest.CaptureFixture
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(locate_switch_box.PROG, lambda: locate_switch_box.main(argv))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for name in names:
+        assert name in err, err
+
+
+def test_placement_error_reads_a_known_offset_back() -> None:
+    from station.hardware.placement import placement_error
+    from station.sim_station import (
+        make_controller_plant,
+        solve_positions,
+        start_positions,
+        task_frames,
+        tip_target,
+    )
+
+    scenario = load_scenario("press_auto_reset")
+    frames = task_frames(scenario)
+    plant, _, tool = make_controller_plant()
+    at_device = tip_target(frames, 0.0, axial_m=0.0)
+    shift = np.array([0.003, -0.002, 0.004])  # the real device, against the model's
+    standoff = 0.0015  # and a shim between it and the tool end
+    X = RigidTransform(
+        at_device.rotation() @ RotationMatrix.MakeZRotation(np.radians(5.0)),
+        at_device.translation() + shift - standoff * at_device.rotation().col(2),
+    )
+    q = solve_positions(plant, tool, frames.tip_frame, X, seed=start_positions(scenario))
+    error = placement_error(scenario, q, standoff)
+    np.testing.assert_allclose(error.offset_W_m, shift, atol=1e-7)
+    axis = at_device.rotation().col(2)
+    assert error.axial_m == pytest.approx(shift @ axis, abs=1e-7)
+    assert error.lateral_m == pytest.approx(np.linalg.norm(shift - (shift @ axis) * axis), abs=1e-7)
+    assert error.tilt_deg == pytest.approx(0.0, abs=1e-3)
+    assert error.turn_deg == pytest.approx(5.0, abs=1e-3)
+    moved = apply_overrides(scenario, f"{{switch_box: {{xyz_m: {error.switch_box_xyz_m}}}}}")
+    assert placement_error(moved, q, standoff).lateral_m < 1e-5  # the model is there now
+    assert abs(placement_error(moved, q, standoff).axial_m) < 1e-5
 
 
 def test_command_line_error_is_one_line() -> None:

@@ -314,9 +314,8 @@ def first_line(err: BaseException) -> str:
 Connector = Callable[[HardwareConfig], tuple[object, object]]
 
 
-def connect_ur_rtde(config: HardwareConfig) -> tuple[object, object]:
-    """(control, receive) ur_rtde interfaces, or HardwareConnectionError with one line."""
-    probe_reachable(config.robot_ip, (RTDE_PORT, DASHBOARD_PORT), config.connect_timeout_s)
+def _import_ur_rtde() -> tuple[object, object]:
+    """The rtde_control and rtde_receive modules, or one line saying how to install them."""
     try:
         import rtde_control
         import rtde_receive
@@ -324,17 +323,28 @@ def connect_ur_rtde(config: HardwareConfig) -> tuple[object, object]:
         raise HardwareConnectionError(
             "ur_rtde is not installed; pip install 'ur-rtde==1.6.5' (extra 'hardware')"
         ) from None
+    return rtde_control, rtde_receive
+
+
+def _receive_interface(rtde_receive: object, config: HardwareConfig) -> object:
+    return rtde_receive.RTDEReceiveInterface(  # type: ignore[attr-defined]
+        config.robot_ip,
+        config.controller_rate_hz,
+        [],
+        False,
+        config.rtde_flags.upper_range_registers,
+        config.rt_priority,
+    )
+
+
+def connect_ur_rtde(config: HardwareConfig) -> tuple[object, object]:
+    """(control, receive) ur_rtde interfaces, or HardwareConnectionError with one line."""
+    probe_reachable(config.robot_ip, (RTDE_PORT, DASHBOARD_PORT), config.connect_timeout_s)
+    rtde_control, rtde_receive = _import_ur_rtde()
     receive = control = None
     try:
-        receive = rtde_receive.RTDEReceiveInterface(
-            config.robot_ip,
-            config.controller_rate_hz,
-            [],
-            False,
-            config.rtde_flags.upper_range_registers,
-            config.rt_priority,
-        )
-        control = rtde_control.RTDEControlInterface(
+        receive = _receive_interface(rtde_receive, config)
+        control = rtde_control.RTDEControlInterface(  # type: ignore[attr-defined]
             config.robot_ip,
             config.controller_rate_hz,
             rtde_flag_bits(config.rtde_flags),
@@ -343,11 +353,42 @@ def connect_ur_rtde(config: HardwareConfig) -> tuple[object, object]:
         )
     except RuntimeError as err:
         if receive is not None:
-            receive.disconnect()
+            receive.disconnect()  # type: ignore[attr-defined]
         raise HardwareConnectionError(
             f"robot_ip {config.robot_ip}: ur_rtde could not connect: {first_line(err)}"
         ) from None
     return control, receive
+
+
+def read_joint_positions(config: HardwareConfig, samples: int = 25) -> np.ndarray:
+    """The arm's joint angles now as the model has them (calibration offsets added), the mean of
+    `samples` packages, read over RTDE without the control interface: no script is uploaded,
+    nothing can move, so it may run while the arm is in freedrive or jogged on the pendant."""
+    probe_reachable(config.robot_ip, (RTDE_PORT,), config.connect_timeout_s)
+    _, rtde_receive = _import_ur_rtde()
+    try:
+        receive = _receive_interface(rtde_receive, config)
+    except RuntimeError as err:
+        raise HardwareConnectionError(
+            f"robot_ip {config.robot_ip}: ur_rtde could not connect: {first_line(err)}"
+        ) from None
+    try:
+        readings, stamp = [], None
+        deadline = time.monotonic() + max(1.0, 4 * samples / config.controller_rate_hz)
+        while len(readings) < samples and time.monotonic() < deadline:
+            now = receive.getTimestamp()  # type: ignore[attr-defined]
+            if now != stamp:
+                stamp = now
+                readings.append(receive.getActualQ())  # type: ignore[attr-defined]
+            time.sleep(0.5 / config.controller_rate_hz)
+    finally:
+        receive.disconnect()  # type: ignore[attr-defined]
+    if len(readings) < samples:
+        raise HardwareConnectionError(
+            f"robot_ip {config.robot_ip}: {len(readings)} of {samples} RTDE packages arrived"
+        )
+    offsets = np.asarray(config.kinematics.joint_offsets, dtype=float)
+    return np.mean(np.asarray(readings, dtype=float), axis=0) + offsets
 
 
 def make_ft_for(config: HardwareConfig, control: object, receive: object) -> ft.FtSource:
