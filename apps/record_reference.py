@@ -1,7 +1,7 @@
-"""Record a task's reference on the simulated station: a demonstration in position control.
+"""Record a task's reference by demonstration in position control, on the station or the UR5.
 
     python -m apps.record_reference --scenario station/scenarios/<task>.yaml --out FILE \
-        [--slowdown S] [--repeats N] [--cutoff HZ] [--override YAML]
+        [--slowdown S] [--repeats N] [--cutoff HZ] [--override YAML] [--hardware]
 
 Plays the task's stroke in pure position control through the switch — at the task's own timing
 by default (--slowdown 1: a demonstration at the operating speed, as the paper's are, so the
@@ -24,10 +24,20 @@ The shipped station references (models/tasks/station/README.md) were written wit
 a single stroke played 4x slower (--slowdown 4 --repeats 1 --cutoff 8): at the operating speed
 its force no longer matched its position, and the 8 Hz filter smeared the contact onsets, which
 capped the force tracking any learner could reach on the station.
+
+--hardware plays the same stroke on the scenario's UR5 (hardware_interface; a dry run against
+`python -m apps.emulate_ur --scenario FILE`), as the paper recorded its references on the
+real switches: before each stroke the arm homes to the start pose and the sensor is tared
+there, the safety supervisor watches as in every trial, and the run's `run_task --hardware`
+then tracks the real switch's own force curve rather than the simulated one
+(station/hardware_rig.py, hardware_demonstration_reference). The robot shows no switch state,
+so each stroke's peak force and depth are printed instead of the station's check that the
+switch operated. A fault stops the arm, writes nothing and exits with code 3.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 import sys
 import time
@@ -35,9 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
-from apps.cli import Parser, positive_float, run_main
+from apps.cli import FAULT_EXIT, Parser, positive_float, run_main
+from station.hardware_rig import HardwareDemonstrationFault, hardware_demonstration_reference
 from station.reference_recording import write_recording
-from station.scenario import load_scenario, scenario_path
+from station.scenario import Scenario, load_scenario, scenario_path, validate_scenario
 from station.station_rig import DemonstrationError, demonstration_reference, save_reference_csv
 from station.tasks import TaskError
 
@@ -61,6 +72,9 @@ def parse_args(argv: list[str] | None = None):
         help="low-pass corner in Hz (default: the scenario's F/T sensor low-pass)",
     )
     parser.add_argument("--override", default="", help='YAML, e.g. "{switch_preset: datasheet}"')
+    parser.add_argument(
+        "--hardware", action="store_true", help="demonstrate on the scenario's UR5 instead"
+    )
     args = parser.parse_args(argv)
     if args.slowdown < 1.0:
         parser.error(f"--slowdown: got {args.slowdown}, accepted a number >= 1")
@@ -71,20 +85,43 @@ def parse_args(argv: list[str] | None = None):
     return args
 
 
+def _on_robot(scenario: Scenario, args, cutoff: float) -> np.ndarray:
+    """The demonstrations on the UR5 of the scenario, each one's peak force and depth printed."""
+
+    def report(i: int, measured: np.ndarray) -> None:
+        f, x = measured[:, 2], measured[:, 1]
+        print(f"demonstration {i + 1}/{args.repeats}: peak |f| {np.abs(f).max():.4g},"
+              f" x in [{x.min():.4g}, {x.max():.4g}]", flush=True)  # fmt: skip
+
+    return hardware_demonstration_reference(
+        scenario, scenario.hardware_interface, args.slowdown, cutoff, args.repeats, report
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     scenario = load_scenario(args.scenario, args.override)
+    where = str(scenario_path(args.scenario))
+    if args.override:
+        where += f" (override {args.override!r})"
+    if args.hardware:
+        # Checked as a hardware run checks it (the robot_ip rule, rate against period).
+        scenario = validate_scenario(dataclasses.replace(scenario, hardware=True), where)
     limit = 0.5 * args.slowdown / scenario.control_period_s
     cutoff = args.cutoff or scenario.ft_sensor.lowpass_cutoff_hz or 8.0
     if cutoff >= limit:
         Parser(prog=PROG).error(f"--cutoff: got {cutoff}, accepted (0, {limit:g}) Hz")
     start = time.perf_counter()
     try:
-        table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
+        if args.hardware:
+            table = _on_robot(scenario, args, cutoff)
+        else:
+            table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
     except DemonstrationError as error:
-        where = scenario_path(args.scenario)
-        raise TaskError(f"{where}{f' (override {args.override!r})' if args.override else ''}:"
-                        f" {error}; nothing written") from None  # fmt: skip
+        raise TaskError(f"{where}: {error}; nothing written") from None
+    except HardwareDemonstrationFault as fault:
+        sys.stderr.write(f"{PROG}: stopped: {fault}; nothing written\n")
+        return FAULT_EXIT
     save_reference_csv(table, str(args.out))
     given = sys.argv[1:] if argv is None else argv
     command = shlex.join(["python", "-m", f"apps.{PROG}", *given])

@@ -23,17 +23,24 @@ controller rate under the driver's I/O lock, so the idle watchdog keeper waits m
 fault seen while homing runs the interface's stop sequence. After a stop nothing moves again:
 the episode is aborted by `status_fault` (the latched fault), the learner is not updated, and
 an operator must reconnect (`run_task --resume`).
+
+Demonstrations (`hardware_demonstration_reference`, apps.record_reference --hardware): the
+task's stroke in position control through the same adapter (`build_hardware_stroke_rig`, the
+station's scripted rig on the robot), from the start pose, homed and tared likewise, the
+supervisor watching; averaged and filtered as the station's demonstrations are.
 """
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from station.hardware.config import HardwareConfig
 from station.hardware.interface import (
@@ -51,7 +58,13 @@ from station.sim_station import (
     switch_box_pose,
     task_frames,
 )
-from station.station_rig import connect_adapter, make_task_adapter
+from station.station_rig import (
+    StrokeSource,
+    average_demonstrations,
+    connect_adapter,
+    demonstration_stroke,
+    make_task_adapter,
+)
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
 from systems.task_axis import TaskAxisAdapter
@@ -107,8 +120,51 @@ class ApproachPlanner:
         return [self._lifted(q_now), self.q_above_start, self.q_start]
 
 
+class _StartPose:
+    """Bringing the arm to the task's start pose before a run (both hardware rigs); the rig
+    provides interface, planner, homing, homing_log, bias_each_episode and bias_log."""
+
+    interface: HardwareInterface
+    planner: ApproachPlanner
+    homing: MoveConfig
+    homing_log: list[MoveResult]
+    bias_each_episode: bool
+    bias_log: list[tuple[bool, str]]
+
+    def _to_start_pose(self, root: Context) -> None:
+        """Connect (first time), home along the planner's path, tare there and reset the
+        supervisor; after a stop nothing moves and the supervisor keeps its latch."""
+        driver = self.interface.driver
+        if not driver.stopped:
+            driver.connect()
+            for q in self.planner.path(self.interface.measured_positions()):
+                self.homing_log.append(self.interface.move_to(q, self.homing))
+                if driver.stopped:
+                    break
+        if self.bias_each_episode and not driver.stopped:
+            context = driver.GetMyMutableContextFromRoot(root)
+            self.bias_log.append(driver.bias_ft(context, in_contact=False))
+        if not driver.stopped:
+            supervisor = self.interface.supervisor
+            supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
+
+    def status_fault(self, root: Context) -> str:
+        """'' while fine, else the interface's fault message (supervisor trip, driver stop)."""
+        return self.interface.fault_message(root)
+
+    def halt(self, root: Context) -> None:
+        """Stop the arm now (the stop sequence, once) because of the current fault: the
+        runner ends the episode at the step a fault appears, so a supervisor trip must not wait
+        for the driver's next tick to stop the arm."""
+        self.interface.driver.stop(self.status_fault(root) or "halted")
+
+    def close(self) -> None:
+        """Stop sequence (servoStop → stopScript → disconnect) if still connected."""
+        self.interface.close()
+
+
 @dataclass
-class HardwareRig:
+class HardwareRig(_StartPose):
     """The learning loop on the hardware interface, with what the iteration runner needs."""
 
     diagram: Diagram
@@ -135,36 +191,10 @@ class HardwareRig:
         """Connect (first time), bring the arm back to the start pose, reset the supervisor,
         the adapter's IK and the admittance; the learner's state is untouched. After a stop
         nothing moves and the supervisor keeps its latch (never auto-resume)."""
-        driver = self.interface.driver
-        if not driver.stopped:
-            driver.connect()
-            for q in self.planner.path(self.interface.measured_positions()):
-                self.homing_log.append(self.interface.move_to(q, self.homing))
-                if driver.stopped:
-                    break
-        if self.bias_each_episode and not driver.stopped:
-            context = driver.GetMyMutableContextFromRoot(root)
-            self.bias_log.append(driver.bias_ft(context, in_contact=False))
-        if not driver.stopped:
-            supervisor = self.interface.supervisor
-            supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
+        self._to_start_pose(root)
         self.adapter.reset(root, self.q_start)
         self.admittance.GetMyMutableContextFromRoot(root).SetDiscreteState(np.zeros(2))
         self.episode_started_at.append(time.perf_counter())
-
-    def status_fault(self, root: Context) -> str:
-        """'' while fine, else the interface's fault message (supervisor trip, driver stop)."""
-        return self.interface.fault_message(root)
-
-    def halt(self, root: Context) -> None:
-        """Stop the arm now (the stop sequence, once) because of the current fault: the
-        runner ends the episode at the step a fault appears, so a supervisor trip must not wait
-        for the driver's next tick to stop the arm."""
-        self.interface.driver.stop(self.status_fault(root) or "halted")
-
-    def close(self) -> None:
-        """Stop sequence (servoStop → stopScript → disconnect) if still connected."""
-        self.interface.close()
 
 
 def build_hardware_rig(
@@ -229,3 +259,116 @@ def build_hardware_rig(
         planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
         homing=homing or MoveConfig(),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Demonstrations on the robot (apps.record_reference --hardware)
+# --------------------------------------------------------------------------------------------
+
+
+class HardwareDemonstrationFault(RuntimeError):
+    """A demonstration on the robot ended on a fault (the arm is stopped; nothing is kept)."""
+
+
+@dataclass
+class HardwareStrokeRig(_StartPose):
+    """The hardware interface and the task's adapter under an open-loop stroke (a demonstration
+    in position control, the station's `build_scripted_rig` on the robot), homed and tared
+    before every run as the learning rig is; logs `measured` and `command`."""
+
+    diagram: Diagram
+    adapter: TaskAxisAdapter
+    interface: HardwareInterface
+    loggers: dict[str, VectorLogSink]
+    duration_s: float
+    q_start: np.ndarray
+    planner: ApproachPlanner
+    homing: MoveConfig = field(default_factory=MoveConfig)
+    homing_log: list[MoveResult] = field(default_factory=list)
+    bias_each_episode: bool = True
+    bias_log: list[tuple[bool, str]] = field(default_factory=list)
+
+    def start_episode(self, root: Context) -> None:
+        self._to_start_pose(root)
+        self.adapter.reset(root, self.q_start)
+
+
+def build_hardware_stroke_rig(
+    scenario: Scenario,
+    samples: np.ndarray,
+    config: HardwareConfig,
+    homing: MoveConfig | None = None,
+    approach: ApproachConfig | None = None,
+) -> HardwareStrokeRig:
+    """The robot of `config` playing the stroke `samples` ((n + 1, 3) [t, x, v] at the control
+    period) through the task's adapter, the safety supervisor watching as in every trial."""
+    dt = scenario.control_period_s
+    q_start = start_positions(scenario)
+    interface = MakeHardwareInterface(config)
+    adapter = make_task_adapter(scenario, task_frames(scenario))
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("hardware", interface)
+    builder.AddNamedSystem("task_axis", adapter)
+    connect_adapter(builder, interface, adapter)
+    stroke = builder.AddNamedSystem("stroke", StrokeSource(samples, dt))
+    builder.Connect(stroke.get_output_port(), adapter.GetInputPort("command"))
+    ports = {"measured": adapter.GetOutputPort("measured"), "command": stroke.get_output_port()}
+    loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
+    return HardwareStrokeRig(
+        diagram=builder.Build(),
+        adapter=adapter,
+        interface=interface,
+        loggers=loggers,
+        duration_s=float(samples[-1, 0]),
+        q_start=q_start,
+        planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
+        homing=homing or MoveConfig(),
+    )
+
+
+def hardware_demonstration_reference(
+    scenario: Scenario,
+    config: HardwareConfig,
+    slowdown: float,
+    cutoff_hz: float,
+    repeats: int,
+    on_demonstration: Callable[[int, np.ndarray], None] | None = None,
+) -> np.ndarray:
+    """(m, 4) [t_s, v, x, f]: `demonstration_reference` on the robot of `config`: the task's
+    stroke in position control `repeats` times, each from the start pose after homing and a
+    tare there, the measured [v, x, f] averaged and filtered alike. The supervisor's limits
+    hold as in a trial; a fault stops the arm and raises HardwareDemonstrationFault (nothing is
+    averaged from a faulted stroke). `on_demonstration(i, measured)` after each one."""
+    samples = demonstration_stroke(scenario, slowdown)
+    rig = build_hardware_stroke_rig(scenario, samples, config)
+    simulator = Simulator(rig.diagram)
+    root = simulator.get_mutable_context()
+
+    def end_on_fault(context: Context) -> EventStatus:
+        if rig.status_fault(context):
+            rig.halt(context)
+            return EventStatus.ReachedTermination(None, "fault")
+        return EventStatus.DidNothing()
+
+    simulator.set_monitor(end_on_fault)
+    n = len(samples)
+    runs = []
+    try:
+        for i in range(repeats):
+            root.SetTime(0.0)
+            rig.start_episode(root)
+            for logger in rig.loggers.values():
+                logger.FindMutableLog(root).Clear()
+            simulator.Initialize()
+            simulator.AdvanceTo(rig.duration_s)
+            fault = rig.status_fault(root)
+            if fault:
+                raise HardwareDemonstrationFault(f"demonstration {i + 1} of {repeats}: {fault}")
+            log = rig.loggers["measured"].FindLog(root)
+            runs.append(log.data().T[:n].copy())
+            if on_demonstration is not None:
+                on_demonstration(i, runs[-1])
+        slow_t = log.sample_times()[:n].copy()
+    finally:
+        rig.close()
+    return average_demonstrations(scenario, runs, slow_t, slowdown, cutoff_hz)

@@ -209,8 +209,7 @@ def demonstration_reference(
     cutoff = cutoff_hz or scenario.ft_sensor.lowpass_cutoff_hz or 8.0
     if not 0.0 < cutoff / slowdown < 0.5 / dt:
         raise ValueError(f"cutoff_hz must be in (0, {0.5 * slowdown / dt}), got {cutoff}")
-    knots = task_stroke(scenario)
-    samples = stroke_samples([(t * slowdown, x) for t, x in knots], dt)
+    samples = demonstration_stroke(scenario, slowdown)
     seed = scenario.ft_sensor.noise_seed + DEMONSTRATION_SEED_OFFSET
     runs = []
     for i in range(repeats):
@@ -220,13 +219,34 @@ def demonstration_reference(
         logs = run_scripted(demo, samples)
         check_operated(demo, switch_events(logs["switch_state"]))
         runs.append(logs["measured"])
-    slow_t = logs["t"]
+    return average_demonstrations(scenario, runs, logs["t"], slowdown, cutoff, control_period_s)
+
+
+def demonstration_stroke(scenario: Scenario, slowdown: float) -> np.ndarray:
+    """(n + 1, 3) [t, x, v]: the task's stroke played `slowdown` times slower, at the control
+    period (what a demonstration commands, on the station and on the robot)."""
+    knots = task_stroke(scenario)
+    return stroke_samples([(t * slowdown, x) for t, x in knots], scenario.control_period_s)
+
+
+def average_demonstrations(
+    scenario: Scenario,
+    runs: list[np.ndarray],
+    slow_t: np.ndarray,
+    slowdown: float,
+    cutoff_hz: float,
+    control_period_s: float | None = None,
+) -> np.ndarray:
+    """(m, 4) [t_s, v, x, f] from demonstrations' measured [v, x, f] logs at times `slow_t`
+    (`demonstration_reference`): averaged, low-passed with zero phase at `cutoff_hz` on the
+    stroke's own time scale, v the rate of the filtered position, on the stroke's time."""
+    dt = scenario.control_period_s
     mean = np.mean(runs, axis=0)
-    x_slow = smooth(mean[:, 1], dt, cutoff / slowdown)
-    f_slow = smooth(mean[:, 2], dt, cutoff / slowdown)
+    x_slow = smooth(mean[:, 1], dt, cutoff_hz / slowdown)
+    f_slow = smooth(mean[:, 2], dt, cutoff_hz / slowdown)
     v_slow = np.gradient(x_slow, slow_t) * slowdown
     step = control_period_s or dt
-    t = np.arange(int(round(knots[-1][0] / step)) + 1) * step
+    t = np.arange(int(round(task_stroke(scenario)[-1][0] / step)) + 1) * step
     columns = [np.interp(t * slowdown, slow_t, signal) for signal in (v_slow, x_slow, f_slow)]
     return np.column_stack([t, *columns])
 

@@ -297,6 +297,55 @@ def test_locate_switch_box_measures_the_emulated_box() -> None:
     assert len(lines) == 2, lines  # no warning
 
 
+#: The harness's wide staleness limits for a client run from the command line.
+WIDE_LIMITS = (
+    "{hardware_interface: {stale_cycles: 6, max_data_delay_s: 0.08, ft_source: "
+    "!OptoForceEthernetConfig {stale_after_s: 0.05}}}"
+)
+
+
+def _record_on_the_emulator(out: Path, *emulator_args: str) -> subprocess.CompletedProcess:
+    command = [PYTHON, "-m", "apps.record_reference", "--hardware", "--scenario", SCENARIO,
+               "--repeats", "2", "--out", str(out), "--override", WIDE_LIMITS]  # fmt: skip
+    with emulator_process(*emulator_args):
+        return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=90)
+
+
+def test_record_reference_on_the_robot_demonstrates_the_real_switch(tmp_path: Path) -> None:
+    from station.experiment import load_station_reference
+    from station.reference_recording import recording_path
+    from station.tasks import load_csv_table
+
+    out = tmp_path / "press_auto_reset_reference.csv"
+    done = _record_on_the_emulator(out)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("demonstration ") == 2, done.stdout
+    assert recording_path(out).is_file()
+    recorded = load_csv_table(out, ["t_s", "v", "x", "f"], "reference_csv")
+    # The emulated robot is the station: its demonstration is the shipped one's (recorded on
+    # the station itself), up to the emulated servo path (measured: 0.19 mm, 0.26 N RMS).
+    shipped = load_station_reference(TASK)
+    np.testing.assert_allclose(recorded[:, 0], shipped[:, 0])
+    assert recorded[:, 2].max() == pytest.approx(shipped[:, 2].max(), abs=1e-4)
+    assert recorded[:, 3].min() == pytest.approx(shipped[:, 3].min(), rel=0.1)
+    assert np.sqrt(np.mean((recorded[:, 2] - shipped[:, 2]) ** 2)) < 4e-4
+    assert np.sqrt(np.mean((recorded[:, 3] - shipped[:, 3]) ** 2)) < 0.6
+
+
+def test_record_reference_on_the_robot_stops_on_a_fault_and_writes_nothing(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "ref.csv"
+    done = _record_on_the_emulator(out, "--fault", "protective_stop@1.2")
+    assert done.returncode == 3, (done.stdout, done.stderr)
+    # Ours is one line; ur_rtde prints its own ("RTDE control script is not running!") above.
+    ours = [line for line in done.stderr.splitlines() if line.startswith("record_reference:")]
+    assert len(ours) == 1 and "stopped: demonstration 1 of 2" in ours[0], done.stderr
+    assert "protective" in ours[0] and ours[0].endswith("nothing written"), ours
+    assert "Traceback" not in done.stderr
+    assert not out.exists() and not tmp_path.joinpath("ref.scenario.yaml").exists()
+
+
 # ======================================================================= approach path (pure)
 
 
