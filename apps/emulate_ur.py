@@ -3,6 +3,7 @@
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
                               [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
                               [--verbose]
+    python -m apps.emulate_ur --reset-switches
 
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
@@ -17,6 +18,10 @@ is refused.
 (e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
 run also needs the client at rt_priority 0: on a small machine a real-time client starves the
 emulator (README, "The real UR5: one flag").
+
+A hardware run of a task whose switch stays changed (the knob, the e-stop) asks its operator to
+put it back before each trial; in a dry run, `python -m apps.emulate_ur --reset-switches` in
+another terminal does that to the emulated box (a dashboard command of the emulator's own).
 
 ur_rtde must run in another process (its constructors hold the GIL). Bad arguments print one
 line naming the flag and what it accepts, and exit with code 2.
@@ -38,7 +43,7 @@ from station.hardware.ur_emulator import (
     parse_fault,
 )
 from station.hardware.ur_emulator.controller import VERSIONS
-from station.hardware.ur_emulator.servers import FT_PROTOCOLS
+from station.hardware.ur_emulator.servers import FT_PROTOCOLS, send_reset_switches
 
 if TYPE_CHECKING:
     from station.hardware.config import HardwareConfig
@@ -117,6 +122,13 @@ def build_parser() -> argparse.ArgumentParser:
         ' datasheet}")',
     )
     parser.add_argument("--no-ft", action="store_true", help="do not serve the F/T sensor")
+    parser.add_argument(
+        "--reset-switches",
+        action="store_true",
+        help="do not emulate: tell the emulator running here to put its switch box back to rest "
+        "(what the operator does on a real box when a hardware run of the knob or the e-stop "
+        "asks for it) and exit",
+    )
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
     return parser
 
@@ -131,6 +143,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.override and args.scenario is None:
         parser.error("--override: only with --scenario (it changes the scenario's fields)")
+    if args.reset_switches:
+        try:
+            print(send_reset_switches())
+        except OSError as err:
+            print(f"emulate_ur: error: no emulator on 127.0.0.1:29999: {err}", file=sys.stderr)
+            return 1
+        return 0
     signal.signal(signal.SIGTERM, _interrupt)
     plant_arm, version, serve_ft = None, args.controller_version or "3.15", not args.no_ft
     sensor = None

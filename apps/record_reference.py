@@ -46,7 +46,11 @@ from pathlib import Path
 import numpy as np
 
 from apps.cli import FAULT_EXIT, Parser, positive_float, run_main
-from station.hardware_rig import HardwareDemonstrationFault, hardware_demonstration_reference
+from station.hardware_rig import (
+    HardwareDemonstrationFault,
+    hardware_demonstration_reference,
+    operator_for,
+)
 from station.reference_recording import write_recording
 from station.scenario import Scenario, load_scenario, scenario_path, validate_scenario
 from station.station_rig import DemonstrationError, demonstration_reference, save_reference_csv
@@ -94,8 +98,9 @@ def _on_robot(scenario: Scenario, args, cutoff: float) -> np.ndarray:
               f" x in [{x.min():.4g}, {x.max():.4g}]", flush=True)  # fmt: skip
 
     return hardware_demonstration_reference(
-        scenario, scenario.hardware_interface, args.slowdown, cutoff, args.repeats, report
-    )
+        scenario, scenario.hardware_interface, args.slowdown, cutoff, args.repeats, report,
+        operator_for(scenario.task),
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

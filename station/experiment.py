@@ -27,7 +27,7 @@ from tqdm import tqdm
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
 from station.hardware.interface import HardwareConnectionError
-from station.hardware_rig import HardwareRig, build_hardware_rig
+from station.hardware_rig import HardwareRig, build_hardware_rig, operator_for
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import build_reduced_station
 from station.reference_recording import check_reference
@@ -153,8 +153,9 @@ def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRi
     if scenario.hardware:
         try:
             return build_hardware_rig(
-                scenario, job.method, reference, u0, scenario.hardware_interface, meshcat=meshcat
-            )
+                scenario, job.method, reference, u0, scenario.hardware_interface, meshcat=meshcat,
+                operator=operator_for(scenario.task),
+            )  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None
     return build_station_rig(scenario, job.method, reference, u0, meshcat)
@@ -267,8 +268,11 @@ def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: boo
     """Run every job; returns the JobResults in the order of `jobs` (on the hardware, only up to
     the first job a fault stopped)."""
     workers = workers or min(len(jobs), os.cpu_count() or 1)
-    if any(job.fidelity == STATION and job_scenario(job).hardware for job in jobs):
+    hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
+    if hardware_jobs:
         workers = 1  # one robot: its jobs run one after the other, in this process
+        for job in hardware_jobs:
+            operator_for(job.task)  # no operator for a switch that must be put back: refused now
     total = sum(job.iterations for job in jobs)
     bar = tqdm(total=total, unit="it", disable=not show_progress, desc="learning", leave=False)
     if workers <= 1:

@@ -31,6 +31,7 @@ supervisor watching; averaged and filtered as the station's demonstrations are.
 """
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,7 +43,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
-from station.hardware.config import HardwareConfig
+from station.hardware.config import HardwareConfig, HardwareConfigError
 from station.hardware.interface import (
     HardwareInterface,
     MakeHardwareInterface,
@@ -112,12 +113,54 @@ class ApproachPlanner:
         X_W_tip = frame.CalcPoseInWorld(self._context)
         return solve_positions(self._plant, self._tool, self._tip, self._lift @ X_W_tip, seed=q)
 
-    def path(self, q_now: np.ndarray) -> list[np.ndarray]:
-        """The waypoints from the measured joints `q_now` (model joints) to the start pose."""
+    def path(self, q_now: np.ndarray, via_above: bool = False) -> list[np.ndarray]:
+        """The waypoints from the measured joints `q_now` (model joints) to the start pose;
+        `via_above`: by way of the lifted poses even from near it (the arm then waits above the
+        start pose, off the switch, before the last one)."""
         q_now = np.asarray(q_now, dtype=float)
-        if float(np.max(np.abs(q_now - self.q_start))) <= self._approach.near_start_rad:
+        near = float(np.max(np.abs(q_now - self.q_start))) <= self._approach.near_start_rad
+        if near and not via_above:
             return [self.q_start]
         return [self._lifted(q_now), self.q_above_start, self.q_start]
+
+
+#: Tasks whose switch stays where the operation left it (the auto reset button springs back):
+#: what the operator must do before each trial so that it starts from the same state (the
+#: paper's Assumption 1), which the simulation gets by resetting the plant.
+SWITCH_RESETS = {
+    "twist_gear_knob": "turn the knob back to position 0",
+    "press_estop": "release the e-stop (turn it until it springs out)",
+    "reset_estop": "press the e-stop in until it latches",
+}
+#: Asks the operator to do what it is given, and returns when it is done.
+Operator = Callable[[str], None]
+
+
+def terminal_operator(instruction: str) -> None:
+    """Ask at this terminal and wait for Enter."""
+    input(f"operator: {instruction}, then press Enter: ")
+
+
+def operator_for(task: str) -> Operator | None:
+    """Who resets the switch of `task` between trials on the robot: the terminal's operator
+    (None for a task that needs no reset); HardwareConfigError (one line) without a terminal."""
+    if task not in SWITCH_RESETS:
+        return None
+    if not sys.stdin.isatty():
+        raise HardwareConfigError(
+            f"hardware: {task} leaves its switch changed after every trial and the arm cannot "
+            f"put it back; run it from a terminal, where the operator is asked to "
+            f"({SWITCH_RESETS[task]}) before each trial while the arm waits above the panel"
+        )
+    return terminal_operator
+
+
+def _require_operator(task: str, operator: Operator | None) -> None:
+    if task in SWITCH_RESETS and operator is None:
+        raise HardwareConfigError(
+            f"hardware: {task} needs an operator to {SWITCH_RESETS[task]} before each trial "
+            "(operator_for)"
+        )
 
 
 class _StartPose:
@@ -130,14 +173,24 @@ class _StartPose:
     homing_log: list[MoveResult]
     bias_each_episode: bool
     bias_log: list[tuple[bool, str]]
+    task: str
+    operator: Operator | None
+    operator_log: list[str]
 
     def _to_start_pose(self, root: Context) -> None:
         """Connect (first time), home along the planner's path, tare there and reset the
-        supervisor; after a stop nothing moves and the supervisor keeps its latch."""
+        supervisor; after a stop nothing moves and the supervisor keeps its latch. For a task
+        in SWITCH_RESETS the arm goes by way of the pose above the start pose and waits there
+        while the operator puts the switch back."""
         driver = self.interface.driver
+        reset = SWITCH_RESETS.get(self.task)
         if not driver.stopped:
             driver.connect()
-            for q in self.planner.path(self.interface.measured_positions()):
+            path = self.planner.path(self.interface.measured_positions(), reset is not None)
+            for i, q in enumerate(path):
+                if reset is not None and i == len(path) - 1:
+                    self.operator_log.append(reset)
+                    self.operator(reset)  # type: ignore[misc]
                 self.homing_log.append(self.interface.move_to(q, self.homing))
                 if driver.stopped:
                     break
@@ -186,6 +239,10 @@ class HardwareRig(_StartPose):
     bias_log: list[tuple[bool, str]] = field(default_factory=list)
     #: perf_counter() at the start of each episode (after homing), for timing and tests.
     episode_started_at: list[float] = field(default_factory=list)
+    task: str = ""
+    #: Puts the switch back before each trial (SWITCH_RESETS); what it was asked, in order.
+    operator: Operator | None = None
+    operator_log: list[str] = field(default_factory=list)
 
     def start_episode(self, root: Context, iteration: int) -> None:
         """Connect (first time), bring the arm back to the start pose, reset the supervisor,
@@ -206,6 +263,7 @@ def build_hardware_rig(
     homing: MoveConfig | None = None,
     meshcat: Meshcat | None = None,
     approach: ApproachConfig | None = None,
+    operator: Operator | None = None,
 ) -> HardwareRig:
     """Build the rig for one task and one learning method on the robot of `config`.
 
@@ -213,9 +271,11 @@ def build_hardware_rig(
     admittance parameters. The controller rate must equal the scenario's control period (the
     learner's schedule is per control tick). Checks that the robot is reachable; connects in
     the first `start_episode`. Call `close()` when done. With `meshcat`, the measured arm is
-    shown there.
+    shown there. `operator` puts the switch back before each trial of a task in
+    SWITCH_RESETS (required there; `operator_for` gives the terminal's).
     """
     dt = scenario.control_period_s
+    _require_operator(scenario.task, operator)
     if not math.isclose(config.control_period_s, dt, rel_tol=1e-9):
         raise ValueError(
             f"hardware.controller_rate_hz = {config.controller_rate_hz:g} gives a "
@@ -258,6 +318,8 @@ def build_hardware_rig(
         q_start=q_start,
         planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
         homing=homing or MoveConfig(),
+        task=scenario.task,
+        operator=operator,
     )
 
 
@@ -287,6 +349,9 @@ class HardwareStrokeRig(_StartPose):
     homing_log: list[MoveResult] = field(default_factory=list)
     bias_each_episode: bool = True
     bias_log: list[tuple[bool, str]] = field(default_factory=list)
+    task: str = ""
+    operator: Operator | None = None
+    operator_log: list[str] = field(default_factory=list)
 
     def start_episode(self, root: Context) -> None:
         self._to_start_pose(root)
@@ -299,10 +364,13 @@ def build_hardware_stroke_rig(
     config: HardwareConfig,
     homing: MoveConfig | None = None,
     approach: ApproachConfig | None = None,
+    operator: Operator | None = None,
 ) -> HardwareStrokeRig:
     """The robot of `config` playing the stroke `samples` ((n + 1, 3) [t, x, v] at the control
-    period) through the task's adapter, the safety supervisor watching as in every trial."""
+    period) through the task's adapter, the safety supervisor watching as in every trial;
+    `operator` as for build_hardware_rig."""
     dt = scenario.control_period_s
+    _require_operator(scenario.task, operator)
     q_start = start_positions(scenario)
     interface = MakeHardwareInterface(config)
     adapter = make_task_adapter(scenario, task_frames(scenario))
@@ -323,6 +391,8 @@ def build_hardware_stroke_rig(
         q_start=q_start,
         planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
         homing=homing or MoveConfig(),
+        task=scenario.task,
+        operator=operator,
     )
 
 
@@ -333,6 +403,7 @@ def hardware_demonstration_reference(
     cutoff_hz: float,
     repeats: int,
     on_demonstration: Callable[[int, np.ndarray], None] | None = None,
+    operator: Operator | None = None,
 ) -> np.ndarray:
     """(m, 4) [t_s, v, x, f]: `demonstration_reference` on the robot of `config`: the task's
     stroke in position control `repeats` times, each from the start pose after homing and a
@@ -340,7 +411,7 @@ def hardware_demonstration_reference(
     hold as in a trial; a fault stops the arm and raises HardwareDemonstrationFault (nothing is
     averaged from a faulted stroke). `on_demonstration(i, measured)` after each one."""
     samples = demonstration_stroke(scenario, slowdown)
-    rig = build_hardware_stroke_rig(scenario, samples, config)
+    rig = build_hardware_stroke_rig(scenario, samples, config, operator=operator)
     simulator = Simulator(rig.diagram)
     root = simulator.get_mutable_context()
 

@@ -58,6 +58,7 @@ from station.hardware.interface import (
     HardwareConnectionError,
     probe_reachable,
 )
+from station.hardware_rig import operator_for
 from station.iteration_runner import IterationRunner, RunResult
 from station.metrics import json_safe
 from station.reference_recording import recording_path
@@ -199,6 +200,7 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
                             hardware.connect_timeout_s)  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{settings.scenario}: hardware_interface.{error}") from None
+        operator_for(scenario.task)  # a switch that must be put back needs an operator
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {"scenario": out / "scenario.yaml"}
     if resume is None:

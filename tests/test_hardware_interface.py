@@ -13,7 +13,6 @@ Two kinds:
 
 import dataclasses
 import json
-import math
 import os
 import re
 import sys
@@ -597,31 +596,32 @@ class FakeRig:
         return self.interface.GetOutputPort(name).Eval(self.context).copy()
 
 
-class SwitchingFt(FakeFt):
-    """A FakeFt reading `first`, then `later` from the n-th read after `switch_after(n)`."""
+class ScriptedFt(FakeFt):
+    """A FakeFt whose reads return the samples given to `play` in turn, then the last one."""
 
-    def __init__(self, first: ft.FtSample, later: ft.FtSample) -> None:
+    def __init__(self) -> None:
         super().__init__()
-        self.reads, self.switch_at, self.sample, self.later = 0, math.inf, first, later
+        self._queue: list[ft.FtSample] = []
 
-    def switch_after(self, n: int) -> None:
-        self.switch_at = self.reads + n
+    def play(self, *samples: ft.FtSample) -> None:
+        self._queue = list(samples)
 
     def latest(self) -> ft.FtSample:
-        self.reads += 1
-        return self.later if self.reads >= self.switch_at else self.sample
+        if self._queue:
+            self.sample = self._queue.pop(0) if len(self._queue) > 1 else self._queue[0]
+        return self.sample
 
 
 def _ft(wrench: list[float]) -> ft.FtSample:
     return ft.FtSample(0.0, 1, 0, np.array(wrench, dtype=float), True)
 
 
-#: An untared sensor's offset: a move watches the change from its start, not the reading.
+#: An untared sensor's offset: before a tare a move watches the change from its start.
 OFFSET = [20.0, -5.0, 30.0, 0.4, 0.0, 0.0]
 
 
 @pytest.mark.parametrize(
-    ("after", "later", "why"),
+    ("reads", "later", "why"),
     [
         (5, _ft([20.0, -5.0, 18.0, 0.4, 0.0, 0.0]), "contact: the F/T force changed by 12.0 N"),
         (5, _ft([20.0, -5.0, 30.0, 0.4, 0.0, 1.5]), "torque by 1.50 N·m"),
@@ -630,10 +630,10 @@ OFFSET = [20.0, -5.0, 30.0, 0.4, 0.0, 0.0]
     ],
 )
 def test_a_move_stops_on_contact_or_a_blind_sensor(
-    after: int, later: ft.FtSample, why: str
+    reads: int, later: ft.FtSample, why: str
 ) -> None:
-    rig = FakeRig(ft_fake=SwitchingFt(_ft(OFFSET), later))
-    rig.ft.switch_after(after)  # counted from the move's first read
+    rig = FakeRig(ft_fake=ScriptedFt())
+    rig.ft.play(*[_ft(OFFSET)] * (reads - 1), later)  # `later` at the move's reads-th read
     sent_before = rig.control.names().count("servoJ")
     result = rig.interface.move_to(HOME + 0.3)
     sent = rig.control.names().count("servoJ") - sent_before
@@ -642,15 +642,29 @@ def test_a_move_stops_on_contact_or_a_blind_sensor(
     assert "servoStop" in rig.control.names()
     # The move's first read is its start; every tick reads once before its servoJ, so the
     # tick that sees the change sends nothing more.
-    assert sent == max(after - 2, 0), sent
+    assert sent == max(reads - 2, 0), sent
 
 
 def test_a_move_ignores_the_sensor_s_offset_and_changes_within_the_limits() -> None:
     # 7.2 N and 0.5 N·m of change (an uncompensated tool weight turning, say): limits 10 and 1.
-    rig = FakeRig(ft_fake=SwitchingFt(_ft(OFFSET), _ft([26.0, -5.0, 34.0, 0.4, 0.5, 0.0])))
-    rig.ft.switch_after(3)
+    rig = FakeRig(ft_fake=ScriptedFt())
+    rig.ft.play(_ft(OFFSET), _ft(OFFSET), _ft([26.0, -5.0, 34.0, 0.4, 0.5, 0.0]))
     result = rig.interface.move_to(HOME + 0.3)
     assert result.ok and not rig.interface.driver.stopped, result
+
+
+def test_once_tared_a_move_may_leave_a_contact_but_not_make_one() -> None:
+    rig = FakeRig(ft_fake=ScriptedFt())
+    driver = rig.interface.driver
+    assert driver.bias_ft(driver.GetMyMutableContextFromRoot(rig.simulator.get_context()))[0]
+    # A trial that ends holding a switch in: 15 N at the move's start, none once lifted off.
+    pressed, free = _ft([0.0, 0.0, 15.0, 0.0, 0.0, 0.0]), _ft([0.2, 0.0, 0.0, 0.0, 0.0, 0.0])
+    rig.ft.play(pressed, pressed, _ft([0.0, 0.0, 6.0, 0.0, 0.0, 0.0]), free)
+    assert rig.interface.move_to(HOME + 0.3).ok
+    # Then 11 N where there was nothing: a collision (10.8 N above the least, 0.2 N).
+    rig.ft.play(free, free, free, _ft([0.0, 0.0, 11.0, 0.0, 0.0, 0.0]))
+    result = rig.interface.move_to(HOME)
+    assert not result.ok and "contact: the F/T force changed by 10.8 N" in result.why, result
 
 
 def test_ports_are_exactly_the_station_contract() -> None:

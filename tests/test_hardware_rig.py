@@ -8,6 +8,7 @@ blocks without timeout, so a hung client is killed by `subprocess.run(timeout=..
 emulator is always terminated (then killed) when the block ends.
 """
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -54,28 +55,33 @@ SOURCE_CONFIGS = {
 }
 
 
-def _build_rig(ft_kind: str = "optoforce_ethernet"):
+def _build_rig(
+    ft_kind: str = "optoforce_ethernet", task: str = TASK, method: str = METHOD, operator=None
+):
     from station.experiment import load_station_reference
     from station.hardware import ft_drivers as ft
-    from station.hardware.config import HardwareConfig
     from station.hardware_rig import build_hardware_rig
     from station.scenario import load_scenario
     from station.station_rig import reference_samples
     from station.tasks import load_task
 
-    scenario = load_scenario(SCENARIO)
-    table = load_station_reference(TASK)
+    scenario = load_scenario(f"station/scenarios/{task}.yaml")
+    table = load_station_reference(task)
     dt = scenario.control_period_s
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    # The harness's wide staleness limits (the emulator is not real time), so that only the
-    # injected fault stops it.
+    # The scenario's hardware section (its safety limits) with the harness's wide staleness
+    # limits (the emulator is not real time), so that only the injected fault stops it.
     source = getattr(ft, SOURCE_CONFIGS[ft_kind])(stale_after_s=harness.WIDE_FT_STALE_AFTER_S)
-    config = HardwareConfig(
+    config = dataclasses.replace(
+        scenario.hardware_interface,
         ft_source=source,
         stale_cycles=harness.wide_stale_cycles(1.0 / dt),
         max_data_delay_s=harness.WIDE_DATA_DELAY_S,
+        rt_priority=0,
     )
-    return build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
+    return build_hardware_rig(
+        scenario, method, reference, load_task(task).u0, config, operator=operator
+    )
 
 
 def _episode_periods(rig) -> dict:
@@ -181,6 +187,34 @@ def client_collide() -> dict:
         rig.close()
 
 
+def client_stay_put(task: str) -> dict:
+    """Two iterations of `task`, the emulated operator putting its switch back before each."""
+    from station.hardware.ur_emulator.servers import send_reset_switches
+    from station.iteration_runner import IterationRunner
+
+    asked, replies = [], []
+
+    def operator(instruction: str) -> None:
+        asked.append(instruction)
+        replies.append(send_reset_switches())
+
+    rig = _build_rig(task=task, method="sg_ilc_prior", operator=operator)
+    try:
+        runner = IterationRunner(rig, halt=rig.halt)
+        result = runner.run(2)
+        return {
+            "aborted": result.aborted,
+            "message": rig.status_fault(runner.context),
+            "rmse": result.rmse,
+            "asked": asked,
+            "replies": replies,
+            "operator_log": rig.operator_log,
+            "homing": [[h.ok, h.why] for h in rig.homing_log],
+        }
+    finally:
+        rig.close()
+
+
 CLIENTS = {
     name.removeprefix("client_"): fn
     for name, fn in dict(globals()).items()
@@ -191,11 +225,11 @@ CLIENTS = {
 # ======================================================================= fixtures
 
 
-def emulator_process(*args: str, override: str = ""):
+def emulator_process(*args: str, override: str = "", scenario: str = SCENARIO):
     return harness.emulator_process(
         *args,
         "--scenario",
-        SCENARIO,
+        scenario,
         *(("--override", override) if override else ()),
         duration_s=90,
         start_timeout_s=EMULATOR_START_TIMEOUT_S,
@@ -344,6 +378,52 @@ def test_record_reference_on_the_robot_stops_on_a_fault_and_writes_nothing(
     assert "protective" in ours[0] and ours[0].endswith("nothing written"), ours
     assert "Traceback" not in done.stderr
     assert not out.exists() and not tmp_path.joinpath("ref.scenario.yaml").exists()
+
+
+#: What the emulated box's exit summary shows after two trials of each task whose switch
+#: stays put, the operator (the emulator's reset) putting it back before each: both knob
+#: trials turned it 0 -> 1, both e-stop presses latched it; for the reset, the second latch is
+#: the operator's, after the first trial released it (the first is the start state's).
+STAY_PUT = {
+    "twist_gear_knob": ("turn the knob back to position 0", "knob.position_index x2"),
+    "press_estop": ("release the e-stop (turn it until it springs out)", "estop.latched x2"),
+    "reset_estop": ("press the e-stop in until it latches", "estop.latched x2"),
+}
+
+
+@pytest.mark.parametrize("task", sorted(STAY_PUT))
+def test_a_switch_that_stays_put_is_put_back_by_the_operator_before_every_trial(
+    task: str,
+) -> None:
+    instruction, events = STAY_PUT[task]
+    with emulator_process(scenario=f"station/scenarios/{task}.yaml") as log:
+        result = run_client("stay_put", log, task)
+    summary = _plant_summary(log.read_text())
+    assert result["aborted"] == [] and result["message"] == "", result
+    assert result["asked"] == [instruction] * 2, result
+    assert result["replies"] == ["Switch box reset"] * 2, result
+    assert events in summary, summary
+    # Each time by way of the pose above the start pose (lift, across, down): the operator is
+    # asked while the arm waits there, off the switch (the reset's trial ends pressing on the
+    # released head: the lift leaves that contact without taking it for a collision).
+    assert len(result["homing"]) == 6 and all(ok for ok, _ in result["homing"]), result
+
+
+def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPatch) -> None:
+    from station.hardware.config import HardwareConfigError
+    from station.hardware_rig import operator_for, terminal_operator
+
+    assert operator_for("press_auto_reset") is None  # springs back by itself
+    monkeypatch.setattr(sys.stdin, "isatty", lambda: True)
+    assert operator_for("reset_estop") is terminal_operator
+    monkeypatch.setattr(sys.stdin, "isatty", lambda: False)
+    with pytest.raises(HardwareConfigError) as error:
+        operator_for("twist_gear_knob")
+    message = str(error.value)
+    assert "run it from a terminal" in message and "turn the knob back" in message, message
+    assert "\n" not in message
+    with pytest.raises(HardwareConfigError, match="needs an operator"):
+        _build_rig(task="press_estop", operator=None)
 
 
 # ======================================================================= approach path (pure)

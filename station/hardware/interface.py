@@ -419,12 +419,13 @@ def make_ft_for(config: HardwareConfig, control: object, receive: object) -> ft.
 class MoveConfig:
     """A slow joint move streamed as servoJ (`UrRtdeDriver.move_to`): rad, rad/s, s, N, N·m.
 
-    A move touches nothing (it ends start_gap_m short of the switch): a change of the
-    compensated F/T force or torque since the move's start beyond `max_force_change_N` /
-    `max_torque_change_Nm` is a collision, and so is a move the sensor cannot watch (an invalid
-    or stale sample). Either runs the stop sequence. The change, not the reading, so that an
-    untared sensor's offset does not count; the limits leave room for an uncompensated tool
-    weight turning with the wrist (0.35 kg: up to 7 N)."""
+    A move makes no contact (it ends start_gap_m short of the switch), though it may leave one
+    (a trial that ends holding a switch in): once the sensor is tared, a rise of the compensated
+    F/T force or torque magnitude above the least it has been in the move by more than
+    `max_force_change_N` / `max_torque_change_Nm` is a collision; before the first tare (an
+    unknown offset), a change from the move's start by as much. So is a move the sensor cannot
+    watch (an invalid or stale sample). Either runs the stop sequence. The limits leave room for
+    an uncompensated tool weight turning with the wrist (0.35 kg: up to 7 N)."""
 
     max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
     min_duration_s: float = 0.2
@@ -1008,6 +1009,11 @@ class UrRtdeDriver(LeafSystem):
             start_wrench, why = self._move_wrench(receive)
             if why:
                 why = f"{why} at the move's start"
+            # The least force and torque magnitude seen in this move (the tared rule below).
+            least = [
+                float(np.linalg.norm(start_wrench[:3])),
+                float(np.linalg.norm(start_wrench[3:])),
+            ]
             t_cycle = None
             for k in range(1, n_max + 1):
                 if why:
@@ -1016,7 +1022,7 @@ class UrRtdeDriver(LeafSystem):
                     control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
                 t_cycle = control.initPeriod()  # type: ignore[attr-defined]
                 why = controller_fault(receive, control) or self._move_contact(
-                    receive, start_wrench, move
+                    receive, start_wrench, least, move
                 )
                 if why:
                     break
@@ -1068,13 +1074,24 @@ class UrRtdeDriver(LeafSystem):
         )
         return wrench, ""
 
-    def _move_contact(self, receive: object, start: np.ndarray, move: MoveConfig) -> str:
+    def _move_contact(
+        self, receive: object, start: np.ndarray, least: list[float], move: MoveConfig
+    ) -> str:
         """'' while the move touches nothing, else the collision or the blind sensor."""
         wrench, why = self._move_wrench(receive)
         if why:
             return f"{why} during the move"
-        force = float(np.linalg.norm(wrench[:3] - start[:3]))
-        torque = float(np.linalg.norm(wrench[3:] - start[3:]))
+        if self._R_BS_at_bias is not None:
+            # Tared out of contact: the reading is the contact load itself. A move may leave a
+            # contact (after a trial that ends holding a switch in) but not make one: the load
+            # may fall, not rise above the least it has been in this move.
+            magnitudes = (float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:])))
+            least[:] = [min(a, b) for a, b in zip(least, magnitudes, strict=True)]
+            force, torque = (m - low for m, low in zip(magnitudes, least, strict=True))
+        else:
+            # Not tared yet: an unknown offset, so the change from the move's start.
+            force = float(np.linalg.norm(wrench[:3] - start[:3]))
+            torque = float(np.linalg.norm(wrench[3:] - start[3:]))
         if force > move.max_force_change_N or torque > move.max_torque_change_Nm:
             return (
                 f"contact: the F/T force changed by {force:.1f} N and the torque by {torque:.2f} "

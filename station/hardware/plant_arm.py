@@ -106,6 +106,21 @@ class PlantArm:
 
     # ---------------------------------------------------------------- extras
 
+    def reset_switches(self) -> None:
+        """What the operator does on a real box between trials (hardware_rig.SWITCH_RESETS):
+        every switch back to rest, the e-stop latched again for its reset task. Only with the
+        tool off the box: a switch set back into the tool would start in contact."""
+        plant, context = self.station.plant, self._plant_context
+        box = self.station.switch_box
+        plant.SetPositions(context, box, np.zeros(plant.num_positions(box)))
+        plant.SetVelocities(context, box, np.zeros(plant.num_velocities(box)))
+        mechanics = self.station.mechanics
+        latched = self.station.scenario.task == "reset_estop"
+        mechanics.set_estop_latched(
+            mechanics.GetMyMutableContextFromRoot(self._root), latched, plant, context
+        )
+        self._refresh()
+
     def sensor_wrench(self) -> np.ndarray:
         """The emulated F/T sensor's reading: the station's `ft.wrench` (ft_frame axes)."""
         return self._wrench.copy()

@@ -50,6 +50,19 @@ OPTOFORCE_ETHERNET = OptoForceEthernetConfig().kind
 ATI_NETFT = AtiNetFtConfig().kind
 #: The F/T wire protocols served, by the `kind` of their ft_source configurations.
 FT_PROTOCOLS = (OPTOFORCE_ETHERNET, ATI_NETFT)
+#: The emulator's own dashboard command (no UR knows it): what an operator does to a real box
+#: between trials, every switch back to rest (PlantArm.reset_switches).
+RESET_SWITCHES_COMMAND = "emulator reset switch box"
+
+
+def send_reset_switches(port: int = 29999, timeout_s: float = 2.0) -> str:
+    """Ask the emulator on 127.0.0.1 to reset its switch box; its reply."""
+    with socket.create_connection((LOOPBACK, port), timeout=timeout_s) as sock:
+        stream = sock.makefile("rw", newline="\n")
+        stream.readline()  # the banner
+        stream.write(RESET_SWITCHES_COMMAND + "\n")
+        stream.flush()
+        return stream.readline().strip()
 
 
 @dataclass
@@ -369,6 +382,15 @@ class UrEmulator:
             return f"Program running: {str(core.runtime_state == RUNTIME_PLAYING).lower()}"
         if lowered == "quit":
             return "Disconnected"
+        if lowered == RESET_SWITCHES_COMMAND:
+            # Not a UR command: the emulated operator putting the switch box back.
+            reset = getattr(self.arm, "reset_switches", None)
+            if reset is None:
+                return "Failed: this arm has no switch box"
+            with core.lock:
+                reset()
+            self.log("operator: switch box reset")
+            return "Switch box reset"
         return "OK"
 
     # ---------------------------------------------------------------- script port
