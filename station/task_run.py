@@ -193,14 +193,15 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     load_job_reference(job, scenario)
     task = load_task(scenario.task)
     if scenario.hardware:
-        # An unreachable robot fails here, before the run directory is made.
+        # No operator for a switch that must be put back, or an unreachable robot, fails here,
+        # before the run directory is made.
+        operator_for(scenario.task)
         hardware = scenario.hardware_interface
         try:
             probe_reachable(hardware.robot_ip, (RTDE_PORT, DASHBOARD_PORT),
                             hardware.connect_timeout_s)  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{settings.scenario}: hardware_interface.{error}") from None
-        operator_for(scenario.task)  # a switch that must be put back needs an operator
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {"scenario": out / "scenario.yaml"}
     if resume is None:
