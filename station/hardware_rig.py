@@ -42,6 +42,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from tqdm import tqdm
 
 from station.hardware.config import HardwareConfig, HardwareConfigError
 from station.hardware.interface import (
@@ -137,8 +138,9 @@ Operator = Callable[[str], None]
 
 
 def terminal_operator(instruction: str) -> None:
-    """Ask at this terminal and wait for Enter."""
-    input(f"operator: {instruction}, then press Enter: ")
+    """Ask at this terminal and wait for Enter (the run's progress bar cleared meanwhile)."""
+    with tqdm.external_write_mode():
+        input(f"operator: {instruction}, then press Enter: ")
 
 
 def operator_for(task: str) -> Operator | None:

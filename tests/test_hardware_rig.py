@@ -424,6 +424,10 @@ def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPat
     assert "\n" not in message
     with pytest.raises(HardwareConfigError, match="needs an operator"):
         _build_rig(task="press_estop", operator=None)
+    prompts: list[str] = []
+    monkeypatch.setattr("builtins.input", lambda prompt: prompts.append(prompt) or "")
+    terminal_operator("turn the knob back to position 0")
+    assert prompts == ["operator: turn the knob back to position 0, then press Enter: "]
 
 
 # ======================================================================= approach path (pure)
