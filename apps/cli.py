@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 from station.hardware.config import HardwareConfigError
 from station.hardware.interface import HardwareConnectionError
+from station.scenario import scenario_path
 from station.tasks import TaskError
 
 USAGE_ERROR = 2
@@ -42,6 +43,12 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
     return value
+
+
+def scenario_source(scenario: str, override: str) -> str:
+    """How messages name a scenario given on the command line: its file, and the override."""
+    where = str(scenario_path(scenario))
+    return f"{where} (override {override!r})" if override else where
 
 
 def run_main(prog: str, main: Callable[[], int]) -> None:

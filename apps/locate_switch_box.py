@@ -19,10 +19,10 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from apps.cli import Parser, run_main
+from apps.cli import Parser, run_main, scenario_source
 from station.hardware.interface import read_joint_positions
 from station.hardware.placement import placement_error
-from station.scenario import load_scenario, scenario_path, validate_scenario
+from station.scenario import load_scenario, validate_scenario
 from station.sim_station import TASK_KIND
 from systems.task_axis import TRANSLATION
 
@@ -53,9 +53,7 @@ def parse_args(argv: list[str] | None = None):
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     scenario = load_scenario(args.scenario, args.override)
-    where = str(scenario_path(args.scenario))
-    if args.override:
-        where += f" (override {args.override!r})"
+    where = scenario_source(args.scenario, args.override)
     # The hardware section is checked as a hardware run checks it (robot_ip loopback rule).
     validate_scenario(dataclasses.replace(scenario, hardware=True), where)
     q = read_joint_positions(scenario.hardware_interface)

@@ -45,14 +45,14 @@ from pathlib import Path
 
 import numpy as np
 
-from apps.cli import FAULT_EXIT, Parser, positive_float, run_main
+from apps.cli import FAULT_EXIT, Parser, positive_float, run_main, scenario_source
 from station.hardware_rig import (
     HardwareDemonstrationFault,
     hardware_demonstration_reference,
     operator_for,
 )
 from station.reference_recording import write_recording
-from station.scenario import Scenario, load_scenario, scenario_path, validate_scenario
+from station.scenario import Scenario, load_scenario, validate_scenario
 from station.station_rig import DemonstrationError, demonstration_reference, save_reference_csv
 from station.tasks import TaskError
 
@@ -106,9 +106,7 @@ def _on_robot(scenario: Scenario, args, cutoff: float) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     scenario = load_scenario(args.scenario, args.override)
-    where = str(scenario_path(args.scenario))
-    if args.override:
-        where += f" (override {args.override!r})"
+    where = scenario_source(args.scenario, args.override)
     if args.hardware:
         # Checked as a hardware run checks it (the robot_ip rule, rate against period).
         scenario = validate_scenario(dataclasses.replace(scenario, hardware=True), where)

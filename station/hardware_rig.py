@@ -165,19 +165,24 @@ def _require_operator(task: str, operator: Operator | None) -> None:
         )
 
 
+@dataclass(kw_only=True)
 class _StartPose:
-    """Bringing the arm to the task's start pose before a run (both hardware rigs); the rig
-    provides interface, planner, homing, homing_log, bias_each_episode and bias_log."""
+    """Bringing the arm to the task's start pose before a run: what both hardware rigs share."""
 
     interface: HardwareInterface
+    adapter: TaskAxisAdapter
+    q_start: np.ndarray
     planner: ApproachPlanner
-    homing: MoveConfig
-    homing_log: list[MoveResult]
-    bias_each_episode: bool
-    bias_log: list[tuple[bool, str]]
-    task: str
-    operator: Operator | None
-    operator_log: list[str]
+    homing: MoveConfig = field(default_factory=MoveConfig)
+    homing_log: list[MoveResult] = field(default_factory=list)
+    #: Tare the F/T sensor at the start pose before every episode (out of contact, at rest;
+    #: refused, and logged, otherwise): sensor drift does not add up over a learning run.
+    bias_each_episode: bool = True
+    bias_log: list[tuple[bool, str]] = field(default_factory=list)
+    task: str = ""
+    #: Puts the switch back before each trial (SWITCH_RESETS); what it was asked, in order.
+    operator: Operator | None = None
+    operator_log: list[str] = field(default_factory=list)
 
     def _to_start_pose(self, root: Context) -> None:
         """Connect (first time), home along the planner's path, tare there and reset the
@@ -225,26 +230,12 @@ class HardwareRig(_StartPose):
     diagram: Diagram
     learner: ScheduleLearner
     admittance: AdmittanceController
-    adapter: TaskAxisAdapter
-    interface: HardwareInterface
     loggers: dict[str, VectorLogSink]
     reference: np.ndarray
     duration_s: float
     control_period_s: float
-    q_start: np.ndarray
-    planner: ApproachPlanner
-    homing: MoveConfig = field(default_factory=MoveConfig)
-    homing_log: list[MoveResult] = field(default_factory=list)
-    #: Tare the F/T sensor at the start pose before every episode (out of contact, at rest;
-    #: refused, and logged, otherwise): sensor drift does not add up over a learning run.
-    bias_each_episode: bool = True
-    bias_log: list[tuple[bool, str]] = field(default_factory=list)
     #: perf_counter() at the start of each episode (after homing), for timing and tests.
     episode_started_at: list[float] = field(default_factory=list)
-    task: str = ""
-    #: Puts the switch back before each trial (SWITCH_RESETS); what it was asked, in order.
-    operator: Operator | None = None
-    operator_log: list[str] = field(default_factory=list)
 
     def start_episode(self, root: Context, iteration: int) -> None:
         """Connect (first time), bring the arm back to the start pose, reset the supervisor,
@@ -341,19 +332,8 @@ class HardwareStrokeRig(_StartPose):
     before every run as the learning rig is; logs `measured` and `command`."""
 
     diagram: Diagram
-    adapter: TaskAxisAdapter
-    interface: HardwareInterface
     loggers: dict[str, VectorLogSink]
     duration_s: float
-    q_start: np.ndarray
-    planner: ApproachPlanner
-    homing: MoveConfig = field(default_factory=MoveConfig)
-    homing_log: list[MoveResult] = field(default_factory=list)
-    bias_each_episode: bool = True
-    bias_log: list[tuple[bool, str]] = field(default_factory=list)
-    task: str = ""
-    operator: Operator | None = None
-    operator_log: list[str] = field(default_factory=list)
 
     def start_episode(self, root: Context) -> None:
         self._to_start_pose(root)
