@@ -394,6 +394,17 @@ def test_the_scenario_s_ft_source_is_served_as_its_client_reads_it(kind: str) ->
     )
 
 
+def test_reset_switches_asks_the_running_emulator() -> None:
+    command = [PYTHON, "-m", "apps.emulate_ur", "--reset-switches"]
+    with emulator():  # the kinematic arm: no switch box to reset
+        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=20)
+    assert done.returncode == 0 and done.stdout.strip() == "Failed: this arm has no switch box"
+    with harness.port_lock():  # nothing serves now
+        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=20)
+    assert done.returncode == 1 and "no emulator on 127.0.0.1:29999" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+
+
 def test_ft_requests_mean_what_each_protocol_says() -> None:
     from station.hardware.ur_emulator.servers import ft_request_action
 
