@@ -382,27 +382,28 @@ def test_record_reference_on_the_robot_stops_on_a_fault_and_writes_nothing(
 
 #: What the emulated box's exit summary shows after two trials of each task whose switch
 #: stays put, the operator (the emulator's reset) putting it back before each: both knob
-#: trials turned it 0 -> 1, both e-stop presses latched it; for the reset, the second latch is
-#: the operator's, after the first trial released it (the first is the start state's).
+#: trials turned it 0 -> 1, both e-stop presses latched it, both resets released it.
 STAY_PUT = {
-    "twist_gear_knob": ("turn the knob back to position 0", "knob.position_index x2"),
-    "press_estop": ("release the e-stop (turn it until it springs out)", "estop.latched x2"),
-    "reset_estop": ("press the e-stop in until it latches", "estop.latched x2"),
-}
+    "twist_gear_knob": ("turn the knob back to position 0", "activations",
+                        "knob.position_index x2"),
+    "press_estop": ("release the e-stop (turn it until it springs out)", "activations",
+                    "estop.latched x2"),
+    "reset_estop": ("press the e-stop in until it latches", "deactivations", "estop.latched x2"),
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("task", sorted(STAY_PUT))
 def test_a_switch_that_stays_put_is_put_back_by_the_operator_before_every_trial(
     task: str,
 ) -> None:
-    instruction, events = STAY_PUT[task]
+    instruction, edges, events = STAY_PUT[task]
     with emulator_process(scenario=f"station/scenarios/{task}.yaml") as log:
         result = run_client("stay_put", log, task)
     summary = _plant_summary(log.read_text())
     assert result["aborted"] == [] and result["message"] == "", result
     assert result["asked"] == [instruction] * 2, result
     assert result["replies"] == ["Switch box reset"] * 2, result
-    assert events in summary, summary
+    assert events in summary.split(f"{edges} [", 1)[1].split("]", 1)[0], summary
     # Each time by way of the pose above the start pose (lift, across, down): the operator is
     # asked while the arm waits there, off the switch (the reset's trial ends pressing on the
     # released head: the lift leaves that contact without taking it for a collision).

@@ -70,6 +70,7 @@ class PlantArm:
         n = len(SWITCH_STATE_NAMES)
         self._switch_was = np.zeros(n)
         self.switch_activations = np.zeros(n, dtype=int)  # rising edges of each state entry
+        self.switch_deactivations = np.zeros(n, dtype=int)  # and falling ones (a release)
         self.max_switch_travel = np.zeros(len(self._ports["switch_positions"].Eval(self._root)))
         self._refresh()
 
@@ -130,15 +131,19 @@ class PlantArm:
         return self._root.get_time()
 
     def switch_summary(self) -> str:
-        """One line: simulated time, servoJ targets, activations and max travel per switch."""
-        active = ", ".join(
-            f"{name} x{count}"
-            for name, count in zip(SWITCH_STATE_NAMES, self.switch_activations, strict=True)
-        )
+        """One line: simulated time, servoJ targets, activations, deactivations and max travel
+        per switch."""
+
+        def counts(edges: np.ndarray) -> str:
+            return ", ".join(
+                f"{name} x{count}" for name, count in zip(SWITCH_STATE_NAMES, edges, strict=True)
+            )
+
         travel = ", ".join(f"{1e3 * v:.2f}" for v in self.max_switch_travel)
         return (
             f"plant arm: simulated {self.time_s:.3f} s, servoJ targets {self.servoj_count}, "
-            f"switch activations [{active}], max switch travel [{travel}] (mm|mrad)"
+            f"switch activations [{counts(self.switch_activations)}], deactivations "
+            f"[{counts(self.switch_deactivations)}], max switch travel [{travel}] (mm|mrad)"
         )
 
     def _refresh(self) -> None:
@@ -156,8 +161,9 @@ class PlantArm:
         torque_W = R @ self._wrench[3:] + np.cross(lever, force_W)
         self._tcp_force = np.concatenate([force_W, torque_W])
         state = np.array(self._ports["switch_state"].Eval(root))
-        on = state > 0.5
-        self.switch_activations += (on & ~(self._switch_was > 0.5)).astype(int)
+        on, was = state > 0.5, self._switch_was > 0.5
+        self.switch_activations += (on & ~was).astype(int)
+        self.switch_deactivations += (~on & was).astype(int)
         self._switch_was = state
         travel = np.abs(np.array(self._ports["switch_positions"].Eval(root)))
         self.max_switch_travel = np.maximum(self.max_switch_travel, travel)
