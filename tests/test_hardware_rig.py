@@ -10,9 +10,14 @@ emulator is always terminated (then killed) when the block ends.
 
 import dataclasses
 import json
+import os
+import pty
+import select
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import emulator_harness as harness
@@ -258,10 +263,10 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde(ft_kind: str) -> Non
     assert not result["diverged"], result
     assert result["aborted"] == [], result
     assert result["message"] == "", result
-    for signal in ("position", "force"):
-        rmse = result["rmse"][signal]
+    for channel in ("position", "force"):
+        rmse = result["rmse"][channel]
         assert len(rmse) == ITERATIONS and all(np.isfinite(rmse)), result
-        assert rmse[-1] < rmse[0], (signal, rmse)
+        assert rmse[-1] < rmse[0], (channel, rmse)
     # The plant behind the emulator had its button pressed (past the switching depth), and the
     # wrench it reported reached the controller through the emulated F/T sensor.
     summary = _plant_summary(text)
@@ -408,6 +413,54 @@ def test_a_switch_that_stays_put_is_put_back_by_the_operator_before_every_trial(
     # asked while the arm waits there, off the switch (the reset's trial ends pressing on the
     # released head: the lift leaves that contact without taking it for a collision).
     assert len(result["homing"]) == 6 and all(ok for ok, _ in result["homing"]), result
+
+
+def _run_in_a_terminal(argv: list[str], answer: Callable[[], None], timeout_s: float) -> tuple:
+    """`python ARGV` on a pseudo-terminal (its stdin a tty, as an operator's): at every
+    "press Enter" it prints, call `answer()` and press Enter. (output, exit code)."""
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the app, on the terminal
+        os.chdir(ROOT)
+        os.execv(PYTHON, [PYTHON, *argv])
+    out, answered, deadline = b"", 0, time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            if not select.select([fd], [], [], 0.5)[0]:
+                continue
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:  # the app exited: its side of the terminal is closed
+                break
+            out += chunk
+            if out.count(b"press Enter") > answered:
+                answered += 1
+                answer()
+                os.write(fd, b"\n")
+    finally:
+        if os.waitpid(pid, os.WNOHANG) == (0, 0):
+            os.kill(pid, signal.SIGKILL)
+        _, status = os.waitpid(pid, 0)
+        os.close(fd)
+    return out.decode(errors="replace"), os.waitstatus_to_exitcode(status)
+
+
+def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) -> None:
+    from station.hardware.ur_emulator.servers import send_reset_switches
+
+    knob = "station/scenarios/twist_gear_knob.yaml"
+    override = WIDE_LIMITS.replace(
+        "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
+    )
+    argv = ["-m", "apps.run_task", "--scenario", knob, "--method", "sg_ilc_prior",
+            "--iterations", "2", "--hardware", "--out", str(tmp_path / "run"), "--quiet",
+            "--override", override]  # fmt: skip
+    with emulator_process(scenario=knob) as log:
+        output, code = _run_in_a_terminal(argv, send_reset_switches, timeout_s=120)
+    assert code == 0, output
+    assert output.count("operator: turn the knob back to position 0, then press Enter") == 2
+    assert "operator: switch box reset" in log.read_text()
+    assert "knob.position_index x2" in _plant_summary(log.read_text())
+    assert (tmp_path / "run" / "summary.json").is_file()
 
 
 def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPatch) -> None:
