@@ -15,7 +15,9 @@ Episode start (`start_episode`): a real arm ends an episode wherever the trial l
 every episode the rig connects (first time), drives the arm back to the task's start pose with
 slow minimum-jerk joint moves streamed as servoJ at the controller rate (peak joint speed
 `MoveConfig.max_joint_speed`) — from afar by way of poses lifted off the panel
-(`ApproachPlanner`), so the tool never sweeps through the switch box — waits until it is there
+(`ApproachPlanner`, the way across checked on the model's collision geometry, `ToolClearance`,
+tilting the wrist where turning it straight would sweep the tool through the forearm), so the
+tool never sweeps through the switch box or the arm — waits until it is there
 and at rest, tares the F/T sensor there (out of contact, at rest: the sensor's own gate), then
 resets the safety supervisor (its workspace box re-centres on the start pose), the adapter's IK
 state and the admittance state. The moves are the interface's public `move_to` (servoJ at the
@@ -39,6 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
@@ -54,6 +58,9 @@ from station.hardware.interface import (
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import (
+    SWITCH_BOX_URL,
+    add_arm_and_tool,
+    add_package,
     make_controller_plant,
     solve_positions,
     start_positions,
@@ -79,10 +86,74 @@ class ApproachConfig:
     clearance_m: height above the panel (along its outward normal) of the way across.
     near_start_rad: within this of the start pose (every joint) the arm moves there directly
         (the usual case between episodes: a trial ends at its start pose).
+    min_gap_m: the least gap the way across may leave between the tool and the arm, and
+        between either and the switch box (`ToolClearance`, on the model's collision geometry).
+        The model's tool passes its own working poses 6.8 mm from the forearm.
     """
 
     clearance_m: float = 0.08
     near_start_rad: float = 0.02
+    min_gap_m: float = 0.003
+
+
+class ApproachError(RuntimeError):
+    """No way to the start pose keeps the tool clear (the arm must be brought nearer by hand)."""
+
+
+class ToolClearance:
+    """Gaps between the tool and the arm, and between either and the switch box, on the
+    model's collision geometry (the arm, tool and box as the station has them, in a plant of
+    their own): the check of a joint path before the arm moves along it. Pairs a design keeps
+    near (the tool and the wrist link it is mounted on, links joined by a joint) do not count.
+    """
+
+    QUERY_M = 0.05  # gaps beyond this are not computed
+
+    def __init__(self, scenario: Scenario) -> None:
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        ur5, tool = add_arm_and_tool(plant)
+        (box,) = add_package(Parser(plant)).AddModels(url=SWITCH_BOX_URL)
+        plant.WeldFrames(
+            plant.world_frame(), plant.GetFrameByName("switch_box", box), switch_box_pose(scenario)
+        )
+        plant.Finalize()
+        self._diagram = builder.Build()
+        context = self._diagram.CreateDefaultContext()
+        self._plant, self._ur5, self._scene_graph = plant, ur5, scene_graph
+        self._plant_context = plant.GetMyMutableContextFromRoot(context)
+        self._query_context = scene_graph.GetMyContextFromRoot(context)
+        self._group: dict[object, tuple[str, str]] = {}
+        for instance, kind in ((tool, "tool"), (ur5, "arm"), (box, "box")):
+            for index in plant.GetBodyIndices(instance):
+                body = plant.get_body(index)
+                if body.name() == "wrist_3_link":  # the tool's mount
+                    continue
+                for geometry in plant.GetCollisionGeometriesForBody(body):
+                    self._group[geometry] = (kind, body.name())
+
+    def gap(self, q: np.ndarray) -> tuple[float, str]:
+        """The least gap (m) at joint angles q among the checked pairs, and the pair's bodies
+        (QUERY_M and "" when none is nearer)."""
+        self._plant.SetPositions(self._plant_context, self._ur5, q)
+        query = self._scene_graph.get_query_output_port().Eval(self._query_context)
+        least, names = self.QUERY_M, ""
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self.QUERY_M):
+            a, b = self._group.get(pair.id_A), self._group.get(pair.id_B)
+            if a is None or b is None or a[0] == b[0] or pair.distance >= least:
+                continue
+            least, names = pair.distance, f"{a[1]}–{b[1]}"
+        return least, names
+
+    def path_gap(self, waypoints: list[np.ndarray], step_rad: float = 0.02) -> tuple[float, str]:
+        """The least gap along straight joint moves between consecutive waypoints, sampled every
+        `step_rad` of the joint that moves most."""
+        least = (self.QUERY_M, "")
+        for q0, q1 in zip(waypoints[:-1], waypoints[1:], strict=False):
+            n = max(1, int(math.ceil(float(np.max(np.abs(q1 - q0))) / step_rad)))
+            for s in np.linspace(0.0, 1.0, n + 1):
+                least = min(least, self.gap(q0 + s * (q1 - q0)))
+        return least
 
 
 class ApproachPlanner:
@@ -105,6 +176,7 @@ class ApproachPlanner:
         normal = np.array(switch_box_pose(scenario).rotation().matrix()[:, 0])
         self._lift = RigidTransform(approach.clearance_m * normal)
         self._approach = approach
+        self._clearance = ToolClearance(scenario)
         self.q_start = np.asarray(q_start, dtype=float)
         self.q_above_start = self._lifted(self.q_start)
 
@@ -117,12 +189,43 @@ class ApproachPlanner:
     def path(self, q_now: np.ndarray, via_above: bool = False) -> list[np.ndarray]:
         """The waypoints from the measured joints `q_now` (model joints) to the start pose;
         `via_above`: by way of the lifted poses even from near it (the arm then waits above the
-        start pose, off the switch, before the last one)."""
+        start pose, off the switch, before the last one). ApproachError if no way across keeps
+        `min_gap_m` (`across`)."""
         q_now = np.asarray(q_now, dtype=float)
         near = float(np.max(np.abs(q_now - self.q_start))) <= self._approach.near_start_rad
         if near and not via_above:
             return [self.q_start]
-        return [self._lifted(q_now), self.q_above_start, self.q_start]
+        lifted = self._lifted(q_now)
+        return [lifted, *self.across(lifted), self.q_start]
+
+    def across(self, q_lifted: np.ndarray) -> list[np.ndarray]:
+        """The waypoints from `q_lifted` to the pose above the start pose that keep the tool
+        clear of the arm and both clear of the box. Straight across in joint space if that is
+        clear; else (a change of tool end turns the wrist by up to half a turn, which can sweep
+        the tool through the forearm) tilt the wrist first, turn the last joint there, and go
+        across. The first of those that keeps `min_gap_m`, the shortest first."""
+        target = self.q_above_start
+        candidates = [[target]]
+        for tilt in self.WRIST_TILTS_RAD:
+            tilted = q_lifted + np.array([0.0, 0.0, 0.0, *tilt, 0.0])
+            turned = tilted.copy()
+            turned[5] = target[5]
+            candidates.append([tilted, turned, target])
+        best = (-math.inf, "")
+        for waypoints in candidates:
+            gap = self._clearance.path_gap([q_lifted, *waypoints])
+            if gap[0] >= self._approach.min_gap_m:
+                return waypoints
+            best = max(best, gap)
+        raise ApproachError(
+            f"no way from here to above the start pose keeps the tool "
+            f"{self._approach.min_gap_m * 1e3:g} mm clear of the arm and the box (best: "
+            f"{best[0] * 1e3:.1f} mm, {best[1]}); bring the arm near the task's start pose first"
+        )
+
+    #: Wrist tilts tried before turning the last joint: (joint 4, joint 5) offsets, rad.
+    WRIST_TILTS_RAD = ((-0.5, 0.0), (0.5, 0.0), (-0.5, 0.5), (0.5, 0.5), (-1.0, 0.0),
+                       (1.0, 0.0), (0.0, 0.5), (0.0, 1.0), (-1.0, 0.5), (1.0, 1.0))  # fmt: skip
 
 
 #: Tasks whose switch stays where the operation left it (the auto reset button springs back):
@@ -193,7 +296,11 @@ class _StartPose:
         reset = SWITCH_RESETS.get(self.task)
         if not driver.stopped:
             driver.connect()
-            path = self.planner.path(self.interface.measured_positions(), reset is not None)
+            try:
+                path = self.planner.path(self.interface.measured_positions(), reset is not None)
+            except ApproachError as error:
+                driver.stop(f"approach: {error}")  # nothing has moved
+                path = []
             for i, q in enumerate(path):
                 if reset is not None and i == len(path) - 1:
                     self.operator_log.append(reset)

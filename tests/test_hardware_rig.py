@@ -220,6 +220,24 @@ def client_stay_put(task: str) -> dict:
         rig.close()
 
 
+def client_one_trial() -> dict:
+    """One iteration of the button (its first trial already presses it), from wherever the
+    emulated arm is."""
+    from station.iteration_runner import IterationRunner
+
+    rig = _build_rig(method="sg_ilc_prior")
+    try:
+        runner = IterationRunner(rig, halt=rig.halt)
+        result = runner.run(1)
+        return {
+            "aborted": result.aborted,
+            "message": rig.status_fault(runner.context),
+            "homing": [[h.ok, h.why] for h in rig.homing_log],
+        }
+    finally:
+        rig.close()
+
+
 CLIENTS = {
     name.removeprefix("client_"): fn
     for name, fn in dict(globals()).items()
@@ -242,9 +260,9 @@ def emulator_process(*args: str, override: str = "", scenario: str = SCENARIO):
     )
 
 
-def run_client(name: str, log: Path, *args: str) -> dict:
+def run_client(name: str, log: Path, *args: str, timeout_s: float = CLIENT_TIMEOUT_S) -> dict:
     """One client scenario in a child process with a hard timeout."""
-    done = harness.run_client_script(Path(__file__).resolve(), name, args, CLIENT_TIMEOUT_S, log)
+    done = harness.run_client_script(Path(__file__).resolve(), name, args, timeout_s, log)
     return harness.client_result(name, done, harness.read_log(log))
 
 
@@ -536,6 +554,48 @@ def test_approach_from_another_task_goes_over_the_panel_not_through_it() -> None
     lowest = heights.min(axis=2)
     floor = min(lowest[0, 0], lowest[2, -1]) + clearance - 0.02
     assert np.all(lowest[1] >= floor), (lowest[1].min(), floor)
+
+
+def test_a_change_of_tool_end_tilts_the_wrist_so_the_tool_clears_the_forearm() -> None:
+    from station.hardware_rig import ApproachConfig, ApproachError, ApproachPlanner
+    from station.scenario import load_scenario
+    from station.sim_station import start_positions
+
+    scenario = load_scenario(SCENARIO)
+    planner = ApproachPlanner(scenario, start_positions(scenario), ApproachConfig())
+    clearance = planner._clearance
+    # From the knob's start pose (its fork on the knob) to the button's (the push end): the
+    # last joint turns half a turn. Straight across in joint space the model's tool passes
+    # through the forearm (the emulated station measured 81 N there; now stopped by the
+    # move's contact check) ...
+    q_knob = start_positions(load_scenario("station/scenarios/twist_gear_knob.yaml"))
+    path = planner.path(q_knob)
+    straight = clearance.path_gap([path[0], planner.q_above_start])
+    assert straight[0] < 0.0 and straight[1] == "forearm_link–tool", straight
+    # ... so the way across tilts the wrist, turns there and comes back: lift, tilt, turn,
+    # across, down, with the tool 6.8 mm or more off the forearm all the way.
+    assert len(path) == 5 and np.allclose(path[-1], planner.q_start)
+    assert abs(path[2][5] - path[1][5]) > 3.0  # the half turn, at the tilted wrist
+    gap = clearance.path_gap(path[:-1])
+    assert gap[0] >= ApproachConfig().min_gap_m, gap
+    # A gap no way can keep: refused before anything moves, in one line.
+    strict = ApproachPlanner(scenario, start_positions(scenario), ApproachConfig(min_gap_m=0.05))
+    with pytest.raises(ApproachError) as error:
+        strict.path(q_knob)
+    assert "bring the arm near the task's start pose first" in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_from_another_task_s_pose_with_another_tool_end_the_arm_homes_clear() -> None:
+    # The emulated arm waits at the knob's start pose; the run is the button's.
+    with emulator_process(scenario="station/scenarios/twist_gear_knob.yaml") as log:
+        result = run_client("one_trial", log, timeout_s=90.0)  # the half turn takes 24 s
+    summary = _plant_summary(log.read_text())
+    assert result["aborted"] == [] and result["message"] == "", result
+    assert [ok for ok, _ in result["homing"]] == [True] * 5, (
+        result
+    )  # lift, tilt, turn, across, down
+    assert "button_1.pressed x1" in summary, summary
 
 
 if __name__ == "__main__":
