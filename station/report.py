@@ -95,7 +95,10 @@ def summarise(
                 "diverged_at": run.diverged_at,
                 "aborted": run.aborted,
                 "first_trial_ratio_max": {
-                    s: (float(np.nanmax(run.rmse[s])) / run.rmse[s][0]) if run.rmse[s] else None
+                    # None without a finite RMSE (no trial, or only an aborted one).
+                    s: (float(np.nanmax(run.rmse[s])) / run.rmse[s][0])
+                    if np.isfinite(run.rmse[s]).any()
+                    else None
                     for s in SIGNALS
                 },
                 "learner": run.learner,
@@ -314,16 +317,23 @@ def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> No
 def switch_event_lines(summary: dict) -> list[str]:
     """Station runs: per task and method, how many iterations operated a switch at all and the
     events of the last iteration (Markdown lines; none for runs without switch events)."""
-    rows = [
-        f"| {task} | {LABELS.get(method, method)} |"
-        f" {sum(1 for events in run['switch_events'] if events)}/{len(run['switch_events'])} |"
-        f" {', '.join(run['switch_events'][-1]) if run['switch_events'] else ''} |"
+    recorded = [
+        (task, method, run["switch_events"])
         for task, runs in summary["tasks"].items()
         for method, run in runs.items()
         if "switch_events" in run
     ]
-    if not rows:
+    rows = [
+        f"| {task} | {LABELS.get(method, method)} |"
+        f" {sum(1 for events in per_iteration if events)}/{len(per_iteration)} |"
+        f" {', '.join(per_iteration[-1])} |"
+        for task, method, per_iteration in recorded
+        if per_iteration
+    ]
+    if not recorded:
         return []
+    if not rows:  # runs on the robot record none: it has no switch state to read
+        return ["", "Switch events: none read (on the robot there is no switch state)."]
     header = [
         "",
         "Switch events read from the switch box's own state (the station's `switch_state`):",

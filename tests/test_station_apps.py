@@ -107,6 +107,20 @@ def test_a_diverged_run_still_writes_both_replays(tmp_path: Path) -> None:
     assert last.is_file() and replays.last_iteration == 1
 
 
+def test_the_switch_event_table_says_when_none_could_be_read() -> None:
+    from station.report import switch_event_lines
+
+    station = {"tasks": {"press_auto_reset": {"sg_ilc": {"switch_events": [
+        ["button_1 pressed", "button_1 released"], []]}}}}  # fmt: skip
+    lines = switch_event_lines(station)
+    assert lines[-1] == "| press_auto_reset | SG-ILC (ours) | 1/2 |  |", lines
+    robot = {"tasks": {"press_auto_reset": {"sg_ilc": {"switch_events": []}}}}
+    assert switch_event_lines(robot)[-1] == (
+        "Switch events: none read (on the robot there is no switch state)."
+    )
+    assert switch_event_lines({"tasks": {"press_auto_reset": {"sg_ilc": {}}}}) == []  # reduced
+
+
 def test_switch_events_from_state_samples() -> None:
     # Columns: button_1.pressed, button_2.pressed, knob.position_index, estop.latched,
     # estop.latch_state (0 unlatched, 1 latched, 2 released).
