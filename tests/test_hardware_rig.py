@@ -171,31 +171,36 @@ def client_fault() -> dict:
         rig.close()
 
 
-def client_collide() -> dict:
-    """One iteration with the switch box 10 mm nearer than the client's scenario puts it (the
-    emulator's own scenario is shifted): the homing move runs into the button."""
+def _run_and_close(rig, iterations: int) -> dict:
+    """Run `iterations` on the rig as experiment.run_job does and close it; what happened."""
     from station.iteration_runner import IterationRunner
 
-    rig = _build_rig()
     try:
         runner = IterationRunner(rig, halt=rig.halt)
-        result = runner.run(1)
+        result = runner.run(iterations)
         driver = rig.interface.driver
         return {
             "aborted": result.aborted,
             "message": rig.status_fault(runner.context),
+            "rmse": result.rmse,
             "stopped": driver.stopped,
             "stop_reason": driver.stop_reason,
+            "operator_log": rig.operator_log,
             "homing": [[h.ok, h.why] for h in rig.homing_log],
         }
     finally:
         rig.close()
 
 
+def client_collide() -> dict:
+    """One iteration with the switch box 10 mm nearer than the client's scenario puts it (the
+    emulator's own scenario is shifted): the homing move runs into the button."""
+    return _run_and_close(_build_rig(), 1)
+
+
 def client_stay_put(task: str) -> dict:
     """Two iterations of `task`, the emulated operator putting its switch back before each."""
     from station.hardware.ur_emulator.servers import send_reset_switches
-    from station.iteration_runner import IterationRunner
 
     asked, replies = [], []
 
@@ -204,38 +209,13 @@ def client_stay_put(task: str) -> dict:
         replies.append(send_reset_switches())
 
     rig = _build_rig(task=task, method="sg_ilc_prior", operator=operator)
-    try:
-        runner = IterationRunner(rig, halt=rig.halt)
-        result = runner.run(2)
-        return {
-            "aborted": result.aborted,
-            "message": rig.status_fault(runner.context),
-            "rmse": result.rmse,
-            "asked": asked,
-            "replies": replies,
-            "operator_log": rig.operator_log,
-            "homing": [[h.ok, h.why] for h in rig.homing_log],
-        }
-    finally:
-        rig.close()
+    return {**_run_and_close(rig, 2), "asked": asked, "replies": replies}
 
 
 def client_one_trial() -> dict:
     """One iteration of the button (its first trial already presses it), from wherever the
     emulated arm is."""
-    from station.iteration_runner import IterationRunner
-
-    rig = _build_rig(method="sg_ilc_prior")
-    try:
-        runner = IterationRunner(rig, halt=rig.halt)
-        result = runner.run(1)
-        return {
-            "aborted": result.aborted,
-            "message": rig.status_fault(runner.context),
-            "homing": [[h.ok, h.why] for h in rig.homing_log],
-        }
-    finally:
-        rig.close()
+    return _run_and_close(_build_rig(method="sg_ilc_prior"), 1)
 
 
 CLIENTS = {
