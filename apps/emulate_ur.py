@@ -20,8 +20,8 @@ run also needs the client at rt_priority 0: on a small machine a real-time clien
 emulator (README, "The real UR5: one flag").
 
 A hardware run of a task whose switch stays changed (the knob, the e-stop) asks its operator to
-put it back before each trial; in a dry run, `python -m apps.emulate_ur --reset-switches` in
-another terminal does that to the emulated box (a dashboard command of the emulator's own).
+put it back before each trial; in a dry run, `python -m apps.emulate_ur --reset-switches TASK`
+in another terminal does that to the emulated box (a dashboard command of the emulator's own).
 
 ur_rtde must run in another process (its constructors hold the GIL). Bad arguments print one
 line naming the flag and what it accepts, and exit with code 2.
@@ -44,6 +44,7 @@ from station.hardware.ur_emulator import (
 )
 from station.hardware.ur_emulator.controller import VERSIONS
 from station.hardware.ur_emulator.servers import FT_PROTOCOLS, send_reset_switches
+from station.tasks import task_names
 
 if TYPE_CHECKING:
     from station.hardware.config import HardwareConfig
@@ -124,10 +125,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-ft", action="store_true", help="do not serve the F/T sensor")
     parser.add_argument(
         "--reset-switches",
-        action="store_true",
-        help="do not emulate: tell the emulator running here to put its switch box back to rest "
-        "(what the operator does on a real box when a hardware run of the knob or the e-stop "
-        "asks for it) and exit",
+        nargs="?",
+        const="",
+        default=None,
+        choices=["", *task_names()],
+        metavar="TASK",
+        help="do not emulate: tell the emulator running here to put its switch box in the start "
+        "state of TASK (default: its scenario's task), what the operator does on a real box "
+        "when a hardware run of the knob or the e-stop asks for it, and exit",
     )
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
     return parser
@@ -143,9 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.override and args.scenario is None:
         parser.error("--override: only with --scenario (it changes the scenario's fields)")
-    if args.reset_switches:
+    if args.reset_switches is not None:
         try:
-            print(send_reset_switches())
+            print(send_reset_switches(args.reset_switches))
         except OSError as err:
             print(f"emulate_ur: error: no emulator on 127.0.0.1:29999: {err}", file=sys.stderr)
             return 1

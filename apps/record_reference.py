@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from apps.cli import FAULT_EXIT, Parser, positive_float, run_main, scenario_source
+from station.hardware.ft_drivers import is_loopback
 from station.hardware_rig import (
     HardwareDemonstrationFault,
     hardware_demonstration_reference,
@@ -99,7 +100,7 @@ def _on_robot(scenario: Scenario, args, cutoff: float) -> np.ndarray:
 
     return hardware_demonstration_reference(
         scenario, scenario.hardware_interface, args.slowdown, cutoff, args.repeats, report,
-        operator_for(scenario.task),
+        operator_for(scenario.task, is_loopback(scenario.hardware_interface.robot_ip)),
     )  # fmt: skip
 
 

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
+from station.hardware.ft_drivers import is_loopback
 from station.hardware.interface import HardwareConnectionError
 from station.hardware_rig import HardwareRig, build_hardware_rig, operator_for
 from station.iteration_runner import IterationRunner, Rig
@@ -151,10 +152,11 @@ def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRi
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
     u0 = load_task(job.task).u0
     if scenario.hardware:
+        hardware = scenario.hardware_interface
         try:
             return build_hardware_rig(
-                scenario, job.method, reference, u0, scenario.hardware_interface, meshcat=meshcat,
-                operator=operator_for(scenario.task),
+                scenario, job.method, reference, u0, hardware, meshcat=meshcat,
+                operator=operator_for(scenario.task, is_loopback(hardware.robot_ip)),
             )  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None

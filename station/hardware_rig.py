@@ -32,6 +32,7 @@ station's scripted rig on the robot), from the start pose, homed and tared likew
 supervisor watching; averaged and filtered as the station's demonstrations are.
 """
 
+import functools
 import math
 import sys
 import time
@@ -240,15 +241,16 @@ SWITCH_RESETS = {
 Operator = Callable[[str], None]
 
 
-def terminal_operator(instruction: str) -> None:
+def terminal_operator(instruction: str, hint: str = "") -> None:
     """Ask at this terminal and wait for Enter (the run's progress bar cleared meanwhile)."""
     with tqdm.external_write_mode():
-        input(f"operator: {instruction}, then press Enter: ")
+        input(f"operator: {instruction}{hint}, then press Enter: ")
 
 
-def operator_for(task: str) -> Operator | None:
+def operator_for(task: str, dry_run: bool = False) -> Operator | None:
     """Who resets the switch of `task` between trials on the robot: the terminal's operator
-    (None for a task that needs no reset); HardwareConfigError (one line) without a terminal."""
+    (None for a task that needs no reset); HardwareConfigError (one line) without a terminal.
+    `dry_run` (the robot is the loopback emulator): the prompt says how to reset its box."""
     if task not in SWITCH_RESETS:
         return None
     if not sys.stdin.isatty():
@@ -257,6 +259,9 @@ def operator_for(task: str) -> Operator | None:
             f"put it back; run it from a terminal, where the operator is asked to "
             f"({SWITCH_RESETS[task]}) before each trial while the arm waits above the panel"
         )
+    if dry_run:
+        hint = f" (dry run: python -m apps.emulate_ur --reset-switches {task} in another terminal)"
+        return functools.partial(terminal_operator, hint=hint)
     return terminal_operator
 
 

@@ -206,7 +206,7 @@ def client_stay_put(task: str) -> dict:
 
     def operator(instruction: str) -> None:
         asked.append(instruction)
-        replies.append(send_reset_switches())
+        replies.append(send_reset_switches(task))
 
     rig = _build_rig(task=task, method="sg_ilc_prior", operator=operator)
     return {**_run_and_close(rig, 2), "asked": asked, "replies": replies}
@@ -455,7 +455,11 @@ def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) 
     with emulator_process(scenario=knob) as log:
         output, code = _run_in_a_terminal(argv, send_reset_switches, timeout_s=120)
     assert code == 0, output
-    assert output.count("operator: turn the knob back to position 0, then press Enter") == 2
+    prompt = (
+        "operator: turn the knob back to position 0 (dry run: python -m apps.emulate_ur "
+        "--reset-switches twist_gear_knob in another terminal), then press Enter"
+    )
+    assert output.replace("\r\n", "\n").count(prompt) == 2, output
     assert "operator: switch box reset" in log.read_text()
     assert "knob.position_index x2" in _plant_summary(log.read_text())
     assert (tmp_path / "run" / "summary.json").is_file()
@@ -480,6 +484,12 @@ def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr("builtins.input", lambda prompt: prompts.append(prompt) or "")
     terminal_operator("turn the knob back to position 0")
     assert prompts == ["operator: turn the knob back to position 0, then press Enter: "]
+    monkeypatch.setattr(sys.stdin, "isatty", lambda: True)
+    operator_for("reset_estop", dry_run=True)("press the e-stop in until it latches")
+    assert prompts[-1] == (
+        "operator: press the e-stop in until it latches (dry run: python -m apps.emulate_ur "
+        "--reset-switches reset_estop in another terminal), then press Enter: "
+    )
 
 
 # ======================================================================= approach path (pure)

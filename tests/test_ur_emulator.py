@@ -405,6 +405,22 @@ def test_reset_switches_asks_the_running_emulator() -> None:
     assert len(done.stderr.strip().splitlines()) == 1
 
 
+def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
+    from station.hardware.plant_arm import PlantArm
+    from station.hardware.ur_emulator import UrEmulator
+    from station.scenario import load_scenario
+
+    arm = PlantArm(load_scenario("twist_gear_knob"))  # its own task's start: e-stop released
+    state = arm._ports["switch_state"]
+    emulator = UrEmulator(arm=arm, log=lambda _message: None)
+    assert emulator.dashboard_reply("emulator reset switch box for reset_estop") == (
+        "Switch box reset"
+    )
+    assert state.Eval(arm._root)[3] == 1.0  # estop.latched: the reset task's start
+    assert emulator.dashboard_reply("emulator reset switch box") == "Switch box reset"
+    assert state.Eval(arm._root)[3] == 0.0  # the emulated scenario's own start
+
+
 def test_ft_requests_mean_what_each_protocol_says() -> None:
     from station.hardware.ur_emulator.servers import ft_request_action
 

@@ -107,16 +107,17 @@ class PlantArm:
 
     # ---------------------------------------------------------------- extras
 
-    def reset_switches(self) -> None:
+    def reset_switches(self, task: str = "") -> None:
         """What the operator does on a real box between trials (hardware_rig.SWITCH_RESETS):
-        every switch back to rest, the e-stop latched again for its reset task. Only with the
-        tool off the box: a switch set back into the tool would start in contact."""
+        every switch back to the start state of `task` (default: the scenario's), at rest with
+        the e-stop released, or latched for reset_estop. Only with the tool off the box: a
+        switch set back into the tool would start in contact."""
         plant, context = self.station.plant, self._plant_context
         box = self.station.switch_box
         plant.SetPositions(context, box, np.zeros(plant.num_positions(box)))
         plant.SetVelocities(context, box, np.zeros(plant.num_velocities(box)))
         mechanics = self.station.mechanics
-        latched = self.station.scenario.task == "reset_estop"
+        latched = (task or self.station.scenario.task) == "reset_estop"
         mechanics.set_estop_latched(
             mechanics.GetMyMutableContextFromRoot(self._root), latched, plant, context
         )

@@ -55,12 +55,13 @@ FT_PROTOCOLS = (OPTOFORCE_ETHERNET, ATI_NETFT)
 RESET_SWITCHES_COMMAND = "emulator reset switch box"
 
 
-def send_reset_switches(port: int = 29999, timeout_s: float = 2.0) -> str:
-    """Ask the emulator on 127.0.0.1 to reset its switch box; its reply."""
+def send_reset_switches(task: str = "", port: int = 29999, timeout_s: float = 2.0) -> str:
+    """Ask the emulator on 127.0.0.1 to reset its switch box to the start state of `task`
+    (default: its scenario's); its reply."""
     with socket.create_connection((LOOPBACK, port), timeout=timeout_s) as sock:
         stream = sock.makefile("rw", newline="\n")
         stream.readline()  # the banner
-        stream.write(RESET_SWITCHES_COMMAND + "\n")
+        stream.write(RESET_SWITCHES_COMMAND + (f" for {task}" if task else "") + "\n")
         stream.flush()
         return stream.readline().strip()
 
@@ -382,14 +383,16 @@ class UrEmulator:
             return f"Program running: {str(core.runtime_state == RUNTIME_PLAYING).lower()}"
         if lowered == "quit":
             return "Disconnected"
-        if lowered == RESET_SWITCHES_COMMAND:
-            # Not a UR command: the emulated operator putting the switch box back.
+        if lowered.startswith(RESET_SWITCHES_COMMAND):
+            # Not a UR command: the emulated operator putting the switch box back, in the start
+            # state of the task named after "for" (default: the emulated scenario's).
+            task = lowered.removeprefix(RESET_SWITCHES_COMMAND).strip().removeprefix("for").strip()
             reset = getattr(self.arm, "reset_switches", None)
             if reset is None:
                 return "Failed: this arm has no switch box"
             with core.lock:
-                reset()
-            self.log("operator: switch box reset")
+                reset(task)
+            self.log(f"operator: switch box reset{f' for {task}' if task else ''}")
             return "Switch box reset"
         return "OK"
 
