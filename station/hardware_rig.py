@@ -44,8 +44,7 @@ from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from tqdm import tqdm
 
@@ -56,6 +55,7 @@ from station.hardware.interface import (
     MoveConfig,
     MoveResult,
 )
+from station.iteration_runner import IterationRunner
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import (
@@ -359,6 +359,36 @@ class HardwareRig(_StartPose):
         self.episode_started_at.append(time.perf_counter())
 
 
+def _interface_and_adapter(
+    scenario: Scenario, config: HardwareConfig, meshcat: Meshcat | None = None
+) -> tuple[DiagramBuilder, HardwareInterface, TaskAxisAdapter]:
+    """A builder holding the robot's interface wired to the task's adapter (both rigs)."""
+    interface = MakeHardwareInterface(config, meshcat)
+    adapter = make_task_adapter(scenario, task_frames(scenario))
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("hardware", interface)
+    builder.AddNamedSystem("task_axis", adapter)
+    connect_adapter(builder, interface, adapter)
+    return builder, interface, adapter
+
+
+def _start_pose_fields(
+    scenario: Scenario,
+    homing: MoveConfig | None,
+    approach: ApproachConfig | None,
+    operator: Operator | None,
+) -> dict[str, object]:
+    """The `_StartPose` fields of a rig for the scenario's task (both rigs)."""
+    q_start = start_positions(scenario)
+    return {
+        "q_start": q_start,
+        "planner": ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
+        "homing": homing or MoveConfig(),
+        "task": scenario.task,
+        "operator": operator,
+    }
+
+
 def build_hardware_rig(
     scenario: Scenario,
     method: str,
@@ -394,13 +424,7 @@ def build_hardware_rig(
         )
     reference = np.asarray(reference, dtype=float)
     n = len(reference) - 1
-    q_start = start_positions(scenario)
-    interface = MakeHardwareInterface(config, meshcat)
-    adapter = make_task_adapter(scenario, task_frames(scenario))
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("hardware", interface)
-    builder.AddNamedSystem("task_axis", adapter)
-    connect_adapter(builder, interface, adapter)
+    builder, interface, adapter = _interface_and_adapter(scenario, config, meshcat)
     loop = add_learning_loop(
         builder,
         method,
@@ -420,11 +444,7 @@ def build_hardware_rig(
         reference=reference,
         duration_s=n * dt,
         control_period_s=dt,
-        q_start=q_start,
-        planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
-        homing=homing or MoveConfig(),
-        task=scenario.task,
-        operator=operator,
+        **_start_pose_fields(scenario, homing, approach, operator),
     )
 
 
@@ -446,8 +466,9 @@ class HardwareStrokeRig(_StartPose):
     diagram: Diagram
     loggers: dict[str, VectorLogSink]
     duration_s: float
+    control_period_s: float
 
-    def start_episode(self, root: Context) -> None:
+    def start_episode(self, root: Context, iteration: int) -> None:
         self._to_start_pose(root)
         self.adapter.reset(root, self.q_start)
 
@@ -465,13 +486,7 @@ def build_hardware_stroke_rig(
     `operator` as for build_hardware_rig."""
     dt = scenario.control_period_s
     _require_operator(scenario.task, operator)
-    q_start = start_positions(scenario)
-    interface = MakeHardwareInterface(config)
-    adapter = make_task_adapter(scenario, task_frames(scenario))
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("hardware", interface)
-    builder.AddNamedSystem("task_axis", adapter)
-    connect_adapter(builder, interface, adapter)
+    builder, interface, adapter = _interface_and_adapter(scenario, config)
     stroke = builder.AddNamedSystem("stroke", StrokeSource(samples, dt))
     builder.Connect(stroke.get_output_port(), adapter.GetInputPort("command"))
     ports = {"measured": adapter.GetOutputPort("measured"), "command": stroke.get_output_port()}
@@ -482,11 +497,8 @@ def build_hardware_stroke_rig(
         interface=interface,
         loggers=loggers,
         duration_s=float(samples[-1, 0]),
-        q_start=q_start,
-        planner=ApproachPlanner(scenario, q_start, approach or ApproachConfig()),
-        homing=homing or MoveConfig(),
-        task=scenario.task,
-        operator=operator,
+        control_period_s=dt,
+        **_start_pose_fields(scenario, homing, approach, operator),
     )
 
 
@@ -506,30 +518,15 @@ def hardware_demonstration_reference(
     averaged from a faulted stroke). `on_demonstration(i, measured)` after each one."""
     samples = demonstration_stroke(scenario, slowdown)
     rig = build_hardware_stroke_rig(scenario, samples, config, operator=operator)
-    simulator = Simulator(rig.diagram)
-    root = simulator.get_mutable_context()
-
-    def end_on_fault(context: Context) -> EventStatus:
-        if rig.status_fault(context):
-            rig.halt(context)
-            return EventStatus.ReachedTermination(None, "fault")
-        return EventStatus.DidNothing()
-
-    simulator.set_monitor(end_on_fault)
     n = len(samples)
     runs = []
     try:
+        runner = IterationRunner(rig, halt=rig.halt)  # type: ignore[arg-type]  # no learner
         for i in range(repeats):
-            root.SetTime(0.0)
-            rig.start_episode(root)
-            for logger in rig.loggers.values():
-                logger.FindMutableLog(root).Clear()
-            simulator.Initialize()
-            simulator.AdvanceTo(rig.duration_s)
-            fault = rig.status_fault(root)
+            fault = runner.advance(i)
             if fault:
                 raise HardwareDemonstrationFault(f"demonstration {i + 1} of {repeats}: {fault}")
-            log = rig.loggers["measured"].FindLog(root)
+            log = rig.loggers["measured"].FindLog(runner.context)
             runs.append(log.data().T[:n].copy())
             if on_demonstration is not None:
                 on_demonstration(i, runs[-1])

@@ -105,17 +105,23 @@ class IterationRunner:
     def learner_context(self) -> Context:
         return self.rig.learner.GetMyMutableContextFromRoot(self.context)
 
-    def run_episode(self, iteration: int) -> Episode:
-        """One trial from the common initial state; does not learn."""
+    def advance(self, iteration: int) -> str:
+        """Simulate one episode from the rig's initial state, the loggers cleared first (they
+        hold it afterwards); the rig's fault message at its end ('' when none)."""
         self.context.SetTime(0.0)
         self.rig.start_episode(self.context, iteration)
         for logger in self.rig.loggers.values():
             logger.FindMutableLog(self.context).Clear()
         self.simulator.Initialize()
         self.simulator.AdvanceTo(self.rig.duration_s)
-        episode = _episode_from_logs(self.rig, self.context, self._n)
         self.last_fault = self.rig.status_fault(self.context)
-        episode.aborted = bool(self.last_fault)
+        return self.last_fault
+
+    def run_episode(self, iteration: int) -> Episode:
+        """One trial from the common initial state; does not learn."""
+        fault = self.advance(iteration)
+        episode = _episode_from_logs(self.rig, self.context, self._n)
+        episode.aborted = bool(fault)
         return episode
 
     def run(

@@ -366,19 +366,25 @@ class SimStation:
         """The task's start state: arm at q_start at rest, switches at rest, the e-stop latched
         for reset_estop, the command path primed with q_start, this iteration's sensor noise."""
         plant_context = self.plant.GetMyMutableContextFromRoot(root)
-        self.plant.SetPositions(plant_context, self.switch_box, np.zeros(5))
-        self.plant.SetVelocities(plant_context, self.switch_box, np.zeros(5))
         self.plant.SetPositions(plant_context, self.ur5, self.q_start)
         self.plant.SetVelocities(plant_context, self.ur5, np.zeros(6))
-        mech_context = self.mechanics.GetMyMutableContextFromRoot(root)
-        latched = self.scenario.task == "reset_estop"
-        self.mechanics.set_estop_latched(mech_context, latched, self.plant, plant_context)
+        self.reset_switch_box(root)
         self.servo_filter.GetMyMutableContextFromRoot(root).SetDiscreteState(self.q_start)
         if self.gravity is not None:
             self.gravity.reset(self.gravity.GetMyMutableContextFromRoot(root), self.q_start)
         sensor_context = self.sensor.GetMyMutableContextFromRoot(root)
         self.sensor.reset(sensor_context)
         self.sensor.draw_noise(sensor_context, iteration)
+
+    def reset_switch_box(self, root: Context, task: str = "") -> None:
+        """Every switch at rest in the start state of `task` (default: the scenario's): the
+        e-stop released, or latched for reset_estop."""
+        plant_context = self.plant.GetMyMutableContextFromRoot(root)
+        self.plant.SetPositions(plant_context, self.switch_box, np.zeros(5))
+        self.plant.SetVelocities(plant_context, self.switch_box, np.zeros(5))
+        latched = (task or self.scenario.task) == "reset_estop"
+        mech_context = self.mechanics.GetMyMutableContextFromRoot(root)
+        self.mechanics.set_estop_latched(mech_context, latched, self.plant, plant_context)
 
 
 def station_switch_config(scenario: Scenario) -> SwitchBoxConfig:

@@ -753,8 +753,13 @@ class UrRtdeDriver(LeafSystem):
         )  # fmt: skip
         if not sample.valid:
             status = np.maximum(status, status_from_ft(sample))
-        R_BT = rotation_from_rotvec(reading.tcp_pose[3:]) if self._needs_pose else None
-        wrench = environment_wrench(
+        return reading, sample, status, self._compensated(sample, reading.tcp_pose)
+
+    def _compensated(self, sample: ft.FtSample, tcp_pose: np.ndarray | None) -> np.ndarray:
+        """`environment_wrench` of a sample with this driver's tool, axes and tare; the TCP pose
+        ([x, y, z, rx, ry, rz]) is needed only when `_needs_pose`."""
+        R_BT = rotation_from_rotvec(np.asarray(tcp_pose)[3:]) if self._needs_pose else None
+        return environment_wrench(
             sample,
             self._base_axes,
             R_BT,  # type: ignore[arg-type]
@@ -762,7 +767,6 @@ class UrRtdeDriver(LeafSystem):
             self._tool,
             self._R_BS_at_bias,
         )
-        return reading, sample, status, wrench
 
     def _write(self, state: DiscreteValues, reading: RtdeReading, wrench, status) -> None:
         self._last_joints = (reading.q, reading.qd)
@@ -1060,19 +1064,8 @@ class UrRtdeDriver(LeafSystem):
         sample = self._ft.latest()  # type: ignore[union-attr]
         if not sample.valid:
             return np.full(6, np.nan), f"F/T {sample.reason}"
-        R_BT = None
-        if self._needs_pose:
-            pose = np.asarray(receive.getActualTCPPose(), dtype=float)  # type: ignore[attr-defined]
-            R_BT = rotation_from_rotvec(pose[3:])
-        wrench = environment_wrench(
-            sample,
-            self._base_axes,
-            R_BT,
-            self._R_TS,
-            self._tool,
-            self._R_BS_at_bias,  # type: ignore[arg-type]
-        )
-        return wrench, ""
+        pose = receive.getActualTCPPose() if self._needs_pose else None  # type: ignore[attr-defined]
+        return self._compensated(sample, pose), ""
 
     def _move_contact(
         self, receive: object, start: np.ndarray, least: list[float], move: MoveConfig

@@ -112,15 +112,7 @@ class PlantArm:
         every switch back to the start state of `task` (default: the scenario's), at rest with
         the e-stop released, or latched for reset_estop. Only with the tool off the box: a
         switch set back into the tool would start in contact."""
-        plant, context = self.station.plant, self._plant_context
-        box = self.station.switch_box
-        plant.SetPositions(context, box, np.zeros(plant.num_positions(box)))
-        plant.SetVelocities(context, box, np.zeros(plant.num_velocities(box)))
-        mechanics = self.station.mechanics
-        latched = (task or self.station.scenario.task) == "reset_estop"
-        mechanics.set_estop_latched(
-            mechanics.GetMyMutableContextFromRoot(self._root), latched, plant, context
-        )
+        self.station.reset_switch_box(self._root, task)
         self._refresh()
 
     def sensor_wrench(self) -> np.ndarray:

@@ -50,8 +50,9 @@ OPTOFORCE_ETHERNET = OptoForceEthernetConfig().kind
 ATI_NETFT = AtiNetFtConfig().kind
 #: The F/T wire protocols served, by the `kind` of their ft_source configurations.
 FT_PROTOCOLS = (OPTOFORCE_ETHERNET, ATI_NETFT)
-#: The emulator's own dashboard command (no UR knows it): what an operator does to a real box
-#: between trials, every switch back to rest (PlantArm.reset_switches).
+#: The emulator's own dashboard command (no UR knows it), optionally followed by "for TASK":
+#: what an operator does to a real box between trials, every switch back to the start state of
+#: that task (PlantArm.reset_switches).
 RESET_SWITCHES_COMMAND = "emulator reset switch box"
 
 
