@@ -292,16 +292,14 @@ def run_fault_client(fault: str) -> dict:
     a run says nothing about our code, so it is repeated once with a fresh emulator. (On a robot
     the controller's watchdog stops the arm in the first case.)
     """
+    kind = fault.split("@")[0]
     for attempt in range(2):
         with emulator_process("--fault", fault) as log:
             done = _run_client_once("fault", (), log)
             log_text = harness.read_log(log)
         log.unlink(missing_ok=True)
-        if attempt == 1 or done.returncode < 0:
-            continue
-        result = harness.client_result("fault", done, log_text)
-        if not 0.0 <= result["flag_after_connect_s"] < 0.49:
-            return result
+        if (done.returncode >= 0 and not harness.stopped_before_fault(kind, log_text)) or attempt:
+            break
     return harness.client_result("fault", done, log_text)
 
 
@@ -394,9 +392,7 @@ def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control
 
 
 def test_force_spike_trips_the_embedded_supervisor_which_stops_the_arm() -> None:
-    with emulator_process("--fault", "ft_spike@0.5:0.1") as log:
-        result = run_client("fault", log=log)
-    log.unlink(missing_ok=True)
+    result = run_fault_client("ft_spike@0.5:0.1")
     assert "force limit" in result["message"]
     assert result["stop_reason"] == "safety supervisor tripped"
     assert [e[0] for e in result["stop_events"]] == ["servoStop", "stopScript", "disconnect"]
