@@ -1190,6 +1190,7 @@ def test_per_tick_cost_on_fakes() -> None:
         ("{tool: {mass: -1.0}}", "tool.mass"),
         ("{kinematics: {joint_offsets: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]}}", "joint_offsets"),
         ("{safety: {max_force: 0.0}}", "safety.max_force"),
+        ("{safety: {stale_cycles_allowed: 2}}", "safety.stale_cycles_allowed"),
         ("{stale_cycles: 0}", "stale_cycles"),
         ("{pacing: realtime}", "pacing"),
     ],

@@ -288,6 +288,15 @@ def validate_hardware_config(config: HardwareConfig) -> None:
         validate_safety_config(config.safety, prefix="hardware.safety.")
     except ValueError as err:
         raise HardwareConfigError(str(err)) from None
+    # The interface reports an invalid F/T sample as a NaN wrench, so a supervisor that lets
+    # stale ticks pass would hand NaN forces to the admittance controller; staleness on the
+    # robot is debounced where it is detected (ft_source.stale_after_s, stale_cycles).
+    if config.safety.stale_cycles_allowed != 0:
+        raise _error(
+            "safety.stale_cycles_allowed",
+            config.safety.stale_cycles_allowed,
+            "0 on the robot (debounce with ft_source.stale_after_s and stale_cycles)",
+        )
 
 
 def describe_yaml_error(err: BaseException, section: str = "hardware") -> str:
