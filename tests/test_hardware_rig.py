@@ -228,13 +228,15 @@ CLIENTS = {
 # ======================================================================= fixtures
 
 
-def emulator_process(*args: str, override: str = "", scenario: str = SCENARIO):
+def emulator_process(
+    *args: str, override: str = "", scenario: str = SCENARIO, duration_s: float = 90.0
+):
     return harness.emulator_process(
         *args,
         "--scenario",
         scenario,
         *(("--override", override) if override else ()),
-        duration_s=90,
+        duration_s=duration_s,
         start_timeout_s=EMULATOR_START_TIMEOUT_S,
         stop_timeout_s=5.0,
     )
@@ -463,6 +465,39 @@ def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) 
     assert "operator: switch box reset" in log.read_text()
     assert "knob.position_index x2" in _plant_summary(log.read_text())
     assert (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_path: Path) -> None:
+    """`reproduce --hardware` over two tasks with different tool ends on one emulated box: the
+    arm changes task (and TCP) between them, the knob's operator is asked at the terminal, and
+    the table holds both tasks' learning."""
+    from station.hardware.ur_emulator.servers import send_reset_switches
+
+    override = WIDE_LIMITS.replace(
+        "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
+    )
+    out = tmp_path / "table"
+    argv = ["-m", "apps.reproduce", "--fidelity", "station", "--hardware", "--tasks",
+            "press_auto_reset", "twist_gear_knob", "--methods", "sg_ilc_prior", "--iterations",
+            "1", "--out", str(out), "--quiet", "--override", override]  # fmt: skip
+    with emulator_process(duration_s=180.0) as log:
+        output, code = _run_in_a_terminal(
+            argv, lambda: send_reset_switches("twist_gear_knob"), timeout_s=150
+        )
+    log_text = log.read_text()  # with the arm's summary, which the emulator writes as it stops
+    assert code == 0, output
+    assert output.count("operator: turn the knob back to position 0") == 1, output
+    summary = json.loads((out / "summary.json").read_text())
+    for task in ("press_auto_reset", "twist_gear_knob"):
+        run = summary["tasks"][task]["sg_ilc_prior"]
+        assert run["aborted"] == [] and not run["diverged"], (task, run)
+        assert len(run["rmse"]["position"]) == 1, (task, run)
+    # The emulated box saw the button pressed and the knob turned.
+    activations = _plant_summary(log_text).split("switch activations [", 1)[1].split("]", 1)[0]
+    assert "button_1.pressed x1" in activations and "knob.position_index x1" in activations
+    table = (out / "table.md").read_text()
+    assert "| press_auto_reset | position (m) |" in table
+    assert "| twist_gear_knob | position (rad) |" in table
 
 
 def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPatch) -> None:
