@@ -299,7 +299,8 @@ def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=str(path))
     except YAML_ERRORS as error:
-        raise TaskError(f"{path}: {describe_yaml_error(error, 'hardware_interface')}") from None
+        line = describe_yaml_error(error, "hardware_interface", Scenario, path.read_text())
+        raise TaskError(f"{path}: {line}") from None
     validate_scenario(scenario, str(path))
     return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
 
@@ -310,7 +311,8 @@ def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario
     try:
         result = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
     except YAML_ERRORS as error:
-        raise TaskError(f"{where}: {describe_yaml_error(error, 'hardware_interface')}") from None
+        line = describe_yaml_error(error, "hardware_interface", Scenario, overrides)
+        raise TaskError(f"{where}: {line}") from None
     _check_variant_kept(scenario, result, overrides, where)
     return validate_scenario(result, where)
 

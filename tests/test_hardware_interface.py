@@ -1203,6 +1203,16 @@ def test_bad_config_is_a_one_line_error_naming_the_field(data: str, field: str) 
     assert isinstance(err.value, ValueError)
 
 
+def test_an_unknown_config_field_is_named_with_the_fields_accepted() -> None:
+    with pytest.raises(HardwareConfigError) as err:
+        load_hardware_config(data="{tool: {mass_kg: 0.4}}")
+    assert str(
+        err.value
+    ) == "<string>: hardware.tool.mass_kg: unknown field; accepted: " + ", ".join(
+        f.name for f in dataclasses.fields(type(HardwareConfig().tool))
+    )
+
+
 def test_a_yaml_syntax_error_in_the_config_is_one_line_too() -> None:
     with pytest.raises(HardwareConfigError) as err:
         load_hardware_config(data="{robot_ip: [127.0.0.1}")

@@ -8,6 +8,7 @@ mechanics' flags), never from the controller's signals.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,6 +79,51 @@ def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
         message = str(error.value)
         assert "press_auto_reset.yaml" in message and field_name in message, message
         assert "\n" not in message
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "{geometry: {start_gap: 0.003}}",
+            "geometry.start_gap: unknown field; accepted: start_gap_m,",
+        ),
+        (
+            "{hardware_interface: {safety: {max_forc: 20.0}}}",
+            "hardware_interface.safety.max_forc: unknown field; accepted: control_period_s, "
+            "max_force,",
+        ),
+        (  # the tag chooses the variant whose fields are listed: an ATI has no `speed`
+            "{hardware_interface: {ft_source: !AtiNetFtConfig {speed: 2}}}",
+            "hardware_interface.ft_source.speed: unknown field; accepted: kind, host, port, "
+            "allow_non_loopback, counts_per_force, counts_per_torque, error_mask, stale_after_s",
+        ),
+        (
+            "{hardware_interface:{robot_ip:10.0.0.3}}",
+            "hardware_interface.robot_ip:10.0.0.3: unknown field; accepted: robot_ip,",
+        ),
+    ],
+)
+def test_an_unknown_override_field_is_named_with_its_section_and_the_fields_accepted(
+    override: str, message: str
+) -> None:
+    with pytest.raises(TaskError) as error:
+        load_scenario("press_auto_reset", override)
+    text = str(error.value)
+    assert f"press_auto_reset.yaml (override {override!r}): {message}" in text, text
+    assert text.endswith("YAML needs a space after each colon (key: value)") == (
+        ":1" in override
+    ), text
+    assert "\n" not in text
+
+
+def test_an_unknown_field_in_a_scenario_file_is_named_too(tmp_path: Path) -> None:
+    path = tmp_path / "mine.yaml"
+    text = (SCENARIOS_DIR / "press_auto_reset.yaml").read_text()
+    path.write_text(text.replace("control_period_s:", "control_period:", 1))
+    with pytest.raises(TaskError) as error:
+        load_scenario(path)
+    assert str(error.value).startswith(f"{path}: control_period: unknown field; accepted: task,")
 
 
 def test_an_ft_source_override_keeps_its_kind_unless_it_names_another() -> None:

@@ -87,10 +87,40 @@ def test_non_increasing_time_is_rejected(task_copy):
 
 def test_unknown_yaml_field_and_missing_file(task_copy, tmp_path):
     _edit(task_copy, "duration_s: 2.0", "duration_s: 2.0\nspeed: 3")
-    with pytest.raises(TaskError, match="speed"):
+    with pytest.raises(TaskError, match="speed: unknown field; accepted: name, description,"):
         load_task(task_copy)
     with pytest.raises(TaskError, match="known tasks"):
         load_task(tmp_path / "absent.yaml")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        (
+            "axis: {kind: translation,",
+            "axis: {kinds: translation,",
+            "axis.kinds: unknown field; accepted: kind, position_unit, force_unit",
+        ),
+        (  # a preset (a mapping of dataclasses) names its own key
+            "    noise_seed: 11\n    initial_offset: -2.0e-5",
+            "    noise_seed: 11\n    offset: -2.0e-5",
+            "presets.paper.offset: unknown field; accepted: lag_time_constant_s,",
+        ),
+        (  # no space after a colon makes one key of the pair
+            "initial_parameters: {m: 12.0,",
+            "initial_parameters: {m:12.0,",
+            "initial_parameters.m:12.0: unknown field; accepted: m, b, k; YAML needs a space",
+        ),
+    ],
+)
+def test_an_unknown_field_is_named_with_its_section_and_the_fields_accepted(
+    task_copy, old, new, message
+):
+    _edit(task_copy, old, new)
+    with pytest.raises(TaskError) as error:
+        load_task(task_copy)
+    assert str(error.value).startswith(f"{task_copy}: {message}"), str(error.value)
+    assert "\n" not in str(error.value)
 
 
 def test_app_exits_2_with_one_line(task_copy, tmp_path):

@@ -14,6 +14,7 @@ import ipaddress
 import math
 import re
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
@@ -299,9 +300,16 @@ def validate_hardware_config(config: HardwareConfig) -> None:
         )
 
 
-def describe_yaml_error(err: BaseException, section: str = "hardware") -> str:
-    """yaml_load_typed's error as one line; an unknown F/T tag lists the accepted tags."""
-    first = yaml_error_line(err)
+def describe_yaml_error(
+    err: BaseException,
+    section: str = "hardware",
+    schema: type | None = None,
+    text: str | None = None,
+    prefix: str = "",
+) -> str:
+    """yaml_load_typed's error as one line; an unknown F/T tag lists the accepted tags, an
+    unknown field (given the `schema` and `text` loaded) the fields accepted in its section."""
+    first = yaml_error_line(err, schema, text, prefix)
     tag = re.search(r"type tag value '([^']*)' did not match .* for '([^']*)'", first)
     if tag:
         tags = ", ".join(f"!{cls.__name__}" for cls in FT_KINDS)
@@ -318,7 +326,9 @@ def load_hardware_config(filename: str | None = None, data: str | None = None) -
         else:
             config = yaml_load_typed(schema=HardwareConfig, data=data or "{}")
     except YAML_ERRORS as err:
-        raise HardwareConfigError(f"{where}: {describe_yaml_error(err)}") from None
+        text = Path(filename).read_text() if filename is not None else data or "{}"
+        line = describe_yaml_error(err, schema=HardwareConfig, text=text, prefix="hardware.")
+        raise HardwareConfigError(f"{where}: {line}") from None
     try:
         validate_hardware_config(config)
     except HardwareConfigError as err:
