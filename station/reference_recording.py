@@ -27,7 +27,8 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_load_typed
 
 from station.scenario import Scenario, dump_scenario
-from station.tasks import YAML_ERRORS, TaskError, yaml_error_line
+from station.tasks import TaskError
+from station.yaml_errors import YAML_ERRORS, yaml_error_line
 from systems.switches import ButtonParams, EStopParams, KnobParams, SwitchBoxConfig
 
 #: The scenario fields a demonstration depends on, besides its device's switch parameters.

@@ -25,7 +25,8 @@ from station.hardware.config import (
     describe_yaml_error,
     validate_hardware_config,
 )
-from station.tasks import YAML_ERRORS, TaskError
+from station.tasks import TaskError
+from station.yaml_errors import YAML_ERRORS
 from systems.learners.registry import METHODS
 from systems.switches import PRESETS
 

@@ -12,18 +12,14 @@ CSV files (comma-separated, one header line):
 """
 
 # No `from __future__ import annotations` here: yaml_load_typed needs real field types.
-import dataclasses
 import math
-import re
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from station.yaml_errors import YAML_ERRORS, yaml_error_line
 from systems.admittance import parameters_from_mbk
 from systems.reduced_plant import PAPER, REACTION, ReducedPlantConfig
 
@@ -33,113 +29,6 @@ AXIS_KINDS = ("translation", "rotation")
 
 class TaskError(ValueError):
     """A task file problem, phrased for the user: '<file>: <field>: <what is accepted>'."""
-
-
-#: What yaml_load_typed raises for a user's bad YAML: Drake's schema errors, and PyYAML's syntax
-#: errors (a missing bracket in a file or an --override), which are neither of those.
-YAML_ERRORS = (RuntimeError, ValueError, yaml.YAMLError)
-
-
-def yaml_error_line(
-    error: BaseException, schema: type | None = None, text: str | None = None, prefix: str = ""
-) -> str:
-    """A YAML load error as one line: a syntax error's problem and where, else its first line.
-
-    Given the `schema` and the YAML `text` that was loaded, an unknown field is named with its
-    section (`prefix` before it) and the fields accepted there: Drake's message names only the
-    key, which for a `{robot_ip:10.0.0.3}` (no space after the colon) is the whole pair."""
-    mark = getattr(error, "problem_mark", None)
-    if isinstance(error, yaml.MarkedYAMLError) and mark is not None:
-        return f"YAML syntax: {error.problem} at line {mark.line + 1}, column {mark.column + 1}"
-    message = str(error).strip()
-    if schema is not None and text is not None and _UNKNOWN_FIELDS.search(message):
-        found = unknown_field_line(schema, text, prefix)
-        if found:
-            return found
-    return message.splitlines()[0] if message else type(error).__name__
-
-
-_UNKNOWN_FIELDS = re.compile(r"The fields \[.*\] were unknown to the schema")
-
-
-@dataclass
-class _Tagged:
-    """A `!Tag value` node of YAML text, kept so that the tag can choose a union's variant."""
-
-    tag: str
-    value: object
-
-
-class _TagTolerantLoader(yaml.SafeLoader):
-    """PyYAML's safe loader that reads any `!Tag` node as _Tagged instead of refusing it."""
-
-
-def _construct_tagged(loader: yaml.SafeLoader, tag: str, node: yaml.Node) -> _Tagged:
-    if isinstance(node, yaml.MappingNode):
-        return _Tagged(tag, loader.construct_mapping(node, deep=True))
-    if isinstance(node, yaml.SequenceNode):
-        return _Tagged(tag, loader.construct_sequence(node, deep=True))
-    return _Tagged(tag, loader.construct_scalar(node))
-
-
-_TagTolerantLoader.add_multi_constructor("!", _construct_tagged)
-
-
-def _dataclass_of(hint: object, tag: str | None) -> type | None:
-    """The dataclass a value of the field type `hint` is read into (a union's variant chosen by
-    its tag, else its first, as yaml_load_typed does); None for any other type."""
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        options = [a for a in typing.get_args(hint) if a is not type(None)]
-        named = [a for a in options if getattr(a, "__name__", None) == tag]
-        return _dataclass_of((named or options)[0], None) if options else None
-    return hint if isinstance(hint, type) and dataclasses.is_dataclass(hint) else None
-
-
-def _first_unknown(schema: type, data: object, path: str) -> tuple[str, object, type] | None:
-    """(dotted path of its section, the key, the section's dataclass) of the first key of
-    `data` that `schema` lacks."""
-    if isinstance(data, _Tagged):
-        data = data.value
-    if not isinstance(data, dict):
-        return None
-    hints = typing.get_type_hints(schema)
-    for key, value in data.items():
-        if key not in hints:
-            return path, key, schema
-        tag = value.tag if isinstance(value, _Tagged) else None
-        hint = hints[key]
-        origin, args = typing.get_origin(hint), typing.get_args(hint)
-        if origin is list and isinstance(value, list) and args:
-            nested = [(f"{path}{key}[{i}].", v) for i, v in enumerate(value)]
-            item_schema = _dataclass_of(args[0], None)
-        elif origin is dict and isinstance(value, dict) and len(args) == 2:
-            nested = [(f"{path}{key}.{k}.", v) for k, v in value.items()]
-            item_schema = _dataclass_of(args[1], None)
-        else:
-            nested, item_schema = [(f"{path}{key}.", value)], _dataclass_of(hint, tag)
-        if item_schema is None:
-            continue
-        for where, v in nested:
-            found = _first_unknown(item_schema, v, where)
-            if found:
-                return found
-    return None
-
-
-def unknown_field_line(schema: type, text: str, prefix: str = "") -> str | None:
-    """'<section>.<key>: unknown field; accepted: <fields>' for the first key of the YAML `text`
-    that the dataclass `schema` does not have; None if there is none (or the text is not YAML)."""
-    try:
-        data = yaml.load(text, Loader=_TagTolerantLoader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError:
-        return None
-    found = _first_unknown(schema, data, prefix)
-    if found is None:
-        return None
-    path, key, owner = found
-    accepted = ", ".join(f.name for f in dataclasses.fields(owner))
-    hint = "; YAML needs a space after each colon (key: value)" if ":" in str(key) else ""
-    return f"{path}{key}: unknown field; accepted: {accepted}{hint}"
 
 
 @dataclass

@@ -1193,6 +1193,8 @@ def test_per_tick_cost_on_fakes() -> None:
         ("{safety: {stale_cycles_allowed: 2}}", "safety.stale_cycles_allowed"),
         ("{stale_cycles: 0}", "stale_cycles"),
         ("{pacing: realtime}", "pacing"),
+        ("{controller_rate_hz: fast}", "hardware.controller_rate_hz"),
+        ("{tool: {com: 0.03}}", "hardware.tool.com"),
     ],
 )
 def test_bad_config_is_a_one_line_error_naming_the_field(data: str, field: str) -> None:

@@ -34,6 +34,7 @@ from station.station_rig import (
     task_stroke,
 )
 from station.tasks import TaskError, load_task
+from station.yaml_errors import schema_problem
 from systems import safety_supervisor as ss
 from systems.switches import DATASHEET, estop_preset
 
@@ -102,9 +103,23 @@ def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
             "{hardware_interface:{robot_ip:10.0.0.3}}",
             "hardware_interface.robot_ip:10.0.0.3: unknown field; accepted: robot_ip,",
         ),
+        # Values of the wrong type: Drake's loader named no field for the first two and raised
+        # a bare TypeError / AssertionError for the next two.
+        ("{control_period_s: fast}", "control_period_s: got 'fast', accepted a number"),
+        (
+            "{ft_sensor: {force_bias_N: [1, x, 2]}}",
+            "ft_sensor.force_bias_N[1]: got 'x', accepted a number",
+        ),
+        ("{servo: {kp: 1}}", "servo.kp: got 1, accepted a list of numbers"),
+        ("{geometry: 1}", "geometry: got 1, accepted a mapping of start_gap_m,"),
+        ("{hardware: maybe}", "hardware: got 'maybe', accepted true or false"),
+        (
+            "{hardware_interface: {ft_source: !AtiNetFtConfig {port: http}}}",
+            "hardware_interface.ft_source.port: got 'http', accepted an integer",
+        ),
     ],
 )
-def test_an_unknown_override_field_is_named_with_its_section_and_the_fields_accepted(
+def test_a_bad_override_field_is_named_with_its_section_and_what_is_accepted(
     override: str, message: str
 ) -> None:
     with pytest.raises(TaskError) as error:
@@ -112,9 +127,22 @@ def test_an_unknown_override_field_is_named_with_its_section_and_the_fields_acce
     text = str(error.value)
     assert f"press_auto_reset.yaml (override {override!r}): {message}" in text, text
     assert text.endswith("YAML needs a space after each colon (key: value)") == (
-        ":1" in override
+        "robot_ip:1" in override
     ), text
     assert "\n" not in text
+
+
+def test_the_shipped_scenarios_fit_their_schema_as_the_error_walk_reads_it() -> None:
+    # The walk that names a bad field must not find one in a good file (Optional fields, the
+    # tagged F/T union, numbers written as strings such as 1e-3).
+    for path in sorted(SCENARIOS_DIR.glob("*.yaml")):
+        assert schema_problem(Scenario, path.read_text()) is None, path
+    optional = "{hardware_interface: {stale_cycles: null, safety: {workspace_center: null}}}"
+    assert schema_problem(Scenario, "{plant_time_step_s: 1e-3}") is None
+    assert schema_problem(Scenario, optional) is None
+    assert schema_problem(Scenario, "{hardware_interface: {stale_cycles: 1.5x}}") == (
+        "hardware_interface.stale_cycles: got '1.5x', accepted an integer or null"
+    )
 
 
 def test_an_unknown_field_in_a_scenario_file_is_named_too(tmp_path: Path) -> None:

@@ -277,6 +277,8 @@ def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -
          ["press_estop_reference.csv", "recorded with switch_preset 'paper' (estop preload_N 0.7)",
           "this run has 'datasheet' (30.0)", "python -m apps.record_reference --scenario",
           "--reference FILE"]),
+        (run_task, ["--scenario", PRESS, "--override", "{servo: {kp: 1}}"],
+         ["press_auto_reset.yaml (override", "servo.kp: got 1, accepted a list of numbers"]),
         (run_task, ["--scenario", PRESS, "--override", "{task: ["],
          ["press_auto_reset.yaml (override", "YAML syntax", "at line 1, column 9"]),
         (run_task, ["--scenario", str(SCENARIOS_DIR / "twist_gear_knob.yaml"), "--hardware"],

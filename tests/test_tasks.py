@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from station.tasks import TASKS_DIR, TaskError, load_task, task_names
+from station.tasks import TASKS_DIR, TaskError, TaskFile, load_task, task_names
+from station.yaml_errors import schema_problem
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_TASKS = {"press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop"}
@@ -111,16 +112,20 @@ def test_unknown_yaml_field_and_missing_file(task_copy, tmp_path):
             "initial_parameters: {m:12.0,",
             "initial_parameters.m:12.0: unknown field; accepted: m, b, k; YAML needs a space",
         ),
+        ("duration_s: 2.0", "duration_s: [2.0]", "duration_s: got [2.0], accepted a number"),
     ],
 )
-def test_an_unknown_field_is_named_with_its_section_and_the_fields_accepted(
-    task_copy, old, new, message
-):
+def test_a_bad_field_is_named_with_its_section_and_what_is_accepted(task_copy, old, new, message):
     _edit(task_copy, old, new)
     with pytest.raises(TaskError) as error:
         load_task(task_copy)
     assert str(error.value).startswith(f"{task_copy}: {message}"), str(error.value)
     assert "\n" not in str(error.value)
+
+
+def test_the_shipped_task_files_fit_their_schema_as_the_error_walk_reads_it():
+    for path in sorted(TASKS_DIR.glob("*.yaml")):
+        assert schema_problem(TaskFile, path.read_text()) is None, path
 
 
 def test_app_exits_2_with_one_line(task_copy, tmp_path):

@@ -26,7 +26,7 @@ from station.hardware.ft_drivers import (
     RtdeTcpForceConfig,
     is_loopback,
 )
-from station.tasks import YAML_ERRORS, yaml_error_line
+from station.yaml_errors import YAML_ERRORS, yaml_error_line
 from systems.safety_supervisor import SafetyConfig, validate_safety_config
 
 CONTROLLER_RATES_HZ = (125.0, 500.0)  # CB3, e-Series
