@@ -327,7 +327,12 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     # 1 s of 0.1 rad/s on joint 0: followed within a tick plus the emulated servo's 20 ms lag.
     assert result["command_end"][0] - result["q0"][0] == pytest.approx(0.1, abs=2 * dt)
     assert result["q_end"][0] - result["q0"][0] == pytest.approx(0.1, abs=0.006)
-    assert result["max_lag"] < 0.1 * (0.02 + 2 * dt) + 1e-3
+    # The emulator is not real time: a stall of its stream (its longest servoJ interval, 15.9 ms
+    # seen at 500 Hz in a CI run) lags the measured arm by the ramp's motion over the stall.
+    longest = re.search(r"interval .* max ([\d.]+) ms", summary)
+    assert longest, summary
+    stall = float(longest.group(1)) / 1e3 - dt
+    assert result["max_lag"] < 0.1 * (0.02 + 2 * dt + max(stall, 0.0)) + 1e-3
     np.testing.assert_allclose(result["q_end"][1:], result["q0"][1:], atol=1e-9)
     # One servoJ per control period, on a wall-clock grid (waitPeriod pacing).
     assert abs(result["servoj_count"] - result["ticks_expected"]) <= 1
