@@ -437,9 +437,15 @@ def _run_in_a_terminal(argv: list[str], answer: Callable[[], None], timeout_s: f
                 answer()
                 os.write(fd, b"\n")
     finally:
-        if os.waitpid(pid, os.WNOHANG) == (0, 0):
+        # The app closes the terminal as it exits, so it may still be running, or already
+        # reaped by this poll (its status is then the poll's): give it until the deadline.
+        done, status = os.waitpid(pid, os.WNOHANG)
+        while done == 0 and time.monotonic() < deadline:
+            time.sleep(0.1)
+            done, status = os.waitpid(pid, os.WNOHANG)
+        if done == 0:
             os.kill(pid, signal.SIGKILL)
-        _, status = os.waitpid(pid, 0)
+            _, status = os.waitpid(pid, 0)
         os.close(fd)
     return out.decode(errors="replace"), os.waitstatus_to_exitcode(status)
 
