@@ -6,7 +6,9 @@ import argparse
 import faulthandler
 import signal
 import sys
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 
 from station.hardware.config import HardwareConfigError
 from station.hardware.interface import HardwareConnectionError
@@ -23,6 +25,23 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(USAGE_ERROR)
+
+
+def require_writable_dir(parser: argparse.ArgumentParser, flag: str, directory: Path) -> None:
+    """Check that a file can be written in `directory` (made for the check if it is missing, and
+    removed again) before the run: an output that cannot be written must stop the app before the
+    work, or the robot's time, not after it."""
+    missing = [d for d in (directory, *directory.parents) if not d.exists()]
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as error:
+        parser.error(f"{flag}: cannot write in {directory} ({error.strerror or error})")
+    finally:
+        for made in missing:  # deepest first; the app makes them again when it writes
+            if made.is_dir():
+                made.rmdir()
 
 
 def positive_float(text: str) -> float:

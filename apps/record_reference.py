@@ -45,7 +45,14 @@ from pathlib import Path
 
 import numpy as np
 
-from apps.cli import FAULT_EXIT, Parser, positive_float, run_main, scenario_source
+from apps.cli import (
+    FAULT_EXIT,
+    Parser,
+    positive_float,
+    require_writable_dir,
+    run_main,
+    scenario_source,
+)
 from station.hardware.ft_drivers import is_loopback
 from station.hardware_rig import (
     HardwareDemonstrationFault,
@@ -87,6 +94,7 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--repeats: got {args.repeats}, accepted an integer >= 1")
     if not args.out.parent.is_dir():
         parser.error(f"--out: directory {args.out.parent} does not exist")
+    require_writable_dir(parser, "--out", args.out.parent)
     return args
 
 

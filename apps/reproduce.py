@@ -24,7 +24,14 @@ import sys
 import time
 from pathlib import Path
 
-from apps.cli import FAULT_EXIT, Parser, positive_float, positive_int, run_main
+from apps.cli import (
+    FAULT_EXIT,
+    Parser,
+    positive_float,
+    positive_int,
+    require_writable_dir,
+    run_main,
+)
 from station.experiment import (
     FIDELITIES,
     REDUCED,
@@ -83,6 +90,9 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--references: {args.references} is not a directory")
     if args.hardware and args.fidelity != STATION:
         parser.error("--hardware: only with --fidelity station (the reduced model is a model)")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out: {args.out} exists and is not a directory")
+    require_writable_dir(parser, "--out", args.out)
     return args
 
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from apps.cli import FAULT_EXIT, Parser, positive_int, run_main
+from apps.cli import FAULT_EXIT, Parser, positive_int, require_writable_dir, run_main
 from station.checkpoint import CHECKPOINT
 from station.scenario import load_scenario
 from station.task_run import TaskRunSettings, rmse_table, run_task
@@ -68,8 +68,8 @@ def parse_args(argv: list[str] | None = None):
                    ("--reference", args.reference)) if given]  # fmt: skip
         if clashes:
             parser.error(f"--resume: takes the run's own settings; drop {', '.join(clashes)}")
-        if not args.resume.is_dir():
-            parser.error(f"--resume: {args.resume} is not a run directory")
+        if not (args.resume / CHECKPOINT).is_file():
+            parser.error(f"--resume: {args.resume} is not a run directory (no {CHECKPOINT})")
         args.out = args.resume
     elif args.scenario is None or args.out is None:
         parser.error("--scenario and --out are required (or --resume DIR)")
@@ -84,6 +84,7 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out: {args.out} exists and is not a directory")
+    require_writable_dir(parser, "--out", args.out)
     return args
 
 

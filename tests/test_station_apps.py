@@ -313,7 +313,38 @@ def test_bad_input_is_one_line_and_exit_2(
     for name in names:
         assert name in err, err
     assert not out.exists()  # nothing written
-    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("app", "argv"),
+    [
+        (run_task, ["--scenario", PRESS, "--method", "sg_ilc", "--iterations", "1"]),
+        (reproduce, ["--tasks", "press_auto_reset", "--methods", "admittance"]),
+        (record_reference, ["--scenario", PRESS]),
+    ],
+)  # fmt: skip
+def test_an_output_that_cannot_be_written_is_refused_with_the_arguments(
+    app, argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    # Refused while the arguments are read, before any work: the apps used to raise
+    # FileNotFoundError when they wrote, reproduce after running every job. Here a file stands
+    # where a directory must be (the tests run as root, whom permissions do not stop), and
+    # record_reference, whose directory must exist, writes into /proc, which takes no files.
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    out = Path("/proc/ref.csv") if app is record_reference else blocker / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        app.parse_args([*argv, "--out", str(out)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    where = out.parent if app is record_reference else out
+    assert err.count("\n") == 1 and f"--out: cannot write in {where} (" in err, err
+
+
+def test_checking_an_output_directory_leaves_no_trace(tmp_path: Path) -> None:
+    out = tmp_path / "new" / "run"
+    run_task.parse_args(["--scenario", PRESS, "--method", "sg_ilc", "--out", str(out)])
+    assert not (tmp_path / "new").exists()  # made for the check, removed again
 
 
 @pytest.mark.parametrize(
@@ -444,7 +475,9 @@ def test_resume_of_a_directory_without_checkpoint(tmp_path: Path, capsys) -> Non
     with pytest.raises(SystemExit) as exit_info:
         run_main(run_task.PROG, lambda: run_task.main(["--resume", str(tmp_path), "--quiet"]))
     assert exit_info.value.code == 2
-    assert "no checkpoint here" in capsys.readouterr().err
+    # Said before the run's scenario is read (a directory without one was "scenario file not
+    # found"), and also with the scenario there.
+    assert f"{tmp_path} is not a run directory (no checkpoint.pkl)" in capsys.readouterr().err
 
 
 def test_a_run_directory_is_not_overwritten_by_accident(run_dir: Path, capsys) -> None:
