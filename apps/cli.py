@@ -17,6 +17,7 @@ from station.tasks import TaskError
 
 USAGE_ERROR = 2
 FAULT_EXIT = 3  # a hardware fault stopped the run (its state is saved)
+INTERRUPTED_EXIT = 130  # Ctrl-C (128 + SIGINT, as a shell reports it)
 
 
 class Parser(argparse.ArgumentParser):
@@ -85,5 +86,5 @@ def run_main(prog: str, main: Callable[[], int]) -> None:
         code = USAGE_ERROR
     except KeyboardInterrupt:
         sys.stderr.write(f"{prog}: interrupted\n")
-        code = 130
+        code = INTERRUPTED_EXIT
     raise SystemExit(code)

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from apps.cli import (
     FAULT_EXIT,
+    INTERRUPTED_EXIT,
     Parser,
     positive_float,
     positive_int,
@@ -137,6 +138,12 @@ def main(argv: list[str] | None = None) -> int:
             f" {len(jobs) - len(results)} jobs not run\n"
         )
         return FAULT_EXIT
+    if len(results) < len(jobs):  # a Ctrl-C: run_grid kept the jobs finished before it
+        sys.stderr.write(
+            f"{PROG}: interrupted: {len(results)} of {len(jobs)} jobs finished and written,"
+            " the rest not run\n"
+        )
+        return INTERRUPTED_EXIT
     return 0
 
 

@@ -268,7 +268,9 @@ def _run_in_worker(job: Job) -> JobResult:
 
 def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: bool = True):
     """Run every job; returns the JobResults in the order of `jobs` (on the hardware, only up to
-    the first job a fault stopped)."""
+    the first job a fault stopped). Run one after the other (one worker, or the hardware), a
+    Ctrl-C returns the jobs finished before it, for the caller to keep: on the robot they are
+    its time; with nothing finished, or from the worker pool, it propagates."""
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
     if hardware_jobs:
@@ -279,11 +281,16 @@ def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: boo
     bar = tqdm(total=total, unit="it", disable=not show_progress, desc="learning", leave=False)
     if workers <= 1:
         results = []
-        for job in jobs:
-            results.append(run_job(job, progress=lambda: bar.update(1)))
-            if results[-1].stopped_on_fault:
-                break  # the arm is stopped and stays so: the remaining jobs are not run
-        bar.close()
+        try:
+            for job in jobs:
+                results.append(run_job(job, progress=lambda: bar.update(1)))
+                if results[-1].stopped_on_fault:
+                    break  # the arm is stopped and stays so: the remaining jobs are not run
+        except KeyboardInterrupt:
+            if not results:
+                raise
+        finally:
+            bar.close()
         return results
     context = multiprocessing.get_context("spawn")
     queue = context.Manager().Queue()

@@ -52,3 +52,31 @@ def test_short_reproduction_writes_table_figures_and_summary(tmp_path):
         for method in methods:
             rows = (tmp_path / "metrics" / f"{task}__{method}.csv").read_text().splitlines()
             assert rows[0].startswith("iteration,rmse_position,rmse_force") and len(rows) == 5
+
+
+def test_a_ctrl_c_between_jobs_run_in_turn_keeps_the_finished_ones(tmp_path, monkeypatch, capsys):
+    """One after the other (as on the robot), the jobs finished before a Ctrl-C are written and
+    the exit code is 130; the jobs after it are named as not run."""
+    import station.experiment as experiment
+
+    real_run_job = experiment.run_job
+    calls = []
+
+    def interrupted_second(job, *args, **kwargs):
+        calls.append(job.task)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_run_job(job, *args, **kwargs)
+
+    monkeypatch.setattr(experiment, "run_job", interrupted_second)
+    argv = ["--tasks", "press_auto_reset", "reset_estop", "twist_gear_knob", "--methods",
+            "admittance", "--iterations", "2", "--out", str(tmp_path), "--control-period", "0.05",
+            "--workers", "1", "--quiet"]  # fmt: skip
+    assert main(argv) == 130
+    assert calls == ["press_auto_reset", "reset_estop"]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert list(summary["tasks"]) == ["press_auto_reset"]
+    assert len(summary["tasks"]["press_auto_reset"]["admittance"]["rmse"]["position"]) == 2
+    assert (tmp_path / "table.md").stat().st_size > 0
+    err = capsys.readouterr().err
+    assert "interrupted: 1 of 3 jobs finished and written, the rest not run" in err, err
