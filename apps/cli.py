@@ -32,6 +32,8 @@ def require_writable_dir(parser: argparse.ArgumentParser, flag: str, directory: 
     """Check that a file can be written in `directory` (made for the check if it is missing, and
     removed again) before the run: an output that cannot be written must stop the app before the
     work, or the robot's time, not after it."""
+    if directory.exists() and not directory.is_dir():
+        parser.error(f"{flag}: {directory} exists and is not a directory")
     missing = [d for d in (directory, *directory.parents) if not d.exists()]
     try:
         directory.mkdir(parents=True, exist_ok=True)

@@ -91,8 +91,6 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--references: {args.references} is not a directory")
     if args.hardware and args.fidelity != STATION:
         parser.error("--hardware: only with --fidelity station (the reduced model is a model)")
-    if args.out.exists() and not args.out.is_dir():
-        parser.error(f"--out: {args.out} exists and is not a directory")
     require_writable_dir(parser, "--out", args.out)
     return args
 

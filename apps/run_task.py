@@ -82,8 +82,6 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--reference: {args.reference} is not a file")
     if args.method is not None and args.method not in METHODS:
         parser.error(f"--method: unknown {args.method!r}; accepted: {', '.join(METHODS)}")
-    if args.out.exists() and not args.out.is_dir():
-        parser.error(f"--out: {args.out} exists and is not a directory")
     require_writable_dir(parser, "--out", args.out)
     return args
 

@@ -134,9 +134,9 @@ class SafetyConfig:
     tool_offset: the tool point checked against the box, in the flange frame (m).
     stale_cycles_allowed: consecutive ticks FT_STALE or TIMESTAMP_FROZEN may be set before the
         supervisor trips (0: trip on the first). A NaN wrench that comes with an F/T flag is
-        taken as explained by it; keep 0 with a station that reports stale samples as NaN
-        (the hardware interface does, and its config refuses another value), or the controller sees
-        NaN for the allowed ticks.
+        taken as explained by it; keep 0 with a station that reports stale samples as NaN (the
+        hardware interface does, and its config refuses another value), or the controller
+        sees NaN for the allowed ticks.
     dh_d, dh_a, dh_alpha: standard DH table of the arm (nominal UR5 CB3).
     """
 

@@ -343,6 +343,13 @@ WIDE_LIMITS = (
 )
 
 
+#: WIDE_LIMITS for an app run from a terminal against the emulator on this machine: a client
+#: at real-time priority starves the emulator on 2 cores (README).
+WIDE_LIMITS_RT0 = WIDE_LIMITS.replace(
+    "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
+)
+
+
 def _record_on_the_emulator(out: Path, *emulator_args: str) -> subprocess.CompletedProcess:
     command = [PYTHON, "-m", "apps.record_reference", "--hardware", "--scenario", SCENARIO,
                "--repeats", "2", "--out", str(out), "--override", WIDE_LIMITS]  # fmt: skip
@@ -454,12 +461,9 @@ def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) 
     from station.hardware.ur_emulator.servers import send_reset_switches
 
     knob = "station/scenarios/twist_gear_knob.yaml"
-    override = WIDE_LIMITS.replace(
-        "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
-    )
     argv = ["-m", "apps.run_task", "--scenario", knob, "--method", "sg_ilc_prior",
             "--iterations", "2", "--hardware", "--out", str(tmp_path / "run"), "--quiet",
-            "--override", override]  # fmt: skip
+            "--override", WIDE_LIMITS_RT0]  # fmt: skip
     with emulator_process(scenario=knob) as log:
         output, code = _run_in_a_terminal(argv, send_reset_switches, timeout_s=120)
     assert code == 0, output
@@ -479,13 +483,10 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
     the table holds both tasks' learning."""
     from station.hardware.ur_emulator.servers import send_reset_switches
 
-    override = WIDE_LIMITS.replace(
-        "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
-    )
     out = tmp_path / "table"
     argv = ["-m", "apps.reproduce", "--fidelity", "station", "--hardware", "--tasks",
             "press_auto_reset", "twist_gear_knob", "--methods", "sg_ilc_prior", "--iterations",
-            "1", "--out", str(out), "--quiet", "--override", override]  # fmt: skip
+            "1", "--out", str(out), "--quiet", "--override", WIDE_LIMITS_RT0]  # fmt: skip
     with emulator_process(duration_s=180.0) as log:
         output, code = _run_in_a_terminal(
             argv, lambda: send_reset_switches("twist_gear_knob"), timeout_s=150
