@@ -457,23 +457,40 @@ def _run_in_a_terminal(argv: list[str], answer: Callable[[], None], timeout_s: f
     return out.decode(errors="replace"), os.waitstatus_to_exitcode(status)
 
 
+def _run_in_a_terminal_on_the_emulator(
+    argv: list[str], answer: Callable[[], None], timeout_s: float, **emulator: str | float
+) -> tuple[str, int, str]:
+    """`_run_in_a_terminal` against a fresh emulator: (output, exit code, the emulator's log).
+    Once more if the run stopped because the emulator (not real time) fell behind, which the
+    app's message says of a stale stop against a loopback robot (seen: "F/T stale during the
+    move" on a loaded machine)."""
+    for attempt in range(2):
+        with emulator_process(**emulator) as log:
+            output, code = _run_in_a_terminal(argv, answer, timeout_s)
+        log_text = log.read_text()  # with the arm's summary, which the emulator writes as it stops
+        if attempt or "widen its staleness limits" not in output:
+            break
+    return output, code, log_text
+
+
 def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) -> None:
     from station.hardware.ur_emulator.servers import send_reset_switches
 
     knob = "station/scenarios/twist_gear_knob.yaml"
     argv = ["-m", "apps.run_task", "--scenario", knob, "--method", "sg_ilc_prior",
             "--iterations", "2", "--hardware", "--out", str(tmp_path / "run"), "--quiet",
-            "--override", WIDE_LIMITS_RT0]  # fmt: skip
-    with emulator_process(scenario=knob) as log:
-        output, code = _run_in_a_terminal(argv, send_reset_switches, timeout_s=120)
+            "--overwrite", "--override", WIDE_LIMITS_RT0]  # fmt: skip
+    output, code, log_text = _run_in_a_terminal_on_the_emulator(
+        argv, send_reset_switches, 120, scenario=knob
+    )
     assert code == 0, output
     prompt = (
         "operator: turn the knob back to position 0 (dry run: python -m apps.emulate_ur "
         "--reset-switches twist_gear_knob in another terminal), then press Enter"
     )
     assert output.replace("\r\n", "\n").count(prompt) == 2, output
-    assert "operator: switch box reset" in log.read_text()
-    assert "knob.position_index x2" in _plant_summary(log.read_text())
+    assert "operator: switch box reset" in log_text
+    assert "knob.position_index x2" in _plant_summary(log_text)
     assert (tmp_path / "run" / "summary.json").is_file()
 
 
@@ -487,11 +504,9 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
     argv = ["-m", "apps.reproduce", "--fidelity", "station", "--hardware", "--tasks",
             "press_auto_reset", "twist_gear_knob", "--methods", "sg_ilc_prior", "--iterations",
             "1", "--out", str(out), "--quiet", "--override", WIDE_LIMITS_RT0]  # fmt: skip
-    with emulator_process(duration_s=180.0) as log:
-        output, code = _run_in_a_terminal(
-            argv, lambda: send_reset_switches("twist_gear_knob"), timeout_s=150
-        )
-    log_text = log.read_text()  # with the arm's summary, which the emulator writes as it stops
+    output, code, log_text = _run_in_a_terminal_on_the_emulator(
+        argv, lambda: send_reset_switches("twist_gear_knob"), 150, duration_s=180.0
+    )
     assert code == 0, output
     assert output.count("operator: turn the knob back to position 0") == 1, output
     summary = json.loads((out / "summary.json").read_text())
