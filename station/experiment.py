@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -246,6 +247,9 @@ _queue = None
 def _init_worker(queue) -> None:
     global _queue
     _queue = queue
+    # A terminal's Ctrl-C reaches every process of the group: the parent alone handles it, so
+    # that the jobs the workers finished before it are still collected.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 PROGRESS_BATCH = 25
@@ -266,11 +270,16 @@ def _run_in_worker(job: Job) -> JobResult:
     return result
 
 
+def _drain(queue, bar: tqdm) -> None:
+    while not queue.empty():
+        bar.update(queue.get())
+
+
 def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: bool = True):
     """Run every job; returns the JobResults in the order of `jobs` (on the hardware, only up to
-    the first job a fault stopped). Run one after the other (one worker, or the hardware), a
-    Ctrl-C returns the jobs finished before it, for the caller to keep: on the robot they are
-    its time; with nothing finished, or from the worker pool, it propagates."""
+    the first job a fault stopped). A Ctrl-C returns the jobs finished before it (in the order
+    of `jobs`), for the caller to keep: on the robot they are its time, in the worker pool its
+    minutes; with nothing finished it propagates."""
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
     if hardware_jobs:
@@ -295,11 +304,20 @@ def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: boo
     context = multiprocessing.get_context("spawn")
     queue = context.Manager().Queue()
     with context.Pool(workers, initializer=_init_worker, initargs=(queue,)) as pool:
-        pending = pool.map_async(_run_in_worker, jobs)
-        while not pending.ready() or not queue.empty():
-            while not queue.empty():
-                bar.update(queue.get())
-            pending.wait(0.05)
-        results = pending.get()
-    bar.close()
-    return results
+        pending = [pool.apply_async(_run_in_worker, (job,)) for job in jobs]
+        try:
+            while waiting := [p for p in pending if not p.ready()]:
+                for failed in (p for p in pending if p.ready() and not p.successful()):
+                    failed.get()  # a job's error ends the grid now, as it would run in turn
+                _drain(queue, bar)
+                waiting[0].wait(0.05)
+            _drain(queue, bar)  # the last jobs' progress, put before their results
+            return [p.get() for p in pending]
+        except KeyboardInterrupt:
+            finished = [p.get() for p in pending if p.ready() and p.successful()]
+            pool.terminate()
+            if not finished:
+                raise
+            return finished
+        finally:
+            bar.close()

@@ -1,6 +1,7 @@
 """A short end-to-end reproduction: the files, the summary schema, the table layout."""
 
 import json
+import time
 
 from apps.reproduce import main
 
@@ -80,3 +81,35 @@ def test_a_ctrl_c_between_jobs_run_in_turn_keeps_the_finished_ones(tmp_path, mon
     assert (tmp_path / "table.md").stat().st_size > 0
     err = capsys.readouterr().err
     assert "interrupted: 1 of 3 jobs finished and written, the rest not run" in err, err
+
+
+def test_a_ctrl_c_in_the_worker_pool_keeps_the_jobs_finished_before_it(monkeypatch):
+    """With workers, a Ctrl-C (here from the progress bar's update, in the parent as a
+    terminal's SIGINT lands) returns the jobs finished before it and stops the pool's others."""
+    import station.experiment as experiment
+
+    class CtrlCOnceTheShortJobIsDone:
+        """Interrupts two progress batches of the long job after the short job's last report
+        (2 iterations: its only report), by when the short job's result is back."""
+
+        def __init__(self, *args, **kwargs) -> None:
+            self.since_short_done: int | None = None
+
+        def update(self, n: int) -> None:
+            if self.since_short_done is not None:
+                self.since_short_done += n
+                if self.since_short_done >= 2 * experiment.PROGRESS_BATCH:
+                    raise KeyboardInterrupt
+            elif n == 2:
+                self.since_short_done = 0
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(experiment, "tqdm", CtrlCOnceTheShortJobIsDone)
+    short = experiment.Job("press_auto_reset", "admittance", 2, 0.05)
+    endless = experiment.Job("reset_estop", "admittance", 10**6, 0.05)
+    start = time.perf_counter()
+    results = experiment.run_grid([endless, short], workers=2)
+    assert [(r.task, len(r.rmse["position"])) for r in results] == [("press_auto_reset", 2)]
+    assert time.perf_counter() - start < 120.0  # the endless job was stopped, not waited for
