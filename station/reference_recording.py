@@ -24,11 +24,9 @@ from __future__ import annotations
 from dataclasses import fields
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
-
 from station.scenario import Scenario, dump_scenario
 from station.tasks import TaskError
-from station.yaml_errors import YAML_ERRORS, yaml_error_line
+from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
 from systems.switches import ButtonParams, EStopParams, KnobParams, SwitchBoxConfig
 
 #: The scenario fields a demonstration depends on, besides its device's switch parameters.
@@ -64,7 +62,7 @@ def check_reference(reference_csv: Path, scenario: Scenario, scenario_source: st
     if not path.is_file():
         return
     try:
-        recorded = yaml_load_typed(schema=Scenario, filename=str(path))
+        recorded = load_typed(Scenario, path.read_text())
     except YAML_ERRORS as error:
         raise TaskError(f"{path}: not a scenario ({yaml_error_line(error)})") from None
     differences = [

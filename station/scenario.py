@@ -5,9 +5,9 @@ and tool end it uses, the control period, the plant (time step, contact model), 
 the F/T sensor model, the UR5 servo gains, the learner, visualisation, and the one switch
 between the simulated station and the real arm: `hardware: bool`, with the arm's connection in
 `hardware_interface` (station/hardware/config.py's HardwareConfig: robot address, controller
-rate, F/T source, safety limits, calibration; checked only when `hardware` is true, so a
-simulation never fails on it, and then its controller rate must match `control_period_s`;
-apps take `--hardware` for `hardware: true`). Files live in
+rate, F/T source, safety limits, calibration; checked on every run, and when `hardware` is
+true its controller rate must also match `control_period_s`; apps take `--hardware` for
+`hardware: true`). Files live in
 `station/scenarios/<task>.yaml`; a command-line YAML string may override any field
 (`apply_overrides`). Every problem raises TaskError '<file>: <field>: <what is accepted>'.
 """
@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
 
 from station.hardware.config import (
     HardwareConfig,
@@ -26,7 +26,7 @@ from station.hardware.config import (
     validate_hardware_config,
 )
 from station.tasks import TaskError
-from station.yaml_errors import YAML_ERRORS
+from station.yaml_errors import YAML_ERRORS, load_typed
 from systems.learners.registry import METHODS
 from systems.switches import PRESETS
 
@@ -253,12 +253,14 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
             raise _fail(source, name, f"got {vector}, accepted {size} finite numbers")
     if any(v <= 0.0 for v in s.servo.kp) or any(v < 0.0 for v in s.servo.kd):
         raise _fail(source, "servo", "accepted kp > 0 and kd >= 0 for every joint")
-    if s.hardware:
-        _validate_hardware(s, source)
+    _validate_hardware(s, source)
     return s
 
 
 def _validate_hardware(s: Scenario, source: str) -> None:
+    # The section's own fields are checked on every run (a typo in a scenario that is dry-run
+    # in simulation would otherwise surface only on the robot's day), its fit with the
+    # station's control period only when it is driven.
     try:
         validate_hardware_config(s.hardware_interface)
     except HardwareConfigError as error:
@@ -266,6 +268,8 @@ def _validate_hardware(s: Scenario, source: str) -> None:
         # the scenario's hardware_interface section.
         text = str(error).removeprefix("hardware.")
         raise TaskError(f"{source}: hardware_interface.{text}") from None
+    if not s.hardware:
+        return
     rate = s.hardware_interface.controller_rate_hz
     if not math.isclose(1.0 / rate, s.control_period_s, rel_tol=1e-9):
         raise _fail(
@@ -297,10 +301,12 @@ def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
     if not path.is_file():
         known = ", ".join(sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml")))
         raise TaskError(f"{path}: scenario file not found (known scenarios: {known})")
+    text = None
     try:
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path))
+        text = path.read_text()
+        scenario = load_typed(Scenario, text)
     except YAML_ERRORS as error:
-        line = describe_yaml_error(error, "hardware_interface", Scenario, path.read_text())
+        line = describe_yaml_error(error, "hardware_interface", Scenario, text)
         raise TaskError(f"{path}: {line}") from None
     validate_scenario(scenario, str(path))
     return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
@@ -310,7 +316,7 @@ def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario
     """A copy of `scenario` with the fields of the YAML string `overrides` replaced."""
     where = f"{source} (override {overrides!r})"
     try:
-        result = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
+        result = load_typed(Scenario, overrides, defaults=scenario)
     except YAML_ERRORS as error:
         line = describe_yaml_error(error, "hardware_interface", Scenario, overrides)
         raise TaskError(f"{where}: {line}") from None

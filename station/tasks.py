@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
 
-from station.yaml_errors import YAML_ERRORS, yaml_error_line
+from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
 from systems.admittance import parameters_from_mbk
 from systems.reduced_plant import PAPER, REACTION, ReducedPlantConfig
 
@@ -188,10 +187,12 @@ def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
     if not path.is_file():
         known = ", ".join(task_names())
         raise TaskError(f"{path}: task file not found (known tasks: {known})")
+    text = None
     try:
-        spec = yaml_load_typed(schema=TaskFile, filename=str(path))
+        text = path.read_text()
+        spec = load_typed(TaskFile, text)
     except YAML_ERRORS as error:
-        raise TaskError(f"{path}: {yaml_error_line(error, TaskFile, path.read_text())}") from None
+        raise TaskError(f"{path}: {yaml_error_line(error, TaskFile, text)}") from None
     if not spec.name:
         raise _fail(path, "name", "missing (a task name)")
     if spec.axis.kind not in AXIS_KINDS:

@@ -4,7 +4,9 @@
 "could not convert string to float: 'fast'" or not at all (a scalar where a list belongs raises
 a bare TypeError). Given the schema and the text that failed, `yaml_error_line` walks the text's
 YAML against the schema's dataclasses and names the first field that does not fit, its section,
-and what is accepted there, in one line.
+and what is accepted there, in one line. `load_typed` runs the same walk before loading, for
+what `yaml_load_typed` reads without a word (a scalar where a choice of mappings belongs becomes
+the first variant with that scalar as its first field).
 """
 
 # No `from __future__ import annotations` here: the walk reads the schemas' real field types.
@@ -14,11 +16,27 @@ import typing
 from dataclasses import dataclass
 
 import yaml
+from pydrake.common.yaml import yaml_load_typed
 
 #: What yaml_load_typed raises for a user's bad YAML: Drake's schema errors, PyYAML's syntax
 #: errors (a missing bracket in a file or an --override), and the TypeError / AssertionError
 #: its merge raises for a scalar where a list or a mapping belongs.
 YAML_ERRORS = (RuntimeError, ValueError, TypeError, AssertionError, yaml.YAMLError)
+
+
+class SchemaMismatch(ValueError):
+    """A field of the YAML text that its schema does not accept (schema_problem's line)."""
+
+
+def load_typed(schema: type, text: str, defaults: object | None = None) -> object:
+    """yaml_load_typed of the YAML `text` (over `defaults`, if given), refusing first with
+    SchemaMismatch what schema_problem finds in it."""
+    problem = schema_problem(schema, text)
+    if problem:
+        raise SchemaMismatch(problem)
+    if defaults is None:
+        return yaml_load_typed(schema=schema, data=text)
+    return yaml_load_typed(schema=schema, data=text, defaults=defaults)
 
 
 def yaml_error_line(
@@ -128,6 +146,8 @@ def _check(hint: object, value: object, path: str) -> str | None:
             return None if type(None) in args else wrong
         options = [a for a in args if a is not type(None)]
         if all(_is_dataclass_type(a) for a in options):
+            if not isinstance(value, dict | _Tagged):
+                return wrong
             tag = value.tag if isinstance(value, _Tagged) else None
             named = [a for a in options if a.__name__ == tag]
             return _check((named or options)[0], value, path)  # untagged: the first, as Drake

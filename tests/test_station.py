@@ -117,6 +117,16 @@ def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
             "{hardware_interface: {ft_source: !AtiNetFtConfig {port: http}}}",
             "hardware_interface.ft_source.port: got 'http', accepted an integer",
         ),
+        # A scalar for the F/T choice: Drake's loader read `3` as an OptoForce of kind 3.
+        (
+            "{hardware_interface: {ft_source: 3}}",
+            "hardware_interface.ft_source: got 3, accepted one of !OptoForceEthernetConfig {...},"
+            " !AtiNetFtConfig {...}, !OptoForceUsbConfig {...}, !RtdeTcpForceConfig {...}",
+        ),
+        (
+            "{hardware_interface: {ft_source: !AtiNetFtConfig 3}}",
+            "hardware_interface.ft_source: got !AtiNetFtConfig '3', accepted a mapping of kind,",
+        ),
     ],
 )
 def test_a_bad_override_field_is_named_with_its_section_and_what_is_accepted(
@@ -143,6 +153,34 @@ def test_the_shipped_scenarios_fit_their_schema_as_the_error_walk_reads_it() -> 
     assert schema_problem(Scenario, "{hardware_interface: {stale_cycles: 1.5x}}") == (
         "hardware_interface.stale_cycles: got '1.5x', accepted an integer or null"
     )
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "{hardware_interface: {controller_rate_hz: 100}}",
+            "hardware_interface.controller_rate_hz",
+        ),
+        (
+            "{hardware_interface: {ft_source: !AtiNetFtConfig {port: 0}}}",
+            "hardware_interface.ft_source.port = 0; accepted: an int 1-65535",
+        ),
+        (
+            "{hardware_interface: {safety: {stale_cycles_allowed: 2}}}",
+            "safety.stale_cycles_allowed",
+        ),
+    ],
+)
+def test_the_hardware_section_is_checked_in_a_simulation_run_too(override: str, message: str):
+    """`hardware: false` (the default): a typo there fails now, not on the robot's day."""
+    with pytest.raises(TaskError) as error:
+        load_scenario("press_auto_reset", override)
+    assert message in str(error.value), error.value
+    # Its fit with the control period is the robot's alone: 500 Hz at 8 ms simulates.
+    assert not load_scenario(
+        "press_auto_reset", "{hardware_interface: {controller_rate_hz: 500}}"
+    ).hardware
 
 
 def test_an_unknown_field_in_a_scenario_file_is_named_too(tmp_path: Path) -> None:

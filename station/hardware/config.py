@@ -16,8 +16,6 @@ import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
-
 from station.hardware.ft_drivers import (
     AtiNetFtConfig,
     FtSourceConfig,
@@ -26,7 +24,7 @@ from station.hardware.ft_drivers import (
     RtdeTcpForceConfig,
     is_loopback,
 )
-from station.yaml_errors import YAML_ERRORS, yaml_error_line
+from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
 from systems.safety_supervisor import SafetyConfig, validate_safety_config
 
 CONTROLLER_RATES_HZ = (125.0, 500.0)  # CB3, e-Series
@@ -320,13 +318,12 @@ def describe_yaml_error(
 def load_hardware_config(filename: str | None = None, data: str | None = None) -> HardwareConfig:
     """Load (from a YAML file or string) and validate; errors name the file and the field."""
     where = filename or "<string>"
+    text = None if filename is not None else data or "{}"
     try:
-        if filename is not None:
-            config = yaml_load_typed(schema=HardwareConfig, filename=filename)
-        else:
-            config = yaml_load_typed(schema=HardwareConfig, data=data or "{}")
+        if text is None:
+            text = Path(filename).read_text()
+        config = load_typed(HardwareConfig, text)
     except YAML_ERRORS as err:
-        text = Path(filename).read_text() if filename is not None else data or "{}"
         line = describe_yaml_error(err, schema=HardwareConfig, text=text, prefix="hardware.")
         raise HardwareConfigError(f"{where}: {line}") from None
     try:
