@@ -25,7 +25,7 @@ from station.hardware.config import (
     describe_yaml_error,
     validate_hardware_config,
 )
-from station.tasks import TaskError
+from station.tasks import TaskError, named_or_path
 from station.yaml_errors import YAML_ERRORS, load_typed
 from systems.learners.registry import METHODS
 from systems.switches import PRESETS
@@ -289,10 +289,7 @@ def _validate_hardware(s: Scenario, source: str) -> None:
 
 def scenario_path(name_or_path: str | Path) -> Path:
     """A scenario file by task name (station/scenarios/<name>.yaml) or by path."""
-    path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml"):
-        return path
-    return SCENARIOS_DIR / f"{name_or_path}.yaml"
+    return named_or_path(name_or_path, SCENARIOS_DIR)
 
 
 def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:

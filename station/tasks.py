@@ -136,11 +136,20 @@ def task_names() -> list[str]:
     return sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
 
 
-def resolve_task_path(name_or_path: str | Path) -> Path:
+def named_or_path(name_or_path: str | Path, directory: Path) -> Path:
+    """`directory/<name>.yaml` for a bare name; a path (a YAML suffix or a folder in it) as
+    given, refused in one line unless it ends in .yaml or .yml."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml"):
         return path
-    return TASKS_DIR / f"{name_or_path}.yaml"
+    if len(path.parts) > 1:
+        names = ", ".join(sorted(p.stem for p in directory.glob("*.yaml")))
+        raise TaskError(f"{path}: not a .yaml or .yml file (or a shipped name: {names})")
+    return directory / f"{name_or_path}.yaml"
+
+
+def resolve_task_path(name_or_path: str | Path) -> Path:
+    return named_or_path(name_or_path, TASKS_DIR)
 
 
 def _fail(path: Path, field_name: str, problem: str) -> TaskError:

@@ -183,6 +183,16 @@ def test_the_hardware_section_is_checked_in_a_simulation_run_too(override: str, 
     ).hardware
 
 
+def test_a_scenario_path_without_a_yaml_suffix_is_refused_not_looked_up(tmp_path: Path) -> None:
+    # It used to become "<path>.yaml: scenario file not found", a file the user never named.
+    mine = tmp_path / "mine"
+    mine.write_text((SCENARIOS_DIR / "press_auto_reset.yaml").read_text())
+    for path in (mine, tmp_path / "absent"):
+        with pytest.raises(TaskError) as error:
+            load_scenario(path)
+        assert str(error.value).startswith(f"{path}: not a .yaml or .yml file"), error.value
+
+
 def test_an_unknown_field_in_a_scenario_file_is_named_too(tmp_path: Path) -> None:
     path = tmp_path / "mine.yaml"
     text = (SCENARIOS_DIR / "press_auto_reset.yaml").read_text()

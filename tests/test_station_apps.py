@@ -286,7 +286,7 @@ def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -
         (reproduce, ["--fidelity", "station", "--tasks", "press_auto_reset", "reset_estop",
                      "--hardware"], ["reset_estop leaves its switch changed"]),
         (run_task, ["--scenario", str(REPO / "README.md")],
-         ["README.md", "scenario file not found"]),
+         ["README.md: not a .yaml or .yml file (or a shipped name: press_auto_reset,"]),
         (run_task, ["--scenario", PRESS, "--reference", "nowhere.csv"],
          ["--reference", "nowhere.csv", "not a file"]),
         (reproduce, ["--references", str(REPO / "models")], ["--references", "--fidelity station"]),
