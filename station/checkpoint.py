@@ -127,7 +127,7 @@ def load_checkpoint(directory: Path) -> Checkpoint:
     try:
         with path.open("rb") as stream:
             checkpoint = pickle.load(stream)  # noqa: S301 - the user's own run directory
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError) as error:
+    except Exception as error:  # noqa: BLE001 - garbage bytes make pickle raise almost anything
         raise TaskError(f"{path}: unreadable checkpoint ({type(error).__name__})") from None
     if not isinstance(checkpoint, Checkpoint):
         raise TaskError(f"{path}: not a checkpoint (holds a {type(checkpoint).__name__})")

@@ -4,6 +4,7 @@ the switch-event extraction, and one-line errors (exit 2) for a user's bad input
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 import signal
 import subprocess
@@ -478,6 +479,24 @@ def test_resume_of_a_directory_without_checkpoint(tmp_path: Path, capsys) -> Non
     # Said before the run's scenario is read (a directory without one was "scenario file not
     # found"), and also with the scenario there.
     assert f"{tmp_path} is not a run directory (no checkpoint.pkl)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["truncated", "text", "another object"])
+def test_resume_of_a_damaged_checkpoint_is_one_line(
+    run_dir: Path, tmp_path: Path, damage: str, capsys: pytest.CaptureFixture
+) -> None:
+    damaged = tmp_path / "damaged"
+    shutil.copytree(run_dir, damaged)
+    path = damaged / "checkpoint.pkl"
+    good = path.read_bytes()
+    path.write_bytes(
+        {"truncated": good[:100], "text": b"garbage\n", "another object": pickle.dumps([1])}[damage]
+    )
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(run_task.PROG, lambda: run_task.main(["--resume", str(damaged), "--quiet"]))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{path}: " in err and "checkpoint" in err, err
 
 
 def test_a_run_directory_is_not_overwritten_by_accident(run_dir: Path, capsys) -> None:
