@@ -430,6 +430,12 @@ def add_station_plant(builder: DiagramBuilder, scenario: Scenario) -> StationPla
             time_step=scenario.plant_time_step_s,
             discrete_contact_approximation=scenario.contact_approximation,
             contact_model=scenario.contact_model,
+            # Unsampled: the controllers and the F/T model read the plant at a tick before its
+            # step at that time, as a real controller reads the arm, and once (sampled ports
+            # make the step an unrestricted update that precedes the controllers' discrete
+            # updates, so every tick evaluated their measurement twice, before and after it,
+            # and copied the whole state): 10-15 % less per episode.
+            use_sampled_output_ports=False,
         ),
         builder,
     )

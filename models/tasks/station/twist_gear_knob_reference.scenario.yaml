@@ -80,7 +80,7 @@ hardware_interface:
     control_period_s: 0.008
     max_force: 90.0
     max_torque: 2.0
-    max_joint_speed: 1.0
+    max_joint_speed: 2.0
     stop_deceleration: 10.0
     workspace_half_extents: [0.15, 0.15, 0.15]
     tool_offset: [0.0, 0.0, 0.0]
