@@ -399,6 +399,31 @@ def test_one_learning_iteration_on_the_station_rig() -> None:
     assert episode_rmse(episode)["force"] == pytest.approx(result.rmse["force"][0])
 
 
+def test_the_controllers_read_the_plant_at_the_tick_as_logged(monkeypatch) -> None:
+    """The admittance acts on the measurement the loggers record at the same tick: one
+    evaluation per tick. (With Drake's sampled plant ports the plant's step ran first, as an
+    unrestricted update: the admittance read the arm 4 ms on, and every tick measured twice.)"""
+    import systems.task_axis as task_axis
+
+    values_at: dict[float, list[np.ndarray]] = {}
+    calc = task_axis.TaskAxisMeasurement._calc
+
+    def recording_calc(self, context, output) -> None:
+        calc(self, context, output)
+        values_at.setdefault(round(context.get_time(), 9), []).append(output.CopyToVector())
+
+    monkeypatch.setattr(task_axis.TaskAxisMeasurement, "_calc", recording_calc)
+    scenario = load_scenario("press_auto_reset")
+    dt = scenario.control_period_s
+    table = station_task_reference(scenario, "law")
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    rig = build_station_rig(scenario, "admittance", reference, load_task("press_auto_reset").u0)
+    episode = IterationRunner(rig).run_episode(0)
+    ticks = sorted(values_at)
+    assert len(ticks) == len(reference) and all(len(values_at[t]) == 1 for t in ticks)
+    np.testing.assert_array_equal(np.array([values_at[t][0] for t in ticks]), episode.measured)
+
+
 def test_every_episode_starts_from_the_same_state() -> None:
     # Assumption 1: the same iteration replays exactly (noise included); the learner is kept.
     scenario = load_scenario("reset_estop")
