@@ -26,6 +26,7 @@ from station.scenario import (
 )
 from station.sim_station import MakeStation, build_sim_station
 from station.station_rig import (
+    StationRig,
     build_station_rig,
     reference_samples,
     run_scripted,
@@ -382,12 +383,17 @@ def test_admittance_backs_off_when_the_force_exceeds_the_reference() -> None:
     assert f_law < f_soft < 0.0, (f_law, f_soft)
 
 
-def test_one_learning_iteration_on_the_station_rig() -> None:
-    scenario = load_scenario("press_auto_reset")
+def _law_rig(task: str, method: str) -> tuple[StationRig, np.ndarray]:
+    """The station rig of `task` and `method` on the admittance law's reference."""
+    scenario = load_scenario(task)
     dt = scenario.control_period_s
     table = station_task_reference(scenario, "law")
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    rig = build_station_rig(scenario, "admittance", reference, load_task("press_auto_reset").u0)
+    return build_station_rig(scenario, method, reference, load_task(task).u0), reference
+
+
+def test_one_learning_iteration_on_the_station_rig() -> None:
+    rig, reference = _law_rig("press_auto_reset", "admittance")
     result = IterationRunner(rig).run(1)
     assert not result.diverged and result.aborted == []
     assert np.isfinite(result.rmse["position"][0]) and np.isfinite(result.rmse["force"][0])
@@ -413,11 +419,7 @@ def test_the_controllers_read_the_plant_at_the_tick_as_logged(monkeypatch) -> No
         values_at.setdefault(round(context.get_time(), 9), []).append(output.CopyToVector())
 
     monkeypatch.setattr(task_axis.TaskAxisMeasurement, "_calc", recording_calc)
-    scenario = load_scenario("press_auto_reset")
-    dt = scenario.control_period_s
-    table = station_task_reference(scenario, "law")
-    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    rig = build_station_rig(scenario, "admittance", reference, load_task("press_auto_reset").u0)
+    rig, reference = _law_rig("press_auto_reset", "admittance")
     episode = IterationRunner(rig).run_episode(0)
     ticks = sorted(values_at)
     assert len(ticks) == len(reference) and all(len(values_at[t]) == 1 for t in ticks)
@@ -426,11 +428,7 @@ def test_the_controllers_read_the_plant_at_the_tick_as_logged(monkeypatch) -> No
 
 def test_every_episode_starts_from_the_same_state() -> None:
     # Assumption 1: the same iteration replays exactly (noise included); the learner is kept.
-    scenario = load_scenario("reset_estop")
-    dt = scenario.control_period_s
-    table = station_task_reference(scenario, "law")
-    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    rig = build_station_rig(scenario, "ilc_mbk", reference, load_task("reset_estop").u0)
+    rig, _ = _law_rig("reset_estop", "ilc_mbk")
     runner = IterationRunner(rig)
     first = runner.run_episode(3).measured.copy()
     again = runner.run_episode(3).measured.copy()
