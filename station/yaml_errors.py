@@ -18,10 +18,11 @@ from dataclasses import dataclass
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-#: What yaml_load_typed raises for a user's bad YAML: Drake's schema errors, PyYAML's syntax
-#: errors (a missing bracket in a file or an --override), and the TypeError / AssertionError
-#: its merge raises for a scalar where a list or a mapping belongs.
-YAML_ERRORS = (RuntimeError, ValueError, TypeError, AssertionError, yaml.YAMLError)
+#: What loading a user's bad YAML raises: Drake's schema errors, PyYAML's syntax errors (a
+#: missing bracket in a file or an --override), the TypeError / AssertionError yaml_load_typed's
+#: merge raises for a scalar where a list or a mapping belongs, and OSError / UnicodeDecodeError
+#: (a ValueError) for a file that cannot be read as text.
+YAML_ERRORS = (RuntimeError, ValueError, TypeError, AssertionError, OSError, yaml.YAMLError)
 
 
 class SchemaMismatch(ValueError):

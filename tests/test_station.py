@@ -194,6 +194,14 @@ def test_a_scenario_path_without_a_yaml_suffix_is_refused_not_looked_up(tmp_path
         assert str(error.value).startswith(f"{path}: not a .yaml or .yml file"), error.value
 
 
+def test_a_scenario_file_that_is_not_text_is_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(bytes(range(256)))
+    with pytest.raises(TaskError) as error:
+        load_scenario(path)
+    assert str(error.value).startswith(f"{path}: ") and "\n" not in str(error.value)
+
+
 def test_an_unknown_field_in_a_scenario_file_is_named_too(tmp_path: Path) -> None:
     path = tmp_path / "mine.yaml"
     text = (SCENARIOS_DIR / "press_auto_reset.yaml").read_text()
