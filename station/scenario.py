@@ -25,7 +25,7 @@ from station.hardware.config import (
     describe_yaml_error,
     validate_hardware_config,
 )
-from station.tasks import TaskError, named_or_path
+from station.tasks import TaskError, named_or_path, shipped_names
 from station.yaml_errors import YAML_ERRORS, load_typed
 from systems.learners.registry import METHODS
 from systems.switches import PRESETS
@@ -296,7 +296,7 @@ def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
     """Load, override (a YAML string, e.g. "{plant_time_step_s: 0.001}") and validate."""
     path = scenario_path(name_or_path)
     if not path.is_file():
-        known = ", ".join(sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml")))
+        known = ", ".join(shipped_names(SCENARIOS_DIR))
         raise TaskError(f"{path}: scenario file not found (known scenarios: {known})")
     text = None
     try:

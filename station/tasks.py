@@ -132,8 +132,13 @@ class Task:
         )
 
 
+def shipped_names(directory: Path) -> list[str]:
+    """The names of the YAML files in `directory` (what a bare name may be), sorted."""
+    return sorted(p.stem for p in directory.glob("*.yaml"))
+
+
 def task_names() -> list[str]:
-    return sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
+    return shipped_names(TASKS_DIR)
 
 
 def named_or_path(name_or_path: str | Path, directory: Path) -> Path:
@@ -143,7 +148,7 @@ def named_or_path(name_or_path: str | Path, directory: Path) -> Path:
     if path.suffix in (".yaml", ".yml"):
         return path
     if len(path.parts) > 1:
-        names = ", ".join(sorted(p.stem for p in directory.glob("*.yaml")))
+        names = ", ".join(shipped_names(directory))
         raise TaskError(f"{path}: not a .yaml or .yml file (or a shipped name: {names})")
     return directory / f"{name_or_path}.yaml"
 

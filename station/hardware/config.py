@@ -318,10 +318,9 @@ def describe_yaml_error(
 def load_hardware_config(filename: str | None = None, data: str | None = None) -> HardwareConfig:
     """Load (from a YAML file or string) and validate; errors name the file and the field."""
     where = filename or "<string>"
-    text = None if filename is not None else data or "{}"
+    text = None
     try:
-        if text is None:
-            text = Path(filename).read_text()
+        text = Path(filename).read_text() if filename is not None else data or "{}"
         config = load_typed(HardwareConfig, text)
     except YAML_ERRORS as err:
         line = describe_yaml_error(err, schema=HardwareConfig, text=text, prefix="hardware.")
