@@ -14,7 +14,13 @@
   controllers produced in that episode (recorded per tick, held in between), still without the
   switch springs (a pressed button then stays down);
 - `rtf_replay_with_switches`, `overhead_vs_replay_with_switches`: the same replay with the switch
-  mechanics (Python) in, as the station has them: the closest to the episode's own physics.
+  mechanics (Python) in, as the station has them: the closest to the episode's own physics;
+- `rtf_plant_with_ik`, `overhead_ik_only`: the plant-alone run with the station's differential
+  IK (`TaskAxisAdapter`'s DifferentialInverseKinematicsIntegrator, same parameters, on the
+  controller plant) running every control tick beside it, toward the tip pose of the stroke's
+  deepest point, its output unused (so the physics are the plant-alone run's): C++ systems only,
+  so `overhead_ik_only` is the share of the 50 % budget that Drake's IK alone takes in the loop,
+  a floor that no work on our Python systems can go under.
 
 Reading them: a held command is a nearly static contact that SAP solves in few iterations, and
 without the springs a press hardly moves the switch; the switch springs' explicit forces make
@@ -44,11 +50,19 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.inverse_kinematics import DifferentialInverseKinematicsIntegrator
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
-from pydrake.systems.primitives import ConstantVectorSource, LinearSystem, TrajectorySource
+from pydrake.systems.primitives import (
+    ConstantValueSource,
+    ConstantVectorSource,
+    LinearSystem,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
 from station.iteration_runner import IterationRunner
@@ -71,6 +85,7 @@ from station.station_rig import (
 )
 from station.tasks import load_task
 from systems.switches import SwitchBoxMechanics, add_switch_box_mechanics
+from systems.task_axis import TaskAxisConfig, make_diff_ik_parameters
 
 TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
 
@@ -90,20 +105,29 @@ def _reference(scenario: Scenario) -> np.ndarray:
     return reference_samples(table, dt, int(round(table[-1, 0] / dt)))
 
 
-def _deepest_command(scenario: Scenario, reference: np.ndarray) -> np.ndarray:
-    """Joint angles of the tip at the reference's extreme x (the bottom of a press, the end of a
-    twist), at the task's axial offset: a pose in contact."""
-    plant, _, tool = make_controller_plant()
-    frames = task_frames(scenario)
+def _deepest_target(scenario: Scenario, reference: np.ndarray) -> RigidTransform:
+    """The tip's pose at the reference's extreme x (the bottom of a press, the end of a twist),
+    at the task's axial offset: a pose in contact."""
     x_max = float(reference[np.argmax(np.abs(reference[:, 1])), 1])
+    return tip_target(task_frames(scenario), x_max)
+
+
+def _deepest_command(scenario: Scenario, reference: np.ndarray) -> np.ndarray:
+    """Joint angles of the tip at `_deepest_target`."""
+    plant, _, tool = make_controller_plant()
     return solve_positions(
-        plant, tool, frames.tip_frame, tip_target(frames, x_max), seed=start_positions(scenario)
+        plant,
+        tool,
+        task_frames(scenario).tip_frame,
+        _deepest_target(scenario, reference),
+        seed=start_positions(scenario),
     )
 
 
 @dataclass
 class PlantAlone:
-    """The station's plant with the servo smoothing and a constant command only."""
+    """The station's plant with the servo smoothing and a constant command only (and, if asked,
+    the differential IK running idle beside it)."""
 
     diagram: Diagram
     plant: MultibodyPlant
@@ -111,6 +135,8 @@ class PlantAlone:
     box: ModelInstanceIndex
     servo: LinearSystem
     mechanics: SwitchBoxMechanics | None = None
+    ik: DifferentialInverseKinematicsIntegrator | None = None
+    ik_plant: MultibodyPlant | None = None  # the controller plant the IK keeps a reference to
 
     def episode_time_s(
         self,
@@ -133,6 +159,8 @@ class PlantAlone:
         plant.SetPositions(context, self.ur5, q_start)
         plant.SetVelocities(context, self.ur5, np.zeros(plant.num_velocities(self.ur5)))
         self.servo.GetMyMutableContextFromRoot(root).SetDiscreteState(q_start)
+        if self.ik is not None:
+            self.ik.SetPositions(self.ik.GetMyMutableContextFromRoot(root), q_start)
         start = _clock()
         simulator.Initialize()
         simulator.AdvanceTo(duration_s)
@@ -144,11 +172,17 @@ def build_plant_alone(
     q_command: np.ndarray,
     replay: PiecewisePolynomial | None = None,
     switch_springs: bool = False,
+    ik_target: RigidTransform | None = None,
 ) -> PlantAlone:
     """Plant + scene graph + servo smoothing, the command q_command (or the recorded joint
     command `replay`, held between ticks) and the gravity torques of q_command held constant
     (the arm moves by millimetres or a wrist turn, so they hardly change). Only C++ systems,
-    unless `switch_springs` adds the switch box mechanics (Python) as the station has them."""
+    unless `switch_springs` adds the switch box mechanics (Python) as the station has them.
+
+    With `ik_target`, the station's differential IK (the TaskAxisAdapter's integrator, same
+    parameters) runs beside them every control tick toward that tip pose from the start pose,
+    its output unused: the physics are exactly the run without it, so the difference in time is
+    what the IK costs in the loop (its caches cold from the contact solve, as in an episode)."""
     builder = DiagramBuilder()
     plant, _, ur5, _, box, effort = add_station_plant(builder, scenario)
     mechanics = None
@@ -163,14 +197,33 @@ def build_plant_alone(
         ConstantVectorSource(q_command) if replay is None else TrajectorySource(replay)
     )
     builder.Connect(command.get_output_port(), servo.get_input_port())
+    controller, _, tool = make_controller_plant()
+    ik = None
+    if ik_target is not None:
+        frames = task_frames(scenario)
+        config = TaskAxisConfig(
+            kind=frames.kind, X_WC=frames.X_WC, control_period_s=scenario.control_period_s
+        )
+        ik = builder.AddSystem(
+            DifferentialInverseKinematicsIntegrator(
+                controller,
+                controller.world_frame(),
+                controller.GetFrameByName(frames.tip_frame, tool),
+                scenario.control_period_s,
+                make_diff_ik_parameters(controller, config),
+            )
+        )
+        target = builder.AddSystem(ConstantValueSource(AbstractValue.Make(ik_target)))
+        builder.Connect(target.get_output_port(), ik.GetInputPort("X_AE_desired"))
     builder.Connect(servo.get_output_port(), plant.get_desired_state_input_port(ur5))
-    controller, _, _ = make_controller_plant()
     controller_context = controller.CreateDefaultContext()
     controller.SetPositions(controller_context, q_command)
     tau = -controller.CalcGravityGeneralizedForces(controller_context)
     gravity = builder.AddSystem(ConstantVectorSource(np.clip(tau, -effort, effort)))
     builder.Connect(gravity.get_output_port(), plant.get_actuation_input_port(ur5))
-    return PlantAlone(builder.Build(), plant, ur5, box, servo, mechanics)
+    return PlantAlone(
+        builder.Build(), plant, ur5, box, servo, mechanics, ik, controller if ik else None
+    )
 
 
 def _recorded_command(runner: IterationRunner, rig: StationRig) -> PiecewisePolynomial:
@@ -212,6 +265,8 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
     replay_sim = Simulator(replay_rig.diagram)
     springs_rig = build_plant_alone(scenario, q_deep, recorded, switch_springs=True)
     springs_sim = Simulator(springs_rig.diagram)
+    ik_rig = build_plant_alone(scenario, q_deep, ik_target=_deepest_target(scenario, reference))
+    ik_sim = Simulator(ik_rig.diagram)
 
     def full() -> tuple[float, float]:
         start = _clock()
@@ -227,18 +282,23 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
     def springs() -> tuple[float, float]:
         return springs_rig.episode_time_s(springs_sim, q_start, duration, latched)
 
+    def with_ik() -> tuple[float, float]:
+        return ik_rig.episode_time_s(ik_sim, q_start, duration)
+
     latched = task == "reset_estop"
-    full(), alone(), replay(), springs()  # warm-up
-    runs_full, runs_plant, runs_replay, runs_springs = [], [], [], []
+    full(), alone(), replay(), springs(), with_ik()  # warm-up
+    runs_full, runs_plant, runs_replay, runs_springs, runs_ik = [], [], [], [], []
     for _ in range(repeats):
         runs_full.append(full())
         runs_plant.append(alone())
         runs_replay.append(replay())
         runs_springs.append(springs())
+        runs_ik.append(with_ik())
     cpu_full, cpu_plant = min(r[0] for r in runs_full), min(r[0] for r in runs_plant)
     wall_full, wall_plant = min(r[1] for r in runs_full), min(r[1] for r in runs_plant)
     cpu_replay = min(r[0] for r in runs_replay)
     cpu_springs = min(r[0] for r in runs_springs)
+    cpu_ik = min(r[0] for r in runs_ik)
     return {
         "duration_s": duration,
         "cpu_full_s": cpu_full,
@@ -256,6 +316,9 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
         "cpu_replay_with_switches_s": cpu_springs,
         "rtf_replay_with_switches": duration / cpu_springs,
         "overhead_vs_replay_with_switches": cpu_full / cpu_springs - 1.0,
+        "cpu_plant_with_ik_s": cpu_ik,
+        "rtf_plant_with_ik": duration / cpu_ik,
+        "overhead_ik_only": cpu_ik / cpu_plant - 1.0,
     }
 
 
