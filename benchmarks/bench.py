@@ -6,7 +6,8 @@
 - per_tick_us: the cost of one control tick of each LeafSystem (discrete update and/or output);
 - learner_update_ms: one between-iteration update of each learner on a logged episode;
 - station: real-time factor of a full station episode with contact for each task, all
-  controllers in the loop, against the same scene with the plant alone (benchmarks/station_bench);
+  controllers in the loop, against the same scene with the plant alone, and with the plant alone
+  plus Drake's differential IK working beside it (benchmarks/station_bench);
 - hardware: the hardware rig over ur_rtde against the loopback UR emulator at 125 Hz (3.15) and
   500 Hz (5.11): the whole controller tick's host-side time and CPU, the driver's part, the
   control period and its jitter, with the load of the machine (benchmarks/hardware_bench).
