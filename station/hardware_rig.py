@@ -48,7 +48,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from tqdm import tqdm
 
-from station.hardware.config import HardwareConfig, HardwareConfigError
+from station.hardware.config import SELF_PACING_MODES, HardwareConfig, HardwareConfigError
 from station.hardware.interface import (
     HardwareInterface,
     MakeHardwareInterface,
@@ -417,10 +417,11 @@ def build_hardware_rig(
             f"{config.control_period_s * 1e3:g} ms period but the scenario's control_period_s "
             f"is {dt:g} s; accepted: equal periods"
         )
-    if config.pacing != "wait_period":
+    if config.pacing not in SELF_PACING_MODES:
         raise ValueError(
-            f"hardware.pacing = {config.pacing!r}; accepted: 'wait_period' for the hardware rig "
-            "(IterationRunner's Simulator does not pace in real time)"
+            f"hardware.pacing = {config.pacing!r}; accepted for the hardware rig: "
+            + " or ".join(repr(m) for m in SELF_PACING_MODES)
+            + " (IterationRunner's Simulator does not pace in real time)"
         )
     reference = np.asarray(reference, dtype=float)
     n = len(reference) - 1

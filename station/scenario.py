@@ -20,6 +20,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump_typed
 
 from station.hardware.config import (
+    SELF_PACING_MODES,
     HardwareConfig,
     HardwareConfigError,
     describe_yaml_error,
@@ -278,12 +279,13 @@ def _validate_hardware(s: Scenario, source: str) -> None:
             f"got {rate:g} Hz with control_period_s {s.control_period_s:g} s; accepted the rate"
             " of one control period (125 Hz at 0.008 s, 500 Hz at 0.002 s)",
         )
-    if s.hardware_interface.pacing != "wait_period":
+    if s.hardware_interface.pacing not in SELF_PACING_MODES:
         raise _fail(
             source,
             "hardware_interface.pacing",
-            f"got {s.hardware_interface.pacing!r}, accepted 'wait_period' (the runner's"
-            " Simulator does not pace in real time)",
+            f"got {s.hardware_interface.pacing!r}, accepted "
+            + " or ".join(repr(m) for m in SELF_PACING_MODES)
+            + " (the runner's Simulator does not pace in real time)",
         )
 
 

@@ -488,6 +488,30 @@ class FakeReceive:
         self.disconnected = True
 
 
+class StreamingReceive(FakeReceive):
+    """A controller that streams on its own clock: the timestamp is that of its latest package,
+    one per `step` of real time, with the controller's clock off by `clock_error` (relative)
+    and its packages `phase_s` out of step with the start; `stall()` freezes the stream."""
+
+    def __init__(self, step: float, clock_error: float = 0.0, phase_s: float = 0.0) -> None:
+        super().__init__()
+        self.step = step
+        self._scale = 1.0 + clock_error
+        self._start = time.perf_counter() - phase_s
+        self._stalled_at: float | None = None
+
+    def _controller_time(self) -> float:
+        return (time.perf_counter() - self._start) * self._scale
+
+    def stall(self) -> None:
+        self._stalled_at = self.getTimestamp()
+
+    def getTimestamp(self):  # noqa: N802
+        if self._stalled_at is not None:
+            return self._stalled_at
+        return (self._controller_time() // self.step) * self.step
+
+
 class FakeControl:
     def __init__(self, receive: FakeReceive) -> None:
         self.receive = receive
@@ -563,13 +587,14 @@ class FakeRig:
         fake_ft: bool = True,
         max_data_delay_s: float = 1.0,
         ft_fake: "FakeFt | None" = None,
+        receive: FakeReceive | None = None,
     ) -> None:
         # The fake controller's clock advances per read, not in real time, so the data-delay
         # check would take every pause between ticks for late data: widest limit by default.
         self.config = dataclasses.replace(
             config or HardwareConfig(pacing="none"), max_data_delay_s=max_data_delay_s
         )
-        self.receive = FakeReceive()
+        self.receive = receive or FakeReceive()
         self.receive.step = self.config.control_period_s  # streams at the configured rate
         self.control = FakeControl(self.receive)
         self.ft = ft_fake or FakeFt()
@@ -1300,3 +1325,49 @@ if __name__ == "__main__":
     print(json.dumps(outcome), flush=True)
     # Skip ur_rtde's destructors (each disconnect sleeps 500 ms; after a link loss they retry).
     os._exit(0)
+
+
+# ------------------------------------------------------------ pacing on the controller's stream
+
+
+@pytest.mark.parametrize("phase_s", [0.0, 0.004, 0.0079])
+def test_rtde_stream_pacing_reads_every_package_once_on_the_controllers_clock(
+    phase_s: float,
+) -> None:
+    # The controller's clock runs 0.5 % slow against the host's, with its packages at any phase
+    # of the start: host-clock pacing would see some package twice or miss one (the drift moves
+    # 40 µs a tick towards the boundary); on the stream every tick reads the next package.
+    dt = 0.008
+    receive = StreamingReceive(dt, clock_error=-5e-3, phase_s=phase_s)
+    rig = FakeRig(HardwareConfig(pacing="rtde_stream"), receive=receive)
+    rig.tick(120)
+    log = rig.interface.driver.tick_log()
+    steps = np.round(np.diff(log["rtde_timestamp"]) / dt, 6)
+    # Never a package twice; one skipped only behind a tick of ours that overran (s packages
+    # on means the host's work after the last read took s - 1 periods or more: a loaded
+    # machine's stall, not the pacing).
+    work = log["wait_start"][1:] - log["wait_end"][:-1]
+    assert np.all(steps >= 1.0), steps
+    skipped = steps > 1.0
+    assert np.all(work[skipped] >= (steps[skipped] - 1.0) * dt), (steps[skipped], work[skipped])
+    assert np.mean(steps == 1.0) > 0.9, steps
+    assert np.all(log["servoj_sent"] > 0.5) and np.all(log["status_bits"] == 0)
+    # The ticks follow the controller's slower clock: 0.5 % longer than the host's period.
+    periods = np.diff(log["wait_end"])
+    assert np.median(periods) == pytest.approx(dt / (1.0 - 5e-3), rel=2e-3)
+
+
+def test_rtde_stream_pacing_waits_a_period_and_a_half_at_most_then_the_stale_check_stops() -> None:
+    dt = 0.008
+    receive = StreamingReceive(dt)
+    config = HardwareConfig(pacing="rtde_stream")
+    rig = FakeRig(config, receive=receive)
+    rig.tick(5)
+    receive.stall()
+    rig.tick(config.frozen_tick_limit + 1)
+    log = rig.interface.driver.tick_log()
+    waits = (log["wait_end"] - log["wait_start"])[-(config.frozen_tick_limit + 1) :]
+    assert np.all(waits < hi.STREAM_WAIT_PERIODS * dt + 0.003), waits
+    assert np.all(waits > hi.STREAM_WAIT_PERIODS * dt - 1e-4), waits
+    assert rig.interface.driver.stopped
+    assert "RTDE data stale" in rig.interface.driver.stop_reason

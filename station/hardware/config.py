@@ -30,7 +30,10 @@ from systems.safety_supervisor import SafetyConfig, validate_safety_config
 CONTROLLER_RATES_HZ = (125.0, 500.0)  # CB3, e-Series
 LOOKAHEAD_RANGE_S = (0.03, 0.2)
 GAIN_RANGE = (100.0, 2000.0)
-PACING_MODES = ("wait_period", "none")
+PACING_MODES = ("wait_period", "rtde_stream", "none")
+#: The modes in which the interface paces itself: the ones a runner without real-time pacing
+#: (IterationRunner's Simulator) can use.
+SELF_PACING_MODES = ("wait_period", "rtde_stream")
 #: The default frozen-clock budget: 3 periods of a CB3, the same time at 500 Hz.
 DEFAULT_FROZEN_CLOCK_S = 0.024
 FT_KINDS = {
@@ -127,8 +130,11 @@ class HardwareConfig:
         on the link or a receive thread falling behind (latency jitter), which a moving
         timestamp alone does not show. 24 ms = 3 periods of a CB3.
     pacing: "wait_period" paces every tick on ur_rtde's initPeriod/waitPeriod (one servoJ per
-        control period however fast the Simulator runs); "none" leaves pacing to the caller
-        (e.g. Simulator.set_target_realtime_rate(1.0)).
+        control period however fast the Simulator runs, on the host's clock); "rtde_stream"
+        starts every tick when the controller's next state package is in (its timestamp moved
+        on), so the loop runs on the controller's clock and every tick reads one new package,
+        at a constant delay after it (UR's ROS driver paces the same way); "none" leaves pacing
+        to the caller (e.g. Simulator.set_target_realtime_rate(1.0)).
     ft_first_sample_timeout_s: how long connecting waits for the first valid F/T sample.
     idle_keepalive_s: between episodes (no ticks) the interface kicks the watchdog for at most
         this long; after that the controller's watchdog stops the script (a forgotten client).

@@ -92,6 +92,11 @@ SAFETY_PROTECTIVE_BITS = (1 << 2) | (1 << 4) | (1 << 8) | (1 << 9) | (1 << 10)  
 # safeguard, violation, fault, stopped due to safety
 SAFETY_EMERGENCY_BITS = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, emergency stopped
 
+#: `pacing: rtde_stream`: how often the wait looks at the controller's timestamp (time.sleep
+#: wakes ~50-100 µs late on Linux, so a new package is seen within ~0.2 ms), and the longest
+#: wait, in control periods: room for a package up to half a period late.
+STREAM_POLL_S = 0.0001
+STREAM_WAIT_PERIODS = 1.5
 TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
 TICK_LOG_COLUMNS = (
     "host_time",
@@ -809,7 +814,9 @@ class UrRtdeDriver(LeafSystem):
                 self._raise_priority()
         self._wait_start = self._wait_end = math.nan
         self._wait_start_cpu = self._wait_end_cpu = math.nan
-        if control is not None and not self._stopped and self.config.pacing == "wait_period":
+        if control is not None and not self._stopped and self.config.pacing == "rtde_stream":
+            self._wait_for_package()
+        elif control is not None and not self._stopped and self.config.pacing == "wait_period":
             # Outside the lock: waiting is not I/O, and the idle keeper must not queue behind it.
             if self._t_cycle is not None:
                 self._wait_start_cpu = time.thread_time()
@@ -821,6 +828,21 @@ class UrRtdeDriver(LeafSystem):
         with self._io_lock:
             self._tick_locked(context, state)
             self._last_io = self._clock()
+
+    def _wait_for_package(self) -> None:
+        """Until the controller's timestamp has moved on from the last tick's (its next state
+        package is in: ur_rtde's receive thread stores it), polled every STREAM_POLL_S, or at
+        most STREAM_WAIT_PERIODS control periods: a late package then leaves this tick on the
+        old one, which the frozen-clock and data-delay checks count as on any pacing. Outside
+        the lock, like waitPeriod: waiting is not I/O."""
+        receive, last = self._receive, self._last_timestamp
+        self._wait_start_cpu = time.thread_time()
+        self._wait_start = self._clock()
+        deadline = self._wait_start + STREAM_WAIT_PERIODS * self._dt
+        while receive.getTimestamp() == last and self._clock() < deadline:  # type: ignore[attr-defined]
+            time.sleep(STREAM_POLL_S)
+        self._wait_end = self._clock()
+        self._wait_end_cpu = time.thread_time()
 
     def _status_reason(self, status: np.ndarray) -> str:
         """The flags' names; for stale RTDE data also which of its two causes it was, which is
