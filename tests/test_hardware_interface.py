@@ -1343,18 +1343,18 @@ def test_rtde_stream_pacing_reads_every_package_once_on_the_controllers_clock(
     rig.tick(120)
     log = rig.interface.driver.tick_log()
     steps = np.round(np.diff(log["rtde_timestamp"]) / dt, 6)
-    # Never a package twice; one skipped only behind a tick of ours that overran (s packages
-    # on means the host's work after the last read took s - 1 periods or more: a loaded
-    # machine's stall, not the pacing).
-    work = log["wait_start"][1:] - log["wait_end"][:-1]
+    # Never a package twice; one skipped only when the host itself was late: reading s
+    # packages on takes reads about s periods apart (a tick that overran, or the machine not
+    # running this process for a while), which the pacing cannot help.
+    gaps = np.diff(log["wait_end"])
     assert np.all(steps >= 1.0), steps
     skipped = steps > 1.0
-    assert np.all(work[skipped] >= (steps[skipped] - 1.0) * dt), (steps[skipped], work[skipped])
+    assert np.all(gaps[skipped] > (steps[skipped] - 0.5) * dt), (steps[skipped], gaps[skipped])
     assert np.mean(steps == 1.0) > 0.9, steps
     assert np.all(log["servoj_sent"] > 0.5) and np.all(log["status_bits"] == 0)
     # The ticks follow the controller's slower clock: 0.5 % longer than the host's period.
-    periods = np.diff(log["wait_end"])
-    assert np.median(periods) == pytest.approx(dt / (1.0 - 5e-3), rel=2e-3)
+    per_package = (log["wait_end"][-1] - log["wait_end"][0]) / (steps.sum())
+    assert per_package == pytest.approx(dt / (1.0 - 5e-3), rel=1.5e-3)
 
 
 def test_rtde_stream_pacing_waits_a_period_and_a_half_at_most_then_the_stale_check_stops() -> None:

@@ -96,6 +96,7 @@ SAFETY_EMERGENCY_BITS = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, emergen
 #: wakes ~50-100 µs late on Linux, so a new package is seen within ~0.2 ms), and the longest
 #: wait, in control periods: room for a package up to half a period late.
 STREAM_POLL_S = 0.0001
+STREAM_POLL_AHEAD_S = 0.001
 STREAM_WAIT_PERIODS = 1.5
 TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
 TICK_LOG_COLUMNS = (
@@ -532,6 +533,7 @@ class UrRtdeDriver(LeafSystem):
         self.stopped_at = math.nan
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle: object | None = None
+        self._package_seen_at = -math.inf  # host time a new package was first seen (rtde_stream)
         # When this tick's waitPeriod started and ended (NaN: no wait, e.g. an episode's first),
         # on the clock and on the ticking thread's CPU clock.
         self._wait_start = self._wait_end = math.nan
@@ -831,18 +833,26 @@ class UrRtdeDriver(LeafSystem):
 
     def _wait_for_package(self) -> None:
         """Until the controller's timestamp has moved on from the last tick's (its next state
-        package is in: ur_rtde's receive thread stores it), polled every STREAM_POLL_S, or at
-        most STREAM_WAIT_PERIODS control periods: a late package then leaves this tick on the
-        old one, which the frozen-clock and data-delay checks count as on any pacing. Outside
-        the lock, like waitPeriod: waiting is not I/O."""
+        package is in: ur_rtde's receive thread stores it), polled every STREAM_POLL_S from
+        STREAM_POLL_AHEAD_S before the package is due, or at most STREAM_WAIT_PERIODS control
+        periods: a late package then leaves this tick on the old one, which the frozen-clock
+        and data-delay checks count as on any pacing. Outside the lock, like waitPeriod:
+        waiting is not I/O."""
         receive, last = self._receive, self._last_timestamp
         self._wait_start_cpu = time.thread_time()
         self._wait_start = self._clock()
         deadline = self._wait_start + STREAM_WAIT_PERIODS * self._dt
+        # The next package is due a period after the last one came in: sleep until shortly
+        # before that, so that the polling (a wake-up each) covers the last STREAM_POLL_AHEAD_S.
+        doze = self._package_seen_at + self._dt - STREAM_POLL_AHEAD_S - self._wait_start
+        if doze > 0.0:
+            time.sleep(min(doze, self._dt))
         while receive.getTimestamp() == last and self._clock() < deadline:  # type: ignore[attr-defined]
             time.sleep(STREAM_POLL_S)
         self._wait_end = self._clock()
         self._wait_end_cpu = time.thread_time()
+        if receive.getTimestamp() != last:  # type: ignore[attr-defined]
+            self._package_seen_at = self._wait_end
 
     def _status_reason(self, status: np.ndarray) -> str:
         """The flags' names; for stale RTDE data also which of its two causes it was, which is
