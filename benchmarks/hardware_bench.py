@@ -16,7 +16,9 @@ and the frozen-clock limit the default 24 ms, 12 ticks (the emulator's own strea
 few ticks at 500 Hz). Variants: `default`, rt_priority 0 and nothing real-time;
 `rt`, the client's rt_priority 80 (the driver's ticking thread at SCHED_FIFO while it ticks;
 ur_rtde's threads, its watchdog keeper and F/T receiver thread for the connection) and the
-emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box). At 500 Hz the
+emulator at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box); these pace on
+the controller's stream (`pacing: rtde_stream`, the default), `rt_wait_period` is `rt` paced on
+the host's clock (ur_rtde's initPeriod/waitPeriod) for comparison. At 500 Hz the
 emulator (one Python process: its physics step of the contact model and its RTDE/F/T servers
 share the GIL) falls behind in contact on this 2-core machine: an episode may end on a stale
 F/T or frozen-clock trip, and the figures then cover the ticks before it (see `aborted`).
@@ -44,8 +46,11 @@ ticks inside the episodes (homing and the learner's update between episodes are 
   to after servoJ + kickWatchdog; includes the upstream evaluation of the command through the
   supervisor, the adapter and the admittance, which the driver pulls), and driver_observe: its
   reading part (ur_rtde getters, F/T poll, status, wrench).
-- period: the step between the ends of consecutive waitPeriods (the pacing as the controller
-  link sees it); jitter = |period - nominal|.
+- period: the step between the ends of consecutive pacing waits (the pacing as the controller
+  link sees it); jitter = |period - nominal|;
+- ticks_reading_one_new_package (fraction), ticks_reading_no_new_package and
+  ticks_skipping_a_package (counts): how many new controller packages each tick read, from
+  the RTDE timestamps (one is what a learner needs: the same delay every tick and trial).
 
 The client also reports the cost of each controller part, measured in-process after the
 episodes on a copy of the rig's context from the end of the last episode that was not aborted
@@ -96,7 +101,13 @@ EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
 #: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority (0
 #: none), whether the two are pinned to cores of their own)
-VARIANTS = {"default": (0, 0, False), "rt": (80, 70, False), "pinned": (0, 0, True)}
+#: variant -> (client rt_priority, emulator SCHED_FIFO priority, pinned cores, pacing).
+VARIANTS = {
+    "default": (0, 0, False, "rtde_stream"),
+    "rt": (80, 70, False, "rtde_stream"),
+    "pinned": (0, 0, True, "rtde_stream"),
+    "rt_wait_period": (80, 70, False, "wait_period"),
+}
 VARIANT_NOTES = {
     "default": "rt_priority 0 (the default): nothing real-time",
     "rt": "rt_priority 80: the driver's ticking thread at SCHED_FIFO 80 while it ticks, ur_rtde's "
@@ -104,6 +115,8 @@ VARIANT_NOTES = {
     "at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box)",
     "pinned": "rt_priority 0; the client on the first core, the emulator on the last "
     "(a stand-in for a controller on its own computer)",
+    "rt_wait_period": "as rt, but paced on the host's clock (pacing: wait_period, ur_rtde's "
+    "initPeriod/waitPeriod) instead of the controller's stream (the default, rtde_stream)",
 }
 PART_REPEATS = 2000
 PART_COLD_REPEATS = 300
@@ -148,6 +161,15 @@ def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
         run = run + 1 if repeated else 0
         longest = max(longest, run)
     out["rtde_frozen_ticks_max"] = longest
+    # How many new controller packages each tick read (1 is the aim: `pacing: rtde_stream`
+    # ticks on them; a host-clock pacing near the packages' phase reads some twice (0 new) and
+    # misses others (2)). Steps of 10+ periods are the pauses between episodes.
+    steps = np.round(np.diff(stamps) / dt)
+    steps = steps[steps < 10]
+    if steps.size:
+        out["ticks_reading_one_new_package"] = float(np.mean(steps == 1))
+        out["ticks_reading_no_new_package"] = int(np.sum(steps == 0))
+        out["ticks_skipping_a_package"] = int(np.sum(steps >= 2))
     return out
 
 
@@ -233,7 +255,7 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
     return costs, {way: _percentiles(v, scale=1.0) for way, v in per_tick.items()}
 
 
-def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
+def client(rate: int, episodes: int, rt_priority: int = 0, pacing: str = "rtde_stream") -> dict:
     """Build the hardware rig against the running emulator, run `episodes`, report."""
     import dataclasses
 
@@ -259,7 +281,7 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
         base,
         controller_rate_hz=float(rate),
         rt_priority=rt_priority,
-        pacing="wait_period",
+        pacing=pacing,
     )
     rig = build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
     cpu_start, wall = time.process_time(), time.perf_counter()
@@ -284,6 +306,7 @@ def client(rate: int, episodes: int, rt_priority: int = 0) -> dict:
         out = {
             "rate_hz": rate,
             "rt_priority": rt_priority,
+            "pacing": pacing,
             "rt_error": getattr(driver, "rt_error", ""),
             "episodes": episodes,
             "aborted": result.aborted,
@@ -400,7 +423,7 @@ def _emulator(
 
 def run_once(rate: int, episodes: int, variant: str) -> dict:
     """One emulator + client pair; the client's figures plus the load during the run."""
-    client_rt, emulator_rt, pinned = VARIANTS[variant]
+    client_rt, emulator_rt, pinned, pacing = VARIANTS[variant]
     last = (os.cpu_count() or 1) - 1
     emulator_cores, client_cores = ({last}, {0}) if pinned and last > 0 else (None, None)
     load_before = os.getloadavg()
@@ -416,7 +439,7 @@ def run_once(rate: int, episodes: int, variant: str) -> dict:
         command = [sys.executable, "-m", "benchmarks.hardware_bench", "client"]
         try:
             done = subprocess.run(
-                [*command, str(rate), str(episodes), str(client_rt)],
+                [*command, str(rate), str(episodes), str(client_rt), pacing],
                 cwd=ROOT,
                 capture_output=True,
                 text=True,
@@ -506,6 +529,6 @@ def main() -> None:
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "client":
         args = [int(v) for v in sys.argv[2:5]]
-        print(json.dumps(client(*args)), flush=True)
+        print(json.dumps(client(*args, *sys.argv[5:6])), flush=True)
     else:
         main()

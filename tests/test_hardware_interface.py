@@ -1342,6 +1342,9 @@ def test_rtde_stream_pacing_reads_every_package_once_on_the_controllers_clock(
     rig = FakeRig(HardwareConfig(pacing="rtde_stream"), receive=receive)
     rig.tick(120)
     log = rig.interface.driver.tick_log()
+    # (The first tick's wait is not a period and is not logged: from the second on.)
+    assert np.isnan(log["wait_end"][0])
+    log = {name: values[1:] for name, values in log.items()}
     steps = np.round(np.diff(log["rtde_timestamp"]) / dt, 6)
     # Never a package twice; one skipped only when the host itself was late: reading s
     # packages on takes reads about s periods apart (a tick that overran, or the machine not

@@ -157,7 +157,7 @@ class HardwareConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     stale_cycles: int | None = None
     max_data_delay_s: float = 0.024
-    pacing: str = "wait_period"
+    pacing: str = "rtde_stream"
 
     @property
     def control_period_s(self) -> float:

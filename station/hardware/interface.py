@@ -533,6 +533,7 @@ class UrRtdeDriver(LeafSystem):
         self.stopped_at = math.nan
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle: object | None = None
+        self._stream_ticked = False  # rtde_stream: a tick of this episode has run
         self._package_seen_at = -math.inf  # host time a new package was first seen (rtde_stream)
         # When this tick's waitPeriod started and ended (NaN: no wait, e.g. an episode's first),
         # on the clock and on the ticking thread's CPU clock.
@@ -608,6 +609,7 @@ class UrRtdeDriver(LeafSystem):
         self.stop_events = []
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle = None
+        self._stream_ticked = False
         self._last_timestamp = None
         self._frozen_ticks = 0
         self._delay.reset()
@@ -799,6 +801,7 @@ class UrRtdeDriver(LeafSystem):
             self._last_io = self._clock()
         self._write(state, reading, wrench, status)
         self._t_cycle = None
+        self._stream_ticked = False
 
     def _tick(self, context: Context, full_state: State) -> None:
         state = full_state.get_mutable_discrete_state()
@@ -818,6 +821,12 @@ class UrRtdeDriver(LeafSystem):
         self._wait_start_cpu = self._wait_end_cpu = math.nan
         if control is not None and not self._stopped and self.config.pacing == "rtde_stream":
             self._wait_for_package()
+            if not self._stream_ticked:
+                # An episode's first tick also waits for a new package, but its wait is no
+                # control period (as with waitPeriod, whose first tick does not wait): unlogged.
+                self._wait_start = self._wait_end = math.nan
+                self._wait_start_cpu = self._wait_end_cpu = math.nan
+            self._stream_ticked = True
         elif control is not None and not self._stopped and self.config.pacing == "wait_period":
             # Outside the lock: waiting is not I/O, and the idle keeper must not queue behind it.
             if self._t_cycle is not None:
