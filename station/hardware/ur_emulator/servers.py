@@ -9,6 +9,7 @@ timeouts, so `stop()` is prompt.
 from __future__ import annotations
 
 import contextlib
+import queue
 import socket
 import struct
 import sys
@@ -54,6 +55,9 @@ FT_PROTOCOLS = (OPTOFORCE_ETHERNET, ATI_NETFT)
 #: what an operator does to a real box between trials, every switch back to the start state of
 #: that task (PlantArm.reset_switches).
 RESET_SWITCHES_COMMAND = "emulator reset switch box"
+#: A package is published at the first physics tick no earlier than half a tick (2 ms) before
+#: it is due: at the tick nearest its cycle.
+PUBLISH_SLACK_S = 0.001
 
 
 def send_reset_switches(task: str = "", port: int = 29999, timeout_s: float = 2.0) -> str:
@@ -182,6 +186,8 @@ class UrEmulator:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._connections = _Connections()
+        self._sessions_lock = threading.Lock()
+        self._sessions: list[_RtdeSession] = []
         self._link_was_down = False
         self.ft_samples_sent = 0
 
@@ -253,12 +259,27 @@ class UrEmulator:
     def link_down(self) -> bool:
         return self.core.fault_active("rtde_link_loss")
 
+    def add_session(self, session: _RtdeSession) -> None:
+        with self._sessions_lock:
+            if session not in self._sessions:
+                self._sessions.append(session)
+
+    def remove_session(self, session: _RtdeSession) -> None:
+        with self._sessions_lock:
+            if session in self._sessions:
+                self._sessions.remove(session)
+
     # ---------------------------------------------------------------- physics
 
     def _physics_loop(self) -> None:
         dt = self.config.controller.tick_s
         next_tick = time.perf_counter()
         while not self._stop.is_set():
+            with self._sessions_lock:
+                sessions = list(self._sessions)
+            now = time.perf_counter()
+            for session in sessions:
+                session.publish(now)
             self.core.tick(dt)
             down = self.link_down()
             if down and not self._link_was_down:
@@ -504,6 +525,13 @@ class _RtdeSession:
         self._streaming = threading.Event()
         self._closed = threading.Event()
         self._streamer: threading.Thread | None = None
+        # The output stream's cycle grid (see `publish`), set when the stream starts.
+        self._grid_lock = threading.Lock()
+        self._grid_start = 0.0
+        self._controller_start = 0.0
+        self._next_due: dict[int, float] = {}
+        self._formats: dict[int, struct.Struct] = {}
+        self._outbox: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
 
     def send(self, message_type: int, payload: bytes = b"") -> None:
         with self._send_lock:
@@ -512,6 +540,7 @@ class _RtdeSession:
     def close(self) -> None:
         self._closed.set()
         self._streaming.clear()
+        self.emu.remove_session(self)
         if self._streamer is not None:
             self._streamer.join(timeout=1.0)
 
@@ -577,48 +606,71 @@ class _RtdeSession:
         self.core.on_input(dict(zip(names, rp.unflatten_values(types, flat), strict=True)))
 
     def _start_stream(self) -> None:
+        with self._grid_lock:
+            self._next_due = {}  # the grid is anchored at the next physics tick (`publish`)
+            self._formats = {
+                rid: rp.recipe_format(types) for rid, (_names, types, _rate) in self.outputs.items()
+            }
         self._streaming.set()
+        self.emu.add_session(self)
         if self._streamer is None:
             self._streamer = threading.Thread(
-                target=self._stream, name="emu-rtde-stream", daemon=True
+                target=self._send_delayed, name="emu-rtde-delayed", daemon=True
             )
             self._streamer.start()
 
-    def _stream(self) -> None:
-        """Send every output recipe at its own rate until the connection ends."""
-        formats = {
-            rid: rp.recipe_format(types) for rid, (_names, types, _rate) in self.outputs.items()
-        }
-        stream_start = time.perf_counter()
-        controller_start = self.core.now()
-        next_due = {rid: stream_start for rid in self.outputs}
-        while not self._closed.is_set() and not self.emu._stop.is_set():
-            if not self._streaming.wait(0.05):
-                continue
-            now = time.perf_counter()
-            due = [rid for rid, t in next_due.items() if t <= now and self.outputs[rid][2] > 0]
-            for rid in due:
-                names, types, rate = self.outputs[rid]
+    def publish(self, now: float) -> None:
+        """Send every output recipe due by `now` (perf_counter), with the state as it is.
+
+        The physics loop calls this at the start of each of its ticks, before it steps the arm,
+        as a controller publishes its state at the start of a cycle: the packages go out on the
+        physics loop's own grid (a thread of their own would wait for the GIL through a physics
+        step, up to a millisecond or more in contact), on a cycle grid anchored at a physics
+        tick, and stamped on that grid. A package
+        delayed by the latency_jitter fault, and every package after it (in order), goes
+        through the session's sender thread instead.
+        """
+        if not self._streaming.is_set() or self._closed.is_set():
+            return
+        with self._grid_lock:
+            if not self._next_due:
+                # The cycle grid starts at this physics tick, so that every package falls on a
+                # tick (at 125 Hz every 4th) and a tick's jitter cannot move it to the next one.
+                self._grid_start, self._controller_start = now, self.core.now()
+                self._next_due = {rid: now for rid in self.outputs}
+            for rid, (names, types, rate) in self.outputs.items():
+                due = self._next_due.get(rid)
+                if rate <= 0 or due is None or due > now + PUBLISH_SLACK_S:
+                    continue
                 # Like the real controller, stamp packages on the cycle grid, not at send time.
-                cycles = round((next_due[rid] - stream_start) * rate)
-                stamp = controller_start + cycles / rate
-                next_due[rid] += 1.0 / rate
-                if now - next_due[rid] > 0.1:
-                    next_due[rid] = now + 1.0 / rate  # far behind: resynchronise
+                cycles = round((due - self._grid_start) * rate)
+                stamp = self._controller_start + cycles / rate
+                self._next_due[rid] = due + 1.0 / rate
+                if now - self._next_due[rid] > 0.1:
+                    self._next_due[rid] = now + 1.0 / rate  # far behind: resynchronise
                 if self.core.fault_active("stale_data"):
                     continue
-                delay = self.core.jitter_delay()
-                if delay > 0:
-                    time.sleep(delay)
                 values = rp.flatten_values(types, self.core.output_values(names, stamp))
+                payload = bytes([rid]) + self._formats[rid].pack(*values)
+                delay = self.core.jitter_delay()
+                if delay > 0 or not self._outbox.empty():
+                    self._outbox.put((delay, payload))
+                    continue
                 try:
-                    self.send(rp.DATA_PACKAGE, bytes([rid]) + formats[rid].pack(*values))
+                    self.send(rp.DATA_PACKAGE, payload)
                 except OSError:
+                    self._closed.set()
                     return
-            pending = [t for rid, t in next_due.items() if self.outputs[rid][2] > 0]
-            if not pending:
-                time.sleep(0.05)
+
+    def _send_delayed(self) -> None:
+        """The packages the latency_jitter fault holds back, each after its delay, in order."""
+        while not self._closed.is_set() and not self.emu._stop.is_set():
+            try:
+                delay, payload = self._outbox.get(timeout=0.05)
+            except queue.Empty:
                 continue
-            sleep = min(pending) - time.perf_counter()
-            if sleep > 0:
-                time.sleep(sleep)
+            time.sleep(delay)
+            try:
+                self.send(rp.DATA_PACKAGE, payload)
+            except OSError:
+                return
