@@ -19,11 +19,17 @@ isConnected of both interfaces), poll the F/T source, fill `station.status`, and
 one servoJ (and kick the watchdog) or, on any fault or a supervisor trip, run the stop sequence
 servoStop → stopScript → disconnect. It never resumes by itself: `reconnect()` is explicit.
 
-Pacing: with `pacing: wait_period` each tick starts with ur_rtde's waitPeriod on the previous
-tick's initPeriod, so the I/O points sit on a fixed grid of the control period whatever the rest
-of the Diagram costs (as long as a tick fits in a period) and the Simulator needs no real-time
-rate. waitPeriod releases the GIL (measured), so the F/T receiver thread keeps stamping packets.
-With `pacing: none` the caller paces (Simulator.set_target_realtime_rate(1.0)).
+Pacing: with `pacing: rtde_stream` (the default) each tick starts when the controller's next
+state package is in (its timestamp moved on; slept towards, then polled), so the loop runs on
+the controller's clock: every tick reads exactly one new package and commands right after it,
+at the same delay every tick and every trial, which a learner that models the loop needs (UR's
+ROS driver paces on the stream the same way). With `pacing: wait_period` each tick starts with
+ur_rtde's waitPeriod on the previous tick's initPeriod, a fixed grid of the host's clock: near
+the packages' phase, or as the two clocks drift, some ticks read a package twice and others
+miss one (measured against the emulator: 4-9 % of the ticks of a button trial; 0.1-0.2 % on
+the stream). Either way the Simulator needs no real-time rate, and the waits release the GIL,
+so the F/T receiver thread keeps stamping packets. With `pacing: none` the caller paces
+(Simulator.set_target_realtime_rate(1.0)).
 
 Connection: the build checks the configuration and that the RTDE and dashboard ports accept TCP
 within `connect_timeout_s` (ur_rtde has no timeout of its own), so a bad address fails at once with
