@@ -541,7 +541,7 @@ class UrRtdeDriver(LeafSystem):
         self._t_cycle: object | None = None
         self._stream_ticked = False  # rtde_stream: a tick of this episode has run
         self._package_seen_at = -math.inf  # host time a new package was first seen (rtde_stream)
-        # When this tick's waitPeriod started and ended (NaN: no wait, e.g. an episode's first),
+        # When this tick's pacing wait started and ended (NaN: no wait, e.g. an episode's first),
         # on the clock and on the ticking thread's CPU clock.
         self._wait_start = self._wait_end = math.nan
         self._wait_start_cpu = self._wait_end_cpu = math.nan
@@ -1173,13 +1173,13 @@ class UrRtdeDriver(LeafSystem):
         - compute: the driver's own tick (read, F/T, status, the command's evaluation, servoJ),
           excluding the pacing wait and the stop sequence;
         - observe: its reading part (controller, F/T, status flags, wrench);
-        - host_work: everything the process did between the end of one waitPeriod and the start
+        - host_work: everything the process did between the end of one pacing wait and the start
           of the next (the whole Diagram's tick: this driver, the supervisor, and every other
           system's updates, outputs and publishes), only for consecutive paced ticks, wall
           time; host_cpu: the same interval on the ticking thread's CPU clock (without the time
           the OS gave to other threads and processes);
         - period: host-time step between ticks; paced_period: step between the ends of
-          consecutive waitPeriods (paced ticks only), and jitter_p99 = p99 of
+          consecutive pacing waits (paced ticks only), and jitter_p99 = p99 of
           |paced_period - control period|.
         """
         log = self.tick_log()
