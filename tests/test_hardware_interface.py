@@ -137,6 +137,7 @@ def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
     root = simulator.get_context()
     logs = {name: log.FindLog(root).data().T for name, log in loggers.items()}
     stats = interface.driver.tick_stats()
+    stamps = interface.driver.tick_log()["rtde_timestamp"]
     message = interface.fault_message(root)
     interface.close()
     dt = config.control_period_s
@@ -158,6 +159,7 @@ def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
         "stop_events": [list(map(str, e)) for e in interface.driver.stop_events],
         "stop_reason": interface.driver.stop_reason,
         "detected_period": interface.driver.detected_controller_period_s,
+        "package_steps": np.round(np.diff(stamps) / dt).astype(int).tolist(),
     }
 
 
@@ -334,14 +336,19 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     stall = float(longest.group(1)) / 1e3 - dt
     assert result["max_lag"] < 0.1 * (0.02 + 2 * dt + max(stall, 0.0)) + 1e-3
     np.testing.assert_allclose(result["q_end"][1:], result["q0"][1:], atol=1e-9)
-    # One servoJ per control period, on a wall-clock grid (waitPeriod pacing).
+    # One servoJ per control period, each on the controller's next package (the default
+    # pacing, rtde_stream): the emulator is not real time, so a tick may now and then time out
+    # on a late package and the next read two, but at 125 Hz nearly every tick reads exactly one
+    # (at 500 Hz a machine kept busy by others makes the emulator's own stream irregular).
     assert abs(result["servoj_count"] - result["ticks_expected"]) <= 1
-    # Never faster than the grid. (No upper bound: a tick the machine's load makes late pushes
-    # the grid back by its overrun rather than squeezing the next periods, so a busy machine
-    # lengthens the run; a wrong period shows in period_p50, within 10 %: at 500 Hz with both
-    # cores kept busy by other processes most wake-ups come late, median 2.18 ms seen.)
+    steps = np.array(result["package_steps"])
+    if rate == "125":
+        assert np.mean(steps == 1) > 0.9, np.unique(steps, return_counts=True)
+    # Never faster than the controller's stream, and never much slower: the ticks follow the
+    # emulator's packages, which a busy machine slows (at 500 Hz with both cores kept busy by
+    # other processes they came every 2.5-3.2 ms at the median), while a wrong rate would be 4x.
     assert result["wall_s"] > 0.95
-    assert result["stats"]["period_p50"] == pytest.approx(dt, rel=0.1)
+    assert 0.9 * dt < result["stats"]["period_p50"] < 2.0 * dt
     assert result["stats"]["compute_p50"] < dt / 2
     assert result["detected_period"] == pytest.approx(dt, rel=0.01)
     assert f"servoJ packages received: {result['servoj_count']}," in summary
