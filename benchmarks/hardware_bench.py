@@ -187,9 +187,10 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
       loop, where the parts run after the pacing wait and after each other (and the other
       processes' work) has evicted them from the caches.
 
-    Returns the per-part medians (µs, `warm`, `cold`, `cold_cpu`) and the per-tick compute of
-    the issue's list (task-axis adapter, admittance, learner lookup, safety, IK; plus the
-    reference): sample k of every part summed, p50 / p99 / max in µs, for each way.
+    Returns the per-part medians (µs, `warm`, `cold`, `cold_cpu`; and `cold_cpu_p99`, the
+    part's own tail, e.g. the differential IK's alone against the 0.5 ms target) and the per-tick
+    compute of the issue's list (task-axis adapter, admittance, learner lookup, safety, IK; plus
+    the reference): sample k of every part summed, p50 / p99 / max in µs, for each way.
     """
     adapter = rig.adapter
     parts = {
@@ -251,6 +252,7 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
             per_tick[way] += wall
             if way == "cold":
                 costs[name]["cold_cpu"] = float(np.median(cpu))
+                costs[name]["cold_cpu_p99"] = float(np.percentile(cpu, 99))
                 per_tick["cold_cpu"] += cpu
     return costs, {way: _percentiles(v, scale=1.0) for way, v in per_tick.items()}
 
