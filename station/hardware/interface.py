@@ -26,7 +26,7 @@ at the same delay every tick and every trial, which a learner that models the lo
 ROS driver paces on the stream the same way). With `pacing: wait_period` each tick starts with
 ur_rtde's waitPeriod on the previous tick's initPeriod, a fixed grid of the host's clock: near
 the packages' phase, or as the two clocks drift, some ticks read a package twice and others
-miss one (measured against the emulator: 4-9 % of the ticks of a button trial; 0.1-0.2 % on
+miss one (measured against the emulator: 2-11 % of the ticks of a button run; 0-0.3 % on
 the stream). Either way the Simulator needs no real-time rate, and the waits release the GIL,
 so the F/T receiver thread keeps stamping packets. With `pacing: none` the caller paces
 (Simulator.set_target_realtime_rate(1.0)).
