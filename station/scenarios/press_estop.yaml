@@ -44,6 +44,7 @@ hardware_interface:     # station/hardware/config.py (HardwareConfig); checked o
   servoj_lookahead_s: 0.1
   servoj_gain: 300.0
   rt_priority: 80        # SCHED_FIFO while ticking (needs root or an rtprio limit; else a warning)
+  pacing: rtde_stream    # each tick on the controller's next state package (wait_period: host clock)
   ft_source: !OptoForceEthernetConfig {host: 127.0.0.1, port: 49152}
   tool: {mass: 0.0, com: [0.0, 0.0, 0.0], sensor_rpy_in_tcp: [0.0, 0.0, 0.0]}
   kinematics: {joint_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]}
