@@ -99,8 +99,9 @@ SAFETY_PROTECTIVE_BITS = (1 << 2) | (1 << 4) | (1 << 8) | (1 << 9) | (1 << 10)  
 SAFETY_EMERGENCY_BITS = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, emergency stopped
 
 #: `pacing: rtde_stream`: how often the wait looks at the controller's timestamp (time.sleep
-#: wakes ~50-100 µs late on Linux, so a new package is seen within ~0.2 ms), and the longest
-#: wait, in control periods: room for a package up to half a period late.
+#: wakes ~50-100 µs late on Linux, so a new package is seen within ~0.2 ms), from how long before
+#: the next package is due (it sleeps until then), and the longest wait, in control periods:
+#: room for a package up to half a period late.
 STREAM_POLL_S = 0.0001
 STREAM_POLL_AHEAD_S = 0.001
 STREAM_WAIT_PERIODS = 1.5
