@@ -624,11 +624,11 @@ class _RtdeSession:
 
         The physics loop calls this at the start of each of its ticks, before it steps the arm,
         as a controller publishes its state at the start of a cycle: the packages go out on the
-        physics loop's own grid (a thread of their own would wait for the GIL through a physics
-        step, up to a millisecond or more in contact), on a cycle grid anchored at a physics
-        tick, and stamped on that grid. A package
-        delayed by the latency_jitter fault, and every package after it (in order), goes
-        through the session's sender thread instead.
+        physics loop's own grid (a thread of their own waited for the controller's lock, which
+        the physics step holds, a millisecond or more in contact), on a cycle grid anchored at
+        a physics tick, and stamped on that grid. A package delayed by the latency_jitter
+        fault, and every package after it (in order), goes through the session's sender thread
+        instead.
         """
         if not self._streaming.is_set() or self._closed.is_set():
             return
