@@ -100,8 +100,7 @@ EMULATOR_PORTS = (30004, 29999, 30003)
 EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
 #: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority (0
-#: none), whether the two are pinned to cores of their own)
-#: variant -> (client rt_priority, emulator SCHED_FIFO priority, pinned cores, pacing).
+#: none), whether the two are pinned to cores of their own, the client's pacing)
 VARIANTS = {
     "default": (0, 0, False, "rtde_stream"),
     "rt": (80, 70, False, "rtde_stream"),

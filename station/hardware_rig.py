@@ -48,7 +48,12 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from tqdm import tqdm
 
-from station.hardware.config import SELF_PACING_MODES, HardwareConfig, HardwareConfigError
+from station.hardware.config import (
+    SELF_PACING_ACCEPTED,
+    SELF_PACING_MODES,
+    HardwareConfig,
+    HardwareConfigError,
+)
 from station.hardware.interface import (
     HardwareInterface,
     MakeHardwareInterface,
@@ -420,8 +425,7 @@ def build_hardware_rig(
     if config.pacing not in SELF_PACING_MODES:
         raise ValueError(
             f"hardware.pacing = {config.pacing!r}; accepted for the hardware rig: "
-            + " or ".join(repr(m) for m in SELF_PACING_MODES)
-            + " (IterationRunner's Simulator does not pace in real time)"
+            f"{SELF_PACING_ACCEPTED} (IterationRunner's Simulator does not pace in real time)"
         )
     reference = np.asarray(reference, dtype=float)
     n = len(reference) - 1

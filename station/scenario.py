@@ -20,6 +20,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump_typed
 
 from station.hardware.config import (
+    SELF_PACING_ACCEPTED,
     SELF_PACING_MODES,
     HardwareConfig,
     HardwareConfigError,
@@ -283,9 +284,8 @@ def _validate_hardware(s: Scenario, source: str) -> None:
         raise _fail(
             source,
             "hardware_interface.pacing",
-            f"got {s.hardware_interface.pacing!r}, accepted "
-            + " or ".join(repr(m) for m in SELF_PACING_MODES)
-            + " (the runner's Simulator does not pace in real time)",
+            f"got {s.hardware_interface.pacing!r}, accepted {SELF_PACING_ACCEPTED} (the"
+            " runner's Simulator does not pace in real time)",
         )
 
 

@@ -34,6 +34,7 @@ PACING_MODES = ("wait_period", "rtde_stream", "none")
 #: The modes in which the interface paces itself: the ones a runner without real-time pacing
 #: (IterationRunner's Simulator) can use.
 SELF_PACING_MODES = ("wait_period", "rtde_stream")
+SELF_PACING_ACCEPTED = " or ".join(repr(m) for m in SELF_PACING_MODES)
 #: The default frozen-clock budget: 3 periods of a CB3, the same time at 500 Hz.
 DEFAULT_FROZEN_CLOCK_S = 0.024
 FT_KINDS = {

@@ -864,14 +864,16 @@ class UrRtdeDriver(LeafSystem):
         if doze > 0.0:
             time.sleep(min(doze, self._dt))
         polled = False
-        while receive.getTimestamp() == last and self._clock() < deadline:  # type: ignore[attr-defined]
+        stamp = receive.getTimestamp()  # type: ignore[attr-defined]
+        while stamp == last and self._clock() < deadline:
             polled = True
             time.sleep(STREAM_POLL_S)
+            stamp = receive.getTimestamp()  # type: ignore[attr-defined]
         self._wait_end = self._clock()
         self._wait_end_cpu = time.thread_time()
         # Only a package that came in while polling tells when packages come; one that was in
         # already (a late tick) does not, and the next wait then polls from its start.
-        arrived = polled and receive.getTimestamp() != last  # type: ignore[attr-defined]
+        arrived = polled and stamp != last
         self._package_seen_at = self._wait_end if arrived else -math.inf
 
     def _status_reason(self, status: np.ndarray) -> str:

@@ -128,9 +128,10 @@ class SgIlcConfig:
     prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
     `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
     paper does. On the emulated UR over ur_rtde the prior's first trial is as good as on the
-    station, but the trials that follow barely improve on it (position 0.87-0.96× the first
-    trial over 10 iterations, force 0.86-1.15×; parameters only, 0.88-0.91× and 0.77-0.90×: the
-    emulator is not real time); after a Table I start they stay far below the first trial.
+    station, and with the loop paced on the controller's stream the trials that follow improve
+    on it (position 0.18-0.56× the first trial after 10 iterations, force 0.22-0.46×; parameters
+    only, 0.88-0.93× and 0.83-1.08×), less than on the station (the emulator is not real time);
+    after a Table I start they stay far below the first trial.
 
     first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
     reaches this fraction of the first trial's counts as a regression, whatever the total cost
