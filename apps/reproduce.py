@@ -1,11 +1,18 @@
 """Reproduce (and extend) the paper's Table II: every task x every method, K iterations each.
 
     python -m apps.reproduce --fidelity reduced|station --iterations 750 --out DIR \
-        [--tasks ...] [--methods ...] [--control-period 0.05|0.008] [--preset paper] \
+        [--tasks TASK|FILE ...] [--methods ...] [--control-period 0.05|0.008] \
+        [--preset paper | --presets A B ... | --family reduced] \
         [--override YAML] [--references DIR]
 
 Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in README.md; with
-the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration).
+the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration). A task is a shipped
+name or a task file's path. --presets (reduced only) runs every method on each named robot (a
+preset of the task files, or a member of --family, default the shipped `reduced` family);
+--family alone runs all its members. Each robot's table then goes to DIR/<robot>/ and
+DIR/robustness.md (.csv) compares the methods over them (station/robustness.py). The tuned
+baselines (admittance_tuned, cfdl_mfac_tuned) run with their values tuned on each robot
+(apps.tune_baselines; a robot they were not tuned on is refused before anything runs).
 --fidelity station runs the full MultibodyPlant station (station/scenarios/<task>.yaml, the
 references of models/tasks/station/) and adds every iteration's switch events to summary.json;
 --override (station only) is a YAML string applied to every task's scenario, and --references DIR
@@ -33,6 +40,7 @@ from apps.cli import (
     require_writable_dir,
     run_main,
 )
+from station.baselines import tuned_baseline
 from station.experiment import (
     FIDELITIES,
     REDUCED,
@@ -42,6 +50,7 @@ from station.experiment import (
     load_job_reference,
     run_grid,
 )
+from station.families import load_family
 from station.metrics import json_safe
 from station.report import (
     append_switch_events,
@@ -51,11 +60,11 @@ from station.report import (
     write_metrics_csv,
     write_tables,
 )
-from station.tasks import load_task, task_names
-from systems.learners.registry import METHODS
+from station.robustness import robustness_rows, write_robustness
+from station.tasks import Task, load_task, task_names
+from systems.learners.registry import ALL_METHODS, METHODS, TUNED_METHODS
 
 PROG = "reproduce"
-DEFAULT_METHODS = list(METHODS)
 
 
 def parse_args(argv: list[str] | None = None):
@@ -64,11 +73,15 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument("--iterations", type=positive_int, default=750)
     parser.add_argument("--out", type=Path, required=True, help="run directory to write")
     parser.add_argument("--tasks", nargs="+", default=task_names(), metavar="TASK")
-    parser.add_argument("--methods", nargs="+", default=DEFAULT_METHODS, metavar="METHOD")
+    parser.add_argument("--methods", nargs="+", default=None, metavar="METHOD")
     parser.add_argument(
         "--control-period", type=positive_float, default=0.008, help="Δt in s (0.008 or 0.05)"
     )
-    parser.add_argument("--preset", default=None, help="error-source preset (default: paper)")
+    robots = parser.add_mutually_exclusive_group()
+    robots.add_argument("--preset", default=None, help="error-source preset (default: paper)")
+    robots.add_argument("--presets", nargs="+", default=None, metavar="NAME",
+                        help="reduced only: a robustness run over these robots")  # fmt: skip
+    parser.add_argument("--family", default=None, help="reduced only: a family name or file")
     parser.add_argument("--override", default="", help="YAML for the station scenarios")
     parser.add_argument(
         "--references", type=Path, default=None, metavar="DIR",
@@ -80,9 +93,13 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument("--workers", type=positive_int, default=None)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    unknown = [m for m in args.methods if m not in METHODS]
+    accepted = ALL_METHODS if args.fidelity == REDUCED else list(METHODS)
+    args.methods = args.methods or accepted
+    unknown = [m for m in args.methods if m not in accepted]
     if unknown:
-        parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(METHODS)}")
+        parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(accepted)}")
+    if (args.presets or args.family) and args.fidelity != REDUCED:
+        parser.error("--presets/--family: only with --fidelity reduced (the reduced robots)")
     if args.override and args.fidelity != STATION:
         parser.error("--override: only with --fidelity station (scenario fields)")
     if args.references is not None and args.fidelity != STATION:
@@ -95,38 +112,64 @@ def parse_args(argv: list[str] | None = None):
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    tasks = {name: load_task(name, args.preset) for name in args.tasks}
-    tasks = {task.name: task for task in tasks.values()}
-    jobs = [
-        Job(name, method, args.iterations, args.control_period, args.preset, args.fidelity,
-            overrides=args.override, hardware=args.hardware,
-            reference=str(args.references / f"{name}_reference.csv") if args.references else "")
-        for name in tasks
+def _jobs(args, tasks: list[Task]) -> list[Job]:
+    return [
+        Job(task.name, method, args.iterations, args.control_period, task.preset_name,
+            args.fidelity, overrides=args.override, hardware=args.hardware,
+            reference=str(args.references / f"{task.name}_reference.csv") if args.references
+            else "", resolved=task if args.fidelity == REDUCED else None)
+        for task in tasks
         for method in args.methods
     ]  # fmt: skip
+
+
+def _write_report(results, tasks: dict[str, Task], args, wall: float, out: Path) -> dict:
+    """One robot's table, summary, metrics and figures in `out`; its summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(results, args.fidelity, args.iterations, args.control_period)
+    summary["wall_time_s"] = wall
+    text = json.dumps(json_safe(summary), indent=1, allow_nan=False)
+    (out / "summary.json").write_text(text)
+    write_tables(summary, tasks, out)
+    append_switch_events(summary, out)
+    (out / "metrics").mkdir(exist_ok=True)
+    for run in results:
+        write_metrics_csv(run, [], out / "metrics" / f"{run.task}__{run.method}.csv")
+    for task, runs in by_task(results).items():
+        plot_task(tasks[task], runs, out / f"{task}.png")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    family = load_family(args.family or "reduced") if args.presets or args.family else None
+    robots = args.presets or (list(family.members) if family else [args.preset])
+    loaded = [load_task(name, robot, family) for robot in robots for name in args.tasks]
+    jobs = _jobs(args, loaded)
     if args.fidelity == STATION:
         # A bad scenario, override or missing reference fails here, before any worker starts.
         for job in jobs:
             load_job_reference(job, job_scenario(job))
+    for job in jobs:
+        if job.method in TUNED_METHODS:  # refused now, with the command that tunes it
+            tuned_baseline(job.resolved, job.method, job.control_period_s)
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start
-    args.out.mkdir(parents=True, exist_ok=True)
-    summary = summarise(results, args.fidelity, args.iterations, args.control_period)
-    summary["wall_time_s"] = wall
-    text = json.dumps(json_safe(summary), indent=1, allow_nan=False)
-    (args.out / "summary.json").write_text(text)
-    write_tables(summary, tasks, args.out)
-    append_switch_events(summary, args.out)
-    (args.out / "metrics").mkdir(exist_ok=True)
-    for run in results:
-        write_metrics_csv(run, [], args.out / "metrics" / f"{run.task}__{run.method}.csv")
-    for task, runs in by_task(results).items():
-        plot_task(tasks[task], runs, args.out / f"{task}.png")
-    print((args.out / "table.md").read_text())
-    print(f"wrote {args.out}/ (table.md, table.csv, summary.json, figures) in {wall:.1f} s")
+    if family is None:
+        tasks = {task.name: task for task in loaded}
+        _write_report(results, tasks, args, wall, args.out)
+        print((args.out / "table.md").read_text())
+    else:
+        summaries = {}
+        for robot in robots:
+            tasks = {t.name: t for t in loaded if t.preset_name == robot}
+            mine = [r for r in results if r.preset == robot]
+            if mine:
+                summaries[robot] = _write_report(mine, tasks, args, wall, args.out / robot)
+        write_robustness(robustness_rows(summaries), summaries, args, args.out)
+        print((args.out / "robustness.md").read_text())
+    print(f"wrote {args.out}/ (tables, summary.json, figures) in {wall:.1f} s")
     stopped = [r for r in results if r.stopped_on_fault]
     if stopped:
         run = stopped[0]

@@ -31,11 +31,11 @@ from station.hardware.ft_drivers import is_loopback
 from station.hardware.interface import HardwareConnectionError
 from station.hardware_rig import HardwareRig, build_hardware_rig, operator_for
 from station.iteration_runner import IterationRunner, Rig
-from station.reduced_station import build_reduced_station
+from station.reduced_station import ReducedRig, build_reduced_station
 from station.reference_recording import check_reference
 from station.scenario import Scenario, apply_overrides, load_scenario, scenario_path
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
-from station.tasks import TASKS_DIR, TaskError, load_csv_table, load_task
+from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task
 from systems.learners.base import Episode
 
 REDUCED = "reduced"
@@ -47,10 +47,11 @@ STATION_REFERENCES_DIR = TASKS_DIR / "station"
 
 @dataclass
 class Job:
-    """One (task, method) run. preset: the reduced model's error sources (reduced only);
-    scenario: the station's scenario file or name (default: the task's), overrides: a YAML
-    string applied to it, reference: a station reference CSV (default: the task's shipped one)
-    (station only)."""
+    """One (task, method) run. preset: the reduced model's error sources (reduced only), and
+    resolved: the reduced task already loaded (its file and preset, or family member; default:
+    models/tasks/<task>.yaml with `preset`); scenario: the station's scenario file or name
+    (default: the task's), overrides: a YAML string applied to it, reference: a station
+    reference CSV (default: the task's shipped one) (station only)."""
 
     task: str
     method: str
@@ -62,6 +63,7 @@ class Job:
     overrides: str = ""
     hardware: bool = False  # station only: run on the scenario's hardware_interface (--hardware)
     reference: str = ""
+    resolved: Task | None = None
 
 
 @dataclass
@@ -80,6 +82,8 @@ class JobResult:
     faults: dict[int, str] = field(default_factory=dict)
     stopped_on_fault: bool = False
     hardware: bool = False
+    #: The reduced model's preset or family member the job ran on ("" on the station).
+    preset: str = ""
 
 
 def _signals(episode: Episode | None) -> dict[str, list]:
@@ -170,7 +174,7 @@ def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
         return build_station_job_rig(job, meshcat)
     if job.fidelity != REDUCED:
         raise ValueError(f"fidelity {job.fidelity!r}: accepted {', '.join(FIDELITIES)}")
-    task = load_task(job.task, job.preset)
+    task = job.resolved or load_task(job.task, job.preset)
     return build_reduced_station(task, job.method, job.control_period_s)
 
 
@@ -238,6 +242,7 @@ def run_job(
         faults=result.faults,
         stopped_on_fault=result.stopped_on_fault,
         hardware=hardware,
+        preset=rig.task.preset_name if isinstance(rig, ReducedRig) else "",
     )
 
 

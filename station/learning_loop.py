@@ -15,7 +15,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from systems.admittance import AdmittanceConfig, AdmittanceController
 from systems.learners.base import ScheduleLearner
-from systems.learners.registry import make_learner, parameterisation_of
+from systems.learners.registry import TunedBaseline, make_learner, parameterisation_of
 from systems.reference import ReferenceSource
 
 
@@ -34,8 +34,10 @@ def add_learning_loop(
     control_period_s: float,
     measured: OutputPort,
     command: InputPort,
+    tuned: TunedBaseline | None = None,
 ) -> LearningLoop:
-    """Add and wire the controller side; `reference` is (n + 1, 3) r(t_i) at the period.
+    """Add and wire the controller side; `reference` is (n + 1, 3) r(t_i) at the period;
+    `tuned`: a tuned baseline's values (registry.TUNED_METHODS).
 
     The loggers, named reference, measured, command, parameters and feedforward, sample at the
     control period; the iteration runner turns them into an Episode.
@@ -43,7 +45,7 @@ def add_learning_loop(
     dt = control_period_s
     n = len(reference) - 1
     source = builder.AddNamedSystem("reference", ReferenceSource(reference, dt))
-    learner = builder.AddNamedSystem("learner", make_learner(method, u0, n, dt, reference))
+    learner = builder.AddNamedSystem("learner", make_learner(method, u0, n, dt, reference, tuned))
     admittance = builder.AddNamedSystem(
         "admittance", AdmittanceController(AdmittanceConfig(dt, parameterisation_of(method)))
     )

@@ -13,10 +13,12 @@ import numpy as np
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
+from station.baselines import tuned_baseline
 from station.learning_loop import add_learning_loop
 from station.tasks import Task
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
+from systems.learners.registry import TUNED_METHODS, TunedBaseline
 from systems.reduced_plant import ReducedContactPlant
 
 
@@ -32,6 +34,7 @@ class ReducedRig:
     reference: np.ndarray
     duration_s: float
     control_period_s: float
+    task: Task
 
     def start_episode(self, root: Context, iteration: int) -> None:
         """Same initial state every iteration (Assumption 1); the learner's state is untouched."""
@@ -44,8 +47,11 @@ class ReducedRig:
         return ""
 
 
-def build_reduced_station(task: Task, method: str, control_period_s: float) -> ReducedRig:
-    """Build the Diagram for one task and one learning method."""
+def build_reduced_station(
+    task: Task, method: str, control_period_s: float, tuned: TunedBaseline | None = None
+) -> ReducedRig:
+    """Build the Diagram for one task and one learning method; a tuned baseline runs with
+    `tuned`, by default with its values tuned on the task's robot (station/baselines.py)."""
     dt = control_period_s
     reference = task.reference(dt)
     n = task.n_steps(dt)
@@ -59,6 +65,7 @@ def build_reduced_station(task: Task, method: str, control_period_s: float) -> R
         dt,
         plant.GetOutputPort("measured"),
         plant.GetInputPort("command"),
+        tuned or (tuned_baseline(task, method, dt) if method in TUNED_METHODS else None),
     )
     return ReducedRig(
         diagram=builder.Build(),
@@ -69,4 +76,5 @@ def build_reduced_station(task: Task, method: str, control_period_s: float) -> R
         reference=reference,
         duration_s=n * dt,
         control_period_s=dt,
+        task=task,
     )

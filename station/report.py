@@ -50,6 +50,15 @@ def final_rmse(result: JobResult) -> dict[str, float]:
     return {s: (result.rmse[s][kept[-1]] if kept else math.nan) for s in SIGNALS}
 
 
+#: The baselines every method is compared with, and the key of that comparison in summary.json.
+BASELINES = (
+    ("admittance", "vs_admittance"),
+    ("cfdl_mfac", "vs_cfdl_mfac"),
+    ("admittance_tuned", "vs_admittance_tuned"),
+    ("cfdl_mfac_tuned", "vs_cfdl_mfac_tuned"),
+)
+
+
 def _finals(grouped: Mapping[str, Mapping[str, JobResult]], method: str) -> dict | None:
     if any(method not in runs or runs[method].diverged for runs in grouped.values()):
         return None
@@ -107,13 +116,14 @@ def summarise(
             }
             for method, run in runs.items()
         }
+    baselines = {key: _finals(grouped, baseline) for baseline, key in BASELINES}
     for method in methods:
         finals = _finals(grouped, method)
         summary["improvement"][method] = {
-            "vs_admittance": mean_improvement(finals, admittance)
-            if finals and admittance
-            else None,
-            "vs_cfdl_mfac": mean_improvement(finals, cfdl) if finals and cfdl else None,
+            key: mean_improvement(finals, baseline) if finals and baseline else None
+            for key, baseline in baselines.items()
+            # a tuned baseline's columns only where it ran
+            if key in ("vs_admittance", "vs_cfdl_mfac") or baseline
         }
         curves = {task: runs[method].rmse for task, runs in grouped.items() if method in runs}
         level = None
@@ -183,10 +193,17 @@ def write_tables(summary: dict, tasks: Mapping[str, Task], directory: Path) -> N
         "Mean improvement (mean over tasks × {position, force} of 1 − RMSE_method / RMSE_baseline"
         " at the last iteration, as the paper computes it):",
         "",
-        "| method | vs admittance | vs CFDL-MFAC | first iteration at the paper's level |",
-        "|---|---|---|---|",
+    ]
+    keys = list(next(iter(summary["improvement"].values()), {}))
+    names = [dict((k, LABELS[b]) for b, k in BASELINES)[key] for key in keys]
+    lines += [
+        "| method | "
+        + " | ".join(f"vs {name}" for name in names)
+        + " | first iteration at the paper's level |",
+        "|---|" + "---|" * (len(keys) + 1),
         f"| paper's ILC-MBK (reported) | {_pct(PAPER_VS_ADMITTANCE)} | {_pct(PAPER_VS_CFDL_MFAC)}"
-        " | 750 |",
+        + " | —" * (len(keys) - 2)
+        + " | 750 |",
     ]
     for method, gain in summary["improvement"].items():
         level = summary["iterations_to_paper_level"][method]
@@ -196,10 +213,8 @@ def write_tables(summary: dict, tasks: Mapping[str, Task], directory: Path) -> N
             if method in runs and runs[method]["diverged"]
         ]
         reached = "diverged: " + ", ".join(diverged) if diverged else level or "not reached"
-        lines.append(
-            f"| {LABELS.get(method, method)} | {_pct(gain['vs_admittance'])} |"
-            f" {_pct(gain['vs_cfdl_mfac'])} | {reached} |"
-        )
+        gains = " | ".join(_pct(gain.get(key)) for key in keys)
+        lines.append(f"| {LABELS.get(method, method)} | {gains} | {reached} |")
     (directory / "table.md").write_text("\n".join(lines) + "\n")
 
 

@@ -15,15 +15,26 @@ CSV files (comma-separated, one header line):
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
 from systems.admittance import parameters_from_mbk
-from systems.reduced_plant import PAPER, REACTION, ReducedPlantConfig
+from systems.reduced_plant import (
+    LAGGED,
+    PAPER,
+    REACTION,
+    VELOCITY_FORMS,
+    ReducedPlantConfig,
+)
+
+if TYPE_CHECKING:
+    from station.families import Family
 
 TASKS_DIR = Path(__file__).resolve().parent.parent / "models" / "tasks"
 AXIS_KINDS = ("translation", "rotation")
+MAX_DEAD_TIME_TICKS = 10
 
 
 class TaskError(ValueError):
@@ -48,7 +59,8 @@ class InitialParameters:
 
 @dataclass
 class ErrorSources:
-    """What makes learning meaningful in the reduced model (all configurable per preset)."""
+    """What makes learning meaningful in the reduced model (all configurable per preset; the
+    fields are those of systems/reduced_plant.py's ReducedPlantConfig)."""
 
     lag_time_constant_s: float = math.nan
     force_noise_fraction_of_peak: float = math.nan
@@ -56,6 +68,13 @@ class ErrorSources:
     initial_offset: float = 0.0
     stiffness_mismatch: float = 0.0
     force_sign: str = REACTION
+    dead_time_ticks: int = 0
+    velocity_form: str = LAGGED
+    stiffness_variation: float = 0.0
+    #: A stop `hard_stop_margin` × the stroke beyond the demonstration's deepest point, as stiff
+    #: as the factor times the profile's steepest slope (factor 0: no stop).
+    hard_stop_stiffness_factor: float = 0.0
+    hard_stop_margin: float = 0.05
 
 
 @dataclass
@@ -97,6 +116,9 @@ class Task:
     profile: np.ndarray  # (p, 2): position, force
     preset_name: str
     errors: ErrorSources
+    #: The file's preset the errors start from (preset_name itself, or the default preset a
+    #: family member changes).
+    base_preset: str
     paper_table2: dict[str, PaperRow]
     source: Path
 
@@ -109,10 +131,15 @@ class Task:
         return int(round(self.duration_s / dt))
 
     def reference(self, dt: float) -> np.ndarray:
-        """r(t_i), i = 0..n, (n + 1, 3) [v_r, x_r, f_r], resampled at the control period."""
+        """r(t_i), i = 0..n, (n + 1, 3) [v_r, x_r, f_r], resampled at the control period. Under
+        the paper's sign (f = +F(x)) the demonstration's force is flipped with the environment's,
+        so that the reference fits the environment under either convention."""
         t = np.arange(self.n_steps(dt) + 1) * dt
         table = self.reference_table
-        return np.column_stack([np.interp(t, table[:, 0], table[:, c]) for c in (1, 2, 3)])
+        samples = np.column_stack([np.interp(t, table[:, 0], table[:, c]) for c in (1, 2, 3)])
+        if self.errors.force_sign == PAPER:
+            samples[:, 2] *= -1.0
+        return samples
 
     def peak_force(self) -> float:
         return float(np.max(np.abs(self.reference_table[:, 3])))
@@ -129,7 +156,26 @@ class Task:
             initial_offset=e.initial_offset,
             stiffness_mismatch=e.stiffness_mismatch,
             force_sign=e.force_sign,
+            dead_time_ticks=e.dead_time_ticks,
+            velocity_form=e.velocity_form,
+            stiffness_variation=e.stiffness_variation,
+            **self._hard_stop(),
         )
+
+    def _hard_stop(self) -> dict[str, float]:
+        """The plant's hard stop from the preset's margin and factor (see ErrorSources)."""
+        if self.errors.hard_stop_stiffness_factor <= 0.0:
+            return {}
+        depth = self.reference_table[:, 2]
+        slopes = np.diff(self.profile[:, 1]) / np.diff(self.profile[:, 0])
+        return {
+            "hard_stop_position": float(
+                depth.max() + self.errors.hard_stop_margin * (depth.max() - depth.min())
+            ),
+            "hard_stop_stiffness": float(
+                self.errors.hard_stop_stiffness_factor * np.max(np.abs(slopes))
+            ),
+        }
 
 
 def shipped_names(directory: Path) -> list[str]:
@@ -195,8 +241,37 @@ def _check_positive(path: Path, field_name: str, value: float, allow_zero: bool 
         raise _fail(path, field_name, f"got {value}, accepted {accepted}")
 
 
-def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
-    """Load and validate a task file; raises TaskError on any problem."""
+def _check_errors(path: Path, where: str, errors: ErrorSources) -> None:
+    """Each error source within what the reduced plant accepts (TaskError naming the field)."""
+    _check_positive(path, f"{where}.lag_time_constant_s", errors.lag_time_constant_s, True)
+    _check_positive(
+        path, f"{where}.force_noise_fraction_of_peak", errors.force_noise_fraction_of_peak, True
+    )
+    if not (math.isfinite(errors.initial_offset) and math.isfinite(errors.stiffness_mismatch)):
+        raise _fail(path, where, "initial_offset and stiffness_mismatch must be finite")
+    if not errors.stiffness_mismatch > -1.0:
+        raise _fail(path, f"{where}.stiffness_mismatch", "accepted a fraction > -1")
+    if errors.force_sign not in (REACTION, PAPER):
+        raise _fail(path, f"{where}.force_sign", f"accepted {REACTION}, {PAPER}")
+    if not 0 <= errors.dead_time_ticks <= MAX_DEAD_TIME_TICKS:
+        raise _fail(
+            path, f"{where}.dead_time_ticks", f"got {errors.dead_time_ticks}, accepted 0 to "
+            f"{MAX_DEAD_TIME_TICKS} control ticks"
+        )  # fmt: skip
+    if errors.velocity_form not in VELOCITY_FORMS:
+        raise _fail(path, f"{where}.velocity_form", f"accepted {', '.join(VELOCITY_FORMS)}")
+    if not 0.0 <= errors.stiffness_variation < 1.0:
+        raise _fail(path, f"{where}.stiffness_variation", "accepted a fraction in [0, 1)")
+    for name in ("hard_stop_stiffness_factor", "hard_stop_margin"):
+        _check_positive(path, f"{where}.{name}", getattr(errors, name), True)
+
+
+def load_task(
+    name_or_path: str | Path, preset: str | None = None, family: "Family | None" = None
+) -> Task:
+    """Load and validate a task file; raises TaskError on any problem. preset: one of the
+    file's presets or, with a `family` (station/families.py), one of its members, applied over
+    the file's default preset (a preset of the file's own wins)."""
     path = resolve_task_path(name_or_path)
     if not path.is_file():
         known = ", ".join(task_names())
@@ -222,20 +297,22 @@ def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
     for csv_field in ("reference_csv", "profile_csv"):
         if not getattr(spec, csv_field):
             raise _fail(path, csv_field, "missing (a CSV file next to the task file)")
-    chosen = preset or spec.default_preset
-    if chosen not in spec.presets:
+    if spec.default_preset not in spec.presets:
         accepted = ", ".join(spec.presets) or "none defined"
+        raise _fail(
+            path, "default_preset", f"no preset {spec.default_preset!r} (accepted: {accepted})"
+        )
+    chosen = preset or spec.default_preset
+    if chosen in spec.presets:
+        errors, where, base = spec.presets[chosen], f"presets.{chosen}", chosen
+    elif family is not None and chosen in family.members:
+        errors = family.apply(chosen, spec.presets[spec.default_preset])
+        where = f"{family.source}: members.{chosen} over presets.{spec.default_preset}"
+        base = spec.default_preset
+    else:
+        accepted = ", ".join([*spec.presets, *(family.members if family else [])])
         raise _fail(path, "presets", f"no preset {chosen!r} (accepted: {accepted})")
-    errors = spec.presets[chosen]
-    where = f"presets.{chosen}"
-    _check_positive(path, f"{where}.lag_time_constant_s", errors.lag_time_constant_s, True)
-    _check_positive(
-        path, f"{where}.force_noise_fraction_of_peak", errors.force_noise_fraction_of_peak, True
-    )
-    if not (math.isfinite(errors.initial_offset) and math.isfinite(errors.stiffness_mismatch)):
-        raise _fail(path, where, "initial_offset and stiffness_mismatch must be finite")
-    if errors.force_sign not in (REACTION, PAPER):
-        raise _fail(path, f"{where}.force_sign", f"accepted {REACTION}, {PAPER}")
+    _check_errors(path, where, errors)
     reference = load_csv_table(
         path.parent / spec.reference_csv, ["t_s", "v", "x", "f"], "reference_csv"
     )
@@ -257,6 +334,7 @@ def load_task(name_or_path: str | Path, preset: str | None = None) -> Task:
         profile=profile,
         preset_name=chosen,
         errors=errors,
+        base_preset=base,
         paper_table2=spec.paper_table2,
         source=path,
     )

@@ -53,7 +53,7 @@ def _edit(path: Path, old: str, new: str) -> None:
         ),
         ("duration_s: 2.0", "duration_s: -1", "duration_s"),
         ("kind: translation", "kind: sideways", "axis.kind"),
-        ("default_preset: paper", "default_preset: wild", "presets"),
+        ("default_preset: paper", "default_preset: wild", "default_preset"),
         ("force_sign: reaction", "force_sign: up", "force_sign"),
         ("name: press_auto_reset\n", "", "name"),
         ("duration_s: 2.0", "duration_s: [2.0", "YAML syntax"),  # a syntax error: one line too

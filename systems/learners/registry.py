@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,6 +16,24 @@ from systems.learners.ilc_mbk import IlcMbk, ilc_mbk_preset
 from systems.learners.safe_gain_ilc import SafeGainIlc, ServoPrior, SgIlcConfig
 
 Factory = Callable[[np.ndarray, int, float, np.ndarray], ScheduleLearner]
+
+
+@dataclass(frozen=True)
+class TunedBaseline:
+    """What a tuned baseline was tuned to on its robot (station/baselines.py holds them as data):
+    the constant parameters u = [b/m, k/m, 1/m] of the tuned admittance, and for CFDL-MFAC its
+    tuned settings, which learn from that constant (a practitioner's best fixed gains)."""
+
+    u: np.ndarray
+    cfdl: CfdlMfacConfig | None = None
+
+
+TunedFactory = Callable[[TunedBaseline, int, float], ScheduleLearner]
+#: The baselines tuned on the robot; their learners are built from a TunedBaseline, not from u0.
+TUNED_METHODS: dict[str, TunedFactory] = {
+    "admittance_tuned": lambda tuned, n, dt: FixedParameters(tuned.u, n, dt),
+    "cfdl_mfac_tuned": lambda tuned, n, dt: CfdlMfac(tuned.u, n, dt, tuned.cfdl),
+}
 
 METHODS: dict[str, Factory] = {
     "admittance": lambda u0, n, dt, ref: FixedParameters(u0, n, dt),
@@ -38,10 +57,15 @@ METHODS: dict[str, Factory] = {
     ),
 }
 
+#: Every method `--methods` accepts.
+ALL_METHODS = [*METHODS, *TUNED_METHODS]
+
 #: Human-readable labels for tables and figures.
 LABELS = {
     "admittance": "Admittance (Table I)",
+    "admittance_tuned": "Admittance, tuned on the robot",
     "cfdl_mfac": "CFDL-MFAC",
+    "cfdl_mfac_tuned": "CFDL-MFAC, tuned on the robot",
     "ilc_mbk": "ILC-MBK (safeguarded)",
     "ilc_mbk_paper": "ILC-MBK (paper, literal)",
     "ilc_mbk_unstructured": "ILC-MBK (unstructured U)",
@@ -54,11 +78,21 @@ LABELS = {
 
 
 def make_learner(
-    method: str, u0: np.ndarray, n_steps: int, dt: float, reference: np.ndarray
+    method: str,
+    u0: np.ndarray,
+    n_steps: int,
+    dt: float,
+    reference: np.ndarray,
+    tuned: TunedBaseline | None = None,
 ) -> ScheduleLearner:
-    """Build the named learner; raises KeyError naming the accepted methods."""
+    """Build the named learner (a tuned method from `tuned`, which it then needs); raises
+    KeyError naming the accepted methods."""
+    if method in TUNED_METHODS:
+        if tuned is None or (method == "cfdl_mfac_tuned" and tuned.cfdl is None):
+            raise ValueError(f"{method}: needs its tuned values (station/baselines.py)")
+        return TUNED_METHODS[method](tuned, n_steps, dt)
     if method not in METHODS:
-        raise KeyError(f"unknown method {method!r}: accepted {', '.join(METHODS)}")
+        raise KeyError(f"unknown method {method!r}: accepted {', '.join(ALL_METHODS)}")
     return METHODS[method](u0, n_steps, dt, reference)
 
 

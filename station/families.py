@@ -1,0 +1,72 @@
+"""Families of robots as data: named changes to a task's error sources, one file per family.
+
+A family (`models/families/<name>.yaml`, or any path) lists members, each a change of some
+fields of a task's `ErrorSources` (station/tasks.py) applied over the task's default preset, so
+one family serves every task: e.g. `lag_250ms: {lag_time_constant_s: 0.25}`. `load_task(...,
+preset=MEMBER, family=...)` resolves a member like a preset; a task's own preset of the same name
+wins. Loaded with Drake's `yaml_load_typed`; a bad file is one line naming it and the field.
+"""
+
+# No `from __future__ import annotations` here: yaml_load_typed needs real field types.
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station.tasks import ErrorSources, TaskError, named_or_path, shipped_names
+from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
+
+FAMILIES_DIR = Path(__file__).resolve().parent.parent / "models" / "families"
+
+#: A member: every ErrorSources field optional, None keeping the task preset's value.
+MemberChange = dataclasses.make_dataclass(
+    "MemberChange",
+    [(f.name, typing.Optional[f.type], None) for f in dataclasses.fields(ErrorSources)],  # noqa: UP045
+)
+
+
+@dataclass
+class FamilyFile:
+    """Schema of models/families/<family>.yaml."""
+
+    description: str = ""
+    members: dict[str, MemberChange] = field(default_factory=dict)
+
+
+@dataclass
+class Family:
+    """A loaded family: its members' changes by name, in the file's order."""
+
+    name: str
+    members: dict[str, dict[str, object]]
+    source: Path
+
+    def apply(self, member: str, errors: ErrorSources) -> ErrorSources:
+        """`errors` with the member's fields changed."""
+        return dataclasses.replace(errors, **self.members[member])
+
+
+def family_names() -> list[str]:
+    return shipped_names(FAMILIES_DIR)
+
+
+def load_family(name_or_path: str | Path) -> Family:
+    """Load a family file (a shipped name or a path); TaskError with one line on any problem."""
+    path = named_or_path(name_or_path, FAMILIES_DIR)
+    if not path.is_file():
+        raise TaskError(
+            f"{path}: family file not found (shipped families: {', '.join(family_names())})"
+        )
+    text = None
+    try:
+        text = path.read_text()
+        spec = load_typed(FamilyFile, text)
+    except YAML_ERRORS as error:
+        raise TaskError(f"{path}: {yaml_error_line(error, FamilyFile, text)}") from None
+    if not spec.members:
+        raise TaskError(f"{path}: members: none listed (a mapping of member names to changes)")
+    members = {
+        name: {k: v for k, v in dataclasses.asdict(change).items() if v is not None}
+        for name, change in spec.members.items()
+    }
+    return Family(path.stem, members, path)

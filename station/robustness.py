@@ -1,0 +1,114 @@
+"""The robustness table: how each method fares over a family of robots, not at one of them.
+
+From one reproduction summary per robot (station/report.py's `summarise`), per method: the
+median and the worst over the robots of its mean improvement vs each baseline, the worst trial
+over its first (max over robots, tasks and signals of RMSE_k / RMSE_1), on how many robots no
+trial exceeded MONOTONE_BOUND × the first, the iteration at which it reached the paper's level
+(median and worst; "never" where a robot did not), the share of robots at that level, and the
+robots it diverged on.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from station.metrics import SIGNALS, json_safe
+from station.report import BASELINES
+from systems.learners.registry import LABELS
+
+#: The learner's promise: no trial's RMSE above this multiple of its first trial's.
+MONOTONE_BOUND = 1.05
+
+
+def _worst_ratio(run: dict) -> float:
+    ratios = [run["first_trial_ratio_max"][s] for s in SIGNALS]
+    return max((r for r in ratios if r is not None), default=math.nan)
+
+
+def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
+    """One row per method over the robots of `summaries` (robot name -> summary)."""
+    methods = list(dict.fromkeys(m for s in summaries.values() for m in s["improvement"]))
+    rows = []
+    for method in methods:
+        row: dict = {"method": method}
+        for _, key in BASELINES:
+            gains = [s["improvement"][method].get(key) for s in summaries.values()]
+            gains = [g for g in gains if g is not None]
+            row[f"{key}_median"] = float(np.median(gains)) if gains else None
+            row[f"{key}_worst"] = float(np.min(gains)) if gains else None
+        worst_by_robot = {
+            robot: max((_worst_ratio(runs[method]) for runs in s["tasks"].values()
+                        if method in runs), default=math.nan)
+            for robot, s in summaries.items()
+        }  # fmt: skip
+        row["worst_trial_over_first"] = max(worst_by_robot.values(), default=math.nan)
+        row["robots_within_bound"] = sum(r <= MONOTONE_BOUND for r in worst_by_robot.values())
+        levels = [s["iterations_to_paper_level"].get(method) for s in summaries.values()]
+        levels = np.array([math.inf if level is None else level for level in levels], float)
+        # A robot that never reached the level counts as infinitely late (None: "never").
+        for name, value in (("median", np.median(levels)), ("worst", np.max(levels))):
+            row[f"paper_level_{name}"] = float(value) if np.isfinite(value) else None
+        row["share_at_paper_level"] = float(np.mean(np.isfinite(levels)))
+        row["diverged_on"] = [
+            robot for robot, s in summaries.items()
+            if any(runs[method]["diverged"] for runs in s["tasks"].values() if method in runs)
+        ]  # fmt: skip
+        row["robots"] = len(summaries)
+        rows.append(row)
+    return rows
+
+
+def _pct(value: float | None) -> str:
+    return "—" if value is None or not math.isfinite(value) else f"{100.0 * value:.1f} %"
+
+
+def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> str:
+    keys = [key for _, key in BASELINES if any(r[f"{key}_median"] is not None for r in rows)]
+    names = {key: LABELS[baseline] for baseline, key in BASELINES}
+    header = (["method"] + [f"vs {names[k]}: median / worst" for k in keys]
+              + [f"worst trial / first (robots ≤ {MONOTONE_BOUND})", "paper level: median / worst",
+                 "robots at paper level", "diverged on"])  # fmt: skip
+    lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        level = " / ".join(
+            "never" if row[f"paper_level_{n}"] is None else f"{row[f'paper_level_{n}']:g}"
+            for n in ("median", "worst")
+        )
+        cells = [LABELS.get(row["method"], row["method"])]
+        cells += [f"{_pct(row[f'{k}_median'])} / {_pct(row[f'{k}_worst'])}" for k in keys]
+        cells += [
+            f"{row['worst_trial_over_first']:.3g} ({row['robots_within_bound']} of"
+            f" {row['robots']})",
+            level,
+            _pct(row["share_at_paper_level"]),
+            ", ".join(row["diverged_on"]) or "—",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Robots: " + ", ".join(summaries) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def write_robustness(rows: list[dict], summaries: Mapping[str, dict], args, out: Path) -> None:
+    """DIR/robustness.md, .csv and .json (the rows and each robot's improvements)."""
+    title = (f"# Robustness — {len(summaries)} robots, {args.iterations} iterations,"
+             f" Δt = {args.control_period} s")  # fmt: skip
+    (out / "robustness.md").write_text(_markdown(rows, summaries, title))
+    with (out / "robustness.csv").open("w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]) if rows else ["method"])
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({**row, "diverged_on": " ".join(row["diverged_on"])})
+    document = {
+        "rows": rows,
+        "improvement_by_robot": {robot: s["improvement"] for robot, s in summaries.items()},
+        "iterations_to_paper_level_by_robot": {
+            robot: s["iterations_to_paper_level"] for robot, s in summaries.items()
+        },
+    }
+    (out / "robustness.json").write_text(json.dumps(json_safe(document), indent=1))
