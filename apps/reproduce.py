@@ -40,7 +40,7 @@ from apps.cli import (
     require_writable_dir,
     run_main,
 )
-from station.baselines import tuned_baseline
+from station.baselines import STATION_ROBOT, tuned_baseline
 from station.experiment import (
     FIDELITIES,
     REDUCED,
@@ -93,7 +93,8 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument("--workers", type=positive_int, default=None)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    accepted = ALL_METHODS if args.fidelity == REDUCED else list(METHODS)
+    # On the station only the admittance is tuned (apps.tune_baselines --fidelity station).
+    accepted = ALL_METHODS if args.fidelity == REDUCED else [*METHODS, "admittance_tuned"]
     args.methods = args.methods or accepted
     unknown = [m for m in args.methods if m not in accepted]
     if unknown:
@@ -152,7 +153,9 @@ def main(argv: list[str] | None = None) -> int:
             load_job_reference(job, job_scenario(job))
     for job in jobs:
         if job.method in TUNED_METHODS:  # refused now, with the command that tunes it
-            tuned_baseline(job.resolved, job.method, job.control_period_s)
+            robot = STATION_ROBOT if args.fidelity == STATION else None
+            tuned_baseline(job.resolved or load_task(job.task), job.method, job.control_period_s,
+                           robot)  # fmt: skip
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start

@@ -1,11 +1,13 @@
 """Tune the baselines a practitioner would use on each robot, and save them as data.
 
     python -m apps.tune_baselines [--tasks TASK|FILE ...] [--control-period 0.008 ...] \
-        [--presets NAME ... | --family reduced] [--methods admittance_tuned cfdl_mfac_tuned] \
+        [--presets NAME ... | --family reduced | --fidelity station] \
+        [--methods admittance_tuned cfdl_mfac_tuned] \
         [--iterations 30] [--workers N]
 
 For every task, control period and robot (a preset of the task file, or a member of --family;
-default: the task's default preset) it tunes the constant admittance (`admittance_tuned`) and,
+default: the task's default preset; with --fidelity station, the task's shipped station scenario
+and reference, its admittance only) it tunes the constant admittance (`admittance_tuned`) and,
 on the presets themselves, CFDL-MFAC's settings from it (`cfdl_mfac_tuned`, for `--iterations`
 trials; a family member keeps its preset's), as station/tuning.py describes, and writes them into
 models/tasks/baselines/<task>.yaml (station/baselines.py) beside the task file, replacing only
@@ -27,6 +29,7 @@ from tqdm import tqdm
 
 from apps.cli import Parser, positive_float, positive_int, run_main
 from station.baselines import (
+    STATION_ROBOT,
     baselines_path,
     load_baselines,
     period_key,
@@ -35,10 +38,17 @@ from station.baselines import (
 )
 from station.families import load_family
 from station.tasks import Task, load_task, task_names
-from station.tuning import tune_admittance, tune_cfdl
+from station.tuning import (
+    reduced_admittance_cost,
+    station_admittance_cost,
+    tune_admittance,
+    tune_cfdl,
+)
 from systems.learners.registry import TUNED_METHODS
 
 PROG = "tune_baselines"
+#: The station's search: its episodes cost ~100x a reduced one's.
+STATION_BUDGET = {"maxiter": 8, "popsize": 6}
 
 
 @dataclass(frozen=True)
@@ -49,6 +59,7 @@ class Cell:
     dt: float
     method: str
     iterations: int
+    robot: str  # the task's preset or family member, or STATION_ROBOT
 
 
 def parse_args(argv: list[str] | None = None):
@@ -57,20 +68,31 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument(
         "--control-period", nargs="+", type=positive_float, default=[0.008], metavar="S"
     )
+    parser.add_argument("--fidelity", choices=("reduced", "station"), default="reduced")
     parser.add_argument("--presets", nargs="+", default=None, metavar="NAME")
     parser.add_argument("--family", default=None, help="a family name or file (all members)")
     parser.add_argument(
-        "--methods", nargs="+", default=list(TUNED_METHODS), choices=list(TUNED_METHODS)
-    )
+        "--methods", nargs="+", default=None, choices=list(TUNED_METHODS),
+        help="default: both on the reduced model, admittance_tuned on the station",
+    )  # fmt: skip
     parser.add_argument("--iterations", type=positive_int, default=30, help="CFDL-MFAC's trials")
     parser.add_argument("--workers", type=positive_int, default=None)
     parser.add_argument("--quiet", action="store_true")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    station = args.fidelity == "station"
+    args.methods = args.methods or (["admittance_tuned"] if station else list(TUNED_METHODS))
+    if args.fidelity == "station" and (args.presets or args.family):
+        parser.error("--presets/--family: the reduced model's robots (not with --fidelity station)")
+    if args.fidelity == "station" and "cfdl_mfac_tuned" in args.methods:
+        parser.error("--methods: on the station only admittance_tuned is tuned")
+    return args
 
 
 def _tune(cell: Cell) -> tuple[Cell, object]:
+    if cell.robot == STATION_ROBOT:
+        return cell, tune_admittance(station_admittance_cost(cell.task, cell.dt), **STATION_BUDGET)
     if cell.method == "admittance_tuned":
-        return cell, tune_admittance(cell.task, cell.dt)
+        return cell, tune_admittance(reduced_admittance_cost(cell.task, cell.dt))
     u = tuned_baseline(cell.task, "admittance_tuned", cell.dt).u
     return cell, tune_cfdl(cell.task, cell.dt, u, cell.iterations)
 
@@ -81,7 +103,7 @@ def _save(cell: Cell, values: object, command: str) -> None:
     if command not in baselines.commands:
         baselines.commands.append(command)
     table = getattr(baselines, cell.method).setdefault(period_key(cell.dt), {})
-    table[cell.task.preset_name] = values
+    table[cell.robot] = values
     save_baselines(path, baselines)
 
 
@@ -93,18 +115,20 @@ def _run(cells: list[Cell], workers: int, command: str, quiet: bool) -> None:
             cell, values = future.result()
             _save(cell, values, command)  # only this process writes the files
             bar.update(1)
-            bar.write(f"{cell.task.name} {cell.task.preset_name} Δt={cell.dt:g} {cell.method}:"
+            bar.write(f"{cell.task.name} {cell.robot} Δt={cell.dt:g} {cell.method}:"
                       f" cost {values.cost:.4g} ({values.evaluations} evaluations)")  # fmt: skip
     bar.close()
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    station = args.fidelity == "station"
     family = load_family(args.family) if args.family else None
     robots = args.presets or (list(family.members) if family else [None])
     tasks = [load_task(t, p, family) for t in args.tasks for p in robots]
     cells = {
-        m: [Cell(t, dt, m, args.iterations) for t in tasks for dt in args.control_period
+        m: [Cell(t, dt, m, args.iterations, STATION_ROBOT if station else t.preset_name)
+            for t in tasks for dt in args.control_period
             if m == "admittance_tuned" or t.base_preset == t.preset_name]
         for m in args.methods
     }  # fmt: skip

@@ -92,34 +92,42 @@ def save_baselines(path: Path, baselines: BaselinesFile) -> None:
     os.replace(out.name, path)
 
 
-def tune_command(task: Task, dt: float, method: str) -> str:
+#: The robot name of the simulated station's entries (a reduced robot is a preset's name).
+STATION_ROBOT = "station"
+
+
+def tune_command(task: Task, dt: float, method: str, robot: str) -> str:
+    where = "--fidelity station" if robot == STATION_ROBOT else f"--presets {robot}"
     return (
         f"python -m apps.tune_baselines --tasks {task.source} --control-period {dt:g}"
-        f" --presets {task.preset_name} --methods {method}"
+        f" {where} --methods {method}"
     )
 
 
-def tuned_baseline(task: Task, method: str, dt: float) -> TunedBaseline:
-    """The tuned values `method` (admittance_tuned, cfdl_mfac_tuned) runs with on this task's
-    robot at `dt`; TaskError naming the command that tunes them when there are none."""
+def tuned_baseline(task: Task, method: str, dt: float, robot: str | None = None) -> TunedBaseline:
+    """The tuned values `method` (admittance_tuned, cfdl_mfac_tuned) runs with on a robot (by
+    default the task's reduced one; STATION_ROBOT, the simulated station) at `dt`; TaskError
+    naming the command that tunes them when there are none."""
     path = baselines_path(task)
     baselines = load_baselines(path)
     key = period_key(dt)
-    admittance = baselines.admittance_tuned.get(key, {}).get(task.preset_name)
+    robot = robot or task.preset_name
+    admittance = baselines.admittance_tuned.get(key, {}).get(robot)
     if admittance is None:
         raise TaskError(
-            f"{path}: admittance_tuned.{key}.{task.preset_name}: not tuned (run"
-            f" {tune_command(task, dt, 'admittance_tuned')})"
+            f"{path}: admittance_tuned.{key}.{robot}: not tuned (run"
+            f" {tune_command(task, dt, 'admittance_tuned', robot)})"
         )
     u = parameters_from_mbk(admittance.m, admittance.b, admittance.k)
     if method == "admittance_tuned":
         return TunedBaseline(u)
     # CFDL-MFAC's settings are tuned on the preset a family member changes, kept on every member.
-    cfdl = baselines.cfdl_mfac_tuned.get(key, {}).get(task.base_preset)
+    base = robot if robot == STATION_ROBOT else task.base_preset
+    cfdl = baselines.cfdl_mfac_tuned.get(key, {}).get(base)
     if cfdl is None:
         raise TaskError(
-            f"{path}: cfdl_mfac_tuned.{key}.{task.base_preset}: not tuned (run"
-            f" {tune_command(task, dt, 'cfdl_mfac_tuned')})"
+            f"{path}: cfdl_mfac_tuned.{key}.{base}: not tuned (run"
+            f" {tune_command(task, dt, 'cfdl_mfac_tuned', base)})"
         )
     return TunedBaseline(u, cfdl_config(cfdl))
 

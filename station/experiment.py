@@ -25,6 +25,7 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from tqdm import tqdm
 
+from station.baselines import STATION_ROBOT, tuned_baseline
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
 from station.hardware.ft_drivers import is_loopback
@@ -37,6 +38,7 @@ from station.scenario import Scenario, apply_overrides, load_scenario, scenario_
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
 from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task
 from systems.learners.base import Episode
+from systems.learners.registry import TUNED_METHODS
 
 REDUCED = "reduced"
 STATION = "station"
@@ -165,7 +167,10 @@ def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRi
             )  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None
-    return build_station_rig(scenario, job.method, reference, u0, meshcat)
+    tuned = None
+    if job.method in TUNED_METHODS:
+        tuned = tuned_baseline(load_task(job.task), job.method, dt, STATION_ROBOT)
+    return build_station_rig(scenario, job.method, reference, u0, meshcat, tuned)
 
 
 def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:

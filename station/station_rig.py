@@ -42,6 +42,7 @@ from station.sim_station import (
 from station.tasks import TaskError
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
+from systems.learners.registry import TunedBaseline
 from systems.reference import tick_index
 from systems.switches import (
     LATCHED,
@@ -391,12 +392,14 @@ def build_station_rig(
     reference: np.ndarray,
     u0: np.ndarray,
     meshcat: Meshcat | None = None,
+    tuned: TunedBaseline | None = None,
 ) -> StationRig:
     """Build the rig for one task and one learning method.
 
     reference: (n + 1, 3) r(t_i) = [v_r, x_r, f_r] at the control period (e.g.
     `reference_samples(station_task_reference(scenario), dt, n)`); u0: the initial admittance
-    parameters [b/m, k/m, 1/m] (e.g. load_task(task).u0).
+    parameters [b/m, k/m, 1/m] (e.g. load_task(task).u0); tuned: a tuned baseline's values
+    (registry.TUNED_METHODS).
     """
     dt = scenario.control_period_s
     reference = np.asarray(reference, dtype=float)
@@ -415,6 +418,7 @@ def build_station_rig(
         dt,
         adapter.GetOutputPort("measured"),
         adapter.GetInputPort("command"),
+        tuned,
     )
     return StationRig(
         diagram=builder.Build(),

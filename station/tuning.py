@@ -1,6 +1,7 @@
 """Tuning the baselines a practitioner would use instead of learning, on the robot itself.
 
-- The constant admittance: m, b, k searched globally (scipy's differential evolution over
+- The constant admittance: m, b, k searched globally (on the reduced robot, or on the simulated
+  station) (scipy's differential evolution over
   log10(u / u0) of u = [b/m, k/m, 1/m], every parameter within `ADMITTANCE_DECADES` of Table
   I's, so the search can find the knob's stiff, damped gains past its negative stiffness), then
   polished locally (Nelder-Mead).
@@ -22,9 +23,12 @@ import numpy as np
 from scipy.optimize import differential_evolution, minimize
 
 from station.baselines import TunedAdmittance, TunedCfdl, cfdl_config
-from station.iteration_runner import IterationRunner
+from station.experiment import load_station_reference
+from station.iteration_runner import IterationRunner, Rig
 from station.metrics import SIGNALS, episode_rmse
 from station.reduced_station import build_reduced_station
+from station.scenario import load_scenario
+from station.station_rig import build_station_rig, reference_samples
 from station.tasks import Task
 from systems.admittance import mbk_from_parameters
 from systems.learners.base import Schedule
@@ -53,16 +57,15 @@ def relative_cost(rmse: dict[str, float], table_i: dict[str, float]) -> float:
 
 
 class ConstantAdmittanceCost:
-    """The cost of a constant u on the tuning robot, over `trials` trials (more than one where
-    the robot changes from trial to trial)."""
+    """The cost of a constant u on a rig built on the tuning seeds (its learner a
+    FixedParameters), over `trials` trials (more than one where the robot changes from trial
+    to trial); u0: Table I's."""
 
-    def __init__(self, task: Task, dt: float) -> None:
-        self.task = tuning_task(task)
-        self.rig = build_reduced_station(self.task, "admittance", dt)
-        self.runner = IterationRunner(self.rig)
-        self.trials = 3 if task.errors.stiffness_variation > 0.0 else 1
+    def __init__(self, rig: Rig, u0: np.ndarray, trials: int = 1) -> None:
+        self.rig, self.u0, self.trials = rig, u0, trials
+        self.runner = IterationRunner(rig)
         self.evaluations = 0
-        self.table_i = self.rmse(task.u0)
+        self.table_i = self.rmse(u0)
 
     def rmse(self, u: np.ndarray) -> dict[str, float]:
         n = self.rig.learner.n_steps
@@ -74,14 +77,33 @@ class ConstantAdmittanceCost:
 
     def __call__(self, log_ratio: np.ndarray) -> float:
         self.evaluations += 1
-        return relative_cost(self.rmse(self.task.u0 * 10.0 ** np.asarray(log_ratio)), self.table_i)
+        return relative_cost(self.rmse(self.u0 * 10.0 ** np.asarray(log_ratio)), self.table_i)
+
+
+def reduced_admittance_cost(task: Task, dt: float) -> ConstantAdmittanceCost:
+    """The constant admittance's cost on the task's reduced robot, on the tuning seeds."""
+    rig = build_reduced_station(tuning_task(task), "admittance", dt)
+    return ConstantAdmittanceCost(rig, task.u0, 3 if task.errors.stiffness_variation > 0 else 1)
+
+
+def station_admittance_cost(task: Task, dt: float) -> ConstantAdmittanceCost:
+    """The same on the simulated station of the task's shipped scenario and reference, its
+    sensor noise from the tuning seeds."""
+    scenario = load_scenario(task.name, f"{{control_period_s: {dt!r}}}")
+    sensor = dataclasses.replace(
+        scenario.ft_sensor, noise_seed=scenario.ft_sensor.noise_seed + TUNING_SEED_OFFSET
+    )
+    scenario = dataclasses.replace(scenario, ft_sensor=sensor)
+    table = load_station_reference(task.name)
+    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    return ConstantAdmittanceCost(build_station_rig(scenario, "admittance", reference, task.u0),
+                                  task.u0)  # fmt: skip
 
 
 def tune_admittance(
-    task: Task, dt: float, maxiter: int = 30, popsize: int = 10, seed: int = 0
+    cost: ConstantAdmittanceCost, maxiter: int = 30, popsize: int = 10, seed: int = 0
 ) -> TunedAdmittance:
-    """The best constant m, b, k for the task's robot at `dt` (see the module docstring)."""
-    cost = ConstantAdmittanceCost(task, dt)
+    """The best constant m, b, k on the cost's robot (see the module docstring)."""
     bounds = [ADMITTANCE_DECADES] * 3
     found = differential_evolution(
         cost, bounds, maxiter=maxiter, popsize=popsize, seed=seed, init="sobol", polish=False,
@@ -92,7 +114,7 @@ def tune_admittance(
         options={"maxfev": 200, "xatol": 1e-3, "fatol": 1e-5},
     )  # fmt: skip
     best = polished if polished.fun < found.fun else found
-    m, b, k = (float(v) for v in mbk_from_parameters(task.u0 * 10.0**best.x))
+    m, b, k = (float(v) for v in mbk_from_parameters(cost.u0 * 10.0**best.x))
     return TunedAdmittance(m, b, k, float(best.fun), cost.evaluations)
 
 

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from station.families import load_family
 from station.iteration_runner import IterationRunner
 from station.reduced_station import build_reduced_station
 from station.tasks import load_task
@@ -511,3 +512,17 @@ def test_mbk_ranges_of_a_schedule_with_the_force_channel_off():
     assert ranges["infinite_m_ticks"] == 1
     off = mbk_ranges(np.array([[1.0, 1.0, 0.0]]))
     assert off["b"] == off["k"] == {"min": None, "max": None} and off["infinite_m_ticks"] == 1
+
+
+@pytest.mark.parametrize("robot", ["lag_10ms", "lag_250ms", "hard_stop", "dead_2_ticks"])
+def test_sg_ilc_stays_within_its_first_trial_on_hard_robots(robot):
+    """From Table I at 125 Hz, on the family's shortest and longest lag, its hard stop and its
+    longest dead time, no trial's RMSE exceeds 1.05x the first trial's on any task."""
+    family = load_family("reduced")
+    for name in ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop"):
+        task = load_task(name, robot, family)
+        result = IterationRunner(build_reduced_station(task, "sg_ilc", 0.008)).run(6)
+        assert not result.diverged
+        for signal, values in result.rmse.items():
+            assert max(values) <= 1.05 * values[0], (name, signal, values)
+        assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0], name

@@ -10,6 +10,7 @@ from systems.reduced_plant import (
     environment_force,
     lag_factor,
     noise_samples,
+    trial_stiffness_factor,
 )
 
 DT = 0.008
@@ -78,3 +79,56 @@ def test_initial_offset_and_noise_in_the_output():
     y = _measured(plant, context, [0.001, 0.0])
     assert y[1] == pytest.approx(0.0009, abs=1e-9)  # the robot starts offset, barely moves
     assert y[2] == pytest.approx(-1500.0 * y[1] + noise_samples(config, 2, 10)[0])
+
+
+def _run_ticks(plant, context, commands):
+    """Measured y after each of the commands, the plant's update run between ticks."""
+    out = []
+    for k, command in enumerate(commands):
+        context.SetTime(k * DT)
+        out.append(np.array(_measured(plant, context, command)))
+        state = plant.EvalUniquePeriodicDiscreteUpdate(context).get_vector().get_value()
+        context.SetDiscreteState(state)
+    return np.array(out)
+
+
+def test_dead_time_delays_the_command_by_whole_ticks():
+    commands = [[0.001 * (k + 1), 0.0] for k in range(6)]
+    outputs = {}
+    for delay in (0, 2):
+        plant = ReducedContactPlant(_config(dead_time_ticks=delay), 10)
+        context = plant.CreateDefaultContext()
+        plant.start_episode(context, 0, np.zeros(2))
+        outputs[delay] = _run_ticks(plant, context, commands)
+    np.testing.assert_allclose(outputs[2][:2, 1], 0.0)  # still at rest: the commands in flight
+    np.testing.assert_allclose(outputs[2][2:, 1], outputs[0][:-2, 1], rtol=1e-12)
+
+
+def test_rate_velocity_is_the_position_s_rate():
+    plant = ReducedContactPlant(_config(velocity_form="rate"), 10)
+    context = plant.CreateDefaultContext()
+    plant.start_episode(context, 0, np.zeros(2))
+    y = _run_ticks(plant, context, [[0.002, 0.5]] * 4)  # a velocity command the rate ignores
+    x = np.concatenate([[0.0], y[:, 1]])
+    np.testing.assert_allclose(y[:, 0], np.diff(x) / DT, rtol=1e-12)
+
+
+def test_stiffness_varies_from_trial_to_trial_seeded():
+    config = _config(stiffness_variation=0.1, noise_seed=3)
+    factors = [trial_stiffness_factor(config, k) for k in range(50)]
+    assert factors == [trial_stiffness_factor(config, k) for k in range(50)]
+    assert 0.9 <= min(factors) < 0.95 and 1.05 < max(factors) <= 1.1
+    plant = ReducedContactPlant(config, 10)
+    context = plant.CreateDefaultContext()
+    forces = []
+    for k in (0, 1):
+        plant.start_episode(context, k, np.array([0.0, 0.002]))
+        forces.append(_measured(plant, context, [0.002, 0.0])[2])
+    np.testing.assert_allclose(forces, [-3.0 * factors[0], -3.0 * factors[1]], rtol=1e-9)
+    assert trial_stiffness_factor(_config(), 5) == 1.0
+
+
+def test_hard_stop_adds_its_stiffness_past_its_position():
+    config = _config(hard_stop_position=0.003, hard_stop_stiffness=1e6)
+    assert environment_force(0.002, config) == pytest.approx(-3.0)
+    assert environment_force(0.0031, config) == pytest.approx(-(1500.0 * 0.0031 + 100.0))
