@@ -329,6 +329,12 @@ def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> No
             )  # fmt: skip
 
 
+def _operated(per_iteration: list[list[str]]) -> str:
+    """How many iterations operated a switch; a run in which none did is labelled so."""
+    count = sum(1 for events in per_iteration if events)
+    return f"{count}/{len(per_iteration)}" + (" (never operated the switch)" if not count else "")
+
+
 def switch_event_lines(summary: dict) -> list[str]:
     """Station runs: per task and method, how many iterations operated a switch at all and the
     events of the last iteration (Markdown lines; none for runs without switch events)."""
@@ -339,8 +345,7 @@ def switch_event_lines(summary: dict) -> list[str]:
         if "switch_events" in run
     ]
     rows = [
-        f"| {task} | {LABELS.get(method, method)} |"
-        f" {sum(1 for events in per_iteration if events)}/{len(per_iteration)} |"
+        f"| {task} | {LABELS.get(method, method)} | {_operated(per_iteration)} |"
         f" {', '.join(per_iteration[-1])} |"
         for task, method, per_iteration in recorded
         if per_iteration

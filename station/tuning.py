@@ -2,9 +2,9 @@
 
 - The constant admittance: m, b, k searched globally (on the reduced robot, or on the simulated
   station) (scipy's differential evolution over
-  log10(u / u0) of u = [b/m, k/m, 1/m], every parameter within `ADMITTANCE_DECADES` of Table
-  I's, so the search can find the knob's stiff, damped gains past its negative stiffness), then
-  polished locally (Nelder-Mead).
+  log10(u / u0) of u = [b/m, k/m, 1/m], every parameter within `admittance_decades(Δt)` of
+  Table I's, so the search can find the knob's stiff, damped gains past its negative stiffness),
+  then polished locally (Nelder-Mead).
 - CFDL-MFAC: its step sizes, regularisers, reset threshold and initial pseudo-Jacobian searched
   the same way (log space), each candidate a whole learning run of `iterations` trials from the
   tuned admittance.
@@ -35,7 +35,14 @@ from systems.learners.base import Schedule
 from systems.learners.registry import TunedBaseline
 
 TUNING_SEED_OFFSET = 1000
-ADMITTANCE_DECADES = (-3.0, 5.0)
+
+
+def admittance_decades(dt: float) -> tuple[float, float]:
+    """The search box of log10(u / u0): wide enough for the loop gain K = Δt²(k + k_env)/m to
+    reach its ceiling at any period (the parameters that give a K grow as 1/Δt²)."""
+    return -3.0, 5.0 + max(0.0, 2.0 * float(np.log10(0.008 / dt)))
+
+
 #: log10 bounds of CFDL-MFAC's settings: eta, rho, lam, mu, epsilon, phi0.
 CFDL_BOUNDS = ((-1.5, np.log10(2.0)), (-2.0, 0.0), (-3.0, 2.0), (-3.0, 2.0), (-8.0, -2.0),
                (-2.0, 2.0))  # fmt: skip
@@ -104,7 +111,7 @@ def tune_admittance(
     cost: ConstantAdmittanceCost, maxiter: int = 30, popsize: int = 10, seed: int = 0
 ) -> TunedAdmittance:
     """The best constant m, b, k on the cost's robot (see the module docstring)."""
-    bounds = [ADMITTANCE_DECADES] * 3
+    bounds = [admittance_decades(cost.rig.control_period_s)] * 3
     found = differential_evolution(
         cost, bounds, maxiter=maxiter, popsize=popsize, seed=seed, init="sobol", polish=False,
         tol=1e-4,

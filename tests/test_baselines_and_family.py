@@ -148,3 +148,18 @@ def test_the_shipped_tuned_baselines_load_for_every_task_at_the_shipped_periods(
             for method in ("admittance_tuned", "cfdl_mfac_tuned"):
                 tuned = tuned_baseline(task, method, dt)
                 assert np.all(np.isfinite(tuned.u)) and tuned.u[2] > 0
+
+
+def test_the_station_runs_its_own_tuned_admittance():
+    """On the station, admittance_tuned plays the constant tuned on the station, not the
+    reduced model's."""
+    from station.baselines import STATION_ROBOT
+    from station.experiment import STATION, Job, build_rig
+
+    task = load_task("press_auto_reset")
+    rig = build_rig(Job("press_auto_reset", "admittance_tuned", 1, 0.008, fidelity=STATION))
+    context = rig.learner.CreateDefaultContext()
+    played = rig.learner.GetOutputPort("parameters").Eval(context)
+    np.testing.assert_allclose(played, tuned_baseline(task, "admittance_tuned", 0.008,
+                                                      STATION_ROBOT).u)  # fmt: skip
+    assert not np.allclose(played, tuned_baseline(task, "admittance_tuned", 0.008).u)

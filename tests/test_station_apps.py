@@ -115,6 +115,10 @@ def test_the_switch_event_table_says_when_none_could_be_read() -> None:
         ["button_1 pressed", "button_1 released"], []]}}}}  # fmt: skip
     lines = switch_event_lines(station)
     assert lines[-1] == "| press_auto_reset | SG-ILC (ours) | 1/2 |  |", lines
+    never = {"tasks": {"press_auto_reset": {"admittance": {"switch_events": [[], []]}}}}
+    assert switch_event_lines(never)[-1] == (
+        "| press_auto_reset | Admittance (Table I) | 0/2 (never operated the switch) |  |"
+    )
     robot = {"tasks": {"press_auto_reset": {"sg_ilc": {"switch_events": []}}}}
     assert switch_event_lines(robot)[-1] == (
         "Switch events: none read (on the robot there is no switch state)."

@@ -3,7 +3,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
     30, python -m apps.tune_baselines --quiet --control-period 0.002 --methods admittance_tuned,
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
-    0.05 --family reduced --methods admittance_tuned]
+    0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
+    --quiet --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -109,6 +110,12 @@ admittance_tuned:
       k: 2524505854.9272046
       cost: 0.0033610218211889446
       evaluations: 724
+    station:
+      m: 1.0238783010185462
+      b: 0.0016467084769341488
+      k: 90414.06479937585
+      cost: 0.04213830887547225
+      evaluations: 441
     stiffness_varying_10:
       m: 1.8661464161195154
       b: 1.650746679709659

@@ -3,7 +3,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
     30, python -m apps.tune_baselines --quiet --control-period 0.002 --methods admittance_tuned,
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
-    0.05 --family reduced --methods admittance_tuned]
+    0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
+    --quiet --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -109,6 +110,12 @@ admittance_tuned:
       k: 4326600589.649834
       cost: 0.0039214880216853374
       evaluations: 914
+    station:
+      m: 7.1703068290792755
+      b: 2555.372587830153
+      k: 746739.4865417331
+      cost: 0.04721843786332608
+      evaluations: 488
     stiffness_varying_10:
       m: 0.6862329215058963
       b: 0.9318157447102855

@@ -3,7 +3,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
     30, python -m apps.tune_baselines --quiet --control-period 0.002 --methods admittance_tuned,
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
-    0.05 --family reduced --methods admittance_tuned]
+    0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
+    --quiet --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -109,6 +110,12 @@ admittance_tuned:
       k: 8399999.995103706
       cost: 0.004692030085425589
       evaluations: 1192
+    station:
+      m: 29.012974947966544
+      b: 11090.017836370564
+      k: 3959124.027807005
+      cost: 0.016989003395442532
+      evaluations: 423
     stiffness_varying_10:
       m: 1.4386970442517651e-05
       b: 2.0141758619524713e-08
