@@ -17,8 +17,7 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed
 
-from station.tasks import Task, TaskError
-from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
+from station.tasks import Task, TaskError, load_yaml_file
 from systems.admittance import parameters_from_mbk
 from systems.learners.cfdl_mfac import CfdlMfacConfig
 from systems.learners.registry import TunedBaseline
@@ -75,12 +74,7 @@ def load_baselines(path: Path) -> BaselinesFile:
     """The file's entries (none if it does not exist); TaskError in one line if it is bad."""
     if not path.is_file():
         return BaselinesFile()
-    text = None
-    try:
-        text = path.read_text()
-        return load_typed(BaselinesFile, text)
-    except YAML_ERRORS as error:
-        raise TaskError(f"{path}: {yaml_error_line(error, BaselinesFile, text)}") from None
+    return load_yaml_file(path, BaselinesFile)
 
 
 def save_baselines(path: Path, baselines: BaselinesFile) -> None:

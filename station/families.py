@@ -13,8 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from station.tasks import ErrorSources, TaskError, named_or_path, shipped_names
-from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
+from station.tasks import ErrorSources, TaskError, load_yaml_file, named_or_path, shipped_names
 
 FAMILIES_DIR = Path(__file__).resolve().parent.parent / "models" / "families"
 
@@ -57,12 +56,7 @@ def load_family(name_or_path: str | Path) -> Family:
         raise TaskError(
             f"{path}: family file not found (shipped families: {', '.join(family_names())})"
         )
-    text = None
-    try:
-        text = path.read_text()
-        spec = load_typed(FamilyFile, text)
-    except YAML_ERRORS as error:
-        raise TaskError(f"{path}: {yaml_error_line(error, FamilyFile, text)}") from None
+    spec = load_yaml_file(path, FamilyFile)
     if not spec.members:
         raise TaskError(f"{path}: members: none listed (a mapping of member names to changes)")
     members = {

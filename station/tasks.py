@@ -203,6 +203,17 @@ def resolve_task_path(name_or_path: str | Path) -> Path:
     return named_or_path(name_or_path, TASKS_DIR)
 
 
+def load_yaml_file(path: Path, schema: type) -> object:
+    """A YAML data file loaded into `schema` (yaml_load_typed); TaskError in one line naming
+    the file and the first field that does not fit."""
+    text = None
+    try:
+        text = path.read_text()
+        return load_typed(schema, text)
+    except YAML_ERRORS as error:
+        raise TaskError(f"{path}: {yaml_error_line(error, schema, text)}") from None
+
+
 def _fail(path: Path, field_name: str, problem: str) -> TaskError:
     return TaskError(f"{path}: {field_name}: {problem}")
 
@@ -276,12 +287,7 @@ def load_task(
     if not path.is_file():
         known = ", ".join(task_names())
         raise TaskError(f"{path}: task file not found (known tasks: {known})")
-    text = None
-    try:
-        text = path.read_text()
-        spec = load_typed(TaskFile, text)
-    except YAML_ERRORS as error:
-        raise TaskError(f"{path}: {yaml_error_line(error, TaskFile, text)}") from None
+    spec = load_yaml_file(path, TaskFile)
     if not spec.name:
         raise _fail(path, "name", "missing (a task name)")
     if spec.axis.kind not in AXIS_KINDS:
