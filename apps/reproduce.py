@@ -50,7 +50,7 @@ from station.experiment import (
     load_job_reference,
     run_grid,
 )
-from station.families import load_family
+from station.families import Family, load_family
 from station.metrics import json_safe
 from station.report import (
     append_switch_events,
@@ -61,7 +61,7 @@ from station.report import (
     write_tables,
 )
 from station.robustness import robustness_rows, write_robustness
-from station.tasks import Task, load_task, task_names
+from station.tasks import Task, TaskError, load_task, task_names
 from systems.learners.registry import ALL_METHODS, METHODS, TUNED_METHODS
 
 PROG = "reproduce"
@@ -99,8 +99,10 @@ def parse_args(argv: list[str] | None = None):
     unknown = [m for m in args.methods if m not in accepted]
     if unknown:
         parser.error(f"--methods: unknown {', '.join(unknown)}; accepted: {', '.join(accepted)}")
-    if (args.presets or args.family) and args.fidelity != REDUCED:
-        parser.error("--presets/--family: only with --fidelity reduced (the reduced robots)")
+    if args.presets and args.fidelity != REDUCED:
+        parser.error("--presets: only with --fidelity reduced (the reduced robots)")
+    if args.family and args.override:
+        parser.error("--override: not with --family (its members are the overrides)")
     if args.override and args.fidelity != STATION:
         parser.error("--override: only with --fidelity station (scenario fields)")
     if args.references is not None and args.fidelity != STATION:
@@ -113,13 +115,17 @@ def parse_args(argv: list[str] | None = None):
     return args
 
 
-def _jobs(args, tasks: list[Task]) -> list[Job]:
+def _jobs(args, tasks: list[Task], family: Family | None) -> list[Job]:
+    """Every (task, method); on the station each task once per member of a station family
+    (the member's name as the job's robot)."""
+    station_robots = (family.overrides if family else {"": args.override}).items()
     return [
-        Job(task.name, method, args.iterations, args.control_period, task.preset_name,
-            args.fidelity, overrides=args.override, hardware=args.hardware,
+        Job(task.name, method, args.iterations, args.control_period, robot or task.preset_name,
+            args.fidelity, overrides=overrides, hardware=args.hardware,
             reference=str(args.references / f"{task.name}_reference.csv") if args.references
             else "", resolved=task if args.fidelity == REDUCED else None)
         for task in tasks
+        for robot, overrides in (station_robots if args.fidelity == STATION else [("", "")])
         for method in args.methods
     ]  # fmt: skip
 
@@ -144,9 +150,13 @@ def _write_report(results, tasks: dict[str, Task], args, wall: float, out: Path)
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     family = load_family(args.family or "reduced") if args.presets or args.family else None
-    robots = args.presets or (list(family.members) if family else [args.preset])
-    loaded = [load_task(name, robot, family) for robot in robots for name in args.tasks]
-    jobs = _jobs(args, loaded)
+    if family is not None and bool(family.overrides) != (args.fidelity == STATION):
+        kind = "station" if family.overrides else "reduced"
+        raise TaskError(f"{family.source}: a {kind} family, not for --fidelity {args.fidelity}")
+    robots = args.presets or (family.robots if family else [args.preset])
+    reduced_robots = robots if args.fidelity == REDUCED else [args.preset]
+    loaded = [load_task(name, robot, family) for robot in reduced_robots for name in args.tasks]
+    jobs = _jobs(args, loaded, family)
     if args.fidelity == STATION:
         # A bad scenario, override or missing reference fails here, before any worker starts.
         for job in jobs:
@@ -166,7 +176,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         summaries = {}
         for robot in robots:
-            tasks = {t.name: t for t in loaded if t.preset_name == robot}
+            tasks = {
+                t.name: t for t in loaded if t.preset_name == robot or args.fidelity == STATION
+            }
             mine = [r for r in results if r.preset == robot]
             if mine:
                 summaries[robot] = _write_report(mine, tasks, args, wall, args.out / robot)

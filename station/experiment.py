@@ -49,7 +49,8 @@ STATION_REFERENCES_DIR = TASKS_DIR / "station"
 
 @dataclass
 class Job:
-    """One (task, method) run. preset: the reduced model's error sources (reduced only), and
+    """One (task, method) run. preset: the reduced model's error sources (reduced only; on the
+    station, the name of the family member whose `overrides` it runs), and
     resolved: the reduced task already loaded (its file and preset, or family member; default:
     models/tasks/<task>.yaml with `preset`); scenario: the station's scenario file or name
     (default: the task's), overrides: a YAML string applied to it, reference: a station
@@ -84,7 +85,8 @@ class JobResult:
     faults: dict[int, str] = field(default_factory=dict)
     stopped_on_fault: bool = False
     hardware: bool = False
-    #: The reduced model's preset or family member the job ran on ("" on the station).
+    #: The robot the job ran on: the reduced model's preset or family member, a station family's
+    #: member ("" on the station otherwise).
     preset: str = ""
 
 
@@ -247,7 +249,7 @@ def run_job(
         faults=result.faults,
         stopped_on_fault=result.stopped_on_fault,
         hardware=hardware,
-        preset=rig.task.preset_name if isinstance(rig, ReducedRig) else "",
+        preset=rig.task.preset_name if isinstance(rig, ReducedRig) else job.preset or "",
     )
 
 

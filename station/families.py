@@ -1,10 +1,12 @@
-"""Families of robots as data: named changes to a task's error sources, one file per family.
+"""Families of robots as data: named changes to a task's robot, one file per family.
 
-A family (`models/families/<name>.yaml`, or any path) lists members, each a change of some
-fields of a task's `ErrorSources` (station/tasks.py) applied over the task's default preset, so
-one family serves every task: e.g. `lag_250ms: {lag_time_constant_s: 0.25}`. `load_task(...,
-preset=MEMBER, family=...)` resolves a member like a preset; a task's own preset of the same name
-wins. Loaded with Drake's `yaml_load_typed`; a bad file is one line naming it and the field.
+A reduced family (`models/families/<name>.yaml`, or any path) lists `members`, each a change of
+some fields of a task's `ErrorSources` (station/tasks.py) applied over the task's default
+preset, so one family serves every task: e.g. `lag_250ms: {lag_time_constant_s: 0.25}`.
+`load_task(..., preset=MEMBER, family=...)` resolves a member like a preset; a task's own preset
+of the same name wins. A station family lists `scenario_overrides` instead: each member a YAML
+override of the task's station scenario (station/scenario.py), as `--override` takes it. Loaded
+with Drake's `yaml_load_typed`; a bad file is one line naming it and the field.
 """
 
 # No `from __future__ import annotations` here: yaml_load_typed needs real field types.
@@ -30,15 +32,22 @@ class FamilyFile:
 
     description: str = ""
     members: dict[str, MemberChange] = field(default_factory=dict)
+    scenario_overrides: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
 class Family:
-    """A loaded family: its members' changes by name, in the file's order."""
+    """A loaded family: its members' changes by name, in the file's order (a reduced family's
+    `members`, or a station family's `overrides`)."""
 
     name: str
     members: dict[str, dict[str, object]]
     source: Path
+    overrides: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def robots(self) -> list[str]:
+        return list(self.members or self.overrides)
 
     def apply(self, member: str, errors: ErrorSources) -> ErrorSources:
         """`errors` with the member's fields changed."""
@@ -57,10 +66,13 @@ def load_family(name_or_path: str | Path) -> Family:
             f"{path}: family file not found (shipped families: {', '.join(family_names())})"
         )
     spec = load_yaml_file(path, FamilyFile)
-    if not spec.members:
-        raise TaskError(f"{path}: members: none listed (a mapping of member names to changes)")
+    if bool(spec.members) == bool(spec.scenario_overrides):
+        raise TaskError(
+            f"{path}: members: list either members (reduced changes) or scenario_overrides"
+            " (station), one of them"
+        )
     members = {
         name: {k: v for k, v in dataclasses.asdict(change).items() if v is not None}
         for name, change in spec.members.items()
     }
-    return Family(path.stem, members, path)
+    return Family(path.stem, members, path, dict(spec.scenario_overrides))

@@ -163,3 +163,31 @@ def test_the_station_runs_its_own_tuned_admittance():
     np.testing.assert_allclose(played, tuned_baseline(task, "admittance_tuned", 0.008,
                                                       STATION_ROBOT).u)  # fmt: skip
     assert not np.allclose(played, tuned_baseline(task, "admittance_tuned", 0.008).u)
+
+
+def test_a_station_family_runs_each_member_s_scenario(tmp_path):
+    """Each member's override reaches its runs (here the command smoothing, which changes the
+    first trial), each member's table is written, and a family of the other fidelity is
+    refused in one line."""
+    out = tmp_path / "run"
+    family = tmp_path / "stations.yaml"
+    family.write_text('scenario_overrides: {nominal: "{}", slow: "{servo: '
+                      '{lookahead_time_constant_s: 0.15}}"}\n')  # fmt: skip
+    argv = ["--fidelity", "station", "--family", str(family), "--tasks", "press_auto_reset",
+            "--methods", "admittance", "--iterations", "1", "--out", str(out), "--quiet",
+            "--workers", "1"]  # fmt: skip
+    assert reproduce(argv) == 0
+    finals = [
+        json.loads((out / robot / "summary.json").read_text())["tasks"]["press_auto_reset"][
+            "admittance"]["final"]["position"]
+        for robot in ("nominal", "slow")
+    ]  # fmt: skip
+    assert finals[0] != finals[1]
+    assert "slow" in (out / "robustness.md").read_text()
+    wrong = subprocess.run(
+        [sys.executable, "-m", "apps.reproduce", "--family", "station", "--methods", "admittance",
+         "--iterations", "1", "--out", str(tmp_path / "x"), "--quiet"],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert wrong.returncode == 2 and "a station family, not for --fidelity reduced" in wrong.stderr
+    assert wrong.stderr.count("\n") == 1
