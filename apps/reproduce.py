@@ -9,7 +9,8 @@ Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in 
 the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration). A task is a shipped
 name or a task file's path. --presets (reduced only) runs every method on each named robot (a
 preset of the task files, or a member of --family, default the shipped `reduced` family);
---family alone runs all its members. Each robot's table then goes to DIR/<robot>/ and
+--family alone runs all its members (with --fidelity station, a station family's scenario
+overrides, e.g. `--family station`). Each robot's table then goes to DIR/<robot>/ and
 DIR/robustness.md (.csv) compares the methods over them (station/robustness.py). The tuned
 baselines (admittance_tuned, cfdl_mfac_tuned) run with their values tuned on each robot
 (apps.tune_baselines; a robot they were not tuned on is refused before anything runs).
