@@ -8,10 +8,10 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
 admittance_tuned:
   '0.002':
     paper:
-      m: 0.0014637292812339916
-      b: 0.011926789040819835
-      k: 14472.323989394838
-      cost: 0.001934349962480729
+      m: 0.0014638542920349584
+      b: 0.011937426228956044
+      k: 14474.603211966154
+      cost: 0.0019343499609347674
       evaluations: 1062
   '0.008':
     dead_1_tick:

@@ -8,11 +8,11 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
 admittance_tuned:
   '0.002':
     paper:
-      m: 0.0035849360918406535
-      b: 0.010164806723218076
-      k: 39397.98429538609
-      cost: 0.0020561805964803793
-      evaluations: 750
+      m: 0.003584955881164137
+      b: 0.010193781855463718
+      k: 39397.95833546677
+      cost: 0.002056180596379202
+      evaluations: 769
   '0.008':
     dead_1_tick:
       m: 0.9610193587487287

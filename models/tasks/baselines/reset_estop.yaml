@@ -8,11 +8,11 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
 admittance_tuned:
   '0.002':
     paper:
-      m: 6.0e-07
-      b: 4.632363855479387e-06
-      k: 0.08399999999999999
-      cost: 0.017326985287545768
-      evaluations: 1079
+      m: 4.169877764041599e-08
+      b: 1.244730604793111e-08
+      k: 0.09340293313848563
+      cost: 0.0018297590445618317
+      evaluations: 1038
   '0.008':
     dead_1_tick:
       m: 0.00023274698917199026

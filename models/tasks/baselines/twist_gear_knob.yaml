@@ -8,11 +8,11 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
 admittance_tuned:
   '0.002':
     paper:
-      m: 1.34130906471979e-05
-      b: 1.2703526806531837e-08
-      k: 1.2675370661602015
-      cost: 0.054914052325692186
-      evaluations: 1041
+      m: 1.1581261248578359e-06
+      b: 1.0944291879906549e-09
+      k: 1.7510867007850486
+      cost: 0.003345173176280231
+      evaluations: 1053
   '0.008':
     dead_1_tick:
       m: 0.00017419156164836058
