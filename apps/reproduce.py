@@ -82,7 +82,7 @@ def parse_args(argv: list[str] | None = None):
     robots.add_argument("--preset", default=None, help="error-source preset (default: paper)")
     robots.add_argument("--presets", nargs="+", default=None, metavar="NAME",
                         help="reduced only: a robustness run over these robots")  # fmt: skip
-    parser.add_argument("--family", default=None, help="reduced only: a family name or file")
+    parser.add_argument("--family", default=None, help="a family name or file (all its robots)")
     parser.add_argument("--override", default="", help="YAML for the station scenarios")
     parser.add_argument(
         "--references", type=Path, default=None, metavar="DIR",

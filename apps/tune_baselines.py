@@ -47,7 +47,7 @@ from station.tuning import (
 from systems.learners.registry import TUNED_METHODS
 
 PROG = "tune_baselines"
-#: The station's search: its episodes cost ~100x a reduced one's.
+#: The station's smaller search: its episodes cost far more than a reduced model's.
 STATION_BUDGET = {"maxiter": 8, "popsize": 6}
 
 
