@@ -133,8 +133,21 @@ def test_reproduce_runs_the_task_file_it_is_given(tmp_path):
     finals = {}
     for name, task in (("shipped", "press_auto_reset"), ("custom", str(path))):
         out = tmp_path / name
-        argv = ["--tasks", task, "--methods", "admittance", "--iterations", "1",
-                "--control-period", "0.05", "--out", str(out), "--quiet", "--workers", "1"]
+        argv = [
+            "--tasks",
+            task,
+            "--methods",
+            "admittance",
+            "--iterations",
+            "1",
+            "--control-period",
+            "0.05",
+            "--out",
+            str(out),
+            "--quiet",
+            "--workers",
+            "1",
+        ]
         assert reproduce(argv) == 0  # fmt: skip
         summary = json.loads((out / "summary.json").read_text())
         finals[name] = summary["tasks"]["press_auto_reset"]["admittance"]["final"]["position"]
