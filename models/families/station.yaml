@@ -1,9 +1,12 @@
 # The stations a result must hold on: each member a YAML override of the task's station scenario
 # (station/scenario.py), as `--override` takes it. The shipped references fit every member (they
 # change neither the task, the geometry nor the switches; the datasheet switches need their own
-# recorded references, apps.record_reference, and are not here).
+# recorded references, apps.record_reference, and are not here). A box placed off from where the
+# model has it is not a station member: in the simulation every task pose follows the scenario's
+# `switch_box`, so moving it moves the task with it; try that against the emulator, whose box can
+# be placed apart from the controller's (apps.emulate_ur --override).
 # Run them all: python -m apps.reproduce --fidelity station --family station --iterations 30 --out DIR
-description: Servo gains, command smoothing, sensor noise and the box's placement.
+description: Servo gains, command smoothing and sensor noise.
 scenario_overrides:
   nominal: "{}"
   servo_gains_x0.5: "{servo: {kp: [4000.0, 4000.0, 2000.0, 400.0, 400.0, 400.0], kd: [200.0, 200.0, 100.0, 8.0, 8.0, 8.0]}}"
@@ -11,6 +14,3 @@ scenario_overrides:
   smoothing_20ms: "{servo: {lookahead_time_constant_s: 0.02}}"
   smoothing_150ms: "{servo: {lookahead_time_constant_s: 0.15}}"
   sensor_noise_x2: "{ft_sensor: {force_noise_std_N: 0.1, torque_noise_std_Nm: 0.002}}"
-  # The press axis is the world's -z (the panel faces up): the box 0.5 mm lower or higher.
-  box_0.5mm_farther: "{switch_box: {xyz_m: [-0.45, 0.0, -0.0005]}}"
-  box_0.5mm_nearer: "{switch_box: {xyz_m: [-0.45, 0.0, 0.0005]}}"
