@@ -37,7 +37,7 @@ from station.baselines import (
     tuned_baseline,
 )
 from station.families import load_family
-from station.tasks import Task, load_task, task_names
+from station.tasks import Task, TaskError, load_task, task_names
 from station.tuning import (
     reduced_admittance_cost,
     station_admittance_cost,
@@ -81,9 +81,9 @@ def parse_args(argv: list[str] | None = None):
     args = parser.parse_args(argv)
     station = args.fidelity == "station"
     args.methods = args.methods or (["admittance_tuned"] if station else list(TUNED_METHODS))
-    if args.fidelity == "station" and (args.presets or args.family):
+    if station and (args.presets or args.family):
         parser.error("--presets/--family: the reduced model's robots (not with --fidelity station)")
-    if args.fidelity == "station" and "cfdl_mfac_tuned" in args.methods:
+    if station and "cfdl_mfac_tuned" in args.methods:
         parser.error("--methods: on the station only admittance_tuned is tuned")
     return args
 
@@ -124,7 +124,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     station = args.fidelity == "station"
     family = load_family(args.family) if args.family else None
-    robots = args.presets or (list(family.members) if family else [None])
+    if family is not None and family.overrides:
+        raise TaskError(f"{family.source}: a station family; the station is tuned on its nominal"
+                        " scenario (--fidelity station)")  # fmt: skip
+    robots = args.presets or (family.robots if family else [None])
     tasks = [load_task(t, p, family) for t in args.tasks for p in robots]
     cells = {
         m: [Cell(t, dt, m, args.iterations, STATION_ROBOT if station else t.preset_name)

@@ -51,6 +51,8 @@ def test_a_bad_family_or_member_is_one_line(tmp_path):
         load_task("press_auto_reset", "x", load_family(bad))
     with pytest.raises(TaskError, match="no preset 'lag_1s'.*lag_250ms"):
         load_task("press_auto_reset", "lag_1s", load_family("reduced"))
+    with pytest.raises(TaskError, match="station.yaml: a station family"):
+        tune(["--family", "station", "--quiet"])
 
 
 @pytest.mark.parametrize("task_name", ["press_auto_reset", "twist_gear_knob"])
