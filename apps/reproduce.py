@@ -163,10 +163,11 @@ def main(argv: list[str] | None = None) -> int:
         for job in jobs:
             load_job_reference(job, job_scenario(job))
     for job in jobs:
-        if job.method in TUNED_METHODS:  # refused now, with the command that tunes it
+        if job.method in TUNED_METHODS:  # looked up once; refused now, with the tuning command
             robot = STATION_ROBOT if args.fidelity == STATION else None
-            tuned_baseline(job.resolved or load_task(job.task), job.method, job.control_period_s,
-                           robot)  # fmt: skip
+            job.tuned = tuned_baseline(
+                job.resolved or load_task(job.task), job.method, job.control_period_s, robot
+            )
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start

@@ -38,7 +38,7 @@ from station.scenario import Scenario, apply_overrides, load_scenario, scenario_
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
 from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task
 from systems.learners.base import Episode
-from systems.learners.registry import TUNED_METHODS
+from systems.learners.registry import TUNED_METHODS, TunedBaseline
 
 REDUCED = "reduced"
 STATION = "station"
@@ -67,6 +67,8 @@ class Job:
     hardware: bool = False  # station only: run on the scenario's hardware_interface (--hardware)
     reference: str = ""
     resolved: Task | None = None
+    #: A tuned baseline's values, already looked up (default: from the task's baselines file).
+    tuned: TunedBaseline | None = None
 
 
 @dataclass
@@ -160,18 +162,18 @@ def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRi
     table = load_job_reference(job, scenario)
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
     u0 = load_task(job.task).u0
+    tuned = job.tuned
+    if tuned is None and job.method in TUNED_METHODS:
+        tuned = tuned_baseline(load_task(job.task), job.method, dt, STATION_ROBOT)
     if scenario.hardware:
         hardware = scenario.hardware_interface
         try:
             return build_hardware_rig(
                 scenario, job.method, reference, u0, hardware, meshcat=meshcat,
-                operator=operator_for(scenario.task, is_loopback(hardware.robot_ip)),
+                operator=operator_for(scenario.task, is_loopback(hardware.robot_ip)), tuned=tuned,
             )  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None
-    tuned = None
-    if job.method in TUNED_METHODS:
-        tuned = tuned_baseline(load_task(job.task), job.method, dt, STATION_ROBOT)
     return build_station_rig(scenario, job.method, reference, u0, meshcat, tuned)
 
 
@@ -182,7 +184,7 @@ def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
     if job.fidelity != REDUCED:
         raise ValueError(f"fidelity {job.fidelity!r}: accepted {', '.join(FIDELITIES)}")
     task = job.resolved or load_task(job.task, job.preset)
-    return build_reduced_station(task, job.method, job.control_period_s)
+    return build_reduced_station(task, job.method, job.control_period_s, job.tuned)
 
 
 def run_job(

@@ -82,6 +82,7 @@ from station.station_rig import (
 )
 from systems.admittance import AdmittanceController
 from systems.learners.base import ScheduleLearner
+from systems.learners.registry import TunedBaseline
 from systems.task_axis import TaskAxisAdapter
 
 
@@ -404,8 +405,10 @@ def build_hardware_rig(
     meshcat: Meshcat | None = None,
     approach: ApproachConfig | None = None,
     operator: Operator | None = None,
+    tuned: TunedBaseline | None = None,
 ) -> HardwareRig:
-    """Build the rig for one task and one learning method on the robot of `config`.
+    """Build the rig for one task and one learning method on the robot of `config` (a tuned
+    baseline with its `tuned` values: the station's, as the simulation tuned them).
 
     reference: (n + 1, 3) r(t_i) = [v_r, x_r, f_r] at the control period; u0: the initial
     admittance parameters. The controller rate must equal the scenario's control period (the
@@ -438,6 +441,7 @@ def build_hardware_rig(
         dt,
         adapter.GetOutputPort("measured"),
         adapter.GetInputPort("command"),
+        tuned,
     )
     return HardwareRig(
         diagram=builder.Build(),
