@@ -4,14 +4,14 @@ The learners that use a model (the feed-forward ILC and our SG-ILC) know the adm
 (systems/admittance.py) but not the plant. From the logged trials they identify
 
 - the robot's servo: how the measured [x, v] respond to the commanded [x_c, v_c] — a first-order
-  lag with 0 or 1 tick of dead time, the velocity lagging its own command or being the rate of
+  lag with 0 to 2 ticks of dead time, the velocity lagging its own command or being the rate of
   the position, and any velocity lead, chosen by re-simulating the whole closed-loop trial under
   each candidate (`identify_servo`; the reduced model's servo x' = a x + (1-a) x_c' is one of
   them, the station's PD servo with its command smoothing is another);
 - the environment's local stiffness k_env(t) = -df/dx along the trajectory (`identify_stiffness`).
 
 Closing the admittance law around them gives, for perturbations of one trial, a linear
-time-varying loop on the state ξ = [x, x⁻, v, v⁻, x_c, v_c] (⁻: one tick earlier):
+time-varying loop on the state ξ = [x, x⁻, v, v⁻, x_c, v_c, x_c⁻, v_c⁻] (⁻: one tick earlier):
 
     δ    = (b/m) Δv + (k/m + (1/m) k_env) Δx + a_ff          (Δe_x = -Δx, Δe_f = +k_env Δx)
     Δv_c = Δv - δ Δt,  Δx_c = Δx + Δv Δt - δ Δt²             (the law, re-initialised each tick)
@@ -34,17 +34,21 @@ from scipy.signal import butter, filtfilt
 from systems.learners.base import Episode
 
 #: The servo model is linear in these, in order: x(t), x(t-Δt), v(t), v(t-Δt), x_c(t+Δt), x_c(t),
-#: v_c(t+Δt), v_c(t) -> x(t+Δt), v(t+Δt).
-N_REGRESSORS = 8
-STATE_SIZE = 6
+#: v_c(t+Δt), v_c(t), x_c(t-Δt), v_c(t-Δt) -> x(t+Δt), v(t+Δt).
+N_REGRESSORS = 10
+STATE_SIZE = 8
+#: The dead times identified, in ticks: each adds a tick between the command and the servo.
+DEAD_TIME_TICKS = (0, 1, 2)
+#: Where a dead time's commanded [x_c, v_c] sit among the regressors.
+_COMMAND_COLUMNS = {0: (4, 6), 1: (5, 7), 2: (8, 9)}
 
 
 @dataclass
 class ServoModel:
     """Identified ARX response of the measured position and velocity to the commands."""
 
-    theta_x: np.ndarray  # (8,) coefficients of x(t+Δt)
-    theta_v: np.ndarray  # (8,) coefficients of v(t+Δt)
+    theta_x: np.ndarray  # (N_REGRESSORS,) coefficients of x(t+Δt)
+    theta_v: np.ndarray  # (N_REGRESSORS,) coefficients of v(t+Δt)
     dt: float
     dead_time_ticks: int = 0
 
@@ -75,7 +79,8 @@ def first_order_servo(a: float, dt: float) -> ServoModel:
 
 #: Lag factors tried: no lag, then time constants from 0.1 to 100 control periods (log-spaced,
 #: so the resolution is relative to τ at every scale).
-LAG_GRID = np.concatenate([[0.0], np.exp(-1.0 / np.geomspace(0.1, 100.0, 80))])
+LAG_TICKS = np.geomspace(0.1, 100.0, 80)
+LAG_GRID = np.concatenate([[0.0], np.exp(-1.0 / LAG_TICKS)])
 LAG = 0  # the velocity lags its own command
 RATE = 1  # the velocity is a low-passed rate of the position
 
@@ -84,22 +89,25 @@ RATE = 1  # the velocity is a low-passed rate of the position
 LEAD_GRID = (0.0, 0.025, 0.05, 0.1)
 
 
-def _candidates() -> dict[str, np.ndarray]:
-    """Every servo structure tried: lag a x dead time x velocity form (a_v = a, or a pure rate)
-    x velocity lead."""
-    rows = [
-        (lag, d, f, av, lead)
-        for lag in LAG_GRID
-        for d in (0, 1)
-        for f, av in ((LAG, lag), (RATE, 0.0), (RATE, lag))
-        for lead in LEAD_GRID
-    ]
-    columns = np.array(rows).T
+def _candidates(lags: np.ndarray = LAG_GRID, structures: Sequence[tuple] | None = None) -> dict:
+    """Servo candidates: every lag factor in `lags` x every structure (dead time, velocity form,
+    whether the velocity's own lag a_v follows a or is 0, velocity lead); by default every
+    structure identify_servo tries."""
+    if structures is None:
+        structures = [
+            (d, f, follows, lead)
+            for d in DEAD_TIME_TICKS
+            for f, follows in ((LAG, 1), (RATE, 0), (RATE, 1))
+            for lead in LEAD_GRID
+        ]
+    rows = [(lag, *structure) for lag in lags for structure in structures]
+    columns = np.array(rows, dtype=float).T
     return {
         "a": columns[0],
         "d": columns[1].astype(int),
         "form": columns[2].astype(int),
-        "a_v": columns[3],
+        "a_v": columns[0] * columns[3],
+        "follows": columns[3].astype(int),
         "lead": columns[4],
     }
 
@@ -118,6 +126,7 @@ def _simulate_closed_loop(episode: Episode, k_env: np.ndarray, c: dict) -> np.nd
     x = np.full(len(c["a"]), y[0, 1])
     v = np.full(len(c["a"]), y[0, 0])
     previous_x, previous_v = episode.command[0]
+    older_x, older_v = previous_x, previous_v
     out = np.empty((len(u), 2, len(c["a"])))
     for i in range(len(u)):
         f = y[i, 2] - k_env[i] * (x - y[i, 1])
@@ -125,28 +134,20 @@ def _simulate_closed_loop(episode: Episode, k_env: np.ndarray, c: dict) -> np.nd
         delta = -u[i, 0] * e_v - u[i, 1] * e_x + u[i, 2] * e_f + ff[i]
         s_v = e_v + delta * dt
         x_c, v_c = r[i + 1, 1] - (e_x + s_v * dt), r[i + 1, 0] - s_v
-        target_x = np.where(c["d"] == 0, x_c, previous_x)
-        target_v = np.where(c["d"] == 0, v_c, previous_v)
+        target_x = np.select([c["d"] == 0, c["d"] == 1], [x_c, previous_x], older_x)
+        target_v = np.select([c["d"] == 0, c["d"] == 1], [v_c, previous_v], older_v)
         x_next = c["a"] * x + (1.0 - c["a"]) * (target_x + c["lead"] * target_v)
         rate_input = np.where(c["form"] == LAG, target_v, (x_next - x) / dt)
         v = c["a_v"] * v + (1.0 - c["a_v"]) * rate_input
-        x, previous_x, previous_v = x_next, x_c, v_c
+        x, older_x, older_v, previous_x, previous_v = x_next, previous_x, previous_v, x_c, v_c
         out[i, 0], out[i, 1] = v, x
     return out
 
 
-def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
-    """First-order servo with a dead time of 0 or 1 tick, identified in closed loop.
-
-    x(t+Δt) = a x(t) + (1-a) (x_c + lead·v_c)(t+Δt-d), and the velocity either lags its own command,
-    v(t+Δt) = a v(t) + (1-a) v_c(t+Δt-d) (the paper's model keeps v and x apart), or is a
-    (low-passed) rate of the position (a real arm's joint velocities). Each candidate is scored
-    by how well the whole loop, re-simulated under it, reproduces the measured position and
-    velocity of the trials. The structure (unit steady-state gain, one lag) keeps the fit well
-    posed; it contains the reduced model's servo exactly.
-    """
-    c = _candidates()
-    dt = episodes[0].dt
+def _scores(episodes: Sequence[Episode], c: dict) -> np.ndarray:
+    """How badly each candidate's closed-loop replay reproduces the measured position and velocity
+    of the trials: the sum over trials and channels of the squared error over the channel's
+    spread (inf where the replay blows up)."""
     score = np.zeros(len(c["a"]))
     for episode in episodes:
         # Candidates that make the loop unstable overflow; they just score infinitely badly.
@@ -158,10 +159,80 @@ def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
             error = simulated[:, column, :] - measured[:, None]
             with np.errstate(over="ignore", invalid="ignore"):
                 score += np.nan_to_num(np.sum(error**2, axis=0) / spread, nan=np.inf)
-    best = int(np.argmin(score))
-    return servo_model(
-        c["a"][best], int(c["d"][best]), int(c["form"][best]), c["a_v"][best], c["lead"][best], dt
-    )
+    return score
+
+
+#: Structures whose lag is refined around their best grid value, and the refinement: each pass
+#: spans one step of the previous grid either side in log τ, in ZOOM_POINTS points.
+ZOOM_STRUCTURES = 3
+ZOOM_POINTS = 11
+ZOOM_PASSES = 2
+
+
+def _structure(c: dict, i: int) -> tuple:
+    return int(c["d"][i]), int(c["form"][i]), int(c["follows"][i]), float(c["lead"][i])
+
+
+def _zoomed(episodes: Sequence[Episode], c: dict, score: np.ndarray, step: float) -> tuple:
+    """The best ZOOM_STRUCTURES structures re-scored on a finer lag grid around their best lag."""
+    dt = episodes[0].dt
+    best_of: dict[tuple, int] = {}
+    for i in np.argsort(score):
+        best_of.setdefault(_structure(c, int(i)), int(i))
+        if len(best_of) == ZOOM_STRUCTURES:
+            break
+    parts = []
+    for structure, i in best_of.items():
+        tau = -dt / np.log(c["a"][i]) if c["a"][i] > 0.0 else 0.1 * dt
+        lags = np.exp(-dt / (tau * step ** np.linspace(-1.0, 1.0, ZOOM_POINTS)))
+        parts.append(_candidates(lags, [structure]))
+    fine = {key: np.concatenate([p[key] for p in parts]) for key in c}
+    return fine, _scores(episodes, fine)
+
+
+#: A servo is plausible when its replay's score is within this factor of the best one's.
+PLAUSIBLE_SCORE_RATIO = 2.0
+
+
+def identify_servos(episodes: Sequence[Episode]) -> tuple[ServoModel, list[ServoModel]]:
+    """The identified servo (`identify_servo`) and every servo the trials cannot tell from it:
+    those whose closed-loop replay scores within PLAUSIBLE_SCORE_RATIO of the best (the best
+    included). Where the trials pin the servo down the set is the best alone and its neighbours
+    in lag; where the structure is ambiguous (a dead time the motion hardly excites, a plant the
+    family does not contain) it holds each structure that explains the data nearly as well, so a
+    design that must hold for all of them is as cautious as the data are vague."""
+    dt = episodes[0].dt
+    c = _candidates()
+    score = _scores(episodes, c)
+    step = float(LAG_TICKS[1] / LAG_TICKS[0])
+    for _ in range(ZOOM_PASSES):
+        fine, fine_score = _zoomed(episodes, c, score, step)
+        c = {key: np.concatenate([c[key], fine[key]]) for key in c}
+        score = np.concatenate([score, fine_score])
+        step = step ** (2.0 / (ZOOM_POINTS - 1))
+    order = np.argsort(score)
+    best = score[order[0]]
+
+    def model(i: int) -> ServoModel:
+        return servo_model(c["a"][i], int(c["d"][i]), int(c["form"][i]), c["a_v"][i],
+                           c["lead"][i], dt)  # fmt: skip
+
+    plausible = [model(int(i)) for i in order if score[i] <= PLAUSIBLE_SCORE_RATIO * best]
+    return model(int(order[0])), plausible
+
+
+def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
+    """First-order servo with a dead time of 0 to 2 ticks, identified in closed loop.
+
+    x(t+Δt) = a x(t) + (1-a) (x_c + lead·v_c)(t+Δt-d), and the velocity either lags its own command,
+    v(t+Δt) = a v(t) + (1-a) v_c(t+Δt-d) (the paper's model keeps v and x apart), or is a
+    (low-passed) rate of the position (a real arm's joint velocities). Each candidate is scored
+    by how well the whole loop, re-simulated under it, reproduces the measured position and
+    velocity of the trials: first on a log grid of lags, then on finer grids around the best
+    structures' lags. The structure (unit steady-state gain, one lag) keeps the fit well posed;
+    it contains the reduced model's servo exactly.
+    """
+    return identify_servos(episodes)[0]
 
 
 def servo_model(
@@ -169,10 +240,11 @@ def servo_model(
 ) -> ServoModel:
     """The ServoModel of one structure of `identify_servo`'s family (see there).
 
-    a: the position's lag factor e^(-Δt/τ); dead_ticks: 0 or 1; form: LAG (v lags v_c with a_v)
-    or RATE (v is the rate of x, low-passed by a_v); lead: the velocity lead (s).
+    a: the position's lag factor e^(-Δt/τ); dead_ticks: one of DEAD_TIME_TICKS; form: LAG (v
+    lags v_c with a_v) or RATE (v is the rate of x, low-passed by a_v); lead: the velocity lead
+    (s).
     """
-    col_x, col_v = (4, 6) if dead_ticks == 0 else (5, 7)
+    col_x, col_v = _COMMAND_COLUMNS[dead_ticks]
     theta_x = np.zeros(N_REGRESSORS)
     theta_x[0], theta_x[col_x], theta_x[col_v] = a, 1.0 - a, (1.0 - a) * lead
     if form == LAG:
@@ -192,14 +264,14 @@ def prior_servos(
     """The servos a prior admits before any trial: first-order lags with τ log-spaced over
     `lag_range_s` (`samples` of them, both ends included), each with every whole-tick dead time
     up to `max_dead_time_s` (rounded to the nearest tick: 1 tick at Δt = 8 ms for 8 ms, none at
-    Δt = 50 ms, where such a delay is a fraction of the lag range; at most 1 tick, the family's
-    structure), and the velocity in both of `identify_servo`'s forms (lagging its own command,
-    or the rate of the position), no lead.
+    Δt = 50 ms, where such a delay is a fraction of the lag range; at most the longest of
+    DEAD_TIME_TICKS, the identified family's structure), and the velocity in both of
+    `identify_servo`'s forms (lagging its own command, or the rate of the position), no lead.
     """
     lo, hi = lag_range_s
     if not 0.0 < lo <= hi:
         raise ValueError(f"prior lag range {lag_range_s}: need 0 < lo <= hi")
-    dead_max = min(int(round(max_dead_time_s / dt)), 1)
+    dead_max = min(int(round(max_dead_time_s / dt)), max(DEAD_TIME_TICKS))
     return [
         servo_model(a, d, form, a if form == LAG else 0.0, 0.0, dt)
         for a in np.exp(-dt / np.geomspace(lo, hi, samples))
@@ -211,8 +283,7 @@ def prior_servos(
 def identify_stiffness(episode: Episode, n_bins: int = 24) -> np.ndarray:
     """Local environment stiffness k_env(t_i) = -df/dx along the trajectory, (n + 1,).
 
-    Bins the measured (x, f) pairs by x, averages f per bin (which averages the noise out), and
-    differentiates the binned profile; outside the visited range the slope is held.
+    The measured (x, f) pairs binned by x (`stiffness_bins`).
     """
     return stiffness_profile(episode.measured[:, 1], episode.measured[:, 2], n_bins)
 
@@ -226,11 +297,13 @@ def reference_stiffness(reference: np.ndarray, n_bins: int = 24) -> np.ndarray:
     return stiffness_profile(reference[:, 1], reference[:, 2], n_bins)
 
 
-def stiffness_profile(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> np.ndarray:
-    """-df/dx at every sample of the (x, f) pairs, binned by x (see `identify_stiffness`)."""
+def stiffness_bins(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """(centres, -df/dx there) of the (x, f) pairs binned by x: f averaged per bin (which averages
+    the noise out) and differentiated; a flat profile [0, 0] where the pairs span no range."""
     lo, hi = float(np.min(x)), float(np.max(x))
+    flat = (np.array([lo, lo + 1.0]), np.zeros(2))
     if not hi > lo:
-        return np.zeros_like(x)
+        return flat
     edges = np.linspace(lo, hi, n_bins + 1)
     which = np.clip(np.digitize(x, edges) - 1, 0, n_bins - 1)
     counts = np.bincount(which, minlength=n_bins)
@@ -239,9 +312,14 @@ def stiffness_profile(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> np.ndar
     centres = np.bincount(which, weights=x, minlength=n_bins)[used] / counts[used]
     means = sums[used] / counts[used]
     if len(centres) < 2:
-        return np.zeros_like(x)
-    slope = -np.gradient(means, centres)
-    return np.interp(x, centres, slope)
+        return flat
+    return centres, -np.gradient(means, centres)
+
+
+def stiffness_profile(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> np.ndarray:
+    """-df/dx at every sample of the (x, f) pairs, binned by x (see `identify_stiffness`);
+    outside the visited range the slope is held."""
+    return np.interp(x, *stiffness_bins(x, f, n_bins))
 
 
 def _step(
@@ -252,19 +330,19 @@ def _step(
     model: ServoModel,
     stiffness: float | None,
 ) -> np.ndarray:
-    """One tick of the linearised closed loop on perturbation states xi (6, m).
+    """One tick of the linearised closed loop on perturbation states xi (STATE_SIZE, m).
 
     `stiffness`, if given, replaces u2 + u3 k_env (the frozen-gain analysis uses K/Δt² directly).
     """
     dt = model.dt
-    x, x_prev, v, v_prev, x_c, v_c = xi
+    x, x_prev, v, v_prev, x_c, v_c, x_c_old, v_c_old = xi
     total = u[1] + u[2] * k_env if stiffness is None else stiffness
     delta = u[0] * v + total * x + feedforward
     v_c_next = v - delta * dt
     x_c_next = x + v_c_next * dt
-    regressors = np.stack([x, x_prev, v, v_prev, x_c_next, x_c, v_c_next, v_c])
+    regressors = np.stack([x, x_prev, v, v_prev, x_c_next, x_c, v_c_next, v_c, x_c_old, v_c_old])
     return np.stack(
-        [model.theta_x @ regressors, x, model.theta_v @ regressors, v, x_c_next, v_c_next]
+        [model.theta_x @ regressors, x, model.theta_v @ regressors, v, x_c_next, v_c_next, x_c, v_c]
     )
 
 
@@ -274,7 +352,7 @@ def lifted_position_response(
     """Lifted map from a_ff(t_0..t_{n-1}) to Δx(t_1..t_n): (n, n), lower triangular.
 
     Column j is the response to a unit feed-forward at step j; all columns are propagated at
-    once as a (6, n) block through the n steps.
+    once as a (STATE_SIZE, n) block through the n steps.
     """
     n = len(u)
     response = np.zeros((n, n))
@@ -411,27 +489,48 @@ def trial_cost(episode: Episode, scales: np.ndarray) -> float:
 def predict_trial(
     episode: Episode, parameters: np.ndarray, model: ServoModel, k_env: np.ndarray
 ) -> np.ndarray:
-    """The measured [v, x, f] (t_1..t_n, (n, 3)) that `model` predicts for `episode` re-run with
-    another schedule's `parameters` (its feed-forward kept): the closed-loop replay of
-    `identify_servo`, under one identified servo, with the force corrected from the measured one
-    by the local stiffness k_env(t) for the predicted position."""
+    """The measured [v, x, f] (t_1..t_n, (..., n, 3)) that `model` predicts for `episode` re-run
+    with other schedules' `parameters` ((..., n, 3), its feed-forward kept): the closed-loop
+    replay of `identify_servo`, under one identified servo, with the force corrected from the
+    measured one by the local stiffness k_env(t) for the predicted position."""
     dt = episode.dt
     r, y, ff = episode.reference, episode.measured, episode.feedforward
-    x, v = y[0, 1], y[0, 0]
+    batch = parameters.shape[:-2]
+    x, v = np.full(batch, y[0, 1]), np.full(batch, y[0, 0])
     x_prev, v_prev = x, v
-    x_c_old, v_c_old = episode.command[0]
-    out = np.empty((len(parameters), 3))
-    for i, u in enumerate(parameters):
+    x_c_old, v_c_old = np.full(batch, episode.command[0, 0]), np.full(batch, episode.command[0, 1])
+    x_c_older, v_c_older = x_c_old, v_c_old
+    out = np.empty((*batch, parameters.shape[-2], 3))
+    for i in range(parameters.shape[-2]):
+        u = parameters[..., i, :]
         f = y[i, 2] - k_env[i] * (x - y[i, 1])
         e_v, e_x, e_f = r[i, 0] - v, r[i, 1] - x, r[i, 2] - f
-        delta = -u[0] * e_v - u[1] * e_x + u[2] * e_f + ff[i]
+        delta = -u[..., 0] * e_v - u[..., 1] * e_x + u[..., 2] * e_f + ff[i]
         s_v = e_v + delta * dt
         x_c, v_c = r[i + 1, 1] - (e_x + s_v * dt), r[i + 1, 0] - s_v
-        regressors = np.array([x, x_prev, v, v_prev, x_c, x_c_old, v_c, v_c_old])
-        x_next, v_next = model.theta_x @ regressors, model.theta_v @ regressors
+        regressors = np.stack([x, x_prev, v, v_prev, x_c, x_c_old, v_c, v_c_old, x_c_older,
+                               v_c_older], axis=-1)  # fmt: skip
+        x_next, v_next = regressors @ model.theta_x, regressors @ model.theta_v
+        x_c_older, v_c_older = x_c_old, v_c_old
         x_prev, v_prev, x, v, x_c_old, v_c_old = x, v, x_next, v_next, x_c, v_c
-        out[i] = v, x, y[i + 1, 2] - k_env[i + 1] * (x - y[i + 1, 1])
+        out[..., i, 0], out[..., i, 1] = v, x
+        out[..., i, 2] = y[i + 1, 2] - k_env[i + 1] * (x - y[i + 1, 1])
     return out
+
+
+#: How far past the positions the trials and the reference have visited (a fraction of the
+#: reference's stroke) a predicted trial may go: beyond them the environment is unknown (the
+#: binned k_env only holds its last slope, and a switch's end stop is far stiffer).
+EXTRAPOLATION_TOLERANCE = 0.005
+
+
+def known_range(trials: Sequence[Episode]) -> tuple[float, float]:
+    """The positions the trials and their reference have visited, widened by
+    EXTRAPOLATION_TOLERANCE of the reference's stroke."""
+    reference = trials[0].reference[:, 1]
+    x = np.concatenate([reference, *(e.measured[:, 1] for e in trials)])
+    slack = EXTRAPOLATION_TOLERANCE * float(np.ptp(reference))
+    return float(np.min(x)) - slack, float(np.max(x)) + slack
 
 
 def predicted_cost(
@@ -440,12 +539,22 @@ def predicted_cost(
     model: ServoModel,
     k_env: np.ndarray,
     scales: np.ndarray,
-) -> float:
-    """`trial_cost` of the trial `predict_trial` predicts (inf if the prediction blows up)."""
+    within: tuple[float, float] | None = None,
+) -> np.ndarray | float:
+    """`trial_cost` of the trial(s) `predict_trial` predicts, one per schedule in `parameters`
+    ((n, 3) gives a float); inf where the prediction blows up, or leaves the positions `within`
+    (`known_range`), where it cannot be trusted."""
     with np.errstate(over="ignore", invalid="ignore"):
-        e = episode.reference[1:] - predict_trial(episode, parameters, model, k_env)
-        cost = float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
-    return cost if np.isfinite(cost) else np.inf
+        predicted = predict_trial(episode, parameters, model, k_env)
+        e = episode.reference[1:] - predicted
+        cost = np.mean((e[..., 1] / scales[1]) ** 2, axis=-1)
+        cost = cost + np.mean((e[..., 2] / scales[2]) ** 2, axis=-1)
+    if within is not None:
+        x = predicted[..., 1]
+        inside = (np.min(x, axis=-1) >= within[0]) & (np.max(x, axis=-1) <= within[1])
+        cost = np.where(inside, cost, np.inf)
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    return float(cost) if cost.ndim == 0 else cost
 
 
 def q_filter(signal: np.ndarray, dt: float, cutoff_hz: float | None) -> np.ndarray:

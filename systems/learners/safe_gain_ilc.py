@@ -10,7 +10,7 @@ laws (ILC-MBK, CFDL-MFAC) walk this bilinear surface blindly and either stall fa
 or run a trial past it. SG-ILC instead learns the schedule in two parts, both from trial data:
 
 1. Gains, with the ceiling identified. After each trial it identifies the servo — a first-order
-   lag with 0 or 1 tick of dead time, the velocity's form and any velocity lead — in closed loop:
+   lag with 0 to 2 ticks of dead time, the velocity's form and any velocity lead — in closed loop:
    each candidate is scored by re-simulating the whole trial (the known admittance law, the
    applied schedule, the reference) under it, so data from a stiff loop cannot pass a slow servo
    off as an ideal one (lifted_model.identify_servo, over the first and the latest trials). It
@@ -27,10 +27,9 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    gain there: it never runs a second trial past a gain that did not help. Before leaving a
    running gain for the design it also predicts both (lifted_model.predicted_cost: the trial
    re-simulated under the identified servo with either schedule) and keeps the running one if
-   it is margin-safe under that servo and predicted no worse. The design picks the fastest
-   decaying loop, not the smallest tracking error; on the station the prior's first-trial gain
-   (K 3.24, B 0.35) tracks better than the identified design (K 2.6-2.9, B 1.2-1.4), and
-   swapping it in made the second trial 9 % worse in position than the first.
+   it stays stable, at ×MIN_TRACKING_MARGIN its K, for every servo the trials allow and is
+   predicted no worse: the design picks the fastest decaying loop, not the smallest tracking
+   error, and a prior's gain can track better than it.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
@@ -52,6 +51,20 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
      transients and noise (the button regressed every third trial). At Δt = 0.05 s the corner
      is at Nyquist and the filter does nothing.
    With `feedforward: false` ("parameters only") users see what the gains alone do.
+3. Tracking design (`tracking_design: true`, the parameters-only methods). The fastest-decaying
+   design of part 1 is not the best-tracking one: feedback alone leaves an error that falls
+   roughly as 1/K up to the ceiling. Once the gains have settled, the learner designs once more,
+   for tracking (tracking_design.py): the constant gain whose re-simulated trial tracks best,
+   stable for every servo the trials cannot rule out (lifted_model.identify_servos) with a
+   margin that follows the stiffness's spread between trials instead of a fixed ×1.5. It runs
+   only if predicted at least TRACKING_GAIN better than the schedule that ran, and is judged by
+   the same regression rule as any gain step.
+
+Every design, the prior's gain weighed against the identified one included, is refused if its
+re-simulated trial leaves the positions the trials and the reference have visited
+(lifted_model.known_range): there the binned stiffness only extrapolates, and a switch's end stop
+is far stiffer than its last visited slope. A trial of the schedule that is already the best
+coming out worse is its noise, and restores nothing.
 
 The first trial. Before any trial there are no data to identify from, but there is prior
 knowledge (`SgIlcConfig.prior`, a `ServoPrior`): a position-servoed arm follows its command with
@@ -81,22 +94,30 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
-    ROBUST_RADIUS,
     ServoModel,
     adapted_step_gain,
     damping_for,
     error_scales,
     feedforward_update,
-    identify_servo,
+    identify_servos,
     identify_stiffness,
+    known_range,
     predicted_cost,
     prior_servos,
     reference_stiffness,
     robust_gains,
-    spectral_radius,
     stability_ceiling,
     trial_cost,
 )
+from systems.learners.tracking_design import (
+    MIN_TRACKING_MARGIN,
+    safe_for_all,
+    tracking_gains,
+    tracking_margin,
+)
+
+#: The predicted improvement over the running schedule for which the tracking design is run.
+TRACKING_GAIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -133,6 +154,10 @@ class SgIlcConfig:
     only, 0.88-0.93× and 0.83-1.08×), less than on the station (the emulator is not real time);
     after a Table I start they stay far below the first trial.
 
+    tracking_design: after the gains settle, redesign them once for tracking (module docstring,
+    part 3); the parameters-only methods use it, the feed-forward ones leave the repeatable error
+    to the feed-forward.
+
     first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
     reaches this fraction of the first trial's counts as a regression, whatever the total cost
     did (None: only the total counts). The step targets position; a channel it does not target
@@ -156,6 +181,7 @@ class SgIlcConfig:
     feedforward_cutoff_hz: float | None = 10.0
     feedforward_force_weight: float = 0.0
     first_trial_guard: float | None = 0.9
+    tracking_design: bool = False
 
 
 @dataclass
@@ -165,6 +191,7 @@ class SgIlcMemory:
     first: Episode | None = None
     recent: list[Episode] = field(default_factory=list)
     servo: ServoModel | None = None
+    plausible: list[ServoModel] = field(default_factory=list)  # servos the trials allow
     gain_k: float = 0.0
     gain_b: float = 0.0
     designed: bool = False  # a trial has run at a gain designed from identified data
@@ -184,6 +211,7 @@ class SgIlcMemory:
     feedforward_trials: int = 0
     feedforward_dropped: bool = False
     feedforward_backed_off: bool = False
+    tracked: bool = False  # the tracking design (tracking_design.py) has been proposed
     scales: np.ndarray | None = None
     history: list[str] = field(default_factory=list)
 
@@ -232,16 +260,49 @@ def running_gain_is_no_worse(
     k_env: np.ndarray,
     running_k: float,
     running_b: float,
-    gain_margin: float,
 ) -> bool:
-    """Whether the schedule that ran is margin-safe under the identified servo (radius <= 0.98
-    at ×gain_margin its K) and predicted, by re-simulating the trial under that servo, to cost
-    no more than a new schedule's `parameters` (lifted_model.predicted_cost)."""
-    if spectral_radius(gain_margin * running_k, running_b, memory.servo) > ROBUST_RADIUS:
+    """Whether the schedule that ran stays safe for every plausible servo (radius <= 0.98 at
+    ×MIN_TRACKING_MARGIN its K, tracking_design.safe_for_all) and is predicted, by re-simulating
+    the trial under the identified servo, to cost no more than a new schedule's `parameters`
+    (lifted_model.predicted_cost) and not to leave the positions the trials and the reference
+    have visited (lifted_model.known_range), where that prediction cannot be trusted."""
+    if not safe_for_all(np.array(running_k), np.array(running_b), memory.plausible,
+                        MIN_TRACKING_MARGIN):  # fmt: skip
         return False
+    trials = [memory.first, *memory.recent] if memory.first else [episode]
     ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
-    new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales)
+    new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
+                         known_range(trials))  # fmt: skip
     return ran <= new
+
+
+def tracking_schedule(
+    episode: Episode, memory: SgIlcMemory, u0: np.ndarray, k_env: np.ndarray, running_k: float
+) -> np.ndarray | None:
+    """The tracking design's schedule (tracking_design.py) from the trials so far, or None if
+    no safe gain is predicted to track at least TRACKING_GAIN better than the one that ran."""
+    dt = episode.dt
+    trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
+    servo, plausible = identify_servos(trials)
+    margin = tracking_margin(trials, episode, episode.parameters, running_k)
+
+    def schedule_of(k_gain: float, b_gain: float) -> np.ndarray:
+        return gain_schedule(k_gain, b_gain, float(u0[2]), k_env[:-1], dt)
+
+    k_gain, b_gain, cost = tracking_gains(
+        episode, plausible, margin, k_env, memory.scales, running_k, schedule_of,
+        known_range(trials),
+    )  # fmt: skip
+    ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
+    if not cost < (1.0 - TRACKING_GAIN) * ran:
+        memory.history.append(f"tracking design (margin {margin:.3g}): no safe gain tracks better")
+        return None
+    memory.gain_k, memory.gain_b = k_gain, b_gain
+    memory.history.append(
+        f"tracking design K={k_gain:.3g}, B={b_gain:.3g} (margin {margin:.3g} over"
+        f" {len(plausible)} plausible servos): predicted cost {cost:.3g} against {ran:.3g}"
+    )
+    return schedule_of(k_gain, b_gain)
 
 
 def _near_first_trial(episode: Episode, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
@@ -275,7 +336,7 @@ def sg_ilc_update(
         memory.first = memory.first or episode
         memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
         others = (e for e in memory.recent if e is not memory.first)
-        memory.servo = identify_servo([memory.first, *others])
+        memory.servo, memory.plausible = identify_servos([memory.first, *others])
     k_env_samples = identify_stiffness(episode)
     k_env = k_env_samples[:-1]
     current_k = effective_gain(episode.parameters, k_env, dt)
@@ -283,13 +344,17 @@ def sg_ilc_update(
     # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
     # differ by their noise, so only a clear loss (a step the model got wrong) counts.
     tolerance = (
-        config.feedforward_regression_tolerance if memory.settled else config.regression_tolerance
+        config.feedforward_regression_tolerance
+        if memory.settled and config.feedforward
+        else config.regression_tolerance
     )
     if memory.feedforward_dropped and _same_schedule(schedule, memory.best_schedule):
         # Nothing is learned any more and the best schedule ran: a worse trial is its noise.
         return schedule, memory
     near_first = memory.feedforward_cost < np.inf and _near_first_trial(episode, memory, config)
-    if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and memory.best_schedule:
+    # The best schedule itself coming out worse is its noise, not a change that failed.
+    repeat = _same_schedule(schedule, memory.best_schedule)
+    if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and not repeat:
         # The last change did not help: go back to the best schedule and stop raising the gain.
         memory.gain_cap = min(memory.gain_cap, memory.best_k)
         memory.settled = True
@@ -333,7 +398,7 @@ def sg_ilc_update(
             changed
             and memory.prior_k is not None
             and running_gain_is_no_worse(
-                episode, parameters, memory, k_env_samples, running_k, running_b, config.gain_margin
+                episode, parameters, memory, k_env_samples, running_k, running_b
             )
         ):
             # The schedule that ran is margin-safe under the identified servo and predicted to
@@ -353,6 +418,11 @@ def sg_ilc_update(
             memory.gain_k, memory.gain_b = next_k, next_b
             return Schedule(parameters, schedule.feedforward), memory
 
+    if config.tracking_design and not memory.tracked:
+        memory.tracked = True
+        tracking = tracking_schedule(episode, memory, u0, k_env_samples, current_k)
+        if tracking is not None:
+            return Schedule(tracking, schedule.feedforward), memory
     if not config.feedforward or memory.feedforward_dropped:
         return schedule, memory
     if memory.feedforward_cost == np.inf:

@@ -1,0 +1,132 @@
+"""SG-ILC's identification of uncertain servos and its tracking design (parameters only)."""
+
+import numpy as np
+import pytest
+
+from station.families import load_family
+from station.iteration_runner import IterationRunner
+from station.metrics import episode_rmse
+from station.reduced_station import build_reduced_station
+from station.tasks import load_task, task_names
+from systems.learners.base import Episode
+from systems.learners.lifted_model import (
+    identify_servos,
+    identify_stiffness,
+    known_range,
+    predict_trial,
+    predicted_cost,
+    stability_ceiling,
+)
+from systems.learners.tracking_design import MIN_TRACKING_MARGIN, tracking_margin
+
+DT = 0.008
+
+
+def _trials(task_name: str, robot: str, method: str, count: int) -> list[Episode]:
+    task = load_task(task_name, robot, load_family("reduced"))
+    runner = IterationRunner(build_reduced_station(task, method, DT))
+    trials: list[Episode] = []
+    runner.run(count, on_iteration=lambda k, episode, rmse: trials.append(episode))
+    return trials
+
+
+SERVOS = [("nominal", 0, 0.05), ("dead_2_ticks", 2, 0.05 + 2 * DT)]
+
+
+@pytest.mark.parametrize(("robot", "dead_ticks", "tau_s"), SERVOS)
+def test_the_servo_and_its_dead_time_are_identified_sharply(robot, dead_ticks, tau_s):
+    """Up to two ticks of dead time, the lag refined off the grid: the ceiling the design works
+    to is the true one, and the trials leave no other servo plausible."""
+    trials = _trials("press_auto_reset", robot, "sg_ilc_prior_params_only", 2)
+    servo, plausible = identify_servos(trials)
+    assert servo.dead_time_ticks == dead_ticks
+    assert servo.equivalent_time_constant_s() == pytest.approx(tau_s, rel=0.01)
+    assert all(s.dead_time_ticks == dead_ticks for s in plausible)
+    if robot == "nominal":
+        a = np.exp(-DT / 0.05)
+        assert stability_ceiling(0.0, servo) == pytest.approx(4.0 / (1.0 - a * a), rel=0.01)
+
+
+def test_a_predicted_trial_that_leaves_the_visited_positions_is_not_trusted():
+    """Beyond the positions a trial or the reference has reached the environment is unknown (a
+    switch's end stop): a schedule predicted to go there costs inf, whatever it predicts."""
+    trials = _trials("press_estop", "nominal", "admittance", 1)
+    episode = trials[0]
+    k_env = identify_stiffness(episode)
+    scales = np.ones(3)
+    stiffer = episode.parameters * np.array([1.0, 40.0, 1.0])  # follows the reference closer
+    free = predicted_cost(episode, stiffer, _servo(trials), k_env, scales)
+    assert np.isfinite(free)
+    lo, hi = known_range(trials)
+    narrow = (lo, lo + 0.5 * (hi - lo))
+    assert predicted_cost(episode, stiffer, _servo(trials), k_env, scales, narrow) == np.inf
+    # In a batch, each schedule on its own: the trial's own schedule stays where it went.
+    batch = predicted_cost(episode, np.stack([episode.parameters, stiffer]), _servo(trials),
+                           k_env, scales, (lo, hi))  # fmt: skip
+    reach = predict_trial(episode, stiffer, _servo(trials), k_env)[:, 1]
+    assert np.isfinite(batch[0])
+    assert np.isfinite(batch[1]) == (lo <= reach.min() and reach.max() <= hi)
+
+
+def _servo(trials):
+    return identify_servos(trials)[0]
+
+
+def test_the_tracking_margin_grows_with_the_stiffness_spread_between_trials():
+    """A switch whose stiffness changes from trial to trial widens the margin by the share of
+    the loop gain the environment carries; one that does not leaves the floor."""
+    k_gain = 3.0
+
+    def margin(trials: list[Episode]) -> float:
+        parameters = trials[-1].parameters.copy()
+        # The force channel carrying half the loop gain where the switch is stiffest.
+        k_env = np.max(np.abs(identify_stiffness(trials[-1])))
+        parameters[:, 2] = 0.5 * k_gain / (DT * DT * k_env)
+        return tracking_margin(trials, trials[-1], parameters, k_gain)
+
+    steady = margin(_trials("press_auto_reset", "nominal", "admittance", 3))
+    varying = margin(_trials("press_auto_reset", "stiffness_varying_10", "admittance", 3))
+    assert steady == pytest.approx(MIN_TRACKING_MARGIN, rel=0.03)
+    assert varying > 1.03 * steady
+
+
+def _final_relative_cost(task_name: str, method: str, table_i: dict) -> float:
+    rig = build_reduced_station(load_task(task_name), method, DT)
+    result = IterationRunner(rig).run(8)
+    assert not result.diverged
+    return float(np.mean([result.rmse[s][-1] / table_i[s] for s in table_i]))
+
+
+def test_parameters_only_tracks_like_the_constant_tuned_on_the_robot():
+    """With the tracking design the learned gains alone come to the tuned constant's tracking
+    (within 10 %) and beat it where its constant gain is a compromise (the knob's varying
+    stiffness, the reset's release)."""
+    for name in task_names():
+        table_i = episode_rmse(
+            IterationRunner(build_reduced_station(load_task(name), "admittance", DT)).run_episode(0)
+        )
+        learned = _final_relative_cost(name, "sg_ilc_params_only", table_i)
+        tuned = _final_relative_cost(name, "admittance_tuned", table_i)
+        assert learned <= 1.1 * tuned, (name, learned, tuned)
+        if name in ("twist_gear_knob", "reset_estop"):
+            assert learned < 0.9 * tuned, (name, learned, tuned)
+
+
+@pytest.mark.parametrize(
+    ("robot", "task_name"), [("lag_250ms", "press_estop"), ("lag_10ms", "press_auto_reset")]
+)
+def test_a_prior_start_keeps_its_gain_until_a_design_is_predicted_safely_better(robot, task_name):
+    """The design from one trial would take the e-stop past the positions seen (into its stiff
+    end: force 2x the first trial) on the slow servo, and lower the gain on the fast one: the
+    prior's gain is kept, and the tracking design then improves on it."""
+    task = load_task(task_name, robot, load_family("reduced"))
+    rig = build_reduced_station(task, "sg_ilc_prior_params_only", DT)
+    runner = IterationRunner(rig)
+    result = runner.run(6)
+    position, force = (np.array(result.rmse[s]) for s in ("position", "force"))
+    assert np.max(position / position[0]) <= 1.01
+    assert np.max(force / force[0]) <= 1.06  # the repeated first schedule's noise
+    assert position[-1] < 0.5 * position[0]
+    history = rig.learner.memory(runner.learner_context).history
+    assert any(event.startswith("kept the running gain") for event in history)
+    assert any(event.startswith("tracking design K=") for event in history)
