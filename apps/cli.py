@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
+import shutil
 import signal
 import sys
 import tempfile
@@ -45,6 +46,34 @@ def require_writable_dir(parser: argparse.ArgumentParser, flag: str, directory: 
         for made in missing:  # deepest first; the app makes them again when it writes
             if made.is_dir():
                 made.rmdir()
+
+
+#: Files that mark a directory as one of our runs' (a run, a reproduction, a robustness study).
+RUN_MARKERS = ("summary.json", "robustness.json", "checkpoint.pkl", "table.md")
+
+
+def check_out_is_free(
+    parser: argparse.ArgumentParser, flag: str, out: Path, overwrite: bool
+) -> None:
+    """Refuse an output directory that holds anything unless `overwrite`, and with it one that
+    is not a run's (it will be cleared completely: never a directory of the user's own)."""
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        parser.error(f"{flag}: {out} is not empty; --overwrite clears it first (a run's only)")
+    if not any((out / marker).exists() for marker in RUN_MARKERS):
+        parser.error(
+            f"{flag}: {out} holds no run (none of {', '.join(RUN_MARKERS)}); --overwrite clears"
+            " only a run's directory"
+        )
+
+
+def clear_out(out: Path, overwrite: bool) -> None:
+    """Empty a run directory that `check_out_is_free` accepted for --overwrite; called once every
+    input has been checked, so that a refused run loses nothing."""
+    if overwrite and out.is_dir():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def positive_float(text: str) -> float:

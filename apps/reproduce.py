@@ -36,6 +36,8 @@ from apps.cli import (
     FAULT_EXIT,
     INTERRUPTED_EXIT,
     Parser,
+    check_out_is_free,
+    clear_out,
     positive_float,
     positive_int,
     require_writable_dir,
@@ -62,7 +64,7 @@ from station.report import (
     write_tables,
 )
 from station.robustness import robustness_rows, write_robustness
-from station.tasks import Task, TaskError, load_task, task_names
+from station.tasks import Task, TaskError, load_task, task_names, trial_ticks
 from systems.learners.registry import ALL_METHODS, METHODS, TUNED_METHODS
 
 PROG = "reproduce"
@@ -93,6 +95,9 @@ def parse_args(argv: list[str] | None = None):
     )
     parser.add_argument("--workers", type=positive_int, default=None)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="clear a run already in --out (else refused)"
+    )
     args = parser.parse_args(argv)
     # On the station only the admittance is tuned (apps.tune_baselines --fidelity station).
     accepted = ALL_METHODS if args.fidelity == REDUCED else [*METHODS, "admittance_tuned"]
@@ -112,6 +117,7 @@ def parse_args(argv: list[str] | None = None):
         parser.error(f"--references: {args.references} is not a directory")
     if args.hardware and args.fidelity != STATION:
         parser.error("--hardware: only with --fidelity station (the reduced model is a model)")
+    check_out_is_free(parser, "--out", args.out, args.overwrite)
     require_writable_dir(parser, "--out", args.out)
     return args
 
@@ -157,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     robots = args.presets or (family.robots if family else [args.preset])
     reduced_robots = robots if args.fidelity == REDUCED else [args.preset]
     loaded = [load_task(name, robot, family) for robot in reduced_robots for name in args.tasks]
+    if args.fidelity == REDUCED:  # the station's trial is its reference's, checked below
+        for task in loaded:
+            trial_ticks(task.duration_s, args.control_period, f"--control-period ({task.name})")
     jobs = _jobs(args, loaded, family)
     if args.fidelity == STATION:
         # A bad scenario, override or missing reference fails here, before any worker starts.
@@ -168,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             job.tuned = tuned_baseline(
                 job.resolved or load_task(job.task), job.method, job.control_period_s, robot
             )
+    clear_out(args.out, args.overwrite)
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start

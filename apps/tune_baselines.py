@@ -37,7 +37,7 @@ from station.baselines import (
     tuned_baseline,
 )
 from station.families import load_family
-from station.tasks import Task, TaskError, load_task, task_names
+from station.tasks import Task, TaskError, load_task, task_names, trial_ticks
 from station.tuning import (
     reduced_admittance_cost,
     station_admittance_cost,
@@ -129,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
                         " scenario (--fidelity station)")  # fmt: skip
     robots = args.presets or (family.robots if family else [None])
     tasks = [load_task(t, p, family) for t in args.tasks for p in robots]
+    for task in tasks:
+        for dt in args.control_period:
+            trial_ticks(task.duration_s, dt, f"--control-period ({task.name})")
     cells = {
         m: [Cell(t, dt, m, args.iterations, STATION_ROBOT if station else t.preset_name)
             for t in tasks for dt in args.control_period

@@ -36,7 +36,7 @@ from station.reduced_station import ReducedRig, build_reduced_station
 from station.reference_recording import check_reference
 from station.scenario import Scenario, apply_overrides, load_scenario, scenario_path
 from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
-from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task
+from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task, trial_ticks
 from systems.learners.base import Episode
 from systems.learners.registry import TUNED_METHODS, TunedBaseline
 
@@ -150,7 +150,9 @@ def load_job_reference(job: Job, scenario: Scenario) -> np.ndarray:
     (station/reference_recording.py)."""
     path = job_reference_path(job)
     table = load_station_reference(job.task, path)
-    check_reference(path, scenario, str(scenario_path(job.scenario or job.task)))
+    source = str(scenario_path(job.scenario or job.task))
+    check_reference(path, scenario, source)
+    trial_ticks(float(table[-1, 0]), scenario.control_period_s, f"{source}: control_period_s")
     return table
 
 
@@ -289,12 +291,18 @@ def _drain(queue, bar: tqdm) -> None:
         bar.update(queue.get())
 
 
+def worker_count(requested: int | None, jobs: int) -> int:
+    """Processes for `jobs` jobs: as requested (default: as many as the jobs), at most one per
+    job and per core: more only cost memory (each holds a Drake station)."""
+    return max(1, min(requested or jobs, jobs, os.cpu_count() or 1))
+
+
 def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: bool = True):
     """Run every job; returns the JobResults in the order of `jobs` (on the hardware, only up to
     the first job a fault stopped). A Ctrl-C returns the jobs finished before it (in the order
     of `jobs`), for the caller to keep: on the robot they are its time, in the worker pool its
     minutes; with nothing finished it propagates."""
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    workers = worker_count(workers, len(jobs))
     hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
     if hardware_jobs:
         workers = 1  # one robot: its jobs run one after the other, in this process

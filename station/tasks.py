@@ -35,6 +35,36 @@ if TYPE_CHECKING:
 TASKS_DIR = Path(__file__).resolve().parent.parent / "models" / "tasks"
 AXIS_KINDS = ("translation", "rotation")
 MAX_DEAD_TIME_TICKS = 10
+#: Ticks a trial must have for a control period to make sense (the learners identify a servo and
+#: a stiffness profile from one trial) and may have (the lifted models are ticks x ticks).
+MIN_TRIAL_TICKS = 10
+MAX_TRIAL_TICKS = 5000
+
+
+def trial_ticks(duration_s: float, dt: float, where: str) -> int:
+    """The control ticks of a trial of `duration_s` at period `dt`; TaskError naming `where` (the
+    flag or field that set dt) unless dt is finite, divides the duration and leaves between
+    MIN_TRIAL_TICKS and MAX_TRIAL_TICKS ticks."""
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise TaskError(f"{where}: got {dt}, accepted a finite number > 0 (s)")
+    n = int(round(duration_s / dt))
+    if n < MIN_TRIAL_TICKS:
+        raise TaskError(
+            f"{where}: got {dt:g} s, {n} ticks of the {duration_s:g} s trial; accepted at most"
+            f" {duration_s / MIN_TRIAL_TICKS:g} s ({MIN_TRIAL_TICKS} ticks or more)"
+        )
+    if n > MAX_TRIAL_TICKS:
+        raise TaskError(
+            f"{where}: got {dt:g} s, {n} ticks of the {duration_s:g} s trial; accepted at least"
+            f" {duration_s / MAX_TRIAL_TICKS:g} s (at most {MAX_TRIAL_TICKS} ticks: the learners'"
+            " lifted models grow as the ticks squared)"
+        )
+    if not math.isclose(n * dt, duration_s, rel_tol=1e-6):
+        raise TaskError(
+            f"{where}: got {dt:g} s, which does not divide the {duration_s:g} s trial; accepted a"
+            f" period that does, e.g. {duration_s / n:g} s ({n} ticks)"
+        )
+    return n
 
 
 class TaskError(ValueError):
