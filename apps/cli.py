@@ -69,11 +69,11 @@ def check_out_is_free(
 
 
 def clear_out(out: Path, overwrite: bool) -> None:
-    """Empty a run directory that `check_out_is_free` accepted for --overwrite; called once every
-    input has been checked, so that a refused run loses nothing."""
+    """Remove a run directory that `check_out_is_free` accepted for --overwrite (the run makes it
+    again as it writes); called once every input has been checked, so that a refused run loses
+    nothing."""
     if overwrite and out.is_dir():
         shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
 
 
 def positive_float(text: str) -> float:

@@ -3,7 +3,7 @@
     python -m apps.reproduce --fidelity reduced|station --iterations 750 --out DIR \
         [--tasks TASK|FILE ...] [--methods ...] [--control-period 0.05|0.008] \
         [--preset paper | --presets A B ... | --family reduced] \
-        [--override YAML] [--references DIR]
+        [--override YAML] [--references DIR] [--workers N] [--overwrite]
 
 Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in README.md; with
 the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration). A task is a shipped
@@ -22,7 +22,10 @@ overridden scenarios with apps.record_reference: a reference recorded for anothe
 refused); --preset (reduced only) selects the reduced model's error sources. --hardware
 (station only) runs every job on the scenarios' UR5 (`hardware_interface`), one after the other;
 a job that faults stops there (its arm stays stopped) and the reproduction ends with exit status
-3 after writing what it has.
+3 after writing what it has. A DIR that is not empty is refused; --overwrite clears it first (only
+a run's directory: one holding a summary.json, robustness.json, table.md or checkpoint.pkl). The
+control period must divide each task's trial into 10 to 5000 ticks; --workers is capped at the
+jobs and the cores.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from station.experiment import (
     REDUCED,
     STATION,
     Job,
+    check_hardware_jobs,
     job_scenario,
     load_job_reference,
     run_grid,
@@ -177,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             job.tuned = tuned_baseline(
                 job.resolved or load_task(job.task), job.method, job.control_period_s, robot
             )
+    check_hardware_jobs(jobs)  # every refusal before --overwrite clears anything
     clear_out(args.out, args.overwrite)
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)

@@ -291,6 +291,15 @@ def _drain(queue, bar: tqdm) -> None:
         bar.update(queue.get())
 
 
+def check_hardware_jobs(jobs: Sequence[Job]) -> list[Job]:
+    """The jobs that run on the robot (one robot: they run one after the other, in this
+    process); TaskError now if one's switch needs an operator that is not there."""
+    hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
+    for job in hardware_jobs:
+        operator_for(job.task)
+    return hardware_jobs
+
+
 def worker_count(requested: int | None, jobs: int) -> int:
     """Processes for `jobs` jobs: as requested (default: as many as the jobs), at most one per
     job and per core: more only cost memory (each holds a Drake station)."""
@@ -302,12 +311,7 @@ def run_grid(jobs: Sequence[Job], workers: int | None = None, show_progress: boo
     the first job a fault stopped). A Ctrl-C returns the jobs finished before it (in the order
     of `jobs`), for the caller to keep: on the robot they are its time, in the worker pool its
     minutes; with nothing finished it propagates."""
-    workers = worker_count(workers, len(jobs))
-    hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
-    if hardware_jobs:
-        workers = 1  # one robot: its jobs run one after the other, in this process
-        for job in hardware_jobs:
-            operator_for(job.task)  # no operator for a switch that must be put back: refused now
+    workers = 1 if check_hardware_jobs(jobs) else worker_count(workers, len(jobs))
     total = sum(job.iterations for job in jobs)
     bar = tqdm(total=total, unit="it", disable=not show_progress, desc="learning", leave=False)
     if workers <= 1:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from station.experiment import STATION, Job, run_job
 from station.iteration_runner import IterationRunner
 from station.metrics import episode_rmse
 from station.scenario import (
@@ -457,3 +458,15 @@ def test_every_episode_starts_from_the_same_state() -> None:
     assert state.Eval(context)[ESTOP_LATCHED] == 1  # ...latched again for the next one
     after = rig.learner.snapshot(runner.learner_context)
     np.testing.assert_array_equal(learned[0].parameters, after[0].parameters)
+
+
+@pytest.mark.parametrize("task", ["reset_estop", "twist_gear_knob"])
+def test_the_prior_start_keeps_its_gain_on_the_station_rather_than_a_worse_design(task) -> None:
+    """On the station the trials leave many servos plausible (it is not a first-order lag); the
+    prior's gain, which ran, is kept when the identified servo says it is not near its ceiling
+    and the design is predicted no better, so no trial is worse than the first."""
+    result = run_job(Job(task, "sg_ilc_prior", 4, 0.008, fidelity=STATION))
+    assert not result.diverged
+    for signal, values in result.rmse.items():
+        assert max(values) <= 1.05 * values[0], (signal, values)
+    assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]

@@ -27,9 +27,9 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    gain there: it never runs a second trial past a gain that did not help. Before leaving a
    running gain for the design it also predicts both (lifted_model.predicted_cost: the trial
    re-simulated under the identified servo with either schedule) and keeps the running one if
-   it stays stable, at ×MIN_TRACKING_MARGIN its K, for every servo the trials allow and is
-   predicted no worse: the design picks the fastest decaying loop, not the smallest tracking
-   error, and a prior's gain can track better than it.
+   it stays stable, at ×MIN_TRACKING_MARGIN its K, under that servo and is predicted no worse:
+   the design picks the fastest decaying loop, not the smallest tracking error, and a prior's
+   gain can track better than it.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
@@ -261,12 +261,15 @@ def running_gain_is_no_worse(
     running_k: float,
     running_b: float,
 ) -> bool:
-    """Whether the schedule that ran stays safe for every plausible servo (radius <= 0.98 at
+    """Whether the schedule that ran stays safe under the identified servo (radius <= 0.98 at
     ×MIN_TRACKING_MARGIN its K, tracking_design.safe_for_all) and is predicted, by re-simulating
-    the trial under the identified servo, to cost no more than a new schedule's `parameters`
-    (lifted_model.predicted_cost) and not to leave the positions the trials and the reference
-    have visited (lifted_model.known_range), where that prediction cannot be trusted."""
-    if not safe_for_all(np.array(running_k), np.array(running_b), memory.plausible,
+    the trial under that servo, to cost no more than a new schedule's `parameters`
+    (lifted_model.predicted_cost), which must not leave the positions the trials and the
+    reference have visited (lifted_model.known_range), where that prediction cannot be trusted.
+    The schedule that ran has shown what it does on the robot, so the identified servo is asked
+    only whether it is near its ceiling; a new design, not yet run, must hold for every servo the
+    trials allow (tracking_design)."""
+    if not safe_for_all(np.array(running_k), np.array(running_b), [memory.servo],
                         MIN_TRACKING_MARGIN):  # fmt: skip
         return False
     trials = [memory.first, *memory.recent] if memory.first else [episode]
