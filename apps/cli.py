@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
+import os
 import shutil
 import signal
 import sys
@@ -11,6 +12,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from station.hardware.bounded_call import abandoned_calls
 from station.hardware.config import HardwareConfigError
 from station.hardware.interface import HardwareConnectionError
 from station.scenario import scenario_path
@@ -118,4 +120,10 @@ def run_main(prog: str, main: Callable[[], int]) -> None:
     except KeyboardInterrupt:
         sys.stderr.write(f"{prog}: interrupted\n")
         code = INTERRUPTED_EXIT
+    if abandoned_calls():
+        # A stop abandoned a ur_rtde call that never returned; the interpreter's exit would wait
+        # for it (ur_rtde's destructors). Everything is written: end now, with the run's code.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     raise SystemExit(code)

@@ -22,7 +22,11 @@ records a fitting one.
 scenario's `hardware_interface` (a dry run: start `python -m apps.emulate_ur --scenario FILE`
 first). A fault stops the arm and ends the run: the faulted iteration is not learned from, the
 learner's state from before it stays in DIR/checkpoint.pkl, its signals go to
-DIR/aborted_<k>.npz, the message is printed and the exit status is 3.
+DIR/aborted_<k>.npz, DIR/stop.json records what each call of the stop sequence did (each is
+bounded: the stop ends within 2 s of the fault), the message is printed and the exit status is 3.
+On the robot the run goes on in a child process (apps/supervisor.py): if ur_rtde kills it, the
+supervisor records the cause in DIR/client_fault.json, beside the checkpoint written before each
+iteration, and exits 3 too.
 """
 
 from __future__ import annotations
@@ -31,9 +35,10 @@ import sys
 from pathlib import Path
 
 from apps.cli import FAULT_EXIT, Parser, positive_int, require_writable_dir, run_main
+from apps.supervisor import is_supervised, supervise
 from station.checkpoint import CHECKPOINT
 from station.scenario import load_scenario
-from station.task_run import TaskRunSettings, rmse_table, run_task
+from station.task_run import TaskRunSettings, prepare_run, rmse_table, run_task
 from systems.learners.registry import METHODS
 
 PROG = "run_task"
@@ -90,12 +95,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     # A bad file or override fails here, before anything is built.
     scenario = load_scenario(args.scenario or args.out / "scenario.yaml", args.override)
-    meshcat = None
-    if args.meshcat:
-        from pydrake.geometry import StartMeshcat
-
-        meshcat = StartMeshcat()
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
     settings = TaskRunSettings(
         scenario=args.scenario,
         method=args.method or scenario.learner,
@@ -108,7 +107,18 @@ def main(argv: list[str] | None = None) -> int:
         resume=args.resume is not None,
         reference=str(args.reference) if args.reference else "",
     )
-    outcome = run_task(settings, meshcat)
+    prepared = prepare_run(settings)  # every refusal here, in this process
+    if prepared.scenario.hardware and not is_supervised():
+        # On the robot the run goes on in a child, so that even its death is recorded.
+        argv = sys.argv[1:] if argv is None else argv
+        return supervise([sys.executable, "-m", "apps.run_task", *argv], args.out, PROG)
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    outcome = run_task(prepared, meshcat)
     print(rmse_table(outcome))
     for note in outcome.notes:
         print(note)

@@ -15,9 +15,13 @@ checkpoint whole):
                       digest before the first
     aborted_<k>.npz   the logged signals of each aborted iteration (1-based k)
 
-A hardware run also leaves `hardware_ticks.npz` when it ends: the driver's per-tick log
-(station/hardware/interface.py, TICK_LOG_COLUMNS) and `stopped_at`, the perf_counter() time its
-stop sequence began (the ticks' `host_time` clock; NaN if it never stopped).
+A new run is checkpointed once before its first iteration too, so that a process that dies in
+it leaves a run to resume. A hardware run also leaves `hardware_ticks.npz` when it ends: the
+driver's per-tick log (station/hardware/interface.py, TICK_LOG_COLUMNS) and `stopped_at`, the
+perf_counter() time its stop sequence began (the ticks' `host_time` clock; NaN if it never
+stopped); and `stop.json`: the stop's reason, what each call of the stop sequence did, how long
+it took and whether a call had to be abandoned. If the client process itself dies, its
+supervisor writes `client_fault.json` (apps/supervisor.py).
 checkpoint.pkl is a pickle: load only run directories you made yourself.
 """
 
@@ -42,6 +46,9 @@ from systems.learners.base import Episode, Schedule
 CHECKPOINT = "checkpoint.pkl"
 CHECKPOINT_JSON = "checkpoint.json"
 HARDWARE_TICKS = "hardware_ticks.npz"
+STOP_RECORD = "stop.json"
+#: Written by the supervising process (apps/supervisor.py) when the client itself died.
+CLIENT_FAULT = "client_fault.json"
 
 
 @dataclass
@@ -138,8 +145,9 @@ def clear_run_files(directory: Path) -> None:
     """Remove a previous run's checkpoint, aborted episodes and tick log from `directory` (a run
     started afresh there must not leave the old one's behind to be mistaken for its own)."""
     directory = Path(directory)
-    for path in [directory / CHECKPOINT, directory / CHECKPOINT_JSON,
-                 directory / HARDWARE_TICKS, *directory.glob("aborted_*.npz")]:  # fmt: skip
+    for path in [directory / CHECKPOINT, directory / CHECKPOINT_JSON, directory / HARDWARE_TICKS,
+                 directory / STOP_RECORD, directory / CLIENT_FAULT,
+                 *directory.glob("aborted_*.npz")]:  # fmt: skip
         path.unlink(missing_ok=True)
 
 
@@ -179,15 +187,14 @@ class CheckpointWriter:
     def attach(self, runner: IterationRunner) -> None:
         self._runner = runner
         if not self._initial:
+            # A new run: checkpointed before its first iteration, so that whatever ends the
+            # process during it (on the robot: a crash inside ur_rtde) leaves a run to resume.
             self._initial = state_digest(runner.rig.learner.snapshot(runner.learner_context))
+            self._write(runner.rig.learner.snapshot(runner.learner_context))
 
-    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
+    def _write(self, state: tuple[Schedule, object]) -> None:
         runner = self._runner
         assert runner is not None, "attach() first"
-        if episode.aborted:
-            save_episode(self.directory / f"aborted_{k + 1}.npz", episode)
-        state = runner.rig.learner.snapshot(runner.learner_context)
-        self._digests.append(state_digest(state))
         checkpoint = Checkpoint(
             method=self._method,
             iterations=self._iterations,
@@ -200,9 +207,25 @@ class CheckpointWriter:
         )
         write_checkpoint(self.directory, checkpoint)
 
+    def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
+        runner = self._runner
+        assert runner is not None, "attach() first"
+        if episode.aborted:
+            save_episode(self.directory / f"aborted_{k + 1}.npz", episode)
+        state = runner.rig.learner.snapshot(runner.learner_context)
+        self._digests.append(state_digest(state))
+        self._write(state)
+
     def finish(self, result: RunResult) -> None:
         rig = self._runner.rig if self._runner is not None else None
         if isinstance(rig, HardwareRig):
             driver = rig.interface.driver
             np.savez(self.directory / HARDWARE_TICKS, stopped_at=driver.stopped_at,
                      **driver.tick_log())  # fmt: skip
+            record = {
+                "reason": driver.stop_reason,
+                "events": [[name, str(what)] for name, what in driver.stop_events],
+                "duration_s": driver.stop_duration_s,
+                "abandoned_calls": driver.stop_abandoned,
+            }
+            _replace_atomically(self.directory / STOP_RECORD, json.dumps(record, indent=1).encode())

@@ -1,7 +1,8 @@
 """One learning run on the simulated station, written to a run directory (apps/run_task.py).
 
-`run_task(settings)` runs N iterations of one method on one scenario with the IterationRunner
-(through experiment.run_job, fidelity "station") and writes into the run directory:
+`run_task(prepare_run(settings))` runs N iterations of one method on one scenario with the
+IterationRunner (through experiment.run_job, fidelity "station") and writes into the run
+directory:
 
     scenario.yaml        the resolved scenario (file + overrides)
     reference.csv        the station reference the run tracks (the task's shipped one or
@@ -34,7 +35,13 @@ from pathlib import Path
 from pydrake.geometry import Meshcat
 from tqdm import tqdm
 
-from station.checkpoint import CHECKPOINT, CheckpointWriter, clear_run_files, load_checkpoint
+from station.checkpoint import (
+    CHECKPOINT,
+    Checkpoint,
+    CheckpointWriter,
+    clear_run_files,
+    load_checkpoint,
+)
 from station.episode_recording import (
     MeshcatLabel,
     MeshcatReplays,
@@ -68,7 +75,7 @@ from station.report import (
     summarise,
     write_metrics_csv,
 )
-from station.scenario import dump_scenario, load_scenario
+from station.scenario import Scenario, dump_scenario, load_scenario
 from station.tasks import TaskError, load_task
 from systems.learners.base import Episode
 
@@ -157,13 +164,22 @@ class _RunProgress:
         self._bar.close()
 
 
-def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskRunOutcome:
-    """Run and write the run directory (module docstring); `meshcat`: a live viewer, if any.
+@dataclass
+class PreparedRun:
+    """A run whose inputs have all been checked (`prepare_run`), not yet started."""
 
-    Raises TaskError (one line, naming the file and field) for a bad scenario or reference.
-    With `settings.resume` the run in `settings.out` goes on from its checkpoint to
-    `settings.iterations` in all, with the scenario and method it was started with.
-    """
+    settings: TaskRunSettings
+    scenario: Scenario
+    job: Job
+    resume: Checkpoint | None
+
+
+def prepare_run(settings: TaskRunSettings) -> PreparedRun:
+    """Check everything a run needs before its directory is touched: the scenario, the reference
+    it was recorded with, and on the robot the operator and that the robot answers. Raises
+    TaskError (one line, naming the file and field). With `settings.resume` the run in
+    `settings.out` goes on from its checkpoint, with the scenario and method it was started
+    with."""
     out = settings.out
     resume = load_checkpoint(out) if settings.resume else None
     if resume is not None:
@@ -191,7 +207,6 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
     scenario = job_scenario(job)
     # A reference recorded for another scenario fails here, before the run directory is made.
     load_job_reference(job, scenario)
-    task = load_task(scenario.task)
     if scenario.hardware:
         # No operator for a switch that must be put back, or an unreachable robot, fails here,
         # before the run directory is made.
@@ -202,6 +217,16 @@ def run_task(settings: TaskRunSettings, meshcat: Meshcat | None = None) -> TaskR
                             hardware.connect_timeout_s)  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{settings.scenario}: hardware_interface.{error}") from None
+    return PreparedRun(settings, scenario, job, resume)
+
+
+def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOutcome:
+    """Run and write the run directory (module docstring); `meshcat`: a live viewer, if any.
+    With a resume, the run goes on to `settings.iterations` in all."""
+    settings, scenario, job, resume = (prepared.settings, prepared.scenario, prepared.job,
+                                       prepared.resume)  # fmt: skip
+    out = settings.out
+    task = load_task(scenario.task)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {"scenario": out / "scenario.yaml"}
     if resume is None:

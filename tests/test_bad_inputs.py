@@ -149,3 +149,29 @@ def test_workers_are_capped_at_the_jobs_and_the_cores():
     assert worker_count(100, 4) <= 4
     assert worker_count(100, 1) == 1
     assert worker_count(None, 3) >= 1
+
+
+def test_a_client_killed_inside_ur_rtde_is_recorded_by_its_supervisor(tmp_path, capsys):
+    """The child dies of SIGABRT (as ur_rtde's mutex assertion kills it) after its checkpoint of
+    iteration 1: one line naming the signal and the iteration, exit 3, the record written and
+    the checkpoint left as it was (the run resumes from it)."""
+    import sys
+
+    from apps.supervisor import supervise
+    from station.checkpoint import CHECKPOINT_JSON, CLIENT_FAULT
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / CHECKPOINT_JSON).write_text(json.dumps({"iterations_completed": 1}))
+    die = "import os, signal; os.kill(os.getpid(), signal.SIGABRT)"
+    code = supervise([sys.executable, "-c", die], out, "run_task")
+    err = capsys.readouterr().err
+    assert code == 3
+    assert err.count("\n") == 1 and "SIGABRT" in err and "iteration 2" in err, err
+    record = json.loads((out / CLIENT_FAULT).read_text())
+    assert record["signal"] == "SIGABRT" and record["iteration"] == 2
+    assert json.loads((out / CHECKPOINT_JSON).read_text()) == {"iterations_completed": 1}
+    # A child that ends on its own is passed through, and nothing is recorded.
+    (out / CLIENT_FAULT).unlink()
+    assert supervise([sys.executable, "-c", "raise SystemExit(3)"], out, "run_task") == 3
+    assert not (out / CLIENT_FAULT).exists()

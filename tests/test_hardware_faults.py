@@ -86,11 +86,14 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
                 pytest.fail(f"run_task hung with {fault}\n{log_text}")
         log.unlink(missing_ok=True)
         # ur_rtde 1.6.5 itself sometimes dies of SIGSEGV in its reconnect thread after a link
-        # loss (tests/test_hardware_interface.py), and a stop before the fault is injected is
+        # loss (tests/test_hardware_interface.py; the supervisor records it, tested in
+        # tests/test_bad_inputs.py), and a stop before the fault is injected is
         # the machine falling behind (seen with both cores kept busy: frozen RTDE data, or the
         # emulator's 100 ms watchdog expiring, while the client was starved). Neither says
         # anything about our code, so once more, into a fresh directory.
-        if (done.returncode >= 0 and not harness.stopped_before_fault(kind, log_text)) or attempt:
+        crash = out / "client_fault.json"  # recorded by run_task's supervisor
+        died = crash.is_file() and json.loads(crash.read_text())["iteration"] is not None
+        if (not died and not harness.stopped_before_fault(kind, log_text)) or attempt:
             break
         shutil.rmtree(out, ignore_errors=True)
     return done, log_text
@@ -104,7 +107,9 @@ def test_fault_stops_the_run_within_a_period_and_nothing_is_learned(
     done, log_text = run_with_fault(kind, out)
     context = f"{kind}: exit {done.returncode}\n{done.stderr[-3000:]}\n{log_text[-2000:]}"
     assert done.returncode == 3, context
-    message = done.stderr.strip().splitlines()[-1]
+    # The run's own line (its supervisor may add a note after it: apps/supervisor.py).
+    lines = [line for line in done.stderr.splitlines() if line.startswith("run_task: ")]
+    message = next((line for line in lines if not line.startswith("run_task: note:")), "")
     assert message.startswith("run_task: stopped at iteration 2: "), context
     assert FAULTS[kind][1] in message, context
     assert "Traceback" not in done.stderr, context

@@ -29,6 +29,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from station.hardware import bounded_call
 from station.hardware import ft_drivers as ft
 from station.hardware import interface as hi
 from station.hardware.config import (
@@ -353,7 +354,13 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     assert result["detected_period"] == pytest.approx(dt, rel=0.01)
     assert f"servoJ packages received: {result['servoj_count']}," in summary
     # The stop sequence ran at close().
-    assert [e[0] for e in result["stop_events"]] == ["servoStop", "stopScript", "disconnect"]
+    assert [e[0] for e in result["stop_events"]] == [
+        "servoStop",
+        "stopScript",
+        "disconnect control",
+        "disconnect receive",
+        "ft close",
+    ]
     assert result["stop_events"][0][1] == "True" and result["stop_reason"] == "shutdown"
 
 
@@ -392,9 +399,18 @@ def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control
     assert name in result["stop_reason"]
     steps = [e[0] for e in result["stop_events"]]
     if control_up:
-        assert steps == ["servoStop", "stopScript", "disconnect"]
+        assert steps == [
+            "servoStop",
+            "stopScript",
+            "disconnect control",
+            "disconnect receive",
+            "ft close",
+        ]
     else:
-        assert steps == ["servoStop", "disconnect"] and "skipped" in result["stop_events"][0][1]
+        assert (
+            steps == ["servoStop", "disconnect control", "disconnect receive", "ft close"]
+            and "skipped" in result["stop_events"][0][1]
+        )
     # ur_rtde's own disconnects take ~0.5 s each, and after a link loss its reconnect thread
     # can hold them up to ~3 s (seen in a clean-clone CI run).
     assert result["stop_duration_s"] < (2.0 if control_up else 5.0)
@@ -407,7 +423,13 @@ def test_force_spike_trips_the_embedded_supervisor_which_stops_the_arm() -> None
     result = run_fault_client("ft_spike@0.5:0.1")
     assert "force limit" in result["message"]
     assert result["stop_reason"] == "safety supervisor tripped"
-    assert [e[0] for e in result["stop_events"]] == ["servoStop", "stopScript", "disconnect"]
+    assert [e[0] for e in result["stop_events"]] == [
+        "servoStop",
+        "stopScript",
+        "disconnect control",
+        "disconnect receive",
+        "ft close",
+    ]
     assert result["stop_events"][0][1] == "True"  # the controller was still running: accepted
 
 
@@ -879,7 +901,12 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     assert driver.stopped and driver.stop_reason == "station.status: link lost (End of file)"
     assert rig.output("station.status")[ss.LINK_LOST] == 1.0
     # With the link down, servoStop/stopScript are skipped (they would block), then disconnect.
-    assert [e[0] for e in driver.stop_events] == ["servoStop", "disconnect"]
+    assert [e[0] for e in driver.stop_events] == [
+        "servoStop",
+        "disconnect control",
+        "disconnect receive",
+        "ft close",
+    ]
 
 
 def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
@@ -892,7 +919,12 @@ def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
     rig.tick(1)
     driver = rig.interface.driver
     assert driver.stopped and "link lost" in driver.stop_reason
-    assert [e[0] for e in driver.stop_events] == ["servoStop", "disconnect"]
+    assert [e[0] for e in driver.stop_events] == [
+        "servoStop",
+        "disconnect control",
+        "disconnect receive",
+        "ft close",
+    ]
     assert "skipped" in str(driver.stop_events[0][1])
     assert "servoStop" not in rig.control.names()
 
@@ -1362,9 +1394,12 @@ def test_rtde_stream_pacing_reads_every_package_once_on_the_controllers_clock(
     assert np.all(gaps[skipped] > (steps[skipped] - 0.5) * dt), (steps[skipped], gaps[skipped])
     assert np.mean(steps == 1.0) > 0.9, steps
     assert np.all(log["servoj_sent"] > 0.5) and np.all(log["status_bits"] == 0)
-    # The ticks follow the controller's slower clock: 0.5 % longer than the host's period.
-    per_package = (log["wait_end"][-1] - log["wait_end"][0]) / (steps.sum())
-    assert per_package == pytest.approx(dt / (1.0 - 5e-3), rel=1.5e-3)
+    # The ticks follow the controller's slower clock: 0.5 % longer than the host's period. The
+    # slope of the wake-ups over the packages read (a fit, so one late wake-up at either end
+    # does not decide it), within half the effect: host-clock pacing would be 0.5 % off.
+    packages = np.concatenate([[0.0], np.cumsum(steps)])
+    per_package = np.polyfit(packages, log["wait_end"], 1)[0]
+    assert per_package == pytest.approx(dt / (1.0 - 5e-3), rel=2.5e-3)
 
 
 def test_rtde_stream_pacing_waits_a_period_and_a_half_at_most_then_the_stale_check_stops() -> None:
@@ -1383,3 +1418,55 @@ def test_rtde_stream_pacing_waits_a_period_and_a_half_at_most_then_the_stale_che
     assert np.all(waits > hi.STREAM_WAIT_PERIODS * dt - 1e-4), waits
     assert rig.interface.driver.stopped
     assert "RTDE data stale" in rig.interface.driver.stop_reason
+
+
+class _BlockingControl(FakeControl):
+    """servoStop never returns (a dying link), or fails inside ur_rtde."""
+
+    def __init__(self, receive: FakeReceive, how: str) -> None:
+        super().__init__(receive)
+        self.how = how
+        self.release = threading.Event()
+
+    def servoStop(self, a):  # noqa: N802
+        self.calls.append(("servoStop", a))
+        if self.how == "raise":
+            raise RuntimeError("End of file")
+        self.release.wait(30.0)
+        return True
+
+    def disconnect(self):
+        self._call("disconnect")
+        if self.how == "hang":
+            self.release.wait(30.0)
+
+
+@pytest.mark.parametrize("how", ["hang", "raise"])
+def test_a_stop_call_that_blocks_or_dies_is_abandoned_within_the_bound(how, monkeypatch) -> None:
+    """The stop ends within STOP_BOUND_S whatever ur_rtde does; the record says which call
+    failed or was abandoned, and the sockets are still closed."""
+    # This process's record of abandoned calls, for this test only (apps end by os._exit
+    # after one).
+    monkeypatch.setattr(bounded_call, "_abandoned", [])
+    rig = FakeRig()
+    rig.control = _BlockingControl(rig.receive, how)
+    rig.interface.driver._control = None
+    rig.interface.driver.connect()
+    started = time.perf_counter()
+    rig.interface.driver.stop("test fault")
+    elapsed = time.perf_counter() - started
+    assert bool(bounded_call.abandoned_calls()) == (how == "hang")  # the app: os._exit
+    rig.control.release.set()
+    driver = rig.interface.driver
+    assert elapsed <= hi.STOP_BOUND_S
+    assert sum(hi.STOP_CALL_TIMEOUT_S.values()) <= hi.STOP_BOUND_S  # the disconnects in parallel
+    events = dict(driver.stop_events)
+    if how == "raise":
+        assert events["servoStop"] == "failed: RuntimeError: End of file"
+        assert not driver.stop_abandoned
+    else:
+        assert str(events["servoStop"]).startswith("abandoned")
+        assert str(events["disconnect control"]).startswith("abandoned")
+        assert driver.stop_abandoned
+    assert "stopScript" not in events  # after a failing call the watchdog stops the script
+    assert "disconnect receive" in events and driver.stopped

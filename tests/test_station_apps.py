@@ -27,7 +27,7 @@ from station.iteration_runner import RunResult
 from station.reference_recording import check_reference, recording_path
 from station.scenario import SCENARIOS_DIR, Scenario, apply_overrides, load_scenario
 from station.station_rig import build_scripted_rig, stroke_samples, task_stroke
-from station.task_run import TaskRunSettings
+from station.task_run import TaskRunSettings, prepare_run
 from station.task_run import run_task as run_station_task
 from station.tasks import TaskError, load_csv_table
 
@@ -88,7 +88,7 @@ def test_run_task_summary_has_the_reduced_schema_and_switch_events(run_dir: Path
 def test_live_meshcat_shows_the_iteration_and_rmse(tmp_path: Path) -> None:
     meshcat = quiet_meshcat()
     settings = TaskRunSettings(PRESS, "admittance", 1, tmp_path, show_progress=False)
-    outcome = run_station_task(settings, meshcat)
+    outcome = run_station_task(prepare_run(settings), meshcat)
     labels = meshcat.GetButtonNames()
     assert len(labels) == 1 and labels[0].startswith("iteration 1: RMSE x "), labels
     assert outcome.summary["replays"]["last_iteration"] == 1

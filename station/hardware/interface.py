@@ -79,6 +79,7 @@ from pydrake.systems.framework import (
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from station.hardware import ft_drivers as ft
+from station.hardware.bounded_call import BoundedCall, call_within
 from station.hardware.config import (
     HardwareConfig,
     HardwareConfigError,
@@ -105,6 +106,10 @@ SAFETY_EMERGENCY_BITS = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, emergen
 STREAM_POLL_S = 0.0001
 STREAM_POLL_AHEAD_S = 0.001
 STREAM_WAIT_PERIODS = 1.5
+#: The longest each call of the stop sequence is waited for (s; bounded_call.py): together at
+#: most STOP_BOUND_S, so that a stop ends within it of the tick that showed the fault.
+STOP_CALL_TIMEOUT_S = {"isConnected": 0.1, "servoStop": 0.4, "stopScript": 0.3, "disconnect": 0.9}
+STOP_BOUND_S = 2.0
 TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
 TICK_LOG_COLUMNS = (
     "host_time",
@@ -537,6 +542,9 @@ class UrRtdeDriver(LeafSystem):
         self.stop_reason = ""
         self.stop_events: list[tuple[str, object]] = []
         self.stop_duration_s = 0.0
+        # A stop call that did not return within its bound (bounded_call.py): its thread may
+        # still hold ur_rtde, so the process must not wait for it at exit either.
+        self.stop_abandoned = False
         self.stopped_at = math.nan
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle: object | None = None
@@ -724,12 +732,18 @@ class UrRtdeDriver(LeafSystem):
             )
 
     @staticmethod
-    def _close_rtde(control: object, receive: object) -> None:
-        for handle in (control, receive):
-            try:
-                handle.disconnect()  # type: ignore[attr-defined]
-            except Exception:  # noqa: BLE001 - closing after a failure: keep the first error
-                pass
+    def _close_rtde(control: object, receive: object) -> list[tuple[str, object]]:
+        """disconnect() both sides at once, within STOP_CALL_TIMEOUT_S["disconnect"] (closing
+        after a failure: the first error is the one reported); what each did."""
+        timeout = STOP_CALL_TIMEOUT_S["disconnect"]
+        # Both at once: each waits about half a second for its own threads.
+        calls = [(side, BoundedCall(handle.disconnect, f"disconnect {side}"))  # type: ignore[attr-defined]
+                 for side, handle in (("control", control), ("receive", receive))]  # fmt: skip
+        deadline = time.perf_counter() + timeout
+        return [
+            (f"disconnect {side}", call.outcome(deadline - time.perf_counter()).describe(timeout))
+            for side, call in calls
+        ]
 
     # ---------------------------------------------------------------- the cycle
 
@@ -994,22 +1008,50 @@ class UrRtdeDriver(LeafSystem):
         control, receive, events = self._control, self._receive, []
         # Either side lost counts, and the tick's own LINK_LOST flag: with both cores busy,
         # after the emulator closed every connection the control side still said connected
-        # and servoStop waited on the dead link for good (the app never ended).
+        # and servoStop waited on the dead link for good (the app never ended). Every call is
+        # bounded (bounded_call.py): with the link dying ur_rtde can block in any of them, or
+        # raise from its own threads; the controller's watchdog stops the script if ours do
+        # not get through.
         link_up = not (status is not None and status[ss.LINK_LOST] > 0.5)
         try:
-            if link_up and receive.isConnected() and control.isConnected():  # type: ignore[attr-defined]
+            connected = call_within(
+                lambda: bool(receive.isConnected() and control.isConnected()),  # type: ignore[attr-defined]
+                STOP_CALL_TIMEOUT_S["isConnected"], "isConnected",
+            )  # fmt: skip
+            if link_up and connected.ok and connected.value:
                 decel = self.config.safety.stop_deceleration
-                events.append(("servoStop", bool(control.servoStop(decel))))  # type: ignore[attr-defined]
-                events.append(("stopScript", control.stopScript()))  # type: ignore[attr-defined]
+                for name, call in (
+                    ("servoStop", lambda: bool(control.servoStop(decel))),  # type: ignore[attr-defined]
+                    ("stopScript", control.stopScript),  # type: ignore[attr-defined]
+                ):
+                    timeout = STOP_CALL_TIMEOUT_S[name]
+                    outcome = call_within(call, timeout, name)
+                    events.append((name, outcome.describe(timeout)))
+                    self.stop_abandoned |= outcome.timed_out
+                    if not outcome.ok:
+                        break  # the link is failing: the watchdog stops the script
             else:
                 # With a link down ur_rtde's non-realtime commands block (seen: > 15 s, and for
                 # good); the controller's watchdog stops the script instead.
-                events.append(("servoStop", "skipped: link down"))
+                why = "link down" if connected.ok else connected.describe(
+                    STOP_CALL_TIMEOUT_S["isConnected"])  # fmt: skip
+                events.append(("servoStop", f"skipped: {why}"))
+                self.stop_abandoned |= connected.timed_out
         finally:
-            self._close_rtde(control, receive)
-            events.append(("disconnect", True))
-            if self._ft is not None:
-                self._ft.close()
+            # The F/T source closes while ur_rtde disconnects: both are cleanup, one deadline.
+            ft_close = BoundedCall(self._ft.close, "ft close") if self._ft is not None else None
+            closed = self._close_rtde(control, receive)
+            if ft_close is not None:
+                closed.append(
+                    (
+                        "ft close",
+                        ft_close.outcome(STOP_CALL_TIMEOUT_S["disconnect"]).describe(
+                            STOP_CALL_TIMEOUT_S["disconnect"]
+                        ),
+                    )
+                )
+            events.extend(closed)
+            self.stop_abandoned |= any(str(what).startswith("abandoned") for _, what in closed)
             self._control = self._receive = self._ft = None
             self.stop_events = events
             self.stop_duration_s = time.perf_counter() - started

@@ -1,0 +1,120 @@
+"""Every emulated fault at two times, several runs each, through the user's command.
+
+    python -m benchmarks.fault_study [--runs 3] [--kinds KIND ...] [--out DIR]
+
+For each fault kind of the UR emulator (station/hardware/ur_emulator/faults.py) and each time
+(FAULT_TIMES: in the first iteration's trial and in the second's), starts
+`apps.emulate_ur --fault KIND@T` and runs `apps.run_task --hardware` (three SG-ILC iterations of
+the button, the wide staleness limits of a dry run) against it, and checks what a user relies on:
+exit 3, the one line naming the cause, a resumable run directory with the fault recorded
+(checkpoint.json's faults), the stop's own record (stop.json) and its duration within
+STOP_BOUND_S, no hang (RUN_TIMEOUT_S) and no crash. Prints one row per (kind, time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from station.hardware.interface import STOP_BOUND_S
+from station.hardware.ur_emulator.faults import FAULT_KINDS
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = "station/scenarios/press_auto_reset.yaml"
+#: Script times of the fault (s): in the first iteration's trial, and in the second's.
+FAULT_TIMES = {"first iteration": 1.0, "second iteration": 4.0}
+#: How long a fault lasts, where it has a duration.
+DURATIONS = {"ft_spike": ":0.2", "stale_data": ":1.0", "latency_jitter": ":2.0"}
+RUN_TIMEOUT_S = 90.0
+DT = 0.008
+STALE_OVERRIDE = (
+    f"{{hardware_interface: {{stale_cycles: {math.ceil(0.048 / DT - 1e-9)}, max_data_delay_s: 0.08,"
+    " ft_source: !OptoForceEthernetConfig {host: 127.0.0.1, port: 49152, stale_after_s: 0.05}}}"
+)
+
+
+def one_run(kind: str, at_s: float, out: Path) -> dict:
+    """One emulator and one client run; what came of it."""
+    fault = f"{kind}@{at_s}{DURATIONS.get(kind, '')}"
+    log = out.with_suffix(".emulator.log")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as stream:
+        emulator = subprocess.Popen(
+            [sys.executable, "-m", "apps.emulate_ur", "--scenario", SCENARIO, "--fault", fault,
+             "--duration", "120"], cwd=ROOT, stdout=stream, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 30.0
+        while "emulator on 127.0.0.1" not in log.read_text():
+            if emulator.poll() is not None or time.monotonic() > deadline:
+                return {"outcome": "emulator did not start", "wall_s": math.nan}
+            time.sleep(0.05)
+        command = [sys.executable, "-m", "apps.run_task", "--scenario", SCENARIO, "--method",
+                   "sg_ilc_prior", "--iterations", "3", "--hardware", "--quiet", "--out", str(out),
+                   "--override", STALE_OVERRIDE]  # fmt: skip
+        start = time.perf_counter()
+        try:
+            done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True,
+                                  timeout=RUN_TIMEOUT_S)  # fmt: skip
+        except subprocess.TimeoutExpired:
+            return {"outcome": "hang", "wall_s": RUN_TIMEOUT_S}
+        wall = time.perf_counter() - start
+    finally:
+        emulator.kill()
+        emulator.wait()
+    lines = [line for line in done.stderr.splitlines() if line.startswith("run_task: ")]
+    record = out / "checkpoint.json"
+    faults = json.loads(record.read_text())["faults"] if record.is_file() else {}
+    stop = json.loads((out / "stop.json").read_text()) if (out / "stop.json").is_file() else {}
+    crashed = (out / "client_fault.json").is_file()
+    clean = (
+        done.returncode == 3
+        and bool(lines)
+        and lines[0].startswith("run_task: stopped")
+        and "Traceback" not in done.stderr
+        and bool(faults)
+        and bool(stop)
+        and stop["duration_s"] <= STOP_BOUND_S
+    )
+    outcome = "clean" if clean else ("crash recorded" if crashed else f"exit {done.returncode}")
+    return {
+        "outcome": outcome,
+        "wall_s": wall,
+        "stop_s": stop.get("duration_s", math.nan),
+        "iteration": next(iter(faults), "-"),
+        "line": lines[0][:90] if lines else "",
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--kinds", nargs="+", default=list(FAULT_KINDS), choices=list(FAULT_KINDS))
+    parser.add_argument("--out", type=Path, default=None, help="keep the run directories here")
+    args = parser.parse_args(argv)
+    root = args.out or Path(tempfile.mkdtemp(prefix="fault_study_"))
+    print("| fault | time | clean | outcomes | stopped at iteration | stop (s), max | wall (s) |")
+    print("|---|---|---|---|---|---|---|")
+    for kind in args.kinds:
+        for label, at_s in FAULT_TIMES.items():
+            runs = [one_run(kind, at_s, root / f"{kind}_{at_s}_{k}") for k in range(args.runs)]
+            clean = sum(r["outcome"] == "clean" for r in runs)
+            outcomes = ", ".join(sorted({r["outcome"] for r in runs}))
+            stops = [r["stop_s"] for r in runs if not math.isnan(r.get("stop_s", math.nan))]
+            where = ", ".join(sorted({str(r.get("iteration", "-")) for r in runs}))
+            walls = "/".join(f"{r['wall_s']:.0f}" for r in runs)
+            stop = max(stops, default=math.nan)
+            print(f"| {kind} | {label} ({at_s:g} s) | {clean} of {len(runs)} | {outcomes} |"
+                  f" {where} | {stop:.2f} | {walls} |", flush=True)  # fmt: skip
+    print(f"run directories: {root}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
