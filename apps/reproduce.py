@@ -68,7 +68,7 @@ from station.report import (
     write_tables,
 )
 from station.robustness import robustness_rows, write_robustness
-from station.tasks import Task, TaskError, load_task, task_names, trial_ticks
+from station.tasks import Task, TaskError, load_task, rounding_note, task_names, trial_ticks
 from systems.learners.registry import ALL_METHODS, METHODS, TUNED_METHODS
 
 PROG = "reproduce"
@@ -170,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.fidelity == REDUCED:  # the station's trial is its reference's, checked below
         for task in loaded:
             trial_ticks(task.duration_s, args.control_period, f"--control-period ({task.name})")
+            if note := rounding_note(task.name, task.duration_s, args.control_period):
+                sys.stderr.write(f"{PROG}: note: {note}\n")
     jobs = _jobs(args, loaded, family)
     if args.fidelity == STATION:
         # A bad scenario, override or missing reference fails here, before any worker starts.

@@ -37,7 +37,7 @@ from station.baselines import (
     tuned_baseline,
 )
 from station.families import load_family
-from station.tasks import Task, TaskError, load_task, task_names, trial_ticks
+from station.tasks import Task, TaskError, load_task, rounding_note, task_names, trial_ticks
 from station.tuning import (
     reduced_admittance_cost,
     station_admittance_cost,
@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     for task in tasks:
         for dt in args.control_period:
             trial_ticks(task.duration_s, dt, f"--control-period ({task.name})")
+            if note := rounding_note(task.name, task.duration_s, dt):
+                sys.stderr.write(f"{PROG}: note: {note}\n")
     cells = {
         m: [Cell(t, dt, m, args.iterations, STATION_ROBOT if station else t.preset_name)
             for t in tasks for dt in args.control_period

@@ -42,9 +42,10 @@ MAX_TRIAL_TICKS = 5000
 
 
 def trial_ticks(duration_s: float, dt: float, where: str) -> int:
-    """The control ticks of a trial of `duration_s` at period `dt`; TaskError naming `where` (the
-    flag or field that set dt) unless dt is finite, divides the duration and leaves between
-    MIN_TRIAL_TICKS and MAX_TRIAL_TICKS ticks."""
+    """The control ticks of a trial of `duration_s` at period `dt` (the nearest whole number:
+    `rounding_note` says when that is not the duration); TaskError naming `where` (the flag or
+    field that set dt) unless dt is finite and leaves between MIN_TRIAL_TICKS and
+    MAX_TRIAL_TICKS ticks."""
     if not (math.isfinite(dt) and dt > 0.0):
         raise TaskError(f"{where}: got {dt}, accepted a finite number > 0 (s)")
     n = int(round(duration_s / dt))
@@ -59,12 +60,16 @@ def trial_ticks(duration_s: float, dt: float, where: str) -> int:
             f" {duration_s / MAX_TRIAL_TICKS:g} s (at most {MAX_TRIAL_TICKS} ticks: the learners'"
             " lifted models grow as the ticks squared)"
         )
-    if not math.isclose(n * dt, duration_s, rel_tol=1e-6):
-        raise TaskError(
-            f"{where}: got {dt:g} s, which does not divide the {duration_s:g} s trial; accepted a"
-            f" period that does, e.g. {duration_s / n:g} s ({n} ticks)"
-        )
     return n
+
+
+def rounding_note(name: str, duration_s: float, dt: float) -> str:
+    """'' if `dt` divides the trial, else what the trial becomes (its whole number of ticks)."""
+    n = int(round(duration_s / dt))
+    if math.isclose(n * dt, duration_s, rel_tol=1e-6):
+        return ""
+    return (f"{dt:g} s does not divide {name}'s {duration_s:g} s trial: it runs {n} ticks"
+            f" ({n * dt:g} s)")  # fmt: skip
 
 
 class TaskError(ValueError):

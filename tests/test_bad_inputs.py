@@ -44,8 +44,6 @@ CASES = [
     ("period-too-fine-for-memory", reproduce,
      [*REPRODUCE[:2], "--methods", "ff_ilc", "--control-period", "0.0001"],
      ["20000 ticks", "at least 0.0004 s"]),
-    ("period-does-not-divide", reproduce, [*REPRODUCE, "--control-period", "0.0075"],
-     ["does not divide", "2 s trial"]),
     ("period-nan", reproduce, [*REPRODUCE, "--control-period", "nan"], ["--control-period"]),
     ("period-negative", reproduce, [*REPRODUCE, "--control-period", "-1"], ["must be > 0"]),
     ("period-text", reproduce, [*REPRODUCE, "--control-period", "fast"], ["not a number"]),
@@ -65,6 +63,18 @@ CASES = [
     ("station-period-too-long", reproduce,
      ["--fidelity", "station", *REPRODUCE, "--control-period", "0.5"],
      ["control_period_s", "4 ticks"]),
+    ("references-on-reduced", reproduce, [*REPRODUCE, "--references", "models"],
+     ["--references", "--fidelity station"]),
+    ("override-with-family", reproduce,
+     ["--fidelity", "station", "--family", "station", "--override", "{a: 1}"],
+     ["--override", "--family"]),
+    ("run-period-too-fine", run_task,
+     ["--scenario", SCENARIO, "--override",
+      "{control_period_s: 0.0001, plant_time_step_s: 0.0001,"
+      " ft_sensor: {sample_period_s: 0.0001}}"],
+     ["control_period_s", "20000 ticks"]),
+    ("run-resume-with-a-scenario", run_task, ["--resume", "models", "--scenario", SCENARIO],
+     ["--resume", "drop --scenario"]),
     ("run-period-override", run_task,
      ["--scenario", SCENARIO, "--override", "{control_period_s: 10}", "--iterations", "1"],
      ["control_period_s", "0 ticks"]),
@@ -91,8 +101,7 @@ CASES = [
      ["force_noise_std_N", ">= 0"]),
     ("tune-period-too-long", tune_baselines, ["--control-period", "100", "--tasks",
      "press_auto_reset"], ["--control-period", "0 ticks"]),
-    ("tune-period-does-not-divide", tune_baselines,
-     ["--control-period", "0.0075", "--tasks", "press_auto_reset"], ["does not divide"]),
+    ("tune-unknown-task", tune_baselines, ["--tasks", "no_such_task"], ["no_such_task"]),
     ("tune-unknown-method", tune_baselines, ["--methods", "admittance"], ["--methods"]),
 ]  # fmt: skip
 
@@ -175,3 +184,22 @@ def test_a_client_killed_inside_ur_rtde_is_recorded_by_its_supervisor(tmp_path, 
     (out / CLIENT_FAULT).unlink()
     assert supervise([sys.executable, "-c", "raise SystemExit(3)"], out, "run_task") == 3
     assert not (out / CLIENT_FAULT).exists()
+
+
+def test_a_period_that_does_not_divide_the_trial_says_what_it_runs(tmp_path, capsys):
+    """The e-stop reset's reduced trial is 2.5 s; at 8 ms it runs 312 ticks (2.496 s, as its
+    station reference): said in one note, and run."""
+    argv = ["--tasks", "reset_estop", "--methods", "admittance", "--iterations", "1",
+            "--control-period", "0.008", "--out", str(tmp_path / "out"), "--quiet"]  # fmt: skip
+    code, err = _run(reproduce, argv, capsys)
+    assert code == 0
+    assert "reproduce: note: 0.008 s does not divide reset_estop's 2.5 s trial: it runs 312" in err
+
+
+def test_every_shipped_task_runs_at_the_shipped_periods():
+    from station.tasks import load_task, task_names, trial_ticks
+
+    for name in task_names():
+        task = load_task(name)
+        for dt in (0.002, 0.008, 0.05):
+            assert trial_ticks(task.duration_s, dt, "test") >= 10

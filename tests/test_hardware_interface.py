@@ -314,6 +314,12 @@ def _servoj_summary(log_text: str) -> str:
     return next((line for line in log_text.splitlines() if "servoJ packages" in line), "")
 
 
+#: The stop sequence's records in order (station/hardware/interface.py): with the link up, and
+#: with it down (servoStop skipped, the script left to the controller's watchdog).
+FULL_STOP = ["servoStop", "stopScript", "disconnect control", "disconnect receive", "ft close"]
+LINK_DOWN_STOP = ["servoStop", "disconnect control", "disconnect receive", "ft close"]
+
+
 # ======================================================================= end to end
 
 
@@ -354,13 +360,7 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     assert result["detected_period"] == pytest.approx(dt, rel=0.01)
     assert f"servoJ packages received: {result['servoj_count']}," in summary
     # The stop sequence ran at close().
-    assert [e[0] for e in result["stop_events"]] == [
-        "servoStop",
-        "stopScript",
-        "disconnect control",
-        "disconnect receive",
-        "ft close",
-    ]
+    assert [e[0] for e in result["stop_events"]] == FULL_STOP
     assert result["stop_events"][0][1] == "True" and result["stop_reason"] == "shutdown"
 
 
@@ -399,18 +399,9 @@ def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control
     assert name in result["stop_reason"]
     steps = [e[0] for e in result["stop_events"]]
     if control_up:
-        assert steps == [
-            "servoStop",
-            "stopScript",
-            "disconnect control",
-            "disconnect receive",
-            "ft close",
-        ]
+        assert steps == FULL_STOP
     else:
-        assert (
-            steps == ["servoStop", "disconnect control", "disconnect receive", "ft close"]
-            and "skipped" in result["stop_events"][0][1]
-        )
+        assert steps == LINK_DOWN_STOP and "skipped" in result["stop_events"][0][1]
     # ur_rtde's own disconnects take ~0.5 s each, and after a link loss its reconnect thread
     # can hold them up to ~3 s (seen in a clean-clone CI run).
     assert result["stop_duration_s"] < (2.0 if control_up else 5.0)
@@ -423,13 +414,7 @@ def test_force_spike_trips_the_embedded_supervisor_which_stops_the_arm() -> None
     result = run_fault_client("ft_spike@0.5:0.1")
     assert "force limit" in result["message"]
     assert result["stop_reason"] == "safety supervisor tripped"
-    assert [e[0] for e in result["stop_events"]] == [
-        "servoStop",
-        "stopScript",
-        "disconnect control",
-        "disconnect receive",
-        "ft close",
-    ]
+    assert [e[0] for e in result["stop_events"]] == FULL_STOP
     assert result["stop_events"][0][1] == "True"  # the controller was still running: accepted
 
 
@@ -901,12 +886,7 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     assert driver.stopped and driver.stop_reason == "station.status: link lost (End of file)"
     assert rig.output("station.status")[ss.LINK_LOST] == 1.0
     # With the link down, servoStop/stopScript are skipped (they would block), then disconnect.
-    assert [e[0] for e in driver.stop_events] == [
-        "servoStop",
-        "disconnect control",
-        "disconnect receive",
-        "ft close",
-    ]
+    assert [e[0] for e in driver.stop_events] == LINK_DOWN_STOP
 
 
 def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
@@ -919,12 +899,7 @@ def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
     rig.tick(1)
     driver = rig.interface.driver
     assert driver.stopped and "link lost" in driver.stop_reason
-    assert [e[0] for e in driver.stop_events] == [
-        "servoStop",
-        "disconnect control",
-        "disconnect receive",
-        "ft close",
-    ]
+    assert [e[0] for e in driver.stop_events] == LINK_DOWN_STOP
     assert "skipped" in str(driver.stop_events[0][1])
     assert "servoStop" not in rig.control.names()
 

@@ -130,3 +130,31 @@ def test_a_prior_start_keeps_its_gain_until_a_design_is_predicted_safely_better(
     history = rig.learner.memory(runner.learner_context).history
     assert any(event.startswith("kept the running gain") for event in history)
     assert any(event.startswith("tracking design K=") for event in history)
+
+
+def test_a_new_design_holds_for_the_least_stable_servos_the_trials_allow():
+    """The stage-1 design (SG-ILC's gains) is made robust for the identified servo and the
+    plausible ones with the lowest ceilings: ×1.5 its K is stable for each of them."""
+    from systems.learners.lifted_model import (
+        ROBUST_RADIUS,
+        first_order_servo,
+        robust_gains,
+        servo_model,
+        spectral_radius,
+    )
+    from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS, least_stable
+
+    best = first_order_servo(np.exp(-DT / 0.05), DT)
+    delayed = [servo_model(np.exp(-DT / tau), 2, 0, np.exp(-DT / tau), 0.0, DT)
+               for tau in (0.03, 0.05, 0.08, 0.12, 0.2, 0.3)]  # fmt: skip
+    chosen = least_stable(best, [best, *delayed])
+    assert chosen[0] is best and len(chosen) == 1 + CAUTIOUS_SERVOS
+    ceilings = [stability_ceiling(0.0, s) for s in delayed]
+    assert (
+        sorted(stability_ceiling(0.0, s) for s in chosen[1:]) == sorted(ceilings)[:CAUTIOUS_SERVOS]
+    )
+    k_gain, b_gain, _ = robust_gains(chosen, 1.5)
+    alone, _, _ = robust_gains(best, 1.5)
+    assert 0.0 < k_gain < alone
+    for servo in chosen:
+        assert spectral_radius(1.5 * k_gain, b_gain, servo) <= ROBUST_RADIUS

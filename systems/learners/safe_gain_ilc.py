@@ -253,6 +253,20 @@ def prior_schedule(
     return Schedule(parameters, np.zeros(n)), k_gain, b_gain
 
 
+#: How many of the plausible servos a design is made robust for: those with the lowest ceilings.
+CAUTIOUS_SERVOS = 4
+
+
+def least_stable(servo: ServoModel, plausible: list[ServoModel]) -> list[ServoModel]:
+    """The identified servo and the CAUTIOUS_SERVOS plausible ones with the lowest stability
+    ceilings (at B = 0): a design stable for them is stable for the set in practice, at a
+    fraction of the cost of the whole set (which on a real arm can hold a hundred)."""
+    others = sorted(
+        (s for s in plausible if s is not servo), key=lambda s: stability_ceiling(0.0, s)
+    )
+    return [servo, *others[:CAUTIOUS_SERVOS]]
+
+
 def running_gain_is_no_worse(
     episode: Episode,
     parameters: np.ndarray,
@@ -380,11 +394,13 @@ def sg_ilc_update(
         memory.best_k = current_k
 
     if not memory.settled:
-        target_k, _, _ = robust_gains(memory.servo, config.gain_margin)
+        # A design not yet run must hold for the servos the trials cannot rule out.
+        cautious = least_stable(memory.servo, memory.plausible)
+        target_k, _, _ = robust_gains(cautious, config.gain_margin)
         memory.target_k = target_k
         memory.identified_ceiling = stability_ceiling(0.0, memory.servo)
         next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
-        next_b = damping_for(next_k, memory.servo, config.gain_margin)
+        next_b = damping_for(next_k, cautious, config.gain_margin)
         # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
         # comes from a trial that actually ran at that gain (the prior's gain, even if higher,
         # was not designed from data: the identified design always gets its own trial).
