@@ -27,7 +27,8 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    gain there: it never runs a second trial past a gain that did not help. Before leaving a
    running gain for the design it also predicts both (lifted_model.predicted_cost: the trial
    re-simulated under the identified servo with either schedule) and keeps the running one if
-   it stays stable, at ×MIN_TRACKING_MARGIN its K, under that servo and is predicted no worse:
+   that servo agrees it is stable (it ran: no margin is asked of it) and it is predicted no
+   worse:
    the design picks the fastest decaying loop, not the smallest tracking error, and a prior's
    gain can track better than it.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
@@ -106,12 +107,11 @@ from systems.learners.lifted_model import (
     prior_servos,
     reference_stiffness,
     robust_gains,
+    spectral_radius,
     stability_ceiling,
     trial_cost,
 )
 from systems.learners.tracking_design import (
-    MIN_TRACKING_MARGIN,
-    safe_for_all,
     tracking_gains,
     tracking_margin,
 )
@@ -275,16 +275,15 @@ def running_gain_is_no_worse(
     running_k: float,
     running_b: float,
 ) -> bool:
-    """Whether the schedule that ran stays safe under the identified servo (radius <= 0.98 at
-    ×MIN_TRACKING_MARGIN its K, tracking_design.safe_for_all) and is predicted, by re-simulating
-    the trial under that servo, to cost no more than a new schedule's `parameters`
-    (lifted_model.predicted_cost), which must not leave the positions the trials and the
-    reference have visited (lifted_model.known_range), where that prediction cannot be trusted.
-    The schedule that ran has shown what it does on the robot, so the identified servo is asked
-    only whether it is near its ceiling; a new design, not yet run, must hold for every servo the
-    trials allow (tracking_design)."""
-    if not safe_for_all(np.array(running_k), np.array(running_b), [memory.servo],
-                        MIN_TRACKING_MARGIN):  # fmt: skip
+    """Whether the schedule that ran is stable under the identified servo and is predicted, by
+    re-simulating the trial under that servo, to cost no more than a new schedule's
+    `parameters` (lifted_model.predicted_cost), which must not leave the positions the trials
+    and the reference have visited (lifted_model.known_range), where that prediction cannot be
+    trusted. The schedule that ran has shown on the robot that its loop holds, so the model is
+    only asked to agree (no margin: a model that puts a gain that ran well near its ceiling is
+    the pessimistic one); a new design, not yet run, keeps its margin for every servo the trials
+    allow."""
+    if not spectral_radius(running_k, running_b, memory.servo) < 1.0:
         return False
     trials = [memory.first, *memory.recent] if memory.first else [episode]
     ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
