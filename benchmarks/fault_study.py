@@ -42,7 +42,7 @@ STALE_OVERRIDE = (
 def one_run(kind: str, at_s: float, out: Path) -> dict:
     """One emulator and one client run; what came of it."""
     fault = f"{kind}@{at_s}{DURATIONS.get(kind, '')}"
-    log = out.with_suffix(".emulator.log")
+    log = out.parent / f"{out.name}.emulator.log"
     out.parent.mkdir(parents=True, exist_ok=True)
     with log.open("w") as stream:
         emulator = subprocess.Popen(

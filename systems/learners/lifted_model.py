@@ -391,14 +391,29 @@ def frozen_matrices(model: ServoModel) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return m0, matrix(1.0, 0.0) - m0, matrix(0.0, 1.0) - m0
 
 
+#: Matrices per eigenvalue call (spectral_radius): a few milliseconds each.
+EIGVALS_CHUNK = 256
+
+
 def spectral_radius(
     k_gain: np.ndarray | float, b_gain: np.ndarray | float, model: ServoModel
 ) -> np.ndarray:
-    """Spectral radius of the frozen loop at gains (K, B); vectorised over K and B."""
+    """Spectral radius of the frozen loop at gains (K, B); vectorised over K and B.
+
+    The eigenvalues are taken EIGVALS_CHUNK matrices at a time: one call holds the GIL for its
+    whole stack, and on the robot a learner's update runs beside the thread that feeds the
+    controller's watchdog (station/hardware/interface.py), which must get its turn within a
+    fraction of the watchdog's period."""
     m0, mk, mb = frozen_matrices(model)
     k_gain, b_gain = np.broadcast_arrays(np.asarray(k_gain, float), np.asarray(b_gain, float))
-    stack = m0 + k_gain[..., None, None] * mk + b_gain[..., None, None] * mb
-    return np.max(np.abs(np.linalg.eigvals(stack)), axis=-1)
+    stack = (m0 + k_gain[..., None, None] * mk + b_gain[..., None, None] * mb).reshape(
+        -1, STATE_SIZE, STATE_SIZE
+    )
+    radius = np.concatenate(
+        [np.max(np.abs(np.linalg.eigvals(stack[i : i + EIGVALS_CHUNK])), axis=-1)
+         for i in range(0, len(stack), EIGVALS_CHUNK)]
+    )  # fmt: skip
+    return radius.reshape(k_gain.shape)
 
 
 def stability_ceiling(b_gain: float, model: ServoModel, k_max: float = 1e3) -> float:
