@@ -281,10 +281,13 @@ def running_gain_is_no_worse(
     and the reference have visited (lifted_model.known_range), where that prediction cannot be
     trusted. The schedule that ran has shown on the robot that its loop holds, so the model is
     only asked to agree (no margin: a model that puts a gain that ran well near its ceiling is
-    the pessimistic one); a new design, not yet run, keeps its margin for every servo the trials
-    allow."""
+    the pessimistic one), and one that calls it unstable is contradicted by the trial: the
+    running gain is kept. A new design, not yet run, keeps its margin for every servo the
+    trials allow."""
     if not spectral_radius(running_k, running_b, memory.servo) < 1.0:
-        return False
+        # The model calls unstable a loop that ran, and ran well: the trials have not pinned the
+        # servo down, and nothing designed from it is run.
+        return True
     trials = [memory.first, *memory.recent] if memory.first else [episode]
     ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
     new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
