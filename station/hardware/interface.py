@@ -736,7 +736,7 @@ class UrRtdeDriver(LeafSystem):
         """disconnect() both sides at once, within STOP_CALL_TIMEOUT_S["disconnect"] (closing
         after a failure: the first error is the one reported); what each did."""
         timeout = STOP_CALL_TIMEOUT_S["disconnect"]
-        # Both at once: each waits about half a second for its own threads.
+        # Both at once: each waits for its own threads to end.
         calls = [(side, BoundedCall(handle.disconnect, f"disconnect {side}"))  # type: ignore[attr-defined]
                  for side, handle in (("control", control), ("receive", receive))]  # fmt: skip
         deadline = time.perf_counter() + timeout

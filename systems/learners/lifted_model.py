@@ -395,7 +395,8 @@ def frozen_matrices(model: ServoModel) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return m0, matrix(1.0, 0.0) - m0, matrix(0.0, 1.0) - m0
 
 
-#: Matrices per eigenvalue call (spectral_radius): a few milliseconds each.
+#: Matrices per eigenvalue call (spectral_radius): small enough that no call holds the GIL for
+#: long (see there).
 EIGVALS_CHUNK = 256
 
 
