@@ -2,7 +2,7 @@
 
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
                               [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
-                              [--verbose]
+                              [--lock-step] [--verbose]
     python -m apps.emulate_ur --reset-switches
 
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
@@ -18,6 +18,12 @@ is refused.
 (e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
 run also needs the client at rt_priority 0: on a small machine a real-time client starves the
 emulator (README, "The real UR5: one flag").
+
+--lock-step holds every state package until the servoJ answering the one before it has come in,
+on a controller clock that is the physics' own: a dry run or a test on a loaded machine then
+sees the same arm whatever the two processes' timing. Its client needs
+`hardware_interface: {emulator_lock_step: true}` (the host clock tells nothing about the data's
+lateness there).
 
 A hardware run of a task whose switch stays changed (the knob, the e-stop) asks its operator to
 put it back before each trial; in a dry run, `python -m apps.emulate_ur --reset-switches TASK`
@@ -124,6 +130,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-ft", action="store_true", help="do not serve the F/T sensor")
     parser.add_argument(
+        "--lock-step",
+        action="store_true",
+        help="hold each state package until the servoJ answering the one before it arrives (the "
+        "controller's clock is the physics'); the client needs hardware_interface."
+        "emulator_lock_step: true",
+    )
+    parser.add_argument(
         "--reset-switches",
         nargs="?",
         const="",
@@ -172,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         controller=ControllerConfig(controller_version=version),
         serve_ft=serve_ft,
         verbose=args.verbose,
+        lock_step=args.lock_step,
     )
     if serve_ft and sensor is not None:
         config = config.serving(sensor)

@@ -2,6 +2,7 @@
 the client subprocess (ur_rtde's constructors hold the GIL, so neither can run in-process)."""
 
 import contextlib
+import dataclasses
 import json
 import math
 import re
@@ -31,6 +32,30 @@ WIDE_FT_STALE_AFTER_S = 0.05
 def wide_stale_cycles(rate_hz: float) -> int:
     """`stale_cycles` for WIDE_FROZEN_S at `rate_hz` (6 at 125 Hz, 24 at 500 Hz)."""
     return math.ceil(WIDE_FROZEN_S * rate_hz - 1e-9)
+
+
+#: Lock step (`apps.emulate_ur --lock-step` with `hardware_interface.emulator_lock_step`), for
+#: the tests whose subject is not timing: the client's ticks are the emulator's cycles, so a
+#: loaded machine slows the run but changes nothing it sees. The F/T sensor's staleness is
+#: still judged on the host's clock while its samples come as the emulator steps: a limit that
+#: leaves room for a stalled cycle, as long as the emulator's hold (LOCK_STEP_HOLD_S).
+LOCK_STEP_FT_STALE_AFTER_S = 0.25
+
+
+def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:
+    """run_task's --override for a lock-stepped dry run with the F/T `source` (a tag of
+    ft_drivers; the emulator serves it on 127.0.0.1:49152)."""
+    where = "" if source == "RtdeTcpForceConfig" else "host: 127.0.0.1, port: 49152, "
+    return (
+        "{hardware_interface: {emulator_lock_step: true, ft_source: "
+        f"!{source} {{{where}stale_after_s: {LOCK_STEP_FT_STALE_AFTER_S}}}}}}}"
+    )
+
+
+def lock_stepped(config):
+    """A HardwareConfig for the lock-stepped emulator (see lock_step_override)."""
+    source = dataclasses.replace(config.ft_source, stale_after_s=LOCK_STEP_FT_STALE_AFTER_S)
+    return dataclasses.replace(config, emulator_lock_step=True, ft_source=source)
 
 
 def stopped_before_fault(kind: str, log_text: str) -> bool:
@@ -65,11 +90,15 @@ def emulator_process(
     start_timeout_s: float = 10.0,
     stop_timeout_s: float = 3.0,
     remove_log: bool = False,
+    lock_step: bool = False,
 ) -> Iterator[Path]:
-    """`python -m apps.emulate_ur ARGS` under the port lock, until it serves; always stopped.
+    """`python -m apps.emulate_ur ARGS` (`--lock-step` with `lock_step`) under the port lock,
+    until it serves; always stopped.
 
     Yields its log file; after the block the log also holds what the emulator logs at exit
     (unless `remove_log`)."""
+    if lock_step:
+        args = (*args, "--lock-step")
     with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
         log_path = Path(log.name)
         proc = subprocess.Popen(

@@ -748,8 +748,11 @@ def test_connect_sets_the_watchdog_first_then_one_servoj_per_tick() -> None:
     assert rig.control.calls[0] == ("setWatchdog", 10.0)
     rig.tick(10)
     servoj = [c for c in rig.control.calls if c[0] == "servoJ"]
-    kicks = [c for c in rig.control.calls if c[0] == "kickWatchdog"]
-    assert len(servoj) == 10 and len(kicks) >= 10
+    # The servoJ feeds the watchdog: no kick behind it (Nagle: interface.py); from the first
+    # servoJ on, only the idle keeper's (none, unless the machine stalled a tick).
+    names = [c[0] for c in rig.control.calls]
+    kicks = names[names.index("servoJ") :].count("kickWatchdog")
+    assert len(servoj) == 10 and kicks == rig.interface.driver.idle_kicks
     _name, q, speed, acc, t, lookahead, gain = servoj[-1]
     assert (speed, acc, t, lookahead, gain) == (0.0, 0.0, 0.008, 0.1, 300.0)
     assert q[0] == pytest.approx(HOME[0] + 0.1 * 9 * 0.008)

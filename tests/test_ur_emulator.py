@@ -17,6 +17,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -80,8 +81,8 @@ def client_servoj(seconds: str = "1.0", registers: str = "lower") -> dict:
     q = list(receive.getActualQ())
     result["q0"] = list(q)
     stamps, errors = [], []
-    start = time.perf_counter()
-    while time.perf_counter() - start < float(seconds):
+    # A count of periods, not a time: a loaded machine stretches periods, not the ramp.
+    for _ in range(round(float(seconds) / dt)):
         t_cycle = control.initPeriod()
         q[0] += 0.2 * dt  # 0.2 rad/s ramp
         control.servoJ(q, 0.5, 0.5, dt, 0.1, 300.0)
@@ -253,8 +254,9 @@ def test_servoj_stream_is_followed(version: str, dt: float, registers: str) -> N
     # sleeps from each cycle's own start), so the mean grows with the load (2.18 ms seen at
     # 500 Hz with both cores kept busy by other processes).
     assert periods["p50"] == pytest.approx(dt, rel=0.05)
-    # (3 periods: both cores kept busy by other processes gave 2.1 at 500 Hz.)
-    assert periods["p99"] < 3.0 * dt
+    # The tail is the machine's (waitPeriod sleeps on the host's clock): a host whose CPU is
+    # taken by others stretches some periods several-fold, which says nothing of the emulator.
+    assert periods["p99"] < 6.0 * dt
     np.testing.assert_allclose(
         result["tcp_pose"][:3], ur5_forward_kinematics(result["actual"])[:3, 3], atol=1e-3
     )
@@ -543,6 +545,48 @@ def test_register_protocol_without_sockets() -> None:
     # ur_rtde 1.6.5 puts the value after the marker comment's newline.
     injected = "global reg_offset_int = # int register offset\n24    global force_mode_type = 2"
     assert ctl.parse_register_offset(injected) == 24
+
+
+def test_lock_step_holds_a_package_for_the_servoj_that_answers_it_only_while_streaming() -> None:
+    core = ControllerCore(KinematicArm())
+    core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
+    servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+    # No servoJ answered the package before: not streaming, so no wait at all.
+    started = time.perf_counter()
+    assert core.hold_for_servoj(core.servoj_count, timeout_s=5.0) is False
+    assert time.perf_counter() - started < 1.0
+    # The client answers that package: the next one is held until its own answer arrives, and
+    # an answer already in before the hold counts (it came after the package went out).
+    core.on_input(servoj)
+    before = core.servoj_count
+    threading.Timer(0.05, core.on_input, (servoj,)).start()
+    assert core.hold_for_servoj(before, timeout_s=5.0) is True
+    assert core.servoj_count == before + 1
+    before = core.servoj_count
+    core.on_input(servoj)
+    assert core.hold_for_servoj(before, timeout_s=5.0) is True
+    # The stream ends: one hold times out, and after it no package is held.
+    assert core.hold_for_servoj(core.servoj_count, timeout_s=0.05) is False
+    started = time.perf_counter()
+    assert core.hold_for_servoj(core.servoj_count, timeout_s=5.0) is False
+    assert time.perf_counter() - started < 1.0
+
+
+def test_ft_stream_sends_on_its_period_counts_down_and_skips_ahead_when_far_behind() -> None:
+    from station.hardware.ur_emulator.servers import EmulatorConfig, _FtStream
+
+    stream = _FtStream(EmulatorConfig(ft_speed=2))
+    assert stream.take_due(0.0) is None  # nobody asked
+    stream.request("start", 3, ("127.0.0.1", 5000), now=1.0)
+    sent = [t for t in 1.0 + 1e-9 + 0.001 * np.arange(20) if stream.take_due(float(t))]
+    assert len(sent) == 3 and sent[1] - sent[0] == pytest.approx(0.002)  # 3 samples at 500 Hz
+    assert stream.peer is None and stream.sequence == 3
+    stream.request("start", 0, ("127.0.0.1", 5000), now=2.0)
+    stream.request("speed", 4, None, now=2.0)
+    assert stream.take_due(2.0) == ("127.0.0.1", 5000)
+    assert stream.take_due(2.001) is None and stream.take_due(2.004) is not None
+    assert stream.take_due(3.0) is not None and stream.next_send == pytest.approx(3.004)
 
 
 def test_kinematic_arm_is_an_emulated_arm_and_tracks() -> None:

@@ -139,6 +139,11 @@ class HardwareConfig:
     ft_first_sample_timeout_s: how long connecting waits for the first valid F/T sample.
     idle_keepalive_s: between episodes (no ticks) the interface kicks the watchdog for at most
         this long; after that the controller's watchdog stops the script (a forgotten client).
+    emulator_lock_step: the controller is the loopback emulator in lock step
+        (`apps.emulate_ur --lock-step`), which holds each package until the servoJ answering
+        the one before it: each tick waits for its package up to LOCK_STEP_PACKAGE_WAIT_S
+        (interface.py) and the data's lateness is not judged by the host clock (the frozen
+        clock still is, tick by tick). Loopback and rtde_stream pacing only.
     """
 
     robot_ip: str = "127.0.0.1"
@@ -159,6 +164,7 @@ class HardwareConfig:
     stale_cycles: int | None = None
     max_data_delay_s: float = 0.024
     pacing: str = "rtde_stream"
+    emulator_lock_step: bool = False
 
     @property
     def control_period_s(self) -> float:
@@ -290,6 +296,14 @@ def validate_hardware_config(config: HardwareConfig) -> None:
     )  # fmt: skip
     if config.pacing not in PACING_MODES:
         raise _error("pacing", config.pacing, " or ".join(PACING_MODES))
+    if not isinstance(config.emulator_lock_step, bool):
+        raise _error("emulator_lock_step", config.emulator_lock_step, "true or false")
+    if config.emulator_lock_step and not is_loopback(config.robot_ip):
+        raise _error("emulator_lock_step", True, "only with a loopback robot_ip (the emulator's)")
+    if config.emulator_lock_step and config.pacing != "rtde_stream":
+        raise _error(
+            "emulator_lock_step", True, "only with pacing 'rtde_stream' (ticks on its packages)"
+        )
     try:
         validate_safety_config(config.safety, prefix="hardware.safety.")
     except ValueError as err:

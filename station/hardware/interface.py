@@ -16,8 +16,11 @@ Inside, the command goes through a `SafetySupervisor` (the interface never drive
 the second safety layer) to `UrRtdeDriver`, whose periodic update at the controller rate is the
 whole I/O cycle: pace, read the controller (q, q̇, TCP pose, timestamp, safety bits, runtime state,
 isConnected of both interfaces), poll the F/T source, fill `station.status`, and then either send
-one servoJ (and kick the watchdog) or, on any fault or a supervisor trip, run the stop sequence
-servoStop → stopScript → disconnect. It never resumes by itself: `reconnect()` is explicit.
+one servoJ or, on any fault or a supervisor trip, run the stop sequence servoStop → stopScript →
+disconnect. It never resumes by itself: `reconnect()` is explicit. The servoJ feeds the
+controller's watchdog (it updates the watched input register), so a tick sends no kick after
+it: ur_rtde does not disable Nagle's algorithm, and a second small package right behind the
+first waits for the controller's delayed ACK, which stalls the next servoJ by up to 40 ms.
 
 Pacing: with `pacing: rtde_stream` (the default) each tick starts when the controller's next
 state package is in (its timestamp moved on; slept towards, then polled), so the loop runs on
@@ -106,6 +109,10 @@ SAFETY_EMERGENCY_BITS = (1 << 5) | (1 << 6) | (1 << 7)  # system, robot, emergen
 STREAM_POLL_S = 0.0001
 STREAM_POLL_AHEAD_S = 0.001
 STREAM_WAIT_PERIODS = 1.5
+#: `emulator_lock_step`: the longest a tick waits for its package (s), longer than the
+#: emulator's hold (LOCK_STEP_HOLD_S), so that a client stalled by the machine is waited for by
+#: the emulator rather than ticking on an old package.
+LOCK_STEP_PACKAGE_WAIT_S = 0.5
 #: The longest each call of the stop sequence is waited for (s; bounded_call.py): together at
 #: most STOP_BOUND_S, so that a stop ends within it of the tick that showed the fault.
 STOP_CALL_TIMEOUT_S = {"isConnected": 0.1, "servoStop": 0.4, "stopScript": 0.3, "disconnect": 0.9}
@@ -777,10 +784,11 @@ class UrRtdeDriver(LeafSystem):
             self._frozen_ticks = 0
         self._last_timestamp = reading.timestamp
         delay = self._last_delay_s = self._delay.update(self._clock(), reading.timestamp)
+        # In lock step the controller's clock waits for ours: its lag says nothing.
+        max_delay = math.inf if self.config.emulator_lock_step else self.config.max_data_delay_s
         status = status_from_reading(
-            reading, self._frozen_ticks, self.config.frozen_tick_limit, delay,
-            self.config.max_data_delay_s,
-        )  # fmt: skip
+            reading, self._frozen_ticks, self.config.frozen_tick_limit, delay, max_delay
+        )
         if not sample.valid:
             status = np.maximum(status, status_from_ft(sample))
         return reading, sample, status, self._compensated(sample, reading.tcp_pose)
@@ -871,11 +879,14 @@ class UrRtdeDriver(LeafSystem):
         receive, last = self._receive, self._last_timestamp
         self._wait_start_cpu = time.thread_time()
         self._wait_start = self._clock()
-        deadline = self._wait_start + STREAM_WAIT_PERIODS * self._dt
+        lock_step = self.config.emulator_lock_step
+        longest = LOCK_STEP_PACKAGE_WAIT_S if lock_step else STREAM_WAIT_PERIODS * self._dt
+        deadline = self._wait_start + longest
         # The next package is due a period after the last one came in: sleep until shortly
         # before that, so that the polling (a wake-up each) covers the last STREAM_POLL_AHEAD_S.
+        # In lock step it comes when the emulator has stepped: polled from the start.
         doze = self._package_seen_at + self._dt - STREAM_POLL_AHEAD_S - self._wait_start
-        if doze > 0.0:
+        if doze > 0.0 and not lock_step:
             time.sleep(min(doze, self._dt))
         polled = False
         stamp = receive.getTimestamp()  # type: ignore[attr-defined]
@@ -933,7 +944,6 @@ class UrRtdeDriver(LeafSystem):
                         command.tolist(), 0.0, 0.0, self._dt, cfg.servoj_lookahead_s,
                         cfg.servoj_gain,
                     )  # fmt: skip
-                    control.kickWatchdog()  # type: ignore[attr-defined]
                 except RuntimeError as error:
                     # ur_rtde raises ("End of file", "Broken pipe") when the link drops between
                     # this tick's read and its command: that is a link loss, seen this tick.
@@ -1132,7 +1142,6 @@ class UrRtdeDriver(LeafSystem):
                     command.tolist(), 0.0, 0.0, dt, self.config.servoj_lookahead_s,
                     self.config.servoj_gain,
                 )  # fmt: skip
-                control.kickWatchdog()  # type: ignore[attr-defined]
                 if not sent:
                     why = "servoJ refused"
                     break

@@ -142,7 +142,9 @@ class ControllerCore:
         clock: Callable[[], float] = time.monotonic,
         log: Callable[[str], None] = lambda _msg: None,
         rng: random.Random | None = None,
+        fault_clock: Callable[[], float] | None = None,
     ) -> None:
+        """`fault_clock` (default: `clock`) is the clock of the fault schedule's times."""
         self.config = config or ControllerConfig()
         if self.config.controller_version not in VERSIONS:
             raise ValueError(
@@ -154,7 +156,12 @@ class ControllerCore:
         self.arm = arm
         self.faults = list(faults)
         self.lock = threading.RLock()
+        # Notified on every servoJ: what a lock-stepped physics loop waits on (hold_for_servoj).
+        self._servoj_arrived = threading.Condition(self.lock)
+        self.servoj_count = 0
+        self._servoj_count_at_last_package = 0
         self._clock = clock
+        self._fault_clock = fault_clock or clock
         self._log = log
         self._rng = rng or random.Random(0)
         self._start = clock()
@@ -188,7 +195,7 @@ class ControllerCore:
         """Seconds since the (first) script started, the clock of fault times."""
         if self.script_started_at is None:
             return None
-        return self._clock() - self.script_started_at
+        return self._fault_clock() - self.script_started_at
 
     def active(self) -> set[str]:
         """Currently active fault kinds."""
@@ -229,7 +236,7 @@ class ControllerCore:
             self._watchdog_period = None
             self._set_reply(REPLY_READY)
             if self.script_started_at is None:
-                self.script_started_at = self._clock()
+                self.script_started_at = self._fault_clock()
             self._last_input_at = self._clock()
             self._log(
                 f"script #{self.script_uploads} received ({len(script)} chars, register offset "
@@ -292,6 +299,8 @@ class ControllerCore:
             self._servoj_times.append(self._clock())
             if len(self._servoj_times) > 20000:
                 del self._servoj_times[:10000]
+            self.servoj_count += 1
+            self._servoj_arrived.notify_all()
         elif command not in self._unsupported_logged:
             self._unsupported_logged.add(command)
             self._log(f"realtime command {command} acknowledged but not emulated")
@@ -321,6 +330,25 @@ class ControllerCore:
             self._unsupported_logged.add(command)
             self._log(f"command {command} answered 'done' but not emulated")
         return True
+
+    # ---------------------------------------------------------------- lock step
+
+    def hold_for_servoj(self, count_before_package: int, timeout_s: float) -> bool:
+        """After a state package went out: wait (at most `timeout_s` of the host's time) for the
+        servoJ that answers it, if the client is streaming (a servoJ answered the package
+        before). True if one came, False if the client was not streaming or the wait timed out
+        (its stream ended, or it was stopped): the physics then runs on without it.
+
+        `count_before_package` is `servoj_count` read before the package was sent, so that an
+        answer arriving before this call is not mistaken for an earlier one."""
+        with self._servoj_arrived:
+            streaming = count_before_package > self._servoj_count_at_last_package
+            self._servoj_count_at_last_package = count_before_package
+            if not streaming:
+                return False
+            return self._servoj_arrived.wait_for(
+                lambda: self.servoj_count > count_before_package, timeout_s
+            )
 
     # ---------------------------------------------------------------- physics tick
 

@@ -4,11 +4,23 @@ RTDE on TCP 30004, the dashboard on TCP 29999, the script port on TCP 30003 and 
 F/T sensor on UDP 49152 (an OptoForce Ethernet DAQ or an ATI Net F/T's RDT), plus the physics
 thread that steps the arm. Each server is a plain thread around blocking sockets with short
 timeouts, so `stop()` is prompt.
+
+In lock step (`EmulatorConfig.lock_step`) the controller's clock is the physics' own (ticks
+times the tick), every state package is held until the servoJ answering the one before it has
+arrived (the client's ticks are the controller's cycles, however slow either process runs), and
+the F/T samples go out from the physics loop just before the package of their time. A client
+that stops streaming, or is stopped, is waited for at most LOCK_STEP_HOLD_S, after which the
+physics runs on at real time. Fault times then count only the lock-stepped time (the client's
+ticks), so that a fault lands in the same tick of the same trial whatever the host took for the
+pauses between them; once on, a fault runs its duration on the controller's clock. Dry runs and
+tests on a loaded machine use it; its clock is not the host's, so a client must not judge the
+data's lateness by the host clock (`hardware_interface.emulator_lock_step`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import socket
 import struct
@@ -58,6 +70,22 @@ RESET_SWITCHES_COMMAND = "emulator reset switch box"
 #: A package is published at the first physics tick no earlier than half a tick (2 ms) before
 #: it is due: at the tick nearest its cycle.
 PUBLISH_SLACK_S = 0.001
+#: Lock step: the longest a state package waits for the servoJ that answers it (host seconds):
+#: longer than a loaded machine stalls a client, short enough that the end of a client's stream
+#: costs little.
+LOCK_STEP_HOLD_S = 0.25
+
+
+class SimulatedClock:
+    """A clock of the lock-stepped emulator, in seconds: the controller's (every physics tick)
+    or the fault schedule's (the ticks lock-stepped with a client). Written by the physics
+    thread only; a float read is atomic."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def __call__(self) -> float:
+        return self.seconds
 
 
 def send_reset_switches(task: str = "", port: int = 29999, timeout_s: float = 2.0) -> str:
@@ -90,6 +118,7 @@ class EmulatorConfig:
     ft_counts_per_force: float = 10000.0
     ft_counts_per_torque: float = 100000.0
     verbose: bool = False
+    lock_step: bool = False
 
     def serving(self, source: OptoForceEthernetConfig | AtiNetFtConfig) -> EmulatorConfig:
         """This configuration, serving the sensor `source` describes: its protocol, port and
@@ -181,7 +210,20 @@ class UrEmulator:
         self.config = config or EmulatorConfig()
         self.arm = arm if arm is not None else KinematicArm()
         self._log_fn = log or self._default_log
-        self.core = ControllerCore(self.arm, self.config.controller, faults, log=self._log_fn)
+        self.lock_step = self.config.lock_step
+        self._sim_clock = SimulatedClock() if self.lock_step else None
+        self._stepped_clock = SimulatedClock() if self.lock_step else None
+        self.now = self._sim_clock or time.perf_counter
+        self.core = ControllerCore(
+            self.arm,
+            self.config.controller,
+            faults,
+            clock=self._sim_clock or time.monotonic,
+            log=self._log_fn,
+            fault_clock=self._stepped_clock,
+        )
+        self._ft_stream = _FtStream(self.config)
+        self._ft_sock: socket.socket | None = None
         self._wrench_fn = wrench_fn
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -273,19 +315,51 @@ class UrEmulator:
 
     def _physics_loop(self) -> None:
         dt = self.config.controller.tick_s
+        lock_step = self.lock_step
+        cycle = 1.0 / self.core.max_frequency
+        held_at = -math.inf  # the emulator's time of the last package a servoJ answered
+        was_lock_stepped = False
         next_tick = time.perf_counter()
         while not self._stop.is_set():
             with self._sessions_lock:
                 sessions = list(self._sessions)
-            now = time.perf_counter()
+            now = self.now()
+            if lock_step:
+                self._send_ft(now)
+            answered_before = self.core.servoj_count
+            published = False
             for session in sessions:
-                session.publish(now)
+                published = session.publish(now) or published
+            if (
+                lock_step
+                and published
+                and self.core.hold_for_servoj(answered_before, LOCK_STEP_HOLD_S)
+            ):
+                held_at = now
             self.core.tick(dt)
+            lock_stepped = now - held_at < cycle - 1e-9
+            if lock_step and self.config.verbose and lock_stepped != was_lock_stepped:
+                what = "lock-stepped with a streaming client" if lock_stepped else "free-running"
+                self.log(f"{what} from script time {self.core.script_time()}")
+            was_lock_stepped = lock_stepped
+            if self._sim_clock is not None and self._stepped_clock is not None:
+                self._sim_clock.seconds += dt
+                # A fault once on runs its course on the controller's clock (stale data holds
+                # no package, so nothing is lock-stepped while it lasts).
+                with self.core.lock:
+                    faulted = bool(self.core.active())
+                self._stepped_clock.seconds += dt if lock_stepped or faulted else 0.0
             down = self.link_down()
             if down and not self._link_was_down:
                 self.log("fault rtde_link_loss: closing all controller connections")
                 self._connections.close_all()
             self._link_was_down = down
+            if lock_stepped:
+                # Lock-stepped with a streaming client: the next package as soon as the physics
+                # has reached it. Real time again from the first cycle without an answer (the
+                # stream ended, or no package went out).
+                next_tick = time.perf_counter()
+                continue
             next_tick += dt
             delay = next_tick - time.perf_counter()
             if delay > 0:
@@ -456,60 +530,97 @@ class UrEmulator:
             return base_wrench_to_tcp_frame(self.arm.tcp_pose(), self.arm.tcp_force())
 
     def _serve_ft(self, sock: socket.socket) -> None:
-        """The F/T sensor: stream 36-byte records (`ft_protocol`'s) to whoever sent 'start'."""
-        cfg = self.config
-        ati = cfg.ft_protocol == ATI_NETFT
-        encode = encode_ati_rdt_response if ati else encode_optoforce_eth_response
-        peer = None
-        remaining = 0  # samples left; 0 with endless=True means endless
-        endless = False
-        period = cfg.ft_speed / 1000.0
-        bias = np.zeros(6)
-        sequence = 0
-        next_send = time.perf_counter()
+        """The F/T sensor: answer its requests and, unless in lock step (where the physics loop
+        sends them), stream the samples to whoever sent 'start'."""
+        stream = self._ft_stream
+        self._ft_sock = sock
         with sock:
             while not self._stop.is_set():
                 try:
                     packet, address = sock.recvfrom(64)
-                except TimeoutError:
+                except OSError:  # TimeoutError among them: no request
                     packet, address = b"", None
-                except OSError:
-                    packet, address = b"", None
-                action = ft_request_action(cfg.ft_protocol, packet) if packet else None
+                action = ft_request_action(self.config.ft_protocol, packet) if packet else None
                 if action is not None:
                     kind, data = action
-                    if kind == "start":
-                        peer, endless, remaining = address, data == 0, data
-                        next_send = time.perf_counter()
-                    elif kind == "stop":
-                        peer = None
-                    elif kind == "bias":
-                        bias = self._sensor_wrench() if data else np.zeros(6)
-                    elif kind == "speed" and data > 0:
-                        period = data / 1000.0
-                now = time.perf_counter()
-                if peer is None or now < next_send:
-                    continue
-                next_send += period
-                if now - next_send > 0.1:
-                    next_send = now + period
-                sequence += 1
-                active = self.core.active() if self.core.script_started_at else set()
-                if "ft_dropout" in active:
-                    continue
-                wrench = self._sensor_wrench() - bias
-                if "ft_spike" in active:
-                    wrench = wrench + np.array([0.0, 0.0, 400.0, 0.0, 0.0, 0.0])
-                if "ft_nan" in active:
-                    wrench = np.full(6, np.nan)
-                counts = wrench_to_counts(wrench, cfg.ft_counts_per_force, cfg.ft_counts_per_torque)
-                with contextlib.suppress(OSError):
-                    sock.sendto(encode(sequence, sequence, 0, counts), peer)
-                self.ft_samples_sent += 1
-                if not endless:
-                    remaining -= 1
-                    if remaining <= 0:
-                        peer = None
+                    with stream.lock:
+                        if kind == "bias":
+                            stream.bias = self._sensor_wrench() if data else np.zeros(6)
+                        else:
+                            stream.request(kind, data, address, self.now())
+                if self._sim_clock is None:
+                    self._send_ft(self.now())
+            self._ft_sock = None
+
+    def _send_ft(self, now: float) -> None:
+        """The sample due by `now` (on the emulator's clock), if one is and a client asked."""
+        stream, sock = self._ft_stream, self._ft_sock
+        if sock is None:
+            return
+        with stream.lock:
+            peer = stream.take_due(now)
+            sequence, bias = stream.sequence, stream.bias
+        if peer is None:
+            return
+        active = self.core.active() if self.core.script_started_at else set()
+        if "ft_dropout" in active:
+            return
+        wrench = self._sensor_wrench() - bias
+        if "ft_spike" in active:
+            wrench = wrench + np.array([0.0, 0.0, 400.0, 0.0, 0.0, 0.0])
+        if "ft_nan" in active:
+            wrench = np.full(6, np.nan)
+        cfg = self.config
+        counts = wrench_to_counts(wrench, cfg.ft_counts_per_force, cfg.ft_counts_per_torque)
+        encode = (
+            encode_ati_rdt_response
+            if cfg.ft_protocol == ATI_NETFT
+            else (encode_optoforce_eth_response)
+        )
+        with contextlib.suppress(OSError):
+            sock.sendto(encode(sequence, sequence, 0, counts), peer)
+        self.ft_samples_sent += 1
+
+
+class _FtStream:
+    """Who the F/T sensor streams to, how often and from when (under `lock`: the sensor's
+    thread answers requests, the physics loop sends in lock step)."""
+
+    def __init__(self, config: EmulatorConfig) -> None:
+        self.lock = threading.Lock()
+        self.peer: tuple[str, int] | None = None
+        self.remaining = 0  # samples left; 0 with endless=True means endless
+        self.endless = False
+        # Samples at 1000/speed Hz until the client sets another speed.
+        self.period = config.ft_speed / 1000.0
+        self.bias = np.zeros(6)
+        self.sequence = 0
+        self.next_send = 0.0
+
+    def request(self, kind: str, data: int, address: tuple[str, int] | None, now: float) -> None:
+        if kind == "start":
+            self.peer, self.endless, self.remaining = address, data == 0, data
+            self.next_send = now
+        elif kind == "stop":
+            self.peer = None
+        elif kind == "speed" and data > 0:
+            self.period = data / 1000.0
+
+    def take_due(self, now: float) -> tuple[str, int] | None:
+        """Where the sample due by `now` goes (None: none is due), counted as sent. A sender
+        far behind (more than 0.1 s) skips ahead rather than bursting."""
+        peer = self.peer
+        if peer is None or now < self.next_send:
+            return None
+        self.next_send += self.period
+        if now - self.next_send > 0.1:
+            self.next_send = now + self.period
+        self.sequence += 1
+        if not self.endless:
+            self.remaining -= 1
+            if self.remaining <= 0:
+                self.peer = None
+        return peer
 
 
 class _RtdeSession:
@@ -619,25 +730,32 @@ class _RtdeSession:
             )
             self._streamer.start()
 
-    def publish(self, now: float) -> None:
-        """Send every output recipe due by `now` (perf_counter), with the state as it is.
+    def publish(self, now: float) -> bool:
+        """Send every output recipe due by `now` (the emulator's clock), with the state as it
+        is; whether any package went out (or was queued).
 
         The physics loop calls this at the start of each of its ticks, before it steps the arm,
         as a controller publishes its state at the start of a cycle: the packages go out on the
         physics loop's own grid (a thread of their own waited for the controller's lock, which
         the physics step holds, a millisecond or more in contact), on a cycle grid anchored at
-        a physics tick, and stamped on that grid. A package delayed by the latency_jitter
-        fault, and every package after it (in order), goes through the session's sender thread
-        instead.
+        a physics tick, and stamped on that grid. In lock step the grid is anchored at a
+        multiple of the period, so that every session's packages go out on the same ticks (one
+        hold per cycle). A package delayed by the latency_jitter fault, and every package
+        after it (in order), goes through the session's sender thread instead.
         """
         if not self._streaming.is_set() or self._closed.is_set():
-            return
+            return False
+        sent = False
         with self._grid_lock:
             if not self._next_due:
                 # The cycle grid starts at this physics tick, so that every package falls on a
                 # tick (at 125 Hz every 4th) and a tick's jitter cannot move it to the next one.
-                self._grid_start, self._controller_start = now, self.core.now()
-                self._next_due = {rid: now for rid in self.outputs}
+                start = now
+                rates = [rate for _names, _types, rate in self.outputs.values() if rate > 0]
+                if self.emu.lock_step and rates:
+                    start = math.ceil(now * max(rates) - 1e-6) / max(rates)
+                self._grid_start, self._controller_start = start, self.core.now() + start - now
+                self._next_due = {rid: start for rid in self.outputs}
             for rid, (names, types, rate) in self.outputs.items():
                 due = self._next_due.get(rid)
                 if rate <= 0 or due is None or due > now + PUBLISH_SLACK_S:
@@ -652,6 +770,7 @@ class _RtdeSession:
                     continue
                 values = rp.flatten_values(types, self.core.output_values(names, stamp))
                 payload = bytes([rid]) + self._formats[rid].pack(*values)
+                sent = True
                 delay = self.core.jitter_delay()
                 if delay > 0 or not self._outbox.empty():
                     self._outbox.put((delay, payload))
@@ -660,7 +779,8 @@ class _RtdeSession:
                     self.send(rp.DATA_PACKAGE, payload)
                 except OSError:
                     self._closed.set()
-                    return
+                    return False
+        return sent
 
     def _send_delayed(self) -> None:
         """The packages the latency_jitter fault holds back, each after its delay, in order."""
