@@ -38,8 +38,9 @@ def wide_stale_cycles(rate_hz: float) -> int:
 #: the tests whose subject is not timing: the client's ticks are the emulator's cycles, so a
 #: loaded machine slows the run but changes nothing it sees. The F/T sensor's staleness is
 #: still judged on the host's clock while its samples come as the emulator steps: a limit that
-#: leaves room for a stalled cycle, as long as the emulator's hold (LOCK_STEP_HOLD_S).
-LOCK_STEP_FT_STALE_AFTER_S = 0.25
+#: leaves room for a stalled cycle and for the emulator's hold at the end of a stream
+#: (LOCK_STEP_HOLD_S).
+LOCK_STEP_FT_STALE_AFTER_S = 0.5
 
 
 def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:

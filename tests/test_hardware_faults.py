@@ -1,7 +1,8 @@
 """Every emulated fault kind, end to end through the user's command: `python -m apps.run_task
 --hardware` (real ur_rtde) against `apps.emulate_ur --scenario` (the arm is the station's plant).
 
-The fault is injected in the middle of the second of three SG-ILC iterations of press_auto_reset.
+The fault is injected in the middle of the second of three SG-ILC iterations of press_auto_reset,
+with the emulator in lock step (but for latency_jitter, whose subject is the host's clock).
 Each case checks what a user relies on: the run ends with exit status 3 and a one-line message
 naming the cause; iteration 1 was learned from and iteration 2 was not (the checkpoint's learner
 state after iteration 2 is the state after iteration 1, and differs from the initial one);
@@ -25,31 +26,38 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
 DT = 0.008
-#: Script time of the fault: episodes start ~0.3 s after the script upload and take ~2.3-2.6 s
-#: each with learning, replays and homing (iteration 2 measured at ~2.6-4.6 s), so 4.0 s falls
-#: in the second one's trial, with room for a slower machine.
-FAULT_AT_S = 4.0
+#: The fault's time in lock step (the emulator's lock-stepped clock, the client's ticks): each
+#: iteration is a homing move of ~0.2 s and its 2 s trial, so 3.4 s is the middle of the second
+#: trial whatever the machine takes for the learning between them.
+FAULT_AT_LOCK_STEP_S = 3.4
+#: The fault's script time in real time (latency_jitter, whose subject is the host's clock):
+#: episodes start ~0.3 s after the script upload and take ~2.3-2.6 s each with learning and
+#: homing, so 4.0 s falls in the second trial, with room for a slower machine.
+FAULT_AT_REAL_TIME_S = 4.0
 RUN_TIMEOUT_S = 90.0
-#: The harness's wide staleness limits (the emulator is not real time), as a scenario override;
-#: latency_jitter still trips them: its 0-20 ms per 8 ms package piles up to the emulator's
-#: 100 ms resync.
+#: Real time: the harness's wide staleness limits, which latency_jitter still trips (its 0-20 ms
+#: per 8 ms package piles up to the emulator's 100 ms resync).
 STALE_OVERRIDE = (
     f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(1.0 / DT)},"
     f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S},"
     " ft_source: !OptoForceEthernetConfig"
     f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.WIDE_FT_STALE_AFTER_S}}}}}}}"
 )
-#: kind → (duration, a word the stop message must contain).
+#: kind → (duration, a word the stop message must contain). In lock step a tick waits up to
+#: LOCK_STEP_PACKAGE_WAIT_S for its package, so frozen data is seen after 4 such waits: the stale
+#: stream lasts longer than that.
 FAULTS = {
     "ft_dropout": ("", "F/T stale"),
     "ft_nan": ("", "F/T non-finite"),
     "ft_spike": (":0.2", "force limit"),
     "rtde_link_loss": ("", "link lost"),
-    "stale_data": (":1.0", "RTDE data stale"),
+    "stale_data": (":3.0", "RTDE data stale"),
     "protective_stop": ("", "protective stop"),
     "program_stopped": ("", "program not running"),
     "latency_jitter": (":2.0", "RTDE data stale"),
 }
+#: The kinds whose subject is the host's clock: run in real time, the others in lock step.
+REAL_TIME_FAULTS = ("latency_jitter",)
 
 
 def _run_app(command: list[str]) -> subprocess.CompletedProcess | None:
@@ -71,14 +79,17 @@ def _run_app(command: list[str]) -> subprocess.CompletedProcess | None:
 
 def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, str]:
     duration, _ = FAULTS[kind]
-    fault = f"{kind}@{FAULT_AT_S}{duration}"
+    real_time = kind in REAL_TIME_FAULTS
+    at = FAULT_AT_REAL_TIME_S if real_time else FAULT_AT_LOCK_STEP_S
+    fault = f"{kind}@{at}{duration}"
+    override = STALE_OVERRIDE if real_time else harness.lock_step_override()
     command = [sys.executable, "-m", "apps.run_task", "--scenario", SCENARIO, "--method",
                "sg_ilc", "--iterations", "3", "--out", str(out), "--hardware", "--quiet",
-               "--override", STALE_OVERRIDE]  # fmt: skip
+               "--override", override]  # fmt: skip
     for attempt in range(2):
         with harness.emulator_process(
             "--scenario", SCENARIO, "--fault", fault, duration_s=120, start_timeout_s=30.0,
-            stop_timeout_s=5.0,
+            stop_timeout_s=5.0, lock_step=not real_time,
         ) as log:  # fmt: skip
             done = _run_app(command)
             log_text = harness.read_log(log)

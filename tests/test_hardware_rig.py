@@ -35,10 +35,10 @@ METHOD = "sg_ilc"
 ITERATIONS = 3
 CLIENT_TIMEOUT_S = 40.0
 EMULATOR_START_TIMEOUT_S = 20.0  # the station model is built before the servers start
-#: Script time of the injected protective stop: the first episode starts ~0.3 s after the
-#: script upload and each one takes ~2.4 s (2.0 s trial, learning, homing), so 3.5 s falls in
-#: the middle of the second (measured: it starts at ~2.7 s, ends at ~4.7 s).
-PROTECTIVE_STOP_AT_S = 3.5
+#: The injected protective stop's time on the lock-stepped emulator's clock (the client's
+#: ticks): each iteration is a ~0.2 s homing move and its 2 s trial, so 3.4 s is the middle of
+#: the second trial.
+PROTECTIVE_STOP_AT_S = 3.4
 
 
 # ======================================================================= client scenarios
@@ -74,32 +74,37 @@ def _build_rig(
     table = load_station_reference(task)
     dt = scenario.control_period_s
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    # The scenario's hardware section (its safety limits) with the harness's wide staleness
-    # limits (the emulator is not real time), so that only the injected fault stops it.
-    source = getattr(ft, SOURCE_CONFIGS[ft_kind])(stale_after_s=harness.WIDE_FT_STALE_AFTER_S)
-    config = dataclasses.replace(
-        scenario.hardware_interface,
-        ft_source=source,
-        stale_cycles=harness.wide_stale_cycles(1.0 / dt),
-        max_data_delay_s=harness.WIDE_DATA_DELAY_S,
-        rt_priority=0,
+    # The scenario's hardware section (its safety limits) against the emulator in lock step,
+    # so that only the injected fault stops it, however loaded the machine.
+    source = getattr(ft, SOURCE_CONFIGS[ft_kind])()
+    config = harness.lock_stepped(
+        dataclasses.replace(scenario.hardware_interface, ft_source=source, rt_priority=0)
     )
     return build_hardware_rig(
         scenario, method, reference, load_task(task).u0, config, operator=operator
     )
 
 
-def _episode_periods(rig) -> dict:
-    """Tick-to-tick periods inside the episodes (the gaps between episodes left out), ms."""
-    host_time = rig.interface.driver.tick_log()["host_time"]
-    periods = np.diff(host_time)
-    periods = periods[periods < 0.1] * 1e3
+def _episode_packages(rig) -> dict:
+    """How many controller packages each tick read inside the episodes, from each one's third
+    tick on (an episode starts on the free-running emulator, lock-stepped from the client's
+    first servoJ), where it skipped, and the ticks' periods (ms), which in lock step are the
+    machine's, not the controller's."""
+    log = rig.interface.driver.tick_log()
+    dt = rig.interface.driver.config.control_period_s
+    steps = np.round(np.diff(log["rtde_timestamp"]) / dt).astype(int)
+    periods = np.diff(log["host_time"]) * 1e3
+    # Between episodes the controller's clock runs on: a jump of many packages.
+    episodes = np.split(steps, np.flatnonzero(steps > round(0.1 / dt)))
+    settled = np.concatenate([e[1:][2:] if i else e[2:] for i, e in enumerate(episodes)])
     return {
-        "mean_ms": float(periods.mean()),
-        "p50_ms": float(np.median(periods)),
-        "std_ms": float(periods.std()),
-        "p99_ms": float(np.percentile(periods, 99)),
-        "max_ms": float(periods.max()),
+        "steps": np.unique(settled, return_counts=True)[0].tolist(),
+        "single_share": float(np.mean(settled == 1)),
+        "skipped_at": [
+            [i, np.flatnonzero(e > 1).tolist()] for i, e in enumerate(episodes) if np.any(e > 1)
+        ],
+        "ticks": int(settled.size),
+        "period_p50_ms": float(np.median(periods)),
     }
 
 
@@ -126,7 +131,7 @@ def client_learn(ft_kind: str) -> dict:
             "max_x": float(np.max(last.measured[:, 1])),
             "homing": [[h.ok, h.duration_s, h.distance_rad, h.error_rad] for h in rig.homing_log],
             "bias": rig.bias_log,
-            "periods": _episode_periods(rig),
+            "packages": _episode_packages(rig),
             "compute": rig.interface.driver.tick_stats(),
             "wall_s": wall,
         }
@@ -239,6 +244,7 @@ def emulator_process(
         duration_s=duration_s,
         start_timeout_s=EMULATOR_START_TIMEOUT_S,
         stop_timeout_s=5.0,
+        lock_step=True,
     )
 
 
@@ -275,10 +281,12 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde(ft_kind: str) -> Non
     assert all(ok for ok, *_ in result["homing"]), result
     # Tared at the start pose before every episode (at rest, out of contact).
     assert result["bias"] == [[True, ""]] * ITERATIONS, result["bias"]
-    # Paced on waitPeriod at the CB3's 125 Hz. (The median, within 5 %: a tick that a busy
-    # machine makes late pushes the grid back by its overrun, which lengthens the mean: 8.5 ms
-    # seen with one core kept busy by another process, 9.1 ms (median 8.2) with both.)
-    assert abs(result["periods"]["p50_ms"] - 8.0) < 0.4, result["periods"]
+    # Paced on the controller's stream (rtde_stream), lock-stepped: every tick of every episode
+    # read a new package, and all but a few the next one (an episode begins on the free-running
+    # emulator, and a tick the machine stalls past the emulator's hold lets it run on).
+    packages = result["packages"]
+    assert min(packages["steps"]) == 1 and packages["single_share"] > 0.99, packages
+    assert packages["ticks"] >= ITERATIONS * (250 - 3), packages
 
 
 def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> None:
@@ -336,23 +344,20 @@ def test_locate_switch_box_measures_the_emulated_box() -> None:
     assert len(lines) == 2, lines  # no warning
 
 
-#: The harness's wide staleness limits for a client run from the command line.
-WIDE_LIMITS = (
-    "{hardware_interface: {stale_cycles: 6, max_data_delay_s: 0.08, ft_source: "
-    "!OptoForceEthernetConfig {stale_after_s: 0.05}}}"
-)
+#: A client run from the command line against the lock-stepped emulator.
+LOCK_STEP = harness.lock_step_override()
 
 
-#: WIDE_LIMITS for an app run from a terminal against the emulator on this machine: a client
-#: at real-time priority starves the emulator on 2 cores (README).
-WIDE_LIMITS_RT0 = WIDE_LIMITS.replace(
+#: LOCK_STEP for an app run from a terminal against the emulator on this machine: a client at
+#: real-time priority starves the emulator on 2 cores (README).
+LOCK_STEP_RT0 = LOCK_STEP.replace(
     "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
 )
 
 
 def _record_on_the_emulator(out: Path, *emulator_args: str) -> subprocess.CompletedProcess:
     command = [PYTHON, "-m", "apps.record_reference", "--hardware", "--scenario", SCENARIO,
-               "--repeats", "2", "--out", str(out), "--override", WIDE_LIMITS]  # fmt: skip
+               "--repeats", "2", "--out", str(out), "--override", LOCK_STEP]  # fmt: skip
     with emulator_process(*emulator_args):
         return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=90)
 
@@ -479,7 +484,7 @@ def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) 
     knob = "station/scenarios/twist_gear_knob.yaml"
     argv = ["-m", "apps.run_task", "--scenario", knob, "--method", "sg_ilc_prior",
             "--iterations", "2", "--hardware", "--out", str(tmp_path / "run"), "--quiet",
-            "--overwrite", "--override", WIDE_LIMITS_RT0]  # fmt: skip
+            "--overwrite", "--override", LOCK_STEP_RT0]  # fmt: skip
     output, code, log_text = _run_in_a_terminal_on_the_emulator(
         argv, send_reset_switches, 120, scenario=knob
     )
@@ -503,7 +508,7 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
     out = tmp_path / "table"
     argv = ["-m", "apps.reproduce", "--fidelity", "station", "--hardware", "--tasks",
             "press_auto_reset", "twist_gear_knob", "--methods", "sg_ilc_prior", "--iterations",
-            "1", "--out", str(out), "--quiet", "--override", WIDE_LIMITS_RT0]  # fmt: skip
+            "1", "--out", str(out), "--quiet", "--override", LOCK_STEP_RT0]  # fmt: skip
     output, code, log_text = _run_in_a_terminal_on_the_emulator(
         argv, lambda: send_reset_switches("twist_gear_knob"), 150, duration_s=180.0
     )

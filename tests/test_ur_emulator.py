@@ -547,17 +547,17 @@ def test_register_protocol_without_sockets() -> None:
     assert ctl.parse_register_offset(injected) == 24
 
 
-def test_lock_step_holds_a_package_for_the_servoj_that_answers_it_only_while_streaming() -> None:
+def test_lock_step_holds_each_package_for_its_servoj_from_the_first_until_the_stream_ends() -> None:
     core = ControllerCore(KinematicArm())
     core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
     servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
     servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
-    # No servoJ answered the package before: not streaming, so no wait at all.
+    # No servoJ yet: nothing is waited for.
     started = time.perf_counter()
     assert core.hold_for_servoj(core.servoj_count, timeout_s=5.0) is False
     assert time.perf_counter() - started < 1.0
-    # The client answers that package: the next one is held until its own answer arrives, and
-    # an answer already in before the hold counts (it came after the package went out).
+    # From the first servoJ on, every package is held until its answer arrives; an answer
+    # already in before the hold counts (it came after the package went out).
     core.on_input(servoj)
     before = core.servoj_count
     threading.Timer(0.05, core.on_input, (servoj,)).start()
@@ -566,10 +566,20 @@ def test_lock_step_holds_a_package_for_the_servoj_that_answers_it_only_while_str
     before = core.servoj_count
     core.on_input(servoj)
     assert core.hold_for_servoj(before, timeout_s=5.0) is True
-    # The stream ends: one hold times out, and after it no package is held.
+    # The stream ends: one hold times out, and after it no package is held until a servoJ.
     assert core.hold_for_servoj(core.servoj_count, timeout_s=0.05) is False
     started = time.perf_counter()
     assert core.hold_for_servoj(core.servoj_count, timeout_s=5.0) is False
+    assert time.perf_counter() - started < 1.0
+    core.on_input(servoj)
+    assert core.hold_for_servoj(core.servoj_count, timeout_s=0.05) is False  # held, timed out
+    # Another command (here zeroFtSensor) ends the stream at once: the hold lets go.
+    core.on_input(servoj)
+    before = core.servoj_count
+    zero = {"input_int_register_0": ctl.CMD_ZERO_FT_SENSOR}
+    threading.Timer(0.05, core.on_input, (zero,)).start()
+    started = time.perf_counter()
+    assert core.hold_for_servoj(before, timeout_s=5.0) is False
     assert time.perf_counter() - started < 1.0
 
 

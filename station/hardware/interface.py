@@ -1205,9 +1205,13 @@ class UrRtdeDriver(LeafSystem):
         later compensation then removes only the change of the tool weight's wrench."""
         if not self.connected:
             return False, "not connected"
+        # Under the I/O lock, as every ur_rtde call: with an RTDE TCP force source the bias is
+        # zeroFtSensor, which waits for the controller's reply, and a watchdog kick from the
+        # idle keeper in the meantime would interleave two commands in ur_rtde's registers.
         with self._io_lock:
             reading, _sample, _status, wrench = self._observe(with_pose=True)
-        ok, why = ft.request_bias(self._ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
+            ok, why = ft.request_bias(self._ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
+            self._last_io = self._clock()
         if ok:
             self._R_BS_at_bias = rotation_from_rotvec(reading.tcp_pose[3:]) @ self._R_TS
         return ok, why

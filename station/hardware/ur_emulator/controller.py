@@ -159,7 +159,7 @@ class ControllerCore:
         # Notified on every servoJ: what a lock-stepped physics loop waits on (hold_for_servoj).
         self._servoj_arrived = threading.Condition(self.lock)
         self.servoj_count = 0
-        self._servoj_count_at_last_package = 0
+        self._servoj_count_at_stream_end = 0
         self._clock = clock
         self._fault_clock = fault_clock or clock
         self._log = log
@@ -286,6 +286,7 @@ class ControllerCore:
                 return
             if self._pending_done:
                 return  # executed once already; waiting for the client's clear
+            self._end_stream()
             self._pending_done = True
             if self._other(command):
                 self._set_reply(REPLY_DONE)
@@ -335,20 +336,32 @@ class ControllerCore:
 
     def hold_for_servoj(self, count_before_package: int, timeout_s: float) -> bool:
         """After a state package went out: wait (at most `timeout_s` of the host's time) for the
-        servoJ that answers it, if the client is streaming (a servoJ answered the package
-        before). True if one came, False if the client was not streaming or the wait timed out
-        (its stream ended, or it was stopped): the physics then runs on without it.
+        servoJ that answers it, while the client streams (from its first servoJ until a wait
+        times out or another command comes: its stream ended, or it was stopped). True if one
+        came; False if none was waited for or the wait ended without it, and the physics then
+        runs on without the client.
 
         `count_before_package` is `servoj_count` read before the package was sent, so that an
         answer arriving before this call is not mistaken for an earlier one."""
         with self._servoj_arrived:
-            streaming = count_before_package > self._servoj_count_at_last_package
-            self._servoj_count_at_last_package = count_before_package
-            if not streaming:
+            if count_before_package <= self._servoj_count_at_stream_end:
                 return False
-            return self._servoj_arrived.wait_for(
-                lambda: self.servoj_count > count_before_package, timeout_s
+            self._servoj_arrived.wait_for(
+                lambda: (
+                    self.servoj_count > count_before_package
+                    or self._servoj_count_at_stream_end >= count_before_package
+                ),
+                timeout_s,
             )
+            answered = self.servoj_count > count_before_package
+            if not answered:
+                self._servoj_count_at_stream_end = self.servoj_count
+            return answered
+
+    def _end_stream(self) -> None:
+        """A command other than servoJ ends the client's stream: no package waits for it."""
+        self._servoj_count_at_stream_end = self.servoj_count
+        self._servoj_arrived.notify_all()
 
     # ---------------------------------------------------------------- physics tick
 

@@ -562,7 +562,7 @@ class UrEmulator:
             sequence, bias = stream.sequence, stream.bias
         if peer is None:
             return
-        active = self.core.active() if self.core.script_started_at else set()
+        active = self.core.active()
         if "ft_dropout" in active:
             return
         wrench = self._sensor_wrench() - bias
