@@ -417,7 +417,7 @@ def test_a_switch_that_stays_put_is_put_back_by_the_operator_before_every_trial(
     with emulator_process(scenario=f"station/scenarios/{task}.yaml") as log:
         result = run_client("stay_put", log, task)
     summary = _plant_summary(log.read_text())
-    assert result["aborted"] == [] and result["message"] == "", result
+    assert result["aborted"] == [] and result["message"] == "", (result["message"], result)
     assert result["asked"] == [instruction] * 2, result
     assert result["replies"] == ["Switch box reset"] * 2, result
     assert events in summary.split(f"{edges} [", 1)[1].split("]", 1)[0], summary
@@ -643,7 +643,7 @@ def test_from_another_task_s_pose_with_another_tool_end_the_arm_homes_clear() ->
     with emulator_process(scenario="station/scenarios/twist_gear_knob.yaml") as log:
         result = run_client("one_trial", log, timeout_s=90.0)  # the half turn takes 24 s
     summary = _plant_summary(log.read_text())
-    assert result["aborted"] == [] and result["message"] == "", result
+    assert result["aborted"] == [] and result["message"] == "", (result["message"], result)
     assert [ok for ok, _ in result["homing"]] == [True] * 5, (
         result
     )  # lift, tilt, turn, across, down
