@@ -826,7 +826,8 @@ def test_frozen_clock_budget_is_24_ms_at_either_rate_unless_set() -> None:
 @pytest.mark.parametrize(
     ("config", "hint"),
     [
-        (HardwareConfig(pacing="none"), "widen its staleness limits (README"),
+        (HardwareConfig(pacing="none"), "run it in lock step (apps.emulate_ur --lock-step"),
+        (HardwareConfig(pacing="none"), "or widen its staleness limits (README"),
         (HardwareConfig(pacing="none", controller_rate_hz=500.0, rt_priority=80),
          "and set rt_priority: 0"),
         (HardwareConfig(pacing="none", robot_ip="10.0.0.5", allow_non_loopback=True), None),
@@ -1240,6 +1241,11 @@ def test_per_tick_cost_on_fakes() -> None:
         ("{safety: {stale_cycles_allowed: 2}}", "safety.stale_cycles_allowed"),
         ("{stale_cycles: 0}", "stale_cycles"),
         ("{pacing: realtime}", "pacing"),
+        ("{emulator_lock_step: true, pacing: wait_period}", "emulator_lock_step"),
+        (
+            "{emulator_lock_step: true, robot_ip: 10.0.0.5, allow_non_loopback: true}",
+            "emulator_lock_step",
+        ),
         ("{controller_rate_hz: fast}", "hardware.controller_rate_hz"),
         ("{tool: {com: 0.03}}", "hardware.tool.com"),
     ],

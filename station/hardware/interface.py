@@ -1346,7 +1346,11 @@ class HardwareInterface(Diagram):
         stale = (ss.FAULT_NAMES[ss.FT_STALE], ss.FAULT_NAMES[ss.TIMESTAMP_FROZEN])
         if not any(name in message for name in stale) or not ft.is_loopback(config.robot_ip):
             return ""
-        hint = "; a dry run against the emulator? widen its staleness limits"
+        hint = "; a dry run against the emulator? "
+        if not config.emulator_lock_step:
+            hint += "run it in lock step (apps.emulate_ur --lock-step with emulator_lock_step: "
+            hint += "true) or "
+        hint += "widen its staleness limits"
         if config.controller_rate_hz == 500.0 and config.rt_priority > 0:
             hint += " and set rt_priority: 0 (a real-time client starves an emulator beside it)"
         return hint + ' (README, "The real UR5: one flag")'
