@@ -45,7 +45,7 @@ STALE_OVERRIDE = (
 )
 #: kind → (duration, a word the stop message must contain). In lock step a tick waits up to
 #: LOCK_STEP_PACKAGE_WAIT_S for its package, so frozen data is seen after 4 such waits: the stale
-#: stream lasts longer than that.
+#: stream lasts well beyond that.
 FAULTS = {
     "ft_dropout": ("", "F/T stale"),
     "ft_nan": ("", "F/T non-finite"),

@@ -112,7 +112,7 @@ STREAM_WAIT_PERIODS = 1.5
 #: `emulator_lock_step`: the longest a tick waits for its package (s), longer than the
 #: emulator's hold (LOCK_STEP_HOLD_S), so that a client stalled by the machine is waited for by
 #: the emulator rather than ticking on an old package.
-LOCK_STEP_PACKAGE_WAIT_S = 0.5
+LOCK_STEP_PACKAGE_WAIT_S = 0.3
 #: The longest each call of the stop sequence is waited for (s; bounded_call.py): together at
 #: most STOP_BOUND_S, so that a stop ends within it of the tick that showed the fault.
 STOP_CALL_TIMEOUT_S = {"isConnected": 0.1, "servoStop": 0.4, "stopScript": 0.3, "disconnect": 0.9}
@@ -1125,12 +1125,18 @@ class UrRtdeDriver(LeafSystem):
                 float(np.linalg.norm(start_wrench[3:])),
             ]
             t_cycle = None
+            lock_step = self.config.emulator_lock_step
+            stamp = receive.getTimestamp()  # type: ignore[attr-defined]
             for k in range(1, n_max + 1):
                 if why:
                     break
-                if t_cycle is not None:
+                if lock_step:
+                    # Each servoJ on its package: the emulator holds the next one for it.
+                    stamp = self._next_package(stamp)
+                elif t_cycle is not None:
                     control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
-                t_cycle = control.initPeriod()  # type: ignore[attr-defined]
+                if not lock_step:
+                    t_cycle = control.initPeriod()  # type: ignore[attr-defined]
                 why = controller_fault(receive, control) or self._move_contact(
                     receive, start_wrench, least, move
                 )
@@ -1163,6 +1169,17 @@ class UrRtdeDriver(LeafSystem):
                 self.stop(f"move: {why}")
             self._last_io = self._clock()
         return MoveResult(not why, time.perf_counter() - started, distance, error, why)
+
+    def _next_package(self, last: float) -> float:
+        """The controller's timestamp once it has moved on from `last`, or after
+        LOCK_STEP_PACKAGE_WAIT_S (the check after it sees a stopped controller)."""
+        receive = self._receive
+        deadline = self._clock() + LOCK_STEP_PACKAGE_WAIT_S
+        stamp = receive.getTimestamp()  # type: ignore[attr-defined, union-attr]
+        while stamp == last and self._clock() < deadline:
+            time.sleep(STREAM_POLL_S)
+            stamp = receive.getTimestamp()  # type: ignore[attr-defined, union-attr]
+        return stamp
 
     def _move_wrench(self, receive: object) -> tuple[np.ndarray, str]:
         """The compensated F/T wrench now (sensor frame), or NaN and why it cannot be trusted."""
