@@ -41,6 +41,10 @@ def wide_stale_cycles(rate_hz: float) -> int:
 #: leaves room for a stalled cycle and for the emulator's hold at the end of a stream
 #: (LOCK_STEP_HOLD_S).
 LOCK_STEP_FT_STALE_AFTER_S = 0.5
+#: Between streams the lock-stepped emulator runs on at real time, and its watchdog with it: the
+#: client's idle keeper, which a loaded machine can hold off for a tenth of a second, gets half
+#: a second.
+LOCK_STEP_WATCHDOG_HZ = 2.0
 
 
 def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:
@@ -48,7 +52,8 @@ def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:
     ft_drivers; the emulator serves it on 127.0.0.1:49152)."""
     where = "" if source == "RtdeTcpForceConfig" else "host: 127.0.0.1, port: 49152, "
     return (
-        "{hardware_interface: {emulator_lock_step: true, ft_source: "
+        "{hardware_interface: {emulator_lock_step: true, watchdog_min_frequency_hz: "
+        f"{LOCK_STEP_WATCHDOG_HZ}, ft_source: "
         f"!{source} {{{where}stale_after_s: {LOCK_STEP_FT_STALE_AFTER_S}}}}}}}"
     )
 
@@ -56,7 +61,12 @@ def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:
 def lock_stepped(config):
     """A HardwareConfig for the lock-stepped emulator (see lock_step_override)."""
     source = dataclasses.replace(config.ft_source, stale_after_s=LOCK_STEP_FT_STALE_AFTER_S)
-    return dataclasses.replace(config, emulator_lock_step=True, ft_source=source)
+    return dataclasses.replace(
+        config,
+        emulator_lock_step=True,
+        ft_source=source,
+        watchdog_min_frequency_hz=LOCK_STEP_WATCHDOG_HZ,
+    )
 
 
 def stopped_before_fault(kind: str, log_text: str) -> bool:

@@ -34,7 +34,7 @@ FAULT_AT_LOCK_STEP_S = 3.4
 #: episodes start ~0.3 s after the script upload and take ~2.3-2.6 s each with learning and
 #: homing, so 4.0 s falls in the second trial, with room for a slower machine.
 FAULT_AT_REAL_TIME_S = 4.0
-RUN_TIMEOUT_S = 90.0
+RUN_TIMEOUT_S = 240.0  # a hang, not a slow machine
 #: Real time: the harness's wide staleness limits, which latency_jitter still trips (its 0-20 ms
 #: per 8 ms package piles up to the emulator's 100 ms resync).
 STALE_OVERRIDE = (
@@ -88,7 +88,7 @@ def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, s
                "--override", override]  # fmt: skip
     for attempt in range(2):
         with harness.emulator_process(
-            "--scenario", SCENARIO, "--fault", fault, duration_s=120, start_timeout_s=30.0,
+            "--scenario", SCENARIO, "--fault", fault, duration_s=300, start_timeout_s=30.0,
             stop_timeout_s=5.0, lock_step=not real_time,
         ) as log:  # fmt: skip
             done = _run_app(command)

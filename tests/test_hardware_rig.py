@@ -33,7 +33,7 @@ SCENARIO = "station/scenarios/press_auto_reset.yaml"
 TASK = "press_auto_reset"
 METHOD = "sg_ilc"
 ITERATIONS = 3
-CLIENT_TIMEOUT_S = 40.0
+CLIENT_TIMEOUT_S = 120.0  # a hang, not a slow machine: lock step runs at the machine's pace
 EMULATOR_START_TIMEOUT_S = 20.0  # the station model is built before the servers start
 #: The injected protective stop's time on the lock-stepped emulator's clock (the client's
 #: ticks): each iteration is a ~0.2 s homing move and its 2 s trial, so 3.4 s is the middle of
@@ -234,7 +234,7 @@ CLIENTS = {
 
 
 def emulator_process(
-    *args: str, override: str = "", scenario: str = SCENARIO, duration_s: float = 90.0
+    *args: str, override: str = "", scenario: str = SCENARIO, duration_s: float = 300.0
 ):
     return harness.emulator_process(
         *args,
@@ -518,7 +518,7 @@ def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) 
             "--iterations", "2", "--hardware", "--out", str(tmp_path / "run"), "--quiet",
             "--overwrite", "--override", LOCK_STEP_RT0]  # fmt: skip
     output, code, log_text = _run_in_a_terminal_on_the_emulator(
-        argv, send_reset_switches, 120, scenario=knob
+        argv, send_reset_switches, 300, scenario=knob
     )
     assert code == 0, output
     prompt = (
@@ -542,7 +542,7 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
             "press_auto_reset", "twist_gear_knob", "--methods", "sg_ilc_prior", "--iterations",
             "1", "--out", str(out), "--quiet", "--override", LOCK_STEP_RT0]  # fmt: skip
     output, code, log_text = _run_in_a_terminal_on_the_emulator(
-        argv, lambda: send_reset_switches("twist_gear_knob"), 150, duration_s=180.0
+        argv, lambda: send_reset_switches("twist_gear_knob"), 300
     )
     assert code == 0, output
     assert output.count("operator: turn the knob back to position 0") == 1, output
@@ -673,7 +673,7 @@ def test_a_change_of_tool_end_tilts_the_wrist_so_the_tool_clears_the_forearm() -
 def test_from_another_task_s_pose_with_another_tool_end_the_arm_homes_clear() -> None:
     # The emulated arm waits at the knob's start pose; the run is the button's.
     with emulator_process(scenario="station/scenarios/twist_gear_knob.yaml") as log:
-        result = run_client("one_trial", log, timeout_s=90.0)  # the half turn takes 24 s
+        result = run_client("one_trial", log, timeout_s=180.0)  # the half turn: 24 s of moves
     summary = _plant_summary(log.read_text())
     assert result["aborted"] == [] and result["message"] == "", (result["message"], result)
     assert [ok for ok, _ in result["homing"]] == [True] * 5, (
