@@ -41,10 +41,10 @@ def wide_stale_cycles(rate_hz: float) -> int:
 #: leaves room for a stalled cycle and for the emulator's hold at the end of a stream
 #: (LOCK_STEP_HOLD_S).
 LOCK_STEP_FT_STALE_AFTER_S = 0.5
-#: Between streams the lock-stepped emulator runs on at real time, and its watchdog with it: the
-#: client's idle keeper, which a loaded machine can hold off for a tenth of a second, gets half
-#: a second.
-LOCK_STEP_WATCHDOG_HZ = 2.0
+#: Between streams (and while stale data stops them) the lock-stepped emulator runs on at real
+#: time, and its watchdog with it: the client's idle keeper, and its ticks that wait out a
+#: stale stream, which a loaded machine can hold off for a tenth of a second, get a second.
+LOCK_STEP_WATCHDOG_HZ = 1.0
 
 
 def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:
