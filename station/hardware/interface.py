@@ -876,7 +876,7 @@ class UrRtdeDriver(LeafSystem):
         periods: a late package then leaves this tick on the old one, which the frozen-clock
         and data-delay checks count as on any pacing. Outside the lock, like waitPeriod:
         waiting is not I/O."""
-        receive, last = self._receive, self._last_timestamp
+        last = self._last_timestamp
         self._wait_start_cpu = time.thread_time()
         self._wait_start = self._clock()
         lock_step = self.config.emulator_lock_step
@@ -888,12 +888,7 @@ class UrRtdeDriver(LeafSystem):
         doze = self._package_seen_at + self._dt - STREAM_POLL_AHEAD_S - self._wait_start
         if doze > 0.0 and not lock_step:
             time.sleep(min(doze, self._dt))
-        polled = False
-        stamp = receive.getTimestamp()  # type: ignore[attr-defined]
-        while stamp == last and self._clock() < deadline:
-            polled = True
-            time.sleep(STREAM_POLL_S)
-            stamp = receive.getTimestamp()  # type: ignore[attr-defined]
+        stamp, polled = self._poll_package(last, deadline)
         self._wait_end = self._clock()
         self._wait_end_cpu = time.thread_time()
         # Only a package that came in while polling tells when packages come; one that was in
@@ -1170,16 +1165,22 @@ class UrRtdeDriver(LeafSystem):
             self._last_io = self._clock()
         return MoveResult(not why, time.perf_counter() - started, distance, error, why)
 
-    def _next_package(self, last: float) -> float:
-        """The controller's timestamp once it has moved on from `last`, or after
-        LOCK_STEP_PACKAGE_WAIT_S (the check after it sees a stopped controller)."""
+    def _poll_package(self, last: float | None, deadline: float) -> tuple[float, bool]:
+        """The controller's timestamp once it has moved on from `last` (polled every
+        STREAM_POLL_S), or at `deadline`; and whether it was polled for at all."""
         receive = self._receive
-        deadline = self._clock() + LOCK_STEP_PACKAGE_WAIT_S
+        polled = False
         stamp = receive.getTimestamp()  # type: ignore[attr-defined, union-attr]
         while stamp == last and self._clock() < deadline:
+            polled = True
             time.sleep(STREAM_POLL_S)
             stamp = receive.getTimestamp()  # type: ignore[attr-defined, union-attr]
-        return stamp
+        return stamp, polled
+
+    def _next_package(self, last: float) -> float:
+        """The timestamp of the package after `last`, or after LOCK_STEP_PACKAGE_WAIT_S (the
+        check after it sees a stopped controller)."""
+        return self._poll_package(last, self._clock() + LOCK_STEP_PACKAGE_WAIT_S)[0]
 
     def _move_wrench(self, receive: object) -> tuple[np.ndarray, str]:
         """The compensated F/T wrench now (sensor frame), or NaN and why it cannot be trusted."""
