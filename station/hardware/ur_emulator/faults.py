@@ -17,7 +17,7 @@ FAULT_KINDS: dict[str, str] = {
     "ft_nan": "F/T samples carry the railed 'no reading' count; actual_TCP_force is NaN",
     "ft_spike": "a large force spike (+400 N Fz) on the F/T sensor and actual_TCP_force",
     "rtde_link_loss": "all RTDE/dashboard/script connections closed, new ones refused",
-    "stale_data": "RTDE data packages stop (sockets stay open)",
+    "stale_data": "RTDE data packages stop (sockets stay open; in lock step the arm's state only)",
     "protective_stop": "safety_status_bits bit 2 set, program paused, arm stopped",
     "program_stopped": "runtime_state STOPPED (1), arm stopped",
     "latency_jitter": "RTDE data packages delayed by a random 0-20 ms",

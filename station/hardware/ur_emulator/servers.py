@@ -766,7 +766,7 @@ class _RtdeSession:
                 self._next_due[rid] = due + 1.0 / rate
                 if now - self._next_due[rid] > 0.1:
                     self._next_due[rid] = now + 1.0 / rate  # far behind: resynchronise
-                if self.core.fault_active("stale_data"):
+                if self.core.fault_active("stale_data") and self._stalls(names):
                     continue
                 values = rp.flatten_values(types, self.core.output_values(names, stamp))
                 payload = bytes([rid]) + self._formats[rid].pack(*values)
@@ -781,6 +781,13 @@ class _RtdeSession:
                     self._closed.set()
                     return False
         return sent
+
+    def _stalls(self, names: list[str]) -> bool:
+        """Whether stale data stops this recipe: every one in real time; in lock step only the
+        arm's state (the stream a client paces on), so that ur_rtde's control interface keeps
+        its status stream through a stale stream that a lock-stepped client, waiting out each
+        package, sees only after several waits."""
+        return not self.emu.lock_step or "actual_q" in names
 
     def _send_delayed(self) -> None:
         """The packages the latency_jitter fault holds back, each after its delay, in order."""
