@@ -2,7 +2,7 @@
 
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
                               [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
-                              [--lock-step] [--verbose]
+                              [--lock-step] [--rt-priority N] [--verbose]
     python -m apps.emulate_ur --reset-switches
 
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
@@ -25,6 +25,11 @@ sees the same arm whatever the two processes' timing. Its client needs
 `hardware_interface: {emulator_lock_step: true}` (the host clock tells nothing about the data's
 lateness there).
 
+--rt-priority N runs the emulator's threads at SCHED_FIFO priority N (1-99), as a robot's
+controller runs: CPU-bound work beside it (other simulations, a build) then no longer delays its
+packages. Give the client a lower `rt_priority`, so the emulated controller keeps its clock. It
+needs the right to (root, CAP_SYS_NICE or an RLIMIT_RTPRIO of N); refused in one line otherwise.
+
 A hardware run of a task whose switch stays changed (the knob, the e-stop) asks its operator to
 put it back before each trial; in a dry run, `python -m apps.emulate_ur --reset-switches TASK`
 in another terminal does that to the emulated box (a dashboard command of the emulator's own).
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from typing import TYPE_CHECKING
@@ -147,8 +153,37 @@ def build_parser() -> argparse.ArgumentParser:
         "state of TASK (default: its scenario's task), what the operator does on a real box "
         "when a hardware run of the knob or the e-stop asks for it, and exit",
     )
+    parser.add_argument(
+        "--rt-priority",
+        type=_rt_priority,
+        default=0,
+        metavar="N",
+        help="run at SCHED_FIFO priority N (1-99), as a robot's controller does (default 0: the "
+        "normal scheduler)",
+    )
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
     return parser
+
+
+def _rt_priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"expected an int 0-99, got {text!r}")
+    return value
+
+
+def _run_in_real_time(priority: int) -> None:
+    """SCHED_FIFO at `priority` for this thread, and so for every thread it starts."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as err:
+        raise ValueError(
+            f"not permitted here ({err.strerror}): needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO"
+            f" of at least {priority}"
+        ) from None
 
 
 def _interrupt(_signum: int, _frame: object) -> None:
@@ -168,6 +203,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"emulate_ur: error: no emulator on 127.0.0.1:29999: {err}", file=sys.stderr)
             return 1
         return 0
+    if args.rt_priority:
+        try:
+            _run_in_real_time(args.rt_priority)
+        except ValueError as err:
+            parser.error(f"--rt-priority {args.rt_priority}: {err}")
     signal.signal(signal.SIGTERM, _interrupt)
     plant_arm, version, serve_ft = None, args.controller_version or "3.15", not args.no_ft
     sensor = None
@@ -198,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     if plant_arm is not None:
         overridden = f" with {args.override}" if args.override else ""
         emulator.log(f"arm: station plant of {args.scenario}{overridden} at the task's start pose")
+    if args.rt_priority:
+        emulator.log(f"real time: SCHED_FIFO priority {args.rt_priority}")
     try:
         emulator.run(args.duration)
     except OSError as err:

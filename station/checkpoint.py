@@ -63,6 +63,8 @@ class Checkpoint:
     wall_s: list[float] = field(default_factory=list)
     state_sha256: list[str] = field(default_factory=list)
     initial_state_sha256: str = ""
+    #: The run is on the robot (a resume must go on there, and a simulated run must not).
+    hardware: bool = False
 
 
 def state_digest(state: tuple[Schedule, object]) -> str:
@@ -121,6 +123,7 @@ def write_checkpoint(directory: Path, checkpoint: Checkpoint) -> None:
         "wall_s": checkpoint.wall_s,
         "state_sha256": checkpoint.state_sha256,
         "initial_state_sha256": checkpoint.initial_state_sha256,
+        "hardware": checkpoint.hardware,
     }
     text = json.dumps(json_safe(record), indent=1, allow_nan=False)
     _replace_atomically(directory / CHECKPOINT_JSON, text.encode())
@@ -164,6 +167,7 @@ class CheckpointWriter:
     switch_events / wall_s: the lists the run's switch-event log and progress observer fill
     (read after they have been updated for the iteration, so add this observer after them).
     resume: the checkpoint a resumed run continues from (its digests are kept).
+    hardware: the run is on the robot.
     """
 
     def __init__(
@@ -174,6 +178,7 @@ class CheckpointWriter:
         switch_events: list[list[str]],
         wall_s: list[float],
         resume: Checkpoint | None = None,
+        hardware: bool = False,
     ) -> None:
         self.directory = Path(directory)
         self._method = method
@@ -183,6 +188,7 @@ class CheckpointWriter:
         self._digests = list(resume.state_sha256) if resume is not None else []
         self._initial = resume.initial_state_sha256 if resume is not None else ""
         self._runner: IterationRunner | None = None
+        self._hardware = hardware
 
     def attach(self, runner: IterationRunner) -> None:
         self._runner = runner
@@ -204,6 +210,7 @@ class CheckpointWriter:
             wall_s=list(self._wall),
             state_sha256=list(self._digests),
             initial_state_sha256=self._initial,
+            hardware=self._hardware,
         )
         write_checkpoint(self.directory, checkpoint)
 

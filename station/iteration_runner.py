@@ -134,6 +134,9 @@ class IterationRunner:
         one). resume: the record of the iterations already run (the learner's state restored by
         the caller); numbering and the divergence test go on from it."""
         result = copy.deepcopy(resume) if resume is not None else RunResult()
+        # A resumed run goes on from its last stop: that fault stays in the record (aborted,
+        # faults), but the run now ends on a fault only if one happens again.
+        result.stopped_on_fault = False
         self.result = result  # the record so far, for observers (e.g. checkpoints)
         first = {s: v[0] for s, v in result.rmse.items()} if result.completed else None
         for k in range(result.completed, iterations):

@@ -190,9 +190,18 @@ def prepare_run(settings: TaskRunSettings) -> PreparedRun:
                 f"{out / CHECKPOINT}: nothing to resume ({why}); accepted: --iterations > {done}"
             )
         kept = out / RUN_REFERENCE
+        if not kept.is_file():
+            raise TaskError(
+                f"{kept}: missing; a resumed run goes on with the reference it started with"
+                " (put the copy back, or start a new run)"
+            )
         settings = replace(settings, scenario=str(out / "scenario.yaml"), method=resume.method,
-                           overrides="", reference=str(kept) if kept.is_file() else "")  # fmt: skip
+                           overrides="", reference=str(kept))  # fmt: skip
     scenario = load_scenario(settings.scenario, settings.overrides)
+    if resume is not None and resume.hardware != (scenario.hardware or settings.hardware):
+        where = "on the robot: resume it with --hardware" if resume.hardware else (
+            "in simulation: resume it without --hardware")
+        raise TaskError(f"{out / CHECKPOINT}: the run was made {where}")
     job = Job(
         task=scenario.task,
         method=settings.method,
@@ -256,7 +265,7 @@ def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOu
     # Last: it checkpoints what the others recorded of the iteration.
     observers.append(CheckpointWriter(out, settings.method, settings.iterations,
                                       events.per_iteration if events else [], progress.wall_s,
-                                      resume))  # fmt: skip
+                                      resume, scenario.hardware))  # fmt: skip
     start = time.perf_counter()
     result = run_job(job, observers=observers, meshcat=viewer, events=events, resume=resume)
     wall = time.perf_counter() - start
@@ -277,7 +286,8 @@ def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOu
         "last": replays.last_path.name,
         "last_iteration": None if replays.last_iteration is None else replays.last_iteration + 1,
     }
-    summary["wall_time_s"] = wall
+    # The whole run's: after a resume, this process plus the iterations run before it.
+    summary["wall_time_s"] = wall + (sum(resume.wall_s) if resume is not None else 0.0)
     files["summary"] = out / "summary.json"
     files["summary"].write_text(json.dumps(json_safe(summary), indent=1, allow_nan=False))
     files["metrics"] = out / "metrics.csv"

@@ -451,6 +451,7 @@ def test_resume_goes_on_exactly_as_an_unbroken_run(run_dir: Path, tmp_path: Path
     summary = json.loads((resumed / "summary.json").read_text())
     run = summary["tasks"]["press_auto_reset"]["sg_ilc"]
     assert summary["resumed_at"] == 3 and run["rmse"] == a["rmse"]
+    assert summary["wall_time_s"] >= sum(a["wall_s"])  # the whole run's, not this process's
     # The first episode's replay is the original run's, kept.
     first = (resumed / "replay_first.html").read_bytes()
     assert first == (run_dir / "replay_first.html").read_bytes()
@@ -461,6 +462,9 @@ def test_resume_goes_on_exactly_as_an_unbroken_run(run_dir: Path, tmp_path: Path
     [
         (["--iterations", "2"], ["checkpoint.pkl", "nothing to resume", "--iterations > 2"]),
         (["--iterations", "3", "--method", "cfdl_mfac"], ["--resume", "drop --method"]),
+        # A simulated run is never continued on the robot.
+        (["--iterations", "3", "--hardware"],
+         ["checkpoint.pkl", "made in simulation", "without --hardware"]),
     ],
 )  # fmt: skip
 def test_resume_errors_are_one_line(
@@ -483,6 +487,23 @@ def test_resume_of_a_directory_without_checkpoint(tmp_path: Path, capsys) -> Non
     # Said before the run's scenario is read (a directory without one was "scenario file not
     # found"), and also with the scenario there.
     assert f"{tmp_path} is not a run directory (no checkpoint.pkl)" in capsys.readouterr().err
+
+
+def test_resume_without_the_runs_reference_copy_is_refused(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    # Not silently the task's default reference: the run goes on with the one it started with.
+    broken = tmp_path / "broken"
+    shutil.copytree(run_dir, broken)
+    (broken / "reference.csv").unlink()
+    before = (broken / "checkpoint.json").read_text()
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(run_task.PROG, lambda: run_task.main(["--resume", str(broken), "--iterations",
+                                                       "3", "--quiet"]))  # fmt: skip
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{broken / 'reference.csv'}: missing" in err, err
+    assert (broken / "checkpoint.json").read_text() == before
 
 
 @pytest.mark.parametrize("damage", ["truncated", "text", "another object"])
