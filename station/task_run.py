@@ -199,8 +199,11 @@ def prepare_run(settings: TaskRunSettings) -> PreparedRun:
                            overrides="", reference=str(kept))  # fmt: skip
     scenario = load_scenario(settings.scenario, settings.overrides)
     if resume is not None and resume.hardware != (scenario.hardware or settings.hardware):
-        where = "on the robot: resume it with --hardware" if resume.hardware else (
-            "in simulation: resume it without --hardware")
+        where = (
+            "on the robot: resume it with --hardware"
+            if resume.hardware
+            else "in simulation: resume it without --hardware"
+        )
         raise TaskError(f"{out / CHECKPOINT}: the run was made {where}")
     job = Job(
         task=scenario.task,
