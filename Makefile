@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(BIN)/python -m apps.demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench

@@ -42,10 +42,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
 from apps.cli import USAGE_ERROR, Parser, positive_float, require_writable_dir, run_main
 from station.tasks import TaskError, load_csv_table
+from systems.filters import zero_phase_lowpass
 
 PROG = "make_reduced_tasks"
 RATE_HZ = 1000.0
@@ -158,13 +158,12 @@ def demonstration(waypoints: Waypoints, profile: np.ndarray, seed: int) -> np.nd
     inconsistent with the profile, as a real filtered recording is.
     """
     t = np.arange(0.0, waypoints[-1][0] + 0.5 / RATE_HZ, 1.0 / RATE_HZ)
-    b, a = butter(2, 15.0, fs=RATE_HZ)
-    x = filtfilt(b, a, minimum_jerk(t, waypoints))
+    x = zero_phase_lowpass(minimum_jerk(t, waypoints), 1.0 / RATE_HZ, 15.0)
     f = -np.interp(x, profile[:, 0], profile[:, 1])
     rng = np.random.default_rng(seed)
     recorded = f + rng.normal(0.0, 1e-3 * np.max(np.abs(f)), len(f))
-    b, a = butter(2, 30.0, fs=RATE_HZ)
-    return np.column_stack([t, np.gradient(x, t), x, filtfilt(b, a, recorded)])
+    smoothed = zero_phase_lowpass(recorded, 1.0 / RATE_HZ, 30.0)
+    return np.column_stack([t, np.gradient(x, t), x, smoothed])
 
 
 def csv_bytes(table: np.ndarray, header: str) -> bytes:

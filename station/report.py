@@ -10,14 +10,10 @@ from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from station.experiment import JobResult  # noqa: E402
-from station.metrics import (  # noqa: E402
+from station.experiment import JobResult
+from station.metrics import (
     PAPER_VS_ADMITTANCE,
     PAPER_VS_CFDL_MFAC,
     SIGNALS,
@@ -25,8 +21,8 @@ from station.metrics import (  # noqa: E402
     mdr,
     mean_improvement,
 )
-from station.tasks import Task  # noqa: E402
-from systems.learners.registry import LABELS  # noqa: E402
+from station.tasks import Task
+from systems.learners.registry import LABELS
 
 PAPER_COLUMNS = (
     ("admittance", "paper admittance RMSE"),
@@ -218,9 +214,18 @@ def write_tables(summary: dict, tasks: Mapping[str, Task], directory: Path) -> N
     (directory / "table.md").write_text("\n".join(lines) + "\n")
 
 
+def _subplots(rows: int, columns: int, figsize: tuple[float, float]):
+    """A figure and its axes, off pyplot (no GUI, nothing global to close); matplotlib is
+    imported on the first figure, not with this module, so that the apps start faster."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=figsize)
+    return figure, figure.subplots(rows, columns)
+
+
 def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
     """RMSE vs iteration (log) for every method, and force-position tracking, first/last trial."""
-    figure, axes = plt.subplots(2, 2, figsize=(12, 8))
+    figure, axes = _subplots(2, 2, figsize=(12, 8))
     for column, signal in enumerate(SIGNALS):
         axis = axes[0, column]
         for method, run in runs.items():
@@ -250,7 +255,6 @@ def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
         axis.grid(True, alpha=0.3)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
 
 
 # --------------------------------------------------------------------------------------------
@@ -260,7 +264,7 @@ def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
 
 def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
     """Position and force RMSE per iteration (log scale) of one run."""
-    figure, axes = plt.subplots(1, 2, figsize=(10, 4))
+    figure, axes = _subplots(1, 2, figsize=(10, 4))
     label = LABELS.get(run.method, run.method) + (" (diverged)" if run.diverged else "")
     for axis, signal in zip(axes, SIGNALS, strict=True):
         values = run.rmse[signal]
@@ -274,12 +278,11 @@ def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
     axes[0].legend(fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
 
 
 def plot_tracking(task: Task, run: JobResult, path: Path) -> None:
     """x(t), f(t) and f(x) of the first and the last trial against the reference."""
-    figure, axes = plt.subplots(1, 3, figsize=(15, 4))
+    figure, axes = _subplots(1, 3, figsize=(15, 4))
     units = (task.axis.position_unit, task.axis.force_unit)
     reference = None
     for name, style in (("first", ":"), ("last", "-")):
@@ -308,7 +311,6 @@ def plot_tracking(task: Task, run: JobResult, path: Path) -> None:
         axis.legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
 
 
 METRICS_COLUMNS = ("iteration", "rmse_position", "rmse_force", "aborted", "wall_s",

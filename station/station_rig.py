@@ -27,7 +27,6 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
-from scipy.signal import butter, filtfilt
 
 from station.episode_recording import switch_events
 from station.learning_loop import add_learning_loop
@@ -41,6 +40,7 @@ from station.sim_station import (
 )
 from station.tasks import TaskError
 from systems.admittance import AdmittanceController
+from systems.filters import zero_phase_lowpass
 from systems.learners.base import ScheduleLearner
 from systems.learners.registry import TunedBaseline
 from systems.reference import tick_index
@@ -170,12 +170,6 @@ def law_force(scenario: Scenario, x: np.ndarray) -> np.ndarray:
     return np.where(x > 0.0, -estop_twist_torque(np.clip(x, 0.0, p.twist_max_rad), p), 0.0)
 
 
-def smooth(signal: np.ndarray, dt: float, cutoff_hz: float = 8.0) -> np.ndarray:
-    """Zero-phase low-pass (Butterworth, 2nd order) of a sampled signal."""
-    b, a = butter(2, cutoff_hz * 2.0 * dt)
-    return filtfilt(b, a, signal)
-
-
 #: Sensor-noise seeds of the demonstrations: offset from the scenario's seed so that no
 #: demonstration shares its noise with a learning trial (those draw (seed, iteration)).
 DEMONSTRATION_SEED_OFFSET = 1000
@@ -243,8 +237,8 @@ def average_demonstrations(
     stroke's own time scale, v the rate of the filtered position, on the stroke's time."""
     dt = scenario.control_period_s
     mean = np.mean(runs, axis=0)
-    x_slow = smooth(mean[:, 1], dt, cutoff_hz / slowdown)
-    f_slow = smooth(mean[:, 2], dt, cutoff_hz / slowdown)
+    x_slow = zero_phase_lowpass(mean[:, 1], dt, cutoff_hz / slowdown)
+    f_slow = zero_phase_lowpass(mean[:, 2], dt, cutoff_hz / slowdown)
     v_slow = np.gradient(x_slow, slow_t) * slowdown
     step = control_period_s or dt
     t = np.arange(int(round(task_stroke(scenario)[-1][0] / step)) + 1) * step
@@ -279,7 +273,7 @@ def station_task_reference(
             raise ValueError(f"probe_slowdown must be >= 1, got {probe_slowdown}")
         slow = [(k * probe_slowdown, xk) for k, xk in knots]
         logs = run_scripted(scenario, stroke_samples(slow, scenario.control_period_s))
-        f_slow = smooth(logs["measured"][:, 2], scenario.control_period_s)
+        f_slow = zero_phase_lowpass(logs["measured"][:, 2], scenario.control_period_s, 8.0)
         f = np.interp(t * probe_slowdown, logs["t"], f_slow)
     else:
         raise ValueError(

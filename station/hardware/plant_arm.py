@@ -72,6 +72,7 @@ class PlantArm:
         self.switch_activations = np.zeros(n, dtype=int)  # rising edges of each state entry
         self.switch_deactivations = np.zeros(n, dtype=int)  # and falling ones (a release)
         self.max_switch_travel = np.zeros(len(self._ports["switch_positions"].Eval(self._root)))
+        self._tcp_cache: tuple[np.ndarray, np.ndarray] | None = None
         self._refresh()
 
     # ---------------------------------------------------------------- EmulatedArm
@@ -100,10 +101,10 @@ class PlantArm:
         return self._qd.copy()
 
     def tcp_pose(self) -> np.ndarray:
-        return self._pose.copy()
+        return self._tcp()[0].copy()
 
     def tcp_force(self) -> np.ndarray:
-        return self._tcp_force.copy()
+        return self._tcp()[1].copy()
 
     # ---------------------------------------------------------------- extras
 
@@ -139,20 +140,28 @@ class PlantArm:
             f"[{counts(self.switch_deactivations)}], max switch travel [{travel}] (mm|mrad)"
         )
 
+    def _tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        """The TCP pose [x, y, z, rx, ry, rz] and the TCP force (world axes, moment about
+        tool0), computed when first asked for after a step: only the RTDE packages read them, a
+        cycle's last physics tick."""
+        if self._tcp_cache is None:
+            X_W_tcp = self._tool0.CalcPoseInWorld(self._plant_context)
+            X_W_ft = self._ft_frame.CalcPoseInWorld(self._plant_context)
+            R = X_W_ft.rotation().matrix()
+            force_W = R @ self._wrench[:3]
+            # Moment about tool0's origin: shift the sensor's moment by the lever arm ft → tool0.
+            lever = X_W_ft.translation() - X_W_tcp.translation()
+            torque_W = R @ self._wrench[3:] + np.cross(lever, force_W)
+            pose = pose_from_transform(X_W_tcp.GetAsMatrix4())
+            self._tcp_cache = (pose, np.concatenate([force_W, torque_W]))
+        return self._tcp_cache
+
     def _refresh(self) -> None:
         root = self._root
         self._q = np.array(self._ports["ur5.position_measured"].Eval(root))
         self._qd = np.array(self._ports["ur5.velocity_estimated"].Eval(root))
         self._wrench = np.array(self._ports["ft.wrench"].Eval(root))
-        X_W_tcp = self._tool0.CalcPoseInWorld(self._plant_context)
-        self._pose = pose_from_transform(X_W_tcp.GetAsMatrix4())
-        X_W_ft = self._ft_frame.CalcPoseInWorld(self._plant_context)
-        R = X_W_ft.rotation().matrix()
-        force_W = R @ self._wrench[:3]
-        # Moment about tool0's origin: shift the sensor's moment by the lever arm ft → tool0.
-        lever = X_W_ft.translation() - X_W_tcp.translation()
-        torque_W = R @ self._wrench[3:] + np.cross(lever, force_W)
-        self._tcp_force = np.concatenate([force_W, torque_W])
+        self._tcp_cache = None
         state = np.array(self._ports["switch_state"].Eval(root))
         on, was = state > 0.5, self._switch_was > 0.5
         self.switch_activations += (on & ~was).astype(int)

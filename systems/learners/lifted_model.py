@@ -29,8 +29,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
+from systems.filters import zero_phase_lowpass
 from systems.learners.base import Episode
 
 #: The servo model is linear in these, in order: x(t), x(t-Δt), v(t), v(t-Δt), x_c(t+Δt), x_c(t),
@@ -400,20 +400,21 @@ def frozen_matrices(model: ServoModel) -> tuple[np.ndarray, np.ndarray, np.ndarr
 EIGVALS_CHUNK = 256
 
 
-def spectral_radius(
-    k_gain: np.ndarray | float, b_gain: np.ndarray | float, model: ServoModel
+def _radii(
+    matrices: tuple[np.ndarray, np.ndarray, np.ndarray], k_gain: np.ndarray, b_gain: np.ndarray
 ) -> np.ndarray:
-    """Spectral radius of the frozen loop at gains (K, B); vectorised over K and B.
+    """Spectral radius of M0 + K·MK + B·MB for each (K, B) of two arrays of one shape.
 
     The eigenvalues are taken EIGVALS_CHUNK matrices at a time: one call holds the GIL for its
     whole stack, and on the robot a learner's update runs beside the thread that feeds the
     controller's watchdog (station/hardware/interface.py), which must get its turn within a
     fraction of the watchdog's period."""
-    m0, mk, mb = frozen_matrices(model)
-    k_gain, b_gain = np.broadcast_arrays(np.asarray(k_gain, float), np.asarray(b_gain, float))
+    m0, mk, mb = matrices
     stack = (m0 + k_gain[..., None, None] * mk + b_gain[..., None, None] * mb).reshape(
         -1, STATE_SIZE, STATE_SIZE
     )
+    if not len(stack):
+        return np.zeros(k_gain.shape)
     radius = np.concatenate(
         [np.max(np.abs(np.linalg.eigvals(stack[i : i + EIGVALS_CHUNK])), axis=-1)
          for i in range(0, len(stack), EIGVALS_CHUNK)]
@@ -421,16 +422,29 @@ def spectral_radius(
     return radius.reshape(k_gain.shape)
 
 
+def spectral_radius(
+    k_gain: np.ndarray | float, b_gain: np.ndarray | float, model: ServoModel
+) -> np.ndarray:
+    """Spectral radius of the frozen loop at gains (K, B); vectorised over K and B."""
+    k_gain, b_gain = np.broadcast_arrays(np.asarray(k_gain, float), np.asarray(b_gain, float))
+    return _radii(frozen_matrices(model), k_gain, b_gain)
+
+
 def stability_ceiling(b_gain: float, model: ServoModel, k_max: float = 1e3) -> float:
     """Largest K (at damping B) for which the frozen loop is stable, by bisection."""
-    if spectral_radius(1e-9, b_gain, model) >= 1.0:
+    matrices = frozen_matrices(model)
+
+    def radius(k_gain: float) -> float:
+        return float(_radii(matrices, np.array([k_gain]), np.array([b_gain]))[0])
+
+    if radius(1e-9) >= 1.0:
         return 0.0
     lo, hi = 1e-9, k_max
-    if spectral_radius(hi, b_gain, model) < 1.0:
+    if radius(hi) < 1.0:
         return hi
     for _ in range(80):
         mid = np.sqrt(lo * hi)
-        if spectral_radius(mid, b_gain, model) < 1.0:
+        if radius(mid) < 1.0:
             lo = mid
         else:
             hi = mid
@@ -441,6 +455,21 @@ def stability_ceiling(b_gain: float, model: ServoModel, k_max: float = 1e3) -> f
 ROBUST_RADIUS = 0.98
 
 
+def robust_mask(
+    k_gain: np.ndarray, b_gain: np.ndarray, models: Sequence[ServoModel], gain_margin: float
+) -> np.ndarray:
+    """Whether each (K, B) keeps the loop within ROBUST_RADIUS for every model at ×gain_margin
+    K; a candidate one model rules out is not tried on the next."""
+    k_flat, b_flat = np.ravel(k_gain), np.ravel(b_gain)
+    left = np.arange(k_flat.size)
+    for model in models:
+        radius = _radii(frozen_matrices(model), gain_margin * k_flat[left], b_flat[left])
+        left = left[radius <= ROBUST_RADIUS]
+    mask = np.zeros(k_flat.size, bool)
+    mask[left] = True
+    return mask.reshape(np.shape(k_gain))
+
+
 def _design(
     k_gain: np.ndarray, b_gain: np.ndarray, models: Sequence[ServoModel], gain_margin: float
 ) -> tuple[float, float, float]:
@@ -449,14 +478,29 @@ def _design(
 
     With several servo models (a prior's range) both hold for the worst of them: the radius is
     the largest over the models, nominal and at ×gain_margin.
+
+    The search is exact but skips what cannot change its answer (`robust_mask`), and a nominal
+    radius is computed only for candidates that are robust and could still beat the best one
+    found so far (the radius over the models only grows as models are added).
     """
-    nominal = np.max([spectral_radius(k_gain, b_gain, m) for m in models], axis=0)
-    robust = np.max([spectral_radius(gain_margin * k_gain, b_gain, m) for m in models], axis=0)
-    cost = np.where(robust <= ROBUST_RADIUS, nominal, np.inf)
-    best = np.unravel_index(np.argmin(cost), cost.shape)
-    if not np.isfinite(cost[best]):
-        return 0.0, 0.0, float(np.min(nominal))
-    return float(k_gain[best]), float(b_gain[best]), float(nominal[best])
+    matrices = [frozen_matrices(m) for m in models]
+    k_flat, b_flat = k_gain.ravel(), b_gain.ravel()
+    robust = np.flatnonzero(robust_mask(k_flat, b_flat, models, gain_margin))
+    if not len(robust):
+        return 0.0, 0.0, float(np.min(np.max(
+            [_radii(m, k_flat, b_flat) for m in matrices], axis=0)))  # fmt: skip
+    nominal = _radii(matrices[0], k_flat[robust], b_flat[robust])
+    if len(matrices) > 1:
+        # An upper bound of the best cost: the full radius at the candidates best for one model.
+        order = np.argsort(nominal, kind="stable")[:8]
+        bound = np.max([_radii(m, k_flat[robust[order]], b_flat[robust[order]])
+                        for m in matrices], axis=0).min()  # fmt: skip
+        for m in matrices[1:]:
+            keep = nominal <= bound
+            robust, nominal = robust[keep], nominal[keep]
+            nominal = np.maximum(nominal, _radii(m, k_flat[robust], b_flat[robust]))
+    best = robust[np.argmin(nominal)]  # the first of equals in the grid's order, as argmin
+    return float(k_flat[best]), float(b_flat[best]), float(nominal.min())
 
 
 def _models(model: ServoModel | Sequence[ServoModel]) -> Sequence[ServoModel]:
@@ -587,8 +631,7 @@ def q_filter(signal: np.ndarray, dt: float, cutoff_hz: float | None) -> np.ndarr
     """
     if cutoff_hz is None or not 0.0 < cutoff_hz * 2.0 * dt < 1.0 or len(signal) < 16:
         return signal
-    b, a = butter(2, cutoff_hz * 2.0 * dt)
-    return filtfilt(b, a, signal)
+    return zero_phase_lowpass(signal, dt, cutoff_hz)
 
 
 def feedforward_update(

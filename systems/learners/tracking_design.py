@@ -26,10 +26,9 @@ import numpy as np
 
 from systems.learners.base import Episode
 from systems.learners.lifted_model import (
-    ROBUST_RADIUS,
     ServoModel,
     predicted_cost,
-    spectral_radius,
+    robust_mask,
     stiffness_bins,
 )
 
@@ -58,13 +57,6 @@ def tracking_margin(
     return MIN_TRACKING_MARGIN * (1.0 + float(np.max(relative, initial=0.0)))
 
 
-def safe_for_all(k_gain: np.ndarray, b_gain: np.ndarray, servos: Sequence[ServoModel],
-                 margin: float) -> np.ndarray:  # fmt: skip
-    """Whether each (K, B) keeps the loop within ROBUST_RADIUS for every servo at ×margin K."""
-    radius = np.max([spectral_radius(margin * k_gain, b_gain, s) for s in servos], axis=0)
-    return radius <= ROBUST_RADIUS
-
-
 def tracking_gains(
     episode: Episode,
     servos: Sequence[ServoModel],
@@ -81,12 +73,12 @@ def tracking_gains(
     positions a predicted trial must stay in (lifted_model.known_range)."""
     k_grid, b_grid = np.meshgrid(np.geomspace(max(running_k, 1e-9), 8.0 / (1.0 - 0.999**2),
                                               8 * K_POINTS), B_GRID)  # fmt: skip
-    safe = safe_for_all(k_grid, b_grid, servos, margin)
+    safe = robust_mask(k_grid, b_grid, servos, margin)
     if not np.any(safe):
         return float("nan"), float("nan"), float("inf")
     k_max = float(np.max(k_grid[safe]))
     k_grid, b_grid = np.meshgrid(np.geomspace(max(running_k, k_max / 8.0), k_max, K_POINTS), B_GRID)
-    candidates = safe_for_all(k_grid, b_grid, servos, margin)
+    candidates = robust_mask(k_grid, b_grid, servos, margin)
     ks, bs = k_grid[candidates], b_grid[candidates]
     schedules = np.array([schedule_of(k, b) for k, b in zip(ks, bs, strict=True)])
     costs = predicted_cost(episode, schedules, servos[0], k_env, scales, within)
