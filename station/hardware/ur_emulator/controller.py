@@ -176,7 +176,10 @@ class ControllerCore:
         self._move_target: np.ndarray | None = None
         self._watchdog_period: float | None = None
         self._last_input_at = clock()
-        self._last_pose = arm.tcp_pose()
+        # The TCP speed is the pose's change since the previous package that read it, over the
+        # physics time between (the arm's pose is costly: it is computed only when read).
+        self._arm_time_s = 0.0
+        self._speed_pose, self._speed_at = arm.tcp_pose(), 0.0
         self._tcp_speed = np.zeros(6)
         self._ft_offset = np.zeros(6)
         self._latched_seen: set[int] = set()
@@ -379,9 +382,7 @@ class ControllerCore:
                 self._watchdog_period = None
                 self.stop_program("RTDE watchdog expired (no input package in time)")
             self.arm.step(dt)
-            pose = self.arm.tcp_pose()
-            self._tcp_speed = (pose - self._last_pose) / dt
-            self._last_pose = pose
+            self._arm_time_s += dt
             if self._move_target is not None:
                 error = np.max(np.abs(self.arm.q() - self._move_target))
                 if error < 1e-3 and np.max(np.abs(self.arm.qd())) < 1e-2:
@@ -434,6 +435,13 @@ class ControllerCore:
             values[list(names).index("timestamp")] = timestamp
         return values
 
+    def _speed_now(self) -> np.ndarray:
+        if self._arm_time_s > self._speed_at:
+            pose = self.arm.tcp_pose()
+            self._tcp_speed = (pose - self._speed_pose) / (self._arm_time_s - self._speed_at)
+            self._speed_pose, self._speed_at = pose, self._arm_time_s
+        return self._tcp_speed
+
     def _output(self, name: str, q: np.ndarray) -> object:
         if name == "timestamp":
             return self.now()
@@ -442,9 +450,9 @@ class ControllerCore:
         if name in ("actual_qd", "target_qd"):
             return tuple(self.arm.qd())
         if name in ("actual_TCP_pose", "target_TCP_pose"):
-            return tuple(self._last_pose)
+            return tuple(self.arm.tcp_pose())
         if name in ("actual_TCP_speed", "target_TCP_speed"):
-            return tuple(self._tcp_speed)
+            return tuple(self._speed_now())
         if name == "actual_TCP_force":
             return tuple(self.tcp_wrench())
         if name == "runtime_state":
