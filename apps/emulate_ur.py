@@ -17,7 +17,7 @@ is refused.
 --override takes the same YAML as run_task's, so a dry run emulates the scenario the run uses
 (e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
 run also needs the client at rt_priority 0: on a small machine a real-time client starves the
-emulator (README, "The real UR5: one flag").
+emulator (docs/dry_runs.md).
 
 --lock-step holds every state package until the servoJ answering the one before it has come in,
 on a controller clock that is the physics' own: a dry run or a test on a loaded machine then

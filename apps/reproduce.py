@@ -5,28 +5,27 @@
         [--preset paper | --presets A B ... | --family reduced] \
         [--override YAML] [--references DIR] [--workers N] [--overwrite]
 
-Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in README.md; with
-the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per iteration). A task is a shipped
-name or a task file's path. --presets (reduced only) runs every method on each named robot (a
-preset of the task files, or a member of --family, default the shipped `reduced` family);
---family alone runs all its members (with --fidelity station, a station family's scenario
-overrides, e.g. `--family station`). Each robot's table then goes to DIR/<robot>/ and
-DIR/robustness.md (.csv) compares the methods over them (station/robustness.py). The tuned
-baselines (admittance_tuned, cfdl_mfac_tuned) run with their values tuned on each robot
-(apps.tune_baselines; a robot they were not tuned on is refused before anything runs).
---fidelity station runs the full MultibodyPlant station (station/scenarios/<task>.yaml, the
-references of models/tasks/station/) and adds every iteration's switch events to summary.json;
---override (station only) is a YAML string applied to every task's scenario, and --references DIR
-(station only) takes the references DIR/<task>_reference.csv instead (record them for the
-overridden scenarios with apps.record_reference: a reference recorded for another scenario is
-refused); --preset (reduced only) selects the reduced model's error sources. --hardware
-(station only) runs every job on the scenarios' UR5 (`hardware_interface`), one after the other;
-a job that faults stops there (its arm stays stopped) and the reproduction ends with exit status
-3 after writing what it has. A DIR that is not empty is refused; --overwrite clears it first (only
-a run's directory: one holding a summary.json, robustness.json, table.md or checkpoint.pkl). The
-control period must divide each task's trial into 10 to 5000 ticks; --workers is capped at the
-jobs and the cores.
-"""
+Writes DIR/table.md, DIR/table.csv, DIR/<task>.png, DIR/summary.json (schema in
+docs/reproduce.md; with the versions used) and DIR/metrics/<task>__<method>.csv (RMSE per
+iteration). A task is a shipped name or a task file's path. --presets (reduced only) runs every
+method on each named robot (a preset of the task files, or a member of --family, default the
+shipped `reduced` family); --family alone runs all its members (with --fidelity station, a
+station family's scenario overrides, e.g. `--family station`). Each robot's table then goes to
+DIR/<robot>/ and DIR/robustness.md (.csv) compares the methods over them
+(station/robustness.py). The tuned baselines (admittance_tuned, cfdl_mfac_tuned) run with their
+values tuned on each robot (apps.tune_baselines; a robot they were not tuned on is refused
+before anything runs). --fidelity station runs the full MultibodyPlant station
+(station/scenarios/<task>.yaml, the references of models/tasks/station/) and adds every
+iteration's switch events to summary.json; --override (station only) is a YAML string applied to
+every task's scenario, and --references DIR (station only) takes the references
+DIR/<task>_reference.csv instead (record them for the overridden scenarios with
+apps.record_reference: a reference recorded for another scenario is refused); --preset (reduced
+only) selects the reduced model's error sources. --hardware (station only) runs every job on the
+scenarios' UR5 (`hardware_interface`), one after the other; a job that faults stops there (its
+arm stays stopped) and the reproduction ends with exit status 3 after writing what it has. A DIR
+that is not empty is refused; --overwrite clears it first (only a run's directory: one holding a
+summary.json, robustness.json, table.md or checkpoint.pkl). The control period must divide each
+task's trial into 10 to 5000 ticks; --workers is capped at the jobs and the cores. """
 
 from __future__ import annotations
 

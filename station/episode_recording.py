@@ -105,7 +105,7 @@ class SwitchEventLog:
         self._station = runner.rig.station  # type: ignore[attr-defined]
         self._port = self._station.diagram.GetOutputPort("switch_state")
         self._new_episode()
-        runner.simulator.set_monitor(self._sample)
+        runner.add_monitor(self._sample)
 
     def after_episode(self, k: int, episode: Episode, rmse: dict[str, float]) -> None:
         self.per_iteration.append(self._events)

@@ -87,13 +87,29 @@ class IterationRunner:
         self.stop_on_fault = halt is not None
         self.simulator = Simulator(rig.diagram)
         self.context = self.simulator.get_mutable_context()
+        self._monitors: list[Callable[[Context], EventStatus]] = []
         if self.stop_on_fault:
             # Nothing after a stop is worth running: the arm is still, the inputs are stale
             # or non-finite, and the controllers would only act on them.
-            self.simulator.set_monitor(self._end_on_fault)
+            self.add_monitor(self._end_on_fault)
         self._n = int(round(rig.duration_s / rig.control_period_s))
         self.last_fault = ""
         self.result = RunResult()
+
+    def add_monitor(self, monitor: Callable[[Context], EventStatus]) -> None:
+        """Call `monitor` at every step, after those added before it; the first that does
+        something other than nothing decides the step's status (the Simulator has one monitor:
+        this is how several observers share it)."""
+        self._monitors.append(monitor)
+        if len(self._monitors) == 1:
+            self.simulator.set_monitor(self._monitor)
+
+    def _monitor(self, root: Context) -> EventStatus:
+        for monitor in self._monitors:
+            status = monitor(root)
+            if status.severity() != EventStatus.Severity.kDidNothing:
+                return status
+        return EventStatus.DidNothing()
 
     def _end_on_fault(self, root: Context) -> EventStatus:
         if self.rig.status_fault(root):

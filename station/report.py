@@ -75,7 +75,7 @@ def versions() -> dict[str, str]:
 def summarise(
     results: Sequence[JobResult], fidelity: str, iterations: int, control_period_s: float
 ) -> dict:
-    """The summary.json document (schema in the README)."""
+    """The summary.json document (schema in docs/reproduce.md)."""
     grouped = by_task(results)
     methods = list(dict.fromkeys(r.method for r in results))
     admittance = _finals(grouped, "admittance")

@@ -3,6 +3,7 @@ the client subprocess (ur_rtde's constructors hold the GIL, so neither can run i
 
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import re
@@ -69,6 +70,20 @@ def lock_stepped(config):
     )
 
 
+#: The emulator's SCHED_FIFO priority in real time (`apps.emulate_ur --rt-priority`), where the
+#: machine allows it: a controller keeps its clock whatever else runs, and so does the emulator
+#: then (the tests whose subject is timing are about the client, not about a starved emulator).
+EMULATOR_RT_PRIORITY = 20
+
+
+@functools.cache
+def real_time_permitted() -> bool:
+    """Whether a process here may run at SCHED_FIFO EMULATOR_RT_PRIORITY (tried in a child)."""
+    probe = ("import os; os.sched_setscheduler(0, os.SCHED_FIFO,"
+             f" os.sched_param({EMULATOR_RT_PRIORITY}))")  # fmt: skip
+    return subprocess.run([PYTHON, "-c", probe], capture_output=True).returncode == 0
+
+
 def stopped_before_fault(kind: str, log_text: str) -> bool:
     """Whether the emulator's log shows the script stopped (by our stop sequence or its
     watchdog) before it announced the fault `kind`, or never announced it: the machine, not
@@ -103,13 +118,15 @@ def emulator_process(
     remove_log: bool = False,
     lock_step: bool = False,
 ) -> Iterator[Path]:
-    """`python -m apps.emulate_ur ARGS` (`--lock-step` with `lock_step`) under the port lock,
-    until it serves; always stopped.
+    """`python -m apps.emulate_ur ARGS` (`--lock-step` with `lock_step`, else at real-time
+    priority where permitted) under the port lock, until it serves; always stopped.
 
     Yields its log file; after the block the log also holds what the emulator logs at exit
     (unless `remove_log`)."""
     if lock_step:
         args = (*args, "--lock-step")
+    elif real_time_permitted():
+        args = (*args, "--rt-priority", str(EMULATOR_RT_PRIORITY))
     with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
         log_path = Path(log.name)
         proc = subprocess.Popen(

@@ -327,8 +327,12 @@ LINK_DOWN_STOP = ["servoStop", "disconnect control", "disconnect receive", "ft c
 def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str) -> None:
     with emulator_process("--controller-version", version) as log:
         result = run_client("nominal", "1.0", rate, log=log)
-    summary = _servoj_summary(_read(log))
+    text = _read(log)
+    summary = _servoj_summary(text)
     log.unlink(missing_ok=True)
+    # A real-time emulator where the machine allows it (tests/emulator_harness.py).
+    rt_line = f"real time: SCHED_FIFO priority {harness.EMULATOR_RT_PRIORITY}"
+    assert (rt_line in text) == harness.real_time_permitted(), text
     dt = 1.0 / float(rate)
     print(f"\n{rate} Hz: ticks {result['stats']}, wall {result['wall_s']:.3f} s\n  emu: {summary}")
     assert result["message"] == "" and result["status_max"] == 0.0
@@ -827,7 +831,7 @@ def test_frozen_clock_budget_is_24_ms_at_either_rate_unless_set() -> None:
     ("config", "hint"),
     [
         (HardwareConfig(pacing="none"), "run it in lock step (apps.emulate_ur --lock-step"),
-        (HardwareConfig(pacing="none"), "or widen its staleness limits (README"),
+        (HardwareConfig(pacing="none"), "or widen its staleness limits (docs/dry_runs.md)"),
         (HardwareConfig(pacing="none", controller_rate_hz=500.0, rt_priority=80),
          "and set rt_priority: 0"),
         (HardwareConfig(pacing="none", robot_ip="10.0.0.5", allow_non_loopback=True), None),

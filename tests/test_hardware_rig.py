@@ -381,7 +381,7 @@ LOCK_STEP = harness.lock_step_override()
 
 
 #: LOCK_STEP for an app run from a terminal against the emulator on this machine: a client at
-#: real-time priority starves the emulator on 2 cores (README).
+#: real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
 LOCK_STEP_RT0 = LOCK_STEP.replace(
     "{hardware_interface: {", "{hardware_interface: {rt_priority: 0, "
 )

@@ -2,6 +2,8 @@
 
 import copy
 
+from pydrake.systems.framework import Context, EventStatus
+
 from station.iteration_runner import IterationRunner
 from station.reduced_station import build_reduced_station
 from station.tasks import load_task
@@ -24,3 +26,25 @@ def test_a_run_resumed_after_a_fault_runs_to_the_end_and_keeps_the_fault_on_reco
     assert not result.stopped_on_fault
     assert result.aborted == [1] and result.faults == {1: "protective stop"}
     assert stopped.stopped_on_fault and stopped.completed == 2  # the input record is kept
+
+
+def test_every_monitor_sees_every_step_and_the_first_that_acts_decides() -> None:
+    """Observers share the Simulator's one monitor (a second set_monitor would silently drop
+    the first: e.g. the switch-event log and the fault stop)."""
+    runner = IterationRunner(build_reduced_station(load_task("press_auto_reset"), "admittance", DT))
+    seen: list[float] = []
+
+    def record(root: Context) -> EventStatus:
+        seen.append(root.get_time())
+        return EventStatus.DidNothing()
+
+    def stop_late(root: Context) -> EventStatus:
+        if root.get_time() >= 0.5:
+            return EventStatus.ReachedTermination(None, "enough")
+        return EventStatus.DidNothing()
+
+    runner.add_monitor(record)
+    runner.add_monitor(stop_late)
+    runner.advance(0)
+    assert 0.5 <= runner.context.get_time() < 0.5 + 2 * DT
+    assert len(seen) >= 0.5 / DT and max(seen) >= 0.5

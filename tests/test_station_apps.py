@@ -146,7 +146,7 @@ def test_switch_event_log_reads_the_station(tmp_path: Path) -> None:
     rig = build_scripted_rig(scenario, stroke_samples(task_stroke(scenario), 0.008))
     simulator = Simulator(rig.diagram)
     log = SwitchEventLog()
-    log.attach(SimpleNamespace(simulator=simulator, rig=rig))
+    log.attach(SimpleNamespace(simulator=simulator, rig=rig, add_monitor=simulator.set_monitor))
     for k in range(2):  # two episodes from the same start: one list of events each
         simulator.get_mutable_context().SetTime(0.0)
         rig.start_episode(simulator.get_mutable_context())

@@ -453,6 +453,8 @@ def test_ft_requests_mean_what_each_protocol_says() -> None:
         (["--fault", "meteor@1"], "--fault"),
         (["--fault", "ft_nan@soon"], "--fault"),
         (["--duration", "-1"], "--duration"),
+        (["--rt-priority", "100"], "--rt-priority"),
+        (["--rt-priority", "high"], "--rt-priority"),
         (["--override", "{switch_preset: datasheet}"], "--override: only with --scenario"),
         (["--scenario", "station/scenarios/press_estop.yaml", "--override",
           "{switch_preset: firm}"], "switch_preset"),

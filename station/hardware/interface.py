@@ -1371,7 +1371,7 @@ class HardwareInterface(Diagram):
         hint += "widen its staleness limits"
         if config.controller_rate_hz == 500.0 and config.rt_priority > 0:
             hint += " and set rt_priority: 0 (a real-time client starves an emulator beside it)"
-        return hint + ' (README, "The real UR5: one flag")'
+        return hint + " (docs/dry_runs.md)"
 
     def move_to(self, q_model: np.ndarray, move: MoveConfig | None = None) -> MoveResult:
         """Between episodes: a slow servoJ move to `q_model` (UrRtdeDriver.move_to)."""
