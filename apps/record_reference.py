@@ -1,7 +1,7 @@
 """Record a task's reference by demonstration in position control, on the station or the UR5.
 
     python -m apps.record_reference --scenario station/scenarios/<task>.yaml --out FILE \
-        [--slowdown S] [--repeats N] [--cutoff HZ] [--override YAML] [--hardware]
+        [--slowdown S] [--repeats N] [--cutoff HZ] [--override YAML] [--hardware] [--overwrite]
 
 Plays the task's stroke in pure position control through the switch — at the task's own timing
 by default (--slowdown 1: a demonstration at the operating speed, as the paper's are, so the
@@ -17,7 +17,7 @@ The shipped station references (models/tasks/station/README.md) were written wit
 
     for t in press_auto_reset twist_gear_knob press_estop reset_estop; do
       python -m apps.record_reference --scenario station/scenarios/$t.yaml \
-          --out models/tasks/station/${t}_reference.csv --slowdown 1 --repeats 16
+          --out models/tasks/station/${t}_reference.csv --slowdown 1 --repeats 16 --overwrite
     done
 
 (the cutoff defaulting to the scenarios' ft_sensor.lowpass_cutoff_hz, 40 Hz). Earlier ones were
@@ -87,11 +87,18 @@ def parse_args(argv: list[str] | None = None):
     parser.add_argument(
         "--hardware", action="store_true", help="demonstrate on the scenario's UR5 instead"
     )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace --out if it exists (else refused)"
+    )
     args = parser.parse_args(argv)
     if args.slowdown < 1.0:
         parser.error(f"--slowdown: got {args.slowdown}, accepted a number >= 1")
     if args.repeats < 1:
         parser.error(f"--repeats: got {args.repeats}, accepted an integer >= 1")
+    if args.out.is_dir():
+        parser.error(f"--out: {args.out} is a directory; accepted: the path of a CSV file")
+    if args.out.exists() and not args.overwrite:
+        parser.error(f"--out: {args.out} exists; --overwrite replaces it (and its recording)")
     if not args.out.parent.is_dir():
         parser.error(f"--out: directory {args.out.parent} does not exist")
     require_writable_dir(parser, "--out", args.out.parent)

@@ -203,3 +203,21 @@ def test_every_shipped_task_runs_at_the_shipped_periods():
         task = load_task(name)
         for dt in (0.002, 0.008, 0.05):
             assert trial_ticks(task.duration_s, dt, "test") >= 10
+
+
+@pytest.mark.parametrize("target", ["a directory", "an existing file"])
+def test_record_reference_never_writes_over_a_file_or_into_a_directory(target, tmp_path, capsys):
+    """Refused before anything is recorded: a directory is not a reference's path, and an
+    existing reference is replaced only with --overwrite."""
+    from apps import record_reference
+
+    out = tmp_path / "ref"
+    if target == "a directory":
+        out.mkdir()
+    else:
+        out.write_text("t_s,v,x,f\n")
+    argv = ["--scenario", SCENARIO, "--out", str(out), "--repeats", "1"]
+    code, err = _run(record_reference, argv, capsys)
+    assert code == 2 and err.count("\n") == 1 and "--out" in err, err
+    assert ("is a directory" if target == "a directory" else "--overwrite") in err, err
+    assert out.is_dir() if target == "a directory" else out.read_text() == "t_s,v,x,f\n"
