@@ -27,10 +27,14 @@ from systems.learners.ilc_mbk import (
     initial_c_hat,
 )
 from systems.learners.lifted_model import (
+    ROBUST_RADIUS,
     first_order_servo,
     identify_servo,
     identify_stiffness,
     lifted_position_response,
+    prior_servos,
+    robust_gains,
+    robust_mask,
     spectral_radius,
     stability_ceiling,
 )
@@ -227,6 +231,23 @@ def test_stability_ceiling_of_the_lagged_loop():
         assert ceiling == pytest.approx(4.0 / (1.0 - a * a), rel=1e-6)
         assert spectral_radius(0.9 * ceiling, 0.0, servo) < 1.0
         assert spectral_radius(1.1 * ceiling, 0.0, servo) > 1.0
+
+
+@pytest.mark.parametrize(("dt", "seed"), [(0.002, 0), (0.008, 1), (0.05, 2)])
+def test_the_gain_search_finds_what_an_exhaustive_one_finds(dt, seed):
+    """robust_gains skips candidates that cannot win; it must pick exactly the (K, B) that
+    scoring every candidate under every servo picks (the first of equals in the grid's order)."""
+    rng = np.random.default_rng(seed)
+    servos = prior_servos((0.01, 0.25), 0.016, dt, 12)
+    models = [servos[i] for i in rng.choice(len(servos), size=4, replace=False)]
+    margin = float(rng.choice([1.1, 1.5, 2.0]))
+    k_grid, b_grid = np.meshgrid(np.geomspace(1e-3, 8.0, 160), np.linspace(0.0, 1.5, 91))
+    nominal = np.max([spectral_radius(k_grid, b_grid, m) for m in models], axis=0)
+    robust = np.max([spectral_radius(margin * k_grid, b_grid, m) for m in models], axis=0)
+    cost = np.where(robust <= ROBUST_RADIUS, nominal, np.inf)
+    best = np.unravel_index(np.argmin(cost), cost.shape)
+    assert robust_gains(models, margin) == (k_grid[best], b_grid[best], nominal[best])
+    assert np.array_equal(robust_mask(k_grid, b_grid, models, margin), robust <= ROBUST_RADIUS)
 
 
 @pytest.mark.parametrize(
