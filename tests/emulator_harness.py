@@ -74,6 +74,15 @@ def lock_stepped(config):
 #: machine allows it: a controller keeps its clock whatever else runs, and so does the emulator
 #: then (the tests whose subject is timing are about the client, not about a starved emulator).
 EMULATOR_RT_PRIORITY = 20
+#: The real-time tests' client (`hardware_interface.rt_priority`), below the emulator's as a
+#: controller's own loop comes before any client's: with other work on the machine a client at
+#: the normal priority is what falls behind (at 500 Hz its ticks came every 6.7 ms, not 2).
+CLIENT_RT_PRIORITY = 10
+
+
+def client_rt_priority() -> int:
+    """CLIENT_RT_PRIORITY where real-time priority is permitted, else 0 (the normal one)."""
+    return CLIENT_RT_PRIORITY if real_time_permitted() else 0
 
 
 @functools.cache

@@ -117,7 +117,9 @@ def _timed_connector(times: dict):
 def _emulated_config(rate: float = 125.0, *, wide: bool = False) -> HardwareConfig:
     """The loopback robot at `rate`; `wide`: the harness's wide RTDE staleness limits."""
     config = HardwareConfig(
-        controller_rate_hz=rate, ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152)
+        controller_rate_hz=rate,
+        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
+        rt_priority=harness.client_rt_priority(),
     )
     if wide:
         config.stale_cycles = harness.wide_stale_cycles(rate)
