@@ -140,11 +140,15 @@ def _jobs(args, tasks: list[Task], family: Family | None) -> list[Job]:
     ]  # fmt: skip
 
 
-def _write_report(results, tasks: dict[str, Task], args, wall: float, out: Path) -> dict:
-    """One robot's table, summary, metrics and figures in `out`; its summary."""
+def _write_report(
+    results, tasks: dict[str, Task], args, wall: float, out: Path, jobs: dict
+) -> dict:
+    """One robot's table, summary, metrics and figures in `out`; its summary. jobs: how many
+    of the reproduction's jobs finished (a Ctrl-C or a fault leaves it partial)."""
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(results, args.fidelity, args.iterations, args.control_period)
     summary["wall_time_s"] = wall
+    summary["jobs"] = jobs
     text = json.dumps(json_safe(summary), indent=1, allow_nan=False)
     (out / "summary.json").write_text(text)
     write_tables(summary, tasks, out)
@@ -187,9 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     results = run_grid(jobs, workers=args.workers, show_progress=not args.quiet)
     wall = time.perf_counter() - start
+    done = {"finished": len(results), "total": len(jobs), "partial": len(results) < len(jobs)}
     if family is None:
         tasks = {task.name: task for task in loaded}
-        _write_report(results, tasks, args, wall, args.out)
+        _write_report(results, tasks, args, wall, args.out, done)
         print((args.out / "table.md").read_text())
     else:
         summaries = {}
@@ -199,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
             }
             mine = [r for r in results if r.preset == robot]
             if mine:
-                summaries[robot] = _write_report(mine, tasks, args, wall, args.out / robot)
+                summaries[robot] = _write_report(mine, tasks, args, wall, args.out / robot, done)
         write_robustness(robustness_rows(summaries), summaries, args, args.out)
         print((args.out / "robustness.md").read_text())
     print(f"wrote {args.out}/ (tables, summary.json, figures) in {wall:.1f} s")

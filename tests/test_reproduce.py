@@ -32,6 +32,7 @@ def test_short_reproduction_writes_table_figures_and_summary(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["fidelity"] == "reduced"
     assert summary["iterations"] == 4 and summary["control_period"] == 0.05
+    assert summary["jobs"] == {"finished": 10, "total": 10, "partial": False}
     assert set(summary["tasks"]) == set(tasks)
     for task in tasks:
         assert set(summary["tasks"][task]) == set(methods)
@@ -77,6 +78,7 @@ def test_a_ctrl_c_between_jobs_run_in_turn_keeps_the_finished_ones(tmp_path, mon
     assert calls == ["press_auto_reset", "reset_estop"]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert list(summary["tasks"]) == ["press_auto_reset"]
+    assert summary["jobs"] == {"finished": 1, "total": 3, "partial": True}  # says it is partial
     assert len(summary["tasks"]["press_auto_reset"]["admittance"]["rmse"]["position"]) == 2
     assert (tmp_path / "table.md").stat().st_size > 0
     err = capsys.readouterr().err
