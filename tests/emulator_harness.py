@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -83,6 +84,13 @@ CLIENT_RT_PRIORITY = 10
 def client_rt_priority() -> int:
     """CLIENT_RT_PRIORITY where real-time priority is permitted, else 0 (the normal one)."""
     return CLIENT_RT_PRIORITY if real_time_permitted() else 0
+
+
+def run_at_client_rt_priority() -> None:
+    """This process (a bare ur_rtde client scenario, and the threads it starts after) at
+    `client_rt_priority()`, as the hardware interface's `rt_priority` puts its own threads."""
+    if priority := client_rt_priority():
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
 @functools.cache

@@ -35,11 +35,11 @@ FAULT_AT_LOCK_STEP_S = 3.4
 #: homing, so 4.0 s falls in the second trial, with room for a slower machine.
 FAULT_AT_REAL_TIME_S = 4.0
 RUN_TIMEOUT_S = 240.0  # a hang, not a slow machine
-#: Real time: the harness's wide staleness limits, which latency_jitter still trips (its 0-20 ms
-#: per 8 ms package piles up to the emulator's 100 ms resync).
+#: Real time: the harness's wide staleness limits and its client priority; latency_jitter still
+#: trips the limits (its 0-20 ms per 8 ms package piles up to the emulator's 100 ms resync).
 STALE_OVERRIDE = (
     f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(1.0 / DT)},"
-    f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S},"
+    f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S}, rt_priority: {harness.client_rt_priority()},"
     " ft_source: !OptoForceEthernetConfig"
     f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.WIDE_FT_STALE_AFTER_S}}}}}}}"
 )

@@ -676,6 +676,7 @@ def test_each_fault_is_logged_once_when_it_starts() -> None:
 
 if __name__ == "__main__":
     # Client scenario runner: python tests/test_ur_emulator.py NAME [ARGS...]
+    harness.run_at_client_rt_priority()
     outcome = CLIENTS[sys.argv[1]](*sys.argv[2:])
     print(json.dumps(outcome), flush=True)
     # Skip ur_rtde's destructors (each disconnect sleeps 500 ms; after a link loss they retry).
