@@ -35,13 +35,15 @@ FAULT_AT_LOCK_STEP_S = 3.4
 #: homing, so 4.0 s falls in the second trial, with room for a slower machine.
 FAULT_AT_REAL_TIME_S = 4.0
 RUN_TIMEOUT_S = 240.0  # a hang, not a slow machine
-#: Real time: the harness's wide staleness limits and its client priority; latency_jitter still
-#: trips the limits (its 0-20 ms per 8 ms package piles up to the emulator's 100 ms resync).
+#: Real time (latency_jitter): the harness's wide RTDE staleness limits, which the fault still
+#: trips (its 0-20 ms per 8 ms package piles up to the emulator's 100 ms resync), and its client
+#: priority. The fault's subject is the RTDE stream's lateness, so the F/T sensor's limit is
+#: lock step's: on a loaded machine a 50 ms one tripped first (ft_dropout tests that limit).
 STALE_OVERRIDE = (
     f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(1.0 / DT)},"
     f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S}, rt_priority: {harness.client_rt_priority()},"
     " ft_source: !OptoForceEthernetConfig"
-    f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.WIDE_FT_STALE_AFTER_S}}}}}}}"
+    f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.LOCK_STEP_FT_STALE_AFTER_S}}}}}}}"
 )
 #: kind → (duration, a word the stop message must contain). In lock step a tick waits up to
 #: LOCK_STEP_PACKAGE_WAIT_S for its package, so frozen data is seen after 4 such waits: the stale
