@@ -144,7 +144,7 @@ class ServoPrior:
 
 @dataclass
 class SgIlcConfig:
-    """Settings of SG-ILC; the defaults are the ones the figures in docs/ were measured with.
+    """Settings of SG-ILC; the defaults are the ones the registry's methods run with.
 
     prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
     `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
