@@ -170,6 +170,9 @@ def law_force(scenario: Scenario, x: np.ndarray) -> np.ndarray:
     return np.where(x > 0.0, -estop_twist_torque(np.clip(x, 0.0, p.twist_max_rad), p), 0.0)
 
 
+#: The probe reference's force low-pass (Hz): the probe is played slowly, so its force is too.
+PROBE_CUTOFF_HZ = 8.0
+
 #: Sensor-noise seeds of the demonstrations: offset from the scenario's seed so that no
 #: demonstration shares its noise with a learning trial (those draw (seed, iteration)).
 DEMONSTRATION_SEED_OFFSET = 1000
@@ -273,7 +276,8 @@ def station_task_reference(
             raise ValueError(f"probe_slowdown must be >= 1, got {probe_slowdown}")
         slow = [(k * probe_slowdown, xk) for k, xk in knots]
         logs = run_scripted(scenario, stroke_samples(slow, scenario.control_period_s))
-        f_slow = zero_phase_lowpass(logs["measured"][:, 2], scenario.control_period_s, 8.0)
+        f_slow = zero_phase_lowpass(logs["measured"][:, 2], scenario.control_period_s,
+                                    PROBE_CUTOFF_HZ)  # fmt: skip
         f = np.interp(t * probe_slowdown, logs["t"], f_slow)
     else:
         raise ValueError(

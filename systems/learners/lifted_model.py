@@ -461,13 +461,23 @@ def robust_mask(
     """Whether each (K, B) keeps the loop within ROBUST_RADIUS for every model at ×gain_margin
     K; a candidate one model rules out is not tried on the next."""
     k_flat, b_flat = np.ravel(k_gain), np.ravel(b_gain)
-    left = np.arange(k_flat.size)
-    for model in models:
-        radius = _radii(frozen_matrices(model), gain_margin * k_flat[left], b_flat[left])
-        left = left[radius <= ROBUST_RADIUS]
+    left = _robust_indices([frozen_matrices(m) for m in models], k_flat, b_flat, gain_margin)
     mask = np.zeros(k_flat.size, bool)
     mask[left] = True
     return mask.reshape(np.shape(k_gain))
+
+
+def _robust_indices(
+    matrices: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    k_flat: np.ndarray,
+    b_flat: np.ndarray,
+    gain_margin: float,
+) -> np.ndarray:
+    """The indices, ascending, of the candidates `robust_mask` keeps."""
+    left = np.arange(k_flat.size)
+    for m in matrices:
+        left = left[_radii(m, gain_margin * k_flat[left], b_flat[left]) <= ROBUST_RADIUS]
+    return left
 
 
 def _design(
@@ -485,7 +495,7 @@ def _design(
     """
     matrices = [frozen_matrices(m) for m in models]
     k_flat, b_flat = k_gain.ravel(), b_gain.ravel()
-    robust = np.flatnonzero(robust_mask(k_flat, b_flat, models, gain_margin))
+    robust = _robust_indices(matrices, k_flat, b_flat, gain_margin)
     if not len(robust):
         return 0.0, 0.0, float(np.min(np.max(
             [_radii(m, k_flat, b_flat) for m in matrices], axis=0)))  # fmt: skip
