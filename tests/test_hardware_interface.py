@@ -140,7 +140,8 @@ def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
     root = simulator.get_context()
     logs = {name: log.FindLog(root).data().T for name, log in loggers.items()}
     stats = interface.driver.tick_stats()
-    stamps = interface.driver.tick_log()["rtde_timestamp"]
+    tick_log = interface.driver.tick_log()
+    stamps = tick_log["rtde_timestamp"]
     message = interface.fault_message(root)
     interface.close()
     dt = config.control_period_s
@@ -163,6 +164,7 @@ def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
         "stop_reason": interface.driver.stop_reason,
         "detected_period": interface.driver.detected_controller_period_s,
         "package_steps": np.round(np.diff(stamps) / dt).astype(int).tolist(),
+        "tick_periods_s": np.diff(tick_log["host_time"]).tolist(),
     }
 
 
@@ -350,13 +352,18 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     assert result["max_lag"] < 0.1 * (0.02 + 2 * dt + max(stall, 0.0)) + 1e-3
     np.testing.assert_allclose(result["q_end"][1:], result["q0"][1:], atol=1e-9)
     # One servoJ per control period, each on the controller's next package (the default
-    # pacing, rtde_stream): the emulator is not real time, so a tick may now and then time out
-    # on a late package and the next read two, but at 125 Hz nearly every tick reads exactly one
-    # (at 500 Hz a machine kept busy by others makes the emulator's own stream irregular).
+    # pacing, rtde_stream, wakes on the package's arrival). The emulator is not real time and
+    # the machine may be busy: a tick that reads no new package or skips one is explained by
+    # lateness, its own period or the one before off by a third of a period (a late package
+    # times out the wait, the next tick reads two). In lock step every tick reads exactly one
+    # (tests/test_hardware_rig.py).
     assert abs(result["servoj_count"] - result["ticks_expected"]) <= 1
     steps = np.array(result["package_steps"])
-    if rate == "125":
-        assert np.mean(steps == 1) > 0.9, np.unique(steps, return_counts=True)
+    late = np.abs(np.array(result["tick_periods_s"]) - dt) > dt / 3
+    explained = late | np.concatenate([[False], late[:-1]])
+    assert np.all(steps >= 0), steps
+    unexplained = (steps != 1) & ~explained
+    assert np.mean(unexplained) < 0.05, (steps[unexplained], np.unique(steps, return_counts=True))
     # Never faster than the controller's stream, and never much slower: the ticks follow the
     # emulator's packages, which a busy machine slows (at 500 Hz with both cores kept busy by
     # other processes they came every 2.5-3.2 ms at the median), while a wrong rate would be 4x.
