@@ -1,4 +1,5 @@
-"""apps.make_reduced_tasks: --help writes nothing, --shipped gives the shipped CSVs byte for byte,
+"""apps.make_reduced_tasks: --help writes nothing, --shipped gives the shipped CSVs (to the last
+digit that floating point on another CPU may change),
 a new task from a profile is a valid task that runs, and bad input is one line, exit 2, and
 nothing written."""
 
@@ -37,6 +38,19 @@ def snapshot(directory: Path) -> dict[str, tuple[int, bytes]]:
     return {
         p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in directory.iterdir() if p.is_file()
     }
+
+
+def assert_same_table(data: bytes, shipped: Path) -> None:
+    """`data` is the CSV `shipped` holds: the same header and shape, every value within 1e-9 of its
+    column's largest (the references' integration rounds differently on another CPU's
+    instructions, in the 9th significant digit)."""
+    text, expected = data.decode(), shipped.read_text()
+    assert text.splitlines()[0] == expected.splitlines()[0], shipped.name
+    got = np.loadtxt(text.splitlines(), delimiter=",", skiprows=1)
+    want = np.loadtxt(expected.splitlines(), delimiter=",", skiprows=1)
+    assert got.shape == want.shape, shipped.name
+    off = np.abs(got - want) / np.max(np.abs(want), axis=0)
+    assert np.all(off <= 1e-9), (shipped.name, float(np.max(off)))
 
 
 def usage_error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
@@ -81,7 +95,7 @@ def test_shipped_output_in_memory_is_the_shipped_csvs() -> None:
     files = make_reduced_tasks.shipped_task_files()
     assert set(files) == SHIPPED_CSVS
     for name, data in files.items():
-        assert data == (TASKS_DIR / name).read_bytes(), name
+        assert_same_table(data, TASKS_DIR / name)
 
 
 def test_shipped_into_a_directory_gives_the_shipped_bytes(tmp_path: Path) -> None:
@@ -90,7 +104,7 @@ def test_shipped_into_a_directory_gives_the_shipped_bytes(tmp_path: Path) -> Non
     written = {p.name for p in (tmp_path / "tasks").iterdir()}
     assert written == SHIPPED_CSVS  # no temporary file left behind
     for name in SHIPPED_CSVS:
-        assert (tmp_path / "tasks" / name).read_bytes() == (TASKS_DIR / name).read_bytes()
+        assert_same_table((tmp_path / "tasks" / name).read_bytes(), TASKS_DIR / name)
 
 
 def test_shipped_refuses_existing_files_without_overwrite(
@@ -102,9 +116,8 @@ def test_shipped_refuses_existing_files_without_overwrite(
     assert [p.name for p in tmp_path.iterdir()] == ["press_estop_profile.csv"]
     assert (tmp_path / "press_estop_profile.csv").read_text() == "mine\n"
     assert make_reduced_tasks.main(["--shipped", "--out", str(tmp_path), "--overwrite"]) == 0
-    assert (tmp_path / "press_estop_profile.csv").read_bytes() == (
-        TASKS_DIR / "press_estop_profile.csv"
-    ).read_bytes()
+    assert_same_table((tmp_path / "press_estop_profile.csv").read_bytes(),
+                      TASKS_DIR / "press_estop_profile.csv")  # fmt: skip
 
 
 def test_new_task_loads_with_the_defaults(spring_profile: Path, tmp_path: Path) -> None:
