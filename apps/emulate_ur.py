@@ -1,9 +1,9 @@
-"""Run the loopback UR controller emulator in the foreground (127.0.0.1 only).
+"""Run the loopback UR controller emulator in the foreground (on 127.0.0.1, or --host).
 
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
                               [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
-                              [--lock-step] [--rt-priority N] [--verbose]
-    python -m apps.emulate_ur --reset-switches
+                              [--lock-step] [--rt-priority N] [--host ADDR] [--verbose]
+    python -m apps.emulate_ur --reset-switches [TASK] [--host ADDR]
 
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
@@ -12,8 +12,12 @@ sensor reports the station's `ft.wrench`; the switch activations are logged at e
 scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 Hz: 5.11) unless
 --controller-version is given, and its `ft_source` the F/T sensor served: an OptoForce Ethernet
 DAQ or an ATI Net F/T (RDT) on that source's UDP port with its counts per unit, or none for
-rtde_tcp_force (the emulated controller's TCP force); a USB sensor or a host other than 127.0.0.1
-is refused.
+rtde_tcp_force (the emulated controller's TCP force); a USB sensor or a host off this machine is
+refused.
+
+--host ADDR serves on another loopback address (127.0.0.0/8): ur_rtde's ports are fixed, so a
+second emulator on the machine (a second dry run, a second test worker) takes an address of its
+own, and its client sets `hardware_interface.robot_ip` and `ft_source.host` to it.
 --override takes the same YAML as run_task's, so a dry run emulates the scenario the run uses
 (e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
 run also needs the client at rt_priority 0: on a small machine a real-time client starves the
@@ -41,6 +45,7 @@ line naming the flag and what it accepts, and exit with code 2.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 import os
 import signal
@@ -96,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m apps.emulate_ur",
         description="Loopback UR controller emulator for ur_rtde 1.6.5 (RTDE 30004, dashboard "
         "29999, script 30003, F/T sensor on UDP 49152: OptoForce Ethernet, or with --scenario "
-        "its ft_source: OptoForce Ethernet or ATI Net F/T on its port), bound to 127.0.0.1 only.",
+        "its ft_source: OptoForce Ethernet or ATI Net F/T on its port), on one loopback address",
     )
     parser.add_argument(
         "--controller-version",
@@ -161,8 +166,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="run at SCHED_FIFO priority N (1-99), as a robot's controller does (default 0: the "
         "normal scheduler)",
     )
+    parser.add_argument(
+        "--host",
+        type=_loopback_host,
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="the loopback address to serve on (default 127.0.0.1); another one of 127.0.0.0/8 "
+        "lets a second emulator run on this machine",
+    )
     parser.add_argument("--verbose", action="store_true", help="log recipes and commands")
     return parser
+
+
+def _loopback_host(text: str) -> str:
+    try:
+        address = ipaddress.IPv4Address(text)
+    except ValueError:
+        address = None
+    if address is None or not address.is_loopback:
+        raise argparse.ArgumentTypeError(
+            f"expected an IPv4 loopback address, e.g. 127.0.0.3, got {text!r}"
+        )
+    return str(address)
 
 
 def _rt_priority(text: str) -> int:
@@ -198,9 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--override: only with --scenario (it changes the scenario's fields)")
     if args.reset_switches is not None:
         try:
-            print(send_reset_switches(args.reset_switches))
+            print(send_reset_switches(args.reset_switches, host=args.host))
         except OSError as err:
-            print(f"emulate_ur: error: no emulator on 127.0.0.1:29999: {err}", file=sys.stderr)
+            print(f"emulate_ur: error: no emulator on {args.host}:29999: {err}", file=sys.stderr)
             return 1
         return 0
     if args.rt_priority:
@@ -223,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         serve_ft = serve_ft and sensor is not None
     config = EmulatorConfig(
         controller=ControllerConfig(controller_version=version),
+        host=args.host,
         serve_ft=serve_ft,
         verbose=args.verbose,
         lock_step=args.lock_step,
@@ -238,12 +264,17 @@ def main(argv: list[str] | None = None) -> int:
     if plant_arm is not None:
         overridden = f" with {args.override}" if args.override else ""
         emulator.log(f"arm: station plant of {args.scenario}{overridden} at the task's start pose")
+    if serve_ft and sensor is not None and sensor.host != args.host:
+        emulator.log(
+            f"F/T served on {args.host}, not on the scenario's ft_source.host {sensor.host}: "
+            f"the client needs ft_source.host {args.host}"
+        )
     if args.rt_priority:
         emulator.log(f"real time: SCHED_FIFO priority {args.rt_priority}")
     try:
         emulator.run(args.duration)
     except OSError as err:
-        print(f"emulate_ur: error: cannot serve on 127.0.0.1: {err}", file=sys.stderr)
+        print(f"emulate_ur: error: cannot serve on {args.host}: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         pass
@@ -290,7 +321,7 @@ def _what_to_serve(
     if not ft.is_loopback(source.host):
         raise ValueError(
             f"hardware_interface.ft_source.host = {source.host}; the emulator serves the sensor "
-            'on 127.0.0.1 only (for a dry run: --override "{hardware_interface: {ft_source: '
+            'on this machine only (for a dry run: --override "{hardware_interface: {ft_source: '
             '{host: 127.0.0.1}}}")'
         )
     return version, source

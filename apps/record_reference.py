@@ -53,7 +53,6 @@ from apps.cli import (
     run_main,
     scenario_source,
 )
-from station.hardware.ft_drivers import is_loopback
 from station.hardware_rig import (
     HardwareDemonstrationFault,
     hardware_demonstration_reference,
@@ -115,7 +114,7 @@ def _on_robot(scenario: Scenario, args, cutoff: float) -> np.ndarray:
 
     return hardware_demonstration_reference(
         scenario, scenario.hardware_interface, args.slowdown, cutoff, args.repeats, report,
-        operator_for(scenario.task, is_loopback(scenario.hardware_interface.robot_ip)),
+        operator_for(scenario.task, scenario.hardware_interface.robot_ip),
     )  # fmt: skip
 
 

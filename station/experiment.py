@@ -28,7 +28,6 @@ from tqdm import tqdm
 from station.baselines import STATION_ROBOT, tuned_baseline
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
-from station.hardware.ft_drivers import is_loopback
 from station.hardware.interface import HardwareConnectionError
 from station.hardware_rig import HardwareRig, build_hardware_rig, operator_for
 from station.iteration_runner import IterationRunner, Rig
@@ -172,7 +171,7 @@ def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRi
         try:
             return build_hardware_rig(
                 scenario, job.method, reference, u0, hardware, meshcat=meshcat,
-                operator=operator_for(scenario.task, is_loopback(hardware.robot_ip)), tuned=tuned,
+                operator=operator_for(scenario.task, hardware.robot_ip), tuned=tuned,
             )  # fmt: skip
         except HardwareConnectionError as error:
             raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None

@@ -54,6 +54,7 @@ from station.hardware.config import (
     HardwareConfig,
     HardwareConfigError,
 )
+from station.hardware.ft_drivers import is_loopback
 from station.hardware.interface import (
     HardwareInterface,
     MakeHardwareInterface,
@@ -253,10 +254,11 @@ def terminal_operator(instruction: str, hint: str = "") -> None:
         input(f"operator: {instruction}{hint}, then press Enter: ")
 
 
-def operator_for(task: str, dry_run: bool = False) -> Operator | None:
-    """Who resets the switch of `task` between trials on the robot: the terminal's operator
-    (None for a task that needs no reset); HardwareConfigError (one line) without a terminal.
-    `dry_run` (the robot is the loopback emulator): the prompt says how to reset its box."""
+def operator_for(task: str, robot_ip: str = "") -> Operator | None:
+    """Who resets the switch of `task` between trials on the robot at `robot_ip`: the
+    terminal's operator (None for a task that needs no reset); HardwareConfigError (one line)
+    without a terminal. A loopback `robot_ip` is the emulator (a dry run): the prompt says how
+    to reset its box."""
     if task not in SWITCH_RESETS:
         return None
     if not sys.stdin.isatty():
@@ -265,8 +267,12 @@ def operator_for(task: str, dry_run: bool = False) -> Operator | None:
             f"put it back; run it from a terminal, where the operator is asked to "
             f"({SWITCH_RESETS[task]}) before each trial while the arm waits above the panel"
         )
-    if dry_run:
-        hint = f" (dry run: python -m apps.emulate_ur --reset-switches {task} in another terminal)"
+    if robot_ip and is_loopback(robot_ip):
+        host = "" if robot_ip == "127.0.0.1" else f" --host {robot_ip}"
+        hint = (
+            f" (dry run: python -m apps.emulate_ur --reset-switches {task}{host} in another "
+            "terminal)"
+        )
         return functools.partial(terminal_operator, hint=hint)
     return terminal_operator
 

@@ -20,6 +20,17 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 
+
+def emulator_host() -> str:
+    """The loopback address of this test process's emulator (`apps.emulate_ur --host`): each
+    pytest-xdist worker has its own, so that the emulator groups (tests/conftest.py) run side by
+    side, and its client subprocesses inherit it (they inherit the worker's environment).
+    127.0.0.2 is never one: tests use it as an address where no robot answers."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    index = int(worker.removeprefix("gw")) if worker.startswith("gw") else 0
+    return "127.0.0.1" if index == 0 else f"127.0.1.{index}"
+
+
 #: Staleness limits for the emulator tests whose subject is not staleness. The emulator is not
 #: real time (physics and servers in one Python process): on a loaded machine (CI, other
 #: simulations) its F/T packets are sometimes 20 ms late (the default limit) and its RTDE data
@@ -51,17 +62,31 @@ LOCK_STEP_WATCHDOG_HZ = 1.0
 
 def lock_step_override(source: str = "OptoForceEthernetConfig") -> str:
     """run_task's --override for a lock-stepped dry run with the F/T `source` (a tag of
-    ft_drivers; the emulator serves it on 127.0.0.1:49152)."""
-    where = "" if source == "RtdeTcpForceConfig" else "host: 127.0.0.1, port: 49152, "
+    ft_drivers) against this process's emulator (it serves the sensor on port 49152)."""
+    host = emulator_host()
+    where = "" if source == "RtdeTcpForceConfig" else f"host: {host}, port: 49152, "
     return (
-        "{hardware_interface: {emulator_lock_step: true, watchdog_min_frequency_hz: "
+        f"{{hardware_interface: {{robot_ip: {host}, emulator_lock_step: true, "
+        "watchdog_min_frequency_hz: "
         f"{LOCK_STEP_WATCHDOG_HZ}, ft_source: "
         f"!{source} {{{where}stale_after_s: {LOCK_STEP_FT_STALE_AFTER_S}}}}}}}"
     )
 
 
+def at_emulator_host(config):
+    """`config` (a HardwareConfig) pointed at this process's emulator: its robot_ip, and its
+    F/T sensor's host unless the sensor is the controller's own."""
+    host = emulator_host()
+    source = config.ft_source
+    if hasattr(source, "host"):
+        source = dataclasses.replace(source, host=host)
+    return dataclasses.replace(config, robot_ip=host, ft_source=source)
+
+
 def lock_stepped(config):
-    """A HardwareConfig for the lock-stepped emulator (see lock_step_override)."""
+    """A HardwareConfig for the lock-stepped emulator on this process's host (see
+    lock_step_override)."""
+    config = at_emulator_host(config)
     source = dataclasses.replace(config.ft_source, stale_after_s=LOCK_STEP_FT_STALE_AFTER_S)
     return dataclasses.replace(
         config,
@@ -120,7 +145,7 @@ def port_lock(timeout: float = 180.0) -> Iterator[None]:
     from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
     try:
-        with emulator_port_lock(timeout):
+        with emulator_port_lock(timeout, host=emulator_host()):
             yield
     except TimeoutError:
         pytest.fail("another process held the UR emulator port lock too long")
@@ -136,7 +161,8 @@ def emulator_process(
     lock_step: bool = False,
 ) -> Iterator[Path]:
     """`python -m apps.emulate_ur ARGS` (`--lock-step` with `lock_step`, else at real-time
-    priority where permitted) under the port lock, until it serves; always stopped.
+    priority where permitted) on this process's host (emulator_host) under its port lock, until
+    it serves; always stopped.
 
     Yields its log file; after the block the log also holds what the emulator logs at exit
     (unless `remove_log`)."""
@@ -147,14 +173,23 @@ def emulator_process(
     with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
         log_path = Path(log.name)
         proc = subprocess.Popen(
-            [PYTHON, "-m", "apps.emulate_ur", "--duration", str(duration_s), *args],
+            [
+                PYTHON,
+                "-m",
+                "apps.emulate_ur",
+                "--duration",
+                str(duration_s),
+                "--host",
+                emulator_host(),
+                *args,
+            ],  # fmt: skip
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
         )
         try:
             deadline = time.monotonic() + start_timeout_s
-            while "emulator on 127.0.0.1" not in log_path.read_text():
+            while f"emulator on {emulator_host()}" not in log_path.read_text():
                 if proc.poll() is not None or time.monotonic() > deadline:
                     pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
                 time.sleep(0.05)

@@ -1,7 +1,7 @@
 """Every emulated fault kind, end to end through the user's command: `python -m apps.run_task
 --hardware` (real ur_rtde) against `apps.emulate_ur --scenario` (the arm is the station's plant).
 
-The fault is injected in the middle of the second of three SG-ILC iterations of press_auto_reset,
+The fault is injected early in the second of three SG-ILC iterations of press_auto_reset,
 with the emulator in lock step (but for latency_jitter, whose subject is the host's clock).
 Each case checks what a user relies on: the run ends with exit status 3 and a one-line message
 naming the cause; iteration 1 was learned from and iteration 2 was not (the checkpoint's learner
@@ -27,9 +27,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
 DT = 0.008
 #: The fault's time in lock step (the emulator's lock-stepped clock, the client's ticks): each
-#: iteration is a homing move of ~0.2 s and its 2 s trial, so 3.4 s is the middle of the second
-#: trial whatever the machine takes for the learning between them.
-FAULT_AT_LOCK_STEP_S = 3.4
+#: iteration is a homing move of ~0.2 s and its 2 s trial, so 2.9 s is early in the second trial
+#: whatever the machine takes for the learning between them. Early, because lock step runs as
+#: fast as the machine can, faster than real time on a quick one, while the client judges F/T
+#: staleness on the host's clock (LOCK_STEP_FT_STALE_AFTER_S): the ~1.3 s of the trial left
+#: after a dropout outlast that limit unless lock step runs 2.6x real time.
+FAULT_AT_LOCK_STEP_S = 2.9
 #: The fault's script time in real time (latency_jitter, whose subject is the host's clock):
 #: episodes start ~0.3 s after the script upload and take ~2.3-2.6 s each with learning and
 #: homing, so 4.0 s falls in the second trial, with room for a slower machine.
@@ -40,10 +43,12 @@ RUN_TIMEOUT_S = 240.0  # a hang, not a slow machine
 #: priority. The fault's subject is the RTDE stream's lateness, so the F/T sensor's limit is
 #: lock step's: on a loaded machine a 50 ms one tripped first (ft_dropout tests that limit).
 STALE_OVERRIDE = (
-    f"{{hardware_interface: {{stale_cycles: {harness.wide_stale_cycles(1.0 / DT)},"
+    f"{{hardware_interface: {{robot_ip: {harness.emulator_host()},"
+    f" stale_cycles: {harness.wide_stale_cycles(1.0 / DT)},"
     f" max_data_delay_s: {harness.WIDE_DATA_DELAY_S}, rt_priority: {harness.client_rt_priority()},"
     " ft_source: !OptoForceEthernetConfig"
-    f" {{host: 127.0.0.1, port: 49152, stale_after_s: {harness.LOCK_STEP_FT_STALE_AFTER_S}}}}}}}"
+    f" {{host: {harness.emulator_host()}, port: 49152,"
+    f" stale_after_s: {harness.LOCK_STEP_FT_STALE_AFTER_S}}}}}}}"
 )
 #: kind → (duration, a word the stop message must contain). In lock step a tick waits up to
 #: LOCK_STEP_PACKAGE_WAIT_S for its package, so frozen data is seen after 4 such waits: the stale

@@ -118,9 +118,10 @@ def _emulated_config(rate: float = 125.0, *, wide: bool = False) -> HardwareConf
     """The loopback robot at `rate`; `wide`: the harness's wide RTDE staleness limits."""
     config = HardwareConfig(
         controller_rate_hz=rate,
-        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152),
+        ft_source=ft.OptoForceEthernetConfig(port=49152),
         rt_priority=harness.client_rt_priority(),
     )
+    config = harness.at_emulator_host(config)
     if wide:
         config.stale_cycles = harness.wide_stale_cycles(rate)
         config.max_data_delay_s = harness.WIDE_DATA_DELAY_S
@@ -458,11 +459,13 @@ def test_unreachable_robot_is_a_quick_one_line_error() -> None:
     with port_lock():  # holding the lock: no emulator is serving the fixed ports now
         started = time.perf_counter()
         with pytest.raises(hi.HardwareConnectionError) as err:
-            hi.MakeHardwareInterface(HardwareConfig(robot_ip="127.0.0.1", connect_timeout_s=0.5))
+            hi.MakeHardwareInterface(
+                HardwareConfig(robot_ip=harness.emulator_host(), connect_timeout_s=0.5)
+            )
         elapsed = time.perf_counter() - started
     message = str(err.value)
     assert isinstance(err.value, ValueError)
-    assert "127.0.0.1" in message and "30004" in message and "\n" not in message
+    assert harness.emulator_host() in message and "30004" in message and "\n" not in message
     assert elapsed < 1.0
 
 

@@ -211,7 +211,7 @@ def client_stay_put(task: str) -> dict:
 
     def operator(instruction: str) -> None:
         asked.append(instruction)
-        replies.append(send_reset_switches(task))
+        replies.append(send_reset_switches(task, host=harness.emulator_host()))
 
     rig = _build_rig(task=task, method="sg_ilc_prior", operator=operator)
     return {**_run_and_close(rig, 2), "asked": asked, "replies": replies}
@@ -365,7 +365,7 @@ def test_locate_switch_box_measures_the_emulated_box() -> None:
     # The emulated arm waits at its own task's start pose: start_gap_m (2 mm) short of the real
     # (emulated) button, so that is the standoff. The model is 10 mm off.
     command = [PYTHON, "-m", "apps.locate_switch_box", "--scenario", SCENARIO, "--standoff-m",
-               "0.002"]  # fmt: skip
+               "0.002", "--override", LOCK_STEP_RT0]  # fmt: skip
     with emulator_process(override=BOX_NEARER):
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
@@ -513,17 +513,18 @@ def _run_in_a_terminal_on_the_emulator(
 def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) -> None:
     from station.hardware.ur_emulator.servers import send_reset_switches
 
-    knob = "station/scenarios/twist_gear_knob.yaml"
+    host, knob = harness.emulator_host(), "station/scenarios/twist_gear_knob.yaml"
     argv = ["-m", "apps.run_task", "--scenario", knob, "--method", "sg_ilc_prior",
             "--iterations", "2", "--hardware", "--out", str(tmp_path / "run"), "--quiet",
             "--overwrite", "--override", LOCK_STEP_RT0]  # fmt: skip
     output, code, log_text = _run_in_a_terminal_on_the_emulator(
-        argv, send_reset_switches, 300, scenario=knob
+        argv, lambda: send_reset_switches(host=host), 300, scenario=knob
     )
     assert code == 0, output
+    on_host = "" if host == "127.0.0.1" else f" --host {host}"
     prompt = (
         "operator: turn the knob back to position 0 (dry run: python -m apps.emulate_ur "
-        "--reset-switches twist_gear_knob in another terminal), then press Enter"
+        f"--reset-switches twist_gear_knob{on_host} in another terminal), then press Enter"
     )
     assert output.replace("\r\n", "\n").count(prompt) == 2, output
     assert "operator: switch box reset" in log_text
@@ -542,7 +543,7 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
             "press_auto_reset", "twist_gear_knob", "--methods", "sg_ilc_prior", "--iterations",
             "1", "--out", str(out), "--quiet", "--override", LOCK_STEP_RT0]  # fmt: skip
     output, code, log_text = _run_in_a_terminal_on_the_emulator(
-        argv, lambda: send_reset_switches("twist_gear_knob"), 300
+        argv, lambda: send_reset_switches("twist_gear_knob", host=harness.emulator_host()), 300
     )
     assert code == 0, output
     assert output.count("operator: turn the knob back to position 0") == 1, output
@@ -579,11 +580,15 @@ def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPat
     terminal_operator("turn the knob back to position 0")
     assert prompts == ["operator: turn the knob back to position 0, then press Enter: "]
     monkeypatch.setattr(sys.stdin, "isatty", lambda: True)
-    operator_for("reset_estop", dry_run=True)("press the e-stop in until it latches")
+    operator_for("reset_estop", "127.0.0.1")("press the e-stop in until it latches")
     assert prompts[-1] == (
         "operator: press the e-stop in until it latches (dry run: python -m apps.emulate_ur "
         "--reset-switches reset_estop in another terminal), then press Enter: "
     )
+    # An emulator on another loopback address: the hint names it; a real robot has no hint.
+    operator_for("reset_estop", "127.0.0.5")("press the e-stop in until it latches")
+    assert "--reset-switches reset_estop --host 127.0.0.5 in another terminal" in prompts[-1]
+    assert operator_for("reset_estop", "192.168.1.10") is terminal_operator
 
 
 # ======================================================================= approach path (pure)

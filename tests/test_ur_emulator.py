@@ -12,6 +12,7 @@ across concurrent pytest processes, and they must not run in parallel with each 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import socket
@@ -51,14 +52,15 @@ def _connect(upper_range: bool = False):
     import rtde_control
     import rtde_receive
 
-    receive = rtde_receive.RTDEReceiveInterface("127.0.0.1")
+    host = harness.emulator_host()
+    receive = rtde_receive.RTDEReceiveInterface(host)
     if upper_range:
         flags = rtde_control.RTDEControlInterface.Flags
         control = rtde_control.RTDEControlInterface(
-            "127.0.0.1", -1.0, flags.FLAG_UPLOAD_SCRIPT | flags.FLAG_UPPER_RANGE_REGISTERS
+            host, -1.0, flags.FLAG_UPLOAD_SCRIPT | flags.FLAG_UPPER_RANGE_REGISTERS
         )
     else:
-        control = rtde_control.RTDEControlInterface("127.0.0.1")
+        control = rtde_control.RTDEControlInterface(host)
     return control, receive
 
 
@@ -313,7 +315,7 @@ def test_stale_data_keeps_link_and_watchdog_stops_script() -> None:
 def _upload_dummy_script() -> float:
     """Start the emulator's fault clock without ur_rtde (any `def` program will do); returns
     the host time of the upload, the zero of the fault times."""
-    with socket.create_connection(("127.0.0.1", 30003), timeout=2.0) as sock:
+    with socket.create_connection((harness.emulator_host(), 30003), timeout=2.0) as sock:
         sent_at = time.monotonic()
         sock.sendall(b"def probe():\n  global reg_offset_int = 0\nend\n")
         time.sleep(0.1)
@@ -323,7 +325,9 @@ def _upload_dummy_script() -> float:
 def test_emulated_ft_sensor_and_its_faults() -> None:
     with emulator("--fault", "ft_dropout@0.5:0.4", "--fault", "ft_nan@1.2:0.4"):
         start = _upload_dummy_script()
-        client = ft.OptoForceEthernetClient(ft.OptoForceEthernetConfig(stale_after_s=0.05))
+        client = ft.OptoForceEthernetClient(
+            ft.OptoForceEthernetConfig(host=harness.emulator_host(), stale_after_s=0.05)
+        )
         try:
             client.start()
             seen: dict[str, float] = {}
@@ -362,6 +366,7 @@ def test_the_scenario_s_ft_source_is_served_as_its_client_reads_it(kind: str) ->
     )
     source = load_scenario("press_auto_reset", override).hardware_interface.ft_source
     assert source.kind == kind
+    source = dataclasses.replace(source, host=harness.emulator_host())
     scenario = str(ROOT / "station/scenarios/press_auto_reset.yaml")
     readings: list[tuple[float, bool, float, str]] = []
     biased = False
@@ -397,13 +402,14 @@ def test_the_scenario_s_ft_source_is_served_as_its_client_reads_it(kind: str) ->
 
 
 def test_reset_switches_asks_the_running_emulator() -> None:
-    command = [PYTHON, "-m", "apps.emulate_ur", "--reset-switches"]
+    host = harness.emulator_host()
+    command = [PYTHON, "-m", "apps.emulate_ur", "--reset-switches", "--host", host]
     with emulator():  # the kinematic arm: no switch box to reset
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=20)
     assert done.returncode == 0 and done.stdout.strip() == "Failed: this arm has no switch box"
     with harness.port_lock():  # nothing serves now
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=20)
-    assert done.returncode == 1 and "no emulator on 127.0.0.1:29999" in done.stderr
+    assert done.returncode == 1 and f"no emulator on {host}:29999" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
 
 

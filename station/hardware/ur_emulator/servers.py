@@ -1,4 +1,5 @@
-"""Socket servers of the loopback UR controller emulator (all bound to 127.0.0.1 only).
+"""Socket servers of the loopback UR controller emulator (all bound to one loopback address,
+127.0.0.1 unless configured: several emulators on one machine each take an address of their own).
 
 RTDE on TCP 30004, the dashboard on TCP 29999, the script port on TCP 30003 and a simulated
 F/T sensor on UDP 49152 (an OptoForce Ethernet DAQ or an ATI Net F/T's RDT), plus the physics
@@ -88,10 +89,12 @@ class SimulatedClock:
         return self.seconds
 
 
-def send_reset_switches(task: str = "", port: int = 29999, timeout_s: float = 2.0) -> str:
-    """Ask the emulator on 127.0.0.1 to reset its switch box to the start state of `task`
+def send_reset_switches(
+    task: str = "", host: str = LOOPBACK, port: int = 29999, timeout_s: float = 2.0
+) -> str:
+    """Ask the emulator on `host` to reset its switch box to the start state of `task`
     (default: its scenario's); its reply."""
-    with socket.create_connection((LOOPBACK, port), timeout=timeout_s) as sock:
+    with socket.create_connection((host, port), timeout=timeout_s) as sock:
         stream = sock.makefile("rw", newline="\n")
         stream.readline()  # the banner
         stream.write(RESET_SWITCHES_COMMAND + (f" for {task}" if task else "") + "\n")
@@ -106,6 +109,9 @@ class EmulatorConfig:
     (`serving`)."""
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    #: The loopback address every server binds (ur_rtde's ports are fixed, so a second emulator
+    #: on the machine needs another address of 127.0.0.0/8).
+    host: str = LOOPBACK
     rtde_port: int = 30004
     dashboard_port: int = 29999
     script_port: int = 30003
@@ -158,10 +164,10 @@ def ft_request_action(protocol: str, packet: bytes) -> tuple[str, int] | None:
     return actions.get(command)
 
 
-def _listen_tcp(port: int) -> socket.socket:
+def _listen_tcp(host: str, port: int) -> socket.socket:
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind((LOOPBACK, port))
+    sock.bind((host, port))
     sock.listen(8)
     sock.settimeout(0.1)
     return sock
@@ -250,20 +256,20 @@ class UrEmulator:
             )
         # Bind everything first so a port clash fails before any thread runs.
         listeners = [
-            (_listen_tcp(cfg.rtde_port), self._serve_rtde, "rtde"),
-            (_listen_tcp(cfg.dashboard_port), self._serve_dashboard, "dashboard"),
-            (_listen_tcp(cfg.script_port), self._serve_script, "script"),
+            (_listen_tcp(cfg.host, cfg.rtde_port), self._serve_rtde, "rtde"),
+            (_listen_tcp(cfg.host, cfg.dashboard_port), self._serve_dashboard, "dashboard"),
+            (_listen_tcp(cfg.host, cfg.script_port), self._serve_script, "script"),
         ]
         for listener, handler, name in listeners:
             self._spawn(self._accept_loop, name, listener, handler)
         if cfg.serve_ft:
             ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            ft_sock.bind((LOOPBACK, cfg.ft_port))
+            ft_sock.bind((cfg.host, cfg.ft_port))
             ft_sock.settimeout(0.001)
             self._spawn(self._serve_ft, "ft", ft_sock)
         self._spawn(self._physics_loop, "physics")
         self.log(
-            f"UR controller {cfg.controller.controller_version} emulator on {LOOPBACK}: RTDE "
+            f"UR controller {cfg.controller.controller_version} emulator on {cfg.host}: RTDE "
             f"{cfg.rtde_port}, dashboard {cfg.dashboard_port}, script {cfg.script_port}"
             + (f", F/T {cfg.ft_protocol} UDP {cfg.ft_port}" if cfg.serve_ft else "")
         )
