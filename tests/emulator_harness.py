@@ -136,16 +136,17 @@ def stopped_before_fault(kind: str, log_text: str) -> bool:
 
 
 @contextlib.contextmanager
-def port_lock(timeout: float = 180.0) -> Iterator[None]:
-    """Hold the emulator port lock (across processes) for the block; fail after `timeout` s.
+def port_lock(timeout: float = 180.0, host: str = "") -> Iterator[None]:
+    """Hold the emulator port lock of `host` (default: emulator_host) across processes for the
+    block; fail after `timeout` s.
 
-    The emulator's ports are fixed, so only one test may run one at a time."""
+    The emulator's ports are fixed, so only one test may run one at a time on an address."""
     # Here, not at the top: the client scripts import this module before the repository is on
     # their sys.path.
     from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
     try:
-        with emulator_port_lock(timeout, host=emulator_host()):
+        with emulator_port_lock(timeout, host=host or emulator_host()):
             yield
     except TimeoutError:
         pytest.fail("another process held the UR emulator port lock too long")
@@ -159,10 +160,11 @@ def emulator_process(
     stop_timeout_s: float = 3.0,
     remove_log: bool = False,
     lock_step: bool = False,
+    host: str = "",
 ) -> Iterator[Path]:
     """`python -m apps.emulate_ur ARGS` (`--lock-step` with `lock_step`, else at real-time
-    priority where permitted) on this process's host (emulator_host) under its port lock, until
-    it serves; always stopped.
+    priority where permitted) on `host` (default: this process's, emulator_host) under its port
+    lock, until it serves; always stopped.
 
     Yields its log file; after the block the log also holds what the emulator logs at exit
     (unless `remove_log`)."""
@@ -170,26 +172,22 @@ def emulator_process(
         args = (*args, "--lock-step")
     elif real_time_permitted():
         args = (*args, "--rt-priority", str(EMULATOR_RT_PRIORITY))
-    with port_lock(), tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
+    host = host or emulator_host()
+    command = [PYTHON, "-m", "apps.emulate_ur", "--duration", str(duration_s), "--host", host]
+    with (
+        port_lock(host=host),
+        tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log,
+    ):
         log_path = Path(log.name)
         proc = subprocess.Popen(
-            [
-                PYTHON,
-                "-m",
-                "apps.emulate_ur",
-                "--duration",
-                str(duration_s),
-                "--host",
-                emulator_host(),
-                *args,
-            ],  # fmt: skip
+            [*command, *args],
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
         )
         try:
             deadline = time.monotonic() + start_timeout_s
-            while f"emulator on {emulator_host()}" not in log_path.read_text():
+            while f"emulator on {host}" not in log_path.read_text():
                 if proc.poll() is not None or time.monotonic() > deadline:
                     pytest.fail(f"emulator did not start:\n{log_path.read_text()}")
                 time.sleep(0.05)

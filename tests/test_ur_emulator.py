@@ -413,6 +413,19 @@ def test_reset_switches_asks_the_running_emulator() -> None:
     assert len(done.stderr.strip().splitlines()) == 1
 
 
+def test_two_emulators_serve_side_by_side_each_on_an_address_of_its_own() -> None:
+    # ur_rtde's ports are fixed: a second emulator on the machine takes another loopback address.
+    other = "127.0.3.1"
+    with emulator(), harness.emulator_process(duration_s=40, remove_log=True, host=other):
+        for host in (harness.emulator_host(), other):
+            done = subprocess.run(
+                [PYTHON, "-m", "apps.emulate_ur", "--reset-switches", "--host", host],
+                cwd=ROOT, capture_output=True, text=True, timeout=20,
+            )  # fmt: skip
+            assert done.returncode == 0, (host, done.stderr)
+            assert done.stdout.strip() == "Failed: this arm has no switch box"
+
+
 def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
     from station.hardware.plant_arm import PlantArm
     from station.hardware.ur_emulator import UrEmulator
@@ -461,6 +474,8 @@ def test_ft_requests_mean_what_each_protocol_says() -> None:
         (["--duration", "-1"], "--duration"),
         (["--rt-priority", "100"], "--rt-priority"),
         (["--rt-priority", "high"], "--rt-priority"),
+        (["--host", "10.0.0.1"], "--host"),
+        (["--host", "robot"], "--host"),
         (["--override", "{switch_preset: datasheet}"], "--override: only with --scenario"),
         (["--scenario", "station/scenarios/press_estop.yaml", "--override",
           "{switch_preset: firm}"], "switch_preset"),
