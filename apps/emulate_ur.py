@@ -2,7 +2,8 @@
 
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
                               [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
-                              [--lock-step] [--rt-priority N] [--host ADDR] [--verbose]
+                              [--fault-clock script|stream] [--lock-step] [--rt-priority N]
+                              [--host ADDR] [--verbose]
     python -m apps.emulate_ur --reset-switches [TASK] [--host ADDR]
 
 Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
@@ -22,6 +23,11 @@ own, and its client sets `hardware_interface.robot_ip` and `ft_source.host` to i
 (e.g. "{switch_preset: datasheet}" for the stiffer e-stop, or a 500 Hz e-Series). A 500 Hz dry
 run also needs the client at rt_priority 0: on a small machine a real-time client starves the
 emulator (docs/dry_runs.md).
+
+A fault's TIME counts the seconds since the control script started (`--fault-clock script`, the
+default in real time), or with `--fault-clock stream` only the seconds the client streams servoJ
+(its trials and moves): the fault then lands at the same point of a trial however long the
+learning between trials takes on the machine, as it does in lock step.
 
 --lock-step holds every state package until the servoJ answering the one before it has come in,
 on a controller clock that is the physics' own: a dry run or a test on a loaded machine then
@@ -60,7 +66,11 @@ from station.hardware.ur_emulator import (
     parse_fault,
 )
 from station.hardware.ur_emulator.controller import VERSIONS
-from station.hardware.ur_emulator.servers import FT_PROTOCOLS, send_reset_switches
+from station.hardware.ur_emulator.servers import (
+    FAULT_CLOCKS,
+    FT_PROTOCOLS,
+    send_reset_switches,
+)
 from station.tasks import task_names
 
 if TYPE_CHECKING:
@@ -117,6 +127,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=_fault,
         metavar="KIND@TIME[:DURATION]",
         help="inject a fault TIME s after the control script starts (repeatable). " + faults,
+    )
+    parser.add_argument(
+        "--fault-clock",
+        choices=FAULT_CLOCKS,
+        default=None,
+        help="what a --fault TIME counts: script (seconds since the script started; the default "
+        "in real time) or stream (only the seconds a client streams servoJ; lock step always "
+        "counts those)",
     )
     parser.add_argument(
         "--duration",
@@ -221,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.override and args.scenario is None:
         parser.error("--override: only with --scenario (it changes the scenario's fields)")
+    if args.lock_step and args.fault_clock == "script":
+        parser.error("--fault-clock script: not with --lock-step (its faults count the "
+                     "lock-stepped seconds)")  # fmt: skip
     if args.reset_switches is not None:
         try:
             print(send_reset_switches(args.reset_switches, host=args.host))
@@ -252,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
         serve_ft=serve_ft,
         verbose=args.verbose,
         lock_step=args.lock_step,
+        fault_clock=args.fault_clock or "script",
     )
     if serve_ft and sensor is not None:
         config = config.serving(sensor)

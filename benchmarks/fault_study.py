@@ -12,10 +12,13 @@ STOP_BOUND_S, no hang (RUN_TIMEOUT_S) and no crash; then resumes the first run o
 against a fresh emulator without the fault, which must finish the run and exit 0. Prints one row
 per (kind, time).
 
+The fault's time counts the seconds the client streams servoJ (`apps.emulate_ur --fault-clock
+stream`), so it lands at the same point of a trial whatever the learning between trials takes.
 --lock-step runs the emulator in lock step (apps.emulate_ur --lock-step, the client with the
 lock-step override of a dry run) for every kind but latency_jitter, whose subject is the host's
-clock: the fault's time then counts the lock-stepped time, so it lands in the same trial
-whatever the machine's load (LOCK_STEP_FAULT_TIMES).
+clock: its times count the lock-stepped seconds, so a run sees the same arm whatever the
+machine's load. The emulator takes its port lock (station/hardware/ur_emulator/port_lock.py), so
+the study waits for a test or a benchmark that holds it.
 """
 
 from __future__ import annotations
@@ -31,14 +34,13 @@ from pathlib import Path
 
 from station.hardware.interface import STOP_BOUND_S
 from station.hardware.ur_emulator.faults import FAULT_KINDS
+from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
-#: Script times of the fault (s): in the first iteration's trial, and in the second's.
-FAULT_TIMES = {"first iteration": 1.0, "second iteration": 4.0}
-#: In lock step (the lock-stepped clock: each iteration is a ~0.2 s homing move and its 2 s
-#: trial), the middle of the first trial and of the second.
-LOCK_STEP_FAULT_TIMES = {"first iteration": 1.0, "second iteration": 3.4}
+#: Stream times of the fault (s; each iteration is a ~0.2 s homing move and its 2 s trial): in
+#: the first iteration's trial, and early in the second's (tests/test_hardware_faults.py).
+FAULT_TIMES = {"first iteration": 1.0, "second iteration": 2.9}
 #: How long a fault lasts, where it has a duration; in lock step a tick waits up to 0.3 s for a
 #: package, so frozen data is seen only after about 1.2 s.
 DURATIONS = {"ft_spike": ":0.2", "stale_data": ":1.0", "latency_jitter": ":2.0"}
@@ -63,7 +65,8 @@ def _emulator(fault: str | None, lock_step: bool, log: Path) -> subprocess.Popen
     with log.open("w") as stream:
         emulator = subprocess.Popen(
             [sys.executable, "-m", "apps.emulate_ur", "--scenario", SCENARIO, *args,
-             *(["--lock-step"] if lock_step else []), "--duration", "120"],
+             "--fault-clock", "stream", *(["--lock-step"] if lock_step else []),
+             "--duration", "120"],
             cwd=ROOT, stdout=stream, stderr=subprocess.STDOUT,
         )  # fmt: skip
     deadline = time.monotonic() + 30.0
@@ -153,11 +156,11 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|---|---|")
     for kind in args.kinds:
         lock_step = args.lock_step and kind not in REAL_TIME_KINDS
-        times = LOCK_STEP_FAULT_TIMES if lock_step else FAULT_TIMES
-        for label, at_s in times.items():
-            runs = [one_run(kind, at_s, root / f"{kind}_{at_s}_{k}", lock_step)
-                    for k in range(args.runs)]  # fmt: skip
-            resumed = resume_run(root / f"{kind}_{at_s}_0", lock_step)
+        for label, at_s in FAULT_TIMES.items():
+            with emulator_port_lock(timeout_s=3600.0):
+                runs = [one_run(kind, at_s, root / f"{kind}_{at_s}_{k}", lock_step)
+                        for k in range(args.runs)]  # fmt: skip
+                resumed = resume_run(root / f"{kind}_{at_s}_0", lock_step)
             clean = sum(r["outcome"] == "clean" for r in runs)
             outcomes = ", ".join(sorted({r["outcome"] for r in runs}))
             stops = [r["stop_s"] for r in runs if not math.isnan(r.get("stop_s", math.nan))]

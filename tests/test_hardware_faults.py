@@ -26,17 +26,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
 DT = 0.008
-#: The fault's time in lock step (the emulator's lock-stepped clock, the client's ticks): each
-#: iteration is a homing move of ~0.2 s and its 2 s trial, so 2.9 s is early in the second trial
-#: whatever the machine takes for the learning between them. Early, because lock step runs as
-#: fast as the machine can, faster than real time on a quick one, while the client judges F/T
-#: staleness on the host's clock (LOCK_STEP_FT_STALE_AFTER_S): the ~1.3 s of the trial left
-#: after a dropout outlast that limit unless lock step runs 2.6x real time.
-FAULT_AT_LOCK_STEP_S = 2.9
-#: The fault's script time in real time (latency_jitter, whose subject is the host's clock):
-#: episodes start ~0.3 s after the script upload and take ~2.3-2.6 s each with learning and
-#: homing, so 4.0 s falls in the second trial, with room for a slower machine.
-FAULT_AT_REAL_TIME_S = 4.0
+#: The fault's time on the emulator's stream clock (lock step's lock-stepped seconds, and in real
+#: time `--fault-clock stream`: the seconds the client streams servoJ): each iteration is a
+#: homing move of ~0.2 s and its 2 s trial, so 2.9 s is early in the second trial whatever the
+#: machine takes for the learning between them. Early, because lock step runs as fast as the
+#: machine can, faster than real time on a quick one, while the client judges F/T staleness on
+#: the host's clock (LOCK_STEP_FT_STALE_AFTER_S): the ~1.3 s of the trial left after a dropout
+#: outlast that limit unless lock step runs 2.6x real time.
+FAULT_AT_S = 2.9
 RUN_TIMEOUT_S = 240.0  # a hang, not a slow machine
 #: Real time (latency_jitter): the harness's wide RTDE staleness limits, which the fault still
 #: trips (its 0-20 ms per 8 ms package piles up to the emulator's 100 ms resync), and its client
@@ -87,16 +84,15 @@ def _run_app(command: list[str]) -> subprocess.CompletedProcess | None:
 def run_with_fault(kind: str, out: Path) -> tuple[subprocess.CompletedProcess, str]:
     duration, _ = FAULTS[kind]
     real_time = kind in REAL_TIME_FAULTS
-    at = FAULT_AT_REAL_TIME_S if real_time else FAULT_AT_LOCK_STEP_S
-    fault = f"{kind}@{at}{duration}"
+    fault = f"{kind}@{FAULT_AT_S}{duration}"
     override = STALE_OVERRIDE if real_time else harness.lock_step_override()
     command = [sys.executable, "-m", "apps.run_task", "--scenario", SCENARIO, "--method",
                "sg_ilc", "--iterations", "3", "--out", str(out), "--hardware", "--quiet",
                "--override", override]  # fmt: skip
     for attempt in range(2):
         with harness.emulator_process(
-            "--scenario", SCENARIO, "--fault", fault, duration_s=300, start_timeout_s=30.0,
-            stop_timeout_s=5.0, lock_step=not real_time,
+            "--scenario", SCENARIO, "--fault", fault, "--fault-clock", "stream",
+            duration_s=300, start_timeout_s=30.0, stop_timeout_s=5.0, lock_step=not real_time,
         ) as log:  # fmt: skip
             done = _run_app(command)
             log_text = harness.read_log(log)

@@ -31,7 +31,9 @@ from station.hardware.interface import controller_period
 from station.hardware.ur_emulator import (
     ControllerCore,
     EmulatedArm,
+    EmulatorConfig,
     KinematicArm,
+    UrEmulator,
     parse_fault,
     ur5_forward_kinematics,
 )
@@ -428,7 +430,6 @@ def test_two_emulators_serve_side_by_side_each_on_an_address_of_its_own() -> Non
 
 def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
     from station.hardware.plant_arm import PlantArm
-    from station.hardware.ur_emulator import UrEmulator
     from station.scenario import load_scenario
 
     arm = PlantArm(load_scenario("twist_gear_knob"))  # its own task's start: e-stop released
@@ -476,6 +477,8 @@ def test_ft_requests_mean_what_each_protocol_says() -> None:
         (["--rt-priority", "high"], "--rt-priority"),
         (["--host", "10.0.0.1"], "--host"),
         (["--host", "robot"], "--host"),
+        (["--fault-clock", "hour"], "--fault-clock"),
+        (["--fault-clock", "script", "--lock-step"], "--fault-clock script"),
         (["--override", "{switch_preset: datasheet}"], "--override: only with --scenario"),
         (["--scenario", "station/scenarios/press_estop.yaml", "--override",
           "{switch_preset: firm}"], "switch_preset"),
@@ -606,8 +609,37 @@ def test_lock_step_holds_each_package_for_its_servoj_from_the_first_until_the_st
     assert time.perf_counter() - started < 1.0
 
 
+@pytest.mark.parametrize("clock", ["script", "stream"])
+def test_on_the_stream_clock_a_fault_counts_only_the_seconds_of_a_servoj_stream(clock: str) -> None:
+    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
+    servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False, fault_clock=clock)
+    with harness.port_lock():
+        emulator = UrEmulator(config=config, faults=[parse_fault("protective_stop@0.3")],
+                              log=lambda _message: None)  # fmt: skip
+        emulator.start()
+        try:
+            emulator.core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+            time.sleep(0.6)  # no servoJ: on the stream clock no time passes
+            idle = emulator.core.fault_active("protective_stop")
+            streamed = time.monotonic()
+            while time.monotonic() - streamed < 0.5:  # 0.5 s of a 125 Hz servoJ stream
+                emulator.core.on_input(servoj)
+                time.sleep(0.008)
+            on = emulator.core.fault_active("protective_stop")
+            script_time = emulator.core.script_time()
+        finally:
+            emulator.stop()
+    assert on
+    if clock == "script":
+        assert idle and script_time == pytest.approx(1.1, abs=0.1)
+    else:
+        # The 0.5 s streamed, and the fault's own seconds once on (it runs its course).
+        assert not idle and script_time == pytest.approx(0.5, abs=0.1)
+
+
 def test_ft_stream_sends_on_its_period_counts_down_and_skips_ahead_when_far_behind() -> None:
-    from station.hardware.ur_emulator.servers import EmulatorConfig, _FtStream
+    from station.hardware.ur_emulator.servers import _FtStream
 
     stream = _FtStream(EmulatorConfig(ft_speed=2))
     assert stream.take_due(0.0) is None  # nobody asked

@@ -71,6 +71,8 @@ RESET_SWITCHES_COMMAND = "emulator reset switch box"
 #: A package is published at the first physics tick no earlier than half a tick (2 ms) before
 #: it is due: at the tick nearest its cycle.
 PUBLISH_SLACK_S = 0.001
+#: The clocks the fault times may count (EmulatorConfig.fault_clock).
+FAULT_CLOCKS = ("script", "stream")
 #: Lock step: the longest a state package waits for the servoJ that answers it (host seconds):
 #: longer than a loaded machine stalls a client, short enough that the end of a client's stream
 #: costs little.
@@ -125,6 +127,11 @@ class EmulatorConfig:
     ft_counts_per_torque: float = 100000.0
     verbose: bool = False
     lock_step: bool = False
+    #: The clock of the fault times in real time: "script" (seconds since the script started)
+    #: or "stream" (only the seconds a client streams servoJ, its trials and moves, and a fault
+    #: once on: a fault then lands at the same point of a trial however long the learning
+    #: between trials takes). Lock step always counts the lock-stepped seconds, a stream too.
+    fault_clock: str = "script"
 
     def serving(self, source: OptoForceEthernetConfig | AtiNetFtConfig) -> EmulatorConfig:
         """This configuration, serving the sensor `source` describes: its protocol, port and
@@ -218,7 +225,13 @@ class UrEmulator:
         self._log_fn = log or self._default_log
         self.lock_step = self.config.lock_step
         self._sim_clock = SimulatedClock() if self.lock_step else None
-        self._stepped_clock = SimulatedClock() if self.lock_step else None
+        if self.config.fault_clock not in FAULT_CLOCKS:
+            raise ValueError(
+                f"EmulatorConfig.fault_clock = {self.config.fault_clock!r}; accepted: "
+                + ", ".join(FAULT_CLOCKS)
+            )
+        on_stream = self.lock_step or self.config.fault_clock == "stream"
+        self._stepped_clock = SimulatedClock() if on_stream else None
         self.now = self._sim_clock or time.perf_counter
         self.core = ControllerCore(
             self.arm,
@@ -324,6 +337,7 @@ class UrEmulator:
         lock_step = self.lock_step
         cycle = 1.0 / self.core.max_frequency
         held_at = -math.inf  # the emulator's time of the last package a servoJ answered
+        servoj_seen, servoj_at = self.core.servoj_count, -math.inf  # real time: the last servoJ
         was_lock_stepped = False
         next_tick = time.perf_counter()
         while not self._stop.is_set():
@@ -348,13 +362,18 @@ class UrEmulator:
                 what = "lock-stepped with a streaming client" if lock_stepped else "free-running"
                 self.log(f"{what} from script time {self.core.script_time()}")
             was_lock_stepped = lock_stepped
-            if self._sim_clock is not None and self._stepped_clock is not None:
+            if self._sim_clock is not None:
                 self._sim_clock.seconds += dt
+            if self._stepped_clock is not None:
                 # A fault once on runs its course on the controller's clock (stale data holds
-                # no package, so nothing is lock-stepped while it lasts).
+                # no package, so nothing is lock-stepped while it lasts). In real time a stream
+                # is a servoJ within the last two cycles.
                 with self.core.lock:
                     faulted = bool(self.core.active())
-                self._stepped_clock.seconds += dt if lock_stepped or faulted else 0.0
+                    if self.core.servoj_count != servoj_seen:
+                        servoj_seen, servoj_at = self.core.servoj_count, now
+                streaming = lock_stepped if lock_step else now - servoj_at < 2.0 * cycle
+                self._stepped_clock.seconds += dt if streaming or faulted else 0.0
             down = self.link_down()
             if down and not self._link_was_down:
                 self.log("fault rtde_link_loss: closing all controller connections")
