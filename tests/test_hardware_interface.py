@@ -771,7 +771,8 @@ def test_connect_sets_the_watchdog_first_then_one_servoj_per_tick() -> None:
     assert len(servoj) == 10 and kicks == rig.interface.driver.idle_kicks
     _name, q, speed, acc, t, lookahead, gain = servoj[-1]
     assert (speed, acc, t, lookahead, gain) == (0.0, 0.0, 0.008, 0.1, 300.0)
-    assert q[0] == pytest.approx(HOME[0] + 0.1 * 9 * 0.008)
+    # The ramp is a function of time, read at the last tick's send (SEND_OFFSET_S after it).
+    assert q[0] == pytest.approx(HOME[0] + 0.1 * (9 * 0.008 + hi.SEND_OFFSET_S))
     # Each tick reads before it sends: the measurement is the previous tick's servo target.
     np.testing.assert_allclose(rig.output("ur5.state_estimated")[:6], servoj[-2][1])
     assert not np.any(rig.output("station.status"))
@@ -964,15 +965,16 @@ def test_controllers_see_the_reading_of_their_own_tick() -> None:
         assert seen == pytest.approx(reported, abs=1e-12), (k, seen, reported)
 
 
-def test_supervisor_trip_stops_the_arm_on_the_next_tick() -> None:
+def test_supervisor_trip_stops_the_arm_in_the_tick_that_read_it() -> None:
     rig = FakeRig()
     rig.tick(5)
+    sent = rig.control.names().count("servoJ")
     rig.ft.sample = ft.FtSample(0.0, 2, 0, np.array([0.0, 0.0, 150.0, 0, 0, 0]), True)
-    rig.tick(1)  # reads 150 N: the status is clear, the supervisor sees it at once
-    assert not np.any(rig.output("station.status"))
-    assert not rig.interface.driver.stopped
-    rig.tick(1)  # the next tick's stop_request
+    # Reads 150 N: the status is clear, the supervisor trips on it in the same tick, and its
+    # stop_request comes before the tick's servoJ, which is never sent.
+    rig.tick(1)
     assert rig.interface.driver.stopped
+    assert rig.control.names().count("servoJ") == sent
     assert rig.interface.driver.stop_reason == "safety supervisor tripped"
     assert rig.control.names()[-3:] == ["servoStop", "stopScript", "disconnect"]
     message = rig.interface.fault_message(rig.simulator.get_context())
@@ -1029,8 +1031,9 @@ def test_calibration_offsets_apply_both_ways() -> None:
     rig.tick(1)
     sent = np.array([c for c in rig.control.calls if c[0] == "servoJ"][-1][1])
     q0 = rig.ramp.get_output_port().Eval(rig.ramp.GetMyContextFromRoot(rig.simulator.get_context()))
-    # The model's command (the ramp, one tick earlier), less the offsets.
-    np.testing.assert_allclose(sent + offsets, q0 - [0.1 * 0.008, 0, 0, 0, 0, 0])
+    # The model's command (the ramp at the first tick's send), less the offsets.
+    ramp_since = 0.1 * (0.008 - hi.SEND_OFFSET_S)
+    np.testing.assert_allclose(sent + offsets, q0 - [ramp_since, 0, 0, 0, 0, 0])
 
 
 def test_tool_weight_is_compensated_in_the_sensor_frame() -> None:

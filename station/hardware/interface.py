@@ -117,6 +117,12 @@ LOCK_STEP_PACKAGE_WAIT_S = 0.3
 #: most STOP_BOUND_S, so that a stop ends within it of the tick that showed the fault.
 STOP_CALL_TIMEOUT_S = {"isConnected": 0.1, "servoStop": 0.4, "stopScript": 0.3, "disconnect": 0.9}
 STOP_BOUND_S = 2.0
+#: A tick's command goes out this long (simulated time) after the tick, in an update of its own:
+#: then the controllers' updates of the tick have run, so the servoJ answering package k carries
+#: the command computed from package k, as a controller's loop reads, computes and writes in one
+#: cycle. (At the tick's own instant it would run before them, and carry the command of the
+#: tick before: a control period more of delay than the simulated station has.)
+SEND_OFFSET_S = 1e-6
 TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
 TICK_LOG_COLUMNS = (
     "host_time",
@@ -136,6 +142,8 @@ TICK_LOG_COLUMNS = (
 )
 
 
+_SENT_COLUMN = TICK_LOG_COLUMNS.index("servoj_sent")
+_COMPUTE_COLUMN = TICK_LOG_COLUMNS.index("compute_s")
 _NAN6 = (math.nan,) * 6
 
 
@@ -541,6 +549,7 @@ class UrRtdeDriver(LeafSystem):
         # admittance, IK) see this tick's reading, not the previous one's, as the station's
         # plant (Drake's discrete MultibodyPlant also steps in an unrestricted update) does.
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, SEND_OFFSET_S, self._send)
 
         self._control: object | None = None
         self._receive: object | None = None
@@ -556,6 +565,9 @@ class UrRtdeDriver(LeafSystem):
         self._latched_status = np.zeros(ss.STATUS_SIZE)
         self._t_cycle: object | None = None
         self._stream_ticked = False  # rtde_stream: a tick of this episode has run
+        # What a tick leaves to its send (SEND_OFFSET_S later): its status, its start on the
+        # clock and its row of the tick log; None once sent (or when the tick stopped).
+        self._to_send: tuple[np.ndarray, float, int] | None = None
         self._package_seen_at = -math.inf  # host time a new package was first seen (rtde_stream)
         # When this tick's pacing wait started and ended (NaN: no wait, e.g. an episode's first),
         # on the clock and on the ticking thread's CPU clock.
@@ -916,22 +928,36 @@ class UrRtdeDriver(LeafSystem):
         if self._control is None or self._stopped:
             state.get_mutable_vector(self._status).SetFromVector(self._latched_status)
             return
-        cfg = self.config
-        control = self._control
         started = self._clock()
         reading, sample, status, wrench = self._observe()
         observed = self._clock() - started
-        sent = False
         if (status > 0.5).any():
-            compute = self._clock() - started
             self.stop("station.status: " + self._status_reason(status), status)
-        elif self._stop_request.Eval(context)[0] > 0.5:
-            compute = self._clock() - started
-            self.stop("safety supervisor tripped", status)
-        else:
-            command = self._command.Eval(context) - self._offsets
-            if not np.isfinite(command).all():
-                compute = self._clock() - started
+        # The stop tick reports what was observed; the ticks after it add PROGRAM_NOT_RUNNING
+        # (see _stop_sequence), after the supervisor has latched the cause alone.
+        self._write(state, reading, wrench, status)
+        row = self._record(reading, sample, status, False, self._clock() - started, observed,
+                           started)  # fmt: skip
+        self._to_send = None if self._stopped else (status, started, row)
+
+    def _send(self, context: Context, full_state: State) -> None:
+        """The command of this tick's controllers, or the stop: the supervisor's trip, a
+        non-finite command, or the link found lost by the servoJ (reported on station.status
+        at once). The tick log's row of the tick records whether it was sent, and its compute
+        time from the tick's start to the servoJ's return."""
+        pending, self._to_send = self._to_send, None
+        if pending is None:
+            return
+        status, started, row = pending
+        with self._io_lock:
+            control = self._control
+            if control is None or self._stopped:
+                return
+            cfg = self.config
+            sent = False
+            if self._stop_request.Eval(context)[0] > 0.5:
+                self.stop("safety supervisor tripped", status)
+            elif not np.isfinite(command := self._command.Eval(context) - self._offsets).all():
                 self.stop("non-finite joint command", status)
             else:
                 try:
@@ -942,22 +968,22 @@ class UrRtdeDriver(LeafSystem):
                 except RuntimeError as error:
                     # ur_rtde raises ("End of file", "Broken pipe") when the link drops between
                     # this tick's read and its command: that is a link loss, seen this tick.
-                    compute = self._clock() - started
                     status = status.copy()
                     status[ss.LINK_LOST] = 1.0
                     self.stop(f"station.status: link lost ({error})", status)
+                    state = full_state.get_mutable_discrete_state()
+                    state.get_mutable_vector(self._status).SetFromVector(status)
                 else:
                     self.servoj_count += 1
                     sent = True
-                    compute = self._clock() - started
-        # The stop tick reports what was observed; the ticks after it add PROGRAM_NOT_RUNNING
-        # (see _stop_sequence), after the supervisor has latched the cause alone.
-        self._write(state, reading, wrench, status)
-        self._record(reading, sample, status, sent, compute, observed, started)
+            self._log[row, _SENT_COLUMN] = float(sent)
+            self._log[row, _COMPUTE_COLUMN] = self._clock() - started
+            self._last_io = self._clock()
 
     def _record(
         self, reading, sample, status, sent: bool, compute: float, observed: float, at: float
-    ) -> None:
+    ) -> int:
+        """One row of the tick log; its index."""
         bits = 0
         if (status > 0.5).any():
             bits = int(sum(1 << i for i, v in enumerate(status) if v > 0.5))
@@ -979,6 +1005,7 @@ class UrRtdeDriver(LeafSystem):
             self._wait_end_cpu,
         )
         self._log_rows += 1
+        return row
 
     def _calc_state(self, context: Context, output: BasicVector) -> None:
         q = context.get_discrete_state(self._q).get_value()
