@@ -1064,6 +1064,38 @@ def test_bias_is_gated() -> None:
     assert not ok and why == "moving"
 
 
+class NoisyTaredFt(FakeFt):
+    """A sensor that tares on the one sample it reads at the request: from then on it reads the
+    noise of every sample less that one (alternating ±0.1 N on z), a fresh sample each read."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reads = 0
+
+    def latest(self) -> ft.FtSample:
+        self.reads += 1
+        if not self.biased:
+            return self.sample
+        noise = 0.1 if self.reads % 2 else -0.1
+        # Tared on a sample that read +0.1: the device subtracts that noise forever after.
+        wrench = np.array([0.0, 0.0, noise - 0.1, 0.0, 0.0, 0.0])
+        return ft.FtSample(0.0, self.reads, 0, wrench, True)
+
+
+def test_a_tare_takes_the_mean_of_the_readings_after_it_not_one_noisy_sample() -> None:
+    rig = FakeRig(ft_fake=NoisyTaredFt())
+    ok, _ = rig.interface.driver.bias_ft(rig.context)
+    assert ok and rig.ft.biased == 1
+    # The device's tare left a -0.1 N offset; the driver's mean after it takes it away.
+    rig.tick(1)
+    assert abs(rig.output("ft.wrench")[2]) == pytest.approx(0.1, abs=0.02)
+    forces = []
+    for _ in range(20):
+        rig.tick(1)
+        forces.append(rig.output("ft.wrench")[2])
+    assert np.mean(forces) == pytest.approx(0.0, abs=0.02)
+
+
 def test_idle_keeper_kicks_only_between_ticks_and_ends_with_the_stop() -> None:
     rig = FakeRig()
     rig.tick(3)

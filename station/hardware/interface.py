@@ -123,6 +123,12 @@ STOP_BOUND_S = 2.0
 #: cycle. (At the tick's own instant it would run before them, and carry the command of the
 #: tick before: a control period more of delay than the simulated station has.)
 SEND_OFFSET_S = 1e-6
+#: After a tare the driver averages the sensor's readings over TARE_AVERAGE_S, from TARE_SETTLE_S
+#: after the request (the device's bias takes effect over its link), and subtracts that mean
+#: from then on: a device that tares on one noisy sample leaves each trial a constant offset of
+#: the noise's σ, different every trial, which no learner can learn away (σ/√n averaged).
+TARE_SETTLE_S = 0.02
+TARE_AVERAGE_S = 0.1
 TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
 TICK_LOG_COLUMNS = (
     "host_time",
@@ -528,6 +534,7 @@ class UrRtdeDriver(LeafSystem):
         # The wrench needs the TCP orientation only in base axes or with a tool weight.
         self._needs_pose = self._base_axes or self._tool.mass != 0.0
         self._R_BS_at_bias: np.ndarray | None = None
+        self._tare_residual = np.zeros(6)  # the mean reading after the last tare (_average_tare)
 
         self._command = self.DeclareVectorInputPort("ur5.position", 6)
         self._stop_request = self.DeclareVectorInputPort("stop_request", 1)
@@ -806,10 +813,11 @@ class UrRtdeDriver(LeafSystem):
         return reading, sample, status, self._compensated(sample, reading.tcp_pose)
 
     def _compensated(self, sample: ft.FtSample, tcp_pose: np.ndarray | None) -> np.ndarray:
-        """`environment_wrench` of a sample with this driver's tool, axes and tare; the TCP pose
-        ([x, y, z, rx, ry, rz]) is needed only when `_needs_pose`."""
+        """`environment_wrench` of a sample with this driver's tool, axes and tare (the device's
+        and the residual mean after it); the TCP pose ([x, y, z, rx, ry, rz]) is needed only
+        when `_needs_pose`."""
         R_BT = rotation_from_rotvec(np.asarray(tcp_pose)[3:]) if self._needs_pose else None
-        return environment_wrench(
+        wrench = environment_wrench(
             sample,
             self._base_axes,
             R_BT,  # type: ignore[arg-type]
@@ -817,6 +825,7 @@ class UrRtdeDriver(LeafSystem):
             self._tool,
             self._R_BS_at_bias,
         )
+        return wrench - self._tare_residual
 
     def _write(self, state: DiscreteValues, reading: RtdeReading, wrench, status) -> None:
         self._last_joints = (reading.q, reading.qd)
@@ -1259,7 +1268,23 @@ class UrRtdeDriver(LeafSystem):
             self._last_io = self._clock()
         if ok:
             self._R_BS_at_bias = rotation_from_rotvec(reading.tcp_pose[3:]) @ self._R_TS
+            self._tare_residual = np.zeros(6)
+            self._tare_residual = self._average_tare(reading.tcp_pose)
         return ok, why
+
+    def _average_tare(self, tcp_pose: np.ndarray) -> np.ndarray:
+        """The mean compensated wrench over TARE_AVERAGE_S of fresh samples after a tare (the arm
+        stands still at `tcp_pose`); zeros if none came (the staleness checks then stop)."""
+        time.sleep(TARE_SETTLE_S)
+        wrenches, seen = [], set()
+        deadline = self._clock() + TARE_AVERAGE_S
+        while self._clock() < deadline:
+            sample = self._ft.latest()  # type: ignore[union-attr]
+            if sample.valid and sample.sequence not in seen:
+                seen.add(sample.sequence)
+                wrenches.append(self._compensated(sample, tcp_pose))
+            time.sleep(0.001)
+        return np.mean(wrenches, axis=0) if wrenches else np.zeros(6)
 
     # ---------------------------------------------------------------- measurements
 
