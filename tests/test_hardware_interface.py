@@ -709,6 +709,46 @@ def test_a_move_ignores_the_sensor_s_offset_and_changes_within_the_limits() -> N
     assert result.ok and not rig.interface.driver.stopped, result
 
 
+class LaggingControl(FakeControl):
+    """A servo that closes `share` of its distance to the command each servoJ, and stops short
+    of it by `offset` rad (a joint that never quite gets there)."""
+
+    def __init__(self, receive: FakeReceive, share: float, offset: float = 0.0) -> None:
+        super().__init__(receive)
+        self.share, self.offset = share, offset
+
+    def servoJ(self, q, speed, acc, t, lookahead, gain):  # noqa: N802
+        q_before = np.array(self.receive.q, dtype=float)
+        target = np.asarray(q) - self.offset
+        self.receive.q = q_before + self.share * (target - q_before)
+        self.receive.qd = (self.receive.q - q_before) / t
+        return self._call("servoJ", list(q), speed, acc, t, lookahead, gain)
+
+
+@pytest.mark.parametrize(("offset", "at_rest"), [(0.0, True), (5e-4, False)])
+def test_a_move_holds_until_the_arm_is_at_rest_or_a_while_longer(
+    offset: float, at_rest: bool
+) -> None:
+    # Settled at 1e-3 rad the arm is still some 0.4 mm off at the tool and moving: the move
+    # holds on until it is at rest, 2e-5 rad. One that stops short still ends the move (no
+    # failure) after rest_timeout_s.
+    rig = FakeRig()
+    rig.control = LaggingControl(rig.receive, share=0.1, offset=offset)
+    rig.interface.driver._control = rig.control
+    move = hi.MoveConfig()
+    result = rig.interface.move_to(HOME + 0.3, move)
+    assert result.ok and not rig.interface.driver.stopped, result
+    if at_rest:
+        assert result.error_rad < move.rest_tolerance_rad, result
+    else:
+        assert result.error_rad == pytest.approx(offset, rel=0.05), result
+        dt = rig.config.control_period_s
+        moving = max(move.min_duration_s, 1.875 * 0.3 / move.max_joint_speed)
+        # The move, then settled at once (0.5 mm off is within 1e-3 rad), held rest_timeout_s.
+        held = rig.control.names().count("servoJ") * dt - moving
+        assert held == pytest.approx(move.rest_timeout_s, abs=3 * dt), held
+
+
 def test_once_tared_a_move_may_leave_a_contact_but_not_make_one() -> None:
     rig = FakeRig(ft_fake=ScriptedFt())
     driver = rig.interface.driver

@@ -464,13 +464,22 @@ class MoveConfig:
     `max_force_change_N` / `max_torque_change_Nm` is a collision; before the first tare (an
     unknown offset), a change from the move's start by as much. So is a move the sensor cannot
     watch (an invalid or stale sample). Either runs the stop sequence. The limits leave room for
-    an uncompensated tool weight turning with the wrist (0.35 kg: up to 7 N)."""
+    an uncompensated tool weight turning with the wrist (0.35 kg: up to 7 N).
+
+    Settled (`settle_*`, within `settle_timeout_s` or the move fails), the move holds the target
+    until the arm is at rest (`rest_*`) or for `rest_timeout_s` more, which is no failure: a
+    trial starts where the move left the arm, and an arm still 1e-3 rad (some 0.4 mm at the
+    tool) off and moving starts every trial differently, which is what iterative learning
+    cannot learn."""
 
     max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
     min_duration_s: float = 0.2
     settle_tolerance_rad: float = 1e-3
     settle_speed_rad_s: float = 1e-2
     settle_timeout_s: float = 2.0
+    rest_tolerance_rad: float = 2e-5
+    rest_speed_rad_s: float = 1e-3
+    rest_timeout_s: float = 0.5
     max_force_change_N: float = 10.0
     max_torque_change_Nm: float = 1.0
 
@@ -1145,7 +1154,9 @@ class UrRtdeDriver(LeafSystem):
             # Minimum jerk peaks at 1.875 x the mean speed.
             duration = max(move.min_duration_s, 1.875 * distance / move.max_joint_speed)
             n_move = int(math.ceil(duration / dt))
-            n_max = n_move + int(math.ceil(move.settle_timeout_s / dt))
+            n_settle = n_move + int(math.ceil(move.settle_timeout_s / dt))
+            n_rest = int(math.ceil(move.rest_timeout_s / dt))
+            settled_at: int | None = None
             error = math.nan
             start_wrench, why = self._move_wrench(receive)
             if why:
@@ -1158,7 +1169,7 @@ class UrRtdeDriver(LeafSystem):
             t_cycle = None
             lock_step = self.config.emulator_lock_step
             stamp = receive.getTimestamp()  # type: ignore[attr-defined]
-            for k in range(1, n_max + 1):
+            for k in range(1, n_settle + n_rest + 1):
                 if why:
                     break
                 if lock_step:
@@ -1186,14 +1197,21 @@ class UrRtdeDriver(LeafSystem):
                 qd = np.asarray(receive.getActualQd(), dtype=float)  # type: ignore[attr-defined]
                 self._last_joints = (q, qd)
                 error = float(np.max(np.abs(q - target)))
+                speed = float(np.max(np.abs(qd)))
                 if (
-                    k >= n_move
-                    and error < move.settle_tolerance_rad
-                    and float(np.max(np.abs(qd))) < move.settle_speed_rad_s
+                    settled_at is None
+                    and k >= n_move
+                    and (error < move.settle_tolerance_rad and speed < move.settle_speed_rad_s)
+                ):
+                    settled_at = k
+                if settled_at is None and k >= n_settle:
+                    why = f"not settled within {move.settle_timeout_s:g} s (error {error:.4f} rad)"
+                    break
+                if settled_at is not None and (
+                    (error < move.rest_tolerance_rad and speed < move.rest_speed_rad_s)
+                    or k - settled_at >= n_rest
                 ):
                     break
-            else:
-                why = f"not settled within {move.settle_timeout_s:g} s (error {error:.4f} rad)"
             if t_cycle is not None and not why:
                 control.waitPeriod(t_cycle)  # type: ignore[attr-defined]
             if why:
