@@ -343,9 +343,10 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
     from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     episode = _episode()
-    # This episode's cost with its own scales is 2 (1 per channel).
+    # A feed-forward step is judged on the position: this episode's position cost with its own
+    # scales is 1, no better than the gains alone.
     memory, best, current = _feedforward_phase(
-        error_scales(episode), 2.0, feedforward_trials=SgIlcConfig().feedforward_patience
+        error_scales(episode), 1.0, feedforward_trials=SgIlcConfig().feedforward_patience
     )
     # This trial is its own first trial's error level, which the first-trial guard alone would
     # take for a regression: the patience rule is what is tested here.
@@ -362,14 +363,39 @@ def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
 
     episode = _episode()
     config = SgIlcConfig()
-    # Best cost 1; this episode costs 2: a clear regression.
-    memory, best, current = _feedforward_phase(error_scales(episode), 1.0)
+    # Best position cost 0.5; this episode's is 1: a clear regression.
+    memory, best, current = _feedforward_phase(error_scales(episode), 0.5)
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.feedforward_gain == pytest.approx(0.4)
     assert not memory.feedforward_dropped
     memory.feedforward_gain = config.feedforward_gain_min
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.feedforward_dropped
+
+
+def test_sg_ilc_judges_a_feed_forward_step_on_the_position_it_targets():
+    from systems.learners.lifted_model import error_scales
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+
+    # The best trial so far: position at 0.5x the first trial's, force at 0.2x. The step halves
+    # the position again while the force error rises to 0.7x the first's (a sensor's sample
+    # age at a contact's onset moves it that much from trial to trial): the squared total cost
+    # grew from 0.29 to 0.5525, beyond the tolerance, but the step did what it targets and the
+    # force stays under the first-trial guard: not a regression.
+    first = _episode()
+    scales = error_scales(first)
+    episode = _episode()
+    error = first.measured - first.reference
+    episode.measured = episode.reference + error * np.array([1.0, 0.25, 0.7])
+    memory, best, current = _feedforward_phase(scales, 0.25)
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
+    assert schedule is not best and memory.best_schedule is current
+    assert memory.best_cost == pytest.approx(0.0625)
+    # The same force on a step that did not pay off in position is a regression.
+    episode.measured = episode.reference + error * np.array([1.0, 0.75, 0.7])
+    memory, best, current = _feedforward_phase(scales, 0.25)
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
+    assert schedule is best
 
 
 @pytest.mark.parametrize(

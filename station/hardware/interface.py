@@ -123,12 +123,15 @@ STOP_BOUND_S = 2.0
 #: cycle. (At the tick's own instant it would run before them, and carry the command of the
 #: tick before: a control period more of delay than the simulated station has.)
 SEND_OFFSET_S = 1e-6
-#: After a tare the driver averages the sensor's readings over TARE_AVERAGE_S, from TARE_SETTLE_S
-#: after the request (the device's bias takes effect over its link), and subtracts that mean
-#: from then on: a device that tares on one noisy sample leaves each trial a constant offset of
-#: the noise's σ, different every trial, which no learner can learn away (σ/√n averaged).
+#: After a tare the driver averages TARE_SAMPLES fresh readings (those from TARE_SETTLE_S after
+#: the request on: the device's bias takes effect over its link; at most TARE_TIMEOUT_S) and
+#: subtracts that mean from then on: a device that tares on one noisy sample leaves each trial a
+#: constant offset of the noise's σ, different every trial, which no learner can learn away
+#: (σ/√n averaged). Counted in samples, not seconds: a stream may pause (a lock-stepped
+#: emulator holds its next package for a while after a move's last servoJ).
 TARE_SETTLE_S = 0.02
-TARE_AVERAGE_S = 0.1
+TARE_SAMPLES = 32
+TARE_TIMEOUT_S = 1.0
 TICK_LOG_ROWS = 20000  # ring buffer of per-tick records (~160 s at 125 Hz, 40 s at 500 Hz)
 TICK_LOG_COLUMNS = (
     "host_time",
@@ -1281,22 +1284,23 @@ class UrRtdeDriver(LeafSystem):
         # zeroFtSensor, which waits for the controller's reply, and a watchdog kick from the
         # idle keeper in the meantime would interleave two commands in ur_rtde's registers.
         with self._io_lock:
-            reading, _sample, _status, wrench = self._observe(with_pose=True)
+            reading, before, _status, wrench = self._observe(with_pose=True)
             ok, why = ft.request_bias(self._ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
             self._last_io = self._clock()
         if ok:
             self._R_BS_at_bias = rotation_from_rotvec(reading.tcp_pose[3:]) @ self._R_TS
             self._tare_residual = np.zeros(6)
-            self._tare_residual = self._average_tare(reading.tcp_pose)
+            self._tare_residual = self._average_tare(reading.tcp_pose, before.sequence)
         return ok, why
 
-    def _average_tare(self, tcp_pose: np.ndarray) -> np.ndarray:
-        """The mean compensated wrench over TARE_AVERAGE_S of fresh samples after a tare (the arm
-        stands still at `tcp_pose`); zeros if none came (the staleness checks then stop)."""
+    def _average_tare(self, tcp_pose: np.ndarray, sequence_before: int) -> np.ndarray:
+        """The mean compensated wrench of TARE_SAMPLES fresh samples after a tare (not the one
+        read before it, `sequence_before`; the arm stands still at `tcp_pose`); zeros if none
+        came (the staleness checks then stop)."""
         time.sleep(TARE_SETTLE_S)
-        wrenches, seen = [], set()
-        deadline = self._clock() + TARE_AVERAGE_S
-        while self._clock() < deadline:
+        wrenches, seen = [], {sequence_before}
+        deadline = self._clock() + TARE_TIMEOUT_S
+        while len(wrenches) < TARE_SAMPLES and self._clock() < deadline:
             sample = self._ft.latest()  # type: ignore[union-attr]
             if sample.valid and sample.sequence not in seen:
                 seen.add(sample.sequence)

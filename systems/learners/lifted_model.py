@@ -560,6 +560,11 @@ def trial_cost(episode: Episode, scales: np.ndarray) -> float:
     return float(np.mean((e[:, 1] / scales[1]) ** 2) + np.mean((e[:, 2] / scales[2]) ** 2))
 
 
+def position_cost(episode: Episode, scales: np.ndarray) -> float:
+    """The position part of `trial_cost`."""
+    return float(np.mean((episode.error[1:, 1] / scales[1]) ** 2))
+
+
 def predict_trial(
     episode: Episode, parameters: np.ndarray, model: ServoModel, k_env: np.ndarray
 ) -> np.ndarray:

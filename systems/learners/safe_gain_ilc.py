@@ -103,6 +103,7 @@ from systems.learners.lifted_model import (
     identify_servos,
     identify_stiffness,
     known_range,
+    position_cost,
     predicted_cost,
     prior_servos,
     reference_stiffness,
@@ -348,6 +349,12 @@ def sg_ilc_update(
     if memory.scales is None:
         memory.scales = error_scales(episode)
     cost = trial_cost(episode, memory.scales)
+    if memory.feedforward_cost < np.inf:
+        # A feed-forward step is judged on what it targets, the position (its force is guarded
+        # by first_trial_guard): on a real sensor the force error's trial-to-trial spread (the
+        # sample's age against the controller's cycle at a contact's onset) is as large as what
+        # the step changes, and in the squared cost it restored better schedules as regressions.
+        cost = position_cost(episode, memory.scales)
     if not memory.settled:
         # The first trial (the prior's design, or Table I's) is the least stiff one, so it
         # always takes part. Once the gains have settled the loop no longer changes, and
@@ -447,6 +454,9 @@ def sg_ilc_update(
     if not config.feedforward or memory.feedforward_dropped:
         return schedule, memory
     if memory.feedforward_cost == np.inf:
+        # From here on the trials are judged on their position (above), from this schedule.
+        cost = position_cost(episode, memory.scales)
+        memory.best_cost, memory.best_schedule = cost, schedule
         memory.feedforward_gain = config.feedforward_gain
         memory.gains_only_cost = cost
     elif memory.feedforward_backed_off:
