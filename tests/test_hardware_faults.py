@@ -28,11 +28,10 @@ SCENARIO = "station/scenarios/press_auto_reset.yaml"
 DT = 0.008
 #: The fault's time on the emulator's stream clock (lock step's lock-stepped seconds, and in real
 #: time `--fault-clock stream`: the seconds the client streams servoJ): each iteration is a
-#: homing move of ~0.2 s and its 2 s trial, so 2.9 s is early in the second trial whatever the
-#: machine takes for the learning between them. Early, because lock step runs as fast as the
-#: machine can, faster than real time on a quick one, while the client judges F/T staleness on
-#: the host's clock (LOCK_STEP_FT_STALE_AFTER_S): the ~1.3 s of the trial left after a dropout
-#: outlast that limit unless lock step runs 2.6x real time.
+#: homing move of ~0.2 s (and its rest) and its 2 s trial, so 2.9 s is early in the second trial
+#: whatever the machine takes for the learning between them: the ~1.3 s of the trial left after
+#: a dropout outlast the client's F/T staleness limit (LOCK_STEP_FT_STALE_AFTER_S; in lock step
+#: counted in control periods too, since lock step may outrun the host's clock).
 FAULT_AT_S = 2.9
 RUN_TIMEOUT_S = 240.0  # a hang, not a slow machine
 #: Real time (latency_jitter): the harness's wide RTDE staleness limits, which the fault still

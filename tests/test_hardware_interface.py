@@ -13,6 +13,7 @@ Two kinds:
 
 import dataclasses
 import json
+import math
 import os
 import re
 import sys
@@ -1475,6 +1476,39 @@ def test_rtde_stream_pacing_reads_every_package_once_on_the_controllers_clock(
     packages = np.concatenate([[0.0], np.cumsum(steps)])
     per_package = np.polyfit(packages, log["wait_end"], 1)[0]
     assert per_package == pytest.approx(dt / (1.0 - 5e-3), rel=2.5e-3)
+
+
+class CountingFt(FakeFt):
+    """A sensor whose every read is a fresh sample, until `freeze()`: then the same one (a
+    dropout the host clock has not caught yet: each read is still recent)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stale_after_s = 0.05
+        self.reads, self.frozen = 0, False
+
+    def freeze(self) -> None:
+        self.frozen = True
+
+    def latest(self) -> ft.FtSample:
+        if not self.frozen:
+            self.reads += 1
+        return ft.FtSample(time.monotonic(), self.reads, 0, np.zeros(6), True)
+
+
+def test_in_lock_step_an_ft_sample_that_stands_still_for_its_limit_in_ticks_is_stale() -> None:
+    # A lock-stepped emulator may step faster than real time: the sensor's staleness counts
+    # the controller's periods too, not only the host's seconds (stale_after_s 0.05: 7 ticks).
+    config = HardwareConfig(pacing="rtde_stream", emulator_lock_step=True)
+    rig = FakeRig(config, receive=StreamingReceive(0.008), ft_fake=CountingFt())
+    rig.tick(10)
+    assert not rig.interface.driver.stopped
+    rig.ft.freeze()
+    limit = math.ceil(rig.ft.stale_after_s / 0.008)
+    rig.tick(limit)
+    assert not rig.interface.driver.stopped
+    rig.tick(2)
+    assert rig.interface.driver.stopped and "F/T stale" in rig.interface.driver.stop_reason
 
 
 def test_rtde_stream_pacing_waits_a_period_and_a_half_at_most_then_the_stale_check_stops() -> None:

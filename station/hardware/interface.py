@@ -594,6 +594,9 @@ class UrRtdeDriver(LeafSystem):
         self._wait_start_cpu = self._wait_end_cpu = math.nan
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
+        # Lock step: the F/T sample's sequence at the last read, and for how many reads since.
+        self._ft_sequence: int | None = None
+        self._ft_still_reads = 0
         self._delay = DataDelay()
         self._last_delay_s = 0.0
         self.servoj_count = 0
@@ -820,9 +823,24 @@ class UrRtdeDriver(LeafSystem):
         status = status_from_reading(
             reading, self._frozen_ticks, self.config.frozen_tick_limit, delay, max_delay
         )
+        if self.config.emulator_lock_step:
+            sample = self._stale_on_controller_clock(sample)
         if not sample.valid:
             status = np.maximum(status, status_from_ft(sample))
         return reading, sample, status, self._compensated(sample, reading.tcp_pose)
+
+    def _stale_on_controller_clock(self, sample: ft.FtSample) -> ft.FtSample:
+        """Lock step: a sample whose sequence has not moved for the control periods of the
+        source's `stale_after_s` is stale. The source judges staleness on the host's clock,
+        which a lock-stepped emulator outruns on a quick machine (it steps as fast as both
+        processes go): a dropout late in a trial would go unseen in that trial."""
+        if not sample.valid or sample.sequence != self._ft_sequence:
+            self._ft_sequence, self._ft_still_reads = sample.sequence, 0
+            return sample
+        self._ft_still_reads += 1
+        if self._ft_still_reads > math.ceil(self._ft.stale_after_s / self._dt):  # type: ignore[union-attr]
+            return dataclasses.replace(sample, valid=False, reason="stale")
+        return sample
 
     def _compensated(self, sample: ft.FtSample, tcp_pose: np.ndarray | None) -> np.ndarray:
         """`environment_wrench` of a sample with this driver's tool, axes and tare (the device's
