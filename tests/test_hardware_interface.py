@@ -199,8 +199,12 @@ def client_fault(seconds: str = "1.5") -> dict:
         "rtde_step_at_flag": float(log["rtde_timestamp"][first] - log["rtde_timestamp"][first - 1])
         if first > 0
         else -1.0,
-        # Fault times count from the script upload, which ends the control constructor.
+        # Fault times count from the script upload, inside the connector: after its start,
+        # before its end (which a busy machine delays by more than 10 ms).
         "flag_after_connect_s": float(log["host_time"][first] - times["connected"])
+        if first >= 0
+        else -1.0,
+        "flag_after_connect_start_s": float(log["host_time"][first] - times["connect_start"])
         if first >= 0
         else -1.0,
         "stop_reason": driver.stop_reason,
@@ -406,9 +410,11 @@ def test_emulated_fault_shows_in_status_and_stops(fault: str, name: str, control
     # period apart (up to two: a busy machine stretches a tick, 12.2 ms seen with both cores
     # kept busy by other processes); the fault was injected 0.5 s after the script upload.
     assert result["tick_gap_at_flag"] < 2.0 * dt
-    delay = result["flag_after_connect_s"] - 0.5
+    # Never before the fault (the upload came after the connector started), and seen within
+    # two ticks of it (the upload came before the connector returned).
     allowance = {"F/T stale": 0.02, "RTDE data stale": 3 * dt}.get(name, 0.0)  # debounce
-    assert -0.01 < delay < 2 * dt + allowance + 0.01
+    assert result["flag_after_connect_start_s"] - 0.5 > -0.01, result
+    assert result["flag_after_connect_s"] - 0.5 < 2 * dt + allowance + 0.01, result
     # No servoJ from the flagged tick on; the stop sequence ran.
     assert result["servoj_sent_from_flag"] == 0
     assert name in result["stop_reason"]

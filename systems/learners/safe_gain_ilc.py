@@ -35,11 +35,13 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
    removes the repeatable part of the error that feedback alone leaves (the lag's demand), down to
-   the noise floor; its step gain halves once a step stops paying or a step makes the trial
-   worse (the best schedule is then restored), and it is dropped, the best schedule kept, if a
-   step at the smallest gain still makes it worse, or if after `feedforward_patience` trials it
-   has not cut the cost by `feedforward_min_gain` (a plant the linear model does not describe
-   well enough). Two choices make it work on the full station, not only on the reduced model:
+   the noise floor; its step gain halves once a step stops paying or a step makes the trial's
+   position worse (the best schedule is then restored; each step is judged on the position it
+   targets, the force guarded by `first_trial_guard`), and it is dropped, the best schedule
+   kept, if a step at the smallest gain still makes it worse, or if after
+   `feedforward_patience` trials it has not cut the cost by `feedforward_min_gain` (a plant the
+   linear model does not describe well enough). Two choices make it work on the full station,
+   not only on the reduced model:
    - the step targets the position error only (`feedforward_force_weight` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
      tracking the demonstrated position makes the environment produce the demonstrated force,
@@ -149,22 +151,18 @@ class SgIlcConfig:
 
     prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
     `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
-    paper does. On the emulated UR over ur_rtde the prior's first trial is as good as on the
-    station, and with the loop paced on the controller's stream the trials that follow improve
-    on it (position 0.18-0.56× the first trial after 10 iterations, force 0.22-0.46×; parameters
-    only, 0.88-0.93× and 0.83-1.08×), less than on the station (the emulator is not real time);
-    after a Table I start they stay far below the first trial.
+    paper does.
 
     tracking_design: after the gains settle, redesign them once for tracking (module docstring,
     part 3); the parameters-only methods use it, the feed-forward ones leave the repeatable error
     to the feed-forward.
 
     first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
-    reaches this fraction of the first trial's counts as a regression, whatever the total cost
-    did (None: only the total counts). The step targets position; a channel it does not target
-    can drift up while the total still falls, and where the first trial is already near that
-    channel's noise floor (the e-stop reset's torque after a prior start: 0.98-1.0× the first
-    on a repeat of the same schedule) the drift reached 1.13× the first trial in three steps.
+    reaches this fraction of the first trial's counts as a regression, whatever the position
+    did (None: only the position counts). The steps are judged on the position they target
+    (a force error that moves from trial to trial by as much as a step changes it, as a real
+    sensor's does, must not undo them), so this guard is what keeps the force, which they do not
+    target, from drifting back up to its first trial's error.
     """
 
     prior: ServoPrior | None = None
