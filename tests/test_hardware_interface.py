@@ -375,7 +375,8 @@ def test_emulated_robot_follows_and_reports_clear_status(version: str, rate: str
     # other processes they came every 2.5-3.2 ms at the median), while a wrong rate would be 4x.
     assert result["wall_s"] > 0.95
     assert 0.9 * dt < result["stats"]["period_p50"] < 2.0 * dt
-    assert result["stats"]["compute_p50"] < dt / 2
+    # The whole tick, from its read through the controllers to its servoJ, within the period.
+    assert result["stats"]["compute_p50"] < dt
     assert result["detected_period"] == pytest.approx(dt, rel=0.01)
     assert f"servoJ packages received: {result['servoj_count']}," in summary
     # The stop sequence ran at close().

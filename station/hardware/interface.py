@@ -1338,8 +1338,9 @@ class UrRtdeDriver(LeafSystem):
     def tick_stats(self) -> dict[str, float]:
         """Per-tick figures, p50/p99/max, in seconds:
 
-        - compute: the driver's own tick (read, F/T, status, the command's evaluation, servoJ),
-          excluding the pacing wait and the stop sequence;
+        - compute: from the tick's read to its servoJ's return (read, F/T, status, the
+          controllers' updates of the tick, the command, servoJ), excluding the pacing wait and
+          the stop sequence;
         - observe: its reading part (controller, F/T, status flags, wrench);
         - host_work: everything the process did between the end of one pacing wait and the start
           of the next (the whole Diagram's tick: this driver, the supervisor, and every other
