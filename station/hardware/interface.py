@@ -1316,12 +1316,12 @@ class UrRtdeDriver(LeafSystem):
         read before it, `sequence_before`; the arm stands still at `tcp_pose`); zeros if none
         came (the staleness checks then stop)."""
         time.sleep(TARE_SETTLE_S)
-        wrenches, seen = [], {sequence_before}
+        wrenches, last = [], sequence_before
         deadline = self._clock() + TARE_TIMEOUT_S
         while len(wrenches) < TARE_SAMPLES and self._clock() < deadline:
             sample = self._ft.latest()  # type: ignore[union-attr]
-            if sample.valid and sample.sequence not in seen:
-                seen.add(sample.sequence)
+            if sample.valid and sample.sequence != last:
+                last = sample.sequence
                 wrenches.append(self._compensated(sample, tcp_pose))
             time.sleep(0.001)
         return np.mean(wrenches, axis=0) if wrenches else np.zeros(6)
