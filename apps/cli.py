@@ -14,7 +14,7 @@ from pathlib import Path
 
 from station.hardware.bounded_call import abandoned_calls
 from station.hardware.config import HardwareConfigError
-from station.hardware.interface import HardwareConnectionError
+from station.hardware.rtde_link import HardwareConnectionError
 from station.scenario import scenario_path
 from station.tasks import TaskError
 

@@ -20,8 +20,8 @@ import dataclasses
 import sys
 
 from apps.cli import Parser, run_main, scenario_source
-from station.hardware.interface import read_joint_positions
 from station.hardware.placement import placement_error
+from station.hardware.rtde_link import read_joint_positions
 from station.scenario import load_scenario, validate_scenario
 from station.sim_station import TASK_KIND
 from systems.task_axis import TRANSLATION

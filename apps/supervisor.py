@@ -6,7 +6,7 @@ command in a child and waits for it. A child that ends on its own (its exit code
 130) is passed through; one that a signal killed is a fault: the supervisor records it in the
 run directory (CLIENT_FAULT, beside the checkpoint the child wrote before each iteration, so the
 run is resumable), writes one line naming the cause and exits FAULT_EXIT. The arm is stopped by
-its controller's watchdog (set at connect, station/hardware/interface.py) once the client's
+its controller's watchdog (set at connect, station/hardware/connection.py) once the client's
 kicks stop.
 
 The child shares the terminal (an operator may be prompted), so a Ctrl-C reaches it directly;

@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from station.hardware.interface import STOP_BOUND_S
+from station.hardware.rtde_link import STOP_BOUND_S
 from station.hardware.ur_emulator.faults import FAULT_KINDS
 from station.hardware.ur_emulator.port_lock import emulator_port_lock
 

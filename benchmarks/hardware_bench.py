@@ -86,7 +86,7 @@ from pathlib import Path
 
 import numpy as np
 
-from station.hardware.interface import tick_intervals
+from station.hardware.tick_log import tick_intervals
 from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
 ROOT = Path(__file__).resolve().parents[1]

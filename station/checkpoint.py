@@ -17,7 +17,7 @@ checkpoint whole):
 
 A new run is checkpointed once before its first iteration too, so that a process that dies in
 it leaves a run to resume. A hardware run also leaves `hardware_ticks.npz` when it ends: the
-driver's per-tick log (station/hardware/interface.py, TICK_LOG_COLUMNS) and `stopped_at`, the
+driver's per-tick log (station/hardware/tick_log.py, TICK_LOG_COLUMNS) and `stopped_at`, the
 perf_counter() time its stop sequence began (the ticks' `host_time` clock; NaN if it never
 stopped); and `stop.json`: the stop's reason, what each call of the stop sequence did, how long
 it took and whether a call had to be abandoned. If the client process itself dies, its
@@ -227,12 +227,12 @@ class CheckpointWriter:
         rig = self._runner.rig if self._runner is not None else None
         if isinstance(rig, HardwareRig):
             driver = rig.interface.driver
-            np.savez(self.directory / HARDWARE_TICKS, stopped_at=driver.stopped_at,
+            np.savez(self.directory / HARDWARE_TICKS, stopped_at=driver.link.stopped_at,
                      **driver.tick_log())  # fmt: skip
             record = {
                 "reason": driver.stop_reason,
-                "events": [[name, str(what)] for name, what in driver.stop_events],
-                "duration_s": driver.stop_duration_s,
-                "abandoned_calls": driver.stop_abandoned,
+                "events": [[name, str(what)] for name, what in driver.link.stop_events],
+                "duration_s": driver.link.stop_duration_s,
+                "abandoned_calls": driver.link.stop_abandoned,
             }
             _replace_atomically(self.directory / STOP_RECORD, json.dumps(record, indent=1).encode())

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from station.baselines import STATION_ROBOT, tuned_baseline
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
-from station.hardware.interface import HardwareConnectionError
+from station.hardware.rtde_link import HardwareConnectionError
 from station.hardware_rig import HardwareRig, build_hardware_rig, operator_for
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import ReducedRig, build_reduced_station

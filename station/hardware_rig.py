@@ -55,12 +55,8 @@ from station.hardware.config import (
     HardwareConfigError,
 )
 from station.hardware.ft_drivers import is_loopback
-from station.hardware.interface import (
-    HardwareInterface,
-    MakeHardwareInterface,
-    MoveConfig,
-    MoveResult,
-)
+from station.hardware.homing import MoveConfig, MoveResult
+from station.hardware.interface import HardwareInterface, MakeHardwareInterface
 from station.iteration_runner import IterationRunner
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario

@@ -43,7 +43,7 @@ from systems.admittance import AdmittanceController
 from systems.filters import zero_phase_lowpass
 from systems.learners.base import ScheduleLearner
 from systems.learners.registry import TunedBaseline
-from systems.reference import tick_index
+from systems.reference import min_jerk, tick_index
 from systems.switches import (
     LATCHED,
     UNLATCHED,
@@ -90,12 +90,6 @@ KNOB_BACKLASH_RAD = 10 * DEG
 # --------------------------------------------------------------------------------------------
 # Strokes and references (pure functions)
 # --------------------------------------------------------------------------------------------
-
-
-def min_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum-jerk blend 10s³ - 15s⁴ + 6s⁵ on s in [0, 1] and its derivative d/ds."""
-    s = np.clip(s, 0.0, 1.0)
-    return s**3 * (10 - 15 * s + 6 * s**2), 30 * s**2 * (1 - s) ** 2
 
 
 def stroke_samples(knots: list[tuple[float, float]], dt: float) -> np.ndarray:

@@ -59,7 +59,7 @@ from station.experiment import (
     run_job,
     station_reference_path,
 )
-from station.hardware.interface import (
+from station.hardware.rtde_link import (
     DASHBOARD_PORT,
     RTDE_PORT,
     HardwareConnectionError,

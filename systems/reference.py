@@ -13,6 +13,12 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 
+def min_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-jerk blend 10s³ - 15s⁴ + 6s⁵ on s in [0, 1] and its derivative d/ds."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2), 30 * s**2 * (1 - s) ** 2
+
+
 def tick_index(time_s: float, dt: float, n_samples: int) -> int:
     """Index of the control tick at `time_s`, clamped to the table (robust to float rounding)."""
     return min(max(int(round(time_s / dt)), 0), n_samples - 1)

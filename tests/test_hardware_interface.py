@@ -30,9 +30,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
-from station.hardware import bounded_call
+from station.hardware import bounded_call, homing, pacing
+from station.hardware import driver as driver_module
 from station.hardware import ft_drivers as ft
 from station.hardware import interface as hi
+from station.hardware import rtde_link as rl
+from station.hardware import rtde_status as rs
+from station.hardware import wrench as wrench_module
 from station.hardware.config import (
     HardwareConfig,
     HardwareConfigError,
@@ -108,7 +112,7 @@ def start(simulator: Simulator, interface: hi.HardwareInterface, ramp: JointRamp
 def _timed_connector(times: dict):
     def connector(config: HardwareConfig):
         times["connect_start"] = time.perf_counter()
-        handles = hi.connect_ur_rtde(config)
+        handles = rl.connect_ur_rtde(config)
         times["connected"] = time.perf_counter()
         return handles
 
@@ -162,9 +166,9 @@ def client_nominal(seconds: str = "1.0", rate: str = "125") -> dict:
         "ticks_expected": int(round(float(seconds) / dt)),
         "wall_s": wall,
         "stats": stats,
-        "stop_events": [list(map(str, e)) for e in interface.driver.stop_events],
+        "stop_events": [list(map(str, e)) for e in interface.driver.link.stop_events],
         "stop_reason": interface.driver.stop_reason,
-        "detected_period": interface.driver.detected_controller_period_s,
+        "detected_period": interface.driver.link.detected_controller_period_s,
         "package_steps": np.round(np.diff(stamps) / dt).astype(int).tolist(),
         "tick_periods_s": np.diff(tick_log["host_time"]).tolist(),
     }
@@ -208,8 +212,8 @@ def client_fault(seconds: str = "1.5") -> dict:
         if first >= 0
         else -1.0,
         "stop_reason": driver.stop_reason,
-        "stop_events": [list(map(str, e)) for e in driver.stop_events],
-        "stop_duration_s": driver.stop_duration_s,
+        "stop_events": [list(map(str, e)) for e in driver.link.stop_events],
+        "stop_duration_s": driver.link.stop_duration_s,
         "message": interface.fault_message(root),
         "supervisor_tripped": bool(
             interface.supervisor.is_tripped(interface.supervisor.GetMyContextFromRoot(root))
@@ -263,13 +267,13 @@ def client_two_episodes(pause: str = "0.5") -> dict:
     status = loggers["status"].FindLog(root).data()
     result = {
         "messages": messages,
-        "idle_kicks": interface.driver.idle_kicks,
+        "idle_kicks": interface.driver.link.idle_kicks,
         "status_max": float(np.max(status)),
         "servoj_count": interface.driver.servoj_count,
         "q_ends": q_ends,
     }
     interface.close()
-    result["stop_events"] = [list(map(str, e)) for e in interface.driver.stop_events]
+    result["stop_events"] = [list(map(str, e)) for e in interface.driver.link.stop_events]
     return result
 
 
@@ -466,7 +470,7 @@ def test_rate_mismatch_with_the_controller_is_a_one_line_error() -> None:
 def test_unreachable_robot_is_a_quick_one_line_error() -> None:
     with port_lock():  # holding the lock: no emulator is serving the fixed ports now
         started = time.perf_counter()
-        with pytest.raises(hi.HardwareConnectionError) as err:
+        with pytest.raises(rl.HardwareConnectionError) as err:
             hi.MakeHardwareInterface(
                 HardwareConfig(robot_ip=harness.emulator_host(), connect_timeout_s=0.5)
             )
@@ -638,7 +642,7 @@ class FakeRig:
         self.ft = ft_fake or FakeFt()
 
         def factory(cfg, control, receive):
-            return self.ft if fake_ft else hi.make_ft_for(cfg, control, receive)
+            return self.ft if fake_ft else rl.make_ft_for(cfg, control, receive)
 
         self.interface = hi.MakeHardwareInterface(
             self.config, connector=lambda _cfg: (self.control, self.receive), ft_factory=factory
@@ -742,8 +746,8 @@ def test_a_move_holds_until_the_arm_is_at_rest_or_a_while_longer(
     # failure) after rest_timeout_s.
     rig = FakeRig()
     rig.control = LaggingControl(rig.receive, share=0.1, offset=offset)
-    rig.interface.driver._control = rig.control
-    move = hi.MoveConfig()
+    rig.interface.driver.link.control = rig.control
+    move = homing.MoveConfig()
     result = rig.interface.move_to(HOME + 0.3, move)
     assert result.ok and not rig.interface.driver.stopped, result
     if at_rest:
@@ -816,11 +820,11 @@ def test_connect_sets_the_watchdog_first_then_one_servoj_per_tick() -> None:
     # servoJ on, only the idle keeper's (none, unless the machine stalled a tick).
     names = [c[0] for c in rig.control.calls]
     kicks = names[names.index("servoJ") :].count("kickWatchdog")
-    assert len(servoj) == 10 and kicks == rig.interface.driver.idle_kicks
+    assert len(servoj) == 10 and kicks == rig.interface.driver.link.idle_kicks
     _name, q, speed, acc, t, lookahead, gain = servoj[-1]
     assert (speed, acc, t, lookahead, gain) == (0.0, 0.0, 0.008, 0.1, 300.0)
     # The ramp is a function of time, read at the last tick's send (SEND_OFFSET_S after it).
-    assert q[0] == pytest.approx(HOME[0] + 0.1 * (9 * 0.008 + hi.SEND_OFFSET_S))
+    assert q[0] == pytest.approx(HOME[0] + 0.1 * (9 * 0.008 + driver_module.SEND_OFFSET_S))
     # Each tick reads before it sends: the measurement is the previous tick's servo target.
     np.testing.assert_allclose(rig.output("ur5.state_estimated")[:6], servoj[-2][1])
     assert not np.any(rig.output("station.status"))
@@ -955,7 +959,7 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     assert driver.stopped and driver.stop_reason == "station.status: link lost (End of file)"
     assert rig.output("station.status")[ss.LINK_LOST] == 1.0
     # With the link down, servoStop/stopScript are skipped (they would block), then disconnect.
-    assert [e[0] for e in driver.stop_events] == LINK_DOWN_STOP
+    assert [e[0] for e in driver.link.stop_events] == LINK_DOWN_STOP
 
 
 def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
@@ -968,8 +972,8 @@ def test_receive_side_lost_skips_the_blocking_stop_commands() -> None:
     rig.tick(1)
     driver = rig.interface.driver
     assert driver.stopped and "link lost" in driver.stop_reason
-    assert [e[0] for e in driver.stop_events] == LINK_DOWN_STOP
-    assert "skipped" in str(driver.stop_events[0][1])
+    assert [e[0] for e in driver.link.stop_events] == LINK_DOWN_STOP
+    assert "skipped" in str(driver.link.stop_events[0][1])
     assert "servoStop" not in rig.control.names()
 
 
@@ -1080,7 +1084,7 @@ def test_calibration_offsets_apply_both_ways() -> None:
     sent = np.array([c for c in rig.control.calls if c[0] == "servoJ"][-1][1])
     q0 = rig.ramp.get_output_port().Eval(rig.ramp.GetMyContextFromRoot(rig.simulator.get_context()))
     # The model's command (the ramp at the first tick's send), less the offsets.
-    ramp_since = 0.1 * (0.008 - hi.SEND_OFFSET_S)
+    ramp_since = 0.1 * (0.008 - driver_module.SEND_OFFSET_S)
     np.testing.assert_allclose(sent + offsets, q0 - [ramp_since, 0, 0, 0, 0, 0])
 
 
@@ -1147,14 +1151,14 @@ def test_a_tare_takes_the_mean_of_the_readings_after_it_not_one_noisy_sample() -
 def test_idle_keeper_kicks_only_between_ticks_and_ends_with_the_stop() -> None:
     rig = FakeRig()
     rig.tick(3)
-    assert rig.interface.driver.idle_kicks == 0
+    assert rig.interface.driver.link.idle_kicks == 0
     time.sleep(0.3)  # no ticks: the 10 Hz watchdog needs a kick every 0.1 s
-    assert rig.interface.driver.idle_kicks >= 3
+    assert rig.interface.driver.link.idle_kicks >= 3
     rig.interface.close()
-    kicks = rig.interface.driver.idle_kicks
+    kicks = rig.interface.driver.link.idle_kicks
     time.sleep(0.1)
-    assert rig.interface.driver.idle_kicks == kicks
-    assert not rig.interface.driver._keeper.is_alive()
+    assert rig.interface.driver.link.idle_kicks == kicks
+    assert not rig.interface.driver.link.keeper.is_alive()
 
 
 class SchedCalls:
@@ -1163,9 +1167,9 @@ class SchedCalls:
     def __init__(self, monkeypatch: pytest.MonkeyPatch, fail: bool = False) -> None:
         self.calls: list[tuple[int, int, int]] = []
         self.fail = fail
-        monkeypatch.setattr(hi.os, "sched_getscheduler", lambda _pid: os.SCHED_OTHER)
-        monkeypatch.setattr(hi.os, "sched_getparam", lambda _pid: os.sched_param(0))
-        monkeypatch.setattr(hi.os, "sched_setscheduler", self._set)
+        monkeypatch.setattr(os, "sched_getscheduler", lambda _pid: os.SCHED_OTHER)
+        monkeypatch.setattr(os, "sched_getparam", lambda _pid: os.sched_param(0))
+        monkeypatch.setattr(os, "sched_setscheduler", self._set)
 
     def _set(self, pid: int, policy: int, param: os.sched_param) -> None:
         if self.fail:
@@ -1176,7 +1180,7 @@ class SchedCalls:
 def test_rt_priority_raises_the_ticking_thread_only_while_it_ticks(monkeypatch) -> None:
     sched = SchedCalls(monkeypatch)
     rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))
-    keeper = rig.interface.driver._keeper.native_id
+    keeper = rig.interface.driver.link.keeper.native_id
     assert sched.calls == [(keeper, os.SCHED_FIFO, 40)]  # at connect, for the whole connection
     rig.tick(5)
     assert sched.calls[1:] == [(0, os.SCHED_FIFO, 40)]  # once, for the calling (ticking) thread
@@ -1186,7 +1190,7 @@ def test_rt_priority_raises_the_ticking_thread_only_while_it_ticks(monkeypatch) 
     assert sched.calls[3:] == [(0, os.SCHED_FIFO, 40)]
     rig.interface.close()  # and the stop sequence lowers it
     assert sched.calls[4:] == [(threading.get_native_id(), os.SCHED_OTHER, 0)]
-    assert rig.interface.driver.rt_error == ""
+    assert rig.interface.driver.link.rt_error == ""
 
 
 def test_rt_priority_raises_the_ur_rtde_and_ft_receiver_threads(monkeypatch) -> None:
@@ -1228,7 +1232,7 @@ def test_rt_priority_zero_leaves_scheduling_alone_and_a_refusal_is_one_warning(
     sched.fail = True
     with pytest.warns(UserWarning, match="rt_priority 40: .*not permitted; without it"):
         rig = FakeRig(HardwareConfig(pacing="none", rt_priority=40))  # connects: the keeper
-    assert "not permitted" in rig.interface.driver.rt_error
+    assert "not permitted" in rig.interface.driver.link.rt_error
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rig.tick(3)  # not tried again, not for the ticking thread either
@@ -1241,10 +1245,10 @@ def test_idle_keeper_gives_up_after_idle_keepalive_s() -> None:
     rig = FakeRig(HardwareConfig(pacing="none", idle_keepalive_s=0.15))
     rig.tick(2)
     time.sleep(0.4)
-    kicks = rig.interface.driver.idle_kicks
+    kicks = rig.interface.driver.link.idle_kicks
     # Kicked from 50 ms to 150 ms of idling (polled every 10 ms), then left to the watchdog.
     assert 3 <= kicks <= 11, kicks
-    assert not rig.interface.driver._keeper.is_alive()
+    assert not rig.interface.driver.link.keeper.is_alive()
 
 
 def test_close_is_the_stop_sequence_once() -> None:
@@ -1266,7 +1270,7 @@ def test_wrong_controller_rate_and_missing_ft_are_one_line_errors() -> None:
         connector=lambda _c: (control, rig_receive),
         ft_factory=lambda *_a: FakeFt(),
     )
-    with pytest.raises(hi.HardwareConnectionError, match="streams at 500 Hz"):
+    with pytest.raises(rl.HardwareConnectionError, match="streams at 500 Hz"):
         interface.driver.connect()
     assert control.names()[-1] == "disconnect" and rig_receive.disconnected
 
@@ -1278,7 +1282,7 @@ def test_wrong_controller_rate_and_missing_ft_are_one_line_errors() -> None:
         connector=lambda _c: (FakeControl(receive), receive),
         ft_factory=lambda *_a: silent,
     )
-    with pytest.raises(hi.HardwareConnectionError, match="no valid sample within 0.05 s"):
+    with pytest.raises(rl.HardwareConnectionError, match="no valid sample within 0.05 s"):
         interface.driver.connect()
     assert silent.closed
 
@@ -1404,25 +1408,27 @@ def test_config_yaml_round_trip_and_flags() -> None:
 
 
 def test_pure_status_and_rate_helpers() -> None:
-    reading = hi.RtdeReading(HOME, np.zeros(6), np.zeros(6), 1.0, 1, 2, True, True)
-    assert not np.any(hi.status_from_reading(reading, 0, 3))
-    assert hi.status_from_reading(reading, 4, 3)[ss.TIMESTAMP_FROZEN] == 1.0
+    reading = rs.RtdeReading(HOME, np.zeros(6), np.zeros(6), 1.0, 1, 2, True, True)
+    assert not np.any(rs.status_from_reading(reading, 0, 3))
+    assert rs.status_from_reading(reading, 4, 3)[ss.TIMESTAMP_FROZEN] == 1.0
     reading.safety_bits = 1 << 4  # safeguard stop counts as a protective stop
-    assert hi.status_from_reading(reading, 0, 3)[ss.PROTECTIVE_STOP] == 1.0
-    assert hi.controller_period([0.0, 0.0, 0.008, 0.016, 0.016, 0.024]) == pytest.approx(0.008)
+    assert rs.status_from_reading(reading, 0, 3)[ss.PROTECTIVE_STOP] == 1.0
+    assert rs.controller_period([0.0, 0.0, 0.008, 0.016, 0.016, 0.024]) == pytest.approx(0.008)
     # A 500 Hz stream polled by a held-up client: mostly double steps, one single one.
-    assert hi.controller_period([0.0, 0.004, 0.008, 0.010, 0.014, 0.018]) == pytest.approx(0.002)
-    assert np.isnan(hi.controller_period([1.0, 1.0]))
+    assert rs.controller_period([0.0, 0.004, 0.008, 0.010, 0.014, 0.018]) == pytest.approx(0.002)
+    assert np.isnan(rs.controller_period([1.0, 1.0]))
     np.testing.assert_allclose(
-        hi.rotation_from_rotvec(np.array([np.pi, 0, 0])), np.diag([1.0, -1.0, -1.0]), atol=1e-12
+        wrench_module.rotation_from_rotvec(np.array([np.pi, 0, 0])),
+        np.diag([1.0, -1.0, -1.0]),
+        atol=1e-12,
     )
 
-    assert hi.status_from_reading(reading, 0, 3, 0.030, 0.024)[ss.TIMESTAMP_FROZEN] == 1.0
-    assert hi.status_from_reading(reading, 0, 3, 0.020, 0.024)[ss.TIMESTAMP_FROZEN] == 0.0
+    assert rs.status_from_reading(reading, 0, 3, 0.030, 0.024)[ss.TIMESTAMP_FROZEN] == 1.0
+    assert rs.status_from_reading(reading, 0, 3, 0.020, 0.024)[ss.TIMESTAMP_FROZEN] == 0.0
 
 
 def test_data_delay_sees_late_packages_but_not_clock_offset_or_drift() -> None:
-    delay = hi.DataDelay(window_s=2.0)
+    delay = rs.DataDelay(window_s=2.0)
     # Host and controller clocks 1000 s apart and drifting 100 ppm; packages every 8 ms, read
     # 0-8 ms after they arrived: the delay stays within a period.
     dt, seen = 0.008, []
@@ -1530,8 +1536,8 @@ def test_rtde_stream_pacing_waits_a_period_and_a_half_at_most_then_the_stale_che
     waits = (log["wait_end"] - log["wait_start"])[-(config.frozen_tick_limit + 1) :]
     # (Bounded, not waiting for a package that never comes; the slack is a loaded machine's
     # late wake-up.)
-    assert np.all(waits < (hi.STREAM_WAIT_PERIODS + 1.0) * dt), waits
-    assert np.all(waits > hi.STREAM_WAIT_PERIODS * dt - 1e-4), waits
+    assert np.all(waits < (pacing.STREAM_WAIT_PERIODS + 1.0) * dt), waits
+    assert np.all(waits > pacing.STREAM_WAIT_PERIODS * dt - 1e-4), waits
     assert rig.interface.driver.stopped
     assert "RTDE data stale" in rig.interface.driver.stop_reason
 
@@ -1566,7 +1572,7 @@ def test_a_stop_call_that_blocks_or_dies_is_abandoned_within_the_bound(how, monk
     monkeypatch.setattr(bounded_call, "_abandoned", [])
     rig = FakeRig()
     rig.control = _BlockingControl(rig.receive, how)
-    rig.interface.driver._control = None
+    rig.interface.driver.link.control = None
     rig.interface.driver.connect()
     started = time.perf_counter()
     rig.interface.driver.stop("test fault")
@@ -1574,15 +1580,15 @@ def test_a_stop_call_that_blocks_or_dies_is_abandoned_within_the_bound(how, monk
     assert bool(bounded_call.abandoned_calls()) == (how == "hang")  # the app: os._exit
     rig.control.release.set()
     driver = rig.interface.driver
-    assert elapsed <= hi.STOP_BOUND_S
-    assert sum(hi.STOP_CALL_TIMEOUT_S.values()) <= hi.STOP_BOUND_S  # the disconnects in parallel
-    events = dict(driver.stop_events)
+    assert elapsed <= rl.STOP_BOUND_S
+    assert sum(rl.STOP_CALL_TIMEOUT_S.values()) <= rl.STOP_BOUND_S  # the disconnects in parallel
+    events = dict(driver.link.stop_events)
     if how == "raise":
         assert events["servoStop"] == "failed: RuntimeError: End of file"
-        assert not driver.stop_abandoned
+        assert not driver.link.stop_abandoned
     else:
         assert str(events["servoStop"]).startswith("abandoned")
         assert str(events["disconnect control"]).startswith("abandoned")
-        assert driver.stop_abandoned
+        assert driver.link.stop_abandoned
     assert "stopScript" not in events  # after a failing call the watchdog stops the script
     assert "disconnect receive" in events and driver.stopped

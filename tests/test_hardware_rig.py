@@ -168,7 +168,7 @@ def client_fault() -> dict:
             or not np.array_equal(before.feedforward, initial.feedforward),
             "stopped": driver.stopped,
             "stop_reason": driver.stop_reason,
-            "stop_events": [list(map(str, e)) for e in driver.stop_events],
+            "stop_events": [list(map(str, e)) for e in driver.link.stop_events],
             "servoj_count": driver.servoj_count,
             "homing": [[h.ok, h.why] for h in rig.homing_log],
         }

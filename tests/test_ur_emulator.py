@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from station.hardware import ft_drivers as ft
-from station.hardware.interface import controller_period
+from station.hardware.rtde_status import controller_period
 from station.hardware.ur_emulator import (
     ControllerCore,
     EmulatedArm,

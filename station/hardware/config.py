@@ -142,7 +142,7 @@ class HardwareConfig:
     emulator_lock_step: the controller is the loopback emulator in lock step
         (`apps.emulate_ur --lock-step`), which holds each package until the servoJ answering
         the one before it: each tick waits for its package up to LOCK_STEP_PACKAGE_WAIT_S
-        (interface.py) and the data's lateness is not judged by the host clock (the frozen
+        (pacing.py) and the data's lateness is not judged by the host clock (the frozen
         clock still is, tick by tick). Loopback and rtde_stream pacing only.
     """
 

@@ -18,7 +18,7 @@ packages sent by ur_rtde move the simulated UR5 and the switch box reacts: the h
   the tool's `ft_frame` (N, N·m, tool weight compensated). Pass it to `UrEmulator(wrench_fn=...)`:
   the emulated OptoForce then reports exactly what the hardware interface passes on as
   `ft.wrench` with `tool.mass = 0` and `tool.sensor_rpy_in_tcp = 0` (a sample in the sensor's
-  own axes is not rotated, see interface.environment_wrench), which is the frame the task-axis
+  own axes is not rotated, see wrench.environment_wrench), which is the frame the task-axis
   adapter reads (`ft_frame` of the controller plant).
 - `tcp_force()`: the same wrench as `actual_TCP_force`: base axes, moment about tool0's origin.
 

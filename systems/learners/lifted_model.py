@@ -407,7 +407,7 @@ def _radii(
 
     The eigenvalues are taken EIGVALS_CHUNK matrices at a time: one call holds the GIL for its
     whole stack, and on the robot a learner's update runs beside the thread that feeds the
-    controller's watchdog (station/hardware/interface.py), which must get its turn within a
+    controller's watchdog (station/hardware/connection.py), which must get its turn within a
     fraction of the watchdog's period."""
     m0, mk, mb = matrices
     stack = (m0 + k_gain[..., None, None] * mk + b_gain[..., None, None] * mb).reshape(

@@ -1,0 +1,139 @@
+"""From a raw F/T sample to the environment's wrench on the tool, in the sensor frame.
+
+The sample may be in the robot base's axes (the UR's actual_TCP_force) or the sensor's; a tool
+weight is compensated for the wrist's turn since the tare; after a tare the mean of fresh
+readings is subtracted too (`average_tare`). Gravity is -z of the robot base (an upright base).
+"""
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RollPitchYaw
+
+from station.hardware import ft_drivers as ft
+from station.hardware.config import HardwareConfig
+
+#: After a tare the driver averages TARE_SAMPLES fresh readings (those from TARE_SETTLE_S after
+#: the request on: the device's bias takes effect over its link; at most TARE_TIMEOUT_S) and
+#: subtracts that mean from then on: a device that tares on one noisy sample leaves each trial a
+#: constant offset of the noise's σ, different every trial, which no learner can learn away
+#: (σ/√n averaged). Counted in samples, not seconds: a stream may pause (a lock-stepped
+#: emulator holds its next package for a while after a move's last servoJ).
+TARE_SETTLE_S = 0.02
+TARE_SAMPLES = 32
+TARE_TIMEOUT_S = 1.0
+
+
+def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """UR axis-angle [rx, ry, rz] → rotation matrix (Rodrigues' formula)."""
+    rx, ry, rz = (float(v) for v in rotvec)
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return np.eye(3)
+    x, y, z = rx / angle, ry / angle, rz / angle
+    c, s = math.cos(angle), math.sin(angle)
+    t = 1.0 - c
+    return np.array(
+        [
+            [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+            [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+            [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+        ]
+    )
+
+
+@dataclass
+class ToolLoad:
+    """The tool's weight parameters: mass (kg), centre of mass in the sensor frame (m)."""
+
+    mass: float
+    com: np.ndarray
+
+
+def environment_wrench(
+    sample: ft.FtSample,
+    base_axes: bool,
+    R_BT: np.ndarray,
+    R_TS: np.ndarray,
+    tool: ToolLoad,
+    R_BS_at_bias: np.ndarray | None,
+) -> np.ndarray:
+    """The sensor-frame, tool-weight compensated wrench of a sample; NaN when it is invalid.
+
+    `base_axes`: the sample is in robot base axes (the UR's actual_TCP_force), turned into the
+    sensor's axes here (its moment stays about the TCP). Gravity is -z of the base.
+    """
+    if not sample.valid:
+        return np.full(6, np.nan)
+    wrench = np.asarray(sample.wrench, dtype=float)
+    if not base_axes and tool.mass == 0.0:
+        return wrench  # in the sensor's axes already, nothing to compensate: no rotation needed
+    R_BS = R_BT @ R_TS
+    if base_axes:
+        wrench = np.concatenate([R_BS.T @ wrench[:3], R_BS.T @ wrench[3:]])
+    if tool.mass == 0.0:
+        return wrench
+    return ft.compensate_tool_weight(wrench, tool.mass, tool.com, R_BS, R_BS_at_bias)
+
+
+class WrenchCompensation:
+    """One sensor's axes, tool and tare: `compensated` turns its samples into the environment's
+    wrench. `tared` records a tare (the sensor's orientation then, for the tool weight);
+    `average_tare` then measures what the device's tare left."""
+
+    def __init__(self, config: HardwareConfig) -> None:
+        self._R_TS = RollPitchYaw(config.tool.sensor_rpy_in_tcp).ToRotationMatrix().matrix()
+        self._tool = ToolLoad(config.tool.mass, np.asarray(config.tool.com, dtype=float))
+        self._base_axes = isinstance(config.ft_source, ft.RtdeTcpForceConfig)
+        #: The wrench needs the TCP orientation only in base axes or with a tool weight.
+        self.needs_pose = self._base_axes or self._tool.mass != 0.0
+        self._R_BS_at_bias: np.ndarray | None = None
+        self._residual = np.zeros(6)  # the mean reading after the last tare
+
+    @property
+    def is_tared(self) -> bool:
+        return self._R_BS_at_bias is not None
+
+    def compensated(self, sample: ft.FtSample, tcp_pose: np.ndarray | None) -> np.ndarray:
+        """`environment_wrench` of a sample, less the tare's residual; the TCP pose ([x, y, z,
+        rx, ry, rz]) is needed only when `needs_pose`."""
+        R_BT = rotation_from_rotvec(np.asarray(tcp_pose)[3:]) if self.needs_pose else None
+        wrench = environment_wrench(
+            sample,
+            self._base_axes,
+            R_BT,  # type: ignore[arg-type]
+            self._R_TS,
+            self._tool,
+            self._R_BS_at_bias,
+        )
+        return wrench - self._residual
+
+    def tared(self, tcp_pose: np.ndarray) -> None:
+        """The device has been tared with the tool at `tcp_pose`: its residual is unknown."""
+        self._R_BS_at_bias = rotation_from_rotvec(tcp_pose[3:]) @ self._R_TS
+        self._residual = np.zeros(6)
+
+    def average_tare(
+        self,
+        latest: Callable[[], ft.FtSample],
+        tcp_pose: np.ndarray,
+        sequence_before: int,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        """Subtract from now on the mean compensated wrench of TARE_SAMPLES fresh samples after
+        a tare (not the one read before it, `sequence_before`; the arm stands still at
+        `tcp_pose`); nothing if none came (the staleness checks then stop)."""
+        time.sleep(TARE_SETTLE_S)
+        wrenches, last = [], sequence_before
+        deadline = clock() + TARE_TIMEOUT_S
+        while len(wrenches) < TARE_SAMPLES and clock() < deadline:
+            sample = latest()
+            if sample.valid and sample.sequence != last:
+                last = sample.sequence
+                wrenches.append(self.compensated(sample, tcp_pose))
+            time.sleep(0.001)
+        if wrenches:
+            self._residual = np.mean(wrenches, axis=0)
