@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from apps.cli import USAGE_ERROR, Parser, positive_float, require_writable_dir, run_main
+from station.files import write_synced
 from station.tasks import TaskError, load_csv_table
 from systems.filters import zero_phase_lowpass
 
@@ -264,10 +265,7 @@ def write_atomically(directory: Path, files: dict[str, bytes]) -> list[Path]:
         for name, data in files.items():
             temporary = directory / f".{name}.tmp"
             temporaries[directory / name] = temporary
-            with temporary.open("wb") as stream:
-                stream.write(data)
-                stream.flush()
-                os.fsync(stream.fileno())
+            write_synced(temporary, data)
         for path, temporary in temporaries.items():
             os.replace(temporary, path)
     finally:

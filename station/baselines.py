@@ -10,13 +10,12 @@ one line (naming the command that would tune it) a robot or a period it has no e
 
 # No `from __future__ import annotations` here: yaml_load_typed needs real field types.
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed
 
+from station.files import replace_atomically
 from station.tasks import Task, TaskError, load_yaml_file
 from systems.admittance import parameters_from_mbk
 from systems.learners.cfdl_mfac import CfdlMfacConfig
@@ -81,9 +80,7 @@ def save_baselines(path: Path, baselines: BaselinesFile) -> None:
     """Write the file atomically (a reader never sees half of it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     header = "# Tuned baselines (station/baselines.py). Written by apps/tune_baselines.py.\n"
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as out:
-        out.write(header + yaml_dump_typed(baselines))
-    os.replace(out.name, path)
+    replace_atomically(path, (header + yaml_dump_typed(baselines)).encode())
 
 
 #: The robot name of the simulated station's entries (a reduced robot is a preset's name).

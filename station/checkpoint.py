@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, is_dataclass
@@ -37,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from station.hardware_rig import HardwareRig
+from station.files import replace_atomically
 from station.iteration_runner import IterationRunner, RunResult
 from station.metrics import json_safe
 from station.tasks import TaskError
@@ -97,18 +96,9 @@ def _feed(update: Callable[[bytes], None], value: object) -> None:
         update(repr(value).encode())
 
 
-def _replace_atomically(path: Path, data: bytes) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    with temporary.open("wb") as stream:
-        stream.write(data)
-        stream.flush()
-        os.fsync(stream.fileno())
-    os.replace(temporary, path)
-
-
 def write_checkpoint(directory: Path, checkpoint: Checkpoint) -> None:
     """checkpoint.pkl and checkpoint.json in `directory`, each replaced atomically."""
-    _replace_atomically(directory / CHECKPOINT, pickle.dumps(checkpoint, protocol=5))
+    replace_atomically(directory / CHECKPOINT, pickle.dumps(checkpoint, protocol=5))
     result = checkpoint.result
     record = {
         "method": checkpoint.method,
@@ -126,7 +116,7 @@ def write_checkpoint(directory: Path, checkpoint: Checkpoint) -> None:
         "hardware": checkpoint.hardware,
     }
     text = json.dumps(json_safe(record), indent=1, allow_nan=False)
-    _replace_atomically(directory / CHECKPOINT_JSON, text.encode())
+    replace_atomically(directory / CHECKPOINT_JSON, text.encode())
 
 
 def load_checkpoint(directory: Path) -> Checkpoint:
@@ -224,15 +214,5 @@ class CheckpointWriter:
         self._write(state)
 
     def finish(self, result: RunResult) -> None:
-        rig = self._runner.rig if self._runner is not None else None
-        if isinstance(rig, HardwareRig):
-            driver = rig.interface.driver
-            np.savez(self.directory / HARDWARE_TICKS, stopped_at=driver.link.stopped_at,
-                     **driver.tick_log())  # fmt: skip
-            record = {
-                "reason": driver.stop_reason,
-                "events": [[name, str(what)] for name, what in driver.link.stop_events],
-                "duration_s": driver.link.stop_duration_s,
-                "abandoned_calls": driver.link.stop_abandoned,
-            }
-            _replace_atomically(self.directory / STOP_RECORD, json.dumps(record, indent=1).encode())
+        if self._runner is not None:
+            self._runner.rig.save_artifacts(self.directory)

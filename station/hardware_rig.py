@@ -33,11 +33,13 @@ supervisor watching; averaged and filtered as the station's demonstrations are.
 """
 
 import functools
+import json
 import math
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -48,6 +50,8 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from tqdm import tqdm
 
+from station.checkpoint import HARDWARE_TICKS, STOP_RECORD
+from station.files import replace_atomically
 from station.hardware.config import (
     SELF_PACING_ACCEPTED,
     SELF_PACING_MODES,
@@ -341,6 +345,21 @@ class _StartPose:
     def close(self) -> None:
         """Stop sequence (servoStop → stopScript → disconnect) if still connected."""
         self.interface.close()
+
+    def save_artifacts(self, directory: Path) -> None:
+        """The driver's tick log with the time its stop began (HARDWARE_TICKS) and the stop's
+        record (STOP_RECORD: reason, each call of the stop sequence, duration, abandoned
+        calls)."""
+        driver = self.interface.driver
+        link = driver.link
+        np.savez(directory / HARDWARE_TICKS, stopped_at=link.stopped_at, **driver.tick_log())
+        record = {
+            "reason": link.stop_reason,
+            "events": [[name, str(what)] for name, what in link.stop_events],
+            "duration_s": link.stop_duration_s,
+            "abandoned_calls": link.stop_abandoned,
+        }
+        replace_atomically(directory / STOP_RECORD, json.dumps(record, indent=1).encode())
 
 
 @dataclass

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -39,6 +40,10 @@ class Rig(Protocol):
     def start_episode(self, root: Context, iteration: int) -> None: ...
 
     def status_fault(self, root: Context) -> str: ...
+
+    def save_artifacts(self, directory: Path) -> None:
+        """Write what the rig alone knows of the run into its run directory, at the run's end
+        (the hardware's tick log and stop record; nothing for a simulation)."""
 
 
 @dataclass

@@ -8,6 +8,7 @@ wired, unchanged, into the full station and the hardware interface.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
@@ -45,6 +46,9 @@ class ReducedRig:
     def status_fault(self, root: Context) -> str:
         """The reduced plant has no fault channel; faults are detected from the signals."""
         return ""
+
+    def save_artifacts(self, directory: Path) -> None:
+        """A simulation leaves nothing beyond the checkpoint."""
 
 
 def build_reduced_station(

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -376,6 +377,9 @@ class StationRig:
     def status_fault(self, root: Context) -> str:
         """Names of the raised station.status flags ("" when none; always "" in sim)."""
         return _status_fault(self.station, root)
+
+    def save_artifacts(self, directory: Path) -> None:
+        """A simulation leaves nothing beyond the checkpoint."""
 
 
 def build_station_rig(
