@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from station.hardware import ft_drivers as ft
+from station.hardware import wrench
 
 PACKETS = Path(__file__).parent / "data" / "ft_packets"
 
@@ -116,60 +117,9 @@ def test_ati_request_layout() -> None:
     assert ft.ati_rdt_request(ft.ATI_CMD_START_REALTIME, 0) == struct.pack("!HHI", 0x1234, 2, 0)
 
 
-# ------------------------------------------------------------------ OptoForce USB DAQ
-
-
-def test_usb_good_frame() -> None:
-    sample = ft.parse_optoforce_usb(packet("usb_good.bin"), 3.0, previous_count=512)
-    assert sample.valid and sample.sequence == 513
-    np.testing.assert_allclose(sample.wrench, [1.0, -0.5, 12.34, 0.1, -0.25, 0.002])
-    assert ft.encode_optoforce_usb_frame(513, 0, [100, -50, 1234, 100, -250, 2]) == packet(
-        "usb_good.bin"
-    )
-
-
-@pytest.mark.parametrize(
-    ("name", "reason"),
-    [
-        ("usb_bad_checksum.bin", "bad checksum"),
-        ("usb_overload.bin", "overload bits 0x100"),
-        ("usb_bad_header.bin", "bad header [170, 7, 8, 10]"),
-        ("usb_short.bin", "wrong length 21 (expected 22)"),
-        ("usb_railed.bin", "non-finite (railed count)"),
-    ],
-)
-def test_usb_bad_frames(name: str, reason: str) -> None:
-    sample = ft.parse_optoforce_usb(packet(name), 0.0)
-    assert not sample.valid and sample.reason == reason
-    assert np.all(np.isnan(sample.wrench)) or sample.reason.startswith(("overload", "non-finite"))
-
-
-def test_usb_out_of_sequence_and_counter_wrap() -> None:
-    assert not ft.parse_optoforce_usb(packet("usb_good.bin"), 0.0, previous_count=600).valid
-    assert ft.sequence_verdict(0xFFFF, 0, 2**16) == (True, "")
-
-
-def test_usb_stream_resynchronises() -> None:
-    frames, rest = ft.split_optoforce_usb_stream(packet("usb_stream.bin"))
-    assert [ft.parse_optoforce_usb(f, 0.0).sequence for f in frames] == [600, 601]
-    assert len(rest) == 11
-    tail = ft.encode_optoforce_usb_frame(602, 0, [100, -50, 1234, 100, -250, 2])[11:]
-    frames, rest = ft.split_optoforce_usb_stream(rest + tail)
-    assert len(frames) == 1 and ft.parse_optoforce_usb(frames[0], 0.0).sequence == 602
-
-
-def test_usb_source_reads_and_goes_stale() -> None:
-    clock = [0.0]
-    chunks = [packet("usb_stream.bin"), b""]
-    source = ft.OptoForceUsbSource(
-        lambda _n: chunks.pop(0) if chunks else b"", clock=lambda: clock[0]
-    )
-    sample = source.latest()
-    assert sample.valid and sample.sequence == 601
-    clock[0] = 1.0
-    stale = source.latest()
-    assert not stale.valid and stale.reason == "stale" and source.is_stale(1.0)
-    assert source.bias() is False  # no zeroing command configured
+def test_sequence_counters_wrap() -> None:
+    assert ft.sequence_verdict(0xFFFFFFFF, 0, 2**32) == (True, "")
+    assert ft.sequence_verdict(0, 0xFFFFFFFF, 2**32) == (False, "out of sequence")
 
 
 # ------------------------------------------------------------------ RTDE TCP force
@@ -206,30 +156,32 @@ def rot_y(angle: float) -> np.ndarray:
 def test_tool_gravity_wrench_hand_computed() -> None:
     com = [0.0, 0.0, 0.05]
     # Sensor z up: the 1 kg tool pulls along -z, its CoM is on z: no torque.
-    np.testing.assert_allclose(ft.tool_gravity_wrench(1.0, com, np.eye(3)), [0, 0, -9.81, 0, 0, 0])
+    np.testing.assert_allclose(
+        wrench.tool_gravity_wrench(1.0, com, np.eye(3)), [0, 0, -9.81, 0, 0, 0]
+    )
     # Sensor pointing down (z_S = -z_W): the weight appears along +z_S.
     np.testing.assert_allclose(
-        ft.tool_gravity_wrench(1.0, com, rot_x(np.pi)), [0, 0, 9.81, 0, 0, 0], atol=1e-12
+        wrench.tool_gravity_wrench(1.0, com, rot_x(np.pi)), [0, 0, 9.81, 0, 0, 0], atol=1e-12
     )
     # Sensor z horizontal (z_S = x_W, x_S = -z_W): F_S = (9.81, 0, 0); c x F = (0, 0.4905, 0).
     np.testing.assert_allclose(
-        ft.tool_gravity_wrench(1.0, com, rot_y(np.pi / 2)),
+        wrench.tool_gravity_wrench(1.0, com, rot_y(np.pi / 2)),
         [9.81, 0, 0, 0, 0.4905, 0],
         atol=1e-12,
     )
     # 2 kg with an offset CoM, sensor z up: torque = (0.1, 0, 0) x (0, 0, -19.62).
     np.testing.assert_allclose(
-        ft.tool_gravity_wrench(2.0, [0.1, 0.0, 0.0], np.eye(3)), [0, 0, -19.62, 0, 1.962, 0]
+        wrench.tool_gravity_wrench(2.0, [0.1, 0.0, 0.0], np.eye(3)), [0, 0, -19.62, 0, 1.962, 0]
     )
 
 
 def test_compensate_tool_weight_recovers_contact_wrench() -> None:
     measured = np.array([9.81, 0.0, -5.0, 0.0, 0.4905, 0.0])
-    out = ft.compensate_tool_weight(measured, 1.0, [0, 0, 0.05], rot_y(np.pi / 2))
+    out = wrench.compensate_tool_weight(measured, 1.0, [0, 0, 0.05], rot_y(np.pi / 2))
     np.testing.assert_allclose(out, [0, 0, -5.0, 0, 0, 0], atol=1e-12)
     # Biased with the sensor z up, then turned horizontal: the bias removed (0,0,-9.81) already.
     biased_reading = measured - np.array([0, 0, -9.81, 0, 0, 0])
-    out = ft.compensate_tool_weight(
+    out = wrench.compensate_tool_weight(
         biased_reading, 1.0, [0, 0, 0.05], rot_y(np.pi / 2), R_WS_at_bias=np.eye(3)
     )
     np.testing.assert_allclose(out, [0, 0, -5.0, 0, 0, 0], atol=1e-12)
@@ -258,18 +210,18 @@ class CountingSource(ft.FtSource):
 def test_bias_refused_when_moving_or_in_contact() -> None:
     still = np.zeros(6)
     quiet = np.array([0.3, -0.2, 0.5, 0.01, 0.0, 0.02])
-    assert ft.bias_allowed(still, quiet) == (True, "")
-    assert ft.bias_allowed([0, 0.05, 0, 0, 0, 0], quiet) == (False, "moving")
-    assert ft.bias_allowed(still, quiet, tcp_speed=0.01) == (False, "moving")
-    assert ft.bias_allowed(still, quiet, in_contact=True) == (False, "in contact")
-    assert ft.bias_allowed(still, [0, 0, -8.0, 0, 0, 0])[0] is False
-    assert ft.bias_allowed(still, [np.nan] * 6) == (False, "non-finite state")
+    assert wrench.bias_allowed(still, quiet) == (True, "")
+    assert wrench.bias_allowed([0, 0.05, 0, 0, 0, 0], quiet) == (False, "moving")
+    assert wrench.bias_allowed(still, quiet, tcp_speed=0.01) == (False, "moving")
+    assert wrench.bias_allowed(still, quiet, in_contact=True) == (False, "in contact")
+    assert wrench.bias_allowed(still, [0, 0, -8.0, 0, 0, 0])[0] is False
+    assert wrench.bias_allowed(still, [np.nan] * 6) == (False, "non-finite state")
 
     source = CountingSource()
-    assert ft.request_bias(source, [0, 0.05, 0, 0, 0, 0], quiet) == (False, "moving")
-    assert ft.request_bias(source, still, quiet, in_contact=True) == (False, "in contact")
+    assert wrench.request_bias(source, [0, 0.05, 0, 0, 0, 0], quiet) == (False, "moving")
+    assert wrench.request_bias(source, still, quiet, in_contact=True) == (False, "in contact")
     assert source.biased == 0
-    assert ft.request_bias(source, still, quiet) == (True, "")
+    assert wrench.request_bias(source, still, quiet) == (True, "")
     assert source.biased == 1
 
 
@@ -374,10 +326,9 @@ def test_configs_are_tagged() -> None:
     kinds = {
         ft.OptoForceEthernetConfig().kind,
         ft.AtiNetFtConfig().kind,
-        ft.OptoForceUsbConfig().kind,
         ft.RtdeTcpForceConfig().kind,
     }
-    assert kinds == {"optoforce_ethernet", "ati_netft", "optoforce_usb", "rtde_tcp_force"}
+    assert kinds == {"optoforce_ethernet", "ati_netft", "rtde_tcp_force"}
     source = ft.make_ft_source(ft.RtdeTcpForceConfig(), get_force=lambda: [0.0] * 6)
     assert isinstance(source, ft.RtdeTcpForce) and source.latest().valid
 

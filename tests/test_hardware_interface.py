@@ -1334,10 +1334,6 @@ def test_per_tick_cost_on_fakes() -> None:
         ),
         ("{ft_source: !OptoForceEthernetConfig {speed: 0}}", "ft_source.speed"),
         ("{ft_source: !OptoForceEthernetConfig {filter: 9}}", "ft_source.filter"),
-        (
-            "{ft_source: !OptoForceUsbConfig {counts_per_unit: [1, 1, 1, 1, 1]}}",
-            "ft_source.counts_per_unit",
-        ),
         ("{tool: {mass: -1.0}}", "tool.mass"),
         ("{kinematics: {joint_offsets: [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]}}", "joint_offsets"),
         ("{safety: {max_force: 0.0}}", "safety.max_force"),
@@ -1378,9 +1374,10 @@ def test_a_yaml_syntax_error_in_the_config_is_one_line_too() -> None:
 
 
 def test_unsupported_sensor_kind_fails_at_build() -> None:
-    config = HardwareConfig(ft_source=ft.OptoForceUsbConfig())
-    with pytest.raises(HardwareConfigError, match="optoforce_usb"):
-        hi.MakeHardwareInterface(config, connector=lambda _c: (None, None))
+    with pytest.raises(HardwareConfigError, match="ft_source") as err:
+        load_hardware_config(data="{ft_source: !OptoForceUsbConfig {}}")
+    assert "\n" not in str(err.value)
+    config = HardwareConfig()
     config.ft_source = object()  # type: ignore[assignment]
     with pytest.raises(HardwareConfigError, match="ft_source.kind"):
         validate_hardware_config(config)

@@ -123,7 +123,7 @@ def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
         (
             "{hardware_interface: {ft_source: 3}}",
             "hardware_interface.ft_source: got 3, accepted one of !OptoForceEthernetConfig {...},"
-            " !AtiNetFtConfig {...}, !OptoForceUsbConfig {...}, !RtdeTcpForceConfig {...}",
+            " !AtiNetFtConfig {...}, !RtdeTcpForceConfig {...}",
         ),
         (
             "{hardware_interface: {ft_source: !AtiNetFtConfig 3}}",

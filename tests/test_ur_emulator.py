@@ -485,7 +485,7 @@ def test_ft_requests_mean_what_each_protocol_says() -> None:
         (["--scenario", "station/scenarios/press_estop.yaml", "--override",
           "{hardware_interface: {ft_source: {host: 192.168.1.5}}}"], "ft_source.host"),
         (["--scenario", "station/scenarios/press_estop.yaml", "--override",
-          "{hardware_interface: {ft_source: !OptoForceUsbConfig {}}}"], "optoforce_usb"),
+          "{hardware_interface: {ft_source: !OptoForceUsbConfig {}}}"], "unknown tag"),
     ],
 )  # fmt: skip
 def test_bad_arguments_exit_2_with_one_line(args: list[str], flag: str) -> None:

@@ -20,7 +20,6 @@ from station.hardware.ft_drivers import (
     AtiNetFtConfig,
     FtSourceConfig,
     OptoForceEthernetConfig,
-    OptoForceUsbConfig,
     RtdeTcpForceConfig,
     is_loopback,
 )
@@ -40,7 +39,6 @@ DEFAULT_FROZEN_CLOCK_S = 0.024
 FT_KINDS = {
     OptoForceEthernetConfig: "optoforce_ethernet",
     AtiNetFtConfig: "ati_netft",
-    OptoForceUsbConfig: "optoforce_usb",
     RtdeTcpForceConfig: "rtde_tcp_force",
 }
 #: Calibration offsets are corrections of a few mrad; anything large is a unit or sign mistake.
@@ -242,11 +240,6 @@ def validate_ft_source(config: object) -> None:
             raise _error("ft_source.speed", config.speed, "null or an int 1-1000 (1000/speed Hz)")
         if config.filter is not None and not _is_int(config.filter, 0, 6):
             raise _error("ft_source.filter", config.filter, "null or an int 0-6")
-    if isinstance(config, OptoForceUsbConfig):
-        scales = config.counts_per_unit
-        _check_vector("ft_source.counts_per_unit", scales, 6)
-        if any(v <= 0 for v in scales):
-            raise _error("ft_source.counts_per_unit", scales, "6 counts per unit > 0")
 
 
 def validate_hardware_config(config: HardwareConfig) -> None:

@@ -35,7 +35,7 @@ from station.hardware.rtde_status import (
     status_from_reading,
 )
 from station.hardware.tick_log import TickLog, tick_stats
-from station.hardware.wrench import WrenchCompensation
+from station.hardware.wrench import WrenchCompensation, request_bias
 from systems import safety_supervisor as ss
 
 #: A tick's command goes out this long (simulated time) after the tick, in an update of its own:
@@ -323,7 +323,7 @@ class UrRtdeDriver(LeafSystem):
         return stream_move(self.link, self._pacer, self._wrench_of, target, move or MoveConfig())
 
     def bias_ft(self, context: Context, in_contact: bool = False) -> tuple[bool, str]:
-        """Tare the sensor if the arm is stationary and out of contact (ft_drivers.bias_allowed);
+        """Tare the sensor if the arm is stationary and out of contact (wrench.bias_allowed);
         later compensation then removes only the change of the tool weight's wrench and the
         mean reading just after the tare (WrenchCompensation.average_tare)."""
         link = self.link
@@ -334,7 +334,7 @@ class UrRtdeDriver(LeafSystem):
         # idle keeper in the meantime would interleave two commands in ur_rtde's registers.
         with link.io_lock:
             reading, before, _status, wrench = self._observe(with_pose=True)
-            ok, why = ft.request_bias(link.ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
+            ok, why = request_bias(link.ft, reading.qd, wrench, in_contact)  # type: ignore[arg-type]
             link.touch()
         if ok:
             self._wrench_of.tared(reading.tcp_pose)

@@ -1,14 +1,16 @@
 """Force/torque sample sources for the hardware interface.
 
-Three wire protocols are parsed by pure functions over bytes (OptoForce/OnRobot Ethernet DAQ,
-ATI Net F/T RDT, OptoForce USB DAQ 22-byte frames); UDP clients wrap the two network ones, and
-`RtdeTcpForce` wraps the UR controller's own TCP force. All sources implement `FtSource`, which the
-hardware interface polls once per control tick. Every sample carries a host timestamp, the device
-sequence, the status word and a validity flag with a reason: stale, non-finite, overloaded or
-out-of-sequence samples are reported as invalid, never silently reused.
+Two wire protocols of the same 36-byte record layout are parsed by pure functions over bytes
+(OptoForce/OnRobot Ethernet DAQ, ATI Net F/T RDT), each wrapped by a UDP client, and
+`RtdeTcpForce` wraps the UR controller's own TCP force. (The OptoForce USB DAQ, a serial device,
+is not supported: use its Ethernet DAQ or the controller's TCP force.) All sources implement
+`FtSource`, which the hardware interface polls once per control tick. Every sample carries a
+host timestamp, the device sequence, the status word and a validity flag with a reason: stale,
+non-finite, overloaded or out-of-sequence samples are reported as invalid, never silently
+reused.
 
-Tool-weight compensation and the bias gate (bias only when stationary and out of contact) are
-pure functions at the end of the module.
+Tool-weight compensation and the bias gate (bias only when stationary and out of contact) are in
+wrench.py.
 """
 
 import abc
@@ -20,7 +22,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -92,21 +94,6 @@ class AtiNetFtConfig:
 
 
 @dataclass
-class OptoForceUsbConfig:
-    """OptoForce USB DAQ (serial, 1 Mbaud), 6-axis 22-byte frames; scales from the sensitivity
-    report, counts per N for the forces and counts per N·m for the torques."""
-
-    kind: str = "optoforce_usb"
-    device: str = "/dev/ttyACM0"
-    counts_per_unit: list[float] = field(
-        default_factory=lambda: [100.0, 100.0, 100.0, 1000.0, 1000.0, 1000.0]
-    )
-    overload_mask: int = OPTOFORCE_OVERLOAD_MASK
-    error_mask: int = OPTOFORCE_ERROR_MASK
-    stale_after_s: float = 0.02
-
-
-@dataclass
 class RtdeTcpForceConfig:
     """The UR controller's own TCP force (getActualTCPForce), in the base frame on a UR."""
 
@@ -114,7 +101,7 @@ class RtdeTcpForceConfig:
     stale_after_s: float = 0.05
 
 
-FtSourceConfig = OptoForceEthernetConfig | AtiNetFtConfig | OptoForceUsbConfig | RtdeTcpForceConfig
+FtSourceConfig = OptoForceEthernetConfig | AtiNetFtConfig | RtdeTcpForceConfig
 
 
 # --------------------------------------------------------------------------------------------
@@ -122,7 +109,6 @@ FtSourceConfig = OptoForceEthernetConfig | AtiNetFtConfig | OptoForceUsbConfig |
 # --------------------------------------------------------------------------------------------
 
 INT32_MIN = -(2**31)
-INT16_MIN = -(2**15)
 
 
 def sequence_verdict(previous: int | None, current: int, modulus: int) -> tuple[bool, str]:
@@ -245,6 +231,36 @@ def wrench_to_counts(
     return out
 
 
+def parse_rdt_record(
+    packet: bytes,
+    host_time: float,
+    previous_sequence: int | None,
+    counts_per_force: float,
+    counts_per_torque: float,
+    overload_mask: int,
+    error_mask: int,
+) -> FtSample:
+    """Parse one 36-byte record of either RDT-style sensor (the OptoForce DAQ's response and
+    ATI's RDT record share the layout `>III6i`: sequence, a second counter, status, six counts);
+    the first field is the sequence checked for order."""
+    if len(packet) != OPTO_ETH_RESPONSE.size:
+        return invalid_sample(host_time, f"wrong length {len(packet)} (expected 36)")
+    seq, _counter, status, *counts = OPTO_ETH_RESPONSE.unpack(packet)
+    per_unit = [counts_per_force] * 3 + [counts_per_torque] * 3
+    wrench, finite_why = counts_to_wrench(counts, per_unit, INT32_MIN)
+    return _finish(
+        host_time,
+        seq,
+        status,
+        wrench,
+        [
+            status_verdict(status, overload_mask, error_mask),
+            (not finite_why, finite_why),
+            sequence_verdict(previous_sequence, seq, 2**32),
+        ],
+    )
+
+
 def parse_optoforce_eth(
     packet: bytes,
     host_time: float,
@@ -253,22 +269,8 @@ def parse_optoforce_eth(
 ) -> FtSample:
     """Parse one 36-byte Ethernet DAQ response."""
     cfg = config or OptoForceEthernetConfig()
-    if len(packet) != OPTO_ETH_RESPONSE.size:
-        return invalid_sample(host_time, f"wrong length {len(packet)} (expected 36)")
-    seq, _counter, status, *counts = OPTO_ETH_RESPONSE.unpack(packet)
-    per_unit = [cfg.counts_per_force] * 3 + [cfg.counts_per_torque] * 3
-    wrench, finite_why = counts_to_wrench(counts, per_unit, INT32_MIN)
-    return _finish(
-        host_time,
-        seq,
-        status,
-        wrench,
-        [
-            status_verdict(status, cfg.overload_mask, cfg.error_mask),
-            (not finite_why, finite_why),
-            sequence_verdict(previous_sequence, seq, 2**32),
-        ],
-    )
+    return parse_rdt_record(packet, host_time, previous_sequence, cfg.counts_per_force,
+                            cfg.counts_per_torque, cfg.overload_mask, cfg.error_mask)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
@@ -306,89 +308,8 @@ def parse_ati_rdt(
 ) -> FtSample:
     """Parse one RDT record; the RDT sequence is the one checked for order."""
     cfg = config or AtiNetFtConfig()
-    if len(packet) != ATI_RDT_RESPONSE.size:
-        return invalid_sample(host_time, f"wrong length {len(packet)} (expected 36)")
-    rdt_seq, _ft_seq, status, *counts = ATI_RDT_RESPONSE.unpack(packet)
-    per_unit = [cfg.counts_per_force] * 3 + [cfg.counts_per_torque] * 3
-    wrench, finite_why = counts_to_wrench(counts, per_unit, INT32_MIN)
-    return _finish(
-        host_time,
-        rdt_seq,
-        status,
-        wrench,
-        [
-            status_verdict(status, 0, cfg.error_mask),
-            (not finite_why, finite_why),
-            sequence_verdict(previous_sequence, rdt_seq, 2**32),
-        ],
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# OptoForce USB DAQ, 6-axis 22-byte frames
-# --------------------------------------------------------------------------------------------
-
-OPTO_USB_HEADER = bytes([170, 7, 8, 16])
-OPTO_USB_FRAME_LEN = 22
-OPTO_USB_BODY = struct.Struct(">HH6h")
-
-
-def optoforce_usb_checksum(frame_without_checksum: bytes) -> int:
-    """Sum of all bytes before the checksum, modulo 2**16."""
-    return sum(frame_without_checksum) & 0xFFFF
-
-
-def encode_optoforce_usb_frame(count: int, status: int, counts: Sequence[int]) -> bytes:
-    """22-byte frame: header, count, status, six int16 counts, checksum."""
-    head = OPTO_USB_HEADER + OPTO_USB_BODY.pack(count & 0xFFFF, status & 0xFFFF, *counts)
-    return head + struct.pack(">H", optoforce_usb_checksum(head))
-
-
-def parse_optoforce_usb(
-    frame: bytes,
-    host_time: float,
-    previous_count: int | None = None,
-    config: OptoForceUsbConfig | None = None,
-) -> FtSample:
-    """Parse one 22-byte 6-axis frame."""
-    cfg = config or OptoForceUsbConfig()
-    if len(frame) != OPTO_USB_FRAME_LEN:
-        return invalid_sample(host_time, f"wrong length {len(frame)} (expected 22)")
-    if frame[:4] != OPTO_USB_HEADER:
-        return invalid_sample(host_time, f"bad header {list(frame[:4])}")
-    (checksum,) = struct.unpack(">H", frame[20:22])
-    if checksum != optoforce_usb_checksum(frame[:20]):
-        return invalid_sample(host_time, "bad checksum")
-    count, status, *counts = OPTO_USB_BODY.unpack(frame[4:20])
-    wrench, finite_why = counts_to_wrench(counts, cfg.counts_per_unit, INT16_MIN)
-    return _finish(
-        host_time,
-        count,
-        status,
-        wrench,
-        [
-            status_verdict(status, cfg.overload_mask, cfg.error_mask),
-            (not finite_why, finite_why),
-            sequence_verdict(previous_count, count, 2**16),
-        ],
-    )
-
-
-def split_optoforce_usb_stream(buffer: bytes) -> tuple[list[bytes], bytes]:
-    """Cut a serial byte stream into candidate frames at headers; returns (frames, remainder).
-
-    Bytes before a header are dropped (resynchronisation after a partial frame); the remainder
-    is the unfinished tail to prepend to the next read.
-    """
-    frames = []
-    start = buffer.find(OPTO_USB_HEADER)
-    while start >= 0 and start + OPTO_USB_FRAME_LEN <= len(buffer):
-        frames.append(buffer[start : start + OPTO_USB_FRAME_LEN])
-        start = buffer.find(OPTO_USB_HEADER, start + OPTO_USB_FRAME_LEN)
-    if start < 0:
-        # Keep a possible partial header at the end.
-        return frames, buffer[-(len(OPTO_USB_HEADER) - 1) :] if buffer else b""
-    return frames, buffer[start:]
+    return parse_rdt_record(packet, host_time, previous_sequence, cfg.counts_per_force,
+                            cfg.counts_per_torque, 0, cfg.error_mask)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
@@ -596,52 +517,6 @@ class AtiNetFtClient(_UdpRdtClient):
         return parse_ati_rdt(packet, host_time, previous, self.config)
 
 
-class OptoForceUsbSource(FtSource):
-    """OptoForce USB DAQ over any byte reader (e.g. a pyserial port's non-blocking `read`).
-
-    The serial library is not a dependency: pass `read(max_bytes) -> bytes` returning what is
-    available now, and optionally `write(bytes)` plus the zeroing command for `bias()`.
-    """
-
-    def __init__(
-        self,
-        read: Callable[[int], bytes],
-        config: OptoForceUsbConfig | None = None,
-        write: Callable[[bytes], object] | None = None,
-        zero_command: bytes | None = None,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.config = config or OptoForceUsbConfig()
-        self.stale_after_s = self.config.stale_after_s
-        self._read = read
-        self._write = write
-        self._zero_command = zero_command
-        self._clock = clock
-        self._buffer = b""
-        self._last: FtSample | None = None
-        self._last_count: int | None = None
-
-    def latest(self) -> FtSample:
-        chunk = self._read(4096)
-        if chunk:
-            frames, self._buffer = split_optoforce_usb_stream(self._buffer + chunk)
-            for frame in frames:
-                sample = parse_optoforce_usb(frame, self._clock(), self._last_count, self.config)
-                if sample.sequence >= 0 and (sample.valid or "sequence" not in sample.reason):
-                    self._last_count = sample.sequence
-                self._last = sample
-        return _mark_stale(self._last, self._clock(), self.stale_after_s)
-
-    def bias(self) -> bool:
-        if self._write is None or self._zero_command is None:
-            return False
-        self._write(self._zero_command)
-        return True
-
-    def _last_sample(self) -> FtSample | None:
-        return self._last
-
-
 class RtdeTcpForce(FtSource):
     """The controller's TCP force through callables (e.g. `RTDEReceiveInterface` methods).
 
@@ -698,111 +573,12 @@ class RtdeTcpForce(FtSource):
 
 
 def make_ft_source(config: FtSourceConfig, **hooks: object) -> FtSource:
-    """Build the source a configuration names. `hooks` carries what a config cannot: `read`
-    (and `write`, `zero_command`) for USB, `get_force` (and `get_timestamp`, `zero`) for RTDE."""
+    """Build the source a configuration names. `hooks` carries what a config cannot: `get_force`
+    (and `get_timestamp`, `zero`) for the controller's TCP force."""
     if isinstance(config, OptoForceEthernetConfig):
         return OptoForceEthernetClient(config)
     if isinstance(config, AtiNetFtConfig):
         return AtiNetFtClient(config)
-    if isinstance(config, OptoForceUsbConfig):
-        return OptoForceUsbSource(config=config, **hooks)  # type: ignore[arg-type]
     if isinstance(config, RtdeTcpForceConfig):
         return RtdeTcpForce(config=config, **hooks)  # type: ignore[arg-type]
     raise TypeError(f"unknown F/T source config {type(config).__name__}")
-
-
-# --------------------------------------------------------------------------------------------
-# Tool weight compensation and the bias gate
-# --------------------------------------------------------------------------------------------
-
-STANDARD_GRAVITY_W = (0.0, 0.0, -9.81)
-
-
-def tool_gravity_wrench(
-    mass: float,
-    com_S: Sequence[float],
-    R_WS: np.ndarray,
-    gravity_W: Sequence[float] = STANDARD_GRAVITY_W,
-) -> np.ndarray:
-    """Wrench the tool's weight puts on the sensor, in the sensor frame, about its origin.
-
-    The sensor carries the tool, so in static equilibrium it reads the tool's weight
-    F = R_SW m g, applied at the tool's centre of mass: torque c × F.
-    """
-    force_S = np.asarray(R_WS, dtype=float).T @ (mass * np.asarray(gravity_W, dtype=float))
-    torque_S = np.cross(np.asarray(com_S, dtype=float), force_S)
-    return np.concatenate([force_S, torque_S])
-
-
-def compensate_tool_weight(
-    wrench_S: Sequence[float],
-    mass: float,
-    com_S: Sequence[float],
-    R_WS: np.ndarray,
-    R_WS_at_bias: np.ndarray | None = None,
-    gravity_W: Sequence[float] = STANDARD_GRAVITY_W,
-) -> np.ndarray:
-    """Environment wrench on the tool (sensor frame, about the sensor origin).
-
-    The reading is the environment's wrench plus the tool's weight; if the sensor was biased
-    at orientation `R_WS_at_bias`, the weight at that orientation was already subtracted, so only
-    the change of the weight's wrench since then is removed.
-    """
-    gravity_now = tool_gravity_wrench(mass, com_S, R_WS, gravity_W)
-    if R_WS_at_bias is not None:
-        gravity_now = gravity_now - tool_gravity_wrench(mass, com_S, R_WS_at_bias, gravity_W)
-    return np.asarray(wrench_S, dtype=float) - gravity_now
-
-
-@dataclass
-class BiasGateConfig:
-    """Thresholds for 'stationary and out of contact' before a bias is allowed."""
-
-    max_joint_speed: float = 0.01  # rad/s, every joint
-    max_tcp_speed: float = 0.002  # m/s
-    # On the tool-weight-compensated wrench: beyond these, something touches the tool.
-    max_force: float = 2.0  # N
-    max_torque: float = 0.2  # N·m
-
-
-def bias_allowed(
-    qd: Sequence[float],
-    compensated_wrench: Sequence[float],
-    in_contact: bool = False,
-    tcp_speed: float = 0.0,
-    config: BiasGateConfig | None = None,
-) -> tuple[bool, str]:
-    """May the sensor be biased now? Only when stationary and out of contact.
-
-    Biasing in contact would hide the contact force for the rest of the run, and biasing while
-    moving would fold inertial loads into the offset.
-    """
-    cfg = config or BiasGateConfig()
-    qd_arr = np.asarray(qd, dtype=float)
-    wrench = np.asarray(compensated_wrench, dtype=float)
-    if not (np.all(np.isfinite(qd_arr)) and np.all(np.isfinite(wrench))):
-        return False, "non-finite state"
-    if in_contact:
-        return False, "in contact"
-    if np.max(np.abs(qd_arr), initial=0.0) > cfg.max_joint_speed or tcp_speed > cfg.max_tcp_speed:
-        return False, "moving"
-    if np.linalg.norm(wrench[:3]) > cfg.max_force or np.linalg.norm(wrench[3:]) > cfg.max_torque:
-        return False, "load on the tool (contact?)"
-    return True, ""
-
-
-def request_bias(
-    source: FtSource,
-    qd: Sequence[float],
-    compensated_wrench: Sequence[float],
-    in_contact: bool = False,
-    tcp_speed: float = 0.0,
-    config: BiasGateConfig | None = None,
-) -> tuple[bool, str]:
-    """Bias `source` only if `bias_allowed`; returns (biased, reason when refused)."""
-    ok, why = bias_allowed(qd, compensated_wrench, in_contact, tcp_speed, config)
-    if not ok:
-        return False, why
-    if not source.bias():
-        return False, "bias command failed"
-    return True, ""

@@ -185,8 +185,6 @@ def MakeHardwareInterface(  # noqa: N802 - Drake's naming of builders
     Simulator.Initialize()). With `meshcat` the measured arm is shown there. `connector` and
     `ft_factory` replace ur_rtde and the sensor (tests)."""
     validate_hardware_config(config)
-    if isinstance(config.ft_source, ft.OptoForceUsbConfig):
-        make_ft_for(config, None, None)  # raises the one-line 'not supported' error
     if connector is connect_ur_rtde:
         probe_reachable(config.robot_ip, (RTDE_PORT, DASHBOARD_PORT), config.connect_timeout_s)
     return HardwareInterface(config, connector, ft_factory, meshcat)

@@ -13,7 +13,7 @@ import numpy as np
 
 from station.hardware import ft_drivers as ft
 from station.hardware.bounded_call import BoundedCall
-from station.hardware.config import HardwareConfig, HardwareConfigError, rtde_flag_bits
+from station.hardware.config import HardwareConfig, rtde_flag_bits
 
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
@@ -150,11 +150,5 @@ def make_ft_for(config: HardwareConfig, control: object, receive: object) -> ft.
             get_force=receive.getActualTCPForce,  # type: ignore[attr-defined]
             get_timestamp=receive.getTimestamp,  # type: ignore[attr-defined]
             zero=control.zeroFtSensor,  # type: ignore[attr-defined]
-        )
-    if isinstance(source_config, ft.OptoForceUsbConfig):
-        raise HardwareConfigError(
-            "hardware.ft_source.kind = 'optoforce_usb' is not supported by the hardware "
-            "interface yet (it needs a serial reader); accepted: optoforce_ethernet, ati_netft, "
-            "rtde_tcp_force"
         )
     return ft.make_ft_source(source_config)

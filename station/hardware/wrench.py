@@ -1,13 +1,14 @@
 """From a raw F/T sample to the environment's wrench on the tool, in the sensor frame.
 
 The sample may be in the robot base's axes (the UR's actual_TCP_force) or the sensor's; a tool
-weight is compensated for the wrist's turn since the tare; after a tare the mean of fresh
-readings is subtracted too (`average_tare`). Gravity is -z of the robot base (an upright base).
+weight is compensated for the wrist's turn since the tare; a tare is allowed only while the arm
+stands still out of contact (`bias_allowed`), and after it the mean of fresh readings is
+subtracted too (`average_tare`). Gravity is -z of the robot base (an upright base).
 """
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,99 @@ from station.hardware.config import HardwareConfig
 TARE_SETTLE_S = 0.02
 TARE_SAMPLES = 32
 TARE_TIMEOUT_S = 1.0
+
+
+STANDARD_GRAVITY_W = (0.0, 0.0, -9.81)
+
+
+def tool_gravity_wrench(
+    mass: float,
+    com_S: Sequence[float],
+    R_WS: np.ndarray,
+    gravity_W: Sequence[float] = STANDARD_GRAVITY_W,
+) -> np.ndarray:
+    """Wrench the tool's weight puts on the sensor, in the sensor frame, about its origin.
+
+    The sensor carries the tool, so in static equilibrium it reads the tool's weight
+    F = R_SW m g, applied at the tool's centre of mass: torque c × F.
+    """
+    force_S = np.asarray(R_WS, dtype=float).T @ (mass * np.asarray(gravity_W, dtype=float))
+    torque_S = np.cross(np.asarray(com_S, dtype=float), force_S)
+    return np.concatenate([force_S, torque_S])
+
+
+def compensate_tool_weight(
+    wrench_S: Sequence[float],
+    mass: float,
+    com_S: Sequence[float],
+    R_WS: np.ndarray,
+    R_WS_at_bias: np.ndarray | None = None,
+    gravity_W: Sequence[float] = STANDARD_GRAVITY_W,
+) -> np.ndarray:
+    """Environment wrench on the tool (sensor frame, about the sensor origin).
+
+    The reading is the environment's wrench plus the tool's weight; if the sensor was biased
+    at orientation `R_WS_at_bias`, the weight at that orientation was already subtracted, so only
+    the change of the weight's wrench since then is removed.
+    """
+    gravity_now = tool_gravity_wrench(mass, com_S, R_WS, gravity_W)
+    if R_WS_at_bias is not None:
+        gravity_now = gravity_now - tool_gravity_wrench(mass, com_S, R_WS_at_bias, gravity_W)
+    return np.asarray(wrench_S, dtype=float) - gravity_now
+
+
+@dataclass
+class BiasGateConfig:
+    """Thresholds for 'stationary and out of contact' before a bias is allowed."""
+
+    max_joint_speed: float = 0.01  # rad/s, every joint
+    max_tcp_speed: float = 0.002  # m/s
+    # On the tool-weight-compensated wrench: beyond these, something touches the tool.
+    max_force: float = 2.0  # N
+    max_torque: float = 0.2  # N·m
+
+
+def bias_allowed(
+    qd: Sequence[float],
+    compensated_wrench: Sequence[float],
+    in_contact: bool = False,
+    tcp_speed: float = 0.0,
+    config: BiasGateConfig | None = None,
+) -> tuple[bool, str]:
+    """May the sensor be biased now? Only when stationary and out of contact.
+
+    Biasing in contact would hide the contact force for the rest of the run, and biasing while
+    moving would fold inertial loads into the offset.
+    """
+    cfg = config or BiasGateConfig()
+    qd_arr = np.asarray(qd, dtype=float)
+    wrench = np.asarray(compensated_wrench, dtype=float)
+    if not (np.all(np.isfinite(qd_arr)) and np.all(np.isfinite(wrench))):
+        return False, "non-finite state"
+    if in_contact:
+        return False, "in contact"
+    if np.max(np.abs(qd_arr), initial=0.0) > cfg.max_joint_speed or tcp_speed > cfg.max_tcp_speed:
+        return False, "moving"
+    if np.linalg.norm(wrench[:3]) > cfg.max_force or np.linalg.norm(wrench[3:]) > cfg.max_torque:
+        return False, "load on the tool (contact?)"
+    return True, ""
+
+
+def request_bias(
+    source: ft.FtSource,
+    qd: Sequence[float],
+    compensated_wrench: Sequence[float],
+    in_contact: bool = False,
+    tcp_speed: float = 0.0,
+    config: BiasGateConfig | None = None,
+) -> tuple[bool, str]:
+    """Bias `source` only if `bias_allowed`; returns (biased, reason when refused)."""
+    ok, why = bias_allowed(qd, compensated_wrench, in_contact, tcp_speed, config)
+    if not ok:
+        return False, why
+    if not source.bias():
+        return False, "bias command failed"
+    return True, ""
 
 
 def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
@@ -76,7 +170,7 @@ def environment_wrench(
         wrench = np.concatenate([R_BS.T @ wrench[:3], R_BS.T @ wrench[3:]])
     if tool.mass == 0.0:
         return wrench
-    return ft.compensate_tool_weight(wrench, tool.mass, tool.com, R_BS, R_BS_at_bias)
+    return compensate_tool_weight(wrench, tool.mass, tool.com, R_BS, R_BS_at_bias)
 
 
 class WrenchCompensation:

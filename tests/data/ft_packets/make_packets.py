@@ -22,20 +22,10 @@ def ati(rdt_seq: int, ft_seq: int, status: int, counts: tuple[int, ...]) -> byte
     return struct.pack("!IIIiiiiii", rdt_seq, ft_seq, status, *counts)
 
 
-def usb(count: int, status: int, counts: tuple[int, ...], fix_checksum: bool = True) -> bytes:
-    body = bytes([170, 7, 8, 16]) + struct.pack(">HH6h", count, status, *counts)
-    checksum = sum(body) & 0xFFFF
-    if not fix_checksum:
-        checksum = (checksum + 1) & 0xFFFF
-    return body + struct.pack(">H", checksum)
-
-
 # Fx 1.2345 N, Fy -2 N, Fz 10 N, Tx 0.05 N·m, Ty -0.0025 N·m, Tz 0 (÷10000, ÷100000).
 OPTO_COUNTS = (12345, -20000, 100000, 5000, -250, 0)
 # Fx 1.5 N, Fy -0.25 N, Fz 20 N, Tx 0.1, Ty -0.2, Tz 0.003 at 1e6 counts per unit.
 ATI_COUNTS = (1500000, -250000, 20000000, 100000, -200000, 3000)
-# 100 counts/N, 1000 counts/N·m: Fx 1.0, Fy -0.5, Fz 12.34 N, Tx 0.1, Ty -0.25, Tz 0.002.
-USB_COUNTS = (100, -50, 1234, 100, -250, 2)
 
 PACKETS = {
     "opto_eth_good.bin": opto_eth(1001, 0, OPTO_COUNTS),
@@ -48,17 +38,6 @@ PACKETS = {
     "ati_good.bin": ati(7, 70, 0, ATI_COUNTS),
     "ati_status_error.bin": ati(8, 71, 0x80020000, ATI_COUNTS),
     "ati_long.bin": ati(9, 72, 0, ATI_COUNTS) + b"\x00\x00\x00\x00",
-    "usb_good.bin": usb(513, 0, USB_COUNTS),
-    "usb_bad_checksum.bin": usb(514, 0, USB_COUNTS, fix_checksum=False),
-    "usb_overload.bin": usb(515, 0x0100, USB_COUNTS),  # Fy overload bit
-    "usb_bad_header.bin": bytes([170, 7, 8, 10]) + usb(516, 0, USB_COUNTS)[4:],
-    "usb_short.bin": usb(517, 0, USB_COUNTS)[:21],
-    "usb_railed.bin": usb(518, 0, (100, -50, -(2**15), 100, -250, 2)),
-    # Noise, two frames, then half a frame: a serial read that started mid-frame.
-    "usb_stream.bin": b"\x01\x02\xaa"
-    + usb(600, 0, USB_COUNTS)
-    + usb(601, 0, USB_COUNTS)
-    + usb(602, 0, USB_COUNTS)[:11],
 }
 
 if __name__ == "__main__":
