@@ -66,11 +66,8 @@ from station.hardware.ur_emulator import (
     parse_fault,
 )
 from station.hardware.ur_emulator.controller import VERSIONS
-from station.hardware.ur_emulator.servers import (
-    FAULT_CLOCKS,
-    FT_PROTOCOLS,
-    send_reset_switches,
-)
+from station.hardware.ur_emulator.ft_sensor import FT_PROTOCOLS
+from station.hardware.ur_emulator.servers import FAULT_CLOCKS, send_reset_switches
 from station.tasks import task_names
 
 if TYPE_CHECKING:

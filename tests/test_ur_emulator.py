@@ -444,7 +444,7 @@ def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
 
 
 def test_ft_requests_mean_what_each_protocol_says() -> None:
-    from station.hardware.ur_emulator.servers import ft_request_action
+    from station.hardware.ur_emulator.ft_sensor import ft_request_action
 
     def ati(command: int, count: int = 0) -> tuple[str, int] | None:
         return ft_request_action("ati_netft", ft.ati_rdt_request(command, count))
@@ -639,9 +639,9 @@ def test_on_the_stream_clock_a_fault_counts_only_the_seconds_of_a_servoj_stream(
 
 
 def test_ft_stream_sends_on_its_period_counts_down_and_skips_ahead_when_far_behind() -> None:
-    from station.hardware.ur_emulator.servers import _FtStream
+    from station.hardware.ur_emulator.ft_sensor import FtStream
 
-    stream = _FtStream(EmulatorConfig(ft_speed=2))
+    stream = FtStream(speed=2)
     assert stream.take_due(0.0) is None  # nobody asked
     stream.request("start", 3, ("127.0.0.1", 5000), now=1.0)
     sent = [t for t in 1.0 + 1e-9 + 0.001 * np.arange(20) if stream.take_due(float(t))]
