@@ -45,6 +45,8 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
+from systems.ur5_kinematics import UR5_DH_A, UR5_DH_ALPHA, UR5_DH_D, dh_point, dh_rows
+
 # --------------------------------------------------------------------------------------------
 # station.status layout and the supervisor's fault codes
 # --------------------------------------------------------------------------------------------
@@ -94,11 +96,6 @@ _VALUE_FORMATS = {
 }
 
 STALE_FLAGS = (FT_STALE, TIMESTAMP_FROZEN)
-
-# Nominal UR5 (CB3) standard DH table, PHYSICAL_DATA.md; per-unit calibration is not modelled here.
-UR5_DH_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
-UR5_DH_A = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
-UR5_DH_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
 
 
 def status_vector(*flags: int, size: int = STATUS_SIZE) -> np.ndarray:
@@ -193,85 +190,6 @@ def validate_safety_config(config: SafetyConfig, prefix: str = "") -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def dh_rows(
-    d: Sequence[float], a: Sequence[float], alpha: Sequence[float]
-) -> tuple[tuple[float, float, float, float], ...]:
-    """(d, a, cos alpha, sin alpha) per joint: the constant part of the DH chain."""
-    return tuple(
-        (float(di), float(ai), math.cos(al), math.sin(al))
-        for di, ai, al in zip(d, a, alpha, strict=True)
-    )
-
-
-def _dh_point(
-    q: Sequence[float],
-    rows: tuple[tuple[float, float, float, float], ...],
-    tx: float,
-    ty: float,
-    tz: float,
-) -> tuple[float, float, float]:
-    """dh_tool_position on a `dh_rows` table, as three floats.
-
-    The first joint starts from the identity and, with no tool offset, the last joint's
-    rotation is never used: both are skipped. That only drops products with an exact 1 or 0
-    (the same values, up to the sign of a zero)."""
-    cos, sin = math.cos, math.sin
-    (d0, a0, ca, sa), *rest = rows
-    ct, st = cos(q[0]), sin(q[0])
-    # After joint 0 (from the identity): p = [a ct, a st, d], R = the joint's own rotation.
-    px, py, pz = a0 * ct, a0 * st, d0
-    r00, r01, r02 = ct, -st * ca, st * sa
-    r10, r11, r12 = st, ct * ca, -ct * sa
-    r20, r21, r22 = 0.0, sa, ca
-    no_tool = tx == 0.0 and ty == 0.0 and tz == 0.0
-    last = len(rest) - 1
-    for i, (theta, (di, ai, ca, sa)) in enumerate(zip(q[1:], rest, strict=True)):
-        ct, st = cos(theta), sin(theta)
-        # p += R [a ct, a st, d]
-        lx, ly, lz = ai * ct, ai * st, di
-        px += r00 * lx + r01 * ly + r02 * lz
-        py += r10 * lx + r11 * ly + r12 * lz
-        pz += r20 * lx + r21 * ly + r22 * lz
-        if i == last and no_tool:
-            return px, py, pz
-        # R = R [[ct, -st ca, st sa], [st, ct ca, -ct sa], [0, sa, ca]]
-        r00, r01, r02 = (
-            r00 * ct + r01 * st,
-            -r00 * st * ca + r01 * ct * ca + r02 * sa,
-            r00 * st * sa - r01 * ct * sa + r02 * ca,
-        )
-        r10, r11, r12 = (
-            r10 * ct + r11 * st,
-            -r10 * st * ca + r11 * ct * ca + r12 * sa,
-            r10 * st * sa - r11 * ct * sa + r12 * ca,
-        )
-        r20, r21, r22 = (
-            r20 * ct + r21 * st,
-            -r20 * st * ca + r21 * ct * ca + r22 * sa,
-            r20 * st * sa - r21 * ct * sa + r22 * ca,
-        )
-    return (
-        px + r00 * tx + r01 * ty + r02 * tz,
-        py + r10 * tx + r11 * ty + r12 * tz,
-        pz + r20 * tx + r21 * ty + r22 * tz,
-    )
-
-
-def dh_tool_position(
-    q: Sequence[float],
-    d: Sequence[float],
-    a: Sequence[float],
-    alpha: Sequence[float],
-    tool_offset: Sequence[float] = (0.0, 0.0, 0.0),
-) -> np.ndarray:
-    """Position of `tool_offset` (flange frame) in the base frame, standard DH chain.
-
-    Scalar arithmetic on purpose: it runs twice per control tick and numpy's per-call overhead
-    on 3x3 products would dominate (about 5x slower)."""
-    tx, ty, tz = (float(v) for v in tool_offset)
-    return np.array(_dh_point([float(v) for v in q], dh_rows(d, a, alpha), tx, ty, tz))
-
-
 def box_violation(point: np.ndarray, center: np.ndarray, half_extents: np.ndarray) -> float:
     """How far (m, largest axis) `point` lies outside the box; 0 inside, NaN for a NaN point."""
     excess = np.abs(np.asarray(point) - center) - half_extents
@@ -339,7 +257,7 @@ class _Checks:
         self.tool = tuple(float(v) for v in config.tool_offset)
 
     def tool_position(self, q: Sequence[float]) -> tuple[float, float, float]:
-        return _dh_point(q, self.rows, *self.tool)
+        return dh_point(q, self.rows, *self.tool)
 
     def run(
         self,

@@ -36,7 +36,6 @@ from station.hardware import ft_drivers as ft
 from station.hardware import interface as hi
 from station.hardware import rtde_link as rl
 from station.hardware import rtde_status as rs
-from station.hardware import wrench as wrench_module
 from station.hardware.config import (
     HardwareConfig,
     HardwareConfigError,
@@ -46,6 +45,7 @@ from station.hardware.config import (
     validate_hardware_config,
 )
 from systems import safety_supervisor as ss
+from systems import ur5_kinematics
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -1415,7 +1415,7 @@ def test_pure_status_and_rate_helpers() -> None:
     assert rs.controller_period([0.0, 0.004, 0.008, 0.010, 0.014, 0.018]) == pytest.approx(0.002)
     assert np.isnan(rs.controller_period([1.0, 1.0]))
     np.testing.assert_allclose(
-        wrench_module.rotation_from_rotvec(np.array([np.pi, 0, 0])),
+        ur5_kinematics.axis_angle_to_rotation(np.array([np.pi, 0, 0])),
         np.diag([1.0, -1.0, -1.0]),
         atol=1e-12,
     )

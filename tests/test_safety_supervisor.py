@@ -9,8 +9,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 
-from station.hardware.ur_emulator.arm import UR5_HOME_Q, ur5_forward_kinematics
+from station.hardware.ur_emulator.arm import UR5_HOME_Q
 from systems import safety_supervisor as ss
+from systems.ur5_kinematics import dh_tool_position, ur5_forward_kinematics
 
 DT = 0.008
 HOME = np.array(UR5_HOME_Q)
@@ -337,15 +338,15 @@ def test_dh_tool_position_matches_the_emulator_kinematics() -> None:
     cfg = ss.SafetyConfig()
     for q in [np.zeros(6), HOME, *rng.uniform(-3, 3, (50, 6))]:
         expected = ur5_forward_kinematics(q)[:3, 3]
-        got = ss.dh_tool_position(q, cfg.dh_d, cfg.dh_a, cfg.dh_alpha)
+        got = dh_tool_position(q, cfg.dh_d, cfg.dh_a, cfg.dh_alpha)
         np.testing.assert_allclose(got, expected, atol=1e-12)
     # PHYSICAL_DATA.md oracle: at q = 0 the wrist_3 origin is at (a2 + a3, -(d4 + d6), d1 - d5).
     np.testing.assert_allclose(
-        ss.dh_tool_position(np.zeros(6), cfg.dh_d, cfg.dh_a, cfg.dh_alpha),
+        dh_tool_position(np.zeros(6), cfg.dh_d, cfg.dh_a, cfg.dh_alpha),
         [-0.81725, -0.19145, -0.00549],
         atol=1e-5,
     )
-    tool = ss.dh_tool_position(np.zeros(6), cfg.dh_d, cfg.dh_a, cfg.dh_alpha, [0, 0, 0.1])
+    tool = dh_tool_position(np.zeros(6), cfg.dh_d, cfg.dh_a, cfg.dh_alpha, [0, 0, 0.1])
     np.testing.assert_allclose(tool, ur5_forward_kinematics(np.zeros(6), 0.1)[:3, 3], atol=1e-12)
 
 

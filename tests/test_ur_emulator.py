@@ -35,11 +35,11 @@ from station.hardware.ur_emulator import (
     KinematicArm,
     UrEmulator,
     parse_fault,
-    ur5_forward_kinematics,
 )
 from station.hardware.ur_emulator import arm as arm_module
 from station.hardware.ur_emulator import controller as ctl
 from station.hardware.ur_emulator import rtde_protocol as rp
+from systems.ur5_kinematics import axis_angle_to_rotation, ur5_forward_kinematics
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -684,9 +684,7 @@ def test_wrench_to_tcp_frame() -> None:
     for q in [arm_module.UR5_HOME_Q, *rng.uniform(-3.0, 3.0, (200, 6))]:
         transform = ur5_forward_kinematics(q)
         pose = arm_module.pose_from_transform(transform)
-        np.testing.assert_allclose(
-            arm_module.axis_angle_to_rotation(pose[3:]), transform[:3, :3], atol=1e-9
-        )
+        np.testing.assert_allclose(axis_angle_to_rotation(pose[3:]), transform[:3, :3], atol=1e-9)
 
 
 def test_fault_effects_on_the_tcp_wrench() -> None:

@@ -6,7 +6,6 @@ stands still out of contact (`bias_allowed`), and after it the mean of fresh rea
 subtracted too (`average_tare`). Gravity is -z of the robot base (an upright base).
 """
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from pydrake.math import RollPitchYaw
 
 from station.hardware import ft_drivers as ft
 from station.hardware.config import HardwareConfig
+from systems.ur5_kinematics import axis_angle_to_rotation
 
 #: After a tare the driver averages TARE_SAMPLES fresh readings (those from TARE_SETTLE_S after
 #: the request on: the device's bias takes effect over its link; at most TARE_TIMEOUT_S) and
@@ -121,24 +121,6 @@ def request_bias(
     return True, ""
 
 
-def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
-    """UR axis-angle [rx, ry, rz] → rotation matrix (Rodrigues' formula)."""
-    rx, ry, rz = (float(v) for v in rotvec)
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-12:
-        return np.eye(3)
-    x, y, z = rx / angle, ry / angle, rz / angle
-    c, s = math.cos(angle), math.sin(angle)
-    t = 1.0 - c
-    return np.array(
-        [
-            [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
-            [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
-            [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
-        ]
-    )
-
-
 @dataclass
 class ToolLoad:
     """The tool's weight parameters: mass (kg), centre of mass in the sensor frame (m)."""
@@ -194,7 +176,7 @@ class WrenchCompensation:
     def compensated(self, sample: ft.FtSample, tcp_pose: np.ndarray | None) -> np.ndarray:
         """`environment_wrench` of a sample, less the tare's residual; the TCP pose ([x, y, z,
         rx, ry, rz]) is needed only when `needs_pose`."""
-        R_BT = rotation_from_rotvec(np.asarray(tcp_pose)[3:]) if self.needs_pose else None
+        R_BT = axis_angle_to_rotation(np.asarray(tcp_pose)[3:]) if self.needs_pose else None
         wrench = environment_wrench(
             sample,
             self._base_axes,
@@ -207,7 +189,7 @@ class WrenchCompensation:
 
     def tared(self, tcp_pose: np.ndarray) -> None:
         """The device has been tared with the tool at `tcp_pose`: its residual is unknown."""
-        self._R_BS_at_bias = rotation_from_rotvec(tcp_pose[3:]) @ self._R_TS
+        self._R_BS_at_bias = axis_angle_to_rotation(tcp_pose[3:]) @ self._R_TS
         self._residual = np.zeros(6)
 
     def average_tare(

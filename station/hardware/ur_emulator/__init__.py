@@ -11,7 +11,6 @@ from station.hardware.ur_emulator.arm import (
     EmulatedArm,
     KinematicArm,
     KinematicArmConfig,
-    ur5_forward_kinematics,
 )
 from station.hardware.ur_emulator.controller import ControllerConfig, ControllerCore
 from station.hardware.ur_emulator.faults import FAULT_KINDS, FaultSpec, parse_fault
@@ -28,5 +27,4 @@ __all__ = [
     "KinematicArmConfig",
     "UrEmulator",
     "parse_fault",
-    "ur5_forward_kinematics",
 ]

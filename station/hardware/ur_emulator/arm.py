@@ -16,6 +16,12 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from systems.ur5_kinematics import (
+    axis_angle_to_rotation,
+    pose_from_transform,
+    ur5_forward_kinematics,
+)
+
 
 @runtime_checkable
 class EmulatedArm(Protocol):
@@ -49,72 +55,8 @@ class EmulatedArm(Protocol):
     def tcp_force(self) -> np.ndarray: ...
 
 
-# UR5 (CB3) DH parameters, metres and radians (Universal Robots' published values).
-UR5_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
-UR5_A = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
-UR5_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
-
 # A comfortable home pose (elbow up, tool pointing down).
 UR5_HOME_Q = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
-
-
-def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
-    """Standard DH link transform."""
-    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-    return np.array(
-        [
-            [ct, -st * ca, st * sa, a * ct],
-            [st, ct * ca, -ct * sa, a * st],
-            [0.0, sa, ca, d],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
-
-
-def ur5_forward_kinematics(q: Sequence[float], tcp_offset_z: float = 0.0) -> np.ndarray:
-    """Homogeneous transform base → TCP (tool flange plus `tcp_offset_z` along its z)."""
-    transform = np.eye(4)
-    for theta, d, a, alpha in zip(q, UR5_D, UR5_A, UR5_ALPHA, strict=True):
-        transform = transform @ dh_transform(theta, d, a, alpha)
-    tool = np.eye(4)
-    tool[2, 3] = tcp_offset_z
-    return transform @ tool
-
-
-def rotation_to_axis_angle(rotation: np.ndarray) -> np.ndarray:
-    """Rotation matrix → rotation vector (UR's rx, ry, rz), angle in [0, pi]."""
-    cos_angle = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos_angle))
-    skew = np.array(
-        [
-            rotation[2, 1] - rotation[1, 2],
-            rotation[0, 2] - rotation[2, 0],
-            rotation[1, 0] - rotation[0, 1],
-        ]
-    )  # = 2 sin(angle) k
-    if angle < 1e-9:
-        return np.zeros(3)
-    if angle < 2.5:
-        return skew / (2.0 * np.sin(angle)) * angle
-    # Near pi the skew part vanishes: k k^T = (R + R^T - 2 cos I) / (2 (1 - cos)); take the
-    # best-conditioned column and the sign that agrees with what is left of the skew part.
-    outer = (rotation + rotation.T - 2.0 * cos_angle * np.eye(3)) / (2.0 * (1.0 - cos_angle))
-    column = int(np.argmax(np.diag(outer)))
-    axis = outer[:, column] / np.sqrt(outer[column, column])
-    if axis @ skew < 0.0:
-        axis = -axis
-    return axis / np.linalg.norm(axis) * angle
-
-
-def axis_angle_to_rotation(rotation_vector: Sequence[float]) -> np.ndarray:
-    """Rotation vector (UR's rx, ry, rz) → rotation matrix (Rodrigues)."""
-    vector = np.asarray(rotation_vector, dtype=float)
-    angle = float(np.linalg.norm(vector))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = vector / angle
-    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * skew + (1.0 - np.cos(angle)) * skew @ skew
 
 
 def base_wrench_to_tcp_frame(tcp_pose: Sequence[float], wrench_B: Sequence[float]) -> np.ndarray:
@@ -123,11 +65,6 @@ def base_wrench_to_tcp_frame(tcp_pose: Sequence[float], wrench_B: Sequence[float
     rotation = axis_angle_to_rotation(np.asarray(tcp_pose, dtype=float)[3:6])
     wrench = np.asarray(wrench_B, dtype=float)
     return np.concatenate([rotation.T @ wrench[:3], rotation.T @ wrench[3:]])
-
-
-def pose_from_transform(transform: np.ndarray) -> np.ndarray:
-    """[x, y, z, rx, ry, rz] of a homogeneous transform."""
-    return np.concatenate([transform[:3, 3], rotation_to_axis_angle(transform[:3, :3])])
 
 
 def servo_velocity(
