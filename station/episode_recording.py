@@ -28,7 +28,7 @@ from pydrake.systems.framework import Context, EventStatus
 from station.iteration_runner import IterationRunner, RunResult
 from station.sim_station import SimStation
 from systems.learners.base import Episode
-from systems.switches import SWITCH_STATE_NAMES
+from systems.switch_laws import RELEASED, SWITCH_STATE_NAMES, UNLATCHED
 
 # Columns of switch_state (SWITCH_STATE_NAMES) and their device names in the events.
 _BUTTONS = {SWITCH_STATE_NAMES.index("button_1.pressed"): "button_1",
@@ -36,7 +36,6 @@ _BUTTONS = {SWITCH_STATE_NAMES.index("button_1.pressed"): "button_1",
 _KNOB = SWITCH_STATE_NAMES.index("knob.position_index")
 _ESTOP = SWITCH_STATE_NAMES.index("estop.latched")
 _LATCH_STATE = SWITCH_STATE_NAMES.index("estop.latch_state")
-_RELEASED, _UNLATCHED = 2, 0  # systems/switches.py latch states
 
 
 class EpisodeObserver(Protocol):
@@ -64,7 +63,7 @@ def state_events(before: np.ndarray, after: np.ndarray) -> list[str]:
         events.append(f"knob {int(before[_KNOB])}->{int(after[_KNOB])}")
     if before[_ESTOP] != after[_ESTOP]:
         events.append(f"estop {'latched' if after[_ESTOP] else 'released'}")
-    if before[_LATCH_STATE] == _RELEASED and after[_LATCH_STATE] == _UNLATCHED:
+    if before[_LATCH_STATE] == RELEASED and after[_LATCH_STATE] == UNLATCHED:
         events.append("estop re-armed")  # the twist has sprung back: it would latch again
     return events
 

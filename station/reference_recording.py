@@ -27,7 +27,7 @@ from pathlib import Path
 from station.scenario import Scenario, dump_scenario
 from station.tasks import TaskError
 from station.yaml_errors import YAML_ERRORS, load_typed, yaml_error_line
-from systems.switches import ButtonParams, EStopParams, KnobParams, SwitchBoxConfig
+from systems.switch_laws import ButtonParams, EStopParams, KnobParams, SwitchBoxConfig
 
 #: The scenario fields a demonstration depends on, besides its device's switch parameters.
 REFERENCE_FIELDS = ("task", "geometry")

@@ -30,7 +30,7 @@ from station.hardware.config import (
 from station.tasks import TaskError, named_or_path, shipped_names
 from station.yaml_errors import YAML_ERRORS, load_typed
 from systems.learners.registry import METHODS
-from systems.switches import PRESETS
+from systems.switch_laws import PRESETS
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -203,7 +203,8 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
             raise _fail(source, name, f"got {value}, accepted a finite number > 0")
     if not 0.0 < s.plant_time_step_s <= 0.004:
         # The switch springs are explicit forces, stable up to ~4 ms with the joints' implicit
-        # damping (k dt² < 4 m + 2 c dt for the e-stop's stiff latched law; systems/switches.py).
+        # damping (k dt² < 4 m + 2 c dt for the e-stop's stiff latched law;
+        # systems/switch_laws.py).
         raise _fail(source, "plant_time_step_s", f"got {s.plant_time_step_s}, accepted (0, 0.004]")
     for name, period in (
         ("control_period_s", s.control_period_s),

@@ -75,12 +75,8 @@ from pydrake.systems.primitives import (
 from station.scenario import Scenario, validate_scenario
 from systems.ft_sensor import FtSensorConfig, FtSensorModel
 from systems.safety_supervisor import FAULT_NAMES, STATUS_SIZE
-from systems.switches import (
-    SwitchBoxConfig,
-    SwitchBoxMechanics,
-    add_switch_box_mechanics,
-    apply_switch_damping,
-)
+from systems.switch_laws import SwitchBoxConfig
+from systems.switches import SwitchBoxMechanics, add_switch_box_mechanics, apply_switch_damping
 from systems.task_axis import ROTATION, TRANSLATION, axis_target
 
 PACKAGE_XML = Path(__file__).resolve().parent.parent / "models" / "package.xml"

@@ -45,7 +45,7 @@ from systems.filters import zero_phase_lowpass
 from systems.learners.base import ScheduleLearner
 from systems.learners.registry import TunedBaseline
 from systems.reference import min_jerk, tick_index
-from systems.switches import (
+from systems.switch_laws import (
     LATCHED,
     UNLATCHED,
     SwitchBoxConfig,

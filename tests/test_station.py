@@ -38,7 +38,7 @@ from station.station_rig import (
 from station.tasks import TaskError, load_task
 from station.yaml_errors import schema_problem
 from systems import safety_supervisor as ss
-from systems.switches import DATASHEET, estop_preset
+from systems.switch_laws import DATASHEET, estop_preset
 
 TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
 # switch_state rows: button_1.pressed, button_2.pressed, knob.position_index, estop.latched,

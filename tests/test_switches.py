@@ -43,7 +43,7 @@ from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, Leaf
 from pydrake.systems.primitives import Adder, LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from systems.switches import (
+from systems.switch_laws import (
     DATASHEET,
     LATCHED,
     PAPER,
@@ -54,9 +54,6 @@ from systems.switches import (
     EStopParams,
     KnobParams,
     SwitchBoxConfig,
-    SwitchBoxMechanics,
-    add_switch_box_mechanics,
-    apply_switch_damping,
     button_force,
     estop_latch_next,
     estop_preset,
@@ -67,6 +64,7 @@ from systems.switches import (
     knob_preset,
     knob_torque,
 )
+from systems.switches import SwitchBoxMechanics, add_switch_box_mechanics, apply_switch_damping
 
 MODEL_URL = "package://ilc_admittance_models/switch_box/switch_box.sdf"
 PACKAGE_XML = str(Path(__file__).resolve().parents[1] / "models" / "package.xml")

@@ -34,7 +34,7 @@ from pydrake.systems.analysis import Simulator
 from station.hardware.ur_emulator.arm import pose_from_transform
 from station.scenario import Scenario
 from station.sim_station import build_sim_station
-from systems.switches import SWITCH_STATE_NAMES
+from systems.switch_laws import SWITCH_STATE_NAMES
 
 
 class PlantArm:
