@@ -28,17 +28,19 @@ from systems.learners.ilc_mbk import (
 )
 from systems.learners.lifted_model import (
     ROBUST_RADIUS,
-    first_order_servo,
-    identify_servo,
-    identify_stiffness,
     lifted_position_response,
-    prior_servos,
     robust_gains,
     robust_mask,
     spectral_radius,
     stability_ceiling,
 )
 from systems.learners.registry import METHODS, make_learner
+from systems.learners.servo_identification import (
+    first_order_servo,
+    identify_servo,
+    identify_stiffness,
+    prior_servos,
+)
 
 DT = 0.05
 U0 = parameters_from_mbk(12.0, 19.0, 2784.0)
@@ -442,8 +444,9 @@ def test_q_filter_is_zero_phase_low_pass():
 def test_prior_design_is_margin_safe_over_the_whole_prior_range():
     """The first trial's gain is stable with K off by ×gain_margin for every servo of the prior,
     sampled far more densely than the design did, at both control periods."""
-    from systems.learners.lifted_model import ROBUST_RADIUS, prior_servos
+    from systems.learners.lifted_model import ROBUST_RADIUS
     from systems.learners.safe_gain_ilc import ServoPrior, SgIlcConfig, prior_gains
+    from systems.learners.servo_identification import prior_servos
 
     prior, margin = ServoPrior(), SgIlcConfig().gain_margin
     for dt in (0.05, 0.008):
@@ -456,7 +459,6 @@ def test_prior_design_is_margin_safe_over_the_whole_prior_range():
 
 
 def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
-    from systems.learners.lifted_model import reference_stiffness
     from systems.learners.safe_gain_ilc import (
         SafeGainIlc,
         ServoPrior,
@@ -464,6 +466,7 @@ def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
         gain_schedule,
         prior_gains,
     )
+    from systems.learners.servo_identification import reference_stiffness
 
     task = load_task("press_auto_reset")
     rig = build_reduced_station(task, "sg_ilc", DT)

@@ -10,13 +10,12 @@ from station.reduced_station import build_reduced_station
 from station.tasks import load_task, task_names
 from systems.learners.base import Episode
 from systems.learners.lifted_model import (
-    identify_servos,
-    identify_stiffness,
     known_range,
     predict_trial,
     predicted_cost,
     stability_ceiling,
 )
+from systems.learners.servo_identification import identify_servos, identify_stiffness
 from systems.learners.tracking_design import MIN_TRACKING_MARGIN, tracking_margin
 
 DT = 0.008
@@ -135,14 +134,9 @@ def test_a_prior_start_keeps_its_gain_until_a_design_is_predicted_safely_better(
 def test_a_new_design_holds_for_the_least_stable_servos_the_trials_allow():
     """The stage-1 design (SG-ILC's gains) is made robust for the identified servo and the
     plausible ones with the lowest ceilings: ×1.5 its K is stable for each of them."""
-    from systems.learners.lifted_model import (
-        ROBUST_RADIUS,
-        first_order_servo,
-        robust_gains,
-        servo_model,
-        spectral_radius,
-    )
+    from systems.learners.lifted_model import ROBUST_RADIUS, robust_gains, spectral_radius
     from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS, least_stable
+    from systems.learners.servo_identification import first_order_servo, servo_model
 
     best = first_order_servo(np.exp(-DT / 0.05), DT)
     delayed = [servo_model(np.exp(-DT / tau), 2, 0, np.exp(-DT / tau), 0.0, DT)

@@ -15,14 +15,12 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
-    ServoModel,
     adapted_step_gain,
     error_scales,
     feedforward_update,
-    identify_servo,
-    identify_stiffness,
     trial_cost,
 )
+from systems.learners.servo_identification import ServoModel, identify_servo, identify_stiffness
 
 
 @dataclass

@@ -13,8 +13,9 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    lag with 0 to 2 ticks of dead time, the velocity's form and any velocity lead — in closed loop:
    each candidate is scored by re-simulating the whole trial (the known admittance law, the
    applied schedule, the reference) under it, so data from a stiff loop cannot pass a slow servo
-   off as an ideal one (lifted_model.identify_servo, over the first and the latest trials). It
-   identifies the environment's local stiffness k_env(t) from the measured force-position pairs.
+   off as an ideal one (servo_identification.identify_servo, over the first and the latest
+   trials). It identifies the environment's local stiffness k_env(t) from the measured
+   force-position pairs.
    It then chooses the loop gain (K, B) with the fastest frozen loop among those that stay stable
    (spectral radius <= 0.98) with K off by ×`gain_margin` (default 1.5): a margin to the
    identified ceiling by construction. The per-step schedule realises that gain at every step
@@ -58,7 +59,7 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    design of part 1 is not the best-tracking one: feedback alone leaves an error that falls
    roughly as 1/K up to the ceiling. Once the gains have settled, the learner designs once more,
    for tracking (tracking_design.py): the constant gain whose re-simulated trial tracks best,
-   stable for every servo the trials cannot rule out (lifted_model.identify_servos) with a
+   stable for every servo the trials cannot rule out (servo_identification.identify_servos) with a
    margin that follows the stiffness's spread between trials instead of a fixed ×1.5. It runs
    only if predicted at least TRACKING_GAIN better than the schedule that ran, and is judged by
    the same regression rule as any gain step.
@@ -97,22 +98,24 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.lifted_model import (
-    ServoModel,
     adapted_step_gain,
     damping_for,
     error_scales,
     feedforward_update,
-    identify_servos,
-    identify_stiffness,
     known_range,
     position_cost,
     predicted_cost,
-    prior_servos,
-    reference_stiffness,
     robust_gains,
     spectral_radius,
     stability_ceiling,
     trial_cost,
+)
+from systems.learners.servo_identification import (
+    ServoModel,
+    identify_servos,
+    identify_stiffness,
+    prior_servos,
+    reference_stiffness,
 )
 from systems.learners.tracking_design import (
     tracking_gains,

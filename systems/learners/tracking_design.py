@@ -7,7 +7,7 @@ ceiling, so the gains that track best sit near it. SG-ILC's first design keeps K
 well they pin the robot down, and the margin can follow that instead:
 
 - the servo: every servo the trials cannot tell from the identified one
-  (lifted_model.identify_servos: its closed-loop replay scores within a factor of the best);
+  (servo_identification.identify_servos: its closed-loop replay scores within a factor of the best);
 - the environment: how much the identified stiffness k_env changes from trial to trial at the
   same position (a switch whose stiffness varies, noise in the binned profile).
 
@@ -25,12 +25,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from systems.learners.base import Episode
-from systems.learners.lifted_model import (
-    ServoModel,
-    predicted_cost,
-    robust_mask,
-    stiffness_bins,
-)
+from systems.learners.lifted_model import predicted_cost, robust_mask
+from systems.learners.servo_identification import ServoModel, stiffness_bins
 
 #: The smallest margin on K the tracking design keeps, however sharp the identification.
 MIN_TRACKING_MARGIN = 1.1
