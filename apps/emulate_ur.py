@@ -6,7 +6,7 @@
                               [--host ADDR] [--verbose]
     python -m apps.emulate_ur --reset-switches [TASK] [--host ADDR]
 
-Without `--scenario` the arm is the kinematic one (ur_emulator/arm.py, KinematicArm). With a
+Without `--scenario` the arm is the kinematic one (emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
 MultibodyPlant with the switch box, starting at the task's start pose), and the emulated F/T
 sensor reports the station's `ft.wrench`; the switch activations are logged at exit. The
@@ -58,22 +58,22 @@ import signal
 import sys
 from typing import TYPE_CHECKING
 
-from station.hardware.ur_emulator import (
+from emulator import (
     FAULT_KINDS,
     ControllerConfig,
     EmulatorConfig,
     UrEmulator,
     parse_fault,
 )
-from station.hardware.ur_emulator.controller import VERSIONS
-from station.hardware.ur_emulator.ft_sensor import FT_PROTOCOLS
-from station.hardware.ur_emulator.servers import FAULT_CLOCKS, send_reset_switches
+from emulator.controller import VERSIONS
+from emulator.ft_sensor import FT_PROTOCOLS
+from emulator.servers import FAULT_CLOCKS, send_reset_switches
 from station.tasks import task_names
 
 if TYPE_CHECKING:
+    from emulator.plant_arm import PlantArm
     from station.hardware.config import HardwareConfig
     from station.hardware.ft_drivers import AtiNetFtConfig, OptoForceEthernetConfig
-    from station.hardware.plant_arm import PlantArm
     from station.scenario import Scenario
 
 
@@ -347,7 +347,7 @@ def _what_to_serve(
 
 
 def _plant_arm(scenario: Scenario) -> PlantArm:
-    from station.hardware.plant_arm import PlantArm
+    from emulator.plant_arm import PlantArm
 
     return PlantArm(scenario)
 

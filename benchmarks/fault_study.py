@@ -2,7 +2,7 @@
 
     python -m benchmarks.fault_study [--runs 3] [--kinds KIND ...] [--out DIR] [--lock-step]
 
-For each fault kind of the UR emulator (station/hardware/ur_emulator/faults.py) and each time
+For each fault kind of the UR emulator (emulator/faults.py) and each time
 (FAULT_TIMES: in the first iteration's trial and in the second's), starts
 `apps.emulate_ur --fault KIND@T` and runs `apps.run_task --hardware` (three SG-ILC iterations of
 the button, the wide staleness limits of a dry run) against it, and checks what a user relies on:
@@ -17,7 +17,7 @@ stream`), so it lands at the same point of a trial whatever the learning between
 --lock-step runs the emulator in lock step (apps.emulate_ur --lock-step, the client with the
 lock-step override of a dry run) for every kind but latency_jitter, whose subject is the host's
 clock: its times count the lock-stepped seconds, so a run sees the same arm whatever the
-machine's load. The emulator takes its port lock (station/hardware/ur_emulator/port_lock.py), so
+machine's load. The emulator takes its port lock (emulator/port_lock.py), so
 the study waits for a test or a benchmark that holds it.
 """
 
@@ -32,9 +32,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from emulator.faults import FAULT_KINDS
+from emulator.port_lock import emulator_port_lock
 from station.hardware.rtde_link import STOP_BOUND_S
-from station.hardware.ur_emulator.faults import FAULT_KINDS
-from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"

@@ -86,8 +86,8 @@ from pathlib import Path
 
 import numpy as np
 
+from emulator.port_lock import emulator_port_lock
 from station.hardware.tick_log import tick_intervals
-from station.hardware.ur_emulator.port_lock import emulator_port_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"

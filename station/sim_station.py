@@ -429,8 +429,7 @@ def add_station_plant(builder: DiagramBuilder, scenario: Scenario) -> StationPla
             # Unsampled: the controllers and the F/T model read the plant at a tick before its
             # step at that time, as a real controller reads the arm, and once (sampled ports
             # make the step an unrestricted update that precedes the controllers' discrete
-            # updates, so every tick evaluated their measurement twice, before and after it):
-            # 10-15 % less per episode.
+            # updates, so every tick evaluated their measurement twice, before and after it).
             use_sampled_output_ports=False,
         ),
         builder,

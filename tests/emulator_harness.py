@@ -143,7 +143,7 @@ def port_lock(timeout: float = 180.0, host: str = "") -> Iterator[None]:
     The emulator's ports are fixed, so only one test may run one at a time on an address."""
     # Here, not at the top: the client scripts import this module before the repository is on
     # their sys.path.
-    from station.hardware.ur_emulator.port_lock import emulator_port_lock
+    from emulator.port_lock import emulator_port_lock
 
     try:
         with emulator_port_lock(timeout, host=host or emulator_host()):

@@ -1,5 +1,5 @@
 """The learning loop on the hardware path (station/hardware_rig.py) against the emulated UR whose
-arm is the station's MultibodyPlant (`apps.emulate_ur --scenario`, station/hardware/plant_arm.py).
+arm is the station's MultibodyPlant (`apps.emulate_ur --scenario`, emulator/plant_arm.py).
 
 As in tests/test_hardware_interface.py, the emulator runs in a subprocess under the shared port
 lock, and so does the client (`client_*` below, run as `python tests/test_hardware_rig.py NAME
@@ -205,7 +205,7 @@ def client_collide() -> dict:
 
 def client_stay_put(task: str) -> dict:
     """Two iterations of `task`, the emulated operator putting its switch back before each."""
-    from station.hardware.ur_emulator.servers import send_reset_switches
+    from emulator.servers import send_reset_switches
 
     asked, replies = [], []
 
@@ -511,7 +511,7 @@ def _run_in_a_terminal_on_the_emulator(
 
 
 def test_run_task_on_the_knob_asks_its_operator_at_the_terminal(tmp_path: Path) -> None:
-    from station.hardware.ur_emulator.servers import send_reset_switches
+    from emulator.servers import send_reset_switches
 
     host, knob = harness.emulator_host(), "station/scenarios/twist_gear_knob.yaml"
     argv = ["-m", "apps.run_task", "--scenario", knob, "--method", "sg_ilc_prior",
@@ -536,7 +536,7 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
     """`reproduce --hardware` over two tasks with different tool ends on one emulated box: the
     arm changes task (and TCP) between them, the knob's operator is asked at the terminal, and
     the table holds both tasks' learning."""
-    from station.hardware.ur_emulator.servers import send_reset_switches
+    from emulator.servers import send_reset_switches
 
     out = tmp_path / "table"
     argv = ["-m", "apps.reproduce", "--fidelity", "station", "--hardware", "--tasks",

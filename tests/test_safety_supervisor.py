@@ -9,7 +9,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 
-from station.hardware.ur_emulator.arm import UR5_HOME_Q
+from emulator.arm import UR5_HOME_Q
 from systems import safety_supervisor as ss
 from systems.ur5_kinematics import dh_tool_position, ur5_forward_kinematics
 

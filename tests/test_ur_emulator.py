@@ -26,9 +26,7 @@ import emulator_harness as harness
 import numpy as np
 import pytest
 
-from station.hardware import ft_drivers as ft
-from station.hardware.rtde_status import controller_period
-from station.hardware.ur_emulator import (
+from emulator import (
     ControllerCore,
     EmulatedArm,
     EmulatorConfig,
@@ -36,9 +34,11 @@ from station.hardware.ur_emulator import (
     UrEmulator,
     parse_fault,
 )
-from station.hardware.ur_emulator import arm as arm_module
-from station.hardware.ur_emulator import controller as ctl
-from station.hardware.ur_emulator import rtde_protocol as rp
+from emulator import arm as arm_module
+from emulator import controller as ctl
+from emulator import rtde_protocol as rp
+from station.hardware import ft_drivers as ft
+from station.hardware.rtde_status import controller_period
 from systems.ur5_kinematics import axis_angle_to_rotation, ur5_forward_kinematics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -429,7 +429,7 @@ def test_two_emulators_serve_side_by_side_each_on_an_address_of_its_own() -> Non
 
 
 def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
-    from station.hardware.plant_arm import PlantArm
+    from emulator.plant_arm import PlantArm
     from station.scenario import load_scenario
 
     arm = PlantArm(load_scenario("twist_gear_knob"))  # its own task's start: e-stop released
@@ -444,7 +444,7 @@ def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
 
 
 def test_ft_requests_mean_what_each_protocol_says() -> None:
-    from station.hardware.ur_emulator.ft_sensor import ft_request_action
+    from emulator.ft_sensor import ft_request_action
 
     def ati(command: int, count: int = 0) -> tuple[str, int] | None:
         return ft_request_action("ati_netft", ft.ati_rdt_request(command, count))
@@ -639,7 +639,7 @@ def test_on_the_stream_clock_a_fault_counts_only_the_seconds_of_a_servoj_stream(
 
 
 def test_ft_stream_sends_on_its_period_counts_down_and_skips_ahead_when_far_behind() -> None:
-    from station.hardware.ur_emulator.ft_sensor import FtStream
+    from emulator.ft_sensor import FtStream
 
     stream = FtStream(speed=2)
     assert stream.take_due(0.0) is None  # nobody asked

@@ -1,6 +1,6 @@
-"""Hardware path: F/T sample sources and a loopback UR controller emulator.
+"""The hardware path: the UR5 over ur_rtde and a wrist F/T sensor behind the station's ports.
 
-`ft_drivers` holds the force/torque sensor parsers, UDP clients and the tool-weight compensation;
-`ur_emulator` holds the loopback controller that ur_rtde 1.6.5 can talk to in tests.
-Nothing here imports ur_rtde: the real client is only constructed in hardware mode.
+`interface.MakeHardwareInterface` builds it (interface.py lists the modules). The loopback
+controller that ur_rtde can talk to in tests and dry runs is a program of its own, `emulator/`.
+ur_rtde is imported in one place only (rtde_link.py), and only in hardware mode.
 """

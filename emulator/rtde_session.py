@@ -11,10 +11,10 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
-from station.hardware.ur_emulator import rtde_protocol as rp
+from emulator import rtde_protocol as rp
 
 if TYPE_CHECKING:
-    from station.hardware.ur_emulator.servers import UrEmulator
+    from emulator.servers import UrEmulator
 
 #: A package is published at the first physics tick no earlier than half a tick (2 ms) before
 #: it is due: at the tick nearest its cycle.

@@ -31,25 +31,25 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from station.hardware.ft_drivers import AtiNetFtConfig, OptoForceEthernetConfig
-from station.hardware.ur_emulator import rtde_protocol as rp
-from station.hardware.ur_emulator.arm import EmulatedArm, KinematicArm, base_wrench_to_tcp_frame
-from station.hardware.ur_emulator.controller import (
+from emulator import rtde_protocol as rp
+from emulator.arm import EmulatedArm, KinematicArm, base_wrench_to_tcp_frame
+from emulator.controller import (
     RUNTIME_PAUSED,
     RUNTIME_PLAYING,
     ControllerConfig,
     ControllerCore,
     script_complete,
 )
-from station.hardware.ur_emulator.faults import FaultSpec
-from station.hardware.ur_emulator.ft_sensor import (
+from emulator.faults import FaultSpec
+from emulator.ft_sensor import (
     FT_PROTOCOLS,
     OPTOFORCE_ETHERNET,
     FtStream,
     encode_sample,
     ft_request_action,
 )
-from station.hardware.ur_emulator.rtde_session import RtdeSession
+from emulator.rtde_session import RtdeSession
+from station.hardware.ft_drivers import AtiNetFtConfig, OptoForceEthernetConfig
 
 LOOPBACK = "127.0.0.1"
 #: The emulator's own dashboard command (no UR knows it), optionally followed by "for TASK":

@@ -1,6 +1,6 @@
 """The station's MultibodyPlant as the arm of the loopback UR controller emulator.
 
-`PlantArm` implements the emulator's `EmulatedArm` protocol (ur_emulator/arm.py) on the
+`PlantArm` implements the emulator's `EmulatedArm` protocol (emulator/arm.py) on the
 simulated station of a scenario (`build_sim_station`, with its own Simulator), so that servoJ
 packages sent by ur_rtde move the simulated UR5 and the switch box reacts: the hardware path
 (ur_rtde + HardwareInterface) can then run the same learning loop as the simulated rig.
@@ -31,10 +31,10 @@ from collections.abc import Sequence
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from station.hardware.ur_emulator.arm import pose_from_transform
 from station.scenario import Scenario
 from station.sim_station import build_sim_station
 from systems.switch_laws import SWITCH_STATE_NAMES
+from systems.ur5_kinematics import pose_from_transform
 
 
 class PlantArm:

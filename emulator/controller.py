@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from station.hardware.ur_emulator.arm import EmulatedArm
-from station.hardware.ur_emulator.faults import LATCHED_FAULTS, FaultSpec, active_faults
-from station.hardware.ur_emulator.rtde_protocol import TYPE_FORMATS, output_type
+from emulator.arm import EmulatedArm
+from emulator.faults import LATCHED_FAULTS, FaultSpec, active_faults
+from emulator.rtde_protocol import TYPE_FORMATS, output_type
 
 # Runtime states (RTDE `runtime_state`).
 RUNTIME_STOPPING = 0
