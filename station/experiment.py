@@ -65,6 +65,8 @@ class Job:
     overrides: str = ""
     hardware: bool = False  # station only: run on the scenario's hardware_interface (--hardware)
     reference: str = ""
+    #: Station only: the F/T sensor's noise seed (`ft_sensor.noise_seed`; None: the scenario's).
+    seed: int | None = None
     resolved: Task | None = None
     #: A tuned baseline's values, already looked up (default: from the task's baselines file).
     tuned: TunedBaseline | None = None
@@ -138,6 +140,9 @@ def job_scenario(job: Job) -> Scenario:
         scenario = apply_overrides(
             scenario, f"{{control_period_s: {job.control_period_s!r}}}", "--control-period"
         )
+    if job.seed is not None:
+        seed = f"{{ft_sensor: {{noise_seed: {job.seed}}}}}"
+        scenario = apply_overrides(scenario, seed, f"{scenario_path(job.scenario or job.task)}")
     if job.hardware and not scenario.hardware:
         source = f"{scenario_path(job.scenario or job.task)} with --hardware"
         scenario = apply_overrides(scenario, "{hardware: true}", source)

@@ -214,7 +214,7 @@ def write_tables(summary: dict, tasks: Mapping[str, Task], directory: Path) -> N
     (directory / "table.md").write_text("\n".join(lines) + "\n")
 
 
-def _subplots(rows: int, columns: int, figsize: tuple[float, float]):
+def subplots(rows: int, columns: int, figsize: tuple[float, float]):
     """A figure and its axes, off pyplot (no GUI, nothing global to close); matplotlib is
     imported on the first figure, not with this module, so that the apps start faster."""
     from matplotlib.figure import Figure
@@ -225,7 +225,7 @@ def _subplots(rows: int, columns: int, figsize: tuple[float, float]):
 
 def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
     """RMSE vs iteration (log) for every method, and force-position tracking, first/last trial."""
-    figure, axes = _subplots(2, 2, figsize=(12, 8))
+    figure, axes = subplots(2, 2, figsize=(12, 8))
     for column, signal in enumerate(SIGNALS):
         axis = axes[0, column]
         for method, run in runs.items():
@@ -264,7 +264,7 @@ def plot_task(task: Task, runs: Mapping[str, JobResult], path: Path) -> None:
 
 def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
     """Position and force RMSE per iteration (log scale) of one run."""
-    figure, axes = _subplots(1, 2, figsize=(10, 4))
+    figure, axes = subplots(1, 2, figsize=(10, 4))
     label = LABELS.get(run.method, run.method) + (" (diverged)" if run.diverged else "")
     for axis, signal in zip(axes, SIGNALS, strict=True):
         values = run.rmse[signal]
@@ -282,7 +282,7 @@ def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
 
 def plot_tracking(task: Task, run: JobResult, path: Path) -> None:
     """x(t), f(t) and f(x) of the first and the last trial against the reference."""
-    figure, axes = _subplots(1, 3, figsize=(15, 4))
+    figure, axes = subplots(1, 3, figsize=(15, 4))
     units = (task.axis.position_unit, task.axis.force_unit)
     reference = None
     for name, style in (("first", ":"), ("last", "-")):
