@@ -10,7 +10,9 @@
   plus Drake's differential IK working beside it (benchmarks/station_bench);
 - hardware: the hardware rig over ur_rtde against the loopback UR emulator at 125 Hz (3.15) and
   500 Hz (5.11): the whole controller tick's host-side time and CPU, the driver's part, the
-  control period and its jitter, with the load of the machine (benchmarks/hardware_bench).
+  control period and its jitter, with the load of the machine (benchmarks/hardware_bench);
+- sweep: runs per minute of a sweep on Dask with 1 and 2 local workers, reduced and station,
+  and the speed-up (benchmarks/sweep_bench).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import numpy as np
 
 from benchmarks.hardware_bench import hardware_figures
 from benchmarks.station_bench import station_realtime_factors
+from benchmarks.sweep_bench import sweep_figures
 from station.experiment import Job, run_grid
 from station.iteration_runner import IterationRunner
 from station.reduced_station import build_reduced_station
@@ -119,6 +122,7 @@ def main() -> None:
         "learner_update_ms": {f"dt={dt}": learner_update_costs(dt) for dt in (0.008, 0.05)},
         "station": station_realtime_factors(),
         "hardware": hardware_figures(),
+        "sweep": sweep_figures(),
     }
     print(json.dumps(report, indent=2))
 

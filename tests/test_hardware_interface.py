@@ -1261,6 +1261,21 @@ def test_close_is_the_stop_sequence_once() -> None:
     assert rig.interface.driver.stop_reason == "shutdown"
 
 
+def test_a_500_hz_controller_read_every_other_package_is_still_a_500_hz_controller() -> None:
+    """On a busy machine the rate check's poller may see only every other package: the steps it
+    sees are whole multiples of the period, and they do not fit a CB3's 8 ms."""
+    receive = FakeReceive()
+    receive.step = 0.004
+    interface = hi.MakeHardwareInterface(
+        HardwareConfig(pacing="none", controller_rate_hz=500.0),
+        connector=lambda _c: (FakeControl(receive), receive),
+        ft_factory=lambda *_a: FakeFt(),
+    )
+    interface.driver.connect()
+    assert interface.driver.link.detected_controller_period_s == pytest.approx(0.002)
+    interface.close()
+
+
 def test_wrong_controller_rate_and_missing_ft_are_one_line_errors() -> None:
     rig_receive = FakeReceive()
     rig_receive.step = 0.002  # an e-Series streaming at 500 Hz, configured as a CB3
@@ -1414,6 +1429,13 @@ def test_pure_status_and_rate_helpers() -> None:
     # A 500 Hz stream polled by a held-up client: mostly double steps, one single one.
     assert rs.controller_period([0.0, 0.004, 0.008, 0.010, 0.014, 0.018]) == pytest.approx(0.002)
     assert np.isnan(rs.controller_period([1.0, 1.0]))
+    # Which controller's period the steps fit: a busy poller skips packages, never shortens them.
+    periods = (0.008, 0.002)
+    assert rs.fitting_period([0.0, 0.004, 0.010, 0.014, 0.018], periods) == pytest.approx(0.002)
+    assert rs.fitting_period([0.0, 0.008, 0.024, 0.032], periods) == pytest.approx(0.008)
+    assert rs.fitting_period([0.0, 0.004, 0.008], periods) == pytest.approx(0.002)
+    assert np.isnan(rs.fitting_period([0.0, 0.003, 0.0061], periods))
+    assert np.isnan(rs.fitting_period([1.0, 1.0], periods))
     np.testing.assert_allclose(
         ur5_kinematics.axis_angle_to_rotation(np.array([np.pi, 0, 0])),
         np.diag([1.0, -1.0, -1.0]),

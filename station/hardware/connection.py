@@ -24,14 +24,14 @@ import numpy as np
 
 from station.hardware import ft_drivers as ft
 from station.hardware.bounded_call import BoundedCall, call_within
-from station.hardware.config import HardwareConfig
+from station.hardware.config import CONTROLLER_RATES_HZ, HardwareConfig
 from station.hardware.rtde_link import (
     STOP_CALL_TIMEOUT_S,
     Connector,
     HardwareConnectionError,
     close_rtde,
 )
-from station.hardware.rtde_status import controller_period
+from station.hardware.rtde_status import controller_period, fitting_period
 from systems import safety_supervisor as ss
 
 
@@ -159,11 +159,13 @@ class RobotConnection:
             control.kickWatchdog()  # type: ignore[attr-defined]
             time.sleep(0.0005)
             stamps.append(receive.getTimestamp())  # type: ignore[attr-defined]
-        period = controller_period(stamps)
+        period = fitting_period(stamps, tuple(1.0 / rate for rate in CONTROLLER_RATES_HZ))
         self.detected_controller_period_s = period
         expected = self.config.control_period_s
         if not (abs(period - expected) < 0.25 * expected):
-            seen = f"{1.0 / period:.0f} Hz" if period > 0 else "no new data"
+            fastest = controller_period(stamps)  # when no controller's rate fits the stream
+            seen = period if math.isfinite(period) else fastest
+            seen = f"{1.0 / seen:.0f} Hz" if seen > 0 else "no new data"
             raise HardwareConnectionError(
                 f"hardware.controller_rate_hz = {self.config.controller_rate_hz:g} but the "
                 f"controller at {self.config.robot_ip} streams at {seen}; accepted: the "

@@ -137,3 +137,17 @@ def controller_period(timestamps: list[float]) -> float:
     steps = np.diff(np.asarray(timestamps, dtype=float))
     steps = steps[steps > 0]
     return float(np.min(steps)) if steps.size else math.nan
+
+
+def fitting_period(timestamps: list[float], periods: tuple[float, ...]) -> float:
+    """The longest of `periods` whose whole multiples every step of the polled timestamps is
+    (repeats ignored); NaN if none fits or too few. A poller that a busy host holds up skips
+    packages, so it sees whole multiples of the controller's period, never less: a 500 Hz stream
+    read every other package still fits 2 ms and no longer period (steps of 4, 6, ... ms), while
+    a 125 Hz stream fits 8 ms."""
+    steps = np.diff(np.asarray(timestamps, dtype=float))
+    steps = steps[steps > 0]
+    if not steps.size:
+        return math.nan
+    fits = [p for p in periods if np.all(np.abs(steps / p - np.round(steps / p)) < 0.25)]
+    return max(fits, default=math.nan)
