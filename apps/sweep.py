@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from apps.cli import INTERRUPTED_EXIT, Parser, positive_int, require_writable_dir, run_main
 from station.files import replace_atomically
-from station.sweep.cell import error_path, finished, run_cell
+from station.sweep.cell import error_path, finished, local_cluster, run_cell
 from station.sweep.spec import Cell, expand, load_spec
 from station.sweep.table import plot_bands, plot_curves, report, table_rows, write_table
 from station.tasks import TaskError
@@ -75,10 +75,7 @@ def _client(distributed, args, cells: int):
         except OSError as error:
             raise TaskError(f"--scheduler {args.scheduler}: {error}") from None
     workers = max(1, min(args.workers or os.cpu_count() or 1, os.cpu_count() or 1, cells))
-    cluster = distributed.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address="127.0.0.1:0",
-    )  # fmt: skip
+    cluster = local_cluster(workers, dashboard_address="127.0.0.1:0")
     return distributed.Client(cluster), cluster
 
 

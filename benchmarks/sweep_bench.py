@@ -16,7 +16,7 @@ from pathlib import Path
 
 import distributed
 
-from station.sweep.cell import run_cell
+from station.sweep.cell import local_cluster, run_cell
 from station.sweep.spec import Cell, SweepSpec, expand
 
 REDUCED = SweepSpec(
@@ -32,8 +32,7 @@ STATION = SweepSpec(
 def throughput(cells: list[Cell], warm: list[Cell], workers: int) -> dict:
     start = time.perf_counter()
     with (
-        distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                 host="127.0.0.1", dashboard_address=None) as cluster,
+        local_cluster(workers) as cluster,
         distributed.Client(cluster) as client,
         tempfile.TemporaryDirectory() as scratch,
     ):  # fmt: skip
@@ -49,12 +48,25 @@ def throughput(cells: list[Cell], warm: list[Cell], workers: int) -> dict:
             "runs_per_minute": 60.0 * len(cells) / wall}  # fmt: skip
 
 
+def serial(cells: list[Cell], warm: Cell) -> float:
+    """The same runs one after the other in this process (no Dask), after one untimed warm-up
+    run as the workers have: what a worker adds to a run."""
+    with tempfile.TemporaryDirectory() as scratch:
+        run_cell(warm, Path(scratch))
+        start = time.perf_counter()
+        for cell in cells:
+            run_cell(cell, Path(scratch))
+        return time.perf_counter() - start
+
+
 def measure(spec: SweepSpec, count: int) -> dict:
     cells = expand(spec, Path(f"<benchmark {spec.fidelity}>"))
     batch, warm = cells[:count], cells[count : count + 2]
+    alone = serial(batch, warm[0])
     one, two = throughput(batch, warm, 1), throughput(batch, warm, 2)
-    return {"one_worker": one, "two_workers": two,
-            "speed_up": one["wall_s"] / two["wall_s"]}  # fmt: skip
+    return {"serial_in_process_s": alone, "one_worker": one, "two_workers": two,
+            "speed_up": one["wall_s"] / two["wall_s"],
+            "speed_up_over_serial": alone / two["wall_s"]}  # fmt: skip
 
 
 def sweep_figures(reduced_cells: int = 48, station_cells: int = 12) -> dict:

@@ -112,3 +112,17 @@ def run_cell(cell: Cell, runs: Path) -> dict:
 def _first_line(error: BaseException) -> str:
     text = str(error).strip()
     return f"{type(error).__name__}: {text.splitlines()[0] if text else ''}"
+
+
+def local_cluster(workers: int, dashboard_address: str | None = None):
+    """A Dask LocalCluster on 127.0.0.1 for sweeps: `workers` processes of one thread each (a
+    run holds the GIL for its whole episode), without the workers' statistical profiler (it
+    samples the running thread's stack every 10 ms, which a run pays for in its GIL)."""
+    import dask
+    import distributed
+
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=dashboard_address,
+        )  # fmt: skip
