@@ -168,28 +168,44 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _array_sha(values: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(values, dtype=float).tobytes()).hexdigest()
+
+
 def _digest(inputs: dict) -> str:
     text = json.dumps(inputs, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _reduced_cell(spec, family, task_name, method, robot, seed, dt) -> Cell:
+def _memo(memo: dict, key: tuple, make):
+    """make() once per key of one expansion (files are read and checked once, not per cell)."""
+    if key not in memo:
+        memo[key] = make()
+    return memo[key]
+
+
+def _reduced_cell(spec, family, memo, task_name, method, robot, seed, dt) -> Cell:
     # The nominal robot of a sweep without robots (no changes: None) is the task's default preset.
     preset = None if family.members[robot] is None else robot
-    task = load_task(task_name, preset, family)
-    task = dataclasses.replace(task, errors=dataclasses.replace(task.errors, noise_seed=seed))
+    robot_task = _memo(memo, (task_name, preset), lambda: load_task(task_name, preset, family))
+    errors = dataclasses.replace(robot_task.errors, noise_seed=seed)
+    task = dataclasses.replace(robot_task, errors=errors)
     trial_ticks(task.duration_s, dt, f"control_periods_s ({task.name})")
-    tuned = tuned_baseline(task, method, dt) if method in TUNED_METHODS else None
+    tuned = None
+    if method in TUNED_METHODS:
+        tuned = _memo(memo, (task_name, preset, method, dt),
+                      lambda: tuned_baseline(robot_task, method, dt))  # fmt: skip
     inputs = {
-        "task_file": _sha(task.source), "errors": dataclasses.asdict(task.errors),
-        "reference": task.reference_table.tolist(), "profile": task.profile.tolist(),
+        "task_file": _memo(memo, ("sha", task.source), lambda: _sha(task.source)),
+        "errors": dataclasses.asdict(task.errors),
+        "reference": _array_sha(task.reference_table), "profile": _array_sha(task.profile),
         "tuned": None if tuned is None else (tuned.u.tolist(), repr(tuned.cfdl)),
     }  # fmt: skip
     job = Job(task.name, method, spec.iterations, dt, robot, REDUCED, resolved=task, tuned=tuned)
     return _cell(spec, task.name, method, robot, seed, dt, inputs, job)
 
 
-def _station_cell(spec, family, task_name, method, robot, seed, dt) -> Cell:
+def _station_cell(spec, family, memo, task_name, method, robot, seed, dt) -> Cell:
     job = Job(task_name, method, spec.iterations, dt, robot, STATION,
               overrides=family.overrides[robot], seed=seed)  # fmt: skip
     scenario = job_scenario(job)
@@ -231,4 +247,5 @@ def expand(spec: SweepSpec, path: Path) -> list[Cell]:
         rng = np.random.default_rng(spec.sample.seed)
         picked = np.sort(rng.choice(len(grid), size=spec.sample.count, replace=False))
         grid = [grid[i] for i in picked]
-    return [make(spec, family, *point) for point in grid]
+    memo: dict = {}
+    return [make(spec, family, memo, *point) for point in grid]
