@@ -125,7 +125,9 @@ class TaskGeometry:
 
 @dataclass
 class Visualization:
-    """Meshcat output (only used when a Meshcat instance is given to MakeStation)."""
+    """Meshcat output. meshcat: run_task starts a live Meshcat for the run, as its --meshcat
+    does; the contact visualizer and the publish period apply to any Meshcat the station is
+    given (run_task's replays too)."""
 
     meshcat: bool = False
     contact_visualizer: bool = True

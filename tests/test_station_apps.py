@@ -409,6 +409,16 @@ def test_placement_error_reads_a_known_offset_back() -> None:
     assert abs(placement_error(moved, q, standoff).axial_m) < 1e-5
 
 
+def test_a_scenario_that_asks_for_meshcat_gets_the_live_view(tmp_path: Path) -> None:
+    command = [sys.executable, "-m", "apps.run_task", "--scenario", PRESS, "--method",
+               "admittance", "--iterations", "1", "--out", str(tmp_path / "run"), "--quiet",
+               "--override", "{visualization: {meshcat: true}}"]  # fmt: skip
+    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("Meshcat: http://"), done.stdout[:200]
+
+
 def test_command_line_error_is_one_line() -> None:
     command = [sys.executable, "-m", "apps.run_task", "--scenario", "missing.yaml",
                "--method", "sg_ilc", "--out", "/tmp/never_written"]  # fmt: skip
