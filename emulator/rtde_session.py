@@ -75,15 +75,20 @@ class RtdeSession:
         else:
             self.emu.log(f"RTDE: ignored message type {message_type}")
 
+    def _recipe_types(self, names: list[str], type_of, kind: str) -> tuple[list[str], bool]:
+        """The variables' RTDE types ("NOT_FOUND" for unknown ones) and whether all are known."""
+        types = [type_of(n) or "NOT_FOUND" for n in names]
+        missing = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
+        if missing:
+            self.emu.log(f"RTDE {kind} setup: unknown variables {missing}")
+        return types, not missing
+
     def _setup_outputs(self, payload: bytes) -> None:
         (frequency,) = struct.unpack(">d", payload[:8])
         names = rp.parse_names(payload[8:])
-        types = [rp.output_type(n) or "NOT_FOUND" for n in names]
-        missing = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
-        recipe_id = 0 if missing else len(self.outputs) + 1
-        if missing:
-            self.emu.log(f"RTDE output setup: unknown variables {missing}")
-        else:
+        types, known = self._recipe_types(names, rp.output_type, "output")
+        recipe_id = len(self.outputs) + 1 if known else 0
+        if known:
             rate = min(frequency, self.core.max_frequency) if frequency > 0 else 0.0
             if rate != frequency:
                 self.emu.log(f"RTDE output frequency {frequency:g} Hz limited to {rate:g} Hz")
@@ -94,12 +99,9 @@ class RtdeSession:
 
     def _setup_inputs(self, payload: bytes) -> None:
         names = rp.parse_names(payload)
-        types = [rp.input_type(n) or "NOT_FOUND" for n in names]
-        missing = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
-        recipe_id = 0 if missing else len(self.inputs) + 1
-        if missing:
-            self.emu.log(f"RTDE input setup: unknown variables {missing}")
-        else:
+        types, known = self._recipe_types(names, rp.input_type, "input")
+        recipe_id = len(self.inputs) + 1 if known else 0
+        if known:
             self.inputs[recipe_id] = (names, types)
         self.send(rp.CONTROL_PACKAGE_SETUP_INPUTS, bytes([recipe_id]) + ",".join(types).encode())
 
