@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -114,6 +115,8 @@ def _run(distributed, args, pending: list[Cell], runs: Path) -> int:
 
 
 def _write_results(cells: list[Cell], runs: Path, out: Path, spec_path: Path) -> tuple[int, int]:
+    for staging in runs.glob(".*.tmp"):  # a run a lost worker left half-written
+        shutil.rmtree(staging, ignore_errors=True)
     results, failures = [], []
     for cell in cells:
         done = finished(runs, cell)

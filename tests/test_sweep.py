@@ -191,6 +191,7 @@ def test_a_dask_cluster_that_loses_a_worker_mid_sweep_loses_no_result(tmp_path: 
         }
         assert workers[0].pid in pids and workers[1].pid in pids  # both worked, one was lost
         assert len(list((out / "runs").glob("*/result.json"))) == 24
+        assert not list((out / "runs").glob(".*"))  # nothing half-written is left behind
     finally:
         for process in [*workers, scheduler, *([sweep] if sweep else [])]:
             process.kill()
