@@ -113,18 +113,19 @@ def report(rows: list[dict], title: str) -> str:
     ok = [r for r in rows if r["status"] == "ok"]
     keys = [k for k in IMPROVEMENTS if any(r[k] is not None for r in ok)]
     names = {key: LABELS[baseline] for baseline, key in BASELINES}
-    header = ["task", "method", "runs"] + [f"vs {names[k]}" for k in keys]
+    header = ["Δt (s)", "task", "method", "runs"] + [f"vs {names[k]}" for k in keys]
     header += ["worst trial / first", "paper level (iteration)", "diverged"]
-    lines = [title, "", "Median [5 %, 95 %] over the robots and seeds of each task.", "",
-             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]  # fmt: skip
-    cells = sorted({(r["task"], r["method"]) for r in ok})
-    for task, method in cells:
-        mine = [r for r in ok if r["task"] == task and r["method"] == method]
+    lines = [title, "", "Median [5 %, 95 %] over the robots and seeds of each task and period.",
+             "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]  # fmt: skip
+    cells = sorted({(r["control_period_s"], r["task"], r["method"]) for r in ok})
+    for period, task, method in cells:
+        mine = [r for r in ok if (r["control_period_s"], r["task"], r["method"])
+                == (period, task, method)]  # fmt: skip
         levels = [r["paper_level_iteration"] for r in mine]
         reached = [v for v in levels if v is not None]
         level = f"{len(reached)}/{len(mine)} runs" + (f", median {np.median(reached):g}"
                                                       if reached else "")  # fmt: skip
-        line = [task, LABELS.get(method, method), str(len(mine))]
+        line = [f"{period:g}", task, LABELS.get(method, method), str(len(mine))]
         line += [_band([r[k] for r in mine], 100.0, " %") for k in keys]
         line += [_band([r["worst_trial_over_first"] for r in mine]), level,
                  str(sum(bool(r["diverged"]) for r in mine))]  # fmt: skip
@@ -137,19 +138,21 @@ def report(rows: list[dict], title: str) -> str:
 
 
 def plot_bands(rows: list[dict], out: Path) -> list[Path]:
-    """Per task: each method's improvement vs each baseline and its worst trial over its first,
-    median and 5–95 % band over robots and seeds (`bands_<task>.png`)."""
+    """Per task and control period: each method's improvement vs each baseline and its worst
+    trial over its first, median and 5–95 % band over robots and seeds
+    (`bands_<task>_<period>.png`)."""
     ok = [r for r in rows if r["status"] == "ok"]
     keys = [k for k in IMPROVEMENTS if any(r[k] is not None for r in ok)] + [
         "worst_trial_over_first"
     ]
     paths = []
-    for task in sorted({r["task"] for r in ok}):
-        methods = sorted({r["method"] for r in ok if r["task"] == task})
+    for period, task in sorted({(r["control_period_s"], r["task"]) for r in ok}):
+        group = [r for r in ok if (r["control_period_s"], r["task"]) == (period, task)]
+        methods = sorted({r["method"] for r in group})
         figure, axes = subplots(1, len(keys), (4.0 * len(keys), 0.5 * len(methods) + 1.5))
         for axis, key in zip(np.atleast_1d(axes), keys, strict=True):
             for i, method in enumerate(methods):
-                values = [r[key] for r in ok if r["task"] == task and r["method"] == method]
+                values = [r[key] for r in group if r["method"] == method]
                 finite = [v for v in values if v is not None and math.isfinite(v)]
                 if finite:
                     low, mid, high = np.percentile(finite, [5, 50, 95])
@@ -157,23 +160,27 @@ def plot_bands(rows: list[dict], out: Path) -> list[Path]:
                     axis.plot([mid], [i], "o", color="C0")
             axis.set_yticks(range(len(methods)), [LABELS.get(m, m) for m in methods])
             axis.set_title(key.replace("_", " "))
-        figure.suptitle(task)
+        figure.suptitle(f"{task}, Δt = {period:g} s")
         figure.tight_layout()
-        path = out / f"bands_{task}.png"
+        path = out / f"bands_{task}_{period:g}.png"
         figure.savefig(path, dpi=90)
         paths.append(path)
     return paths
 
 
 def plot_curves(results: Sequence[dict], out: Path) -> Path:
-    """The learning curves' spread: per task and method, the position RMSE over its first
-    trial's, median and 5–95 % band over robots and seeds."""
+    """The learning curves' spread: per task, control period and method, the position RMSE over
+    its first trial's, median and 5–95 % band over robots and seeds (a row per period)."""
     tasks = sorted({r["task"] for r in results})
-    figure, axes = subplots(1, len(tasks), (4.5 * len(tasks), 3.5))
-    for axis, task in zip(np.atleast_1d(axes), tasks, strict=True):
-        for i, method in enumerate(sorted({r["method"] for r in results if r["task"] == task})):
+    periods = sorted({r["control_period_s"] for r in results})
+    figure, axes = subplots(len(periods), len(tasks), (4.5 * len(tasks), 3.5 * len(periods)))
+    axes = np.atleast_2d(axes).reshape(len(periods), len(tasks))
+    for axis, (period, task) in zip(axes.flat, [(p, t) for p in periods for t in tasks],
+                                    strict=True):  # fmt: skip
+        mine = [r for r in results if (r["control_period_s"], r["task"]) == (period, task)]
+        for i, method in enumerate(sorted({r["method"] for r in mine})):
             curves = [np.asarray(r["rmse"]["position"], float) / r["rmse"]["position"][0]
-                      for r in results if r["task"] == task and r["method"] == method
+                      for r in mine if r["method"] == method
                       and r["rmse"]["position"] and r["rmse"]["position"][0]]  # fmt: skip
             if not curves:
                 continue
@@ -185,9 +192,10 @@ def plot_curves(results: Sequence[dict], out: Path) -> Path:
             axis.plot(k, mid, color=f"C{i}", label=LABELS.get(method, method))
         axis.set_yscale("log")
         axis.set_xlabel("iteration")
-        axis.set_title(task)
-    np.atleast_1d(axes)[0].set_ylabel("position RMSE / first trial's")
-    np.atleast_1d(axes)[-1].legend(fontsize="small")
+        axis.set_title(f"{task}, Δt = {period:g} s")
+    for row in axes:
+        row[0].set_ylabel("position RMSE / first trial's")
+    axes.flat[-1].legend(fontsize="small")
     figure.tight_layout()
     path = out / "learning_curves.png"
     figure.savefig(path, dpi=90)
