@@ -11,6 +11,7 @@ runs again.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -117,12 +118,14 @@ def _first_line(error: BaseException) -> str:
 def local_cluster(workers: int, dashboard_address: str | None = None):
     """A Dask LocalCluster on 127.0.0.1 for sweeps: `workers` processes of one thread each (a
     run holds the GIL for its whole episode), without the workers' statistical profiler (it
-    samples the running thread's stack every 10 ms, which a run pays for in its GIL)."""
+    samples the running thread's stack every 10 ms, which a run pays for in its GIL), and with
+    the cluster's own logs silenced but for the critical: a run's error is recorded with it, and
+    the workers' heartbeats to a scheduler that has just shut down are no news."""
     import dask
     import distributed
 
     with dask.config.set({"distributed.worker.profile.enabled": False}):
         return distributed.LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=dashboard_address,
+            dashboard_address=dashboard_address, silence_logs=logging.CRITICAL,
         )  # fmt: skip
