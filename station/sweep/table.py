@@ -149,17 +149,27 @@ def plot_bands(rows: list[dict], out: Path) -> list[Path]:
     for period, task in sorted({(r["control_period_s"], r["task"]) for r in ok}):
         group = [r for r in ok if (r["control_period_s"], r["task"]) == (period, task)]
         methods = sorted({r["method"] for r in group})
-        figure, axes = subplots(1, len(keys), (4.0 * len(keys), 0.5 * len(methods) + 1.5))
-        for axis, key in zip(np.atleast_1d(axes), keys, strict=True):
+        figure, axes = subplots(1, len(keys), (2.6 * len(keys) + 3.0, 0.4 * len(methods) + 1.5))
+        axes = np.atleast_1d(axes)
+        for axis, key in zip(axes, keys, strict=True):
+            ratio = key == "worst_trial_over_first"
             for i, method in enumerate(methods):
                 values = [r[key] for r in group if r["method"] == method]
                 finite = [v for v in values if v is not None and math.isfinite(v)]
                 if finite:
-                    low, mid, high = np.percentile(finite, [5, 50, 95])
+                    band = np.percentile(finite, [5, 50, 95])
+                    # Improvements below -100 % are drawn at the axis' edge.
+                    low, mid, high = band if ratio else np.clip(band, -1.0, 1.0)
                     axis.plot([low, high], [i, i], color="C0", linewidth=4, alpha=0.4)
                     axis.plot([mid], [i], "o", color="C0")
-            axis.set_yticks(range(len(methods)), [LABELS.get(m, m) for m in methods])
-            axis.set_title(key.replace("_", " "))
+            if ratio:
+                axis.set_xscale("log")
+                axis.axvline(1.05, color="k", linewidth=0.5)
+            else:
+                axis.set_xlim(-1.05, 1.05)
+            axis.set_yticks(range(len(methods)), [LABELS.get(m, m) for m in methods]
+                            if axis is axes[0] else [])  # fmt: skip
+            axis.set_title(key.replace("_", " "), fontsize="small")
         figure.suptitle(f"{task}, Δt = {period:g} s")
         figure.tight_layout()
         path = out / f"bands_{task}_{period:g}.png"
