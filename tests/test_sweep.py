@@ -80,6 +80,15 @@ def test_a_bad_spec_is_one_line_and_exit_2(tmp_path: Path, text: str, field: str
     assert "Traceback" not in done.stderr
 
 
+def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    done = _sweep("--spec", str(_spec(tmp_path)), "--out", str(tmp_path / "out"),
+                  "--scheduler", address)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"sweep: error: --scheduler {address}: ")
+
+
 def test_an_out_that_holds_something_else_is_refused(tmp_path: Path) -> None:
     out = tmp_path / "mine"
     out.mkdir()
