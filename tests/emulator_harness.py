@@ -36,10 +36,12 @@ def emulator_host() -> str:
 #: simulations) its F/T packets are sometimes 20 ms late (the default limit) and its RTDE data
 #: 50 ms behind (seen in CI runs), and at 500 Hz its RTDE clock once stood still for 4 periods
 #: (8 ms; a CI run, servoJ gap 11.5 ms). With these a dropout is still caught at 50 ms, frozen
-#: data after 48 ms, late data at 80 ms.
+#: data after 48 ms, late data at 80 ms. The F/T stream stalls with the emulator's process (54 ms
+#: seen while a package manager ran beside the suite), so its limit is wider still: a dropout is
+#: caught after 0.2 s.
 WIDE_FROZEN_S = 0.048
 WIDE_DATA_DELAY_S = 0.08
-WIDE_FT_STALE_AFTER_S = 0.05
+WIDE_FT_STALE_AFTER_S = 0.2
 
 
 def wide_stale_cycles(rate_hz: float) -> int:

@@ -120,7 +120,7 @@ def _timed_connector(times: dict):
 
 
 def _emulated_config(rate: float = 125.0, *, wide: bool = False) -> HardwareConfig:
-    """The loopback robot at `rate`; `wide`: the harness's wide RTDE staleness limits."""
+    """The loopback robot at `rate`; `wide`: the harness's wide staleness limits (RTDE and F/T)."""
     config = HardwareConfig(
         controller_rate_hz=rate,
         ft_source=ft.OptoForceEthernetConfig(port=49152),
@@ -130,6 +130,7 @@ def _emulated_config(rate: float = 125.0, *, wide: bool = False) -> HardwareConf
     if wide:
         config.stale_cycles = harness.wide_stale_cycles(rate)
         config.max_data_delay_s = harness.WIDE_DATA_DELAY_S
+        config.ft_source.stale_after_s = harness.WIDE_FT_STALE_AFTER_S
     return config
 
 
