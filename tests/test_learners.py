@@ -28,6 +28,7 @@ from systems.learners.ilc_mbk import (
 )
 from systems.learners.lifted_model import (
     ROBUST_RADIUS,
+    damping_for,
     lifted_position_response,
     robust_gains,
     robust_mask,
@@ -549,6 +550,32 @@ def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
     assert "kept the running gain" in memory.history[-1]
     again, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
     assert again is schedule and memory.settled
+
+
+def test_damping_floor_is_kept_only_where_it_is_margin_safe():
+    dt = 0.05
+    servo = first_order_servo(np.exp(-dt / 0.05), dt)
+    k_design, _, _ = robust_gains(servo, 1.5)
+    below = 0.5 * k_design
+    fastest = damping_for(below, servo, 1.5)
+    assert robust_mask(np.array([below]), np.array([1.2]), [servo], 1.5)[0] and fastest < 1.2
+    assert damping_for(below, servo, 1.5, at_least=1.2) == 1.2
+    assert damping_for(below, servo, 1.5, at_least=0.5 * fastest) == fastest
+    # At the design's K a damping of 1.0 is not margin-safe: the floor gives way.
+    assert not robust_mask(np.array([k_design]), np.array([1.0]), [servo], 1.5)[0]
+    assert damping_for(k_design, servo, 1.5, at_least=1.0) == damping_for(k_design, servo, 1.5)
+
+
+def test_sg_ilc_prior_keeps_its_damping_on_a_long_lag():
+    """On a 100 ms lag the identified design's fastest-decaying B is far below the prior's; the
+    prior's (margin-safe there) is kept and the second trial's force is below the first's."""
+    task = load_task("reset_estop", "lag_100ms", load_family("reduced"))
+    rig = build_reduced_station(task, "sg_ilc_prior", 0.008)
+    runner = IterationRunner(rig)
+    result = runner.run(2)
+    _, memory = rig.learner.snapshot(runner.learner_context)
+    assert memory.prior_b > 0.0 and memory.gain_b == memory.prior_b
+    assert result.rmse["force"][1] < 0.9 * result.rmse["force"][0], result.rmse["force"]
 
 
 def test_mbk_ranges_of_a_schedule_with_the_force_channel_off():

@@ -112,12 +112,16 @@ def test_parameters_only_tracks_like_the_constant_tuned_on_the_robot():
 
 
 @pytest.mark.parametrize(
-    ("robot", "task_name"), [("lag_250ms", "press_estop"), ("lag_10ms", "press_auto_reset")]
+    ("robot", "task_name", "kept"),
+    [("lag_250ms", "press_estop", False), ("lag_10ms", "press_auto_reset", True)],
 )
-def test_a_prior_start_keeps_its_gain_until_a_design_is_predicted_safely_better(robot, task_name):
-    """The design from one trial would take the e-stop past the positions seen (into its stiff
-    end: force 2x the first trial) on the slow servo, and lower the gain on the fast one: the
-    prior's gain is kept, and the tracking design then improves on it."""
+def test_a_prior_start_changes_its_gain_only_for_a_design_predicted_safely_better(
+    robot, task_name, kept
+):
+    """On the fast servo the design from one trial would lower the gain: the prior's is kept. On
+    the slow one the design with the fastest-decaying damping would take the e-stop past the
+    positions seen (into its stiff end); with the prior's damping kept it is safe and taken, and
+    the second trial already improves. The tracking design then improves on either."""
     task = load_task(task_name, robot, load_family("reduced"))
     rig = build_reduced_station(task, "sg_ilc_prior_params_only", DT)
     runner = IterationRunner(rig)
@@ -127,7 +131,9 @@ def test_a_prior_start_keeps_its_gain_until_a_design_is_predicted_safely_better(
     assert np.max(force / force[0]) <= 1.06  # the repeated first schedule's noise
     assert position[-1] < 0.5 * position[0]
     history = rig.learner.memory(runner.learner_context).history
-    assert any(event.startswith("kept the running gain") for event in history)
+    assert any(event.startswith("kept the running gain") for event in history) == kept
+    if not kept:
+        assert position[1] < 0.9 * position[0] and force[1] < 0.9 * force[0]
     assert any(event.startswith("tracking design K=") for event in history)
 
 

@@ -230,11 +230,25 @@ def robust_gains(
 
 
 def damping_for(
-    k_gain: float, model: ServoModel | Sequence[ServoModel], gain_margin: float
+    k_gain: float,
+    model: ServoModel | Sequence[ServoModel],
+    gain_margin: float,
+    at_least: float = 0.0,
 ) -> float:
-    """The margin-safe B with the fastest nominal loop at a given K (0 if none is safe)."""
+    """The margin-safe B with the fastest nominal loop at a given K (0 if none is safe), raised
+    to `at_least` where that B is margin-safe at K too.
+
+    The fastest-decaying B is an optimum of the nominal servo, sharp in its lag; a floor lets a
+    caller keep a damping chosen for a wider range of servos when less would only buy decay.
+    """
     b_grid = np.linspace(0.0, 1.5, 151)
-    return _design(np.full_like(b_grid, k_gain), b_grid, _models(model), gain_margin)[1]
+    models = _models(model)
+    b_gain = _design(np.full_like(b_grid, k_gain), b_grid, models, gain_margin)[1]
+    if b_gain < at_least and robust_mask(
+        np.array([k_gain]), np.array([at_least]), models, gain_margin
+    )[0]:
+        return at_least
+    return b_gain
 
 
 def channel_scales(reference: np.ndarray) -> np.ndarray:

@@ -23,15 +23,17 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    negative stiffness past its over-centre point is compensated), 1/m kept at its initial value
    unless k/m would go negative. The gain may be approached in steps of at most ×`ramp_factor`
    per trial (by default it goes to the margin-safe design at once: intermediate gains help
-   little and, on the knob, can be worse than either end). If a trial comes out worse than the
-   best so far (by `regression_tolerance`), the learner restores the best schedule and caps the
-   gain there: it never runs a second trial past a gain that did not help. Before leaving a
-   running gain for the design it also predicts both (lifted_model.predicted_cost: the trial
-   re-simulated under the identified servo with either schedule) and keeps the running one if
-   that servo agrees it is stable (it ran: no margin is asked of it) and it is predicted no
-   worse:
-   the design picks the fastest decaying loop, not the smallest tracking error, and a prior's
-   gain can track better than it.
+   little and, on the knob, can be worse than either end). After a prior's first trial the
+   design keeps the running damping B where that is margin-safe at the new K: the identified
+   servo's fastest-decaying B is sharp in a lag one trial identifies loosely, and less damping
+   than the prior's buys decay, not tracking. If a trial comes out worse than the best so far
+   (by `regression_tolerance`), the learner restores the best schedule and caps the gain there:
+   it never runs a second trial past a gain that did not help. Before leaving a running gain for
+   the design it also predicts both (lifted_model.predicted_cost: the trial re-simulated under
+   the identified servo with either schedule) and keeps the running one if that servo agrees it
+   is stable (it ran: no margin is asked of it) and it is predicted no worse: the design picks
+   the fastest decaying loop, not the smallest tracking error, and a prior's gain can track
+   better than it.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
@@ -410,7 +412,9 @@ def sg_ilc_update(
         memory.target_k = target_k
         memory.identified_ceiling = stability_ceiling(0.0, memory.servo)
         next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
-        next_b = damping_for(next_k, cautious, config.gain_margin)
+        # A prior's damping was chosen for its whole servo range: kept where still margin-safe.
+        prior_floor = memory.gain_b if memory.prior_b is not None else 0.0
+        next_b = damping_for(next_k, cautious, config.gain_margin, at_least=prior_floor)
         # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
         # comes from a trial that actually ran at that gain (the prior's gain, even if higher,
         # was not designed from data: the identified design always gets its own trial).
