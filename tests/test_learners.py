@@ -29,6 +29,7 @@ from systems.learners.ilc_mbk import (
 from systems.learners.lifted_model import (
     ROBUST_RADIUS,
     damping_for,
+    error_scales,
     lifted_position_response,
     robust_gains,
     robust_mask,
@@ -342,7 +343,6 @@ def _feedforward_phase(scales: np.ndarray, best_cost: float, **fields):
 
 
 def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
-    from systems.learners.lifted_model import error_scales
     from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     episode = _episode()
@@ -361,7 +361,6 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
 
 
 def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
-    from systems.learners.lifted_model import error_scales
     from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     episode = _episode()
@@ -377,7 +376,6 @@ def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
 
 
 def test_sg_ilc_judges_a_feed_forward_step_on_the_position_it_targets():
-    from systems.learners.lifted_model import error_scales
     from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     # The best trial so far: position at 0.5x the first trial's, force at 0.2x. The step halves
@@ -410,7 +408,6 @@ def test_sg_ilc_backs_off_a_feed_forward_step_that_brings_a_channel_near_its_fir
 ):
     """The total cost fell (position much better), but the force channel came back to
     `force_ratio` × the first trial's error: at the guard that is a regression."""
-    from systems.learners.lifted_model import error_scales
     from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 
     episode = _episode()
@@ -524,7 +521,6 @@ def test_predicted_trial_is_the_plants_on_a_linear_plant():
 def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
     """A running (prior) gain that is margin-safe and predicted no worse than the identified
     design is kept, not traded for a worse trial; the gains settle once it is kept again."""
-    from systems.learners.lifted_model import error_scales
     from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
 
     dt, tau = 0.05, 0.05
@@ -576,6 +572,54 @@ def test_sg_ilc_prior_keeps_its_damping_on_a_long_lag():
     _, memory = rig.learner.snapshot(runner.learner_context)
     assert memory.prior_b > 0.0 and memory.gain_b == memory.prior_b
     assert result.rmse["force"][1] < 0.9 * result.rmse["force"][0], result.rmse["force"]
+
+
+def _smooth_trial(noise: np.ndarray, seed: int, n: int = 300) -> Episode:
+    """A trial whose error is a smooth repeatable part plus white measurement noise."""
+    t = np.linspace(0.0, 2.0, n + 1)[:, None]
+    reference = np.sin(np.pi * t) * np.array([1e-2, 5e-3, 4.0])
+    repeatable = np.cos(3.0 * t) * np.array([1e-4, 1e-4, 0.05])
+    rng = np.random.default_rng(seed)
+    measured = reference - repeatable + rng.normal(0.0, noise, (n + 1, 3))
+    return Episode(
+        dt=DT,
+        reference=reference,
+        measured=measured,
+        command=measured[:, [1, 0]],
+        parameters=np.tile(U0, (n, 1)),
+        feedforward=np.zeros(n),
+    )
+
+
+@pytest.mark.parametrize("force_noise", [0.005, 0.05, 0.2])
+def test_noise_spread_is_the_spread_of_repeated_trials(force_noise):
+    """From one trial, the RMSE spread its white noise gives a repeat: what 300 repeats show,
+    whether the noise is small, comparable to or larger than the repeatable error."""
+    from systems.learners.lifted_model import noise_spread
+
+    noise = np.array([1e-5, 1e-5, force_noise])
+    rmse = np.array(
+        [np.sqrt(np.mean(_smooth_trial(noise, s).error[1:] ** 2, axis=0)) for s in range(300)]
+    )
+    measured_spread = np.std(rmse, axis=0) / np.mean(rmse, axis=0)
+    predicted = noise_spread(_smooth_trial(noise, 1000))
+    np.testing.assert_allclose(predicted[1:], measured_spread[1:], rtol=0.3)
+
+
+def test_the_force_guard_holds_a_channel_the_gains_cannot_bring_under_it():
+    """A channel under the guard keeps it; one the gains left above it (at its noise floor, or
+    not fitting the reference) is held at its first trial's error widened by its noise."""
+    from systems.learners.lifted_model import noise_spread
+    from systems.learners.safe_gain_ilc import SgIlcMemory, guard_levels
+
+    first = _smooth_trial(np.array([1e-5, 1e-5, 0.05]), 0)
+    memory = SgIlcMemory(scales=error_scales(first))
+    levels = guard_levels(first, memory, 0.9)
+    spread = noise_spread(first)[1:]
+    assert np.all(spread > 0.0)
+    np.testing.assert_allclose(levels, 1.0 + 3.0 * spread, rtol=1e-12)
+    memory.scales = error_scales(first) * np.array([1.0, 10.0, 1.0])  # position well below
+    assert guard_levels(first, memory, 0.9)[0] == 0.9
 
 
 def test_mbk_ranges_of_a_schedule_with_the_force_channel_off():

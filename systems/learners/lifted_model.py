@@ -244,9 +244,10 @@ def damping_for(
     b_grid = np.linspace(0.0, 1.5, 151)
     models = _models(model)
     b_gain = _design(np.full_like(b_grid, k_gain), b_grid, models, gain_margin)[1]
-    if b_gain < at_least and robust_mask(
-        np.array([k_gain]), np.array([at_least]), models, gain_margin
-    )[0]:
+    if (
+        b_gain < at_least
+        and robust_mask(np.array([k_gain]), np.array([at_least]), models, gain_margin)[0]
+    ):
         return at_least
     return b_gain
 
@@ -255,6 +256,25 @@ def channel_scales(reference: np.ndarray) -> np.ndarray:
     """Per-channel normalisation [v, x, f] from the reference's RMS (never zero)."""
     rms = np.sqrt(np.mean(reference**2, axis=0))
     return np.where(rms > 0.0, rms, 1.0)
+
+
+def noise_spread(episode: Episode) -> np.ndarray:
+    """Per channel [v, x, f], the relative standard deviation of a trial's RMSE that white
+    measurement noise alone gives, so that a repeat of the same schedule differs by about this.
+
+    The noise σ is estimated robustly from the measured signal's second differences (6σ² for
+    white noise; the median ignores the few ticks where contact bends the signal). For an error
+    e = d + n with mean square ms over N ticks, var(mean e²) = (2σ⁴ + 4σ² mean d²) / N, and the
+    RMSE's relative spread is half the mean square's.
+    """
+    measured = episode.measured[1:]
+    second = np.diff(measured, n=2, axis=0)
+    sigma = 1.4826 * np.median(np.abs(second), axis=0) / np.sqrt(6.0)
+    mean_square = np.mean(episode.error[1:] ** 2, axis=0)
+    signal = np.maximum(mean_square - sigma**2, 0.0)
+    variance = (2.0 * sigma**4 + 4.0 * sigma**2 * signal) / len(measured)
+    safe = np.where(mean_square > 0.0, mean_square, 1.0)
+    return np.where(mean_square > 0.0, 0.5 * np.sqrt(variance) / safe, 0.0)
 
 
 def error_scales(episode: Episode) -> np.ndarray:

@@ -105,6 +105,7 @@ from systems.learners.lifted_model import (
     error_scales,
     feedforward_update,
     known_range,
+    noise_spread,
     position_cost,
     predicted_cost,
     robust_gains,
@@ -164,10 +165,11 @@ class SgIlcConfig:
 
     first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
     reaches this fraction of the first trial's counts as a regression, whatever the position
-    did (None: only the position counts). The steps are judged on the position they target
-    (a force error that moves from trial to trial by as much as a step changes it, as a real
-    sensor's does, must not undo them), so this guard is what keeps the force, which they do not
-    target, from drifting back up to its first trial's error.
+    did (None: only the position counts); a channel the gains left above it is held at its
+    first trial's error instead, widened by its noise (`guard_levels`). The steps are judged on
+    the position they target (a force error that moves from trial to trial by as much as a step
+    changes it, as a real sensor's does, must not undo them), so this guard is what keeps the
+    force, which they do not target, from drifting back up to its first trial's error.
     """
 
     prior: ServoPrior | None = None
@@ -212,6 +214,7 @@ class SgIlcMemory:
     feedforward_gain: float = 0.0
     feedforward_cost: float = np.inf
     gains_only_cost: float = np.inf
+    guard_levels: np.ndarray | None = None  # first_trial_guard per channel [x, f] (guard_levels)
     feedforward_trials: int = 0
     feedforward_dropped: bool = False
     feedforward_backed_off: bool = False
@@ -328,12 +331,30 @@ def tracking_schedule(
     return schedule_of(k_gain, b_gain)
 
 
+def _first_trial_ratio(episode: Episode, memory: SgIlcMemory) -> np.ndarray:
+    """Each channel's RMSE [x, f] over the first trial's (the scales)."""
+    return np.sqrt(np.mean(episode.error[1:, 1:] ** 2, axis=0)) / memory.scales[1:]
+
+
+def guard_levels(episode: Episode, memory: SgIlcMemory, guard: float) -> np.ndarray:
+    """The guard's level per channel [x, f], fixed on the trial the feed-forward starts from.
+
+    `guard` × the first trial's error, unless the gains left a channel above that already (a
+    force at its noise floor, or one the reference does not fit, which no step can bring under
+    it): such a channel is held at its first trial's error, or where the gains left it if that
+    is higher, widened by three times the spread its noise alone gives a repeat.
+    """
+    ratio = _first_trial_ratio(episode, memory)
+    held = np.maximum(ratio, 1.0) * (1.0 + 3.0 * noise_spread(episode)[1:])
+    return np.where(ratio < guard, guard, held)
+
+
 def _near_first_trial(episode: Episode, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
-    """Whether a channel's RMSE reached `first_trial_guard` × the first trial's (the scales)."""
+    """Whether a channel's RMSE reached its guard level (`guard_levels`) over the first trial's."""
     if config.first_trial_guard is None or memory.scales is None:
         return False
-    ratio = np.sqrt(np.mean(episode.error[1:, 1:] ** 2, axis=0)) / memory.scales[1:]
-    return bool(np.any(ratio >= config.first_trial_guard))
+    levels = memory.guard_levels if memory.guard_levels is not None else config.first_trial_guard
+    return bool(np.any(_first_trial_ratio(episode, memory) >= levels))
 
 
 def _same_schedule(a: Schedule, b: Schedule | None) -> bool:
@@ -464,6 +485,8 @@ def sg_ilc_update(
         memory.best_cost, memory.best_schedule = cost, schedule
         memory.feedforward_gain = config.feedforward_gain
         memory.gains_only_cost = cost
+        if config.first_trial_guard is not None:
+            memory.guard_levels = guard_levels(episode, memory, config.first_trial_guard)
     elif memory.feedforward_backed_off:
         memory.feedforward_backed_off = False  # already shortened when it regressed
     else:
