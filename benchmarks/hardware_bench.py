@@ -289,8 +289,7 @@ def client(rate: int, episodes: int, rt_priority: int = 0, pacing: str = "rtde_s
     try:
         # As in hardware mode (station/experiment.py): a fault stops the arm at the step it
         # appears, which puts the rig's fault check in every step.
-        halt = getattr(rig, "halt", None)
-        runner = IterationRunner(rig, halt=halt) if halt is not None else IterationRunner(rig)
+        runner = IterationRunner(rig)
         # The parts are timed on the state of the last episode that ran to its end: after a
         # stop the admittance state may hold the NaN of a faulted reading, which Drake's IK
         # refuses (the stopped rig never evaluates it again).

@@ -29,12 +29,12 @@ from station.baselines import STATION_ROBOT, tuned_baseline
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
 from station.hardware.rtde_link import HardwareConnectionError
-from station.hardware_rig import HardwareRig, build_hardware_rig, operator_for
+from station.hardware_rig import build_hardware_rig, operator_for
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import ReducedRig, build_reduced_station
 from station.reference_recording import check_reference
 from station.scenario import Scenario, apply_overrides, load_scenario, scenario_path
-from station.station_rig import REFERENCE_COLUMNS, StationRig, build_station_rig, reference_samples
+from station.station_rig import REFERENCE_COLUMNS, build_station_rig, reference_samples
 from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task, trial_ticks
 from systems.learners.base import Episode
 from systems.learners.registry import TUNED_METHODS, TunedBaseline
@@ -160,7 +160,7 @@ def load_job_reference(job: Job, scenario: Scenario) -> np.ndarray:
     return table
 
 
-def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> StationRig | HardwareRig:
+def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
     """The full station under admittance control and the job's learner (see the docstring);
     with the scenario's `hardware: true`, the same controllers on the real (or emulated) UR5."""
     scenario = job_scenario(job)
@@ -207,10 +207,9 @@ def run_job(
     closes the connection. resume: continue from a checkpoint (learner state and record)."""
     start = time.perf_counter()
     rig = build_rig(job, meshcat)
-    hardware = isinstance(rig, HardwareRig)
     try:
-        runner = IterationRunner(rig, halt=rig.halt if hardware else None)
-        if isinstance(rig, StationRig):
+        runner = IterationRunner(rig)
+        if rig.has_switch_state:
             events = events if events is not None else SwitchEventLog()
         else:
             events = None
@@ -238,8 +237,7 @@ def run_job(
         for watcher in watchers:
             watcher.finish(result)
     finally:
-        if hardware:
-            rig.close()
+        rig.close()
     learner = runner.rig.learner
     context = runner.learner_context
     return JobResult(
@@ -256,7 +254,7 @@ def run_job(
         switch_events=events.per_iteration if events is not None else [],
         faults=result.faults,
         stopped_on_fault=result.stopped_on_fault,
-        hardware=hardware,
+        hardware=rig.on_hardware,
         preset=rig.task.preset_name if isinstance(rig, ReducedRig) else job.preset or "",
     )
 

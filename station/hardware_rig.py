@@ -40,6 +40,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -289,6 +290,8 @@ def _require_operator(task: str, operator: Operator | None) -> None:
 class _StartPose:
     """Bringing the arm to the task's start pose before a run: what both hardware rigs share."""
 
+    on_hardware: ClassVar[bool] = True
+    has_switch_state: ClassVar[bool] = False
     interface: HardwareInterface
     adapter: TaskAxisAdapter
     q_start: np.ndarray
@@ -551,7 +554,7 @@ def hardware_demonstration_reference(
     n = len(samples)
     runs = []
     try:
-        runner = IterationRunner(rig, halt=rig.halt)  # type: ignore[arg-type]  # no learner
+        runner = IterationRunner(rig)  # type: ignore[arg-type]  # no learner
         for i in range(repeats):
             fault = runner.advance(i)
             if fault:

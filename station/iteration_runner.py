@@ -12,7 +12,7 @@ import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -29,21 +29,54 @@ NO_RMSE = {"position": float("nan"), "force": float("nan")}
 
 
 class Rig(Protocol):
-    """What a fidelity level provides to the runner (reduced station, full station, hardware)."""
+    """What a fidelity level provides to the runner (reduced station, full station, hardware).
+
+    The runner, the experiment and the apps ask only this of a rig: whether it drives an arm,
+    not which class it is, so the hardware branch stays in the one place that builds the rig.
+    """
 
     diagram: Diagram
     learner: ScheduleLearner
     loggers: dict[str, VectorLogSink]
     duration_s: float
     control_period_s: float
+    #: It drives a real (or emulated) arm: a fault ends the run, and `halt` stops the arm at the
+    #: step the fault appears (a stop is never resumed by itself). A simulation's fault ends only
+    #: its episode.
+    on_hardware: bool
+    #: It simulates the switches, so their events can be read from its `switch_state`.
+    has_switch_state: bool
 
     def start_episode(self, root: Context, iteration: int) -> None: ...
 
     def status_fault(self, root: Context) -> str: ...
 
+    def halt(self, root: Context) -> None:
+        """Stop the arm now because of the current fault (on_hardware only)."""
+
+    def close(self) -> None:
+        """Release what the rig holds (the robot's connection, after its stop sequence)."""
+
     def save_artifacts(self, directory: Path) -> None:
         """Write what the rig alone knows of the run into its run directory, at the run's end
         (the hardware's tick log and stop record; nothing for a simulation)."""
+
+
+class SimulatedRig:
+    """The parts of the rig protocol every simulation shares: no arm to stop, nothing to
+    release, nothing to save beyond the checkpoint."""
+
+    on_hardware: ClassVar[bool] = False
+    has_switch_state: ClassVar[bool] = False
+
+    def halt(self, root: Context) -> None:
+        """Nothing to stop (never called: a simulation is not on_hardware)."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def save_artifacts(self, directory: Path) -> None:
+        """A simulation leaves nothing beyond the checkpoint."""
 
 
 @dataclass
@@ -83,13 +116,12 @@ def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
 class IterationRunner:
     """Owns the Simulator of a rig and runs iterations on it."""
 
-    def __init__(self, rig: Rig, halt: Callable[[Context], None] | None = None) -> None:
-        """halt (the hardware, where a stop is never resumed by itself): called at the step
-        a fault appears, to stop the arm at once; the episode ends there, and the run at the
-        first aborted iteration."""
+    def __init__(self, rig: Rig) -> None:
+        """On hardware (`rig.on_hardware`) the rig's halt is called at the step a fault appears,
+        to stop the arm at once; the episode ends there, and the run at the first aborted
+        iteration."""
         self.rig = rig
-        self.halt = halt
-        self.stop_on_fault = halt is not None
+        self.stop_on_fault = rig.on_hardware
         self.simulator = Simulator(rig.diagram)
         self.context = self.simulator.get_mutable_context()
         self._monitors: list[Callable[[Context], EventStatus]] = []
@@ -118,7 +150,7 @@ class IterationRunner:
 
     def _end_on_fault(self, root: Context) -> EventStatus:
         if self.rig.status_fault(root):
-            self.halt(root)  # type: ignore[misc]
+            self.rig.halt(root)
             return EventStatus.ReachedTermination(None, "fault")
         return EventStatus.DidNothing()
 

@@ -8,13 +8,13 @@ wired, unchanged, into the full station and the hardware interface.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
 from station.baselines import tuned_baseline
+from station.iteration_runner import SimulatedRig
 from station.learning_loop import add_learning_loop
 from station.tasks import Task
 from systems.admittance import AdmittanceController
@@ -24,7 +24,7 @@ from systems.reduced_plant import ReducedContactPlant
 
 
 @dataclass
-class ReducedRig:
+class ReducedRig(SimulatedRig):
     """A built reduced station and the handles the iteration runner needs."""
 
     diagram: Diagram
@@ -46,9 +46,6 @@ class ReducedRig:
     def status_fault(self, root: Context) -> str:
         """The reduced plant has no fault channel; faults are detected from the signals."""
         return ""
-
-    def save_artifacts(self, directory: Path) -> None:
-        """A simulation leaves nothing beyond the checkpoint."""
 
 
 def build_reduced_station(

@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -30,6 +30,7 @@ from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuil
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from station.episode_recording import switch_events
+from station.iteration_runner import SimulatedRig
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
 from station.sim_station import (
@@ -353,7 +354,7 @@ def _status_fault(station: SimStation, root: Context) -> str:
 
 
 @dataclass
-class StationRig:
+class StationRig(SimulatedRig):
     """A built full station under admittance control, with what the iteration runner needs."""
 
     diagram: Diagram
@@ -365,6 +366,7 @@ class StationRig:
     reference: np.ndarray
     duration_s: float
     control_period_s: float
+    has_switch_state: ClassVar[bool] = True
 
     def start_episode(self, root: Context, iteration: int) -> None:
         """Same initial state every iteration (Assumption 1); the learner's state is untouched:
@@ -377,9 +379,6 @@ class StationRig:
     def status_fault(self, root: Context) -> str:
         """Names of the raised station.status flags ("" when none; always "" in sim)."""
         return _status_fault(self.station, root)
-
-    def save_artifacts(self, directory: Path) -> None:
-        """A simulation leaves nothing beyond the checkpoint."""
 
 
 def build_station_rig(

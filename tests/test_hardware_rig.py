@@ -115,7 +115,7 @@ def client_learn(ft_kind: str) -> dict:
 
     rig = _build_rig(ft_kind)
     try:
-        runner = IterationRunner(rig, halt=rig.halt)  # as experiment.run_job builds it
+        runner = IterationRunner(rig)  # as experiment.run_job builds it
         wall = time.perf_counter()
         result = runner.run(ITERATIONS)
         wall = time.perf_counter() - wall
@@ -145,7 +145,7 @@ def client_fault() -> dict:
 
     rig = _build_rig()
     try:
-        runner = IterationRunner(rig, halt=rig.halt)  # as experiment.run_job builds it
+        runner = IterationRunner(rig)  # as experiment.run_job builds it
         snapshots = {}
 
         def keep(k, _episode, _rmse) -> None:
@@ -181,7 +181,7 @@ def _run_and_close(rig, iterations: int) -> dict:
     from station.iteration_runner import IterationRunner
 
     try:
-        runner = IterationRunner(rig, halt=rig.halt)
+        runner = IterationRunner(rig)
         result = runner.run(iterations)
         driver = rig.interface.driver
         return {
