@@ -5,7 +5,9 @@ median and the worst over the robots of its mean improvement vs each baseline, t
 over its first (max over robots, tasks and signals of RMSE_k / RMSE_1), on how many robots no
 trial exceeded MONOTONE_BOUND × the first, the iteration at which it reached the paper's level
 (median and worst; "never" where a robot did not), the share of robots at that level, and the
-robots it diverged on.
+robots it diverged on. Beside it, per robot: each learner's improvement vs the admittance tuned
+on that robot, its worst trial over its first and its paper-level iteration, with the tuned
+constant's own worst trial over its first (what noise and a varying robot alone do to the ratio).
 """
 
 from __future__ import annotations
@@ -94,11 +96,47 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
     return "\n".join(lines) + "\n"
 
 
+def _robot_worst(summary: dict, method: str) -> float:
+    runs = [r[method] for r in summary["tasks"].values() if method in r]
+    return max((_worst_ratio(run) for run in runs), default=math.nan)
+
+
+def per_robot_markdown(summaries: Mapping[str, dict], tuned: str = "admittance_tuned") -> str:
+    """Per robot and learner (the methods that are not a baseline): vs the admittance tuned on
+    that robot / worst trial over the first / paper-level iteration; and the tuned constant's
+    own worst trial over its first. Empty where the tuned admittance did not run."""
+    if not all(tuned in s["improvement"] for s in summaries.values()):
+        return ""
+    baselines = {baseline for baseline, _ in BASELINES}
+    methods = [m for m in dict.fromkeys(m for s in summaries.values() for m in s["improvement"])
+               if m not in baselines]  # fmt: skip
+    header = ["robot"] + [f"{m}: vs tuned adm. / worst÷first / paper level" for m in methods]
+    header.append("tuned adm.: worst÷first")
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for robot, summary in summaries.items():
+        cells = [robot]
+        for method in methods:
+            gain = summary["improvement"].get(method, {}).get("vs_admittance_tuned")
+            level = summary["iterations_to_paper_level"].get(method)
+            cells.append(" / ".join((
+                "—" if gain is None else f"{100.0 * gain:+.0f} %",
+                f"{_robot_worst(summary, method):.2f}",
+                "never" if level is None else f"{level:g}",
+            )))  # fmt: skip
+        cells.append(f"{_robot_worst(summary, tuned):.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_robustness(rows: list[dict], summaries: Mapping[str, dict], args, out: Path) -> None:
     """DIR/robustness.md, .csv and .json (the rows and each robot's improvements)."""
     title = (f"# Robustness — {len(summaries)} robots, {args.iterations} iterations,"
              f" Δt = {args.control_period} s")  # fmt: skip
-    (out / "robustness.md").write_text(_markdown(rows, summaries, title))
+    per_robot = per_robot_markdown(summaries)
+    text = _markdown(rows, summaries, title) + (
+        f"\n## Per robot\n\n{per_robot}" if per_robot else ""
+    )
+    (out / "robustness.md").write_text(text)
     with (out / "robustness.csv").open("w", newline="") as stream:
         writer = csv.DictWriter(stream, fieldnames=list(rows[0]) if rows else ["method"])
         writer.writeheader()

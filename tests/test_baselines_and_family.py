@@ -113,6 +113,12 @@ def test_tune_then_reproduce_with_the_tuned_baselines(tmp_path, capsys):
     assert "Admittance, tuned on the robot" in table and "lag_20ms" in table
     rows = json.loads((out / "robustness.json").read_text())["rows"]
     assert {r["method"] for r in rows} == set(methods) and all(r["robots"] == 2 for r in rows)
+    per_robot = table.split("## Per robot")[1]  # the learner's row per robot, from its summary
+    lag = json.loads((out / "lag_20ms" / "summary.json").read_text())
+    gain = lag["improvement"]["sg_ilc"]["vs_admittance_tuned"]
+    row = next(line for line in per_robot.splitlines() if line.startswith("| lag_20ms |"))
+    assert row.split(" | ")[1].startswith(f"{100.0 * gain:+.0f} % / ")
+    assert "sg_ilc: vs tuned adm." in per_robot and "cfdl_mfac:" not in per_robot
     untuned = subprocess.run(
         [sys.executable, "-m", "apps.reproduce", "--tasks", str(path), "--methods",
          "admittance_tuned", "--presets", "lag_10ms", "--iterations", "2", "--control-period",
