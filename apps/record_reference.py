@@ -30,7 +30,7 @@ capped the force tracking any learner could reach on the station.
 real switches: before each stroke the arm homes to the start pose and the sensor is tared
 there, the safety supervisor watches as in every trial, and the run's `run_task --hardware`
 then tracks the real switch's own force curve rather than the simulated one
-(station/hardware_rig.py, hardware_demonstration_reference). The robot shows no switch state,
+(station/experiment.py, record_demonstration). The robot shows no switch state,
 so each stroke's peak force and depth are printed instead of the station's check that the
 switch operated. A fault stops the arm, writes nothing and exits with code 3.
 """
@@ -53,14 +53,11 @@ from apps.cli import (
     run_main,
     scenario_source,
 )
-from station.hardware_rig import (
-    HardwareDemonstrationFault,
-    hardware_demonstration_reference,
-    operator_for,
-)
+from station.experiment import record_demonstration
+from station.hardware.config import HardwareDemonstrationFault
 from station.reference_recording import write_recording
-from station.scenario import Scenario, load_scenario, validate_scenario
-from station.station_rig import DemonstrationError, demonstration_reference, save_reference_csv
+from station.scenario import load_scenario, validate_scenario
+from station.station_rig import DemonstrationError, save_reference_csv
 from station.tasks import TaskError
 
 PROG = "record_reference"
@@ -104,18 +101,15 @@ def parse_args(argv: list[str] | None = None):
     return args
 
 
-def _on_robot(scenario: Scenario, args, cutoff: float) -> np.ndarray:
-    """The demonstrations on the UR5 of the scenario, each one's peak force and depth printed."""
+def _reporter(repeats: int):
+    """Prints each robot demonstration's peak force and depth (the robot shows no switch state)."""
 
     def report(i: int, measured: np.ndarray) -> None:
         f, x = measured[:, 2], measured[:, 1]
-        print(f"demonstration {i + 1}/{args.repeats}: peak |f| {np.abs(f).max():.4g},"
+        print(f"demonstration {i + 1}/{repeats}: peak |f| {np.abs(f).max():.4g},"
               f" x in [{x.min():.4g}, {x.max():.4g}]", flush=True)  # fmt: skip
 
-    return hardware_demonstration_reference(
-        scenario, scenario.hardware_interface, args.slowdown, cutoff, args.repeats, report,
-        operator_for(scenario.task, scenario.hardware_interface.robot_ip),
-    )  # fmt: skip
+    return report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,10 +125,9 @@ def main(argv: list[str] | None = None) -> int:
         Parser(prog=PROG).error(f"--cutoff: got {cutoff}, accepted (0, {limit:g}) Hz")
     start = time.perf_counter()
     try:
-        if args.hardware:
-            table = _on_robot(scenario, args, cutoff)
-        else:
-            table = demonstration_reference(scenario, args.slowdown, cutoff, args.repeats)
+        table = record_demonstration(
+            scenario, args.slowdown, cutoff, args.repeats, _reporter(args.repeats)
+        )
     except DemonstrationError as error:
         raise TaskError(f"{where}: {error}; nothing written") from None
     except HardwareDemonstrationFault as fault:

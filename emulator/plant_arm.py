@@ -109,10 +109,10 @@ class PlantArm:
     # ---------------------------------------------------------------- extras
 
     def reset_switches(self, task: str = "") -> None:
-        """What the operator does on a real box between trials (hardware_rig.SWITCH_RESETS):
-        every switch back to the start state of `task` (default: the scenario's), at rest with
-        the e-stop released, or latched for reset_estop. Only with the tool off the box: a
-        switch set back into the tool would start in contact."""
+        """What the operator does on a real box between trials (SWITCH_RESETS of
+        station/hardware/operator.py): every switch back to the start state of `task` (default:
+        the scenario's), at rest with the e-stop released, or latched for reset_estop. Only with
+        the tool off the box: a switch set back into the tool would start in contact."""
         self.station.reset_switch_box(self._root, task)
         self._refresh()
 

@@ -28,13 +28,19 @@ from tqdm import tqdm
 from station.baselines import STATION_ROBOT, tuned_baseline
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
+from station.hardware.operator import operator_for
 from station.hardware.rtde_link import HardwareConnectionError
-from station.hardware_rig import build_hardware_rig, operator_for
+from station.hardware_rig import build_hardware_rig, hardware_demonstration_reference
 from station.iteration_runner import IterationRunner, Rig
 from station.reduced_station import ReducedRig, build_reduced_station
 from station.reference_recording import check_reference
 from station.scenario import Scenario, apply_overrides, load_scenario, scenario_path
-from station.station_rig import REFERENCE_COLUMNS, build_station_rig, reference_samples
+from station.station_rig import (
+    REFERENCE_COLUMNS,
+    build_station_rig,
+    demonstration_reference,
+    reference_samples,
+)
 from station.tasks import TASKS_DIR, Task, TaskError, load_csv_table, load_task, trial_ticks
 from systems.learners.base import Episode
 from systems.learners.registry import TUNED_METHODS, TunedBaseline
@@ -181,6 +187,25 @@ def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
         except HardwareConnectionError as error:
             raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None
     return build_station_rig(scenario, job.method, reference, u0, meshcat, tuned)
+
+
+def record_demonstration(
+    scenario: Scenario,
+    slowdown: float,
+    cutoff_hz: float,
+    repeats: int,
+    on_demonstration: Callable[[int, np.ndarray], None] | None = None,
+) -> np.ndarray:
+    """(m, 4) [t_s, v, x, f]: the task's demonstrated reference, on the simulated station or,
+    with the scenario's `hardware: true`, on its robot (`on_demonstration(i, measured)` after
+    each stroke there; HardwareDemonstrationFault if one ends on a fault)."""
+    if not scenario.hardware:
+        return demonstration_reference(scenario, slowdown, cutoff_hz, repeats)
+    hardware = scenario.hardware_interface
+    return hardware_demonstration_reference(
+        scenario, hardware, slowdown, cutoff_hz, repeats, on_demonstration,
+        operator_for(scenario.task, hardware.robot_ip),
+    )  # fmt: skip
 
 
 def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:

@@ -32,10 +32,8 @@ station's scripted rig on the robot), from the start pose, homed and tared likew
 supervisor watching; averaged and filtered as the station's demonstrations are.
 """
 
-import functools
 import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -49,7 +47,6 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
-from tqdm import tqdm
 
 from station.checkpoint import HARDWARE_TICKS, STOP_RECORD
 from station.files import replace_atomically
@@ -57,11 +54,11 @@ from station.hardware.config import (
     SELF_PACING_ACCEPTED,
     SELF_PACING_MODES,
     HardwareConfig,
-    HardwareConfigError,
+    HardwareDemonstrationFault,
 )
-from station.hardware.ft_drivers import is_loopback
 from station.hardware.homing import MoveConfig, MoveResult
 from station.hardware.interface import HardwareInterface, MakeHardwareInterface
+from station.hardware.operator import SWITCH_RESETS, Operator, require_operator
 from station.iteration_runner import IterationRunner
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
@@ -237,55 +234,6 @@ class ApproachPlanner:
                        (1.0, 0.0), (0.0, 0.5), (0.0, 1.0), (-1.0, 0.5), (1.0, 1.0))  # fmt: skip
 
 
-#: Tasks whose switch stays where the operation left it (the auto reset button springs back):
-#: what the operator must do before each trial so that it starts from the same state (the
-#: paper's Assumption 1), which the simulation gets by resetting the plant.
-SWITCH_RESETS = {
-    "twist_gear_knob": "turn the knob back to position 0",
-    "press_estop": "release the e-stop (turn it until it springs out)",
-    "reset_estop": "press the e-stop in until it latches",
-}
-#: Asks the operator to do what it is given, and returns when it is done.
-Operator = Callable[[str], None]
-
-
-def terminal_operator(instruction: str, hint: str = "") -> None:
-    """Ask at this terminal and wait for Enter (the run's progress bar cleared meanwhile)."""
-    with tqdm.external_write_mode():
-        input(f"operator: {instruction}{hint}, then press Enter: ")
-
-
-def operator_for(task: str, robot_ip: str = "") -> Operator | None:
-    """Who resets the switch of `task` between trials on the robot at `robot_ip`: the
-    terminal's operator (None for a task that needs no reset); HardwareConfigError (one line)
-    without a terminal. A loopback `robot_ip` is the emulator (a dry run): the prompt says how
-    to reset its box."""
-    if task not in SWITCH_RESETS:
-        return None
-    if not sys.stdin.isatty():
-        raise HardwareConfigError(
-            f"hardware: {task} leaves its switch changed after every trial and the arm cannot "
-            f"put it back; run it from a terminal, where the operator is asked to "
-            f"({SWITCH_RESETS[task]}) before each trial while the arm waits above the panel"
-        )
-    if robot_ip and is_loopback(robot_ip):
-        host = "" if robot_ip == "127.0.0.1" else f" --host {robot_ip}"
-        hint = (
-            f" (dry run: python -m apps.emulate_ur --reset-switches {task}{host} in another "
-            "terminal)"
-        )
-        return functools.partial(terminal_operator, hint=hint)
-    return terminal_operator
-
-
-def _require_operator(task: str, operator: Operator | None) -> None:
-    if task in SWITCH_RESETS and operator is None:
-        raise HardwareConfigError(
-            f"hardware: {task} needs an operator to {SWITCH_RESETS[task]} before each trial "
-            "(operator_for)"
-        )
-
-
 @dataclass(kw_only=True)
 class _StartPose:
     """Bringing the arm to the task's start pose before a run: what both hardware rigs share."""
@@ -442,7 +390,7 @@ def build_hardware_rig(
     SWITCH_RESETS (required there; `operator_for` gives the terminal's).
     """
     dt = scenario.control_period_s
-    _require_operator(scenario.task, operator)
+    require_operator(scenario.task, operator)
     if not math.isclose(config.control_period_s, dt, rel_tol=1e-9):
         raise ValueError(
             f"hardware.controller_rate_hz = {config.controller_rate_hz:g} gives a "
@@ -486,10 +434,6 @@ def build_hardware_rig(
 # --------------------------------------------------------------------------------------------
 
 
-class HardwareDemonstrationFault(RuntimeError):
-    """A demonstration on the robot ended on a fault (the arm is stopped; nothing is kept)."""
-
-
 @dataclass
 class HardwareStrokeRig(_StartPose):
     """The hardware interface and the task's adapter under an open-loop stroke (a demonstration
@@ -518,7 +462,7 @@ def build_hardware_stroke_rig(
     period) through the task's adapter, the safety supervisor watching as in every trial;
     `operator` as for build_hardware_rig."""
     dt = scenario.control_period_s
-    _require_operator(scenario.task, operator)
+    require_operator(scenario.task, operator)
     builder, interface, adapter = _interface_and_adapter(scenario, config)
     stroke = builder.AddNamedSystem("stroke", StrokeSource(samples, dt))
     builder.Connect(stroke.get_output_port(), adapter.GetInputPort("command"))

@@ -59,13 +59,13 @@ from station.experiment import (
     run_job,
     station_reference_path,
 )
+from station.hardware.operator import operator_for
 from station.hardware.rtde_link import (
     DASHBOARD_PORT,
     RTDE_PORT,
     HardwareConnectionError,
     probe_reachable,
 )
-from station.hardware_rig import operator_for
 from station.iteration_runner import IterationRunner, RunResult
 from station.metrics import json_safe
 from station.reference_recording import recording_path

@@ -562,7 +562,7 @@ def test_reproduce_on_the_robot_runs_its_tasks_in_turn_with_the_operator(tmp_pat
 
 def test_a_switch_that_stays_put_needs_an_operator(monkeypatch: pytest.MonkeyPatch) -> None:
     from station.hardware.config import HardwareConfigError
-    from station.hardware_rig import operator_for, terminal_operator
+    from station.hardware.operator import operator_for, terminal_operator
 
     assert operator_for("press_auto_reset") is None  # springs back by itself
     monkeypatch.setattr(sys.stdin, "isatty", lambda: True)

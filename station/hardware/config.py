@@ -49,6 +49,10 @@ class HardwareConfigError(ValueError):
     """A hardware configuration value outside what is accepted (one-line message)."""
 
 
+class HardwareDemonstrationFault(RuntimeError):
+    """A demonstration on the robot ended on a fault (the arm is stopped; nothing is kept)."""
+
+
 @dataclass
 class RtdeFlags:
     """ur_rtde RTDEControlInterface flags (HARDWARE.md); the default is FLAG_UPLOAD_SCRIPT."""
