@@ -140,14 +140,19 @@ def test_a_prior_start_changes_its_gain_only_for_a_design_predicted_safely_bette
 def test_a_new_design_holds_for_the_least_stable_servos_the_trials_allow():
     """The stage-1 design (SG-ILC's gains) is made robust for the identified servo and the
     plausible ones with the lowest ceilings: ×1.5 its K is stable for each of them."""
-    from systems.learners.lifted_model import ROBUST_RADIUS, robust_gains, spectral_radius
-    from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS, least_stable
+    from systems.learners.lifted_model import (
+        ROBUST_RADIUS,
+        least_stable,
+        robust_gains,
+        spectral_radius,
+    )
+    from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS
     from systems.learners.servo_identification import first_order_servo, servo_model
 
     best = first_order_servo(np.exp(-DT / 0.05), DT)
     delayed = [servo_model(np.exp(-DT / tau), 2, 0, np.exp(-DT / tau), 0.0, DT)
                for tau in (0.03, 0.05, 0.08, 0.12, 0.2, 0.3)]  # fmt: skip
-    chosen = least_stable(best, [best, *delayed])
+    chosen = least_stable(best, [best, *delayed], CAUTIOUS_SERVOS)
     assert chosen[0] is best and len(chosen) == 1 + CAUTIOUS_SERVOS
     ceilings = [stability_ceiling(0.0, s) for s in delayed]
     assert (
@@ -158,3 +163,33 @@ def test_a_new_design_holds_for_the_least_stable_servos_the_trials_allow():
     assert 0.0 < k_gain < alone
     for servo in chosen:
         assert spectral_radius(1.5 * k_gain, b_gain, servo) <= ROBUST_RADIUS
+
+
+def test_a_design_weighs_the_least_stable_of_many_plausible_servos():
+    """With many plausible servos, the few a gain design weighs are those with the lowest
+    ceilings (one bisection over all of them), not the best-scoring neighbours of the identified
+    one; the whole set, least stable first, is what the tracking design weighs: gains safe for
+    the best-scoring 16 alone (a cap this learner once had) are not safe for the set."""
+    from systems.learners.lifted_model import least_stable, robust_mask, stability_ceilings
+    from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS
+    from systems.learners.servo_identification import first_order_servo, servo_model
+
+    best = first_order_servo(np.exp(-DT / 0.05), DT)
+    plausible = [best] + [
+        servo_model(np.exp(-DT / tau), d, 0, np.exp(-DT / tau), 0.0, DT)
+        for d in (0, 1, 2) for tau in np.geomspace(0.04, 0.4, 12)
+    ]  # fmt: skip
+    ceilings = stability_ceilings(0.0, plausible[1:])
+    for servo, ceiling in zip(plausible[1:4], ceilings[:3], strict=True):
+        assert ceiling == pytest.approx(stability_ceiling(0.0, servo), rel=1e-9)
+    few = least_stable(best, plausible, CAUTIOUS_SERVOS)
+    assert few[0] is best and len(few) == 1 + CAUTIOUS_SERVOS
+    lowest = np.sort(ceilings)[:CAUTIOUS_SERVOS]
+    np.testing.assert_allclose(stability_ceilings(0.0, few[1:]), lowest)
+    everyone = least_stable(best, plausible)
+    assert everyone[0] is best and len(everyone) == len(plausible)
+    np.testing.assert_array_equal(np.diff(stability_ceilings(0.0, everyone[1:])) >= 0.0, True)
+    k_grid, b_grid = np.meshgrid(np.geomspace(0.1, 50.0, 40), np.linspace(0.0, 1.2, 7))
+    safe = robust_mask(k_grid, b_grid, everyone, 1.1)
+    np.testing.assert_array_equal(safe, robust_mask(k_grid, b_grid, plausible, 1.1))
+    assert np.any(robust_mask(k_grid, b_grid, plausible[:16], 1.1) & ~safe)

@@ -129,25 +129,47 @@ def spectral_radius(
     return _radii(frozen_matrices(model), k_gain, b_gain)
 
 
-def stability_ceiling(b_gain: float, model: ServoModel, k_max: float = 1e3) -> float:
-    """Largest K (at damping B) for which the frozen loop is stable, by bisection."""
-    matrices = frozen_matrices(model)
+def stability_ceilings(
+    b_gain: float, models: Sequence[ServoModel], k_max: float = 1e3
+) -> np.ndarray:
+    """Largest K (at damping B) for which each model's frozen loop is stable (0 if none is,
+    k_max if all up to it are), by a bisection run on all the models at once."""
+    if not models:
+        return np.zeros(0)
+    frozen = [frozen_matrices(m) for m in models]
+    matrices = tuple(np.array([f[i] for f in frozen]) for i in range(3))
+    b = np.full(len(models), b_gain)
 
-    def radius(k_gain: float) -> float:
-        return float(_radii(matrices, np.array([k_gain]), np.array([b_gain]))[0])
+    def stable(k_gain: np.ndarray) -> np.ndarray:
+        return _radii(matrices, k_gain, b) < 1.0
 
-    if radius(1e-9) >= 1.0:
-        return 0.0
-    lo, hi = 1e-9, k_max
-    if radius(hi) < 1.0:
-        return hi
+    lo, hi = np.full(len(models), 1e-9), np.full(len(models), k_max)
     for _ in range(80):
         mid = np.sqrt(lo * hi)
-        if radius(mid) < 1.0:
-            lo = mid
-        else:
-            hi = mid
-    return float(lo)
+        below = stable(mid)
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    ceiling = np.where(stable(np.full(len(models), k_max)), k_max, lo)
+    return np.where(stable(np.full(len(models), 1e-9)), ceiling, 0.0)
+
+
+def stability_ceiling(b_gain: float, model: ServoModel, k_max: float = 1e3) -> float:
+    """Largest K (at damping B) for which the frozen loop is stable, by bisection."""
+    return float(stability_ceilings(b_gain, [model], k_max)[0])
+
+
+def least_stable(
+    servo: ServoModel, plausible: Sequence[ServoModel], count: int | None = None
+) -> list[ServoModel]:
+    """The identified servo, then the other plausible ones in ascending order of their
+    stability ceilings (at B = 0), the first `count` of them (all if None). The least stable
+    ones bound a design: a few of them stand for the set at a cost that does not grow with it
+    (which on a real arm can hold a hundred), and the whole set in this order lets
+    `robust_mask` rule out most candidates on its first models. Never the best-scoring ones
+    alone: those are the identified servo's neighbours, and keeping only them makes a design as
+    bold as if the trials had pinned the servo down."""
+    others = [s for s in plausible if s is not servo]
+    order = np.argsort(stability_ceilings(0.0, others), kind="stable")
+    return [servo, *(others[i] for i in order[:count])]
 
 
 #: A design is robust when the loop stays this far inside the unit circle at ×gain_margin the gain.

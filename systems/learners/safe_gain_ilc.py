@@ -105,6 +105,7 @@ from systems.learners.lifted_model import (
     error_scales,
     feedforward_update,
     known_range,
+    least_stable,
     noise_spread,
     position_cost,
     predicted_cost,
@@ -260,18 +261,10 @@ def prior_schedule(
     return Schedule(parameters, np.zeros(n)), k_gain, b_gain
 
 
-#: How many of the plausible servos a design is made robust for: those with the lowest ceilings.
+#: How many of the plausible servos (beside the identified one) the gain design is made robust
+#: for: those with the lowest ceilings (lifted_model.least_stable). The tracking design, which
+#: goes nearer the ceiling, weighs them all.
 CAUTIOUS_SERVOS = 4
-
-
-def least_stable(servo: ServoModel, plausible: list[ServoModel]) -> list[ServoModel]:
-    """The identified servo and the CAUTIOUS_SERVOS plausible ones with the lowest stability
-    ceilings (at B = 0): a design stable for them is stable for the set in practice, at a
-    fraction of the cost of the whole set (which on a real arm can hold a hundred)."""
-    others = sorted(
-        (s for s in plausible if s is not servo), key=lambda s: stability_ceiling(0.0, s)
-    )
-    return [servo, *others[:CAUTIOUS_SERVOS]]
 
 
 def running_gain_is_no_worse(
@@ -310,13 +303,14 @@ def tracking_schedule(
     dt = episode.dt
     trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
     servo, plausible = identify_servos(trials)
+    bounding = least_stable(servo, plausible)
     margin = tracking_margin(trials, episode, episode.parameters, running_k)
 
     def schedule_of(k_gain: float, b_gain: float) -> np.ndarray:
         return gain_schedule(k_gain, b_gain, float(u0[2]), k_env[:-1], dt)
 
     k_gain, b_gain, cost = tracking_gains(
-        episode, plausible, margin, k_env, memory.scales, running_k, schedule_of,
+        episode, bounding, margin, k_env, memory.scales, running_k, schedule_of,
         known_range(trials),
     )  # fmt: skip
     ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
@@ -428,7 +422,7 @@ def sg_ilc_update(
 
     if not memory.settled:
         # A design not yet run must hold for the servos the trials cannot rule out.
-        cautious = least_stable(memory.servo, memory.plausible)
+        cautious = least_stable(memory.servo, memory.plausible, CAUTIOUS_SERVOS)
         target_k, _, _ = robust_gains(cautious, config.gain_margin)
         memory.target_k = target_k
         memory.identified_ceiling = stability_ceiling(0.0, memory.servo)

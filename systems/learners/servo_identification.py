@@ -179,10 +179,8 @@ def _zoomed(episodes: Sequence[Episode], c: dict, score: np.ndarray, step: float
     return fine, _scores(episodes, fine)
 
 
-#: A servo is plausible when its replay's score is within this factor of the best one's; the
-#: PLAUSIBLE_MAX best of them are kept (the designs weigh each, between trials on the robot).
+#: A servo is plausible when its replay's score is within this factor of the best one's.
 PLAUSIBLE_SCORE_RATIO = 2.0
-PLAUSIBLE_MAX = 16
 
 
 def identify_servos(episodes: Sequence[Episode]) -> tuple[ServoModel, list[ServoModel]]:
@@ -208,9 +206,7 @@ def identify_servos(episodes: Sequence[Episode]) -> tuple[ServoModel, list[Servo
         return servo_model(c["a"][i], int(c["d"][i]), int(c["form"][i]), c["a_v"][i],
                            c["lead"][i], dt)  # fmt: skip
 
-    plausible = [
-        model(int(i)) for i in order[:PLAUSIBLE_MAX] if score[i] <= PLAUSIBLE_SCORE_RATIO * best
-    ]
+    plausible = [model(int(i)) for i in order if score[i] <= PLAUSIBLE_SCORE_RATIO * best]
     return model(int(order[0])), plausible
 
 
