@@ -1494,13 +1494,15 @@ def test_rtde_stream_pacing_reads_every_package_once_on_the_controllers_clock(
     assert np.isnan(log["wait_end"][0])
     log = {name: values[1:] for name, values in log.items()}
     steps = np.round(np.diff(log["rtde_timestamp"]) / dt, 6)
-    # Never a package twice; one skipped only when the host itself was late: reading s
-    # packages on takes reads about s periods apart (a tick that overran, or the machine not
-    # running this process for a while), which the pacing cannot help.
+    # Never a package twice; one skipped only when the host itself was late (a tick that
+    # overran, or the machine not running this process for a while), which the pacing cannot
+    # help. A tick that reads s packages on comes more than s - 1 periods after the read before
+    # it: that read took package p before p + 1 was in, and this one found p + s in. (Not
+    # s - 1/2: the read before may itself have come late in its period.)
     gaps = np.diff(log["wait_end"])
     assert np.all(steps >= 1.0), steps
     skipped = steps > 1.0
-    assert np.all(gaps[skipped] > (steps[skipped] - 0.5) * dt), (steps[skipped], gaps[skipped])
+    assert np.all(gaps[skipped] > (steps[skipped] - 1.0) * dt), (steps[skipped], gaps[skipped])
     assert np.mean(steps == 1.0) > 0.9, steps
     assert np.all(log["servoj_sent"] > 0.5) and np.all(log["status_bits"] == 0)
     # The ticks follow the controller's slower clock: 0.5 % longer than the host's period. The
