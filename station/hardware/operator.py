@@ -17,9 +17,8 @@ from tqdm import tqdm
 from station.hardware.config import HardwareConfigError
 from station.hardware.ft_drivers import is_loopback
 
-#: Tasks whose switch stays where the operation left it (the auto reset button springs back):
-#: what the operator must do before each trial so that it starts from the same state (the
-#: paper's Assumption 1), which the simulation gets by resetting the plant.
+#: The tasks whose switch stays where the operation left it, and what the operator does to put
+#: it back before each trial.
 SWITCH_RESETS = {
     "twist_gear_knob": "turn the knob back to position 0",
     "press_estop": "release the e-stop (turn it until it springs out)",
@@ -59,6 +58,7 @@ def operator_for(task: str, robot_ip: str = "") -> Operator | None:
 
 
 def require_operator(task: str, operator: Operator | None) -> None:
+    """HardwareConfigError (one line) if `task` needs an operator and none is given."""
     if task in SWITCH_RESETS and operator is None:
         raise HardwareConfigError(
             f"hardware: {task} needs an operator to {SWITCH_RESETS[task]} before each trial "
