@@ -101,17 +101,24 @@ def _robot_worst(summary: dict, method: str) -> float:
     return max((_worst_ratio(run) for run in runs), default=math.nan)
 
 
+#: Methods that repeat a learner's first trial unchanged, by the learners they are the floor of:
+#: a repeat's worst trial over its first is what noise and the robot alone give that ratio.
+HELD = {"admittance": "Table I", "sg_ilc_prior_held": "prior"}
+
+
 def per_robot_markdown(summaries: Mapping[str, dict], tuned: str = "admittance_tuned") -> str:
-    """Per robot and learner (the methods that are not a baseline): vs the admittance tuned on
-    that robot / worst trial over the first / paper-level iteration; and the tuned constant's
-    own worst trial over its first. Empty where the tuned admittance did not run."""
+    """Per robot and learner (the methods that are neither a baseline nor held): vs the
+    admittance tuned on that robot / worst trial over the first / paper-level iteration; then
+    the worst trial over the first of the tuned constant and of each held first trial that
+    ran (`HELD`). Empty where the tuned admittance did not run."""
     if not all(tuned in s["improvement"] for s in summaries.values()):
         return ""
-    baselines = {baseline for baseline, _ in BASELINES}
-    methods = [m for m in dict.fromkeys(m for s in summaries.values() for m in s["improvement"])
-               if m not in baselines]  # fmt: skip
+    ran = list(dict.fromkeys(m for s in summaries.values() for m in s["improvement"]))
+    fixed = {baseline for baseline, _ in BASELINES} | set(HELD)
+    methods = [m for m in ran if m not in fixed]
+    held = [m for m in HELD if m in ran]
     header = ["robot"] + [f"{m}: vs tuned adm. / worst÷first / paper level" for m in methods]
-    header.append("tuned adm.: worst÷first")
+    header += ["tuned adm.: worst÷first"] + [f"{HELD[m]} held: worst÷first" for m in held]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for robot, summary in summaries.items():
         cells = [robot]
@@ -123,7 +130,7 @@ def per_robot_markdown(summaries: Mapping[str, dict], tuned: str = "admittance_t
                 f"{_robot_worst(summary, method):.2f}",
                 "never" if level is None else f"{level:g}",
             )))  # fmt: skip
-        cells.append(f"{_robot_worst(summary, tuned):.2f}")
+        cells += [f"{_robot_worst(summary, m):.2f}" for m in (tuned, *held)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

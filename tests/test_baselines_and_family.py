@@ -119,6 +119,7 @@ def test_tune_then_reproduce_with_the_tuned_baselines(tmp_path, capsys):
     row = next(line for line in per_robot.splitlines() if line.startswith("| lag_20ms |"))
     assert row.split(" | ")[1].startswith(f"{100.0 * gain:+.0f} % / ")
     assert "sg_ilc: vs tuned adm." in per_robot and "cfdl_mfac:" not in per_robot
+    assert "Table I held: worst÷first" in per_robot and "admittance:" not in per_robot
     untuned = subprocess.run(
         [sys.executable, "-m", "apps.reproduce", "--tasks", str(path), "--methods",
          "admittance_tuned", "--presets", "lag_10ms", "--iterations", "2", "--control-period",

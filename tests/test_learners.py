@@ -297,6 +297,22 @@ def test_every_registered_method_builds_and_runs():
         make_learner("nope", U0, 3, DT, np.zeros((4, 3)))
 
 
+def test_the_held_prior_repeats_the_prior_s_first_trial_unchanged():
+    """Its first trial is sg_ilc_prior's to the digit; its schedule never changes, so its later
+    trials differ from the first only by the robot's noise."""
+    task = load_task("press_auto_reset")
+    rig = build_reduced_station(task, "sg_ilc_prior_held", 0.05)
+    runner = IterationRunner(rig)
+    start, _ = rig.learner.snapshot(runner.learner_context)
+    held = runner.run(3)
+    after, _ = rig.learner.snapshot(runner.learner_context)
+    assert np.array_equal(after.parameters, start.parameters)
+    assert np.array_equal(after.feedforward, start.feedforward)
+    learned = IterationRunner(build_reduced_station(task, "sg_ilc_prior", 0.05)).run(1)
+    assert held.rmse["position"][0] == learned.rmse["position"][0]
+    assert len(set(held.rmse["force"])) == 3  # the noise differs from trial to trial
+
+
 def test_a_diverging_learner_is_stopped_and_reported():
     """A schedule that blows up is reported as diverged, and learning stops there."""
     task = load_task("press_auto_reset")
@@ -620,6 +636,62 @@ def test_the_force_guard_holds_a_channel_the_gains_cannot_bring_under_it():
     np.testing.assert_allclose(levels, 1.0 + 3.0 * spread, rtol=1e-12)
     memory.scales = error_scales(first) * np.array([1.0, 10.0, 1.0])  # position well below
     assert guard_levels(first, memory, 0.9)[0] == 0.9
+
+
+def _predicted_rmse(episode: Episode, candidate: np.ndarray, k_env: np.ndarray) -> np.ndarray:
+    """[x, f] RMSE the lifted model predicts for `episode` re-run with feed-forward `candidate`."""
+    servo = first_order_servo(0.4, DT)
+    response = lifted_position_response(episode.parameters, k_env, servo, DT)
+    moved = response @ (candidate - episode.feedforward)
+    n = len(moved)
+    errors = [episode.error[1:, 1] - moved, episode.error[1:, 2] + k_env[1 : n + 1] * moved]
+    return np.sqrt(np.mean(np.square(errors), axis=1))
+
+
+def test_a_feed_forward_step_predicted_past_a_guard_is_shortened_or_not_run():
+    """The step the position asks for moves the force; a limit on the force takes the first
+    shorter step the model predicts under it, and refuses every step when none is."""
+    from systems.learners.lifted_model import feedforward_update, guarded_feedforward_update
+    from systems.learners.safe_gain_ilc import halvings
+
+    episode = _smooth_trial(np.array([1e-6, 1e-6, 1e-3]), 0)
+    k_env = np.full(len(episode.reference), 400.0)
+    servo, scales = first_order_servo(0.4, DT), error_scales(episode)
+    gains = halvings(0.8, 0.1)
+    assert gains == [0.8, 0.4, 0.2, 0.1]
+    arguments = (1e-4, scales, None, 0.0)
+
+    def guarded(limits):
+        return guarded_feedforward_update(
+            episode, episode.feedforward, servo, k_env, gains, limits, *arguments
+        )
+
+    steps = [feedforward_update(episode, episode.feedforward, servo, k_env, g, *arguments)
+             for g in gains]  # fmt: skip
+    force = np.array([_predicted_rmse(episode, step, k_env)[1] for step in steps])
+    assert np.all(np.diff(force) < 0.0)  # the longer the step, the more it moves the force
+    unlimited, gain = guarded(np.array([np.inf, np.inf]))
+    assert gain == 0.8 and np.array_equal(unlimited, steps[0])
+    shortened, gain = guarded(np.array([np.inf, 0.5 * (force[1] + force[2])]))
+    assert gain == 0.2 and np.array_equal(shortened, steps[2])
+    assert guarded(np.array([np.inf, 0.99 * force[-1]])) is None
+
+
+def test_sg_ilc_drops_a_feed_forward_whose_every_step_is_predicted_past_its_guard():
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+
+    episode = _smooth_trial(np.array([1e-6, 1e-6, 1e-3]), 0)
+    # Its force error turned over, so that cancelling the position error adds to it.
+    episode.measured[:, 2] = 2.0 * episode.reference[:, 2] - episode.measured[:, 2]
+    scales = error_scales(episode)
+    memory, best, current = _feedforward_phase(scales, 2.0)
+    current = Schedule(episode.parameters, np.zeros(len(episode.parameters)))
+    # The force is held at its level of this trial: any step that moves it is refused.
+    memory.guard_levels = np.array([10.0, 1.0 + 1e-9])
+    memory.best_schedule = current
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
+    assert memory.feedforward_dropped and schedule is current
+    assert "predicted past its guard" in memory.history[-1]
 
 
 def test_mbk_ranges_of_a_schedule_with_the_force_channel_off():

@@ -404,6 +404,24 @@ def q_filter(signal: np.ndarray, dt: float, cutoff_hz: float | None) -> np.ndarr
     return zero_phase_lowpass(signal, dt, cutoff_hz)
 
 
+def _lifted_step(
+    episode: Episode,
+    model: ServoModel,
+    k_env: np.ndarray,
+    regularisation: float,
+    scales: np.ndarray,
+    force_weight: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The norm-optimal step Δa (n,) of `feedforward_update` and the lifted map (n, n) from a
+    feed-forward change to the next trial's Δx."""
+    n = len(episode.parameters)
+    response = lifted_position_response(episode.parameters, k_env, model, episode.dt)
+    lifted = np.vstack([-response / scales[1], k_env[1 : n + 1, None] * response / scales[2]])
+    error = np.concatenate([episode.error[1:, 1] / scales[1], episode.error[1:, 2] / scales[2]])
+    weight = np.concatenate([np.ones(n), np.full(n, force_weight)])
+    return norm_optimal_step(lifted, error, weight, regularisation), response
+
+
 def feedforward_update(
     episode: Episode,
     feedforward: np.ndarray,
@@ -422,13 +440,40 @@ def feedforward_update(
     `gain` (0, 1] shortens the step against model error; `scales` normalise the channels;
     `cutoff_hz` is the Q-filter's corner (`q_filter`), applied to the updated schedule.
     """
-    n = len(episode.parameters)
-    response = lifted_position_response(episode.parameters, k_env, model, episode.dt)
-    lifted = np.vstack([-response / scales[1], k_env[1 : n + 1, None] * response / scales[2]])
-    error = np.concatenate([episode.error[1:, 1] / scales[1], episode.error[1:, 2] / scales[2]])
-    weight = np.concatenate([np.ones(n), np.full(n, force_weight)])
-    step = norm_optimal_step(lifted, error, weight, regularisation)
+    step, _ = _lifted_step(episode, model, k_env, regularisation, scales, force_weight)
     return q_filter(feedforward + gain * step, episode.dt, cutoff_hz)
+
+
+def guarded_feedforward_update(
+    episode: Episode,
+    feedforward: np.ndarray,
+    model: ServoModel,
+    k_env: np.ndarray,
+    gains: Sequence[float],
+    limits: np.ndarray,
+    regularisation: float,
+    scales: np.ndarray,
+    cutoff_hz: float | None = None,
+    force_weight: float = 1.0,
+) -> tuple[np.ndarray, float] | None:
+    """`feedforward_update` at the first of `gains` whose trial the linearised loop predicts to
+    keep each channel's RMSE [x, f] under `limits`, with that gain; None if none of them does.
+
+    The prediction is the one the step is designed on (e_x - Δx, e_f + k_env Δx, Δx the lifted
+    response to the filtered schedule's change), so a step is refused before it runs for what
+    the model itself says it does to a channel it does not target.
+    """
+    step, response = _lifted_step(episode, model, k_env, regularisation, scales, force_weight)
+    n = len(step)
+    for gain in gains:
+        candidate = q_filter(feedforward + gain * step, episode.dt, cutoff_hz)
+        moved = response @ (candidate - feedforward)
+        predicted = np.stack(
+            [episode.error[1:, 1] - moved, episode.error[1:, 2] + k_env[1 : n + 1] * moved]
+        )
+        if np.all(np.sqrt(np.mean(predicted**2, axis=1)) < limits):
+            return candidate, gain
+    return None
 
 
 def adapted_step_gain(

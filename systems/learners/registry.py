@@ -13,7 +13,7 @@ from systems.learners.cfdl_mfac import CfdlMfac, CfdlMfacConfig
 from systems.learners.feedforward_ilc import FeedForwardIlc, FeedForwardIlcConfig
 from systems.learners.fixed import FixedParameters
 from systems.learners.ilc_mbk import IlcMbk, ilc_mbk_preset
-from systems.learners.safe_gain_ilc import SafeGainIlc, ServoPrior, SgIlcConfig
+from systems.learners.safe_gain_ilc import HeldPrior, SafeGainIlc, ServoPrior, SgIlcConfig
 
 Factory = Callable[[np.ndarray, int, float, np.ndarray], ScheduleLearner]
 
@@ -55,6 +55,10 @@ METHODS: dict[str, Factory] = {
     "sg_ilc_prior_params_only": lambda u0, n, dt, ref: SafeGainIlc(
         u0, n, dt, SgIlcConfig(prior=ServoPrior(), feedforward=False, tracking_design=True), ref
     ),
+    # The prior's first trial repeated: the floor of the prior variants' worst trial / first.
+    "sg_ilc_prior_held": lambda u0, n, dt, ref: HeldPrior(
+        u0, n, dt, SgIlcConfig(prior=ServoPrior()), ref
+    ),
 }
 
 #: Every method `--methods` accepts.
@@ -74,6 +78,7 @@ LABELS = {
     "sg_ilc_params_only": "SG-ILC, parameters only (ours)",
     "sg_ilc_prior": "SG-ILC, prior first trial (ours)",
     "sg_ilc_prior_params_only": "SG-ILC, prior first trial, parameters only (ours)",
+    "sg_ilc_prior_held": "SG-ILC's prior first trial, held (not learned)",
 }
 
 

@@ -104,6 +104,7 @@ from systems.learners.lifted_model import (
     damping_for,
     error_scales,
     feedforward_update,
+    guarded_feedforward_update,
     known_range,
     least_stable,
     noise_spread,
@@ -498,18 +499,47 @@ def sg_ilc_update(
         memory.feedforward_dropped = True
         memory.history.append("feed-forward did not pay: kept the best schedule")
         return memory.best_schedule, memory
-    feedforward = feedforward_update(
-        episode,
-        schedule.feedforward,
-        memory.servo,
-        k_env_samples,
-        memory.feedforward_gain,
+    arguments = (
         config.feedforward_regularisation,
         memory.scales,
         config.feedforward_cutoff_hz,
         config.feedforward_force_weight,
     )
+    if memory.guard_levels is None:
+        feedforward = feedforward_update(
+            episode,
+            schedule.feedforward,
+            memory.servo,
+            k_env_samples,
+            memory.feedforward_gain,
+            *arguments,
+        )
+        return Schedule(schedule.parameters, feedforward), memory
+    # The guard judges a trial after it ran; a step the model itself predicts to take a
+    # channel to its guard is shortened before it runs, or not run at all.
+    guarded = guarded_feedforward_update(
+        episode,
+        schedule.feedforward,
+        memory.servo,
+        k_env_samples,
+        halvings(memory.feedforward_gain, config.feedforward_gain_min),
+        memory.guard_levels * memory.scales[1:],
+        *arguments,
+    )
+    if guarded is None:
+        memory.feedforward_dropped = True
+        memory.history.append("every feed-forward step predicted past its guard: dropped it")
+        return memory.best_schedule, memory
+    feedforward, memory.feedforward_gain = guarded
     return Schedule(schedule.parameters, feedforward), memory
+
+
+def halvings(gain: float, minimum: float) -> list[float]:
+    """`gain`, `gain`/2, ... down to `minimum` (the last one `minimum` itself)."""
+    gains = [gain]
+    while gains[-1] > minimum:
+        gains.append(max(0.5 * gains[-1], minimum))
+    return gains
 
 
 class SafeGainIlc(ScheduleLearner):
@@ -570,3 +600,19 @@ class SafeGainIlc(ScheduleLearner):
             else None,
             "events": memory.history,
         }
+
+
+class HeldPrior(SafeGainIlc):
+    """SG-ILC's first trial (the prior's design) repeated unchanged, never learned from.
+
+    A baseline for the learner's worst trial over its first: what the robot's noise and its
+    trial-to-trial changes alone do to a repeat of that trial. A learned trial above 1.05× the
+    first is the learner's doing only where this repeat stays under it.
+    """
+
+    method_name = "sg_ilc_prior_held"
+
+    def update(
+        self, schedule: Schedule, memory: SgIlcMemory, episode: Episode
+    ) -> tuple[Schedule, SgIlcMemory]:
+        return schedule, memory
