@@ -131,7 +131,22 @@ def load_checkpoint(directory: Path) -> Checkpoint:
         raise TaskError(f"{path}: unreadable checkpoint ({type(error).__name__})") from None
     if not isinstance(checkpoint, Checkpoint):
         raise TaskError(f"{path}: not a checkpoint (holds a {type(checkpoint).__name__})")
+    for part in (checkpoint, checkpoint.result, *checkpoint.learner_state):
+        missing = _missing_fields(part)
+        if missing:
+            raise TaskError(
+                f"{path}: written by another version of this code (its {type(part).__name__}"
+                f" has no {', '.join(missing)}): start the run afresh"
+            )
     return checkpoint
+
+
+def _missing_fields(value: object) -> list[str]:
+    """The fields of `value`'s dataclass that the unpickled object lacks (a pickle restores the
+    attributes it was written with, not the ones the class has now)."""
+    if not is_dataclass(value) or isinstance(value, type):
+        return []
+    return [item.name for item in fields(value) if item.name not in vars(value)]
 
 
 def clear_run_files(directory: Path) -> None:

@@ -37,6 +37,7 @@ from systems.learners.lifted_model import (
     stability_ceiling,
 )
 from systems.learners.registry import METHODS, make_learner
+from systems.learners.safe_gain_ilc import Phase
 from systems.learners.servo_identification import (
     first_order_servo,
     identify_servo,
@@ -346,7 +347,7 @@ def _feedforward_phase(scales: np.ndarray, best_cost: float, **fields):
     best = Schedule(np.tile(U0, (6, 1)), np.zeros(6))
     memory = SgIlcMemory(
         servo=first_order_servo(0.4, DT),
-        settled=True,
+        phase=Phase.FEEDFORWARD,
         scales=scales,
         best_cost=best_cost,
         best_schedule=best,
@@ -371,7 +372,7 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
     # take for a regression: the patience rule is what is tested here.
     config = SgIlcConfig(first_trial_guard=None)
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
-    assert memory.feedforward_dropped and schedule is best
+    assert memory.phase is Phase.DROPPED and schedule is best
     again, _ = sg_ilc_update(schedule, memory, episode, U0, config)
     assert again is schedule  # nothing more is learned once dropped
 
@@ -385,10 +386,10 @@ def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
     memory, best, current = _feedforward_phase(error_scales(episode), 0.5)
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.feedforward_gain == pytest.approx(0.4)
-    assert not memory.feedforward_dropped
+    assert memory.phase is not Phase.DROPPED
     memory.feedforward_gain = config.feedforward_gain_min
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
-    assert schedule is best and memory.feedforward_dropped
+    assert schedule is best and memory.phase is Phase.DROPPED
 
 
 def test_sg_ilc_judges_a_feed_forward_step_on_the_position_it_targets():
@@ -558,10 +559,10 @@ def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
     low = dataclasses.replace(config, ramp_factor=1.0)
     memory.gain_cap = 0.05
     new, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
-    assert new is schedule and not memory.settled
+    assert new is schedule and memory.phase is Phase.GAINS
     assert "kept the running gain" in memory.history[-1]
     again, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
-    assert again is schedule and memory.settled
+    assert again is schedule and memory.phase is Phase.SETTLED
 
 
 def test_damping_floor_is_kept_only_where_it_is_margin_safe():
@@ -690,7 +691,7 @@ def test_sg_ilc_drops_a_feed_forward_whose_every_step_is_predicted_past_its_guar
     memory.guard_levels = np.array([10.0, 1.0 + 1e-9])
     memory.best_schedule = current
     schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
-    assert memory.feedforward_dropped and schedule is current
+    assert memory.phase is Phase.DROPPED and schedule is current
     assert "predicted past its guard" in memory.history[-1]
 
 

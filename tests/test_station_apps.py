@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import fields
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -516,7 +517,14 @@ def test_resume_without_the_runs_reference_copy_is_refused(
     assert (broken / "checkpoint.json").read_text() == before
 
 
-@pytest.mark.parametrize("damage", ["truncated", "text", "another object"])
+def _of_another_version(good: bytes) -> bytes:
+    """The checkpoint as an older layout of the learner's memory would have pickled it."""
+    checkpoint = pickle.loads(good)  # noqa: S301 - this test's own run
+    del vars(checkpoint.learner_state[1])[fields(checkpoint.learner_state[1])[-1].name]
+    return pickle.dumps(checkpoint)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "text", "another object", "another version"])
 def test_resume_of_a_damaged_checkpoint_is_one_line(
     run_dir: Path, tmp_path: Path, damage: str, capsys: pytest.CaptureFixture
 ) -> None:
@@ -525,13 +533,17 @@ def test_resume_of_a_damaged_checkpoint_is_one_line(
     path = damaged / "checkpoint.pkl"
     good = path.read_bytes()
     path.write_bytes(
-        {"truncated": good[:100], "text": b"garbage\n", "another object": pickle.dumps([1])}[damage]
-    )
+        {"truncated": lambda: good[:100], "text": lambda: b"garbage\n",
+         "another object": lambda: pickle.dumps([1]),
+         "another version": lambda: _of_another_version(good)}[damage]()
+    )  # fmt: skip
     with pytest.raises(SystemExit) as exit_info:
         run_main(run_task.PROG, lambda: run_task.main(["--resume", str(damaged), "--quiet"]))
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{path}: " in err and "checkpoint" in err, err
+    if damage == "another version":
+        assert "written by another version of this code" in err and "afresh" in err, err
 
 
 def test_a_run_directory_is_not_overwritten_by_accident(run_dir: Path, capsys) -> None:

@@ -70,7 +70,10 @@ Every design, the prior's gain weighed against the identified one included, is r
 re-simulated trial leaves the positions the trials and the reference have visited
 (lifted_model.known_range): there the binned stiffness only extrapolates, and a switch's end stop
 is far stiffer than its last visited slope. A trial of the schedule that is already the best
-coming out worse is its noise, and restores nothing.
+coming out worse is its noise, and restores nothing. The learner's place in all this is one
+`Phase`, moving only forward: GAINS (part 1) → SETTLED → TRACKED (part 3) → FEEDFORWARD (part 2)
+→ DROPPED; each update first undoes a change that made the trial worse, then takes its phase's
+step (`sg_ilc_update`).
 
 The first trial. Before any trial there are no data to identify from, but there is prior
 knowledge (`SgIlcConfig.prior`, a `ServoPrior`): a position-servoed arm follows its command with
@@ -95,6 +98,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
 
@@ -192,6 +196,22 @@ class SgIlcConfig:
     tracking_design: bool = False
 
 
+class Phase(Enum):
+    """Where SG-ILC's learning stands (module docstring); it moves only forward, in this order,
+    and may skip a phase (no tracking design with the feed-forward, no feed-forward without)."""
+
+    GAINS = "gains"  # identifying the servo and designing the loop gain, trial by trial
+    SETTLED = "settled"  # the gains are fixed; the tracking design or the feed-forward is next
+    TRACKED = "tracked"  # the tracking design has been proposed (parameters only: the last)
+    FEEDFORWARD = "feedforward"  # feed-forward steps, each judged on the position
+    DROPPED = "dropped"  # the feed-forward stopped: the best schedule is kept
+
+
+PHASES = list(Phase)
+#: The phases in which trials are judged on their position and the force guard holds.
+FEEDFORWARD_PHASES = (Phase.FEEDFORWARD, Phase.DROPPED)
+
+
 @dataclass
 class SgIlcMemory:
     """What SG-ILC remembers between trials."""
@@ -212,17 +232,20 @@ class SgIlcMemory:
     best_cost: float = np.inf
     best_schedule: Schedule | None = None
     best_k: float = 0.0
-    settled: bool = False
+    phase: Phase = Phase.GAINS
     feedforward_gain: float = 0.0
-    feedforward_cost: float = np.inf
+    feedforward_cost: float = np.inf  # the last feed-forward trial's position cost
     gains_only_cost: float = np.inf
     guard_levels: np.ndarray | None = None  # first_trial_guard per channel [x, f] (guard_levels)
     feedforward_trials: int = 0
-    feedforward_dropped: bool = False
     feedforward_backed_off: bool = False
-    tracked: bool = False  # the tracking design (tracking_design.py) has been proposed
     scales: np.ndarray | None = None
     history: list[str] = field(default_factory=list)
+
+    def advance(self, phase: Phase) -> None:
+        """Move on to `phase` if it is later than the current one (the phases never go back)."""
+        if PHASES.index(phase) > PHASES.index(self.phase):
+            self.phase = phase
 
 
 def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> float:
@@ -360,145 +383,129 @@ def _same_schedule(a: Schedule, b: Schedule | None) -> bool:
     )
 
 
-def sg_ilc_update(
-    schedule: Schedule, memory: SgIlcMemory, episode: Episode, u0: np.ndarray, config: SgIlcConfig
-) -> tuple[Schedule, SgIlcMemory]:
-    """One SG-ILC update between trials (see the module docstring)."""
+def _identify(memory: SgIlcMemory, episode: Episode, config: SgIlcConfig) -> None:
+    """The servo and the plausible set from the first and the latest trials (Phase.GAINS only:
+    once the gains have settled the loop no longer changes, and neither does the model). The
+    first trial (the prior's design, or Table I's) is the least stiff one, so it always takes
+    part."""
+    memory.first = memory.first or episode
+    memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
+    others = (e for e in memory.recent if e is not memory.first)
+    memory.servo, memory.plausible = identify_servos([memory.first, *others])
+
+
+def _restore_best(memory: SgIlcMemory, current_k: float, cause: str, config: SgIlcConfig) -> None:
+    """After a change that did not help: the gain is capped at the best schedule's, the gains
+    settle, and a feed-forward step is shortened (dropped if it failed at its shortest: the
+    model does not describe this plant)."""
+    memory.gain_cap = min(memory.gain_cap, memory.best_k)
+    memory.advance(Phase.SETTLED)
+    memory.history.append(f"{cause} at K={current_k:.3g}: restored the best schedule")
+    if memory.phase in FEEDFORWARD_PHASES:
+        if memory.feedforward_gain <= config.feedforward_gain_min:
+            memory.advance(Phase.DROPPED)
+            memory.history.append("feed-forward regressed at its smallest step: dropped it")
+        memory.feedforward_gain = max(0.5 * memory.feedforward_gain, config.feedforward_gain_min)
+        memory.feedforward_backed_off = True
+
+
+def _gain_step(
+    schedule: Schedule,
+    memory: SgIlcMemory,
+    episode: Episode,
+    u0: np.ndarray,
+    k_env_samples: np.ndarray,
+    current_k: float,
+    config: SgIlcConfig,
+) -> Schedule | None:
+    """Phase.GAINS: the next trial's gain design, the running gain kept, or None once the gains
+    have settled (the phase then moves on in the same update)."""
     dt = episode.dt
-    if memory.scales is None:
-        memory.scales = error_scales(episode)
-    cost = trial_cost(episode, memory.scales)
-    if memory.feedforward_cost < np.inf:
-        # A feed-forward step is judged on what it targets, the position (its force is guarded
-        # by first_trial_guard): on a real sensor the force error's trial-to-trial spread (the
-        # sample's age against the controller's cycle at a contact's onset) is as large as what
-        # the step changes, and in the squared cost it restored better schedules as regressions.
-        cost = position_cost(episode, memory.scales)
-    if not memory.settled:
-        # The first trial (the prior's design, or Table I's) is the least stiff one, so it
-        # always takes part. Once the gains have settled the loop no longer changes, and
-        # neither does the model.
-        memory.first = memory.first or episode
-        memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
-        others = (e for e in memory.recent if e is not memory.first)
-        memory.servo, memory.plausible = identify_servos([memory.first, *others])
-    k_env_samples = identify_stiffness(episode)
     k_env = k_env_samples[:-1]
-    current_k = effective_gain(episode.parameters, k_env, dt)
-
-    # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
-    # differ by their noise, so only a clear loss (a step the model got wrong) counts.
-    tolerance = (
-        config.feedforward_regression_tolerance
-        if memory.settled and config.feedforward
-        else config.regression_tolerance
-    )
-    if memory.feedforward_dropped and _same_schedule(schedule, memory.best_schedule):
-        # Nothing is learned any more and the best schedule ran: a worse trial is its noise.
-        return schedule, memory
-    near_first = memory.feedforward_cost < np.inf and _near_first_trial(episode, memory, config)
-    # The best schedule itself coming out worse is its noise, not a change that failed.
-    repeat = _same_schedule(schedule, memory.best_schedule)
-    if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and not repeat:
-        # The last change did not help: go back to the best schedule and stop raising the gain.
-        memory.gain_cap = min(memory.gain_cap, memory.best_k)
-        memory.settled = True
-        cause = "a channel near its first-trial error" if near_first else "regressed"
-        memory.history.append(f"{cause} at K={current_k:.3g}: restored the best schedule")
-        if memory.feedforward_cost < np.inf:
-            # A feed-forward step made it worse: the next one is shorter, and one that fails
-            # even at the shortest step means the model does not describe this plant.
-            if memory.feedforward_gain <= config.feedforward_gain_min:
-                memory.feedforward_dropped = True
-                memory.history.append("feed-forward regressed at its smallest step: dropped it")
-            memory.feedforward_gain = max(
-                0.5 * memory.feedforward_gain, config.feedforward_gain_min
-            )
-            memory.feedforward_backed_off = True
-        return memory.best_schedule, memory
-    if cost < memory.best_cost:
-        memory.best_cost = cost
-        memory.best_schedule = schedule
-        memory.best_k = current_k
-
-    if not memory.settled:
-        # A design not yet run must hold for the servos the trials cannot rule out.
-        cautious = least_stable(memory.servo, memory.plausible, CAUTIOUS_SERVOS)
-        target_k, _, _ = robust_gains(cautious, config.gain_margin)
-        memory.target_k = target_k
-        memory.identified_ceiling = stability_ceiling(0.0, memory.servo)
-        next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
-        # A prior's damping was chosen for its whole servo range: kept where still margin-safe.
-        prior_floor = memory.gain_b if memory.prior_b is not None else 0.0
-        next_b = damping_for(next_k, cautious, config.gain_margin, at_least=prior_floor)
-        # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
-        # comes from a trial that actually ran at that gain (the prior's gain, even if higher,
-        # was not designed from data: the identified design always gets its own trial).
-        memory.settled = memory.designed and memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
-        memory.designed = True
-        parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
-        running_k, running_b = memory.gain_k, memory.gain_b
-        if running_k <= 0.0:  # Table I's schedule: its gain as it ran
-            running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
-        changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
-        # Only a prior's running gain is weighed against the design (from Table I the design
-        # is always taken, as before the prior existed).
-        if (
-            changed
-            and memory.prior_k is not None
-            and running_gain_is_no_worse(
-                episode, parameters, memory, k_env_samples, running_k, running_b
-            )
-        ):
-            # The schedule that ran is margin-safe under the identified servo and predicted to
-            # do at least as well as the new design: keep it rather than trade it for a worse
-            # one. As with a design, the gains settle only once a second trial has confirmed
-            # the choice (identified over both): a model from one trial is not yet trusted for
-            # the feed-forward (on the emulated UR its steps from there regressed).
-            memory.history.append(
-                f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
-                f" than the design K={next_k:.3g}, B={next_b:.3g}"
-            )
-            if not memory.kept_running:
-                memory.kept_running = True
-                return schedule, memory
-            memory.settled = True
-        else:
-            memory.gain_k, memory.gain_b = next_k, next_b
-            return Schedule(parameters, schedule.feedforward), memory
-
-    if config.tracking_design and not memory.tracked:
-        memory.tracked = True
-        tracking = tracking_schedule(episode, memory, u0, k_env_samples, current_k)
-        if tracking is not None:
-            return Schedule(tracking, schedule.feedforward), memory
-    if not config.feedforward or memory.feedforward_dropped:
-        return schedule, memory
-    if memory.feedforward_cost == np.inf:
-        # From here on the trials are judged on their position (above), from this schedule.
-        cost = position_cost(episode, memory.scales)
-        memory.best_cost, memory.best_schedule = cost, schedule
-        memory.feedforward_gain = config.feedforward_gain
-        memory.gains_only_cost = cost
-        if config.first_trial_guard is not None:
-            memory.guard_levels = guard_levels(episode, memory, config.first_trial_guard)
-    elif memory.feedforward_backed_off:
-        memory.feedforward_backed_off = False  # already shortened when it regressed
-    else:
-        memory.feedforward_gain = adapted_step_gain(
-            memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
+    # A design not yet run must hold for the servos the trials cannot rule out.
+    cautious = least_stable(memory.servo, memory.plausible, CAUTIOUS_SERVOS)
+    target_k, _, _ = robust_gains(cautious, config.gain_margin)
+    memory.target_k = target_k
+    memory.identified_ceiling = stability_ceiling(0.0, memory.servo)
+    next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
+    # A prior's damping was chosen for its whole servo range: kept where still margin-safe.
+    prior_floor = memory.gain_b if memory.prior_b is not None else 0.0
+    next_b = damping_for(next_k, cautious, config.gain_margin, at_least=prior_floor)
+    # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
+    # comes from a trial that actually ran at that gain (the prior's gain, even if higher,
+    # was not designed from data: the identified design always gets its own trial).
+    settled = memory.designed and memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
+    memory.designed = True
+    parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
+    running_k, running_b = memory.gain_k, memory.gain_b
+    if running_k <= 0.0:  # Table I's schedule: its gain as it ran
+        running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
+    changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
+    # Only a prior's running gain is weighed against the design (from Table I the design is
+    # always taken, as before the prior existed).
+    keep = (
+        changed
+        and memory.prior_k is not None
+        and running_gain_is_no_worse(
+            episode, parameters, memory, k_env_samples, running_k, running_b
         )
-    memory.feedforward_cost = cost
-    memory.feedforward_trials += 1
+    )
+    if not keep:
+        if settled:
+            memory.advance(Phase.SETTLED)
+        memory.gain_k, memory.gain_b = next_k, next_b
+        return Schedule(parameters, schedule.feedforward)
+    # The schedule that ran is margin-safe under the identified servo and predicted to do at
+    # least as well as the new design: keep it rather than trade it for a worse one. As with a
+    # design, the gains settle only once a second trial has confirmed the choice (identified
+    # over both): a model from one trial is not yet trusted for the feed-forward (on the
+    # emulated UR its steps from there regressed).
+    memory.history.append(
+        f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
+        f" than the design K={next_k:.3g}, B={next_b:.3g}"
+    )
+    if settled:
+        memory.advance(Phase.SETTLED)
+    if not memory.kept_running:
+        memory.kept_running = True
+        return schedule
+    memory.advance(Phase.SETTLED)
+    return None
+
+
+def _start_feedforward(
+    schedule: Schedule, memory: SgIlcMemory, episode: Episode, config: SgIlcConfig
+) -> float:
+    """Phase.FEEDFORWARD begins from this schedule: from here on the trials are judged on their
+    position, and the force guard's levels are fixed on this trial. Returns its position cost."""
+    cost = position_cost(episode, memory.scales)
+    memory.advance(Phase.FEEDFORWARD)
+    memory.best_cost, memory.best_schedule = cost, schedule
+    memory.feedforward_gain = config.feedforward_gain
+    memory.gains_only_cost = cost
+    if config.first_trial_guard is not None:
+        memory.guard_levels = guard_levels(episode, memory, config.first_trial_guard)
+    return cost
+
+
+def _feedforward_step(
+    schedule: Schedule,
+    memory: SgIlcMemory,
+    episode: Episode,
+    k_env_samples: np.ndarray,
+    config: SgIlcConfig,
+) -> Schedule:
+    """Phase.FEEDFORWARD: the next norm-optimal step, guarded (`guarded_feedforward_update`),
+    or the best schedule once the feed-forward is dropped."""
     if (
         memory.feedforward_trials > config.feedforward_patience
         and memory.best_cost > (1.0 - config.feedforward_min_gain) * memory.gains_only_cost
     ):
         # The feed-forward has not paid (the model is not good enough for it on this plant):
         # keep the best schedule and stop learning it, rather than keep trying on the robot.
-        memory.feedforward_dropped = True
+        memory.advance(Phase.DROPPED)
         memory.history.append("feed-forward did not pay: kept the best schedule")
-        return memory.best_schedule, memory
+        return memory.best_schedule
     arguments = (
         config.feedforward_regularisation,
         memory.scales,
@@ -514,7 +521,7 @@ def sg_ilc_update(
             memory.feedforward_gain,
             *arguments,
         )
-        return Schedule(schedule.parameters, feedforward), memory
+        return Schedule(schedule.parameters, feedforward)
     # The guard judges a trial after it ran; a step the model itself predicts to take a
     # channel to its guard is shortened before it runs, or not run at all.
     guarded = guarded_feedforward_update(
@@ -527,11 +534,78 @@ def sg_ilc_update(
         *arguments,
     )
     if guarded is None:
-        memory.feedforward_dropped = True
+        memory.advance(Phase.DROPPED)
         memory.history.append("every feed-forward step predicted past its guard: dropped it")
-        return memory.best_schedule, memory
+        return memory.best_schedule
     feedforward, memory.feedforward_gain = guarded
-    return Schedule(schedule.parameters, feedforward), memory
+    return Schedule(schedule.parameters, feedforward)
+
+
+def sg_ilc_update(
+    schedule: Schedule, memory: SgIlcMemory, episode: Episode, u0: np.ndarray, config: SgIlcConfig
+) -> tuple[Schedule, SgIlcMemory]:
+    """One SG-ILC update between trials: the phases of the module docstring, in order (Phase).
+
+    Whatever the phase, a change that made the trial worse is undone first (the best schedule
+    restored); then the phase's own step: the gain design, the tracking design, the
+    feed-forward step.
+    """
+    if memory.scales is None:
+        memory.scales = error_scales(episode)
+    learning_feedforward = memory.phase in FEEDFORWARD_PHASES
+    # A feed-forward step is judged on what it targets, the position (its force is guarded by
+    # first_trial_guard): on a real sensor the force error's trial-to-trial spread (the sample's
+    # age against the controller's cycle at a contact's onset) is as large as what the step
+    # changes, and in the squared cost it restored better schedules as regressions.
+    cost = (position_cost if learning_feedforward else trial_cost)(episode, memory.scales)
+    if memory.phase is Phase.GAINS:
+        _identify(memory, episode, config)
+    k_env_samples = identify_stiffness(episode)
+    current_k = effective_gain(episode.parameters, k_env_samples[:-1], episode.dt)
+
+    # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
+    # differ by their noise, so only a clear loss (a step the model got wrong) counts.
+    tolerance = (
+        config.feedforward_regression_tolerance
+        if memory.phase is not Phase.GAINS and config.feedforward
+        else config.regression_tolerance
+    )
+    # The best schedule itself coming out worse is its noise, not a change that failed.
+    repeat = _same_schedule(schedule, memory.best_schedule)
+    if memory.phase is Phase.DROPPED and repeat:
+        return schedule, memory  # nothing is learned any more
+    near_first = learning_feedforward and _near_first_trial(episode, memory, config)
+    if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and not repeat:
+        cause = "a channel near its first-trial error" if near_first else "regressed"
+        _restore_best(memory, current_k, cause, config)
+        return memory.best_schedule, memory
+    if cost < memory.best_cost:
+        memory.best_cost = cost
+        memory.best_schedule = schedule
+        memory.best_k = current_k
+
+    if memory.phase is Phase.GAINS:
+        designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
+        if designed is not None:
+            return designed, memory
+    if memory.phase is Phase.SETTLED and config.tracking_design:
+        memory.advance(Phase.TRACKED)
+        tracking = tracking_schedule(episode, memory, u0, k_env_samples, current_k)
+        if tracking is not None:
+            return Schedule(tracking, schedule.feedforward), memory
+    if not config.feedforward or memory.phase is Phase.DROPPED:
+        return schedule, memory
+    if memory.phase is not Phase.FEEDFORWARD:
+        cost = _start_feedforward(schedule, memory, episode, config)
+    elif memory.feedforward_backed_off:
+        memory.feedforward_backed_off = False  # already shortened when it regressed
+    else:
+        memory.feedforward_gain = adapted_step_gain(
+            memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
+        )
+    memory.feedforward_cost = cost
+    memory.feedforward_trials += 1
+    return _feedforward_step(schedule, memory, episode, k_env_samples, config), memory
 
 
 def halvings(gain: float, minimum: float) -> list[float]:
@@ -598,6 +672,7 @@ class SafeGainIlc(ScheduleLearner):
             "fraction_of_ceiling": memory.gain_k / memory.identified_ceiling
             if memory.identified_ceiling
             else None,
+            "phase": memory.phase.value,
             "events": memory.history,
         }
 
