@@ -32,7 +32,7 @@ ticks inside the episodes (homing and the learner's update between episodes are 
   the next tick's waitPeriod, i.e. everything the client process does in one control period
   except the pacing wait: the driver's read of the controller (q, q̇, TCP pose, timestamp, safety
   bits, runtime state, isConnected), F/T poll, status flags and wrench, the evaluation of the
-  supervised command (SafetySupervisor on the task-axis adapter's differential IK on the
+  supervised command (SafetySupervisor on the task-axis adapter's joint path lookup on the
   admittance command, which reads the learner's schedule and the reference), servoJ and
   kickWatchdog, then the remaining discrete updates of the step (supervisor latch, adapter IK
   state, admittance state), the loggers' publishes and the Simulator's own bookkeeping. The pairs
@@ -192,21 +192,27 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
     the reference): sample k of every part summed, p50 / p99 / max in µs, for each way.
     """
     adapter = rig.adapter
+    # The joint command: the path's lookup, or the differential IK on the target pose (which
+    # only it reads every tick).
+    if adapter.HasSubsystemNamed("joint_path"):
+        joints, label, target = adapter.GetSubsystemByName("joint_path"), "joint path", {}
+    else:
+        joints, label = adapter.GetSubsystemByName("diff_ik"), "differential IK"
+        target = {
+            "task-axis target (X_WT_desired output)": (
+                adapter.GetSubsystemByName("task_axis_target"),
+                "X_WT_desired",
+            )
+        }
     parts = {
         "reference (output)": (rig.diagram.GetSubsystemByName("reference"), "reference"),
         "learner lookup (parameters output)": (rig.learner, "parameters"),
         "admittance (command output)": (rig.admittance, "command"),
         "admittance (update)": (rig.admittance, None),
         "task-axis measurement (measured output)": (adapter.measurement, "measured"),
-        "task-axis target (X_WT_desired output)": (
-            adapter.GetSubsystemByName("task_axis_target"),
-            "X_WT_desired",
-        ),
-        "differential IK (joint_positions output)": (
-            adapter.GetSubsystemByName("diff_ik"),
-            "joint_positions",
-        ),
-        "differential IK (update)": (adapter.GetSubsystemByName("diff_ik"), None),
+        **target,
+        f"{label} (joint_positions output)": (joints, "joint_positions"),
+        f"{label} (update)": (joints, None),
         # One cached evaluation gives its outputs and its next state (the update copies it).
         "safety supervisor (evaluation: outputs + next state)": (
             rig.interface.supervisor,

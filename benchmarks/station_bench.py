@@ -4,7 +4,9 @@
 
 - `rtf_full`: a full station episode with contact (build_station_rig + IterationRunner.run_episode:
   plant, switch mechanics, F/T sensor, gravity feed-forward, servo smoothing, task-axis
-  measurement, differential IK, admittance, learner, reference, loggers);
+  measurement, the joint path's lookup, admittance, learner, reference, loggers);
+  `rtf_full_differential`, `overhead_differential`: the same with Drake's differential IK
+  working every tick instead of the lookup (`servo.inverse_kinematics: differential`);
 - `rtf_plant`: the same scene (the station's own plant and scene graph, `add_station_plant`) with
   the plant alone under a constant command: the PD servo's desired state held at the joint angles
   of the stroke's deepest point and the gravity torques of that pose fed as constants, started
@@ -255,6 +257,10 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
     rig = build_station_rig(scenario, method, reference, load_task(task).u0)
     runner = IterationRunner(rig)
     duration = rig.duration_s
+    differential = load_scenario(task, "{servo: {inverse_kinematics: differential}}")
+    differential_runner = IterationRunner(
+        build_station_rig(differential, method, reference, load_task(task).u0)
+    )
 
     q_start = rig.station.q_start
     q_deep = _deepest_command(scenario, reference)
@@ -273,6 +279,11 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
         runner.run_episode(0)
         return _elapsed(start)
 
+    def full_differential() -> tuple[float, float]:
+        start = _clock()
+        differential_runner.run_episode(0)
+        return _elapsed(start)
+
     def alone() -> tuple[float, float]:
         return alone_rig.episode_time_s(plant_sim, q_start, duration)
 
@@ -286,10 +297,12 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
         return ik_rig.episode_time_s(ik_sim, q_start, duration)
 
     latched = task == "reset_estop"
-    full(), alone(), replay(), springs(), with_ik()  # warm-up
+    full(), full_differential(), alone(), replay(), springs(), with_ik()  # warm-up
     runs_full, runs_plant, runs_replay, runs_springs, runs_ik = [], [], [], [], []
+    runs_differential = []
     for _ in range(repeats):
         runs_full.append(full())
+        runs_differential.append(full_differential())
         runs_plant.append(alone())
         runs_replay.append(replay())
         runs_springs.append(springs())
@@ -299,6 +312,7 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
     cpu_replay = min(r[0] for r in runs_replay)
     cpu_springs = min(r[0] for r in runs_springs)
     cpu_ik = min(r[0] for r in runs_ik)
+    cpu_differential = min(r[0] for r in runs_differential)
     return {
         "duration_s": duration,
         "cpu_full_s": cpu_full,
@@ -306,6 +320,8 @@ def task_realtime_factors(task: str, method: str = "sg_ilc", repeats: int = 3) -
         "rtf_full": duration / cpu_full,
         "rtf_plant": duration / cpu_plant,
         "overhead": cpu_full / cpu_plant - 1.0,
+        "rtf_full_differential": duration / cpu_differential,
+        "overhead_differential": cpu_differential / cpu_plant - 1.0,
         "wall_full_s": wall_full,
         "wall_plant_s": wall_plant,
         "rtf_full_wall": duration / wall_full,

@@ -87,6 +87,14 @@ class ServoGains:
     # Aim the IK at x_c + v_c·lead. 0 by default: servoJ smooths but does not lead, and a lead
     # makes the station track Table I better than the real arm would.
     velocity_lead_s: float = 0.0
+    # How the joint command follows the task-axis target: "path", looked up on the task axis's
+    # joint path solved before the trials (systems/axis_path.py); "differential", Drake's
+    # differential IK integrator solving a QP every tick.
+    inverse_kinematics: str = "path"
+
+
+#: servo.inverse_kinematics: the precomputed joint path, or differential IK every tick.
+IK_MODES = ("path", "differential")
 
 
 @dataclass
@@ -228,6 +236,12 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
         )
     if s.switch_preset not in PRESETS:
         raise _fail(source, "switch_preset", f"got {s.switch_preset!r}, accepted {PRESETS}")
+    if s.servo.inverse_kinematics not in IK_MODES:
+        raise _fail(
+            source,
+            "servo.inverse_kinematics",
+            f"got {s.servo.inverse_kinematics!r}, accepted {', '.join(IK_MODES)}",
+        )
     if s.learner not in METHODS:
         raise _fail(source, "learner", f"got {s.learner!r}, accepted {', '.join(METHODS)}")
     non_negative = {

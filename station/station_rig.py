@@ -25,6 +25,8 @@ from typing import ClassVar
 
 import numpy as np
 from pydrake.geometry import Meshcat
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import Frame
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
@@ -39,9 +41,11 @@ from station.sim_station import (
     TaskFrames,
     build_sim_station,
     make_controller_plant,
+    start_positions,
 )
 from station.tasks import TaskError
 from systems.admittance import AdmittanceController
+from systems.axis_path import AxisPath, solve_axis_path, target_rate
 from systems.filters import zero_phase_lowpass
 from systems.learners.base import ScheduleLearner
 from systems.learners.registry import TunedBaseline
@@ -55,7 +59,7 @@ from systems.switch_laws import (
     estop_twist_torque,
     knob_torque,
 )
-from systems.task_axis import TaskAxisAdapter, TaskAxisConfig
+from systems.task_axis import ROTATION, TRANSLATION, TaskAxisAdapter, TaskAxisConfig, axis_target
 
 REFERENCE_COLUMNS = ("t_s", "v", "x", "f")
 DEG = math.pi / 180.0
@@ -332,12 +336,43 @@ def make_task_adapter(scenario: Scenario, frames: TaskFrames) -> TaskAxisAdapter
         axial_offset_m=frames.axial_offset_m,
         velocity_lead_s=scenario.servo.velocity_lead_s,
     )
-    return TaskAxisAdapter(
-        plant,
-        plant.GetFrameByName(frames.tip_frame, tool),
-        plant.GetFrameByName("ft_frame", tool),
-        config,
-    )
+    tip = plant.GetFrameByName(frames.tip_frame, tool)
+    path = None
+    if scenario.servo.inverse_kinematics == "path":
+        path = task_axis_path(plant, tip, scenario, frames)
+    return TaskAxisAdapter(plant, tip, plant.GetFrameByName("ft_frame", tool), config, path)
+
+
+#: How far past its stroke the task axis's joint path reaches (m for a press, rad for a turn),
+#: and its grid step: a command beyond is refused (systems/axis_path.py), not extrapolated.
+PATH_MARGIN = {TRANSLATION: 0.02, ROTATION: 0.35}
+PATH_STEP = {TRANSLATION: 5e-4, ROTATION: 0.01}
+_PATHS: dict[tuple, AxisPath] = {}
+
+
+def task_axis_path(
+    plant: MultibodyPlant, tip: Frame, scenario: Scenario, frames: TaskFrames
+) -> AxisPath:
+    """The joint path of the task's axis over its stroke ± PATH_MARGIN, through the start pose;
+    solved once per task placement and process (the same frames give the same path)."""
+    q_start = start_positions(scenario)
+    stroke = [x for _, x in task_stroke(scenario)]
+    margin = PATH_MARGIN[frames.kind]
+    x_range = (min(stroke) - margin, max(stroke) + margin)
+    key = (frames.kind, frames.tip_frame, frames.X_WC.GetAsMatrix4().tobytes(),
+           frames.axial_offset_m, frames.x_start, q_start.tobytes(), x_range)  # fmt: skip
+    if key not in _PATHS:
+        _PATHS[key] = solve_axis_path(
+            plant,
+            tip,
+            lambda x: axis_target(frames.kind, frames.X_WC, x, frames.axial_offset_m),
+            target_rate(frames.kind == TRANSLATION, frames.X_WC),
+            x_range,
+            frames.x_start,
+            q_start,
+            PATH_STEP[frames.kind],
+        )
+    return _PATHS[key]
 
 
 def connect_adapter(builder: DiagramBuilder, station: Diagram, adapter: TaskAxisAdapter) -> None:

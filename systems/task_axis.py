@@ -16,8 +16,9 @@ velocities and the F/T wrench (sensor frame), using a controller-side MultibodyP
 and the tool only -- the controller does not know the switch. Command side (`TaskAxisTarget`):
 [x_c, v_c] -> the tip's target pose (C shifted along / turned about z_C by x_c, with a constant
 axial press depth for the rotation tasks that need one), the other five DoF held at the task pose;
-Drake's DifferentialInverseKinematicsIntegrator turns it into the joint position command.
-`TaskAxisAdapter` is the Diagram of the three.
+the joint position command comes from the task axis's joint path, solved before the trials and
+looked up per tick (systems/axis_path.py), or from Drake's DifferentialInverseKinematicsIntegrator
+working every tick. `TaskAxisAdapter` is the Diagram of the three.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ from pydrake.systems.framework import (
     DiagramBuilder,
     LeafSystem,
 )
+
+from systems.axis_path import AxisPath, AxisPathLookup
 
 TRANSLATION = "translation"
 ROTATION = "rotation"
@@ -288,17 +291,23 @@ def make_diff_ik_parameters(plant: MultibodyPlant, config: TaskAxisConfig) -> ob
 
 
 class TaskAxisAdapter(Diagram):
-    """TaskAxisMeasurement + TaskAxisTarget + DifferentialInverseKinematicsIntegrator.
+    """TaskAxisMeasurement + TaskAxisTarget + the joint command: an AxisPathLookup on `path`, or
+    without one Drake's DifferentialInverseKinematicsIntegrator.
 
     Input ports: ur5.position_measured (nq), ur5.velocity_estimated (nv), ft.wrench (6),
         command (2): [x_c, v_c] from the admittance controller.
     Output ports: measured (3): y = [v, x, f]; ur5.position (nq): the joint position command;
         X_WT_desired: the tip's target pose.
-    `reset(root_context, q)` puts the IK integrator's joint state at q (call it per episode).
+    `reset(root_context, q)` puts the joint command's state at q (call it per episode).
     """
 
     def __init__(
-        self, plant: MultibodyPlant, tip_frame: Frame, sensor_frame: Frame, config: TaskAxisConfig
+        self,
+        plant: MultibodyPlant,
+        tip_frame: Frame,
+        sensor_frame: Frame,
+        config: TaskAxisConfig,
+        path: AxisPath | None = None,
     ) -> None:
         super().__init__()
         config.validate()
@@ -308,31 +317,45 @@ class TaskAxisAdapter(Diagram):
             "task_axis_measurement", TaskAxisMeasurement(plant, tip_frame, sensor_frame, config)
         )
         target = builder.AddNamedSystem("task_axis_target", TaskAxisTarget(config))
-        ik = builder.AddNamedSystem(
-            "diff_ik",
-            DifferentialInverseKinematicsIntegrator(
-                plant,
-                plant.world_frame(),
-                tip_frame,
-                config.control_period_s,
-                make_diff_ik_parameters(plant, config),
-            ),
-        )
-        builder.Connect(target.GetOutputPort("X_WT_desired"), ik.GetInputPort("X_AE_desired"))
+        if path is None:
+            joints = builder.AddNamedSystem(
+                "diff_ik",
+                DifferentialInverseKinematicsIntegrator(
+                    plant,
+                    plant.world_frame(),
+                    tip_frame,
+                    config.control_period_s,
+                    make_diff_ik_parameters(plant, config),
+                ),
+            )
+            builder.Connect(
+                target.GetOutputPort("X_WT_desired"), joints.GetInputPort("X_AE_desired")
+            )
+            builder.ExportInput(target.GetInputPort("command"), "command")
+        else:
+            joints = builder.AddNamedSystem(
+                "joint_path",
+                AxisPathLookup(path, config.control_period_s, config.velocity_lead_s),
+            )
+            command = builder.ExportInput(joints.GetInputPort("command"), "command")
+            builder.ConnectInput(command, target.GetInputPort("command"))
         for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
             builder.ExportInput(measurement.GetInputPort(name), name)
-        builder.ExportInput(target.GetInputPort("command"), "command")
         builder.ExportOutput(measurement.GetOutputPort("measured"), "measured")
-        builder.ExportOutput(ik.GetOutputPort("joint_positions"), "ur5.position")
+        builder.ExportOutput(joints.GetOutputPort("joint_positions"), "ur5.position")
         builder.ExportOutput(target.GetOutputPort("X_WT_desired"), "X_WT_desired")
         builder.BuildInto(self)
         self._measurement = measurement
-        self._ik = ik
+        self._joints = joints
 
     @property
     def measurement(self) -> TaskAxisMeasurement:
         return self._measurement
 
     def reset(self, root_context: Context, q: np.ndarray) -> None:
-        """Start the IK integrator at the joint positions q (the episode's start pose)."""
-        self._ik.SetPositions(self._ik.GetMyMutableContextFromRoot(root_context), q)
+        """Start the joint command at the joint positions q (the episode's start pose)."""
+        context = self._joints.GetMyMutableContextFromRoot(root_context)
+        if isinstance(self._joints, AxisPathLookup):
+            self._joints.set_positions(context, q)
+        else:
+            self._joints.SetPositions(context, q)

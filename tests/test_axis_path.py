@@ -1,0 +1,96 @@
+"""The task axis's joint path (systems/axis_path.py): exact on the axis, looked up per tick, and
+never extrapolated: a command beyond it is refused by the safety supervisor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from station.scenario import load_scenario
+from station.sim_station import make_controller_plant, start_positions, task_frames
+from station.station_rig import (
+    PATH_MARGIN,
+    run_scripted,
+    stroke_samples,
+    task_axis_path,
+    task_stroke,
+)
+from systems import safety_supervisor as ss
+from systems.axis_path import AxisPathLookup, path_pose, pose_error
+from systems.task_axis import axis_target
+
+TASKS = ["press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop"]
+
+
+def _task_path(task: str):
+    scenario = load_scenario(task)
+    plant, _, tool = make_controller_plant()
+    frames = task_frames(scenario)
+    tip = plant.GetFrameByName(frames.tip_frame, tool)
+    return scenario, frames, plant, tip, task_axis_path(plant, tip, scenario, frames)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_the_path_puts_the_tip_on_the_task_axis_over_the_stroke_and_its_margin(task: str):
+    scenario, frames, plant, tip, path = _task_path(task)
+    stroke = [x for _, x in task_stroke(scenario)]
+    margin = PATH_MARGIN[frames.kind]
+    assert path.x_min <= min(stroke) - margin and path.x_max >= max(stroke) + margin
+    # Between the grid points too (the spline), not only at them.
+    xs = np.linspace(path.x_min, path.x_max, 997)
+    errors = np.array([
+        pose_error(axis_target(frames.kind, frames.X_WC, x, frames.axial_offset_m),
+                   path_pose(plant, tip, path, x))
+        for x in xs
+    ])  # fmt: skip
+    assert np.abs(errors[:, :3]).max() < 1e-5  # rad
+    assert np.abs(errors[:, 3:]).max() < 1e-6  # m
+    # The branch through the start pose, not another solution of the same poses.
+    start = path.positions(frames.x_start)
+    np.testing.assert_allclose(start, start_positions(scenario), atol=0.05)
+
+
+def test_a_command_beyond_the_path_is_refused_by_the_supervisor_not_extrapolated():
+    _, _, _, _, path = _task_path("press_auto_reset")
+    lookup = AxisPathLookup(path, 0.008)
+    context = lookup.CreateDefaultContext()
+    commands = {"inside": path.x_max - 1e-4, "beyond": path.x_max + 1e-4}
+    outputs = {}
+    for name, x_c in commands.items():
+        lookup.GetInputPort("command").FixValue(context, [x_c, 0.0])
+        state = lookup.EvalUniquePeriodicDiscreteUpdate(context)
+        context.SetDiscreteState(state)
+        outputs[name] = lookup.GetOutputPort("joint_positions").Eval(context).copy()
+    np.testing.assert_allclose(outputs["inside"], path.positions(commands["inside"]))
+    assert np.all(np.isnan(outputs["beyond"]))
+
+    supervisor = ss.SafetySupervisor(ss.SafetyConfig())
+    simulator = Simulator(supervisor)
+    root = simulator.get_mutable_context()
+    q = outputs["inside"]
+    for port, value in (
+        ("ur5.position_command", outputs["beyond"]),
+        ("ur5.position_measured", q),
+        ("ur5.velocity_estimated", np.zeros(6)),
+        ("ft.wrench", np.zeros(6)),
+        ("station.status", np.zeros(ss.STATUS_SIZE)),
+    ):
+        supervisor.GetInputPort(port).FixValue(root, value)  # fmt: skip
+    simulator.Initialize()
+    assert supervisor.GetOutputPort("tripped").Eval(root)[0] == 1.0
+    assert "non-finite command" in ss.fault_names(supervisor.GetOutputPort("fault").Eval(root))[0]
+    assert np.all(np.isfinite(supervisor.GetOutputPort("ur5.position").Eval(root)))  # a hold
+
+
+def test_the_path_and_the_differential_ik_press_the_button_alike():
+    """The scripted press through either joint command: the same switch events, the tip within
+    a few micrometres (the integrator's QP solves to its tolerance; the path is exact)."""
+    logs = {}
+    for mode in ("path", "differential"):
+        scenario = load_scenario("press_auto_reset", f"{{servo: {{inverse_kinematics: {mode}}}}}")
+        logs[mode] = run_scripted(scenario, stroke_samples(task_stroke(scenario), 0.008))
+    for name in ("switch_state",):
+        np.testing.assert_array_equal(logs["path"][name], logs["differential"][name])
+    x = {mode: log["measured"][:, 1] for mode, log in logs.items()}
+    assert np.max(np.abs(x["path"] - x["differential"])) < 2e-5
