@@ -377,6 +377,27 @@ def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
     assert again is schedule  # nothing more is learned once dropped
 
 
+@pytest.mark.parametrize("converged", [0.1, None])
+def test_sg_ilc_keeps_its_best_schedule_once_the_feed_forward_has_converged(converged):
+    """The feed-forward has cut the position cost to 1 % of the gains alone's, and its last step
+    no longer paid (cost 1 against 0.95 before): converged, the best schedule is kept and
+    nothing more is learned; without the rule the next step is taken."""
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+
+    episode = _episode()
+    memory, best, current = _feedforward_phase(error_scales(episode), 0.95)
+    memory.gains_only_cost = 95.0
+    config = SgIlcConfig(first_trial_guard=None, feedforward_converged=converged)
+    schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
+    if converged is None:
+        assert memory.phase is Phase.FEEDFORWARD and schedule is not best
+        return
+    assert memory.phase is Phase.DROPPED and schedule is best
+    assert memory.history[-1] == "feed-forward converged: kept the best schedule"
+    again, _ = sg_ilc_update(schedule, memory, episode, U0, config)
+    assert again is schedule
+
+
 def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
     from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
 

@@ -133,6 +133,9 @@ from systems.learners.tracking_design import (
 
 #: The predicted improvement over the running schedule for which the tracking design is run.
 TRACKING_GAIN = 0.05
+#: A feed-forward step pays if it cuts the position cost to this fraction of the last trial's
+#: (lifted_model.adapted_step_gain halves the step gain otherwise).
+STEP_PROGRESS = 0.8
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,12 @@ class SgIlcConfig:
     the position they target (a force error that moves from trial to trial by as much as a step
     changes it, as a real sensor's does, must not undo them), so this guard is what keeps the
     force, which they do not target, from drifting back up to its first trial's error.
+
+    feedforward_converged: once the feed-forward's best trial is under this fraction of the
+    gains alone's position cost, the first step that no longer cuts it by a fifth ends the
+    learning (the best schedule kept): on the station the steps from there replayed the
+    trials' noise and moved the force they do not target by more than its own spread (None:
+    the step gain halves instead and the steps go on).
     """
 
     prior: ServoPrior | None = None
@@ -194,6 +203,7 @@ class SgIlcConfig:
     feedforward_force_weight: float = 0.0
     first_trial_guard: float | None = 0.9
     tracking_design: bool = False
+    feedforward_converged: float | None = 0.1
 
 
 class Phase(Enum):
@@ -541,6 +551,16 @@ def _feedforward_step(
     return Schedule(schedule.parameters, feedforward)
 
 
+def _converged(cost: float, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
+    """The feed-forward has paid (its best trial under `feedforward_converged` × the gains
+    alone's position cost) and its last step no longer cut the cost by a fifth."""
+    return (
+        config.feedforward_converged is not None
+        and memory.best_cost < config.feedforward_converged * memory.gains_only_cost
+        and cost > STEP_PROGRESS * memory.feedforward_cost
+    )
+
+
 def sg_ilc_update(
     schedule: Schedule, memory: SgIlcMemory, episode: Episode, u0: np.ndarray, config: SgIlcConfig
 ) -> tuple[Schedule, SgIlcMemory]:
@@ -599,6 +619,12 @@ def sg_ilc_update(
         cost = _start_feedforward(schedule, memory, episode, config)
     elif memory.feedforward_backed_off:
         memory.feedforward_backed_off = False  # already shortened when it regressed
+    elif _converged(cost, memory, config):
+        # What is left of the position error is the floor the model cannot see under: steps
+        # from here replay the trials' noise and move the channels they do not target.
+        memory.advance(Phase.DROPPED)
+        memory.history.append("feed-forward converged: kept the best schedule")
+        return memory.best_schedule, memory
     else:
         memory.feedforward_gain = adapted_step_gain(
             memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
