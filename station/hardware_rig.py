@@ -342,7 +342,7 @@ def _interface_and_adapter(
 ) -> tuple[DiagramBuilder, HardwareInterface, TaskAxisAdapter]:
     """A builder holding the robot's interface wired to the task's adapter (both rigs)."""
     interface = MakeHardwareInterface(config, meshcat)
-    adapter = make_task_adapter(scenario, task_frames(scenario))
+    adapter = make_task_adapter(scenario, task_frames(scenario), on_robot=True)
     builder = DiagramBuilder()
     builder.AddNamedSystem("hardware", interface)
     builder.AddNamedSystem("task_axis", adapter)

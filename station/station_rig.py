@@ -322,12 +322,14 @@ class StrokeSource(LeafSystem):
 
 def make_adapter(station: SimStation) -> TaskAxisAdapter:
     """The task-axis adapter of the station's task, on a controller plant (arm + tool only)."""
-    return make_task_adapter(station.scenario, station.frames)
+    return make_task_adapter(station.scenario, station.frames, on_robot=False)
 
 
-def make_task_adapter(scenario: Scenario, frames: TaskFrames) -> TaskAxisAdapter:
+def make_task_adapter(scenario: Scenario, frames: TaskFrames, on_robot: bool) -> TaskAxisAdapter:
     """The task-axis adapter of a task from its frames alone (no simulated station needed, so
-    the hardware rig builds the same one), on a controller plant (arm + tool only)."""
+    the hardware rig builds the same one), on a controller plant (arm + tool only). A command
+    beyond the joint path is NaN `on_robot` (the supervisor refuses it), else the path's end
+    (systems/axis_path.py)."""
     plant, _, tool = make_controller_plant()
     config = TaskAxisConfig(
         kind=frames.kind,
@@ -340,7 +342,8 @@ def make_task_adapter(scenario: Scenario, frames: TaskFrames) -> TaskAxisAdapter
     path = None
     if scenario.servo.inverse_kinematics == "path":
         path = task_axis_path(plant, tip, scenario, frames)
-    return TaskAxisAdapter(plant, tip, plant.GetFrameByName("ft_frame", tool), config, path)
+    sensor = plant.GetFrameByName("ft_frame", tool)
+    return TaskAxisAdapter(plant, tip, sensor, config, path, clamp_to_path=not on_robot)
 
 
 #: How far past its stroke the task axis's joint path reaches (m for a press, rad for a turn),

@@ -9,8 +9,11 @@ start pose; the slope dq/dx at each point comes from the same Jacobian. In the c
 `AxisPath.positions` evaluates the cubic Hermite spline of those points: a few microseconds, the
 same every tick, and no solver that can fail in the real-time loop.
 
-Outside the solved range the path is not extrapolated: the joint command is NaN, which the safety
-supervisor refuses as a non-finite command (it trips and holds the arm).
+Outside the solved range the path is not extrapolated. On the robot the joint command is then NaN,
+which the safety supervisor refuses as a non-finite command (it trips and holds the arm). The
+simulated station has no supervisor, and its plant cannot take a NaN: there the command stops at
+the path's end (`AxisPathLookup(clamp=True)`), 20 mm or 0.35 rad past the stroke, deep in the
+switch, so such a trial's error shows what it commanded.
 """
 
 from __future__ import annotations
@@ -137,15 +140,19 @@ class AxisPathLookup(LeafSystem):
     Input port: command (2): [x_c (m | rad), v_c (m/s | rad/s)]; the target is at
     x_c + v_c · lead_s, as TaskAxisTarget's.
     Output port: joint_positions (nq, rad): the state, which each control tick's periodic update
-    sets to the path at the command (NaN outside the path's range); so, as Drake's differential
-    IK integrator that it replaces, the command reaches the arm one control tick after the
-    controller computed it. `set_positions(context, q)` starts an episode at q.
+    sets to the path at the command (outside the path's range NaN, or with `clamp` the path's
+    end); so, as Drake's differential IK integrator that it replaces, the command reaches the
+    arm one control tick after the controller computed it. `set_positions(context, q)` starts
+    an episode at q.
     """
 
-    def __init__(self, path: AxisPath, control_period_s: float, lead_s: float = 0.0) -> None:
+    def __init__(
+        self, path: AxisPath, control_period_s: float, lead_s: float = 0.0, clamp: bool = False
+    ) -> None:
         super().__init__()
         self._path = path
         self._lead_s = float(lead_s)
+        self._clamp = clamp
         self._command = self.DeclareVectorInputPort("command", 2)
         nq = path.q.shape[1]
         self._state = self.DeclareDiscreteState(nq)
@@ -154,17 +161,17 @@ class AxisPathLookup(LeafSystem):
 
     def _update(self, context: Context, state) -> None:
         x_c, v_c = self._command.Eval(context).tolist()
-        state.get_mutable_vector(0).SetFromVector(self._path.positions(x_c + v_c * self._lead_s))
+        x = x_c + v_c * self._lead_s
+        if self._clamp:
+            x = min(max(x, self._path.x_min), self._path.x_max)
+        state.get_mutable_vector(0).SetFromVector(self._path.positions(x))
 
     def set_positions(self, context: Context, q: np.ndarray) -> None:
         context.get_mutable_discrete_state(0).SetFromVector(q)
 
 
-def path_pose(
-    plant: MultibodyPlant, tip_frame: Frame, path: AxisPath, x: float
-) -> RigidTransform:
+def path_pose(plant: MultibodyPlant, tip_frame: Frame, path: AxisPath, x: float) -> RigidTransform:
     """The tip's pose at the path's joint positions for x (forward kinematics, for checks)."""
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, path.positions(x))
     return plant.CalcRelativeTransform(context, plant.world_frame(), tip_frame)
-

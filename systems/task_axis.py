@@ -291,8 +291,9 @@ def make_diff_ik_parameters(plant: MultibodyPlant, config: TaskAxisConfig) -> ob
 
 
 class TaskAxisAdapter(Diagram):
-    """TaskAxisMeasurement + TaskAxisTarget + the joint command: an AxisPathLookup on `path`, or
-    without one Drake's DifferentialInverseKinematicsIntegrator.
+    """TaskAxisMeasurement + TaskAxisTarget + the joint command: an AxisPathLookup on `path`
+    (`clamp_to_path`: AxisPathLookup's clamp), or without one Drake's
+    DifferentialInverseKinematicsIntegrator.
 
     Input ports: ur5.position_measured (nq), ur5.velocity_estimated (nv), ft.wrench (6),
         command (2): [x_c, v_c] from the admittance controller.
@@ -308,6 +309,7 @@ class TaskAxisAdapter(Diagram):
         sensor_frame: Frame,
         config: TaskAxisConfig,
         path: AxisPath | None = None,
+        clamp_to_path: bool = False,
     ) -> None:
         super().__init__()
         config.validate()
@@ -335,7 +337,9 @@ class TaskAxisAdapter(Diagram):
         else:
             joints = builder.AddNamedSystem(
                 "joint_path",
-                AxisPathLookup(path, config.control_period_s, config.velocity_lead_s),
+                AxisPathLookup(
+                    path, config.control_period_s, config.velocity_lead_s, clamp_to_path
+                ),
             )
             command = builder.ExportInput(joints.GetInputPort("command"), "command")
             builder.ConnectInput(command, target.GetInputPort("command"))

@@ -83,6 +83,21 @@ def test_a_command_beyond_the_path_is_refused_by_the_supervisor_not_extrapolated
     assert np.all(np.isfinite(supervisor.GetOutputPort("ur5.position").Eval(root)))  # a hold
 
 
+def test_in_simulation_a_command_beyond_the_path_stops_at_its_end():
+    """The simulated station has no supervisor and its plant takes no NaN: a stroke commanded
+    past the path's end runs to the end and stays there."""
+    scenario, frames, _, _, path = _task_path("press_auto_reset")
+    lookup = AxisPathLookup(path, 0.008, clamp=True)
+    context = lookup.CreateDefaultContext()
+    lookup.GetInputPort("command").FixValue(context, [path.x_max + 0.01, 0.0])
+    context.SetDiscreteState(lookup.EvalUniquePeriodicDiscreteUpdate(context))
+    end = lookup.GetOutputPort("joint_positions").Eval(context)
+    np.testing.assert_array_equal(end, path.positions(path.x_max))
+    beyond = [(0.0, frames.x_start), (0.5, frames.x_start), (1.5, path.x_max + 0.01)]
+    log = run_scripted(scenario, stroke_samples(beyond, 0.008))
+    assert np.all(np.isfinite(log["measured"]))
+
+
 def test_the_path_and_the_differential_ik_press_the_button_alike():
     """The scripted press through either joint command: the same switch events, the tip within
     a few micrometres (the integrator's QP solves to its tolerance; the path is exact)."""
