@@ -4,7 +4,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
     0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
-    --quiet --fidelity station --control-period 0.008]
+    --quiet --fidelity station --control-period 0.008, python -m apps.tune_baselines
+    --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -111,11 +112,11 @@ admittance_tuned:
       cost: 0.0033610218211889446
       evaluations: 724
     station:
-      m: 1.0238783010185462
-      b: 0.0016467084769341488
-      k: 90414.06479937585
-      cost: 0.04213830887547225
-      evaluations: 441
+      m: 1.0229054786401397
+      b: 0.029572974549996876
+      k: 90332.6599968323
+      cost: 0.04213795883527964
+      evaluations: 368
     stiffness_varying_10:
       m: 1.8661464161195154
       b: 1.650746679709659

@@ -4,7 +4,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
     0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
-    --quiet --fidelity station --control-period 0.008]
+    --quiet --fidelity station --control-period 0.008, python -m apps.tune_baselines
+    --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -111,11 +112,11 @@ admittance_tuned:
       cost: 0.0039214880216853374
       evaluations: 914
     station:
-      m: 7.1703068290792755
-      b: 2555.372587830153
-      k: 746739.4865417331
-      cost: 0.04721843786332608
-      evaluations: 488
+      m: 733.8077539597574
+      b: 427125.88312723895
+      k: 76421162.38805965
+      cost: 0.04728449790104692
+      evaluations: 378
     stiffness_varying_10:
       m: 0.6862329215058963
       b: 0.9318157447102855

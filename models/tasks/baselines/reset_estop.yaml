@@ -4,7 +4,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
     0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
-    --quiet --fidelity station --control-period 0.008]
+    --quiet --fidelity station --control-period 0.008, python -m apps.tune_baselines
+    --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -111,11 +112,11 @@ admittance_tuned:
       cost: 0.004692030085425589
       evaluations: 1192
     station:
-      m: 29.012974947966544
-      b: 11090.017836370564
-      k: 3959124.027807005
-      cost: 0.016989003395442532
-      evaluations: 423
+      m: 59.91587401887982
+      b: 4041.1752482572
+      k: 6188748.801696851
+      cost: 0.020432654645150684
+      evaluations: 421
     stiffness_varying_10:
       m: 1.4386970442517651e-05
       b: 2.0141758619524713e-08

@@ -4,7 +4,8 @@ commands: [python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --i
   python -m apps.tune_baselines --quiet --control-period 0.008 0.05 --presets paper_sign
     --iterations 30, python -m apps.tune_baselines --quiet --control-period 0.008
     0.05 --family reduced --methods admittance_tuned, python -m apps.tune_baselines
-    --quiet --fidelity station --control-period 0.008]
+    --quiet --fidelity station --control-period 0.008, python -m apps.tune_baselines
+    --fidelity station --control-period 0.008]
 admittance_tuned:
   '0.002':
     paper:
@@ -114,8 +115,8 @@ admittance_tuned:
       m: 1000.0
       b: 0.945
       k: 94500000.0
-      cost: 0.05010265929894922
-      evaluations: 328
+      cost: 0.04986612854426602
+      evaluations: 325
     stiffness_varying_10:
       m: 7.594462387897613e-05
       b: 6.110933466441697e-05
