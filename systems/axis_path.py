@@ -12,7 +12,7 @@ same every tick, and no solver that can fail in the real-time loop.
 Outside the solved range the path is not extrapolated. On the robot the joint command is then NaN,
 which the safety supervisor refuses as a non-finite command (it trips and holds the arm). The
 simulated station has no supervisor, and its plant cannot take a NaN: there the command stops at
-the path's end (`AxisPathLookup(clamp=True)`), 20 mm or 0.35 rad past the stroke, deep in the
+the path's end (`AxisPathLookup(clamp=True)`), a margin past the stroke, deep in the
 switch, so such a trial's error shows what it commanded.
 """
 
@@ -168,10 +168,3 @@ class AxisPathLookup(LeafSystem):
 
     def set_positions(self, context: Context, q: np.ndarray) -> None:
         context.get_mutable_discrete_state(0).SetFromVector(q)
-
-
-def path_pose(plant: MultibodyPlant, tip_frame: Frame, path: AxisPath, x: float) -> RigidTransform:
-    """The tip's pose at the path's joint positions for x (forward kinematics, for checks)."""
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, path.positions(x))
-    return plant.CalcRelativeTransform(context, plant.world_frame(), tip_frame)

@@ -17,10 +17,17 @@ from station.station_rig import (
     task_stroke,
 )
 from systems import safety_supervisor as ss
-from systems.axis_path import AxisPathLookup, path_pose, pose_error
+from systems.axis_path import AxisPathLookup, pose_error
 from systems.task_axis import axis_target
 
 TASKS = ["press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop"]
+
+
+def path_pose(plant, tip, path, x: float):
+    """The tip's pose at the path's joint positions for x (forward kinematics)."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, path.positions(x))
+    return plant.CalcRelativeTransform(context, plant.world_frame(), tip)
 
 
 def _task_path(task: str):

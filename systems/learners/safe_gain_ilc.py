@@ -134,7 +134,7 @@ from systems.learners.tracking_design import (
 #: The predicted improvement over the running schedule for which the tracking design is run.
 TRACKING_GAIN = 0.05
 #: A feed-forward step pays if it cuts the position cost to this fraction of the last trial's
-#: (lifted_model.adapted_step_gain halves the step gain otherwise).
+#: (else lifted_model.adapted_step_gain halves the step gain, or the feed-forward has converged).
 STEP_PROGRESS = 0.8
 
 
@@ -627,7 +627,11 @@ def sg_ilc_update(
         return memory.best_schedule, memory
     else:
         memory.feedforward_gain = adapted_step_gain(
-            memory.feedforward_gain, cost, memory.feedforward_cost, config.feedforward_gain_min
+            memory.feedforward_gain,
+            cost,
+            memory.feedforward_cost,
+            config.feedforward_gain_min,
+            STEP_PROGRESS,
         )
     memory.feedforward_cost = cost
     memory.feedforward_trials += 1
