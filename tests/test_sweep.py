@@ -187,18 +187,22 @@ def test_a_dask_cluster_that_loses_a_worker_mid_sweep_loses_no_result(tmp_path: 
              "--scheduler", address, "--quiet"],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
+
+        def ran_on() -> set[int]:
+            results = (out / "runs").glob("*/result.json")
+            return {json.loads(p.read_text())["ran_on"]["pid"] for p in results}
+
+        # The scheduler may hand the first runs to either worker: the doomed one is killed
+        # once it has delivered at least one, so that it is lost with work done and to do.
         deadline = time.monotonic() + 240.0
-        while len(list((out / "runs").glob("*/result.json"))) < 3:
+        while workers[0].pid not in ran_on():
             assert sweep.poll() is None and time.monotonic() < deadline, "no runs came in"
             time.sleep(0.05)
         workers[0].send_signal(signal.SIGKILL)
         stdout, stderr = sweep.communicate(timeout=300.0)
         assert sweep.returncode == 0, stderr
         assert "24 of 24 runs finished, 0 failed" in stdout
-        pids = {
-            json.loads(p.read_text())["ran_on"]["pid"] for p in (out / "runs").glob("*/result.json")
-        }
-        assert workers[0].pid in pids and workers[1].pid in pids  # both worked, one was lost
+        assert workers[1].pid in ran_on()  # the survivor finished what the lost one left
         assert len(list((out / "runs").glob("*/result.json"))) == 24
         assert not list((out / "runs").glob(".*"))  # nothing half-written is left behind
     finally:
