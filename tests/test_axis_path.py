@@ -116,3 +116,14 @@ def test_the_path_and_the_differential_ik_press_the_button_alike():
         np.testing.assert_array_equal(logs["path"][name], logs["differential"][name])
     x = {mode: log["measured"][:, 1] for mode, log in logs.items()}
     assert np.max(np.abs(x["path"] - x["differential"])) < 2e-5
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_the_supervisor_s_joint_speed_limit_leaves_room_for_the_task_s_own_stroke(task: str):
+    """Through the joint path (no speed bound of its own) the stroke's joint speed is the
+    command's: the scenario's limit must sit above it with room for a stiff admittance."""
+    scenario, _, _, _, path = _task_path(task)
+    samples = stroke_samples(task_stroke(scenario), scenario.control_period_s)
+    q = np.array([path.positions(x) for x in samples[:, 1]])
+    speed = np.max(np.abs(np.diff(q, axis=0))) / scenario.control_period_s
+    assert speed * 1.3 < scenario.hardware_interface.safety.max_joint_speed, speed
