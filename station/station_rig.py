@@ -358,13 +358,14 @@ def task_axis_path(
 ) -> AxisPath:
     """The joint path of the task's axis over its stroke ± PATH_MARGIN, through the start pose;
     solved once per task placement and process (the same frames give the same path)."""
-    q_start = start_positions(scenario)
     stroke = [x for _, x in task_stroke(scenario)]
     margin = PATH_MARGIN[frames.kind]
     x_range = (min(stroke) - margin, max(stroke) + margin)
+    # The frames fix the start pose too (start_positions solves it from them alone).
     key = (frames.kind, frames.tip_frame, frames.X_WC.GetAsMatrix4().tobytes(),
-           frames.axial_offset_m, frames.x_start, q_start.tobytes(), x_range)  # fmt: skip
+           frames.axial_offset_m, frames.x_start, x_range)  # fmt: skip
     if key not in _PATHS:
+        q_start = start_positions(scenario)
         _PATHS[key] = solve_axis_path(
             plant,
             tip,
