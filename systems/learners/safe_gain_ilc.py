@@ -107,7 +107,6 @@ from systems.learners.lifted_model import (
     adapted_step_gain,
     damping_for,
     error_scales,
-    feedforward_update,
     guarded_feedforward_update,
     known_range,
     least_stable,
@@ -516,32 +515,20 @@ def _feedforward_step(
         memory.advance(Phase.DROPPED)
         memory.history.append("feed-forward did not pay: kept the best schedule")
         return memory.best_schedule
-    arguments = (
-        config.feedforward_regularisation,
-        memory.scales,
-        config.feedforward_cutoff_hz,
-        config.feedforward_force_weight,
-    )
-    if memory.guard_levels is None:
-        feedforward = feedforward_update(
-            episode,
-            schedule.feedforward,
-            memory.servo,
-            k_env_samples,
-            memory.feedforward_gain,
-            *arguments,
-        )
-        return Schedule(schedule.parameters, feedforward)
     # The guard judges a trial after it ran; a step the model itself predicts to take a
     # channel to its guard is shortened before it runs, or not run at all.
+    unguarded = np.full(2, np.inf)
     guarded = guarded_feedforward_update(
         episode,
         schedule.feedforward,
         memory.servo,
         k_env_samples,
         halvings(memory.feedforward_gain, config.feedforward_gain_min),
-        memory.guard_levels * memory.scales[1:],
-        *arguments,
+        unguarded if memory.guard_levels is None else memory.guard_levels * memory.scales[1:],
+        config.feedforward_regularisation,
+        memory.scales,
+        config.feedforward_cutoff_hz,
+        config.feedforward_force_weight,
     )
     if guarded is None:
         memory.advance(Phase.DROPPED)
