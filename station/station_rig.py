@@ -325,11 +325,18 @@ def make_adapter(station: SimStation) -> TaskAxisAdapter:
     return make_task_adapter(station.scenario, station.frames, on_robot=False)
 
 
+#: The joint command's speed bound as a share of the safety supervisor's joint-speed limit.
+COMMAND_SPEED_SHARE = 0.9
+
+
 def make_task_adapter(scenario: Scenario, frames: TaskFrames, on_robot: bool) -> TaskAxisAdapter:
     """The task-axis adapter of a task from its frames alone (no simulated station needed, so
     the hardware rig builds the same one), on a controller plant (arm + tool only). A command
     beyond the joint path is NaN `on_robot` (the supervisor refuses it), else the path's end
-    (systems/axis_path.py)."""
+    (systems/axis_path.py). The joint command's speed bound is COMMAND_SPEED_SHARE of the
+    supervisor's joint-speed limit: the controller never asks for a speed the supervisor trips
+    on, in simulation as on the robot, and the supervisor's check stays for a command path that
+    fails."""
     plant, _, tool = make_controller_plant()
     config = TaskAxisConfig(
         kind=frames.kind,
@@ -337,6 +344,8 @@ def make_task_adapter(scenario: Scenario, frames: TaskFrames, on_robot: bool) ->
         control_period_s=scenario.control_period_s,
         axial_offset_m=frames.axial_offset_m,
         velocity_lead_s=scenario.servo.velocity_lead_s,
+        joint_velocity_limit_rad_s=COMMAND_SPEED_SHARE
+        * scenario.hardware_interface.safety.max_joint_speed,
     )
     tip = plant.GetFrameByName(frames.tip_frame, tool)
     path = None
@@ -486,7 +495,8 @@ def build_scripted_rig(
     scenario: Scenario, samples: np.ndarray, meshcat: Meshcat | None = None
 ) -> ScriptedRig:
     """Station + adapter + StrokeSource(samples: (n + 1, 3) [t, x_c, v_c]) + loggers
-    (`measured`, `command`, `switch_state`, `switch_positions`, `wrench_ideal`)."""
+    (`measured`, `command`, `joint_command`, `switch_state`, `switch_positions`,
+    `wrench_ideal`, `wrench`)."""
     dt = scenario.control_period_s
     station = build_sim_station(scenario, meshcat)
     adapter = make_adapter(station)
@@ -499,6 +509,7 @@ def build_scripted_rig(
     ports = {
         "measured": adapter.GetOutputPort("measured"),
         "command": stroke.get_output_port(),
+        "joint_command": adapter.GetOutputPort("ur5.position"),
         "switch_state": station.diagram.GetOutputPort("switch_state"),
         "switch_positions": station.diagram.GetOutputPort("switch_positions"),
         "wrench_ideal": station.diagram.GetOutputPort("ft.wrench_ideal"),

@@ -14,6 +14,11 @@ which the safety supervisor refuses as a non-finite command (it trips and holds 
 simulated station has no supervisor, and its plant cannot take a NaN: there the command stops at
 the path's end (`AxisPathLookup(clamp=True)`), a margin past the stroke, deep in the
 switch, so such a trial's error shows what it commanded.
+
+The lookup moves along the path no faster than the joint and tip speed bounds it is given (those
+of the differential IK it replaces, TaskAxisConfig): a command that asks for more (a switch that
+gives way under a soft admittance) is followed at the bound and caught up with, as the
+differential IK would, rather than passed on for the safety supervisor to trip on.
 """
 
 from __future__ import annotations
@@ -142,29 +147,53 @@ class AxisPathLookup(LeafSystem):
     Output port: joint_positions (nq, rad): the state, which each control tick's periodic update
     sets to the path at the command (outside the path's range NaN, or with `clamp` the path's
     end); so, as Drake's differential IK integrator that it replaces, the command reaches the
-    arm one control tick after the controller computed it. `set_positions(context, q)` starts
-    an episode at q.
+    arm one control tick after the controller computed it. Between ticks x moves by at most
+    what keeps every joint within max_joint_speed_rad_s and the tip within max_axis_speed
+    (m/s | rad/s along the axis). `set_positions(context, q)` starts an episode at q (x then
+    starts at the path's point nearest q).
     """
 
     def __init__(
-        self, path: AxisPath, control_period_s: float, lead_s: float = 0.0, clamp: bool = False
+        self,
+        path: AxisPath,
+        control_period_s: float,
+        lead_s: float = 0.0,
+        clamp: bool = False,
+        max_joint_speed_rad_s: float = math.inf,
+        max_axis_speed: float = math.inf,
     ) -> None:
         super().__init__()
         self._path = path
         self._lead_s = float(lead_s)
         self._clamp = clamp
+        # The largest x step per tick at each grid point; between points the smaller of the two.
+        steepest = np.max(np.abs(path.slope), axis=1)
+        with np.errstate(divide="ignore"):
+            rate = np.minimum(max_axis_speed, max_joint_speed_rad_s / steepest)
+        self._max_step = rate * control_period_s
         self._command = self.DeclareVectorInputPort("command", 2)
         nq = path.q.shape[1]
         self._state = self.DeclareDiscreteState(nq)
+        self._x = self.DeclareDiscreteState([math.nan])  # NaN: no previous tick to bound from
         self.DeclarePeriodicDiscreteUpdateEvent(control_period_s, 0.0, self._update)
         self.DeclareStateOutputPort("joint_positions", self._state)
 
     def _update(self, context: Context, state) -> None:
         x_c, v_c = self._command.Eval(context).tolist()
+        path = self._path
         x = x_c + v_c * self._lead_s
         if self._clamp:
-            x = min(max(x, self._path.x_min), self._path.x_max)
-        state.get_mutable_vector(0).SetFromVector(self._path.positions(x))
+            x = min(max(x, path.x_min), path.x_max)
+        previous = context.get_discrete_state(self._x).GetAtIndex(0)
+        if path.x_min <= x <= path.x_max and path.x_min <= previous <= path.x_max:
+            i = min(int((previous - path.x_min) / path.step), len(path.q) - 2)
+            bound = min(self._max_step[i], self._max_step[i + 1])
+            x = previous + min(max(x - previous, -bound), bound)
+        state.get_mutable_vector(self._state).SetFromVector(path.positions(x))
+        state.get_mutable_vector(self._x).SetAtIndex(0, x)
 
     def set_positions(self, context: Context, q: np.ndarray) -> None:
-        context.get_mutable_discrete_state(0).SetFromVector(q)
+        nearest = int(np.argmin(np.sum((self._path.q - q) ** 2, axis=1)))
+        context.get_mutable_discrete_state(self._state).SetFromVector(q)
+        x = self._path.x_min + nearest * self._path.step
+        context.get_mutable_discrete_state(self._x).SetAtIndex(0, x)

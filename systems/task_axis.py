@@ -121,8 +121,9 @@ class TaskAxisConfig:
     velocity_lead_s: the target leads x_c by v_c times this (s), to make up for a position servo
     that smooths its command with this time constant (servoJ's lookahead): the servo then ends
     up at x_c while moving at v_c, as the admittance law expects of the robot;
-    joint_velocity_limit_rad_s: |q̇| bound of the differential IK (UR5: π; kept lower);
-    tip_speed_limit_m_s, tip_angular_speed_limit_rad_s: Cartesian speed bounds of the tip.
+    joint_velocity_limit_rad_s: |q̇| bound of the joint command (UR5: π; kept lower);
+    tip_speed_limit_m_s, tip_angular_speed_limit_rad_s: Cartesian speed bounds of the tip (the
+    differential IK's, and the joint path's along the axis).
     """
 
     kind: str
@@ -338,7 +339,14 @@ class TaskAxisAdapter(Diagram):
             joints = builder.AddNamedSystem(
                 "joint_path",
                 AxisPathLookup(
-                    path, config.control_period_s, config.velocity_lead_s, clamp_to_path
+                    path,
+                    config.control_period_s,
+                    config.velocity_lead_s,
+                    clamp_to_path,
+                    config.joint_velocity_limit_rad_s,
+                    config.tip_speed_limit_m_s
+                    if config.kind == TRANSLATION
+                    else config.tip_angular_speed_limit_rad_s,
                 ),
             )
             command = builder.ExportInput(joints.GetInputPort("command"), "command")

@@ -3,6 +3,8 @@ never extrapolated: a command beyond it is refused by the safety supervisor."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -10,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 from station.scenario import load_scenario
 from station.sim_station import make_controller_plant, start_positions, task_frames
 from station.station_rig import (
+    COMMAND_SPEED_SHARE,
     PATH_MARGIN,
     run_scripted,
     stroke_samples,
@@ -119,11 +122,60 @@ def test_the_path_and_the_differential_ik_press_the_button_alike():
 
 
 @pytest.mark.parametrize("task", TASKS)
-def test_the_supervisor_s_joint_speed_limit_leaves_room_for_the_task_s_own_stroke(task: str):
-    """Through the joint path (no speed bound of its own) the stroke's joint speed is the
-    command's: the scenario's limit must sit above it with room for a stiff admittance."""
+def test_the_joint_command_s_speed_bound_leaves_room_for_the_task_s_own_stroke(task: str):
+    """The joint command is bounded below the supervisor's limit (COMMAND_SPEED_SHARE): the
+    stroke's own joint speed must sit under that bound with room for a stiff admittance."""
     scenario, _, _, _, path = _task_path(task)
     samples = stroke_samples(task_stroke(scenario), scenario.control_period_s)
     q = np.array([path.positions(x) for x in samples[:, 1]])
     speed = np.max(np.abs(np.diff(q, axis=0))) / scenario.control_period_s
-    assert speed * 1.3 < scenario.hardware_interface.safety.max_joint_speed, speed
+    bound = COMMAND_SPEED_SHARE * scenario.hardware_interface.safety.max_joint_speed
+    assert speed * 1.3 < bound, speed
+
+
+def _step_through(lookup: AxisPathLookup, q0: np.ndarray, x_c: float, ticks: int) -> np.ndarray:
+    """The lookup's joint command over `ticks` control ticks (q0 first) for a constant x_c."""
+    context = lookup.CreateDefaultContext()
+    lookup.set_positions(context, q0)
+    lookup.GetInputPort("command").FixValue(context, [x_c, 0.0])
+    out = [q0]
+    for _ in range(ticks):
+        context.SetDiscreteState(lookup.EvalUniquePeriodicDiscreteUpdate(context))
+        out.append(lookup.GetOutputPort("joint_positions").Eval(context).copy())
+    return np.array(out)
+
+
+def test_the_lookup_follows_a_jump_no_faster_than_its_joint_and_axis_speed_bounds():
+    """A command 0.3 rad ahead (a switch giving way under a soft admittance): the joints move
+    at most at their bound, the axis at most at its own, and the command arrives exactly."""
+    _, frames, _, _, path = _task_path("reset_estop")
+    dt, q0, x_c = 0.008, path.positions(frames.x_start), frames.x_start + 0.3
+    unbounded = _step_through(AxisPathLookup(path, dt), q0, x_c, 1)
+    assert np.max(np.abs(unbounded[1] - q0)) / dt > 20.0
+    for joint_bound, axis_bound in ((1.8, math.inf), (math.inf, 0.5), (1.8, 0.5)):
+        lookup = AxisPathLookup(path, dt, max_joint_speed_rad_s=joint_bound,
+                                max_axis_speed=axis_bound)  # fmt: skip
+        q = _step_through(lookup, q0, x_c, 200)
+        speed = np.max(np.abs(np.diff(q, axis=0)), axis=1) / dt
+        assert speed.max() <= joint_bound * 1.01, speed.max()
+        np.testing.assert_allclose(q[-1], path.positions(x_c), atol=1e-12)
+        # At the bound, not short of it: the shortest way there that the bounds allow.
+        arrived = int(np.argmax(np.all(np.abs(q - q[-1]) < 1e-12, axis=1)))
+        steepest = np.max(np.abs(path.slope), axis=1).max()
+        fastest = min(axis_bound, joint_bound / steepest)
+        assert arrived <= math.ceil(0.3 / (fastest * dt) * 1.2) + 1, arrived
+
+
+@pytest.mark.parametrize("mode", ["path", "differential"])
+def test_a_command_that_jumps_is_followed_below_the_supervisor_s_joint_speed_limit(mode: str):
+    """The e-stop reset's stroke with a 0.3 rad jump in its command, on the station, through
+    either joint command: never faster than COMMAND_SPEED_SHARE of the scenario's limit."""
+    scenario = load_scenario("reset_estop", f"{{servo: {{inverse_kinematics: {mode}}}}}")
+    frames, dt = task_frames(scenario), scenario.control_period_s
+    x0 = frames.x_start
+    jump = [(0.0, x0), (0.3, x0), (0.3 + dt, x0 + 0.3), (0.8, x0 + 0.3)]
+    log = run_scripted(scenario, stroke_samples(jump, dt))
+    speed = np.max(np.abs(np.diff(log["joint_command"], axis=0)), axis=1) / dt
+    bound = COMMAND_SPEED_SHARE * scenario.hardware_interface.safety.max_joint_speed
+    assert speed[1:].max() <= bound * 1.01, speed.max()
+    assert speed[1:].max() > 0.5 * bound  # it did ask for more, and moved at the bound

@@ -48,8 +48,8 @@ hardware_interface:     # station/hardware/config.py (HardwareConfig); checked o
   ft_source: !OptoForceEthernetConfig {host: 127.0.0.1, port: 49152}
   tool: {mass: 0.0, com: [0.0, 0.0, 0.0], sensor_rpy_in_tcp: [0.0, 0.0, 0.0]}
   kinematics: {joint_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]}
-  # max_joint_speed above what the twist itself asks (it turns the tool 40 deg in 1.2 s, its joints up to 1.1 rad/s, a stiff
-  # admittance faster; the joint path follows the command without a bound of its own)
-  # and within the UR5's joint limit (pi rad/s).
+  # max_joint_speed: the joint command is bounded at 0.9x this (station_rig.py), so it sits
+  # above what the twist asks (the tool 40 deg in 1.2 s, its joints up to 1.1 rad/s) with room
+  # for a stiffer admittance, and within the UR5's joint limit (pi rad/s).
   safety: {max_force: 90.0, max_torque: 2.0, max_joint_speed: 2.0,
            workspace_half_extents: [0.15, 0.15, 0.15]}
