@@ -47,14 +47,14 @@ from apps.cli import (
 )
 from station.baselines import STATION_ROBOT, tuned_baseline
 from station.experiment import (
-    FIDELITIES,
     REDUCED,
+    SIMULATED,
     STATION,
     Job,
     check_hardware_jobs,
-    job_scenario,
-    load_job_reference,
+    resolve_scenario,
     run_grid,
+    station_job,
 )
 from station.families import Family, load_family
 from station.metrics import json_safe
@@ -75,7 +75,7 @@ PROG = "reproduce"
 
 def parse_args(argv: list[str] | None = None):
     parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--fidelity", choices=FIDELITIES, default=REDUCED)
+    parser.add_argument("--fidelity", choices=SIMULATED, default=REDUCED)
     parser.add_argument("--iterations", type=positive_int, default=750)
     parser.add_argument("--out", type=Path, required=True, help="run directory to write")
     parser.add_argument("--tasks", nargs="+", default=task_names(), metavar="TASK")
@@ -127,17 +127,23 @@ def parse_args(argv: list[str] | None = None):
 
 def _jobs(args, tasks: list[Task], family: Family | None) -> list[Job]:
     """Every (task, method); on the station each task once per member of a station family
-    (the member's name as the job's robot)."""
-    station_robots = (family.overrides if family else {"": args.override}).items()
-    return [
-        Job(task.name, method, args.iterations, args.control_period, robot or task.preset_name,
-            args.fidelity, overrides=overrides, hardware=args.hardware,
-            reference=str(args.references / f"{task.name}_reference.csv") if args.references
-            else "", resolved=task if args.fidelity == REDUCED else None)
-        for task in tasks
-        for robot, overrides in (station_robots if args.fidelity == STATION else [("", "")])
-        for method in args.methods
-    ]  # fmt: skip
+    (the member's name as the job's robot), its scenario resolved and its reference checked
+    once here (TaskError before any worker starts)."""
+    if args.fidelity == REDUCED:
+        return [Job(task.name, method, args.iterations, args.control_period, task.preset_name,
+                    REDUCED, resolved=task)
+                for task in tasks for method in args.methods]  # fmt: skip
+    jobs = []
+    for task in tasks:
+        reference = str(args.references / f"{task.name}_reference.csv") if args.references else ""
+        for robot, overrides in (family.overrides if family else {"": args.override}).items():
+            scenario, source = resolve_scenario(
+                task.name, overrides, task.name, args.control_period, hardware=args.hardware
+            )
+            jobs += [station_job(scenario, source, method, args.iterations,
+                                 robot or task.preset_name, reference)
+                     for method in args.methods]  # fmt: skip
+    return jobs
 
 
 def _write_report(
@@ -176,10 +182,6 @@ def main(argv: list[str] | None = None) -> int:
             if note := rounding_note(task.name, task.duration_s, args.control_period):
                 sys.stderr.write(f"{PROG}: note: {note}\n")
     jobs = _jobs(args, loaded, family)
-    if args.fidelity == STATION:
-        # A bad scenario, override or missing reference fails here, before any worker starts.
-        for job in jobs:
-            load_job_reference(job, job_scenario(job))
     for job in jobs:
         if job.method in TUNED_METHODS:  # looked up once; refused now, with the tuning command
             robot = STATION_ROBOT if args.fidelity == STATION else None

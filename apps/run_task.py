@@ -38,7 +38,6 @@ from pathlib import Path
 from apps.cli import FAULT_EXIT, Parser, positive_int, require_writable_dir, run_main
 from apps.supervisor import is_supervised, supervise
 from station.checkpoint import CHECKPOINT
-from station.scenario import load_scenario
 from station.task_run import TaskRunSettings, prepare_run, rmse_table, run_task
 from systems.learners.registry import METHODS
 
@@ -94,11 +93,9 @@ def parse_args(argv: list[str] | None = None):
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    # A bad file or override fails here, before anything is built.
-    scenario = load_scenario(args.scenario or args.out / "scenario.yaml", args.override)
     settings = TaskRunSettings(
         scenario=args.scenario,
-        method=args.method or scenario.learner,
+        method=args.method or "",
         iterations=args.iterations,
         out=args.out,
         overrides=args.override,

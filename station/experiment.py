@@ -5,10 +5,12 @@ returns plain data: the RMSE curves, whether it diverged, the first and last epi
 the learner's report. Two fidelities are built here: "reduced" (the paper's model along one axis,
 from the task file) and "station" (the full MultibodyPlant station of a scenario file, with the
 station reference recorded on it, models/tasks/station/<task>_reference.csv, and the task's
-Table I parameters). Station jobs also report the switch events of every iteration. A station
-job whose scenario says `hardware: true` (or `Job.hardware`, the apps' --hardware) runs the same
-controllers on the UR5 of the scenario's `hardware_interface` instead (station/hardware_rig.py):
+Table I parameters). Station jobs also report the switch events of every iteration. A job whose
+scenario says `hardware: true` (or the apps' --hardware) has the fidelity "hardware": it runs the
+same controllers on the UR5 of the scenario's `hardware_interface` (station/hardware_rig.py):
 one job at a time, no switch events (the real box has no sensors), and a fault ends the job.
+A station or hardware job carries its scenario resolved (`resolve_scenario`, `station_job`):
+the file is parsed once per run, where the job is made.
 """
 
 from __future__ import annotations
@@ -47,19 +49,26 @@ from systems.learners.registry import TUNED_METHODS, TunedBaseline
 
 REDUCED = "reduced"
 STATION = "station"
-FIDELITIES = (REDUCED, STATION)
+HARDWARE = "hardware"
+#: Where a job runs: the reduced model of its task file, the simulated station of its scenario,
+#: or the robot of that scenario (`hardware: true`, or the apps' --hardware).
+FIDELITIES = (REDUCED, STATION, HARDWARE)
+#: The fidelities a reproduction or a sweep names (the robot is a station scenario's).
+SIMULATED = (REDUCED, STATION)
 #: The station's references, recorded on the station by apps/record_reference.py.
 STATION_REFERENCES_DIR = TASKS_DIR / "station"
 
 
 @dataclass
 class Job:
-    """One (task, method) run. preset: the reduced model's error sources (reduced only; on the
-    station, the name of the family member whose `overrides` it runs), and
-    resolved: the reduced task already loaded (its file and preset, or family member; default:
-    models/tasks/<task>.yaml with `preset`); scenario: the station's scenario file or name
-    (default: the task's), overrides: a YAML string applied to it, reference: a station
-    reference CSV (default: the task's shipped one) (station only)."""
+    """One (task, method) run.
+
+    Reduced: resolved, the task already loaded (its file and preset, or family member; default:
+    models/tasks/<task>.yaml with `preset`). Station and hardware (`station_job`): scenario, the
+    resolved scenario (its file, overrides, Δt and noise seed applied, parsed once per run);
+    source, where it came from, for messages; reference, the station reference CSV it tracks
+    ("": the task's shipped one) and reference_table, its samples, already checked against
+    the scenario; preset, the station family member whose overrides it runs."""
 
     task: str
     method: str
@@ -67,12 +76,10 @@ class Job:
     control_period_s: float
     preset: str | None = None
     fidelity: str = REDUCED
-    scenario: str = ""
-    overrides: str = ""
-    hardware: bool = False  # station only: run on the scenario's hardware_interface (--hardware)
+    scenario: Scenario | None = None
+    source: str = ""
     reference: str = ""
-    #: Station only: the F/T sensor's noise seed (`ft_sensor.noise_seed`; None: the scenario's).
-    seed: int | None = None
+    reference_table: np.ndarray | None = None
     resolved: Task | None = None
     #: A tuned baseline's values, already looked up (default: from the task's baselines file).
     tuned: TunedBaseline | None = None
@@ -137,56 +144,63 @@ def load_station_reference(task: str, path: Path | None = None) -> np.ndarray:
     return table
 
 
-def job_scenario(job: Job) -> Scenario:
-    """The resolved scenario of a station job (its file, the overrides, the job's Δt)."""
-    scenario = load_scenario(job.scenario or job.task, job.overrides)
-    if scenario.task != job.task:
-        raise TaskError(f"{job.scenario}: task: got {scenario.task!r}, the job runs {job.task!r}")
-    if job.control_period_s != scenario.control_period_s:
+def resolve_scenario(
+    name: str,
+    overrides: str = "",
+    task: str | None = None,
+    control_period_s: float | None = None,
+    seed: int | None = None,
+    hardware: bool = False,
+) -> tuple[Scenario, str]:
+    """A station run's scenario, resolved once: the file (or shipped name) with the overrides,
+    Δt, the F/T noise seed and --hardware applied; and its source for messages. TaskError if it
+    runs another task than `task`."""
+    source = str(scenario_path(name))
+    scenario = load_scenario(name, overrides)
+    if task is not None and scenario.task != task:
+        raise TaskError(f"{name}: task: got {scenario.task!r}, the job runs {task!r}")
+    if control_period_s is not None and control_period_s != scenario.control_period_s:
         scenario = apply_overrides(
-            scenario, f"{{control_period_s: {job.control_period_s!r}}}", "--control-period"
+            scenario, f"{{control_period_s: {control_period_s!r}}}", "--control-period"
         )
-    if job.seed is not None:
-        seed = f"{{ft_sensor: {{noise_seed: {job.seed}}}}}"
-        scenario = apply_overrides(scenario, seed, f"{scenario_path(job.scenario or job.task)}")
-    if job.hardware and not scenario.hardware:
-        source = f"{scenario_path(job.scenario or job.task)} with --hardware"
+    if seed is not None:
+        scenario = apply_overrides(scenario, f"{{ft_sensor: {{noise_seed: {seed}}}}}", source)
+    if hardware and not scenario.hardware:
+        source = f"{source} with --hardware"
         scenario = apply_overrides(scenario, "{hardware: true}", source)
-    return scenario
+    return scenario, source
 
 
-def load_job_reference(job: Job, scenario: Scenario) -> np.ndarray:
-    """The job's station reference, refused (TaskError) if it was recorded for another scenario
-    (station/reference_recording.py)."""
-    path = job_reference_path(job)
-    table = load_station_reference(job.task, path)
-    source = str(scenario_path(job.scenario or job.task))
+def station_job(
+    scenario: Scenario,
+    source: str,
+    method: str,
+    iterations: int,
+    preset: str | None = None,
+    reference: str = "",
+    tuned: TunedBaseline | None = None,
+) -> Job:
+    """The job of a resolved scenario (`resolve_scenario`): on the station, or on the robot if
+    the scenario says `hardware: true`. Its reference is loaded and checked here (TaskError if it
+    was recorded for another scenario, station/reference_recording.py, or does not fit Δt)."""
+    path = Path(reference) if reference else station_reference_path(scenario.task)
+    table = load_station_reference(scenario.task, path)
     check_reference(path, scenario, source)
     trial_ticks(float(table[-1, 0]), scenario.control_period_s, f"{source}: control_period_s")
-    return table
+    fidelity = HARDWARE if scenario.hardware else STATION
+    return Job(scenario.task, method, iterations, scenario.control_period_s, preset, fidelity,
+               scenario, source, reference, table, tuned=tuned)  # fmt: skip
 
 
-def build_station_job_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
-    """The full station under admittance control and the job's learner (see the docstring);
-    with the scenario's `hardware: true`, the same controllers on the real (or emulated) UR5."""
-    scenario = job_scenario(job)
-    dt = scenario.control_period_s
-    table = load_job_reference(job, scenario)
+def _station_inputs(job: Job) -> tuple[np.ndarray, np.ndarray, TunedBaseline | None]:
+    """A station or hardware job's reference samples at Δt, Table I's u0 and tuned values."""
+    dt = job.control_period_s
+    table = job.reference_table
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
-    u0 = load_task(job.task).u0
     tuned = job.tuned
     if tuned is None and job.method in TUNED_METHODS:
         tuned = tuned_baseline(load_task(job.task), job.method, dt, STATION_ROBOT)
-    if scenario.hardware:
-        hardware = scenario.hardware_interface
-        try:
-            return build_hardware_rig(
-                scenario, job.method, reference, u0, hardware, meshcat=meshcat,
-                operator=operator_for(scenario.task, hardware.robot_ip), tuned=tuned,
-            )  # fmt: skip
-        except HardwareConnectionError as error:
-            raise TaskError(f"{job.scenario or job.task}: hardware_interface: {error}") from None
-    return build_station_rig(scenario, job.method, reference, u0, meshcat, tuned)
+    return reference, load_task(job.task).u0, tuned
 
 
 def record_demonstration(
@@ -209,13 +223,26 @@ def record_demonstration(
 
 
 def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
-    """The rig of a job's fidelity; a Meshcat (station only) shows the station's scene."""
-    if job.fidelity == STATION:
-        return build_station_job_rig(job, meshcat)
-    if job.fidelity != REDUCED:
+    """The rig of a job's fidelity: the reduced model, the simulated station (a Meshcat shows
+    its scene) or, the one place a run goes to the robot, the same controllers on the UR5 of
+    the scenario's hardware_interface (station/hardware_rig.py)."""
+    if job.fidelity == REDUCED:
+        task = job.resolved or load_task(job.task, job.preset)
+        return build_reduced_station(task, job.method, job.control_period_s, job.tuned)
+    if job.fidelity not in FIDELITIES:
         raise ValueError(f"fidelity {job.fidelity!r}: accepted {', '.join(FIDELITIES)}")
-    task = job.resolved or load_task(job.task, job.preset)
-    return build_reduced_station(task, job.method, job.control_period_s, job.tuned)
+    scenario = job.scenario
+    reference, u0, tuned = _station_inputs(job)
+    if job.fidelity == STATION:
+        return build_station_rig(scenario, job.method, reference, u0, meshcat, tuned)
+    hardware = scenario.hardware_interface
+    try:
+        return build_hardware_rig(
+            scenario, job.method, reference, u0, hardware, meshcat=meshcat,
+            operator=operator_for(scenario.task, hardware.robot_ip), tuned=tuned,
+        )  # fmt: skip
+    except HardwareConnectionError as error:
+        raise TaskError(f"{job.source}: hardware_interface: {error}") from None
 
 
 def run_job(
@@ -301,7 +328,7 @@ PROGRESS_BATCH = 25
 def _run_in_worker(job: Job) -> JobResult:
     done = [0]
     # Batched: a put per iteration would cost more than a reduced-model episode (not a station's).
-    batch = 1 if job.fidelity == STATION else PROGRESS_BATCH
+    batch = PROGRESS_BATCH if job.fidelity == REDUCED else 1
 
     def tick() -> None:
         done[0] += 1
@@ -321,7 +348,7 @@ def _drain(queue, bar: tqdm) -> None:
 def check_hardware_jobs(jobs: Sequence[Job]) -> list[Job]:
     """The jobs that run on the robot (one robot: they run one after the other, in this
     process); TaskError now if one's switch needs an operator that is not there."""
-    hardware_jobs = [j for j in jobs if j.fidelity == STATION and job_scenario(j).hardware]
+    hardware_jobs = [j for j in jobs if j.fidelity == HARDWARE]
     for job in hardware_jobs:
         operator_for(job.task)
     return hardware_jobs

@@ -50,13 +50,14 @@ from station.episode_recording import (
     quiet_meshcat,
 )
 from station.experiment import (
+    HARDWARE,
     STATION,
     Job,
     JobResult,
     job_reference_path,
-    job_scenario,
-    load_job_reference,
+    resolve_scenario,
     run_job,
+    station_job,
     station_reference_path,
 )
 from station.hardware.operator import operator_for
@@ -75,7 +76,7 @@ from station.report import (
     summarise,
     write_metrics_csv,
 )
-from station.scenario import Scenario, dump_scenario, load_scenario
+from station.scenario import Scenario, dump_scenario
 from station.tasks import TaskError, load_task
 from systems.learners.base import Episode
 
@@ -85,7 +86,8 @@ RUN_REFERENCE = "reference.csv"
 
 @dataclass
 class TaskRunSettings:
-    """What to run: a scenario file (or task name), a method, N iterations, the run directory."""
+    """What to run: a scenario file (or task name), a method ("": the scenario's learner), N
+    iterations, the run directory."""
 
     scenario: str
     method: str
@@ -169,9 +171,12 @@ class PreparedRun:
     """A run whose inputs have all been checked (`prepare_run`), not yet started."""
 
     settings: TaskRunSettings
-    scenario: Scenario
     job: Job
     resume: Checkpoint | None
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.job.scenario
 
 
 def prepare_run(settings: TaskRunSettings) -> PreparedRun:
@@ -197,29 +202,21 @@ def prepare_run(settings: TaskRunSettings) -> PreparedRun:
             )
         settings = replace(settings, scenario=str(out / "scenario.yaml"), method=resume.method,
                            overrides="", reference=str(kept))  # fmt: skip
-    scenario = load_scenario(settings.scenario, settings.overrides)
-    if resume is not None and resume.hardware != (scenario.hardware or settings.hardware):
+    scenario, source = resolve_scenario(
+        settings.scenario, settings.overrides, hardware=settings.hardware
+    )
+    if resume is not None and resume.hardware != scenario.hardware:
         where = (
             "on the robot: resume it with --hardware"
             if resume.hardware
             else "in simulation: resume it without --hardware"
         )
         raise TaskError(f"{out / CHECKPOINT}: the run was made {where}")
-    job = Job(
-        task=scenario.task,
-        method=settings.method,
-        iterations=settings.iterations,
-        control_period_s=scenario.control_period_s,
-        fidelity=STATION,
-        scenario=settings.scenario,
-        overrides=settings.overrides,
-        hardware=settings.hardware,
-        reference=settings.reference,
-    )
-    scenario = job_scenario(job)
+    settings = replace(settings, method=settings.method or scenario.learner)
     # A reference recorded for another scenario fails here, before the run directory is made.
-    load_job_reference(job, scenario)
-    if scenario.hardware:
+    job = station_job(scenario, source, settings.method, settings.iterations,
+                      reference=settings.reference)  # fmt: skip
+    if job.fidelity == HARDWARE:
         # No operator for a switch that must be put back, or an unreachable robot, fails here,
         # before the run directory is made.
         operator_for(scenario.task)
@@ -228,15 +225,15 @@ def prepare_run(settings: TaskRunSettings) -> PreparedRun:
             probe_reachable(hardware.robot_ip, (RTDE_PORT, DASHBOARD_PORT),
                             hardware.connect_timeout_s)  # fmt: skip
         except HardwareConnectionError as error:
-            raise TaskError(f"{settings.scenario}: hardware_interface.{error}") from None
-    return PreparedRun(settings, scenario, job, resume)
+            raise TaskError(f"{source}: hardware_interface.{error}") from None
+    return PreparedRun(settings, job, resume)
 
 
 def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOutcome:
     """Run and write the run directory (module docstring); `meshcat`: a live viewer, if any.
     With a resume, the run goes on to `settings.iterations` in all."""
-    settings, scenario, job, resume = (prepared.settings, prepared.scenario, prepared.job,
-                                       prepared.resume)  # fmt: skip
+    settings, job, resume = prepared.settings, prepared.job, prepared.resume
+    scenario = job.scenario
     out = settings.out
     task = load_task(scenario.task)
     out.mkdir(parents=True, exist_ok=True)
@@ -260,7 +257,8 @@ def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOu
                              out / "replay_last.html", live=meshcat is not None,
                              keep_first=resume is not None)  # fmt: skip
     progress = _RunProgress(settings, on_diagram, resume.wall_s if resume else None)
-    events = None if scenario.hardware else SwitchEventLog()
+    on_robot = job.fidelity == HARDWARE
+    events = None if on_robot else SwitchEventLog()
     observers: list = [replays, progress]
     if meshcat is not None:
         units = (task.axis.position_unit, task.axis.force_unit)
@@ -268,7 +266,7 @@ def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOu
     # Last: it checkpoints what the others recorded of the iteration.
     observers.append(CheckpointWriter(out, settings.method, settings.iterations,
                                       events.per_iteration if events else [], progress.wall_s,
-                                      resume, scenario.hardware))  # fmt: skip
+                                      resume, on_robot))  # fmt: skip
     start = time.perf_counter()
     result = run_job(job, observers=observers, meshcat=viewer, events=events, resume=resume)
     wall = time.perf_counter() - start

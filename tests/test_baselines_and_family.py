@@ -176,10 +176,10 @@ def test_the_station_runs_its_own_tuned_admittance():
     """On the station, admittance_tuned plays the constant tuned on the station, not the
     reduced model's."""
     from station.baselines import STATION_ROBOT
-    from station.experiment import STATION, Job, build_rig
+    from station.experiment import build_rig, resolve_scenario, station_job
 
     task = load_task("press_auto_reset")
-    rig = build_rig(Job("press_auto_reset", "admittance_tuned", 1, 0.008, fidelity=STATION))
+    rig = build_rig(station_job(*resolve_scenario("press_auto_reset"), "admittance_tuned", 1))
     context = rig.learner.CreateDefaultContext()
     played = rig.learner.GetOutputPort("parameters").Eval(context)
     np.testing.assert_allclose(played, tuned_baseline(task, "admittance_tuned", 0.008,

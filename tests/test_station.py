@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from station.experiment import STATION, Job, run_job
+from station.experiment import resolve_scenario, run_job, station_job
 from station.iteration_runner import IterationRunner
 from station.metrics import episode_rmse
 from station.scenario import (
@@ -465,7 +465,7 @@ def test_the_prior_start_keeps_its_gain_on_the_station_rather_than_a_worse_desig
     """On the station the trials leave many servos plausible (it is not a first-order lag); the
     prior's gain, which ran, is kept when the identified servo says it is not near its ceiling
     and the design is predicted no better, so no trial is worse than the first."""
-    result = run_job(Job(task, "sg_ilc_prior", 4, 0.008, fidelity=STATION))
+    result = run_job(station_job(*resolve_scenario(task), "sg_ilc_prior", 4))
     assert not result.diverged
     for signal, values in result.rmse.items():
         assert max(values) <= 1.05 * values[0], (signal, values)

@@ -98,6 +98,29 @@ def test_live_meshcat_shows_the_iteration_and_rmse(tmp_path: Path) -> None:
     ).read_text()
 
 
+def test_a_run_parses_its_scenario_file_once(tmp_path: Path, monkeypatch) -> None:
+    """The app resolves the scenario once (file, overrides, --hardware) and the job carries it:
+    nothing downstream reads the file again."""
+    import station.scenario as scenario_module
+
+    text, parsed = Path(PRESS).read_text(), []
+    load_typed = scenario_module.load_typed
+
+    def counting(schema, yaml_text, **kwargs):
+        parsed.append(yaml_text == text)
+        return load_typed(schema, yaml_text, **kwargs)
+
+    monkeypatch.setattr(scenario_module, "load_typed", counting)
+    seed = "{ft_sensor: {noise_seed: 3}}"
+    argv = ["--scenario", PRESS, "--method", "admittance", "--iterations", "1", "--quiet",
+            "--out", str(tmp_path / "run"), "--override", seed]  # fmt: skip
+    assert run_task.main(argv) == 0
+    assert parsed.count(True) == 1, parsed
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["overrides"] == seed
+    assert load_scenario(tmp_path / "run" / "scenario.yaml").ft_sensor.noise_seed == 3
+
+
 def test_a_diverged_run_still_writes_both_replays(tmp_path: Path) -> None:
     # Divergence at the 2nd of 5 iterations: its episode (recording) becomes the last replay.
     first, last = tmp_path / "first.html", tmp_path / "last.html"

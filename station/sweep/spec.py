@@ -22,13 +22,13 @@ from pydrake.common.yaml import yaml_dump_typed
 
 from station.baselines import STATION_ROBOT, tuned_baseline
 from station.experiment import (
-    FIDELITIES,
     REDUCED,
+    SIMULATED,
     STATION,
     Job,
     job_reference_path,
-    job_scenario,
-    load_job_reference,
+    resolve_scenario,
+    station_job,
 )
 from station.families import Family, FamilyFile, MemberChange, load_family
 from station.tasks import TaskError, load_task, load_yaml_file, task_names, trial_ticks
@@ -130,8 +130,8 @@ def _robots(spec: SweepSpec, path: Path) -> Family:
 
 
 def validate_spec(spec: SweepSpec, path: Path) -> None:
-    if spec.fidelity not in FIDELITIES:
-        raise _fail(path, "fidelity", f"got {spec.fidelity!r}, accepted {', '.join(FIDELITIES)}")
+    if spec.fidelity not in SIMULATED:
+        raise _fail(path, "fidelity", f"got {spec.fidelity!r}, accepted {', '.join(SIMULATED)}")
     if not (isinstance(spec.iterations, int) and 1 <= spec.iterations <= 100000):
         raise _fail(path, "iterations", f"got {spec.iterations!r}, accepted an int 1-100000")
     if not spec.control_periods_s:
@@ -206,10 +206,8 @@ def _reduced_cell(spec, family, memo, task_name, method, robot, seed, dt) -> Cel
 
 
 def _station_cell(spec, family, memo, task_name, method, robot, seed, dt) -> Cell:
-    job = Job(task_name, method, spec.iterations, dt, robot, STATION,
-              overrides=family.overrides[robot], seed=seed)  # fmt: skip
-    scenario = job_scenario(job)
-    load_job_reference(job, scenario)
+    scenario, source = resolve_scenario(task_name, family.overrides[robot], task_name, dt, seed)
+    job = station_job(scenario, source, method, spec.iterations, robot)
     task = load_task(task_name)
     if method in TUNED_METHODS:
         job.tuned = tuned_baseline(task, method, dt, STATION_ROBOT)
