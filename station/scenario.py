@@ -14,7 +14,7 @@ true its controller rate must also match `control_period_s`; apps take `--hardwa
 
 # No `from __future__ import annotations` here: yaml_load_typed needs real field types.
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed
@@ -33,6 +33,8 @@ from systems.learners.registry import METHODS
 from systems.switch_laws import PRESETS
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
+#: The scenario files a task's file may extend by name (`base:`).
+BASES_DIR = SCENARIOS_DIR / "bases"
 
 #: The station's tasks, and the switch-box device and tool end each one uses by default.
 TASK_DEVICES = {
@@ -151,6 +153,10 @@ class Scenario:
     The cap's 2 mm pads at 3 mm have ~5 contact polygons each and hold up to ~50 N; with the
     datasheet preset (44 N to latch the e-stop) use cap_pad_mesh_resolution_hint_m: 0.002
     (~20 polygons each, tested to 78 N), or the tool punches through the head.
+
+    base (files only): the scenario file this one extends, by name in station/scenarios/bases/
+    or by a path from this file's folder; its fields are the defaults of this file's. The
+    shipped task files extend `station`. A loaded Scenario is resolved: its base is "".
     """
 
     task: str = "press_auto_reset"
@@ -172,6 +178,7 @@ class Scenario:
     visualization: Visualization = field(default_factory=Visualization)
     hardware: bool = False
     hardware_interface: HardwareConfig = field(default_factory=HardwareConfig)
+    base: str = ""
 
     @property
     def resolved_device(self) -> str:
@@ -312,20 +319,55 @@ def scenario_path(name_or_path: str | Path) -> Path:
 
 
 def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
-    """Load, override (a YAML string, e.g. "{plant_time_step_s: 0.001}") and validate."""
+    """Load (with its base, if it names one), override (a YAML string, e.g.
+    "{plant_time_step_s: 0.001}") and validate."""
     path = scenario_path(name_or_path)
     if not path.is_file():
         known = ", ".join(shipped_names(SCENARIOS_DIR))
         raise TaskError(f"{path}: scenario file not found (known scenarios: {known})")
+    scenario = _load_file(path, ())
+    validate_scenario(scenario, str(path))
+    return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
+
+
+def _load_file(path: Path, extending: tuple[Path, ...]) -> Scenario:
+    """The scenario of one file on its base's fields (recursively); `extending`: the files that
+    extend this one, to refuse a cycle."""
     text = None
     try:
         text = path.read_text()
-        scenario = load_typed(Scenario, text)
     except YAML_ERRORS as error:
         line = describe_yaml_error(error, "hardware_interface", Scenario, text)
         raise TaskError(f"{path}: {line}") from None
-    validate_scenario(scenario, str(path))
-    return apply_overrides(scenario, overrides, str(path)) if overrides else scenario
+    scenario = _typed(path, text, None)
+    if not scenario.base:
+        return scenario
+    base = _base_path(scenario.base, path)
+    if base.resolve() in [p.resolve() for p in (*extending, path)]:
+        raise TaskError(f"{path}: base: {scenario.base!r} extends this file (a cycle)")
+    if not base.is_file():
+        names = ", ".join(shipped_names(BASES_DIR))
+        raise TaskError(
+            f"{path}: base: {base} not found; accepted: a name in {BASES_DIR} ({names})"
+            " or a path from this file's folder"
+        )
+    return replace(_typed(path, text, _load_file(base, (*extending, path))), base="")
+
+
+def _typed(path: Path, text: str, defaults: Scenario | None) -> Scenario:
+    try:
+        return load_typed(Scenario, text, defaults=defaults)
+    except YAML_ERRORS as error:
+        line = describe_yaml_error(error, "hardware_interface", Scenario, text)
+        raise TaskError(f"{path}: {line}") from None
+
+
+def _base_path(base: str, child: Path) -> Path:
+    """A base by name (station/scenarios/bases/<name>.yaml) or by path from the child's folder."""
+    path = Path(base)
+    if path.suffix in (".yaml", ".yml"):
+        return path if path.is_absolute() else child.parent / path
+    return named_or_path(base, BASES_DIR)
 
 
 def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario>") -> Scenario:
@@ -336,6 +378,8 @@ def apply_overrides(scenario: Scenario, overrides: str, source: str = "<scenario
     except YAML_ERRORS as error:
         line = describe_yaml_error(error, "hardware_interface", Scenario, overrides)
         raise TaskError(f"{where}: {line}") from None
+    if result.base:
+        raise TaskError(f"{where}: base: only in a scenario file (a file may extend another)")
     _check_variant_kept(scenario, result, overrides, where)
     return validate_scenario(result, where)
 

@@ -7,6 +7,7 @@ mechanics' flags), never from the controller's signals.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from station.experiment import resolve_scenario, run_job, station_job
 from station.iteration_runner import IterationRunner
 from station.metrics import episode_rmse
 from station.scenario import (
+    BASES_DIR,
     SCENARIOS_DIR,
     Scenario,
     apply_overrides,
@@ -147,7 +149,7 @@ def test_a_bad_override_field_is_named_with_its_section_and_what_is_accepted(
 def test_the_shipped_scenarios_fit_their_schema_as_the_error_walk_reads_it() -> None:
     # The walk that names a bad field must not find one in a good file (Optional fields, the
     # tagged F/T union, numbers written as strings such as 1e-3).
-    for path in sorted(SCENARIOS_DIR.glob("*.yaml")):
+    for path in sorted([*SCENARIOS_DIR.glob("*.yaml"), *BASES_DIR.glob("*.yaml")]):
         assert schema_problem(Scenario, path.read_text()) is None, path
     optional = "{hardware_interface: {stale_cycles: null, safety: {workspace_center: null}}}"
     assert schema_problem(Scenario, "{plant_time_step_s: 1e-3}") is None
@@ -205,11 +207,74 @@ def test_a_scenario_file_that_is_not_text_is_one_line(tmp_path: Path) -> None:
 
 def test_an_unknown_field_in_a_scenario_file_is_named_too(tmp_path: Path) -> None:
     path = tmp_path / "mine.yaml"
-    text = (SCENARIOS_DIR / "press_auto_reset.yaml").read_text()
+    text = (BASES_DIR / "station.yaml").read_text()
     path.write_text(text.replace("control_period_s:", "control_period:", 1))
     with pytest.raises(TaskError) as error:
         load_scenario(path)
     assert str(error.value).startswith(f"{path}: control_period: unknown field; accepted: task,")
+
+
+#: What each task's file holds of its own over the station it extends (bases/station.yaml).
+OWN_FIELDS = {
+    "press_auto_reset": {},
+    "press_estop": {},
+    "twist_gear_knob": {"max_joint_speed": 3.0},
+    "reset_estop": {"max_joint_speed": 2.0},
+}
+
+
+@pytest.mark.parametrize("task", sorted(OWN_FIELDS))
+def test_a_task_s_scenario_is_the_shared_station_with_its_own_fields(task: str, tmp_path: Path):
+    """One station file for the four tasks; a task file's copy elsewhere still finds it."""
+    scenario = load_scenario(task)
+    station = load_scenario(BASES_DIR / "station.yaml")
+    safety = dataclasses.replace(station.hardware_interface.safety, **OWN_FIELDS[task])
+    hardware = dataclasses.replace(station.hardware_interface, safety=safety)
+    expected = dataclasses.replace(station, task=task, hardware_interface=hardware)
+    assert dump_scenario(scenario) == dump_scenario(expected)
+    assert scenario.base == ""  # resolved
+    copy = tmp_path / "copy.yaml"
+    copy.write_text((SCENARIOS_DIR / f"{task}.yaml").read_text())
+    assert dump_scenario(load_scenario(copy)) == dump_scenario(scenario)
+
+
+def test_a_scenario_file_extends_a_base_by_its_path(tmp_path: Path) -> None:
+    """A rig's own station (its robot's address) under a task file of its own."""
+    text = (BASES_DIR / "station.yaml").read_text()
+    (tmp_path / "rig").mkdir()
+    (tmp_path / "rig" / "my_station.yaml").write_text(
+        text.replace("robot_ip: 127.0.0.1", "robot_ip: 127.0.0.2", 1)
+    )
+    mine = tmp_path / "knob.yaml"
+    mine.write_text("base: rig/my_station.yaml\ntask: twist_gear_knob\n")
+    scenario = load_scenario(mine)
+    assert scenario.task == "twist_gear_knob"
+    assert scenario.hardware_interface.robot_ip == "127.0.0.2"
+    assert scenario.control_period_s == load_scenario("twist_gear_knob").control_period_s
+
+
+@pytest.mark.parametrize(
+    ("files", "message"),
+    [
+        ({"a.yaml": "base: nowhere\ntask: press_estop\n"}, "a.yaml: base: "),
+        ({"a.yaml": "base: b.yaml\n", "b.yaml": "base: a.yaml\n"}, "(a cycle)"),
+        ({"a.yaml": "base: b.yaml\n", "b.yaml": "control_period: 0.008\n"},
+         "b.yaml: control_period: unknown field"),
+    ],
+)  # fmt: skip
+def test_a_bad_base_is_one_line_naming_its_file(tmp_path: Path, files: dict, message: str):
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    with pytest.raises(TaskError) as error:
+        load_scenario(tmp_path / "a.yaml")
+    assert message in str(error.value) and "\n" not in str(error.value), error.value
+    if "nowhere" in files["a.yaml"]:
+        assert "accepted: a name in" in str(error.value) and "(station)" in str(error.value)
+
+
+def test_an_override_cannot_name_a_base() -> None:
+    with pytest.raises(TaskError, match="base: only in a scenario file"):
+        load_scenario("press_auto_reset", "{base: station}")
 
 
 def test_an_ft_source_override_keeps_its_kind_unless_it_names_another() -> None:

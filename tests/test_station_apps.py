@@ -26,7 +26,13 @@ from station.episode_recording import MeshcatReplays, SwitchEventLog, quiet_mesh
 from station.experiment import STATION_REFERENCES_DIR, load_station_reference
 from station.iteration_runner import RunResult
 from station.reference_recording import check_reference, recording_path
-from station.scenario import SCENARIOS_DIR, Scenario, apply_overrides, load_scenario
+from station.scenario import (
+    BASES_DIR,
+    SCENARIOS_DIR,
+    Scenario,
+    apply_overrides,
+    load_scenario,
+)
 from station.station_rig import build_scripted_rig, stroke_samples, task_stroke
 from station.task_run import TaskRunSettings, prepare_run
 from station.task_run import run_task as run_station_task
@@ -98,24 +104,23 @@ def test_live_meshcat_shows_the_iteration_and_rmse(tmp_path: Path) -> None:
     ).read_text()
 
 
-def test_a_run_parses_its_scenario_file_once(tmp_path: Path, monkeypatch) -> None:
-    """The app resolves the scenario once (file, overrides, --hardware) and the job carries it:
-    nothing downstream reads the file again."""
-    import station.scenario as scenario_module
+def test_a_run_reads_its_scenario_file_once(tmp_path: Path, monkeypatch) -> None:
+    """The app resolves the scenario once (its file and base, overrides, --hardware) and the
+    job carries it: nothing downstream reads the file again."""
+    reads = []
+    read_text = Path.read_text
 
-    text, parsed = Path(PRESS).read_text(), []
-    load_typed = scenario_module.load_typed
+    def counting(path: Path, *args, **kwargs) -> str:
+        reads.append(path.resolve())
+        return read_text(path, *args, **kwargs)
 
-    def counting(schema, yaml_text, **kwargs):
-        parsed.append(yaml_text == text)
-        return load_typed(schema, yaml_text, **kwargs)
-
-    monkeypatch.setattr(scenario_module, "load_typed", counting)
+    monkeypatch.setattr(Path, "read_text", counting)
     seed = "{ft_sensor: {noise_seed: 3}}"
     argv = ["--scenario", PRESS, "--method", "admittance", "--iterations", "1", "--quiet",
             "--out", str(tmp_path / "run"), "--override", seed]  # fmt: skip
     assert run_task.main(argv) == 0
-    assert parsed.count(True) == 1, parsed
+    assert reads.count(Path(PRESS).resolve()) == 1, reads
+    assert reads.count((BASES_DIR / "station.yaml").resolve()) == 1, reads
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["overrides"] == seed
     assert load_scenario(tmp_path / "run" / "scenario.yaml").ft_sensor.noise_seed == 3
