@@ -360,13 +360,13 @@ def _feedforward_phase(scales: np.ndarray, best_cost: float, **fields):
 
 
 def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
-    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+    from systems.learners.safe_gain_ilc import FEEDFORWARD_PATIENCE, SgIlcConfig, sg_ilc_update
 
     episode = _episode()
     # A feed-forward step is judged on the position: this episode's position cost with its own
     # scales is 1, no better than the gains alone.
     memory, best, current = _feedforward_phase(
-        error_scales(episode), 1.0, feedforward_trials=SgIlcConfig().feedforward_patience
+        error_scales(episode), 1.0, feedforward_trials=FEEDFORWARD_PATIENCE
     )
     # This trial is its own first trial's error level, which the first-trial guard alone would
     # take for a regression: the patience rule is what is tested here.
@@ -399,7 +399,7 @@ def test_sg_ilc_keeps_its_best_schedule_once_the_feed_forward_has_converged(conv
 
 
 def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
-    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+    from systems.learners.safe_gain_ilc import FEEDFORWARD_GAIN_MIN, SgIlcConfig, sg_ilc_update
 
     episode = _episode()
     config = SgIlcConfig()
@@ -408,7 +408,7 @@ def test_sg_ilc_shortens_then_drops_a_feed_forward_step_that_regresses():
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.feedforward_gain == pytest.approx(0.4)
     assert memory.phase is not Phase.DROPPED
-    memory.feedforward_gain = config.feedforward_gain_min
+    memory.feedforward_gain = FEEDFORWARD_GAIN_MIN
     schedule, memory = sg_ilc_update(current, memory, episode, U0, config)
     assert schedule is best and memory.phase is Phase.DROPPED
 

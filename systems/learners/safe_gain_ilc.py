@@ -27,7 +27,7 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    design keeps the running damping B where that is margin-safe at the new K: the identified
    servo's fastest-decaying B is sharp in a lag one trial identifies loosely, and less damping
    than the prior's buys decay, not tracking. If a trial comes out worse than the best so far
-   (by `regression_tolerance`), the learner restores the best schedule and caps the gain there:
+   (by `REGRESSION_TOLERANCE`), the learner restores the best schedule and caps the gain there:
    it never runs a second trial past a gain that did not help. Before leaving a running gain for
    the design it also predicts both (lifted_model.predicted_cost: the trial re-simulated under
    the identified servo with either schedule) and keeps the running one if that servo agrees it
@@ -42,16 +42,16 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    position worse (the best schedule is then restored; each step is judged on the position it
    targets, the force guarded by `first_trial_guard`), and it is dropped, the best schedule
    kept, if a step at the smallest gain still makes it worse, or if after
-   `feedforward_patience` trials it has not cut the cost by `feedforward_min_gain` (a plant the
+   `FEEDFORWARD_PATIENCE` trials it has not cut the cost by `FEEDFORWARD_MIN_GAIN` (a plant the
    linear model does not describe well enough). Two choices make it work on the full station,
    not only on the reduced model:
-   - the step targets the position error only (`feedforward_force_weight` 0): the references
+   - the step targets the position error only (`FEEDFORWARD_FORCE_WEIGHT` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
      tracking the demonstrated position makes the environment produce the demonstrated force,
      while the linearised force channel (e_f = k_env Δx with a binned k_env) is wrong exactly
      where the force error is (contact onsets, the knob's backlash and detent, the latch): with
      the force rows weighted like the position rows the knob's step made it worse every time;
-   - the schedule is Q-filtered (`feedforward_cutoff_hz`, zero-phase low-pass, the standard
+   - the schedule is Q-filtered (`FEEDFORWARD_CUTOFF_HZ`, zero-phase low-pass, the standard
      robust ILC): above ~10 Hz the first-order servo model does not describe the arm (its PD
      joints, the IK, contact transients), and an unfiltered step there replayed the last trial's
      transients and noise (the button regressed every third trial). At Δt = 0.05 s the corner
@@ -159,9 +159,34 @@ class ServoPrior:
     samples: int = 6
 
 
+#: The servo is identified from the first trial and the latest IDENTIFICATION_TRIALS - 1.
+IDENTIFICATION_TRIALS = 3
+#: While the gains change, a trial this much worse than the best (relative cost) is a regression.
+REGRESSION_TOLERANCE = 0.02
+#: Once they have settled, trials differ by their noise: only a clear loss is a regression.
+FEEDFORWARD_REGRESSION_TOLERANCE = 0.5
+#: The feed-forward's norm-optimal step gain: its first, and the smallest it is halved to.
+FEEDFORWARD_GAIN = 0.8
+FEEDFORWARD_GAIN_MIN = 0.1
+#: After this many feed-forward trials it must have cut the gains alone's position cost by
+#: FEEDFORWARD_MIN_GAIN, or it is dropped (a plant the linear model does not describe).
+FEEDFORWARD_PATIENCE = 5
+FEEDFORWARD_MIN_GAIN = 0.05
+#: The step's Tikhonov weight on the feed-forward's change (lifted_model.feedforward_update).
+FEEDFORWARD_REGULARISATION = 1e-4
+#: The Q-filter's corner: above it the first-order servo model does not describe the arm.
+FEEDFORWARD_CUTOFF_HZ = 10.0
+#: The step targets the position: the references are demonstrations (module docstring, part 2).
+FEEDFORWARD_FORCE_WEIGHT = 0.0
+
+
 @dataclass
 class SgIlcConfig:
-    """Settings of SG-ILC; the defaults are the ones the registry's methods run with.
+    """Settings of SG-ILC; the defaults are the ones the registry's methods run with. What does
+    not vary between them is a module constant below, with its reason.
+
+    gain_margin: every design not yet run must stay stable with its gain off by this factor;
+    ramp_factor: the most the gain may grow per trial (module docstring, part 1).
 
     prior: the servo prior that designs the first trial (`ServoPrior()`, the registry's
     `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
@@ -188,20 +213,10 @@ class SgIlcConfig:
 
     prior: ServoPrior | None = None
     feedforward: bool = True
+    tracking_design: bool = False
     gain_margin: float = 1.5
     ramp_factor: float = 1e5
-    identification_trials: int = 3
-    regression_tolerance: float = 0.02
-    feedforward_regression_tolerance: float = 0.5
-    feedforward_gain: float = 0.8
-    feedforward_gain_min: float = 0.1
-    feedforward_patience: int = 5
-    feedforward_min_gain: float = 0.05
-    feedforward_regularisation: float = 1e-4
-    feedforward_cutoff_hz: float | None = 10.0
-    feedforward_force_weight: float = 0.0
     first_trial_guard: float | None = 0.9
-    tracking_design: bool = False
     feedforward_converged: float | None = 0.1
 
 
@@ -398,7 +413,7 @@ def _identify(memory: SgIlcMemory, episode: Episode, config: SgIlcConfig) -> Non
     first trial (the prior's design, or Table I's) is the least stiff one, so it always takes
     part."""
     memory.first = memory.first or episode
-    memory.recent = [*memory.recent, episode][-(config.identification_trials - 1) :]
+    memory.recent = [*memory.recent, episode][-(IDENTIFICATION_TRIALS - 1) :]
     others = (e for e in memory.recent if e is not memory.first)
     memory.servo, memory.plausible = identify_servos([memory.first, *others])
 
@@ -411,10 +426,10 @@ def _restore_best(memory: SgIlcMemory, current_k: float, cause: str, config: SgI
     memory.advance(Phase.SETTLED)
     memory.history.append(f"{cause} at K={current_k:.3g}: restored the best schedule")
     if memory.phase in FEEDFORWARD_PHASES:
-        if memory.feedforward_gain <= config.feedforward_gain_min:
+        if memory.feedforward_gain <= FEEDFORWARD_GAIN_MIN:
             memory.advance(Phase.DROPPED)
             memory.history.append("feed-forward regressed at its smallest step: dropped it")
-        memory.feedforward_gain = max(0.5 * memory.feedforward_gain, config.feedforward_gain_min)
+        memory.feedforward_gain = max(0.5 * memory.feedforward_gain, FEEDFORWARD_GAIN_MIN)
         memory.feedforward_backed_off = True
 
 
@@ -490,7 +505,7 @@ def _start_feedforward(
     cost = position_cost(episode, memory.scales)
     memory.advance(Phase.FEEDFORWARD)
     memory.best_cost, memory.best_schedule = cost, schedule
-    memory.feedforward_gain = config.feedforward_gain
+    memory.feedforward_gain = FEEDFORWARD_GAIN
     memory.gains_only_cost = cost
     if config.first_trial_guard is not None:
         memory.guard_levels = guard_levels(episode, memory, config.first_trial_guard)
@@ -507,8 +522,8 @@ def _feedforward_step(
     """Phase.FEEDFORWARD: the next norm-optimal step, guarded (`guarded_feedforward_update`),
     or the best schedule once the feed-forward is dropped."""
     if (
-        memory.feedforward_trials > config.feedforward_patience
-        and memory.best_cost > (1.0 - config.feedforward_min_gain) * memory.gains_only_cost
+        memory.feedforward_trials > FEEDFORWARD_PATIENCE
+        and memory.best_cost > (1.0 - FEEDFORWARD_MIN_GAIN) * memory.gains_only_cost
     ):
         # The feed-forward has not paid (the model is not good enough for it on this plant):
         # keep the best schedule and stop learning it, rather than keep trying on the robot.
@@ -523,12 +538,12 @@ def _feedforward_step(
         schedule.feedforward,
         memory.servo,
         k_env_samples,
-        halvings(memory.feedforward_gain, config.feedforward_gain_min),
+        halvings(memory.feedforward_gain, FEEDFORWARD_GAIN_MIN),
         unguarded if memory.guard_levels is None else memory.guard_levels * memory.scales[1:],
-        config.feedforward_regularisation,
+        FEEDFORWARD_REGULARISATION,
         memory.scales,
-        config.feedforward_cutoff_hz,
-        config.feedforward_force_weight,
+        FEEDFORWARD_CUTOFF_HZ,
+        FEEDFORWARD_FORCE_WEIGHT,
     )
     if guarded is None:
         memory.advance(Phase.DROPPED)
@@ -573,9 +588,9 @@ def sg_ilc_update(
     # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
     # differ by their noise, so only a clear loss (a step the model got wrong) counts.
     tolerance = (
-        config.feedforward_regression_tolerance
+        FEEDFORWARD_REGRESSION_TOLERANCE
         if memory.phase is not Phase.GAINS and config.feedforward
-        else config.regression_tolerance
+        else REGRESSION_TOLERANCE
     )
     # The best schedule itself coming out worse is its noise, not a change that failed.
     repeat = _same_schedule(schedule, memory.best_schedule)
@@ -617,7 +632,7 @@ def sg_ilc_update(
             memory.feedforward_gain,
             cost,
             memory.feedforward_cost,
-            config.feedforward_gain_min,
+            FEEDFORWARD_GAIN_MIN,
             STEP_PROGRESS,
         )
     memory.feedforward_cost = cost
