@@ -20,10 +20,10 @@ import dataclasses
 import sys
 
 from apps.cli import Parser, run_main, scenario_source
+from station.geometry import TASK_KIND
 from station.hardware.placement import placement_error
 from station.hardware.rtde_link import read_joint_positions
 from station.scenario import load_scenario, validate_scenario
-from station.sim_station import TASK_KIND
 from systems.task_axis import TRANSLATION
 
 PROG = "locate_switch_box"

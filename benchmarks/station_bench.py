@@ -67,18 +67,16 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from station.iteration_runner import IterationRunner
-from station.scenario import Scenario, load_scenario
-from station.sim_station import (
-    add_station_plant,
+from station.geometry import (
     make_controller_plant,
-    servo_smoothing_filter,
     solve_positions,
     start_positions,
-    station_switch_config,
     task_frames,
     tip_target,
 )
+from station.iteration_runner import IterationRunner
+from station.scenario import Scenario, load_scenario
+from station.sim_station import add_station_plant, servo_smoothing_filter, station_switch_config
 from station.station_rig import (
     StationRig,
     build_station_rig,

@@ -50,6 +50,16 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from station.checkpoint import HARDWARE_TICKS, STOP_RECORD
 from station.files import replace_atomically
+from station.geometry import (
+    SWITCH_BOX_URL,
+    add_arm_and_tool,
+    add_package,
+    make_controller_plant,
+    solve_positions,
+    start_positions,
+    switch_box_pose,
+    task_frames,
+)
 from station.hardware.config import (
     SELF_PACING_ACCEPTED,
     SELF_PACING_MODES,
@@ -62,16 +72,6 @@ from station.hardware.operator import SWITCH_RESETS, Operator, require_operator
 from station.iteration_runner import IterationRunner
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
-from station.sim_station import (
-    SWITCH_BOX_URL,
-    add_arm_and_tool,
-    add_package,
-    make_controller_plant,
-    solve_positions,
-    start_positions,
-    switch_box_pose,
-    task_frames,
-)
 from station.station_rig import (
     StrokeSource,
     average_demonstrations,

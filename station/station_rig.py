@@ -32,17 +32,11 @@ from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuil
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from station.episode_recording import switch_events
+from station.geometry import TaskFrames, make_controller_plant, start_positions
 from station.iteration_runner import SimulatedRig
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
-from station.sim_station import (
-    STATUS_FLAGS,
-    SimStation,
-    TaskFrames,
-    build_sim_station,
-    make_controller_plant,
-    start_positions,
-)
+from station.sim_station import STATUS_FLAGS, SimStation, build_sim_station
 from station.tasks import TaskError
 from systems.admittance import AdmittanceController
 from systems.axis_path import AxisPath, solve_axis_path, target_rate

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from station.geometry import make_controller_plant, start_positions, task_frames
 from station.scenario import load_scenario
-from station.sim_station import make_controller_plant, start_positions, task_frames
 from station.station_rig import (
     COMMAND_SPEED_SHARE,
     PATH_MARGIN,

@@ -15,14 +15,9 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.math import SpatialForce
 from pydrake.systems.analysis import Simulator
 
+from station.geometry import make_controller_plant, solve_positions, tip_target
 from station.scenario import apply_overrides, load_scenario
-from station.sim_station import (
-    SimStation,
-    build_sim_station,
-    make_controller_plant,
-    solve_positions,
-    tip_target,
-)
+from station.sim_station import SimStation, build_sim_station
 from systems.ft_sensor import (
     FtSensorConfig,
     FtSensorModel,

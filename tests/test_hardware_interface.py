@@ -807,6 +807,7 @@ def test_meshcat_shows_the_measured_arm() -> None:
     simulator.AdvanceTo(0.1)
     plant = interface.visual_plant
     assert plant is not None and plant.num_positions() == 6
+    assert all(plant.HasFrameNamed(tip) for tip in ("push_tip", "knob_tip", "cap_tip"))  # tool
     assert meshcat.HasPath("/drake/visualizer")
     inputs = {interface.get_input_port(i).get_name() for i in range(interface.num_input_ports())}
     assert inputs == set(CONTRACT_INPUTS)

@@ -598,7 +598,7 @@ def _tip_heights(scenario, path_q: list[np.ndarray], samples: int = 40) -> np.nd
     """(segments, samples, 3): heights of the three tool ends' tips above the box's back plane
     along the panel's outward normal (m), along straight joint-space moves between consecutive
     waypoints (MoveConfig moves blend along exactly these lines)."""
-    from station.sim_station import TIP_FRAMES, make_controller_plant, switch_box_pose
+    from station.geometry import TIP_FRAMES, make_controller_plant, switch_box_pose
 
     plant, _, tool = make_controller_plant()
     context = plant.CreateDefaultContext()
@@ -616,9 +616,9 @@ def _tip_heights(scenario, path_q: list[np.ndarray], samples: int = 40) -> np.nd
 
 
 def test_approach_from_another_task_goes_over_the_panel_not_through_it() -> None:
+    from station.geometry import start_positions
     from station.hardware_rig import ApproachConfig, ApproachPlanner
     from station.scenario import load_scenario
-    from station.sim_station import start_positions
 
     scenario = load_scenario(SCENARIO)
     q_start = start_positions(scenario)
@@ -646,9 +646,9 @@ def test_approach_from_another_task_goes_over_the_panel_not_through_it() -> None
 
 
 def test_a_change_of_tool_end_tilts_the_wrist_so_the_tool_clears_the_forearm() -> None:
+    from station.geometry import start_positions
     from station.hardware_rig import ApproachConfig, ApproachError, ApproachPlanner
     from station.scenario import load_scenario
-    from station.sim_station import start_positions
 
     scenario = load_scenario(SCENARIO)
     planner = ApproachPlanner(scenario, start_positions(scenario), ApproachConfig())

@@ -406,14 +406,14 @@ def test_locate_switch_box_bad_input_is_one_line_and_exit_2(
 
 
 def test_placement_error_reads_a_known_offset_back() -> None:
-    from station.hardware.placement import placement_error
-    from station.sim_station import (
+    from station.geometry import (
         make_controller_plant,
         solve_positions,
         start_positions,
         task_frames,
         tip_target,
     )
+    from station.hardware.placement import placement_error
 
     scenario = load_scenario("press_auto_reset")
     frames = task_frames(scenario)

@@ -10,8 +10,8 @@ from benchmarks.station_bench import (
     _reference,
     build_plant_alone,
 )
+from station.geometry import start_positions
 from station.scenario import load_scenario
-from station.sim_station import start_positions
 
 
 def test_the_ik_floor_runs_the_ik_to_the_target_and_leaves_the_physics_alone():

@@ -14,8 +14,8 @@ import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
+from station.geometry import make_controller_plant, solve_positions, task_frames, tip_target
 from station.scenario import load_scenario
-from station.sim_station import make_controller_plant, solve_positions, task_frames, tip_target
 from systems.task_axis import (
     ROTATION,
     TRANSLATION,

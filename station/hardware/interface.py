@@ -23,15 +23,14 @@ Meshcat (optional): a model-only UR5 plant posed from the measured joints.
 
 import dataclasses
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, SceneGraph
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from station.geometry import add_arm_and_tool
 from station.hardware import ft_drivers as ft
 from station.hardware.config import HardwareConfig, validate_hardware_config
 from station.hardware.driver import UrRtdeDriver
@@ -45,9 +44,6 @@ from station.hardware.rtde_link import (
     probe_reachable,
 )
 from systems import safety_supervisor as ss
-
-PACKAGE_XML = Path(__file__).resolve().parents[2] / "models" / "package.xml"
-UR5_URL = "package://ilc_admittance_models/ur5/ur5.sdf"
 
 # --------------------------------------------------------------------------------------------
 # The Diagram
@@ -99,15 +95,13 @@ class HardwareInterface(Diagram):
         self.set_name("hardware_interface")
 
     def _add_visualization(self, builder: DiagramBuilder, meshcat: Meshcat) -> None:
-        """Show the measured arm in Meshcat: a model-only plant (never simulated) posed from
-        `ur5.position_measured` (the nominal model; joint offsets are already applied)."""
+        """Show the measured arm in Meshcat: a model-only plant (never simulated) of the arm and
+        its tool posed from `ur5.position_measured` (the nominal model; joint offsets are already
+        applied)."""
         scene_graph = builder.AddNamedSystem("visual_scene_graph", SceneGraph())
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        parser = Parser(plant)
-        parser.package_map().AddPackageXml(str(PACKAGE_XML))
-        (ur5,) = parser.AddModels(url=UR5_URL)
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", ur5))
+        add_arm_and_tool(plant)
         plant.Finalize()
         self.visual_plant = plant  # MultibodyPositionToGeometryPose keeps a reference
         to_pose = builder.AddNamedSystem("visual_pose", MultibodyPositionToGeometryPose(plant))

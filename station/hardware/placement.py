@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from station.geometry import make_controller_plant, task_frames, tip_target
 from station.scenario import Scenario
-from station.sim_station import make_controller_plant, task_frames, tip_target
 
 
 @dataclass
