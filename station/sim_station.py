@@ -24,8 +24,8 @@ and tool's gravity torques fed forward within the effort limits (`GravityCompens
 Speed: the plant steps at 4 ms (the switch springs are explicit forces, stable at that step
 for both presets; 8 ms is not), and the hydroelastic meshes of the button caps, the knob and the
 tool ends are coarsened (`coarsen_hydroelastic_meshes`), which cuts the contact polygons of a
-press from ~107 to ~9. The models and where each task puts the tool are station/geometry.py's,
-shared with the hardware rig.
+press, and with them SAP's constraints (docs/benchmarks.md). The models and where each task puts
+the tool are station/geometry.py's, shared with the hardware rig.
 """
 
 from __future__ import annotations

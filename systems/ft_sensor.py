@@ -38,7 +38,8 @@ _FORCE_FIRST = np.array([3, 4, 5, 0, 1, 2])
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors (np.cross costs ~20x more on such small arrays, per sensor sample)."""
+    """a × b for 3-vectors (np.cross's call overhead dominates on such small arrays, once per
+    sensor sample)."""
     return np.array(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )

@@ -350,8 +350,8 @@ def knob_position_index(angle_rad: float, p: KnobParams) -> int:
 #
 # The numpy laws above are the reference (tests, tables, the reduced model). A plant step needs
 # five scalar values, where numpy's per-call overhead (0-d arrays, np.clip, np.asarray) costs
-# ~20 µs a step; these evaluate the same expressions, in the same order, with floats and the math
-# module. `SwitchLaws` holds each law's constants, read once from the parameters.
+# more than the arithmetic; these evaluate the same expressions, in the same order, with floats
+# and the math module. `SwitchLaws` holds each law's constants, read once from the parameters.
 
 
 class SwitchLaws:

@@ -20,9 +20,9 @@ from collections.abc import Callable
 from station.hardware.config import HardwareConfig
 
 #: `pacing: rtde_stream`: how often the wait looks at the controller's timestamp (time.sleep
-#: wakes ~50-100 µs late on Linux, so a new package is seen within ~0.2 ms), from how long before
-#: the next package is due (it sleeps until then), and the longest wait, in control periods:
-#: room for a package up to half a period late.
+#: wakes late by the scheduler's slack, so a new package is seen a few polls after it lands),
+#: from how long before the next package is due (it sleeps until then), and the longest wait, in
+#: control periods: room for a package up to half a period late.
 STREAM_POLL_S = 0.0001
 STREAM_POLL_AHEAD_S = 0.001
 STREAM_WAIT_PERIODS = 1.5
