@@ -586,27 +586,6 @@ def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
     assert again is schedule and memory.phase is Phase.SETTLED
 
 
-def test_a_kept_running_gain_starts_the_feed_forward_at_once():
-    """With the feed-forward, a kept (prior) gain is not run again to confirm it: it has run,
-    and the feed-forward's first step, guarded like every other, starts from its trial."""
-    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
-
-    dt, tau = 0.05, 0.05
-    task = _linear_task(tau)
-    rig = build_reduced_station(task, "sg_ilc_prior", dt)
-    runner = IterationRunner(rig)
-    episode = runner.run_episode(0)
-    schedule, memory = rig.learner.snapshot(runner.learner_context)
-    memory = SgIlcMemory(gain_k=memory.gain_k, gain_b=memory.gain_b, prior_k=memory.prior_k,
-                         scales=error_scales(episode), gain_cap=0.05)  # fmt: skip
-    low = SgIlcConfig(ramp_factor=1.0)  # the design far below the running gain: it is kept
-    new, memory = sg_ilc_update(schedule, memory, episode, task.u0, low)
-    assert "kept the running gain" in memory.history[0]
-    assert memory.phase is Phase.FEEDFORWARD, memory.history
-    np.testing.assert_array_equal(new.parameters, schedule.parameters)
-    assert np.any(new.feedforward != 0.0) and np.all(schedule.feedforward == 0.0)
-
-
 def test_damping_floor_is_kept_only_where_it_is_margin_safe():
     dt = 0.05
     servo = first_order_servo(np.exp(-dt / 0.05), dt)

@@ -247,7 +247,7 @@ class SgIlcMemory:
     gain_k: float = 0.0
     gain_b: float = 0.0
     designed: bool = False  # a trial has run at a gain designed from identified data
-    kept_running: bool = False  # the running (prior) gain was kept once (the tracking design)
+    kept_running: bool = False  # the running (prior) gain was kept once over the design
     prior_k: float | None = None
     prior_b: float | None = None
     gain_cap: float = np.inf
@@ -480,18 +480,17 @@ def _gain_step(
         memory.gain_k, memory.gain_b = next_k, next_b
         return Schedule(parameters, schedule.feedforward)
     # The schedule that ran is margin-safe under the identified servo and predicted to do at
-    # least as well as the new design: keep it rather than trade it for a worse one. It has run,
-    # so the feed-forward starts from it at once: its steps are shortened where the model
-    # predicts them past a guard, and each is judged on its trial. The tracking design goes
-    # nearer the ceiling, over the servos the trials allow: it waits for a second trial of the
-    # kept gain, which narrows them.
+    # least as well as the new design: keep it rather than trade it for a worse one. As with a
+    # design, the gains settle only once a second trial has confirmed the choice (identified
+    # over both): a model from one trial is not yet trusted for the feed-forward (on the
+    # emulated UR its steps from there regressed).
     memory.history.append(
         f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
         f" than the design K={next_k:.3g}, B={next_b:.3g}"
     )
     if settled:
         memory.advance(Phase.SETTLED)
-    if not (config.feedforward or memory.kept_running):
+    if not memory.kept_running:
         memory.kept_running = True
         return schedule
     memory.advance(Phase.SETTLED)
