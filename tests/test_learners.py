@@ -480,8 +480,9 @@ def test_q_filter_is_zero_phase_low_pass():
 def test_prior_design_is_margin_safe_over_the_whole_prior_range():
     """The first trial's gain is stable with K off by ×gain_margin for every servo of the prior,
     sampled far more densely than the design did, at both control periods."""
+    from systems.learners.gain_schedule import ServoPrior, prior_gains
     from systems.learners.lifted_model import ROBUST_RADIUS
-    from systems.learners.safe_gain_ilc import ServoPrior, SgIlcConfig, prior_gains
+    from systems.learners.safe_gain_ilc import SgIlcConfig
     from systems.learners.servo_identification import prior_servos
 
     prior, margin = ServoPrior(), SgIlcConfig().gain_margin
@@ -495,13 +496,8 @@ def test_prior_design_is_margin_safe_over_the_whole_prior_range():
 
 
 def test_first_trial_schedule_is_the_prior_design_on_the_reference_stiffness():
-    from systems.learners.safe_gain_ilc import (
-        SafeGainIlc,
-        ServoPrior,
-        SgIlcConfig,
-        gain_schedule,
-        prior_gains,
-    )
+    from systems.learners.gain_schedule import ServoPrior, gain_schedule, prior_gains
+    from systems.learners.safe_gain_ilc import SafeGainIlc, SgIlcConfig
     from systems.learners.servo_identification import reference_stiffness
 
     task = load_task("press_auto_reset")

@@ -140,13 +140,13 @@ def test_a_prior_start_changes_its_gain_only_for_a_design_predicted_safely_bette
 def test_a_new_design_holds_for_the_least_stable_servos_the_trials_allow():
     """The stage-1 design (SG-ILC's gains) is made robust for the identified servo and the
     plausible ones with the lowest ceilings: ×1.5 its K is stable for each of them."""
+    from systems.learners.gain_schedule import CAUTIOUS_SERVOS
     from systems.learners.lifted_model import (
         ROBUST_RADIUS,
         least_stable,
         robust_gains,
         spectral_radius,
     )
-    from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS
     from systems.learners.servo_identification import first_order_servo, servo_model
 
     best = first_order_servo(np.exp(-DT / 0.05), DT)
@@ -170,8 +170,8 @@ def test_a_design_weighs_the_least_stable_of_many_plausible_servos():
     ceilings (one bisection over all of them), not the best-scoring neighbours of the identified
     one; the whole set, least stable first, is what the tracking design weighs: gains safe for
     the best-scoring 16 alone (a cap this learner once had) are not safe for the set."""
+    from systems.learners.gain_schedule import CAUTIOUS_SERVOS
     from systems.learners.lifted_model import least_stable, robust_mask, stability_ceilings
-    from systems.learners.safe_gain_ilc import CAUTIOUS_SERVOS
     from systems.learners.servo_identification import first_order_servo, servo_model
 
     best = first_order_servo(np.exp(-DT / 0.05), DT)

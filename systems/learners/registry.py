@@ -12,8 +12,9 @@ from systems.learners.base import ScheduleLearner
 from systems.learners.cfdl_mfac import CfdlMfac, CfdlMfacConfig
 from systems.learners.feedforward_ilc import FeedForwardIlc, FeedForwardIlcConfig
 from systems.learners.fixed import FixedParameters
+from systems.learners.gain_schedule import ServoPrior
 from systems.learners.ilc_mbk import IlcMbk, ilc_mbk_preset
-from systems.learners.safe_gain_ilc import HeldPrior, SafeGainIlc, ServoPrior, SgIlcConfig
+from systems.learners.safe_gain_ilc import HeldPrior, SafeGainIlc, SgIlcConfig
 
 Factory = Callable[[np.ndarray, int, float, np.ndarray], ScheduleLearner]
 

@@ -76,19 +76,14 @@ coming out worse is its noise, and restores nothing. The learner's place in all 
 step (`sg_ilc_update`).
 
 The first trial. Before any trial there are no data to identify from, but there is prior
-knowledge (`SgIlcConfig.prior`, a `ServoPrior`): a position-servoed arm follows its command with
-some lag and dead time within a stated range — for a UR's servoJ, a lookahead (smoothing) of
-0.03-0.2 s per its documentation (we take 0.03-0.15 s: the station's command smoothing is 50 ms
-and its servo, identified from trials, 61 ms equivalent; the reduced model's is 50 ms) and one
-controller cycle (8 ms at 125 Hz) of dead time — and the reference is a demonstration whose own
-position-force pairs give the environment's stiffness k_env(t) (`reference_stiffness`). The
-first trial runs the same margin-safe design as later ones, done for the whole range at once
-(`robust_gains` over `prior_servos`: stable with K off by ×`gain_margin` for every servo in the
-range, the fastest loop for the worst of them), realised on the reference's k_env(t) like any
-other schedule. It replaces Table I's parameters, with which the measured-error law barely
-follows a lagging servo (K ≈ 1e-4..0.02 on the station: no switch operates). `prior: None`
-starts from Table I's u0 (the default; see SgIlcConfig). From the second trial on, everything is
-identified.
+knowledge (`SgIlcConfig.prior`, a `ServoPrior`, systems/learners/gain_schedule.py): the range of
+lag and dead time a position-servoed arm follows its command with, and the reference, a
+demonstration whose own position-force pairs give k_env(t) (`reference_stiffness`). The first
+trial runs the same margin-safe design as later ones, done for the whole range at once
+(`robust_gains` over `prior_servos`), realised on the reference's k_env(t). It replaces Table
+I's parameters, with which the measured-error law barely follows a lagging servo (no switch
+operates on the station). `prior: None` starts from Table I's u0. From the second trial on,
+everything is identified.
 
 No oracle knowledge: the servo, the stiffness and the ceiling all come from logged trials and,
 for the first trial, from a stated prior and the reference.
@@ -96,25 +91,30 @@ for the first trial, from a stated prior and the reference.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
 
 from systems.learners.base import Episode, Schedule, ScheduleLearner
+from systems.learners.gain_schedule import (
+    CAUTIOUS_SERVOS,
+    ServoPrior,
+    effective_gain,
+    gain_schedule,
+    prior_schedule,
+    running_gain_is_no_worse,
+    tracking_schedule,
+)
 from systems.learners.lifted_model import (
     adapted_step_gain,
     damping_for,
     error_scales,
     guarded_feedforward_update,
-    known_range,
     least_stable,
     noise_spread,
     position_cost,
-    predicted_cost,
     robust_gains,
-    spectral_radius,
     stability_ceiling,
     trial_cost,
 )
@@ -122,41 +122,11 @@ from systems.learners.servo_identification import (
     ServoModel,
     identify_servos,
     identify_stiffness,
-    prior_servos,
-    reference_stiffness,
-)
-from systems.learners.tracking_design import (
-    tracking_gains,
-    tracking_margin,
 )
 
-#: The predicted improvement over the running schedule for which the tracking design is run.
-TRACKING_GAIN = 0.05
 #: A feed-forward step pays if it cuts the position cost to this fraction of the last trial's
 #: (else lifted_model.adapted_step_gain halves the step gain, or the feed-forward has converged).
 STEP_PROGRESS = 0.8
-
-
-@dataclass(frozen=True)
-class ServoPrior:
-    """What SG-ILC assumes of the robot's servo before its first trial (see the module docstring).
-
-    lag_time_constant_s: the range of the servo's first-order lag. A UR's servoJ smooths its
-    target over its lookahead time, documented as 0.03-0.2 s; the station smooths over 50 ms and
-    its servo was identified from trials at 61 ms equivalent (53 ms lag + one 8 ms tick); the
-    reduced model's paper preset is 50 ms. The design must hold over the whole range: in this
-    loop a fast servo has the lowest gain ceiling (K < 4/(1 - a²)), and the damping that suits
-    a fast, delayed servo (B 1.1 at τ = 30 ms) leaves a slow one's loop slow (radius 0.95 at
-    τ = 0.15 s), so the min-max design takes less (K 3.24, B 0.35 at Δt = 8 ms; K 1.74,
-    B 0.88 at Δt = 50 ms).
-    max_dead_time_s: transport delay from command to measurement, one CB3 controller cycle
-    (125 Hz); in whole control ticks, rounded (none at Δt = 0.05 s).
-    samples: lags sampled over the range (log-spaced, ends included) for the design.
-    """
-
-    lag_time_constant_s: tuple[float, float] = (0.03, 0.15)
-    max_dead_time_s: float = 0.008
-    samples: int = 6
 
 
 #: The servo is identified from the first trial and the latest IDENTIFICATION_TRIALS - 1.
@@ -270,107 +240,6 @@ class SgIlcMemory:
         """Move on to `phase` if it is later than the current one (the phases never go back)."""
         if PHASES.index(phase) > PHASES.index(self.phase):
             self.phase = phase
-
-
-def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> float:
-    """Median K = Δt²(k/m + k_env/m) the schedule realises along the trial."""
-    return float(
-        np.median(dt * dt * (parameters[:, 1] + parameters[:, 2] * k_env[: len(parameters)]))
-    )
-
-
-def gain_schedule(
-    k_gain: float, b_gain: float, inverse_mass: float, k_env: np.ndarray, dt: float
-) -> np.ndarray:
-    """u(t) that realises the loop gain (K, B) at every step given k_env(t); k/m, b/m >= 0."""
-    n = len(k_env)
-    total = k_gain / (dt * dt)
-    u3 = np.where(inverse_mass * k_env > total, total / np.maximum(k_env, 1e-300), inverse_mass)
-    u2 = np.maximum(total - u3 * k_env, 0.0)
-    return np.column_stack([np.full(n, b_gain / dt), u2, u3])
-
-
-@functools.lru_cache(maxsize=16)
-def prior_gains(prior: ServoPrior, dt: float, gain_margin: float) -> tuple[float, float]:
-    """The margin-safe loop gain (K, B) for every servo the prior admits (`robust_gains`)."""
-    servos = prior_servos(prior.lag_time_constant_s, prior.max_dead_time_s, dt, prior.samples)
-    k_gain, b_gain, _ = robust_gains(servos, gain_margin)
-    return k_gain, b_gain
-
-
-def prior_schedule(
-    u0: np.ndarray, reference: np.ndarray, dt: float, config: SgIlcConfig
-) -> tuple[Schedule, float, float]:
-    """The first trial's schedule: the prior's design on the reference's own k_env(t)."""
-    k_gain, b_gain = prior_gains(config.prior, dt, config.gain_margin)
-    n = len(reference) - 1
-    k_env = reference_stiffness(reference)[:n]
-    parameters = gain_schedule(k_gain, b_gain, float(u0[2]), k_env, dt)
-    return Schedule(parameters, np.zeros(n)), k_gain, b_gain
-
-
-#: How many of the plausible servos (beside the identified one) the gain design is made robust
-#: for: those with the lowest ceilings (lifted_model.least_stable). The tracking design, which
-#: goes nearer the ceiling, weighs them all.
-CAUTIOUS_SERVOS = 4
-
-
-def running_gain_is_no_worse(
-    episode: Episode,
-    parameters: np.ndarray,
-    memory: SgIlcMemory,
-    k_env: np.ndarray,
-    running_k: float,
-    running_b: float,
-) -> bool:
-    """Whether the schedule that ran is stable under the identified servo and is predicted, by
-    re-simulating the trial under that servo, to cost no more than a new schedule's
-    `parameters` (lifted_model.predicted_cost), which must not leave the positions the trials
-    and the reference have visited (lifted_model.known_range), where that prediction cannot be
-    trusted. The schedule that ran has shown on the robot that its loop holds, so the model is
-    only asked to agree (no margin: a model that puts a gain that ran well near its ceiling is
-    the pessimistic one), and one that calls it unstable is contradicted by the trial: the
-    running gain is kept. A new design, not yet run, keeps its margin for every servo the
-    trials allow."""
-    if not spectral_radius(running_k, running_b, memory.servo) < 1.0:
-        # The model calls unstable a loop that ran, and ran well: the trials have not pinned the
-        # servo down, and nothing designed from it is run.
-        return True
-    trials = [memory.first, *memory.recent] if memory.first else [episode]
-    ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
-    new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
-                         known_range(trials))  # fmt: skip
-    return ran <= new
-
-
-def tracking_schedule(
-    episode: Episode, memory: SgIlcMemory, u0: np.ndarray, k_env: np.ndarray, running_k: float
-) -> np.ndarray | None:
-    """The tracking design's schedule (tracking_design.py) from the trials so far, or None if
-    no safe gain is predicted to track at least TRACKING_GAIN better than the one that ran."""
-    dt = episode.dt
-    trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
-    servo, plausible = identify_servos(trials)
-    bounding = least_stable(servo, plausible)
-    margin = tracking_margin(trials, episode, episode.parameters, running_k)
-
-    def schedule_of(k_gain: float, b_gain: float) -> np.ndarray:
-        return gain_schedule(k_gain, b_gain, float(u0[2]), k_env[:-1], dt)
-
-    k_gain, b_gain, cost = tracking_gains(
-        episode, bounding, margin, k_env, memory.scales, running_k, schedule_of,
-        known_range(trials),
-    )  # fmt: skip
-    ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
-    if not cost < (1.0 - TRACKING_GAIN) * ran:
-        memory.history.append(f"tracking design (margin {margin:.3g}): no safe gain tracks better")
-        return None
-    memory.gain_k, memory.gain_b = k_gain, b_gain
-    memory.history.append(
-        f"tracking design K={k_gain:.3g}, B={b_gain:.3g} (margin {margin:.3g} over"
-        f" {len(plausible)} plausible servos): predicted cost {cost:.3g} against {ran:.3g}"
-    )
-    return schedule_of(k_gain, b_gain)
 
 
 def _first_trial_ratio(episode: Episode, memory: SgIlcMemory) -> np.ndarray:
@@ -669,7 +538,11 @@ class SafeGainIlc(ScheduleLearner):
             if len(reference) != n_steps + 1:
                 raise ValueError(f"reference: {len(reference)} samples, need n_steps + 1")
             self._prior = prior_schedule(
-                np.asarray(u0, float), np.asarray(reference, float), control_period_s, config
+                np.asarray(u0, float),
+                np.asarray(reference, float),
+                control_period_s,
+                config.prior,
+                config.gain_margin,
             )
         super().__init__(u0, n_steps, control_period_s)
 

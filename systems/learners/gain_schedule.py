@@ -1,0 +1,160 @@
+"""SG-ILC's loop gain as a schedule (systems/learners/safe_gain_ilc.py): the per-step m-b-k
+that realises a loop gain (K, B) on the environment's stiffness k_env(t), the servo prior and the
+first trial it designs, and the two choices between the gain that ran and a new design (the
+identified design weighed against a prior's running gain; the tracking design).
+
+The memory these read is SG-ILC's (`SgIlcMemory`); they change nothing in it but the gains and
+the history of the design they choose.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from systems.learners.base import Episode, Schedule
+from systems.learners.lifted_model import (
+    known_range,
+    least_stable,
+    predicted_cost,
+    robust_gains,
+    spectral_radius,
+)
+from systems.learners.servo_identification import (
+    identify_servos,
+    prior_servos,
+    reference_stiffness,
+)
+from systems.learners.tracking_design import tracking_gains, tracking_margin
+
+if TYPE_CHECKING:
+    from systems.learners.safe_gain_ilc import SgIlcMemory
+
+#: The predicted improvement over the running schedule for which the tracking design is run.
+TRACKING_GAIN = 0.05
+
+
+@dataclass(frozen=True)
+class ServoPrior:
+    """What SG-ILC assumes of the robot's servo before its first trial (see the module docstring).
+
+    lag_time_constant_s: the range of the servo's first-order lag. A UR's servoJ smooths its
+    target over its lookahead time, documented as 0.03-0.2 s; the station smooths over 50 ms and
+    its servo was identified from trials at 61 ms equivalent (53 ms lag + one 8 ms tick); the
+    reduced model's paper preset is 50 ms. The design must hold over the whole range: in this
+    loop a fast servo has the lowest gain ceiling (K < 4/(1 - a²)), and the damping that suits
+    a fast, delayed servo (B 1.1 at τ = 30 ms) leaves a slow one's loop slow (radius 0.95 at
+    τ = 0.15 s), so the min-max design takes less (K 3.24, B 0.35 at Δt = 8 ms; K 1.74,
+    B 0.88 at Δt = 50 ms).
+    max_dead_time_s: transport delay from command to measurement, one CB3 controller cycle
+    (125 Hz); in whole control ticks, rounded (none at Δt = 0.05 s).
+    samples: lags sampled over the range (log-spaced, ends included) for the design.
+    """
+
+    lag_time_constant_s: tuple[float, float] = (0.03, 0.15)
+    max_dead_time_s: float = 0.008
+    samples: int = 6
+
+
+def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> float:
+    """Median K = Δt²(k/m + k_env/m) the schedule realises along the trial."""
+    return float(
+        np.median(dt * dt * (parameters[:, 1] + parameters[:, 2] * k_env[: len(parameters)]))
+    )
+
+
+def gain_schedule(
+    k_gain: float, b_gain: float, inverse_mass: float, k_env: np.ndarray, dt: float
+) -> np.ndarray:
+    """u(t) that realises the loop gain (K, B) at every step given k_env(t); k/m, b/m >= 0."""
+    n = len(k_env)
+    total = k_gain / (dt * dt)
+    u3 = np.where(inverse_mass * k_env > total, total / np.maximum(k_env, 1e-300), inverse_mass)
+    u2 = np.maximum(total - u3 * k_env, 0.0)
+    return np.column_stack([np.full(n, b_gain / dt), u2, u3])
+
+
+@functools.lru_cache(maxsize=16)
+def prior_gains(prior: ServoPrior, dt: float, gain_margin: float) -> tuple[float, float]:
+    """The margin-safe loop gain (K, B) for every servo the prior admits (`robust_gains`)."""
+    servos = prior_servos(prior.lag_time_constant_s, prior.max_dead_time_s, dt, prior.samples)
+    k_gain, b_gain, _ = robust_gains(servos, gain_margin)
+    return k_gain, b_gain
+
+
+def prior_schedule(
+    u0: np.ndarray, reference: np.ndarray, dt: float, prior: ServoPrior, gain_margin: float
+) -> tuple[Schedule, float, float]:
+    """The first trial's schedule: the prior's design on the reference's own k_env(t)."""
+    k_gain, b_gain = prior_gains(prior, dt, gain_margin)
+    n = len(reference) - 1
+    k_env = reference_stiffness(reference)[:n]
+    parameters = gain_schedule(k_gain, b_gain, float(u0[2]), k_env, dt)
+    return Schedule(parameters, np.zeros(n)), k_gain, b_gain
+
+
+#: How many of the plausible servos (beside the identified one) the gain design is made robust
+#: for: those with the lowest ceilings (lifted_model.least_stable). The tracking design, which
+#: goes nearer the ceiling, weighs them all.
+CAUTIOUS_SERVOS = 4
+
+
+def running_gain_is_no_worse(
+    episode: Episode,
+    parameters: np.ndarray,
+    memory: SgIlcMemory,
+    k_env: np.ndarray,
+    running_k: float,
+    running_b: float,
+) -> bool:
+    """Whether the schedule that ran is stable under the identified servo and is predicted, by
+    re-simulating the trial under that servo, to cost no more than a new schedule's
+    `parameters` (lifted_model.predicted_cost), which must not leave the positions the trials
+    and the reference have visited (lifted_model.known_range), where that prediction cannot be
+    trusted. The schedule that ran has shown on the robot that its loop holds, so the model is
+    only asked to agree (no margin: a model that puts a gain that ran well near its ceiling is
+    the pessimistic one), and one that calls it unstable is contradicted by the trial: the
+    running gain is kept. A new design, not yet run, keeps its margin for every servo the
+    trials allow."""
+    if not spectral_radius(running_k, running_b, memory.servo) < 1.0:
+        # The model calls unstable a loop that ran, and ran well: the trials have not pinned the
+        # servo down, and nothing designed from it is run.
+        return True
+    trials = [memory.first, *memory.recent] if memory.first else [episode]
+    ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
+    new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
+                         known_range(trials))  # fmt: skip
+    return ran <= new
+
+
+def tracking_schedule(
+    episode: Episode, memory: SgIlcMemory, u0: np.ndarray, k_env: np.ndarray, running_k: float
+) -> np.ndarray | None:
+    """The tracking design's schedule (tracking_design.py) from the trials so far, or None if
+    no safe gain is predicted to track at least TRACKING_GAIN better than the one that ran."""
+    dt = episode.dt
+    trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
+    servo, plausible = identify_servos(trials)
+    bounding = least_stable(servo, plausible)
+    margin = tracking_margin(trials, episode, episode.parameters, running_k)
+
+    def schedule_of(k_gain: float, b_gain: float) -> np.ndarray:
+        return gain_schedule(k_gain, b_gain, float(u0[2]), k_env[:-1], dt)
+
+    k_gain, b_gain, cost = tracking_gains(
+        episode, bounding, margin, k_env, memory.scales, running_k, schedule_of,
+        known_range(trials),
+    )  # fmt: skip
+    ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
+    if not cost < (1.0 - TRACKING_GAIN) * ran:
+        memory.history.append(f"tracking design (margin {margin:.3g}): no safe gain tracks better")
+        return None
+    memory.gain_k, memory.gain_b = k_gain, b_gain
+    memory.history.append(
+        f"tracking design K={k_gain:.3g}, B={b_gain:.3g} (margin {margin:.3g} over"
+        f" {len(plausible)} plausible servos): predicted cost {cost:.3g} against {ran:.3g}"
+    )
+    return schedule_of(k_gain, b_gain)
