@@ -154,6 +154,11 @@ class Scenario:
     datasheet preset (44 N to latch the e-stop) use cap_pad_mesh_resolution_hint_m: 0.002
     (~20 polygons each, tested to 78 N), or the tool punches through the head.
 
+    start_pose_scatter_rad (simulation only): each trial's start pose off the task's by N(0, σ)
+    rad per joint, drawn from (ft_sensor.noise_seed, the iteration): a real arm's homing does
+    not return it exactly, and a contact that grips (the e-stop reset's cap on the head) is
+    sensitive to that. 0 starts every trial exactly there.
+
     base (files only): the scenario file this one extends, by name in station/scenarios/bases/
     or by a path from this file's folder; its fields are the defaults of this file's. The
     shipped task files extend `station`. A loaded Scenario is resolved: its base is "".
@@ -178,6 +183,7 @@ class Scenario:
     visualization: Visualization = field(default_factory=Visualization)
     hardware: bool = False
     hardware_interface: HardwareConfig = field(default_factory=HardwareConfig)
+    start_pose_scatter_rad: float = 0.0
     base: str = ""
 
     @property
@@ -218,6 +224,9 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
     for name, value in positive.items():
         if not (math.isfinite(value) and value > 0.0):
             raise _fail(source, name, f"got {value}, accepted a finite number > 0")
+    if not (math.isfinite(s.start_pose_scatter_rad) and 0.0 <= s.start_pose_scatter_rad <= 0.01):
+        got = s.start_pose_scatter_rad
+        raise _fail(source, "start_pose_scatter_rad", f"got {got}, accepted a number in [0, 0.01]")
     if not 0.0 < s.plant_time_step_s <= 0.004:
         # The switch springs are explicit forces, stable up to ~4 ms with the joints' implicit
         # damping (k dt² < 4 m + 2 c dt for the e-stop's stiff latched law;

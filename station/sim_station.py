@@ -82,6 +82,8 @@ from systems.safety_supervisor import FAULT_NAMES, STATUS_SIZE
 from systems.switch_laws import SwitchBoxConfig
 from systems.switches import SwitchBoxMechanics, add_switch_box_mechanics, apply_switch_damping
 
+#: The random stream of the start pose's scatter (SimStation.start_pose), apart from the noise's.
+START_POSE_STREAM = 1
 #: station.status: the hardware interface's flags, so both branches export the same port.
 STATUS_FLAGS = FAULT_NAMES[:STATUS_SIZE]
 
@@ -209,18 +211,29 @@ class SimStation:
     q_start: np.ndarray
 
     def reset(self, root: Context, iteration: int = 0) -> None:
-        """The task's start state: arm at q_start at rest, switches at rest, the e-stop latched
-        for reset_estop, the command path primed with q_start, this iteration's sensor noise."""
+        """The task's start state: arm at rest at q_start (off it by this iteration's draw of
+        the scenario's start_pose_scatter_rad), switches at rest, the e-stop latched for
+        reset_estop, the command path primed there, this iteration's sensor noise."""
+        q = self.start_pose(iteration)
         plant_context = self.plant.GetMyMutableContextFromRoot(root)
-        self.plant.SetPositions(plant_context, self.ur5, self.q_start)
+        self.plant.SetPositions(plant_context, self.ur5, q)
         self.plant.SetVelocities(plant_context, self.ur5, np.zeros(6))
         self.reset_switch_box(root)
-        self.servo_filter.GetMyMutableContextFromRoot(root).SetDiscreteState(self.q_start)
+        self.servo_filter.GetMyMutableContextFromRoot(root).SetDiscreteState(q)
         if self.gravity is not None:
-            self.gravity.reset(self.gravity.GetMyMutableContextFromRoot(root), self.q_start)
+            self.gravity.reset(self.gravity.GetMyMutableContextFromRoot(root), q)
         sensor_context = self.sensor.GetMyMutableContextFromRoot(root)
         self.sensor.reset(sensor_context)
         self.sensor.draw_noise(sensor_context, iteration)
+
+    def start_pose(self, iteration: int) -> np.ndarray:
+        """Where trial `iteration` starts: q_start, scattered by the scenario's
+        start_pose_scatter_rad (a stream of its own beside the sensor noise's)."""
+        sigma = self.scenario.start_pose_scatter_rad
+        if sigma == 0.0:
+            return self.q_start
+        seed = [int(self.scenario.ft_sensor.noise_seed), int(iteration), START_POSE_STREAM]
+        return self.q_start + np.random.default_rng(seed).normal(0.0, sigma, len(self.q_start))
 
     def reset_switch_box(self, root: Context, task: str = "") -> None:
         """Every switch at rest in the start state of `task` (default: the scenario's): the

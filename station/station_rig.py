@@ -411,7 +411,8 @@ class StationRig(SimulatedRig):
     has_switch_state: ClassVar[bool] = True
 
     def start_episode(self, root: Context, iteration: int) -> None:
-        """Same initial state every iteration (Assumption 1); the learner's state is untouched:
+        """Same initial state every iteration (Assumption 1; the arm off it by the scenario's
+        start_pose_scatter_rad, if any); the learner's state is untouched:
         plant (arm at the start pose, switches at rest, e-stop latched for its reset), latch,
         servo and IK state, admittance state, and this iteration's sensor noise."""
         self.station.reset(root, iteration)

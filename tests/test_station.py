@@ -466,6 +466,28 @@ def _law_rig(task: str, method: str) -> tuple[StationRig, np.ndarray]:
     return build_station_rig(scenario, method, reference, load_task(task).u0), reference
 
 
+def test_a_start_pose_scatter_starts_each_trial_off_the_start_pose_and_repeatably() -> None:
+    """start_pose_scatter_rad: trial k's arm starts at q_start + its own draw (the same draw
+    every run; none at 0), and the command path is primed at q_start, as after a homing move
+    that stops a little off."""
+    sigma = 1e-4
+    override = f"{{start_pose_scatter_rad: {sigma}}}"
+    scattered = build_sim_station(load_scenario("reset_estop", override))
+    exact = build_sim_station(load_scenario("reset_estop"))
+    offsets = np.array([scattered.start_pose(k) - scattered.q_start for k in range(200)])
+    assert np.all(offsets[0] != offsets[1])
+    np.testing.assert_array_equal(offsets[3], scattered.start_pose(3) - scattered.q_start)
+    assert 0.8 * sigma < offsets.std() < 1.2 * sigma and abs(offsets.mean()) < 0.2 * sigma
+    np.testing.assert_array_equal(exact.start_pose(5), exact.q_start)
+    root = scattered.diagram.CreateDefaultContext()
+    scattered.reset(root, 7)
+    plant_context = scattered.plant.GetMyContextFromRoot(root)
+    q = scattered.plant.GetPositions(plant_context, scattered.ur5)
+    np.testing.assert_array_equal(q, scattered.start_pose(7))
+    with pytest.raises(TaskError, match="start_pose_scatter_rad: got -0.1, accepted"):
+        load_scenario("reset_estop", "{start_pose_scatter_rad: -0.1}")
+
+
 def test_one_learning_iteration_on_the_station_rig() -> None:
     rig, reference = _law_rig("press_auto_reset", "admittance")
     result = IterationRunner(rig).run(1)
