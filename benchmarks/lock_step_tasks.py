@@ -1,9 +1,11 @@
-"""Learning over ur_rtde in lock step, every task, beside the simulated station.
+"""Learning over ur_rtde, every task, beside the simulated station: in lock step or in real time.
 
     python -m benchmarks.lock_step_tasks [--tasks ...] [--iterations 10] [--method sg_ilc_prior]
+        [--real-time]
 
 For each task: the emulator (`apps.emulate_ur --scenario station/scenarios/<task>.yaml
---lock-step`, the emulated operator putting a stay-put switch back before every trial) and
+--lock-step`, or in real time with the widened staleness limits of a dry run on a shared
+machine; the emulated operator putting a stay-put switch back before every trial) and
 `--iterations` trials of the method over ur_rtde through the hardware rig, then the same run on
 the simulated station (same scenario, same seeds). Prints per task the position and force RMSE
 of every trial over the first, for both, and the hardware path's RMSE over the station's.
@@ -36,30 +38,41 @@ from station.station_rig import reference_samples  # noqa: E402
 from station.tasks import load_task, task_names  # noqa: E402
 
 
-def hardware_run(task: str, method: str, iterations: int) -> dict[str, np.ndarray]:
+def hardware_run(task: str, method: str, iterations: int, real_time: bool) -> dict[str, np.ndarray]:
     scenario, _ = resolve_scenario(task)
     table = load_station_reference(task)
     dt = scenario.control_period_s
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
     # A client at real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
-    config = harness.lock_stepped(dataclasses.replace(scenario.hardware_interface, rt_priority=0))
+    config = dataclasses.replace(scenario.hardware_interface, rt_priority=0)
+    if real_time:
+        config = harness.at_emulator_host(config)
+        source = dataclasses.replace(config.ft_source, stale_after_s=harness.WIDE_FT_STALE_AFTER_S)
+        config = dataclasses.replace(
+            config, ft_source=source, max_data_delay_s=harness.WIDE_DATA_DELAY_S,
+            stale_cycles=harness.wide_stale_cycles(config.controller_rate_hz),
+        )  # fmt: skip
+    else:
+        config = harness.lock_stepped(config)
 
     def operator(_instruction: str) -> None:
         send_reset_switches(task, host=harness.emulator_host())
 
     with harness.emulator_process(
         "--scenario", f"station/scenarios/{task}.yaml", duration_s=1200.0,
-        start_timeout_s=30.0, stop_timeout_s=5.0, lock_step=True,
+        start_timeout_s=30.0, stop_timeout_s=5.0, lock_step=not real_time,
     ):  # fmt: skip
         stays_put = task != "press_auto_reset"
         rig = build_hardware_rig(scenario, method, reference, load_task(task).u0, config,
                                  operator=operator if stays_put else None)  # fmt: skip
         try:
-            result = IterationRunner(rig).run(iterations)
+            runner = IterationRunner(rig)
+            result = runner.run(iterations)
+            fault = rig.status_fault(runner.context)
         finally:
             rig.close()
-    if result.aborted:
-        raise SystemExit(f"lock_step_tasks: {task}: trials {result.aborted} aborted")
+    if result.aborted:  # the run stops at its first fault: the trials before it are reported
+        print(f"{task}: trial {result.aborted[-1] + 1} stopped: {fault}")
     return {k: np.array(v) for k, v in result.rmse.items()}
 
 
@@ -68,13 +81,16 @@ def main() -> int:
     parser.add_argument("--tasks", nargs="+", default=task_names(), choices=task_names())
     parser.add_argument("--iterations", type=int, default=10)
     parser.add_argument("--method", default="sg_ilc_prior")
+    parser.add_argument("--real-time", action="store_true", help="the emulator in real time")
     args = parser.parse_args()
+    mode = "real time" if args.real_time else "lock step"
     for task in args.tasks:
-        hw = hardware_run(task, args.method, args.iterations)
-        station = run_job(station_job(*resolve_scenario(task), args.method, args.iterations))
+        hw = hardware_run(task, args.method, args.iterations, args.real_time)
+        ran = len(hw["position"])
+        station = run_job(station_job(*resolve_scenario(task), args.method, ran))
         st = {k: np.array(v) for k, v in station.rmse.items()}
-        print(f"{task} ({args.method}, {args.iterations} trials)")
-        for name, run in (("ur_rtde, lock step", hw), ("station", st)):
+        print(f"{task} ({args.method}, {ran} trials)")
+        for name, run in ((f"ur_rtde, {mode}", hw), ("station", st)):
             for signal in ("position", "force"):
                 ratio = " ".join(f"{v:.4g}" for v in run[signal] / run[signal][0])
                 print(f"  {name:18s} {signal:8s} first {run[signal][0]:.4g}, / first: {ratio}")
