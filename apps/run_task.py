@@ -9,9 +9,9 @@
 (with the switch events of every iteration), metrics.csv, learning_curve.png, tracking.png,
 replay_first.html and replay_last.html (open them in a browser), checkpoint.pkl/.json after
 every iteration (station/checkpoint.py), and with --graphviz diagram.dot and diagram.svg
-(station/task_run.py). --meshcat (or the scenario's `visualization: {meshcat: true}`) starts a
-live Meshcat (its URL is printed) showing the robot, the switch box, the contact forces, the
-current iteration and the last RMSE.
+(station/task_run.py). --meshcat (or the scenario's `visualization: {enable_meshcat_creation:
+true}`) starts a live Meshcat (its URL is printed) showing the robot, the switch box, the contact
+forces, the current iteration and the last RMSE.
 
 The run tracks the task's station reference (models/tasks/station/<task>_reference.csv, copied
 into DIR), or --reference FILE. A reference is recorded for one scenario (apps.record_reference
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         argv = sys.argv[1:] if argv is None else argv
         return supervise([sys.executable, "-m", "apps.run_task", *argv], args.out, PROG)
     meshcat = None
-    if args.meshcat or prepared.scenario.visualization.meshcat:
+    if args.meshcat or prepared.scenario.visualization.enable_meshcat_creation:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()

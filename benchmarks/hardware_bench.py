@@ -11,7 +11,7 @@ at 125 Hz, 5.11 at 500 Hz), and a client subprocess builds `build_hardware_rig` 
 station reference, the scenario's own hardware section: OptoForce Ethernet from the emulator)
 and runs `episodes` iterations with IterationRunner, halting on a fault as hardware mode does
 (each: homing move, one trial, the learner's update). At 500 Hz the scenario's control_period_s
-(and plant_time_step_s, which must divide it; the client does not simulate the plant) is 0.002,
+(and plant_config.time_step, which must divide it; the client does not simulate the plant) is 0.002,
 and the frozen-clock limit the default 24 ms, 12 ticks (the emulator's own stream has gaps of a
 few ticks at 500 Hz). Variants: `default`, rt_priority 0 and nothing real-time;
 `rt`, the client's rt_priority 80 (the driver's ticking thread at SCHED_FIFO while it ticks;
@@ -276,7 +276,8 @@ def client(rate: int, episodes: int, rt_priority: int = 0, pacing: str = "rtde_s
     from station.tasks import load_task
 
     dt = 1.0 / rate
-    overrides = "" if rate == 125 else f"{{control_period_s: {dt}, plant_time_step_s: {dt}}}"
+    faster = f"{{control_period_s: {dt}, plant_config: {{time_step: {dt}}}}}"
+    overrides = "" if rate == 125 else faster
     scenario = load_scenario(SCENARIO, overrides=overrides)
     table = load_station_reference(TASK)
     reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))

@@ -190,7 +190,7 @@ def build_plant_alone(
         mechanics = add_switch_box_mechanics(builder, plant, box, station_switch_config(scenario))
     servo = builder.AddSystem(
         servo_smoothing_filter(
-            6, scenario.servo.lookahead_time_constant_s, scenario.plant_time_step_s
+            6, scenario.servo.lookahead_time_constant_s, scenario.plant_config.time_step
         )
     )
     command = builder.AddSystem(

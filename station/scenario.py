@@ -1,8 +1,10 @@
 """Scenario: everything that configures one station run, loaded from YAML and validated.
 
 One `Scenario` dataclass (the pattern of Drake's examples/hardware_sim): the task and the device
-and tool end it uses, the control period, the plant (time step, contact model), the switch preset,
-the F/T sensor model, the UR5 servo gains, the learner, visualisation, and the one switch
+and tool end it uses, the control period, the plant (Drake's `MultibodyPlantConfig`), the switch
+preset, the F/T sensor model (systems/ft_sensor.py's `FtSensorConfig`), the UR5 servo gains, the
+learner, visualisation (Drake's `VisualizationConfig`), each section checked by its own rules
+(`plant_problem`, `visualization_problem`, `FtSensorConfig.validate`), and the one switch
 between the simulated station and the real arm: `hardware: bool`, with the arm's connection in
 `hardware_interface` (station/hardware/config.py's HardwareConfig: robot address, controller
 rate, F/T source, safety limits, calibration; checked on every run, and when `hardware` is
@@ -18,6 +20,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.visualization import VisualizationConfig
 
 from station.hardware.config import (
     SELF_PACING_ACCEPTED,
@@ -29,6 +33,7 @@ from station.hardware.config import (
 )
 from station.tasks import TaskError, named_or_path, shipped_names
 from station.yaml_errors import YAML_ERRORS, load_typed
+from systems.ft_sensor import FtSensorConfig
 from systems.learners.registry import METHODS
 from systems.switch_laws import PRESETS
 
@@ -57,24 +62,39 @@ CONTACT_APPROXIMATIONS = ("sap", "similar", "lagged")
 N_JOINTS = 6
 
 
-@dataclass
-class FtSensorSettings:
-    """Simulated F/T sensor (OptoForce-like; PHYSICAL_DATA.md "F/T sensor").
+def _station_sensor() -> FtSensorConfig:
+    """The station's sensor: an OptoForce-like one (PHYSICAL_DATA.md "F/T sensor") sampled at
+    the control period."""
+    return FtSensorConfig(
+        sample_period_s=0.008, force_noise_std_N=0.05, torque_noise_std_Nm=0.001,
+        lowpass_cutoff_hz=40.0,
+    )  # fmt: skip
 
-    sample_period_s: the sensor's output period (s); a multiple of the plant time step.
-    force_noise_std_N / torque_noise_std_Nm: white Gaussian noise σ per axis (0 = none).
-    noise_seed: base seed; iteration k draws its noise from seed (noise_seed, k).
-    force_bias_N / torque_bias_Nm: constant offsets in the sensor frame.
-    lowpass_cutoff_hz: first-order low-pass corner (0 = no filter).
-    """
 
-    sample_period_s: float = 0.008
-    force_noise_std_N: float = 0.05
-    torque_noise_std_Nm: float = 0.001
-    noise_seed: int = 0
-    force_bias_N: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    torque_bias_Nm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    lowpass_cutoff_hz: float = 40.0
+def _station_plant() -> MultibodyPlantConfig:
+    """Drake's plant config with the station's settings: hydroelastic contact with SAP, and
+    unsampled output ports (the controllers and the F/T model read the plant at a tick before
+    its step at that time, as a real controller reads the arm, and once: sampled ports make the
+    step an unrestricted update that precedes the controllers' discrete updates, so every tick
+    evaluated their measurement twice, before and after it)."""
+    return MultibodyPlantConfig(
+        time_step=0.004,
+        contact_model="hydroelastic_with_fallback",
+        discrete_contact_approximation="sap",
+        use_sampled_output_ports=False,
+    )
+
+
+def _station_visualization() -> VisualizationConfig:
+    """Drake's visualization config as the station uses it: Meshcat only (no LCM), the
+    illustration and the contact forces; enable_meshcat_creation is run_task's switch to start
+    a live Meshcat for the run (as its --meshcat)."""
+    return VisualizationConfig(
+        publish_period=0.032,
+        publish_proximity=False,
+        publish_inertia=False,
+        enable_meshcat_creation=False,
+    )
 
 
 @dataclass
@@ -134,17 +154,6 @@ class TaskGeometry:
 
 
 @dataclass
-class Visualization:
-    """Meshcat output. meshcat: run_task starts a live Meshcat for the run, as its --meshcat
-    does; the contact visualizer and the publish period apply to any Meshcat the station is
-    given (run_task's replays too)."""
-
-    meshcat: bool = False
-    contact_visualizer: bool = True
-    publish_period_s: float = 0.032
-
-
-@dataclass
 class Scenario:
     """One station run. `device` and `tool_end` default (empty) to the task's usual ones.
 
@@ -168,23 +177,25 @@ class Scenario:
     device: str = ""
     tool_end: str = ""
     control_period_s: float = 0.008
-    plant_time_step_s: float = 0.004
-    contact_model: str = "hydroelastic_with_fallback"
-    contact_approximation: str = "sap"
+    plant_config: MultibodyPlantConfig = field(default_factory=_station_plant)
     switch_mesh_resolution_hint_m: float = 0.02
     tool_mesh_resolution_hint_m: float = 0.006
     cap_pad_mesh_resolution_hint_m: float = 0.003
     switch_preset: str = "paper"
     switch_box: SwitchBoxPlacement = field(default_factory=SwitchBoxPlacement)
     geometry: TaskGeometry = field(default_factory=TaskGeometry)
-    ft_sensor: FtSensorSettings = field(default_factory=FtSensorSettings)
+    ft_sensor: FtSensorConfig = field(default_factory=_station_sensor)
     servo: ServoGains = field(default_factory=ServoGains)
     learner: str = "admittance"
-    visualization: Visualization = field(default_factory=Visualization)
+    visualization: VisualizationConfig = field(default_factory=_station_visualization)
     hardware: bool = False
     hardware_interface: HardwareConfig = field(default_factory=HardwareConfig)
     start_pose_scatter_rad: float = 0.0
     base: str = ""
+
+    def __eq__(self, other: object) -> bool:
+        # Drake's config structs compare by identity: compare what the scenario says instead.
+        return isinstance(other, Scenario) and dump_scenario(self) == dump_scenario(other)
 
     @property
     def resolved_device(self) -> str:
@@ -204,6 +215,52 @@ def _is_multiple(period: float, step: float) -> bool:
     return abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1
 
 
+def plant_problem(config: MultibodyPlantConfig) -> str | None:
+    """'<field>: got ..., accepted ...' for the first setting of Drake's plant config that the
+    station cannot run, or None."""
+    step = config.time_step
+    if not (math.isfinite(step) and 0.0 < step <= 0.004):
+        # The switch springs are explicit forces, stable up to ~4 ms with the joints' implicit
+        # damping (k dt² < 4 m + 2 c dt for the e-stop's stiff latched law;
+        # systems/switch_laws.py).
+        return f"time_step: got {step}, accepted (0, 0.004]"
+    if config.contact_model not in CONTACT_MODELS:
+        return f"contact_model: got {config.contact_model!r}, accepted {', '.join(CONTACT_MODELS)}"
+    approximation = config.discrete_contact_approximation
+    if approximation not in CONTACT_APPROXIMATIONS:
+        accepted = ", ".join(CONTACT_APPROXIMATIONS)
+        return f"discrete_contact_approximation: got {approximation!r}, accepted {accepted}"
+    if config.use_sampled_output_ports:
+        # See _station_plant: sampled ports make every tick read the plant twice.
+        return "use_sampled_output_ports: got true, accepted false"
+    return None
+
+
+def visualization_problem(config: VisualizationConfig) -> str | None:
+    """The first setting of Drake's visualization config that the station does not honour, or
+    None: it publishes to Meshcat only."""
+    if not (math.isfinite(config.publish_period) and config.publish_period > 0.0):
+        return f"publish_period: got {config.publish_period}, accepted a finite number > 0"
+    if config.lcm_bus != "default":
+        return f"lcm_bus: got {config.lcm_bus!r}, accepted 'default' (the station has no LCM)"
+    return None
+
+
+def _validate_sections(s: Scenario, source: str) -> None:
+    """Each section of a library's config checked by its own rules, named in the scenario."""
+    problems = {
+        "plant_config": plant_problem(s.plant_config),
+        "visualization": visualization_problem(s.visualization),
+    }
+    try:
+        s.ft_sensor.validate()
+    except ValueError as error:
+        problems["ft_sensor"] = str(error)
+    for section, problem in problems.items():
+        if problem:
+            raise TaskError(f"{source}: {section}.{problem}")
+
+
 def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
     """Check every field; raises TaskError naming the source, the field and what is accepted."""
     if s.task not in TASK_DEVICES:
@@ -214,42 +271,23 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
     if s.resolved_tool_end != TASK_DEVICES[s.task][1]:
         end = TASK_DEVICES[s.task][1]
         raise _fail(source, "tool_end", f"got {s.tool_end!r}, accepted {end!r} for {s.task}")
-    positive = {
-        "control_period_s": s.control_period_s,
-        "plant_time_step_s": s.plant_time_step_s,
-        "ft_sensor.sample_period_s": s.ft_sensor.sample_period_s,
-        "visualization.publish_period_s": s.visualization.publish_period_s,
-        "servo.lookahead_time_constant_s": s.servo.lookahead_time_constant_s,
-    }
-    for name, value in positive.items():
+    _validate_sections(s, source)
+    for name, value in (
+        ("control_period_s", s.control_period_s),
+        ("servo.lookahead_time_constant_s", s.servo.lookahead_time_constant_s),
+    ):
         if not (math.isfinite(value) and value > 0.0):
             raise _fail(source, name, f"got {value}, accepted a finite number > 0")
     if not (math.isfinite(s.start_pose_scatter_rad) and 0.0 <= s.start_pose_scatter_rad <= 0.01):
         got = s.start_pose_scatter_rad
         raise _fail(source, "start_pose_scatter_rad", f"got {got}, accepted a number in [0, 0.01]")
-    if not 0.0 < s.plant_time_step_s <= 0.004:
-        # The switch springs are explicit forces, stable up to ~4 ms with the joints' implicit
-        # damping (k dt² < 4 m + 2 c dt for the e-stop's stiff latched law;
-        # systems/switch_laws.py).
-        raise _fail(source, "plant_time_step_s", f"got {s.plant_time_step_s}, accepted (0, 0.004]")
     for name, period in (
         ("control_period_s", s.control_period_s),
         ("ft_sensor.sample_period_s", s.ft_sensor.sample_period_s),
     ):
-        if not _is_multiple(period, s.plant_time_step_s):
-            raise _fail(source, name, f"got {period}, accepted a multiple of plant_time_step_s")
-    if s.contact_model not in CONTACT_MODELS:
-        raise _fail(
-            source,
-            "contact_model",
-            f"got {s.contact_model!r}, accepted {', '.join(CONTACT_MODELS)}",
-        )
-    if s.contact_approximation not in CONTACT_APPROXIMATIONS:
-        raise _fail(
-            source,
-            "contact_approximation",
-            f"got {s.contact_approximation!r}, accepted {', '.join(CONTACT_APPROXIMATIONS)}",
-        )
+        if not _is_multiple(period, s.plant_config.time_step):
+            accepted = "a multiple of plant_config.time_step"
+            raise _fail(source, name, f"got {period}, accepted {accepted}")
     if s.switch_preset not in PRESETS:
         raise _fail(source, "switch_preset", f"got {s.switch_preset!r}, accepted {PRESETS}")
     if s.servo.inverse_kinematics not in IK_MODES:
@@ -261,9 +299,6 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
     if s.learner not in METHODS:
         raise _fail(source, "learner", f"got {s.learner!r}, accepted {', '.join(METHODS)}")
     non_negative = {
-        "ft_sensor.force_noise_std_N": s.ft_sensor.force_noise_std_N,
-        "ft_sensor.torque_noise_std_Nm": s.ft_sensor.torque_noise_std_Nm,
-        "ft_sensor.lowpass_cutoff_hz": s.ft_sensor.lowpass_cutoff_hz,
         "switch_mesh_resolution_hint_m": s.switch_mesh_resolution_hint_m,
         "tool_mesh_resolution_hint_m": s.tool_mesh_resolution_hint_m,
         "cap_pad_mesh_resolution_hint_m": s.cap_pad_mesh_resolution_hint_m,
@@ -277,8 +312,6 @@ def validate_scenario(s: Scenario, source: str = "<scenario>") -> Scenario:
         if not (math.isfinite(value) and value >= 0.0):
             raise _fail(source, name, f"got {value}, accepted a finite number >= 0")
     for name, vector, size in (
-        ("ft_sensor.force_bias_N", s.ft_sensor.force_bias_N, 3),
-        ("ft_sensor.torque_bias_Nm", s.ft_sensor.torque_bias_Nm, 3),
         ("switch_box.xyz_m", s.switch_box.xyz_m, 3),
         ("switch_box.rpy_deg", s.switch_box.rpy_deg, 3),
         ("servo.kp", s.servo.kp, N_JOINTS),
@@ -329,7 +362,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
 
 def load_scenario(name_or_path: str | Path, overrides: str = "") -> Scenario:
     """Load (with its base, if it names one), override (a YAML string, e.g.
-    "{plant_time_step_s: 0.001}") and validate."""
+    "{plant_config: {time_step: 0.001}}") and validate."""
     path = scenario_path(name_or_path)
     if not path.is_file():
         known = ", ".join(shipped_names(SCENARIOS_DIR))

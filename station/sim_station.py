@@ -30,26 +30,21 @@ the tool are station/geometry.py's, shared with the hardware rig.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (
     Meshcat,
-    MeshcatVisualizer,
-    MeshcatVisualizerParams,
     ProximityProperties,
-    Role,
     RoleAssign,
     SceneGraph,
 )
+from pydrake.lcm import DrakeLcm
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import (
-    AddMultibodyPlant,
-    MultibodyPlant,
-    MultibodyPlantConfig,
-)
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import (
@@ -64,6 +59,7 @@ from pydrake.systems.primitives import (
     Saturation,
     ZeroOrderHold,
 )
+from pydrake.visualization import ApplyVisualizationConfig, VisualizationConfig
 
 from station.geometry import (
     SWITCH_BOX_URL,
@@ -77,7 +73,7 @@ from station.geometry import (
     task_frames,
 )
 from station.scenario import Scenario, validate_scenario
-from systems.ft_sensor import FtSensorConfig, FtSensorModel
+from systems.ft_sensor import FtSensorModel
 from systems.safety_supervisor import FAULT_NAMES, STATUS_SIZE
 from systems.switch_laws import SwitchBoxConfig
 from systems.switches import SwitchBoxMechanics, add_switch_box_mechanics, apply_switch_damping
@@ -257,17 +253,42 @@ def station_switch_config(scenario: Scenario) -> SwitchBoxConfig:
     )
 
 
-def sensor_config(scenario: Scenario) -> FtSensorConfig:
-    s = scenario.ft_sensor
-    return FtSensorConfig(
-        sample_period_s=s.sample_period_s,
-        force_noise_std_N=s.force_noise_std_N,
-        torque_noise_std_Nm=s.torque_noise_std_Nm,
-        noise_seed=s.noise_seed,
-        force_bias_N=list(s.force_bias_N),
-        torque_bias_Nm=list(s.torque_bias_Nm),
-        lowpass_cutoff_hz=s.lowpass_cutoff_hz,
+#: Drake's LCM URL that publishes nothing: the station shows itself in Meshcat only.
+NO_LCM = "memq://null"
+#: The contact arrows' scale: a press's 10 N as 5 cm (Drake's default draws it 1 m long).
+CONTACT_NEWTONS_PER_METER = 200.0
+
+
+def add_visualization(
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    scene_graph: SceneGraph,
+    meshcat: Meshcat,
+    config: VisualizationConfig,
+) -> None:
+    """Drake's `ApplyVisualizationConfig` into `meshcat` (never over LCM), with the contact
+    forces (its publish_contacts) drawn at the station's scale."""
+    shown = copy.copy(config)
+    shown.publish_contacts = False
+    ApplyVisualizationConfig(
+        shown,
+        builder,
+        plant=plant,
+        scene_graph=scene_graph,
+        meshcat=meshcat,
+        lcm=DrakeLcm(NO_LCM),
     )
+    if config.publish_contacts:
+        ContactVisualizer.AddToBuilder(
+            builder,
+            plant,
+            meshcat,
+            ContactVisualizerParams(
+                publish_period=config.publish_period,
+                newtons_per_meter=CONTACT_NEWTONS_PER_METER,
+                delete_on_initialization_event=config.delete_on_initialization_event,
+            ),
+        )
 
 
 #: What `add_station_plant` returns: plant, scene graph, ur5, tool, switch box, effort limits.
@@ -284,19 +305,7 @@ def add_station_plant(builder: DiagramBuilder, scenario: Scenario) -> StationPla
     Returns (plant, scene_graph, ur5, tool, switch_box, effort limits of the UR5 joints); shared
     by the station and by the plant-alone benchmark, so that both simulate the same scene.
     """
-    plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(
-            time_step=scenario.plant_time_step_s,
-            discrete_contact_approximation=scenario.contact_approximation,
-            contact_model=scenario.contact_model,
-            # Unsampled: the controllers and the F/T model read the plant at a tick before its
-            # step at that time, as a real controller reads the arm, and once (sampled ports
-            # make the step an unrestricted update that precedes the controllers' discrete
-            # updates, so every tick evaluated their measurement twice, before and after it).
-            use_sampled_output_ports=False,
-        ),
-        builder,
-    )
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     ur5, tool = add_arm_and_tool(plant)
     (box,) = add_package(Parser(plant)).AddModels(url=SWITCH_BOX_URL)
     plant.WeldFrames(
@@ -340,7 +349,7 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
     servo_filter = builder.AddNamedSystem(
         "servo_smoothing",
         servo_smoothing_filter(
-            6, scenario.servo.lookahead_time_constant_s, scenario.plant_time_step_s
+            6, scenario.servo.lookahead_time_constant_s, scenario.plant_config.time_step
         ),
     )
     builder.Connect(servo_filter.get_output_port(), plant.get_desired_state_input_port(ur5))
@@ -367,9 +376,7 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
     builder.ExportOutput(state_port, "ur5.state_estimated")
 
     weld = plant.GetJointByName("ft_weld", tool)
-    sensor = builder.AddNamedSystem(
-        "ft_sensor", FtSensorModel(plant, weld, sensor_config(scenario))
-    )
+    sensor = builder.AddNamedSystem("ft_sensor", FtSensorModel(plant, weld, scenario.ft_sensor))
     builder.Connect(plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces"))
     builder.Connect(plant.get_state_output_port(), sensor.GetInputPort("plant_state"))
     builder.ExportOutput(sensor.GetOutputPort("wrench"), "ft.wrench")
@@ -386,20 +393,7 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
 
     if meshcat is not None:
-        vis = scenario.visualization
-        MeshcatVisualizer.AddToBuilder(
-            builder,
-            scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(role=Role.kIllustration, publish_period=vis.publish_period_s),
-        )
-        if vis.contact_visualizer:
-            ContactVisualizer.AddToBuilder(
-                builder,
-                plant,
-                meshcat,
-                ContactVisualizerParams(publish_period=vis.publish_period_s, newtons_per_meter=200),
-            )
+        add_visualization(builder, plant, scene_graph, meshcat, scenario.visualization)
 
     diagram = builder.Build()
     diagram.set_name("station")

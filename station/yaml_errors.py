@@ -98,6 +98,15 @@ def _is_dataclass_type(hint: object) -> bool:
     return isinstance(hint, type) and dataclasses.is_dataclass(hint)
 
 
+def _drake_fields(hint: object) -> dict[str, object] | None:
+    """The fields of one of Drake's config structs (MultibodyPlantConfig, ...) by name, with
+    their types; None for any other type."""
+    fields = getattr(hint, "__fields__", None) if isinstance(hint, type) else None
+    if not isinstance(fields, tuple) or _is_dataclass_type(hint):
+        return None
+    return {f.name: f.type for f in fields}
+
+
 def _describe(hint: object) -> str:
     """What a value of the field type `hint` may be, in words."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
@@ -116,6 +125,9 @@ def _describe(hint: object) -> str:
         return "a mapping"
     if _is_dataclass_type(hint):
         return "a mapping of " + ", ".join(f.name for f in dataclasses.fields(hint))
+    drake = _drake_fields(hint)
+    if drake is not None:
+        return "a mapping of " + ", ".join(drake)
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
         hint, "a value"
     )
@@ -171,7 +183,7 @@ def _check(hint: object, value: object, path: str) -> str | None:
             return wrong
         item = args[1] if len(args) == 2 else typing.Any
         return next((p for k, v in value.items() if (p := _check(item, v, _join(path, k)))), None)
-    if _is_dataclass_type(hint):
+    if _is_dataclass_type(hint) or _drake_fields(hint) is not None:
         return _check_fields(hint, value, path) if isinstance(value, dict) else wrong
     if hint in (bool, int, float, str):
         return None if _fits_scalar(hint, value) else wrong
@@ -179,10 +191,10 @@ def _check(hint: object, value: object, path: str) -> str | None:
 
 
 def _check_fields(schema: type, mapping: dict, path: str) -> str | None:
-    hints = typing.get_type_hints(schema)
+    hints = _drake_fields(schema) or typing.get_type_hints(schema)
     for key, value in mapping.items():
         if key not in hints:
-            accepted = ", ".join(f.name for f in dataclasses.fields(schema))
+            accepted = ", ".join(hints)
             # `{robot_ip:10.0.0.3}` is one key: YAML ends a key only at a colon and a space.
             hint = "; YAML needs a space after each colon (key: value)" if ":" in str(key) else ""
             return f"{_join(path, key)}: unknown field; accepted: {accepted}{hint}"

@@ -16,8 +16,8 @@ low-pass, and holds the result at the sensor's sample period.
 Wrench vectors are [Fx, Fy, Fz, Tx, Ty, Tz] in N and N·m (the order of station/hardware).
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations` here: FtSensorConfig is a Scenario section, and
+# yaml_load_typed needs real field types.
 import math
 from dataclasses import dataclass, field
 
@@ -93,7 +93,15 @@ def noise_table(
 
 @dataclass
 class FtSensorConfig:
-    """Sensor model settings (SI units). See station/scenario.py FtSensorSettings."""
+    """The simulated sensor (SI units; the station's `ft_sensor` section).
+
+    sample_period_s: the sensor's output period (s).
+    force_noise_std_N / torque_noise_std_Nm: white Gaussian noise σ per axis (0 = none).
+    noise_seed: base seed; iteration k draws its noise from seed (noise_seed, k).
+    force_bias_N / torque_bias_Nm: constant offsets in the sensor frame.
+    lowpass_cutoff_hz: first-order low-pass corner (0 = no filter).
+    noise_table_samples: the noise repeats after this many samples.
+    """
 
     sample_period_s: float = 0.002
     force_noise_std_N: float = 0.0
@@ -102,11 +110,27 @@ class FtSensorConfig:
     force_bias_N: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     torque_bias_Nm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     lowpass_cutoff_hz: float = 0.0
-    noise_table_samples: int = 8192  # noise repeats after this many samples (16 s at 500 Hz)
+    noise_table_samples: int = 8192
 
     @property
     def bias(self) -> np.ndarray:
         return np.concatenate([self.force_bias_N, self.torque_bias_Nm]).astype(float)
+
+    def validate(self) -> None:
+        """Raises ValueError '<field>: got <value>, accepted <what>' for the first bad field."""
+        if not (math.isfinite(self.sample_period_s) and self.sample_period_s > 0.0):
+            raise ValueError(f"sample_period_s: got {self.sample_period_s}, accepted a number > 0")
+        for name in ("force_noise_std_N", "torque_noise_std_Nm", "lowpass_cutoff_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name}: got {value}, accepted a finite number >= 0")
+        for name in ("force_bias_N", "torque_bias_Nm"):
+            vector = getattr(self, name)
+            if len(vector) != 3 or not all(math.isfinite(v) for v in vector):
+                raise ValueError(f"{name}: got {vector}, accepted 3 finite numbers")
+        if self.noise_table_samples < 1:
+            got = self.noise_table_samples
+            raise ValueError(f"noise_table_samples: got {got}, accepted an integer >= 1")
 
 
 class FtSensorModel(LeafSystem):
@@ -134,8 +158,7 @@ class FtSensorModel(LeafSystem):
         gravity_W: np.ndarray | None = None,
     ) -> None:
         super().__init__()
-        if not config.sample_period_s > 0.0:
-            raise ValueError(f"sample_period_s must be > 0, got {config.sample_period_s}")
+        config.validate()
         self._config = config
         self._joint_index = int(sensor_joint.index())
         tool = sensor_joint.child_body()

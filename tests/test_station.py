@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
 from station.experiment import resolve_scenario, run_job, station_job
@@ -61,7 +62,7 @@ def test_every_task_has_a_valid_scenario_file() -> None:
         assert (SCENARIOS_DIR / f"{task}.yaml").is_file()
     assert load_scenario("twist_gear_knob").resolved_tool_end == "knob"
     assert load_scenario("reset_estop").resolved_device == "estop"
-    assert "plant_time_step_s" in dump_scenario(Scenario())
+    assert "plant_config:\n  time_step: 0.004" in dump_scenario(Scenario())
 
 
 def test_overrides_and_bad_values_name_the_file_and_the_field() -> None:
@@ -152,7 +153,7 @@ def test_the_shipped_scenarios_fit_their_schema_as_the_error_walk_reads_it() -> 
     for path in sorted([*SCENARIOS_DIR.glob("*.yaml"), *BASES_DIR.glob("*.yaml")]):
         assert schema_problem(Scenario, path.read_text()) is None, path
     optional = "{hardware_interface: {stale_cycles: null, safety: {workspace_center: null}}}"
-    assert schema_problem(Scenario, "{plant_time_step_s: 1e-3}") is None
+    assert schema_problem(Scenario, "{plant_config: {time_step: 1e-3}}") is None
     assert schema_problem(Scenario, optional) is None
     assert schema_problem(Scenario, "{hardware_interface: {stale_cycles: 1.5x}}") == (
         "hardware_interface.stale_cycles: got '1.5x', accepted an integer or null"
@@ -298,6 +299,28 @@ def test_an_ft_source_override_keeps_its_kind_unless_it_names_another() -> None:
     assert shipped.hardware_interface.ft_source.port == 2
     with pytest.raises(TaskError, match="task: got 'juggle', accepted press_auto_reset"):
         validate_scenario(Scenario(task="juggle"), "cli")
+
+
+def test_the_plant_sensor_and_visualization_sections_reach_the_station() -> None:
+    # The sections are Drake's MultibodyPlantConfig and VisualizationConfig and the sensor's own
+    # FtSensorConfig: what a file sets there is what the station builds.
+    scenario = load_scenario(
+        "press_auto_reset",
+        "{plant_config: {time_step: 0.002}, ft_sensor: {sample_period_s: 0.004},"
+        " visualization: {publish_contacts: false, publish_period: 0.05}}",
+    )
+    meshcat = Meshcat()  # serves on localhost only
+    station = build_sim_station(scenario, meshcat)
+    assert station.plant.time_step() == 0.002
+    assert station.sensor.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.004
+    names = {system.get_name() for system in station.diagram.GetSystems()}
+    assert "meshcat_visualizer(illustration)" in names
+    assert not any("contact" in name for name in names)  # publish_contacts: false
+    assert not any("lcm" in name.lower() for name in names)  # Meshcat only
+    shown = build_sim_station(load_scenario("press_auto_reset"), meshcat)
+    assert any("contact" in s.get_name() for s in shown.diagram.GetSystems())
+    assert load_scenario("press_auto_reset") == load_scenario("press_auto_reset")
+    assert load_scenario("press_auto_reset") != scenario
 
 
 # ---------------------------------------------------------------------------------------------

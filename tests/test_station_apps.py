@@ -42,10 +42,11 @@ REPO = Path(__file__).resolve().parent.parent
 PRESS = str(SCENARIOS_DIR / "press_auto_reset.yaml")
 TASKS = ("press_auto_reset", "twist_gear_knob", "press_estop", "reset_estop")
 #: Scenario fields a run may set without a reference of its own.
-OTHER_RUN_SETTINGS = ("{control_period_s: 0.002, plant_time_step_s: 0.002, learner: sg_ilc,"
+OTHER_RUN_SETTINGS = ("{control_period_s: 0.002, plant_config: {time_step: 0.002}, learner: sg_ilc,"
                       " hardware: true, hardware_interface: {controller_rate_hz: 500.0},"
                       " ft_sensor: {force_noise_std_N: 0.2, noise_seed: 5,"
-                      " sample_period_s: 0.002}, visualization: {meshcat: true}}")  # fmt: skip
+                      " sample_period_s: 0.002},"
+                      " visualization: {enable_meshcat_creation: true}}")  # fmt: skip
 SUMMARY_RUN_KEYS = {"rmse", "final", "mdr", "diverged", "diverged_at", "aborted",
                     "first_trial_ratio_max", "learner", "switch_events"}  # fmt: skip
 
@@ -441,7 +442,7 @@ def test_placement_error_reads_a_known_offset_back() -> None:
 def test_a_scenario_that_asks_for_meshcat_gets_the_live_view(tmp_path: Path) -> None:
     command = [sys.executable, "-m", "apps.run_task", "--scenario", PRESS, "--method",
                "admittance", "--iterations", "1", "--out", str(tmp_path / "run"), "--quiet",
-               "--override", "{visualization: {meshcat: true}}"]  # fmt: skip
+               "--override", "{visualization: {enable_meshcat_creation: true}}"]  # fmt: skip
     done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120,
                           stdin=subprocess.DEVNULL)  # fmt: skip
     assert done.returncode == 0, done.stderr

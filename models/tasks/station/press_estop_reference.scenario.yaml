@@ -4,9 +4,11 @@ task: press_estop
 device: ''
 tool_end: ''
 control_period_s: 0.008
-plant_time_step_s: 0.004
-contact_model: hydroelastic_with_fallback
-contact_approximation: sap
+plant_config:
+  time_step: 0.004
+  use_sampled_output_ports: false
+  contact_model: hydroelastic_with_fallback
+  discrete_contact_approximation: sap
 switch_mesh_resolution_hint_m: 0.02
 tool_mesh_resolution_hint_m: 0.006
 cap_pad_mesh_resolution_hint_m: 0.003
@@ -36,9 +38,11 @@ servo:
   velocity_lead_s: 0.0
 learner: admittance
 visualization:
-  meshcat: false
-  contact_visualizer: true
-  publish_period_s: 0.032
+  publish_period: 0.032
+  publish_proximity: false
+  publish_contacts: true
+  publish_inertia: false
+  enable_meshcat_creation: false
 hardware: false
 hardware_interface:
   robot_ip: 127.0.0.1

@@ -6,9 +6,11 @@
 device: ""              # "" = the task's usual device
 tool_end: ""            # "" = the task's usual tool end
 control_period_s: 0.008
-plant_time_step_s: 0.004
-contact_model: hydroelastic_with_fallback
-contact_approximation: sap
+plant_config:           # Drake's MultibodyPlantConfig
+  time_step: 0.004
+  contact_model: hydroelastic_with_fallback
+  discrete_contact_approximation: sap
+  use_sampled_output_ports: false
 switch_mesh_resolution_hint_m: 0.02
 tool_mesh_resolution_hint_m: 0.006
 cap_pad_mesh_resolution_hint_m: 0.003
@@ -34,7 +36,12 @@ servo:
   gravity_compensation: true
   lookahead_time_constant_s: 0.05
 learner: admittance
-visualization: {meshcat: false, contact_visualizer: true, publish_period_s: 0.032}
+visualization:          # Drake's VisualizationConfig (Meshcat only); enable_meshcat_creation: run_task starts a live Meshcat
+  publish_period: 0.032
+  publish_proximity: false
+  publish_inertia: false
+  publish_contacts: true
+  enable_meshcat_creation: false
 hardware: false         # true (or --hardware on the apps): run on the UR5 below instead of the simulation
 hardware_interface:     # station/hardware/config.py (HardwareConfig); checked only when hardware is true
   # Loopback = the emulator: python -m apps.emulate_ur --scenario <a task's file> (a dry run).
