@@ -80,6 +80,7 @@ from station.station_rig import (
     make_task_adapter,
 )
 from systems.admittance import AdmittanceController
+from systems.filters import preload as preload_filters
 from systems.learners.base import ScheduleLearner
 from systems.learners.registry import TunedBaseline
 from systems.task_axis import TaskAxisAdapter
@@ -404,6 +405,9 @@ def build_hardware_rig(
         )
     reference = np.asarray(reference, dtype=float)
     n = len(reference) - 1
+    # The learners' Q-filter imports scipy.signal at its first use, between two trials, while
+    # only the idle keeper feeds the robot's watchdog: import it before the robot is driven.
+    preload_filters()
     builder, interface, adapter = _interface_and_adapter(scenario, config, meshcat)
     loop = add_learning_loop(
         builder,

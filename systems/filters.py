@@ -2,11 +2,18 @@
 shared by the learners' Q-filter, the reference recording and the reduced tasks' demonstrations.
 
 scipy.signal is imported on first use, not with this module: it is the slowest import of every
-app, and most runs (a hardware client, a fault, the emulator) never filter."""
+app, and most runs (a fault, the emulator) never filter. A run that must not pause mid-way (the
+hardware client: its watchdog keeper needs the GIL between trials) calls `preload()` first."""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def preload() -> None:
+    """Import scipy.signal now rather than at the first filter (its import holds the GIL for
+    up to a second)."""
+    import scipy.signal  # noqa: F401
 
 
 def zero_phase_lowpass(signal: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:

@@ -44,6 +44,7 @@ from station.hardware.config import (
     rtde_flag_bits,
     validate_hardware_config,
 )
+from station.hardware.connection import KICK_AFTER_IDLE_SHARE
 from systems import safety_supervisor as ss
 from systems import ur5_kinematics
 
@@ -722,6 +723,18 @@ def test_a_move_ignores_the_sensor_s_offset_and_changes_within_the_limits() -> N
     assert result.ok and not rig.interface.driver.stopped, result
 
 
+def test_the_heap_is_frozen_while_the_robot_is_connected_and_released_after_the_stop() -> None:
+    # The idle keeper is a Python thread: a full garbage collection over the whole station,
+    # at any moment between trials, would hold the GIL past the watchdog's slack.
+    import gc
+
+    gc.unfreeze()
+    rig = FakeRig()
+    assert rig.interface.driver.link.connected and gc.get_freeze_count() > 0
+    rig.interface.driver.stop("test")
+    assert gc.get_freeze_count() == 0
+
+
 class LaggingControl(FakeControl):
     """A servo that closes `share` of its distance to the command each servoJ, and stops short
     of it by `offset` rad (a joint that never quite gets there)."""
@@ -1248,8 +1261,11 @@ def test_idle_keeper_gives_up_after_idle_keepalive_s() -> None:
     rig.tick(2)
     time.sleep(0.4)
     kicks = rig.interface.driver.link.idle_kicks
-    # Kicked from 50 ms to 150 ms of idling (polled every 10 ms), then left to the watchdog.
-    assert 3 <= kicks <= 11, kicks
+    # Kicked from 30 ms (0.3 of the 10 Hz watchdog's period) to 150 ms of idling, polled every
+    # 10 ms, then left to the watchdog.
+    period = 1.0 / rig.config.watchdog_min_frequency_hz
+    first = KICK_AFTER_IDLE_SHARE * period
+    assert 3 <= kicks <= math.ceil((0.15 - first) / (0.1 * period)) + 1, kicks
     assert not rig.interface.driver.link.keeper.is_alive()
 
 

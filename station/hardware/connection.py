@@ -4,15 +4,20 @@ threads beside the ticks (the idle watchdog keeper, real-time priority) and the 
 Opened in the driver's initialization event, right before the first tick, because setWatchdog
 must be followed by commands within 1/min_frequency. Between episodes nothing ticks; the keeper
 kicks the watchdog while the driver is idle (at most `idle_keepalive_s`), so a learner's update
-between iterations does not stop the script. The stop sequence (servoStop → stopScript →
-disconnect) runs once, every call bounded (bounded_call.py), and ends within STOP_BOUND_S; with
-either link down servoStop and stopScript are skipped (ur_rtde would block). It never resumes
-by itself: `reconnect()` is explicit.
+between iterations does not stop the script. The keeper is a Python thread: whatever holds the
+GIL longer than the watchdog's slack silences it, so `open()` freezes the objects built so far
+out of the garbage collector's reach (`gc.freeze`): a full collection over the whole station
+would otherwise hold the GIL for tens of ms at an arbitrary moment between trials.
+
+The stop sequence (servoStop → stopScript → disconnect) runs once, every call bounded
+(bounded_call.py), and ends within STOP_BOUND_S; with either link down servoStop and stopScript
+are skipped (ur_rtde would block). It never resumes by itself: `reconnect()` is explicit.
 
 Every ur_rtde call, from the ticks, the moves, the tare, the keeper and the stop, is made under
 `io_lock`: ur_rtde's command registers are not safe to interleave.
 """
 
+import gc
 import math
 import os
 import threading
@@ -33,6 +38,9 @@ from station.hardware.rtde_link import (
 )
 from station.hardware.rtde_status import controller_period, fitting_period
 from systems import safety_supervisor as ss
+
+#: The idle keeper kicks the watchdog once the link has been idle this share of its period.
+KICK_AFTER_IDLE_SHARE = 0.3
 
 
 def _thread_ids() -> set[int]:
@@ -102,6 +110,8 @@ class RobotConnection:
         if self.control is not None:
             return False
         cfg = self.config
+        gc.collect()  # before the watchdog runs: what is garbage now goes, the rest is frozen
+        gc.freeze()
         threads_before = _thread_ids()
         control, receive = self._connector(cfg)
         # ur_rtde's own threads (receive, control): 1.6.5 leaves them at normal scheduling
@@ -192,9 +202,9 @@ class RobotConnection:
         the controller would otherwise stop the script after 1/min_frequency. It only feeds the
         watchdog; the arm holds its last servoJ target. If this process dies, the kicks stop."""
         frequency = self.config.watchdog_min_frequency_hz
-        # Kick after half the watchdog's period of idling, polling at a tenth (not a quarter):
-        # a loaded machine delays this thread by tens of ms, and the kick must still come well
-        # before the watchdog's period is out.
+        # Kick after 0.3 of the watchdog's period of idling, polling at a tenth: a loaded
+        # machine (or a pause of the GIL's holder) delays this thread by tens of ms, and the kick
+        # must still come well before the watchdog's period is out.
         while not self._keeper_stop.wait(0.1 / frequency):
             with self.io_lock:
                 if self.stopped or self.control is None or self._keeper_stop.is_set():
@@ -203,7 +213,7 @@ class RobotConnection:
                 if idle > self.config.idle_keepalive_s:
                     # A client that forgot to close(): let the controller's watchdog stop it.
                     return
-                if idle > 0.5 / frequency:
+                if idle > KICK_AFTER_IDLE_SHARE / frequency:
                     self.control.kickWatchdog()  # type: ignore[attr-defined]
                     self.idle_kicks += 1
                     # Between episodes the thread runs the learner: not at real-time priority.
@@ -330,3 +340,4 @@ class RobotConnection:
             self.control = self.receive = self.ft = None
             self.stop_events = events
             self.stop_duration_s = time.perf_counter() - started
+            gc.unfreeze()  # no keeper to protect any more: collect as usual
