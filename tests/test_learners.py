@@ -582,6 +582,38 @@ def test_sg_ilc_keeps_a_running_gain_predicted_better_than_the_design():
     assert again is schedule and memory.phase is Phase.SETTLED
 
 
+@pytest.mark.parametrize(("tau", "at_once"), [(0.05, True), (0.01, False)])
+def test_a_kept_prior_gain_starts_the_feed_forward_at_once_only_on_a_servo_the_prior_expects(
+    tau: float, at_once: bool
+):
+    """With the feed-forward, a kept prior gain whose first trial identifies a servo inside the
+    prior's range (50 ms in 30-150 ms) is not run again: the feed-forward's first step, guarded
+    like every other, starts from its trial. A servo the prior did not expect (10 ms) has the
+    kept gain confirmed by a second trial first."""
+    from systems.learners.gain_schedule import ServoPrior
+    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+
+    task = _linear_task(tau)
+    rig = build_reduced_station(task, "sg_ilc_prior", 0.05)
+    runner = IterationRunner(rig)
+    episode = runner.run_episode(0)
+    schedule, memory = rig.learner.snapshot(runner.learner_context)
+    memory = SgIlcMemory(gain_k=memory.gain_k, gain_b=memory.gain_b, prior_k=memory.prior_k,
+                         scales=error_scales(episode), gain_cap=0.05)  # fmt: skip
+    config = SgIlcConfig(prior=ServoPrior(), ramp_factor=1.0)  # design below the running gain
+    new, memory = sg_ilc_update(schedule, memory, episode, task.u0, config)
+    assert "kept the running gain" in memory.history[0]
+    assert config.prior.admits(memory.servo) is at_once
+    np.testing.assert_array_equal(new.parameters, schedule.parameters)
+    if at_once:
+        assert memory.phase is Phase.FEEDFORWARD, memory.history
+        assert np.any(new.feedforward != 0.0) and np.all(schedule.feedforward == 0.0)
+        return
+    assert new is schedule and memory.phase is Phase.GAINS  # the same trial again
+    again, memory = sg_ilc_update(schedule, memory, episode, task.u0, config)
+    assert memory.phase is Phase.FEEDFORWARD and np.any(again.feedforward != 0.0)
+
+
 def test_damping_floor_is_kept_only_where_it_is_margin_safe():
     dt = 0.05
     servo = first_order_servo(np.exp(-dt / 0.05), dt)

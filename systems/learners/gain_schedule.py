@@ -24,6 +24,7 @@ from systems.learners.lifted_model import (
     spectral_radius,
 )
 from systems.learners.servo_identification import (
+    ServoModel,
     identify_servos,
     prior_servos,
     reference_stiffness,
@@ -57,6 +58,12 @@ class ServoPrior:
     lag_time_constant_s: tuple[float, float] = (0.03, 0.15)
     max_dead_time_s: float = 0.008
     samples: int = 6
+
+    def admits(self, servo: ServoModel) -> bool:
+        """Whether an identified servo lies in the range this prior's design was made for: its
+        equivalent time constant (lag and dead time) within the lag range plus the dead time."""
+        lo, hi = self.lag_time_constant_s
+        return lo <= servo.equivalent_time_constant_s() <= hi + self.max_dead_time_s
 
 
 def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> float:

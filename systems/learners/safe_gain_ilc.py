@@ -349,17 +349,21 @@ def _gain_step(
         memory.gain_k, memory.gain_b = next_k, next_b
         return Schedule(parameters, schedule.feedforward)
     # The schedule that ran is margin-safe under the identified servo and predicted to do at
-    # least as well as the new design: keep it rather than trade it for a worse one. As with a
-    # design, the gains settle only once a second trial has confirmed the choice (identified
-    # over both): a model from one trial is not yet trusted for the feed-forward (on the
-    # emulated UR its steps from there regressed).
+    # least as well as the new design: keep it rather than trade it for a worse one. Where the
+    # first trial confirms the prior (the servo it identifies lies in the range the prior's
+    # design was made for) the kept gain is that design for this servo, and the feed-forward
+    # starts from it at once, each step guarded and judged as always. Otherwise (a servo the
+    # prior did not expect, or the tracking design, which goes nearer the ceiling) the gains
+    # settle only once a second trial has confirmed the choice, identified over both: a
+    # one-trial model of an unexpected servo is not trusted for a step.
     memory.history.append(
         f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
         f" than the design K={next_k:.3g}, B={next_b:.3g}"
     )
     if settled:
         memory.advance(Phase.SETTLED)
-    if not memory.kept_running:
+    confirmed = bool(config.feedforward and config.prior and config.prior.admits(memory.servo))
+    if not (confirmed or memory.kept_running):
         memory.kept_running = True
         return schedule
     memory.advance(Phase.SETTLED)
