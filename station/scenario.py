@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_dump_typed
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.visualization import VisualizationConfig
 
@@ -196,6 +196,10 @@ class Scenario:
     def __eq__(self, other: object) -> bool:
         # Drake's config structs compare by identity: compare what the scenario says instead.
         return isinstance(other, Scenario) and dump_scenario(self) == dump_scenario(other)
+
+    def __reduce__(self) -> tuple:
+        # Nor do they pickle: a Scenario crosses processes (a sweep's workers) as its YAML.
+        return (_from_yaml, (dump_scenario(self),))
 
     @property
     def resolved_device(self) -> str:
@@ -441,6 +445,10 @@ def _check_variant_kept(before: Scenario, after: Scenario, overrides: str, where
         f"an untagged mapping replaces the scenario's !{type(old).__name__} ({old.kind}) by a "
         f"default !{type(new).__name__}; name the kind: ft_source: !{type(old).__name__} {{...}}",
     )
+
+
+def _from_yaml(text: str) -> Scenario:
+    return yaml_load_typed(schema=Scenario, data=text)
 
 
 def dump_scenario(scenario: Scenario) -> str:

@@ -115,3 +115,13 @@ def test_a_ctrl_c_in_the_worker_pool_keeps_the_jobs_finished_before_it(monkeypat
     results = experiment.run_grid([endless, short], workers=2)
     assert [(r.task, len(r.rmse["position"])) for r in results] == [("press_auto_reset", 2)]
     assert time.perf_counter() - start < 120.0  # the endless job was stopped, not waited for
+
+
+def test_a_station_reproduction_runs_its_jobs_in_worker_processes(tmp_path):
+    # A station job carries its resolved Scenario (Drake's configs inside) to the workers.
+    code = main(["--fidelity", "station", "--tasks", "press_auto_reset", "--methods",
+                 "admittance", "sg_ilc_prior", "--iterations", "1", "--out", str(tmp_path),
+                 "--workers", "2", "--quiet"])  # fmt: skip
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["jobs"] == {"finished": 2, "total": 2, "partial": False}
