@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,hardware,sweep]'
+	$(BIN)/pip install -q -e '.[dev,hardware,sweep,visual]'
 	touch $(STAMP)
 
 demo: $(STAMP)

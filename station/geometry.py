@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import Parser
@@ -28,6 +29,7 @@ from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.solvers import Solve
 
 from station.scenario import Scenario
+from station.ur5_meshes import draw_with_meshes
 from systems.switch_laws import SwitchBoxConfig
 from systems.task_axis import ROTATION, TRANSLATION, axis_target
 
@@ -65,10 +67,16 @@ def add_package(parser: Parser) -> Parser:
     return parser
 
 
-def add_arm_and_tool(plant: MultibodyPlant) -> tuple[ModelInstanceIndex, ModelInstanceIndex]:
-    """UR5 welded at the world origin and the multi-tool welded on its flange (identity)."""
+def add_arm_and_tool(
+    plant: MultibodyPlant, scene_graph: SceneGraph | None = None
+) -> tuple[ModelInstanceIndex, ModelInstanceIndex]:
+    """UR5 welded at the world origin and the multi-tool welded on its flange (identity). With
+    the plant's `scene_graph` (a scene that is drawn) the arm is drawn with the UR5's meshes
+    where the `visual` extra is installed (station/ur5_meshes.py)."""
     parser = add_package(Parser(plant))
     (ur5,) = parser.AddModels(url=UR5_URL)
+    if scene_graph is not None:
+        draw_with_meshes(plant, scene_graph, ur5, str(PACKAGE_XML), UR5_URL)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", ur5))
     (tool,) = parser.AddModels(url=TOOL_URL)
     plant.WeldFrames(plant.GetFrameByName("tool0", ur5), plant.GetFrameByName("ft_sensor", tool))

@@ -306,7 +306,7 @@ def add_station_plant(builder: DiagramBuilder, scenario: Scenario) -> StationPla
     by the station and by the plant-alone benchmark, so that both simulate the same scene.
     """
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    ur5, tool = add_arm_and_tool(plant)
+    ur5, tool = add_arm_and_tool(plant, scene_graph)
     (box,) = add_package(Parser(plant)).AddModels(url=SWITCH_BOX_URL)
     plant.WeldFrames(
         plant.world_frame(), plant.GetFrameByName("switch_box", box), switch_box_pose(scenario)

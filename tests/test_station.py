@@ -13,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pydrake.geometry import Meshcat
+from pydrake.geometry import Meshcat, Role
 from pydrake.systems.analysis import Simulator
 
 from station.experiment import resolve_scenario, run_job, station_job
+from station.geometry import make_controller_plant
 from station.iteration_runner import IterationRunner
 from station.metrics import episode_rmse
 from station.scenario import (
@@ -580,3 +581,54 @@ def test_the_prior_start_keeps_its_gain_on_the_station_rather_than_a_worse_desig
     for signal, values in result.rmse.items():
         assert max(values) <= 1.05 * values[0], (signal, values)
     assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]
+
+
+def test_the_ur5_meshes_follow_our_links_at_every_joint_angle() -> None:
+    # The meshes are posed once, at q = 0, in our DH link frames; they follow the arm only if
+    # ur_description and our model agree at every q (the same joint zero and axes).
+    from station.geometry import PACKAGE_XML, UR5_URL
+    from station.ur5_meshes import URDF_BASE, link_meshes, share_dir, ur_description_plant
+
+    share = share_dir()
+    assert share is not None, "the `visual` extra (example-robot-data) is part of the test install"
+    meshes = link_meshes(str(PACKAGE_XML), UR5_URL)
+    assert len(meshes) == 7 and all(Path(path).is_file() for _, _, path in meshes)
+    theirs, model, shapes = ur_description_plant(share)
+    ours, _, _ = make_controller_plant()
+    their_context, our_context = theirs.CreateDefaultContext(), ours.CreateDefaultContext()
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        theirs.SetPositions(their_context, model, q)
+        ours.SetPositions(our_context, ours.GetModelInstanceByName("ur5"), q)
+        X_WB = theirs.GetFrameByName(URDF_BASE, model).CalcPoseInWorld(their_context)
+        for link, X_LG, _ in meshes:
+            X_BL = X_WB.InvertAndCompose(
+                theirs.GetBodyByName(link, model).body_frame().CalcPoseInWorld(their_context)
+            )
+            expected = X_BL @ shapes[link][0]
+            got = ours.GetBodyByName(link).body_frame().CalcPoseInWorld(our_context) @ X_LG
+            assert np.allclose(got.GetAsMatrix4(), expected.GetAsMatrix4(), atol=1e-9), link
+
+
+def test_the_station_draws_the_ur5_meshes_and_keeps_its_collision_cylinders() -> None:
+    station = build_sim_station(load_scenario("press_auto_reset"))
+    inspector = station.scene_graph.model_inspector()
+    frames = [station.plant.GetBodyFrameIdOrThrow(b)
+              for b in station.plant.GetBodyIndices(station.ur5)]  # fmt: skip
+
+    def shapes(role: Role) -> list[str]:
+        return sorted(type(inspector.GetShape(g)).__name__ for f in frames
+                      for g in inspector.GetGeometries(f, role))  # fmt: skip
+
+    assert shapes(Role.kIllustration) == ["Mesh"] * 7
+    assert shapes(Role.kProximity) and set(shapes(Role.kProximity)) == {"Cylinder"}
+
+
+def test_a_scenario_pickles_as_what_it_says() -> None:
+    import pickle
+
+    scenario = load_scenario("press_estop", "{plant_config: {time_step: 0.002}}")
+    again = pickle.loads(pickle.dumps(scenario))
+    assert again == scenario and again.plant_config.time_step == 0.002
+    assert again.visualization.publish_period == scenario.visualization.publish_period

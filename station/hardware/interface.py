@@ -101,7 +101,7 @@ class HardwareInterface(Diagram):
         scene_graph = builder.AddNamedSystem("visual_scene_graph", SceneGraph())
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        add_arm_and_tool(plant)
+        add_arm_and_tool(plant, scene_graph)
         plant.Finalize()
         self.visual_plant = plant  # MultibodyPositionToGeometryPose keeps a reference
         to_pose = builder.AddNamedSystem("visual_pose", MultibodyPositionToGeometryPose(plant))
