@@ -4,9 +4,8 @@ Our UR5 (models/ur5/ur5.sdf) is built from the DH table with cylinders for its c
 its look. Where the optional `visual` extra is installed (PyPI's example-robot-data, BSD, which
 ships ROS-Industrial's ur_description), the arm is drawn with ur_description's UR5 link meshes
 instead; the collision geometry, the inertias and so the physics stay ours. The meshes drawn are
-ur_description's low-polygon ones (its collision STLs, a few hundred triangles a link, handed to
-Meshcat as OBJ): its detailed Collada visuals make every replay ~10 MB, which headless Chromium
-cannot render within a minute.
+ur_description's low-polygon ones (its collision STLs, handed to Meshcat as OBJ): its detailed
+Collada visuals make the replays too heavy to open (docs/station.md).
 
 The meshes' poses are read from ur_description's URDF, not copied: both models are posed at
 q = 0 and each mesh is re-expressed in our link frame, with the URDF's `base` link (the UR
@@ -37,16 +36,6 @@ URDF = "robots/ur_description/urdf/ur5_robot.urdf"
 PACKAGE_PREFIX = "package://example-robot-data/"
 #: ur_description's frame that is the UR controller's base frame (our model's `base_link`).
 URDF_BASE = "base"
-#: Our links (DH frames) that carry a mesh; ur_description names them alike.
-LINKS = (
-    "base_link",
-    "shoulder_link",
-    "upper_arm_link",
-    "forearm_link",
-    "wrist_1_link",
-    "wrist_2_link",
-    "wrist_3_link",
-)
 MESH_COLOR = [0.72, 0.74, 0.78, 1.0]
 
 
@@ -122,7 +111,8 @@ def link_meshes(package_xml: str, ours_url: str) -> tuple[tuple[str, RigidTransf
     their_context, our_context = theirs.CreateDefaultContext(), ours.CreateDefaultContext()
     X_WB = theirs.GetFrameByName(URDF_BASE, model).CalcPoseInWorld(their_context)
     meshes = []
-    for link in LINKS:
+    # ur_description names its links as ours (DH frames) are named.
+    for link in [ours.get_body(i).name() for i in ours.GetBodyIndices(arm)]:
         X_LG, path = shapes[link]
         X_BL = X_WB.InvertAndCompose(
             theirs.GetBodyByName(link, model).body_frame().CalcPoseInWorld(their_context)
@@ -146,7 +136,7 @@ def draw_with_meshes(
     if not meshes:
         return False
     inspector = scene_graph.model_inspector()
-    for link in LINKS:
+    for link in {link for link, _, _ in meshes}:
         frame = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName(link, ur5).index())
         for geometry in inspector.GetGeometries(frame, Role.kIllustration):
             scene_graph.RemoveRole(plant.get_source_id(), geometry, Role.kIllustration)

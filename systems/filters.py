@@ -11,8 +11,7 @@ import numpy as np
 
 
 def preload() -> None:
-    """Import scipy.signal now rather than at the first filter (its import holds the GIL for
-    up to a second)."""
+    """Import scipy.signal now rather than at the first filter (a slow import, under the GIL)."""
     import scipy.signal  # noqa: F401
 
 

@@ -7,7 +7,7 @@ kicks the watchdog while the driver is idle (at most `idle_keepalive_s`), so a l
 between iterations does not stop the script. The keeper is a Python thread: whatever holds the
 GIL longer than the watchdog's slack silences it, so `open()` freezes the objects built so far
 out of the garbage collector's reach (`gc.freeze`): a full collection over the whole station
-would otherwise hold the GIL for tens of ms at an arbitrary moment between trials.
+would otherwise hold the GIL, at an arbitrary moment between trials, past that slack.
 
 The stop sequence (servoStop → stopScript → disconnect) runs once, every call bounded
 (bounded_call.py), and ends within STOP_BOUND_S; with either link down servoStop and stopScript

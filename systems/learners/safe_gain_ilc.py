@@ -349,13 +349,10 @@ def _gain_step(
         memory.gain_k, memory.gain_b = next_k, next_b
         return Schedule(parameters, schedule.feedforward)
     # The schedule that ran is margin-safe under the identified servo and predicted to do at
-    # least as well as the new design: keep it rather than trade it for a worse one. Where the
-    # first trial confirms the prior (the servo it identifies lies in the range the prior's
-    # design was made for) the kept gain is that design for this servo, and the feed-forward
-    # starts from it at once, each step guarded and judged as always. Otherwise (a servo the
-    # prior did not expect, or the tracking design, which goes nearer the ceiling) the gains
-    # settle only once a second trial has confirmed the choice, identified over both: a
-    # one-trial model of an unexpected servo is not trusted for a step.
+    # least as well as the new design: keep it. Where the first trial confirms the prior (its
+    # identified servo inside the prior's range) the feed-forward starts from it at once, each
+    # step guarded as always; otherwise (an unexpected servo, or the tracking design, nearer
+    # the ceiling) a second trial confirms the choice first: one trial's model is not trusted.
     memory.history.append(
         f"kept the running gain K={running_k:.3g}, B={running_b:.3g}: predicted no worse"
         f" than the design K={next_k:.3g}, B={next_b:.3g}"
