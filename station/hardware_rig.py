@@ -404,31 +404,16 @@ def build_hardware_rig(
             f"{SELF_PACING_ACCEPTED} (IterationRunner's Simulator does not pace in real time)"
         )
     reference = np.asarray(reference, dtype=float)
-    n = len(reference) - 1
     # The learners' Q-filter imports scipy.signal at its first use, between two trials, while
     # only the idle keeper feeds the robot's watchdog: import it before the robot is driven.
     preload_filters()
     builder, interface, adapter = _interface_and_adapter(scenario, config, meshcat)
-    loop = add_learning_loop(
-        builder,
-        method,
-        u0,
-        reference,
-        dt,
-        adapter.GetOutputPort("measured"),
-        adapter.GetInputPort("command"),
-        tuned,
-    )
+    loop = add_learning_loop(builder, method, u0, reference, dt, adapter, tuned)
     return HardwareRig(
         diagram=builder.Build(),
-        learner=loop.learner,
-        admittance=loop.admittance,
         adapter=adapter,
         interface=interface,
-        loggers=loop.loggers,
-        reference=reference,
-        duration_s=n * dt,
-        control_period_s=dt,
+        **loop.rig_fields(),
         **_start_pose_fields(scenario, homing, approach, operator),
     )
 

@@ -58,24 +58,6 @@ def build_reduced_station(
     n = task.n_steps(dt)
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", ReducedContactPlant(task.plant_config(dt), n + 1))
-    loop = add_learning_loop(
-        builder,
-        method,
-        task.u0,
-        reference,
-        dt,
-        plant.GetOutputPort("measured"),
-        plant.GetInputPort("command"),
-        tuned or (tuned_baseline(task, method, dt) if method in TUNED_METHODS else None),
-    )
-    return ReducedRig(
-        diagram=builder.Build(),
-        learner=loop.learner,
-        admittance=loop.admittance,
-        plant=plant,
-        loggers=loop.loggers,
-        reference=reference,
-        duration_s=n * dt,
-        control_period_s=dt,
-        task=task,
-    )
+    tuned = tuned or (tuned_baseline(task, method, dt) if method in TUNED_METHODS else None)
+    loop = add_learning_loop(builder, method, task.u0, reference, dt, plant, tuned)
+    return ReducedRig(diagram=builder.Build(), plant=plant, task=task, **loop.rig_fields())

@@ -159,9 +159,9 @@ class Scenario:
 
     Mesh hints (m): hydroelastic contact dominates the run time, so the switch parts' and the
     tool's meshes are coarsened (sim_station.coarsen_hydroelastic_meshes; 0 keeps the model's).
-    The cap's 2 mm pads at 3 mm have ~5 contact polygons each and hold up to ~50 N; with the
-    datasheet preset (44 N to latch the e-stop) use cap_pad_mesh_resolution_hint_m: 0.002
-    (~20 polygons each, tested to 78 N), or the tool punches through the head.
+    The cap's 2 mm pads at the 3 mm hint hold the paper preset's forces, not the datasheet
+    preset's 44 N to latch the e-stop: there use cap_pad_mesh_resolution_hint_m: 0.002, or the
+    tool punches through the head (the loads each hint held: docs/station.md).
 
     start_pose_scatter_rad (simulation only): each trial's start pose off the task's by N(0, σ)
     rad per joint, drawn from (ft_sensor.noise_seed, the iteration): a real arm's homing does

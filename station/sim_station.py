@@ -1,7 +1,8 @@
 """The simulated hardware station: UR5 + multi-tool + F/T sensor + switch box in a MultibodyPlant.
 
-`MakeStation(scenario, meshcat)` builds a Diagram that exports the port contract of
-ARCHITECTURE.md with the names the hardware interface will use:
+`build_sim_station(scenario, meshcat)` builds a Diagram (station/make_station.py's `MakeStation`
+without `hardware`) that exports the port contract of ARCHITECTURE.md with the names the
+hardware interface uses:
 
     input   ur5.position (6)            servoJ-like joint position command (rad)
     outputs ur5.position_measured (6)   rad
@@ -415,11 +416,3 @@ def build_sim_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Sim
         frames=frames,
         q_start=q_start,
     )
-
-
-def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
-    """The station Diagram with the port contract (see the module docstring).
-
-    Use `build_sim_station` for the handles (plant, mechanics, sensor, start pose) as well.
-    """
-    return build_sim_station(scenario, meshcat).diagram

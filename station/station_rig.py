@@ -1,6 +1,6 @@
 """The full-fidelity rig: the simulated station under the admittance controller and a learner.
 
-`build_station_rig` wires MakeStation's station + ReferenceSource + the learner (registry) +
+`build_station_rig` wires the simulated station + ReferenceSource + the learner (registry) +
 AdmittanceController + TaskAxisAdapter + loggers, and satisfies the `Rig` protocol of
 station/iteration_runner.py, so the same IterationRunner and learners run on it unchanged.
 `build_scripted_rig` drives the same station and adapter with an open-loop stroke instead (the
@@ -441,33 +441,15 @@ def build_station_rig(
     """
     dt = scenario.control_period_s
     reference = np.asarray(reference, dtype=float)
-    n = len(reference) - 1
     station = build_sim_station(scenario, meshcat)
     adapter = make_adapter(station)
     builder = DiagramBuilder()
     builder.AddNamedSystem("station", station.diagram)
     builder.AddNamedSystem("task_axis", adapter)
     connect_adapter(builder, station.diagram, adapter)
-    loop = add_learning_loop(
-        builder,
-        method,
-        u0,
-        reference,
-        dt,
-        adapter.GetOutputPort("measured"),
-        adapter.GetInputPort("command"),
-        tuned,
-    )
+    loop = add_learning_loop(builder, method, u0, reference, dt, adapter, tuned)
     return StationRig(
-        diagram=builder.Build(),
-        learner=loop.learner,
-        admittance=loop.admittance,
-        adapter=adapter,
-        station=station,
-        loggers=loop.loggers,
-        reference=reference,
-        duration_s=n * dt,
-        control_period_s=dt,
+        diagram=builder.Build(), adapter=adapter, station=station, **loop.rig_fields()
     )
 
 

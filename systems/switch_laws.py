@@ -194,10 +194,10 @@ def estop_preset(preset: str) -> EStopParams:
     0.05 N·m reset torque. "datasheet": XB4BS8445's 44 N latching force, with IDEC's 0.16 N·m
     reset torque and a high preload (30 N, assumed) as snap-action heads have. Its latched law
     is stiff (the catch's give: 41.5 N over 1.1 mm, 37.7 kN/m), which the file's push damping
-    does not hold at the station's 4 ms plant step: a free latched head went round a numerical
-    cycle 1.8-3.7 mm deep. An explicit spring k with implicit damping c on a mass m is stable for
-    k dt² < 4 m + 2 c dt; with the head and stem's 0.06 kg that asks for c > 45 N·s/m (32 still
-    cycled, 48 settled), so 50 (1-2 % of the push force at 10 mm/s).
+    does not hold at the station's 4 ms plant step (a free latched head cycles numerically;
+    docs/station.md). An explicit spring k with implicit damping c on a mass m is stable for
+    k dt² < 4 m + 2 c dt; with the head and stem's 0.06 kg that asks for c > 45 N·s/m, so 50
+    (1-2 % of the push force at 10 mm/s).
     """
     require(preset in PRESETS, f"preset must be one of {PRESETS}, got {preset!r}")
     if preset == PAPER:

@@ -1631,3 +1631,24 @@ def test_a_stop_call_that_blocks_or_dies_is_abandoned_within_the_bound(how, monk
         assert driver.link.stop_abandoned
     assert "stopScript" not in events  # after a failing call the watchdog stops the script
     assert "disconnect receive" in events and driver.stopped
+
+
+def test_the_station_factory_switches_on_the_scenario_s_hardware_flag() -> None:
+    # One factory, one switch, the same port names on both branches (the hardware branch here
+    # on ur_rtde's fakes).
+    from station.make_station import MakeStation
+    from station.scenario import apply_overrides, load_scenario
+
+    scenario = load_scenario("press_auto_reset")
+    simulated = MakeStation(scenario)
+    receive = FakeReceive()
+    control = FakeControl(receive)
+    hardware = apply_overrides(scenario, "{hardware: true}")
+    fakes = {"connector": lambda _c: (control, receive), "ft_factory": lambda *_a: FakeFt()}
+    robot = MakeStation(hardware, **fakes)
+    assert isinstance(robot, hi.HardwareInterface)
+    assert not isinstance(simulated, hi.HardwareInterface)
+    for name, size in CONTRACT_OUTPUTS.items():
+        assert simulated.GetOutputPort(name).size() == robot.GetOutputPort(name).size() == size
+    for name, size in CONTRACT_INPUTS.items():
+        assert simulated.GetInputPort(name).size() == robot.GetInputPort(name).size() == size

@@ -19,6 +19,7 @@ from pydrake.systems.analysis import Simulator
 from station.experiment import resolve_scenario, run_job, station_job
 from station.geometry import make_controller_plant
 from station.iteration_runner import IterationRunner
+from station.make_station import MakeStation
 from station.metrics import episode_rmse
 from station.scenario import (
     BASES_DIR,
@@ -29,7 +30,7 @@ from station.scenario import (
     load_scenario,
     validate_scenario,
 )
-from station.sim_station import MakeStation, build_sim_station
+from station.sim_station import build_sim_station
 from station.station_rig import (
     StationRig,
     build_station_rig,

@@ -43,13 +43,11 @@ class ServoPrior:
     """What SG-ILC assumes of the robot's servo before its first trial (see the module docstring).
 
     lag_time_constant_s: the range of the servo's first-order lag. A UR's servoJ smooths its
-    target over its lookahead time, documented as 0.03-0.2 s; the station smooths over 50 ms and
-    its servo was identified from trials at 61 ms equivalent (53 ms lag + one 8 ms tick); the
-    reduced model's paper preset is 50 ms. The design must hold over the whole range: in this
-    loop a fast servo has the lowest gain ceiling (K < 4/(1 - a²)), and the damping that suits
-    a fast, delayed servo (B 1.1 at τ = 30 ms) leaves a slow one's loop slow (radius 0.95 at
-    τ = 0.15 s), so the min-max design takes less (K 3.24, B 0.35 at Δt = 8 ms; K 1.74,
-    B 0.88 at Δt = 50 ms).
+    target over its lookahead time, documented as 0.03-0.2 s; the station smooths over 50 ms,
+    the reduced model's paper preset lags 50 ms (what trials identify: docs/learners.md). The
+    design must hold over the whole range: in this loop a fast servo has the lowest gain ceiling
+    (K < 4/(1 - a²)), and the damping that suits a fast, delayed servo leaves a slow one's loop
+    slow, so the min-max design takes less than either end would.
     max_dead_time_s: transport delay from command to measurement, one CB3 controller cycle
     (125 Hz); in whole control ticks, rounded (none at Δt = 0.05 s).
     samples: lags sampled over the range (log-spaced, ends included) for the design.

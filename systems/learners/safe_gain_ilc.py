@@ -335,7 +335,7 @@ def _gain_step(
         running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
     changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
     # Only a prior's running gain is weighed against the design (from Table I the design is
-    # always taken, as before the prior existed).
+    # always taken).
     keep = (
         changed
         and memory.prior_k is not None
