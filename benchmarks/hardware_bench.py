@@ -91,7 +91,6 @@ from station.hardware.tick_log import tick_intervals
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
-TASK = "press_auto_reset"
 METHOD = "sg_ilc"
 VERSIONS = {125: "3.15", 500: "5.11"}
 #: The emulator's fixed ports: a bench run and the emulator tests (other engineers' pytest
@@ -266,32 +265,21 @@ def client(rate: int, episodes: int, rt_priority: int = 0, pacing: str = "rtde_s
     """Build the hardware rig against the running emulator, run `episodes`, report."""
     import dataclasses
 
-    from station.experiment import load_station_reference
-    from station.hardware import ft_drivers as ft
-    from station.hardware.config import HardwareConfig
-    from station.hardware_rig import build_hardware_rig
+    from station.experiment import build_rig, resolve_scenario, station_job
     from station.iteration_runner import IterationRunner
-    from station.scenario import load_scenario
-    from station.station_rig import reference_samples
-    from station.tasks import load_task
 
     dt = 1.0 / rate
     faster = f"{{control_period_s: {dt}, plant_config: {{time_step: {dt}}}}}"
-    overrides = "" if rate == 125 else faster
-    scenario = load_scenario(SCENARIO, overrides=overrides)
-    table = load_station_reference(TASK)
-    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    scenario, source = resolve_scenario(SCENARIO, "" if rate == 125 else faster)
     # The scenario's own hardware section (what `--hardware` runs), at this rate.
-    base = getattr(scenario, "hardware_interface", None) or HardwareConfig(
-        ft_source=ft.OptoForceEthernetConfig(host="127.0.0.1", port=49152)
-    )
     config = dataclasses.replace(
-        base,
+        scenario.hardware_interface,
         controller_rate_hz=float(rate),
         rt_priority=rt_priority,
         pacing=pacing,
     )
-    rig = build_hardware_rig(scenario, METHOD, reference, load_task(TASK).u0, config)
+    robot = dataclasses.replace(scenario, hardware=True, hardware_interface=config)
+    rig = build_rig(station_job(robot, source, METHOD, episodes))
     cpu_start, wall = time.process_time(), time.perf_counter()
     try:
         # As in hardware mode (station/experiment.py): a fault stops the arm at the step it

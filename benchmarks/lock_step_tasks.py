@@ -26,30 +26,20 @@ sys.path.insert(0, str(ROOT / "tests"))  # the emulator harness the tests use
 import emulator_harness as harness  # noqa: E402
 
 from emulator.servers import send_reset_switches  # noqa: E402
-from station.experiment import (  # noqa: E402
-    load_station_reference,
-    resolve_scenario,
-    run_job,
-    station_job,
-)
-from station.hardware_rig import build_hardware_rig  # noqa: E402
+from station.experiment import build_rig, resolve_scenario, run_job, station_job  # noqa: E402
 from station.iteration_runner import IterationRunner  # noqa: E402
-from station.station_rig import reference_samples  # noqa: E402
-from station.tasks import load_task, task_names  # noqa: E402
+from station.tasks import task_names  # noqa: E402
 
 
 def hardware_run(task: str, method: str, iterations: int, real_time: bool) -> dict[str, np.ndarray]:
-    scenario, _ = resolve_scenario(task)
-    table = load_station_reference(task)
-    dt = scenario.control_period_s
-    reference = reference_samples(table, dt, int(round(table[-1, 0] / dt)))
+    scenario, source = resolve_scenario(task)
     # A client at real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
     config = dataclasses.replace(scenario.hardware_interface, rt_priority=0)
     if real_time:
         config = harness.at_emulator_host(config)
-        source = dataclasses.replace(config.ft_source, stale_after_s=harness.WIDE_FT_STALE_AFTER_S)
+        sensor = dataclasses.replace(config.ft_source, stale_after_s=harness.WIDE_FT_STALE_AFTER_S)
         config = dataclasses.replace(
-            config, ft_source=source, max_data_delay_s=harness.WIDE_DATA_DELAY_S,
+            config, ft_source=sensor, max_data_delay_s=harness.WIDE_DATA_DELAY_S,
             stale_cycles=harness.wide_stale_cycles(config.controller_rate_hz),
         )  # fmt: skip
     else:
@@ -62,9 +52,8 @@ def hardware_run(task: str, method: str, iterations: int, real_time: bool) -> di
         "--scenario", f"station/scenarios/{task}.yaml", duration_s=1200.0,
         start_timeout_s=30.0, stop_timeout_s=5.0, lock_step=not real_time,
     ):  # fmt: skip
-        stays_put = task != "press_auto_reset"
-        rig = build_hardware_rig(scenario, method, reference, load_task(task).u0, config,
-                                 operator=operator if stays_put else None)  # fmt: skip
+        robot = dataclasses.replace(scenario, hardware=True, hardware_interface=config)
+        rig = build_rig(station_job(robot, source, method, iterations), operator=operator)
         try:
             runner = IterationRunner(rig)
             result = runner.run(iterations)

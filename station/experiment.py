@@ -30,7 +30,7 @@ from tqdm import tqdm
 from station.baselines import STATION_ROBOT, tuned_baseline
 from station.checkpoint import Checkpoint
 from station.episode_recording import EpisodeObserver, SwitchEventLog
-from station.hardware.operator import operator_for
+from station.hardware.operator import Operator, operator_for
 from station.hardware.rtde_link import HardwareConnectionError
 from station.hardware_rig import build_hardware_rig, hardware_demonstration_reference
 from station.iteration_runner import IterationRunner, Rig
@@ -222,10 +222,11 @@ def record_demonstration(
     )  # fmt: skip
 
 
-def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
+def build_rig(job: Job, meshcat: Meshcat | None = None, operator: Operator | None = None) -> Rig:
     """The rig of a job's fidelity: the reduced model, the simulated station (a Meshcat shows
     its scene) or, the one place a run goes to the robot, the same controllers on the UR5 of
-    the scenario's hardware_interface (station/hardware_rig.py)."""
+    the scenario's hardware_interface (station/hardware_rig.py). `operator` puts a stay-put
+    switch back between trials on the robot (default: the terminal's, `operator_for`)."""
     if job.fidelity == REDUCED:
         task = job.resolved or load_task(job.task, job.preset)
         return build_reduced_station(task, job.method, job.control_period_s, job.tuned)
@@ -239,7 +240,7 @@ def build_rig(job: Job, meshcat: Meshcat | None = None) -> Rig:
     try:
         return build_hardware_rig(
             scenario, job.method, reference, u0, hardware, meshcat=meshcat,
-            operator=operator_for(scenario.task, hardware.robot_ip), tuned=tuned,
+            operator=operator or operator_for(scenario.task, hardware.robot_ip), tuned=tuned,
         )  # fmt: skip
     except HardwareConnectionError as error:
         raise TaskError(f"{job.source}: hardware_interface: {error}") from None
