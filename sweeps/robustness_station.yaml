@@ -1,5 +1,6 @@
 # The robustness study on the full-physics station: four methods over the station family (servo
-# gains, command smoothing, sensor noise), three sensor-noise seeds, 30 iterations: 288 runs.
+# gains, command smoothing, sensor noise, start-pose scatter), three sensor-noise seeds, 30
+# iterations: 336 runs.
 # Run: python -m apps.sweep --spec sweeps/robustness_station.yaml --out runs/sweep_station
 fidelity: station
 iterations: 30

@@ -6,7 +6,7 @@
 # `switch_box`, so moving it moves the task with it; try that against the emulator, whose box can
 # be placed apart from the controller's (apps.emulate_ur --override).
 # Run them all: python -m apps.reproduce --fidelity station --family station --iterations 30 --out DIR
-description: Servo gains, command smoothing and sensor noise.
+description: Servo gains, command smoothing, sensor noise and a real arm's start-pose scatter.
 scenario_overrides:
   nominal: "{}"
   servo_gains_x0.5: "{servo: {kp: [4000.0, 4000.0, 2000.0, 400.0, 400.0, 400.0], kd: [200.0, 200.0, 100.0, 8.0, 8.0, 8.0]}}"
@@ -14,3 +14,6 @@ scenario_overrides:
   smoothing_20ms: "{servo: {lookahead_time_constant_s: 0.02}}"
   smoothing_150ms: "{servo: {lookahead_time_constant_s: 0.15}}"
   sensor_noise_x2: "{ft_sensor: {force_noise_std_N: 0.1, torque_noise_std_Nm: 0.002}}"
+  # A homing move does not return a real arm exactly: each trial starts N(0, 1e-4 rad) per joint
+  # off the start pose (a UR5's repeatability), seeded.
+  start_pose_scatter_1e-4: "{start_pose_scatter_rad: 0.0001}"
