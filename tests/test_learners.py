@@ -769,3 +769,19 @@ def test_sg_ilc_stays_within_its_first_trial_on_hard_robots(robot):
         for signal, values in result.rmse.items():
             assert max(values) <= 1.05 * values[0], (name, signal, values)
         assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0], name
+
+
+def test_a_prior_gain_gives_way_only_to_a_design_predicted_clearly_better():
+    """On the station with 20 ms of command smoothing (a servo faster than the prior's range)
+    the knob's first trial identifies a servo whose margin-safe design is a softer loop that
+    the model predicts within a few per cent of the prior's gain: the prior's gain is kept
+    (and confirmed by a repeat), not replaced by a loop that tracks 3x worse."""
+    from station.experiment import resolve_scenario, run_job, station_job
+
+    scenario, source = resolve_scenario(
+        "twist_gear_knob", "{servo: {lookahead_time_constant_s: 0.02}}"
+    )
+    result = run_job(station_job(scenario, source, "sg_ilc_prior", 3))
+    for signal, values in result.rmse.items():
+        assert max(values[:2]) <= 1.05 * values[0], (signal, values)
+    assert any("kept the running gain" in event for event in result.learner["events"])

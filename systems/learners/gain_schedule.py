@@ -34,7 +34,9 @@ from systems.learners.tracking_design import tracking_gains, tracking_margin
 if TYPE_CHECKING:
     from systems.learners.safe_gain_ilc import SgIlcMemory
 
-#: The predicted improvement over the running schedule for which the tracking design is run.
+#: The predicted improvement over the running schedule for which a new design is run (the
+#: tracking design; a design that would replace a prior's running gain): a near tie in the
+#: model's prediction is no evidence for a trial.
 TRACKING_GAIN = 0.05
 
 
@@ -115,15 +117,16 @@ def running_gain_is_no_worse(
     running_k: float,
     running_b: float,
 ) -> bool:
-    """Whether the schedule that ran is stable under the identified servo and is predicted, by
-    re-simulating the trial under that servo, to cost no more than a new schedule's
-    `parameters` (lifted_model.predicted_cost), which must not leave the positions the trials
-    and the reference have visited (lifted_model.known_range), where that prediction cannot be
-    trusted. The schedule that ran has shown on the robot that its loop holds, so the model is
-    only asked to agree (no margin: a model that puts a gain that ran well near its ceiling is
-    the pessimistic one), and one that calls it unstable is contradicted by the trial: the
-    running gain is kept. A new design, not yet run, keeps its margin for every servo the
-    trials allow."""
+    """Whether the schedule that ran is stable under the identified servo and is not predicted,
+    by re-simulating the trial under that servo, to cost TRACKING_GAIN more than a new
+    schedule's `parameters` (lifted_model.predicted_cost), which must not leave the positions
+    the trials and the reference have visited (lifted_model.known_range), where that prediction
+    cannot be trusted. The schedule that ran has shown on the robot that its loop holds, so the
+    model is only asked to agree (no margin: a model that puts a gain that ran well near its
+    ceiling is the pessimistic one), and one that calls it unstable is contradicted by the
+    trial: the running gain is kept. A new design, not yet run, keeps its margin for every servo
+    the trials allow, and must be predicted clearly better: a near tie is the model's error, and
+    a softer loop it prefers by a hair can track several times worse."""
     if not spectral_radius(running_k, running_b, memory.servo) < 1.0:
         # The model calls unstable a loop that ran, and ran well: the trials have not pinned the
         # servo down, and nothing designed from it is run.
@@ -132,7 +135,7 @@ def running_gain_is_no_worse(
     ran = predicted_cost(episode, episode.parameters, memory.servo, k_env, memory.scales)
     new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
                          known_range(trials))  # fmt: skip
-    return ran <= new
+    return (1.0 - TRACKING_GAIN) * ran <= new
 
 
 def tracking_schedule(
