@@ -8,7 +8,8 @@
 
 Without `--scenario` the arm is the kinematic one (emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
-MultibodyPlant with the switch box, starting at the task's start pose), and the emulated F/T
+MultibodyPlant with the switch box, starting at the task's start pose; in real time it steps in
+a process of its own on a fixed 2 ms grid, emulator/physics_process.py), and the emulated F/T
 sensor reports the station's `ft.wrench`; the switch activations are logged at exit. The
 scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 Hz: 5.11) unless
 --controller-version is given, and its `ft_source` the F/T sensor served: an OptoForce Ethernet
@@ -71,6 +72,7 @@ from emulator.servers import FAULT_CLOCKS, send_reset_switches
 from station.tasks import task_names
 
 if TYPE_CHECKING:
+    from emulator.physics_process import ProcessArm
     from emulator.plant_arm import PlantArm
     from station.hardware.config import HardwareConfig
     from station.hardware.ft_drivers import AtiNetFtConfig, OptoForceEthernetConfig
@@ -258,10 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         try:
             scenario = _load(args.scenario, args.override)
             scenario_version, sensor = _what_to_serve(scenario.hardware_interface)
-            plant_arm = _plant_arm(scenario)
         except (OSError, ValueError) as err:
             print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
             return 2
+        try:
+            plant_arm = _plant_arm(scenario, args.lock_step)
+        except RuntimeError as err:
+            print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
+            return 1
         version = args.controller_version or scenario_version
         serve_ft = serve_ft and sensor is not None
     config = EmulatorConfig(
@@ -299,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         if plant_arm is not None:
+            if not args.lock_step:
+                plant_arm.close()
             with emulator.core.lock:
                 emulator.log(plant_arm.switch_summary())
     return 0
@@ -346,10 +354,16 @@ def _what_to_serve(
     return version, source
 
 
-def _plant_arm(scenario: Scenario) -> PlantArm:
-    from emulator.plant_arm import PlantArm
+def _plant_arm(scenario: Scenario, lock_step: bool) -> PlantArm | ProcessArm:
+    """In lock step the station in this process (every package waits for its physics); in
+    real time in a process of its own, on a fixed real-time grid (emulator/physics_process.py)."""
+    if lock_step:
+        from emulator.plant_arm import PlantArm
 
-    return PlantArm(scenario)
+        return PlantArm(scenario)
+    from emulator.physics_process import ProcessArm
+
+    return ProcessArm(scenario)
 
 
 if __name__ == "__main__":

@@ -316,7 +316,12 @@ class UrEmulator:
                 and self.core.hold_for_servoj(answered_before, LOCK_STEP_HOLD_S)
             ):
                 held_at = now
-            self.core.tick(dt)
+            try:
+                self.core.tick(dt)
+            except Exception as err:  # the arm's model failed: no data from here on
+                self.log(f"the arm's physics failed ({err}): the emulator stops")
+                self._stop.set()
+                break
             lock_stepped = now - held_at < cycle - 1e-9
             if lock_step and self.config.verbose and lock_stepped != was_lock_stepped:
                 what = "lock-stepped with a streaming client" if lock_stepped else "free-running"

@@ -1,0 +1,243 @@
+"""The emulated arm's physics in a process of its own, on a fixed real-time grid.
+
+In one process the station's physics and the emulator's servers share the GIL: while a server
+thread decodes a package or the F/T thread sends a sample, the physics tick waits, and the arm's
+motion between two RTDE packages varies with what the servers did. `ProcessArm` is an
+`EmulatedArm` (emulator/arm.py) whose model, the `PlantArm` of a scenario, runs in a child
+process that steps it every `tick_s` of the host's monotonic clock, whatever the servers do:
+
+- the servers' side reads the arm's latest state (q, qd, TCP pose and force, the sensor's
+  wrench, the simulated time) from a block of shared memory, and writes the latest command
+  (a servoJ target, or a stop) into it; one lock guards the block, held only to copy it;
+- the child applies a new command at its next tick (servoJ holds the target until the next,
+  as `PlantArm.command_servoj` does; a stop holds the measured position), advances the plant by
+  one tick, publishes the state, and sleeps to the next grid point; fallen more than
+  CATCH_UP_LIMIT_S behind, it restarts the grid instead of racing to catch up;
+- `step(dt)` of the servers' physics thread advances nothing (the child keeps its own time):
+  it only checks that the child is alive, and raises PhysicsProcessError once it is not, so
+  the emulator stops publishing and its client's staleness checks stop the arm;
+- what is no command (putting the switch box back, the switch summary at exit) is a request
+  over a pipe, answered within REQUEST_TIMEOUT_S.
+
+Lock step keeps the in-process `PlantArm`: there every package waits for the physics anyway, and
+one process is deterministic. The child inherits the parent's scheduling (an `--rt-priority`
+emulator's physics runs at the same SCHED_FIFO priority) and CPU affinity.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections.abc import Sequence
+from multiprocessing.connection import Connection
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from emulator.plant_arm import PlantArm
+    from station.scenario import Scenario
+
+#: Seconds behind its grid after which the child restarts the grid rather than catch up.
+CATCH_UP_LIMIT_S = 0.1
+#: A tick that starts this late (s) counts as late in the child's summary.
+LATE_TICK_S = 0.001
+#: How long a request (and the child's start, building the station) may take (s).
+REQUEST_TIMEOUT_S = 5.0
+START_TIMEOUT_S = 120.0
+#: How long `close` waits for the child to end before it is terminated (s).
+STOP_TIMEOUT_S = 2.0
+
+# The shared block's layout (float64): the command, then the state.
+_SEQ, _KIND = 0, 1
+_TARGET = slice(2, 8)
+_Q, _QD, _POSE, _FORCE, _WRENCH = (slice(8 + 6 * i, 14 + 6 * i) for i in range(5))
+_TIME = 38
+_SIZE = 39
+_SERVOJ, _STOP = 1.0, 2.0
+
+
+class PhysicsProcessError(RuntimeError):
+    """The physics process ended, or did not answer."""
+
+
+class ProcessArm:
+    """An `EmulatedArm` whose `PlantArm(scenario)` steps in a child process every `tick_s` of
+    real time (module docstring). `close()` ends the child; the arm is unusable after it."""
+
+    def __init__(self, scenario: Scenario, tick_s: float = 0.002) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._lock = context.Lock()
+        self._raw = context.RawArray("d", _SIZE)
+        self._block = np.frombuffer(self._raw, dtype=float)
+        self._conn, child_conn = context.Pipe()
+        self._process = context.Process(
+            target=_run_physics,
+            args=(scenario, tick_s, self._raw, self._lock, child_conn),
+            name="emu-physics",
+            daemon=True,
+        )
+        self._process.start()
+        child_conn.close()
+        self._seq = 0
+        self._closed_summary: str | None = None
+        self._request("ready", timeout_s=START_TIMEOUT_S)
+
+    # ---------------------------------------------------------------- EmulatedArm
+
+    def step(self, dt: float) -> None:
+        if not self._process.is_alive():
+            raise PhysicsProcessError(
+                f"the physics process ended (exit code {self._process.exitcode})"
+            )
+
+    def command_servoj(
+        self, q: Sequence[float], time: float, lookahead: float, gain: float
+    ) -> None:
+        target = np.asarray(q, dtype=float)
+        if target.shape != (6,) or not np.all(np.isfinite(target)):
+            return  # as PlantArm: the UR script would raise, the model ignores it
+        self._command(_SERVOJ, target)
+
+    def servo_stop(self, decel: float) -> None:
+        self._command(_STOP, np.zeros(6))
+
+    def q(self) -> np.ndarray:
+        return self._read(_Q)
+
+    def qd(self) -> np.ndarray:
+        return self._read(_QD)
+
+    def tcp_pose(self) -> np.ndarray:
+        return self._read(_POSE)
+
+    def tcp_force(self) -> np.ndarray:
+        return self._read(_FORCE)
+
+    # ---------------------------------------------------------------- PlantArm's extras
+
+    def sensor_wrench(self) -> np.ndarray:
+        return self._read(_WRENCH)
+
+    @property
+    def time_s(self) -> float:
+        with self._lock:
+            return float(self._block[_TIME])
+
+    def reset_switches(self, task: str = "") -> None:
+        self._request("reset_switches", task)
+
+    def switch_summary(self) -> str:
+        if self._closed_summary is not None:
+            return self._closed_summary
+        return self._request("summary")
+
+    def close(self) -> None:
+        """End the child (its last summary is kept for `switch_summary`); bounded by
+        STOP_TIMEOUT_S, after which it is terminated."""
+        if self._closed_summary is not None:
+            return
+        try:
+            self._closed_summary = self._request("stop", timeout_s=STOP_TIMEOUT_S)
+        except PhysicsProcessError as err:
+            self._closed_summary = f"plant arm: {err}"
+        self._process.join(STOP_TIMEOUT_S)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(STOP_TIMEOUT_S)
+        self._conn.close()
+
+    # ---------------------------------------------------------------- plumbing
+
+    def _read(self, part: slice) -> np.ndarray:
+        with self._lock:
+            return self._block[part].copy()
+
+    def _command(self, kind: float, target: np.ndarray) -> None:
+        self._seq += 1
+        with self._lock:
+            self._block[_TARGET] = target
+            self._block[_KIND] = kind
+            self._block[_SEQ] = self._seq
+
+    def _request(self, name: str, argument: str = "", timeout_s: float = REQUEST_TIMEOUT_S) -> str:
+        try:
+            if name != "ready":
+                self._conn.send((name, argument))
+            if not self._conn.poll(timeout_s):
+                raise PhysicsProcessError(f"the physics process did not answer {name!r} in "
+                                          f"{timeout_s:g} s")  # fmt: skip
+            ok, answer = self._conn.recv()
+        except (EOFError, OSError) as err:
+            raise PhysicsProcessError(
+                f"the physics process ended (exit code {self._process.exitcode}): {err}"
+            ) from None
+        if not ok:
+            raise PhysicsProcessError(f"the physics process failed: {answer}")
+        return answer
+
+
+def _publish(arm: PlantArm, block: np.ndarray, lock) -> None:
+    state = (arm.q(), arm.qd(), arm.tcp_pose(), arm.tcp_force(), arm.sensor_wrench())
+    with lock:
+        for part, value in zip((_Q, _QD, _POSE, _FORCE, _WRENCH), state, strict=True):
+            block[part] = value
+        block[_TIME] = arm.time_s
+
+
+def _run_physics(scenario: Scenario, tick_s: float, raw, lock, conn: Connection) -> None:
+    """The child: build the arm, then tick it on the grid and answer requests until "stop"."""
+    try:
+        from emulator.plant_arm import PlantArm
+
+        arm = PlantArm(scenario)
+    except Exception as err:  # the parent reports it in one line and exits
+        conn.send((False, f"{type(err).__name__}: {err}"))
+        return
+    block = np.frombuffer(raw, dtype=float)
+    _publish(arm, block, lock)
+    conn.send((True, ""))
+    seen, ticks, late, worst = 0.0, 0, 0, 0.0
+    next_tick = time.monotonic()
+    while True:
+        while conn.poll():
+            try:
+                name, argument = conn.recv()
+            except EOFError:  # the emulator is gone
+                return
+            if name == "reset_switches":
+                arm.reset_switches(argument)
+                _publish(arm, block, lock)
+                conn.send((True, ""))
+            elif name == "summary":
+                conn.send((True, arm.switch_summary()))
+            else:  # "stop"
+                conn.send((True, arm.switch_summary() + _grid_summary(ticks, late, worst, tick_s)))
+                return
+        with lock:
+            seq, kind, target = block[_SEQ], block[_KIND], block[_TARGET].copy()
+        if seq != seen:
+            seen = seq
+            if kind == _SERVOJ:
+                arm.command_servoj(target, 0.0, 0.0, 0.0)
+            else:
+                arm.servo_stop(0.0)
+        arm.step(tick_s)
+        _publish(arm, block, lock)
+        ticks += 1
+        next_tick += tick_s
+        delay = next_tick - time.monotonic()
+        if delay > 0.0:
+            time.sleep(delay)
+        elif -delay > CATCH_UP_LIMIT_S:
+            next_tick = time.monotonic()
+        if -delay > LATE_TICK_S:
+            late += 1
+            worst = max(worst, -delay)
+
+
+def _grid_summary(ticks: int, late: int, worst: float, tick_s: float) -> str:
+    return (
+        f"; physics process: {ticks} ticks of {1e3 * tick_s:g} ms, {late} ended over"
+        f" {1e3 * LATE_TICK_S:g} ms behind the grid (worst {1e3 * worst:.2f} ms)"
+    )
