@@ -32,7 +32,7 @@ def emulator_host() -> str:
 
 
 #: Staleness limits for the emulator tests whose subject is not staleness. The emulator is not
-#: real time (physics and servers in one Python process): on a loaded machine (CI, other
+#: real time (Python servers, and its physics a Python process): on a loaded machine (CI, other
 #: simulations) its F/T packets are sometimes 20 ms late (the default limit) and its RTDE data
 #: 50 ms behind (seen in CI runs), and at 500 Hz its RTDE clock once stood still for 4 periods
 #: (8 ms; a CI run, servoJ gap 11.5 ms). With these a dropout is still caught at 50 ms, frozen
