@@ -1,7 +1,7 @@
 """Learning over ur_rtde, every task, beside the simulated station: in lock step or in real time.
 
     python -m benchmarks.lock_step_tasks [--tasks ...] [--iterations 10] [--method sg_ilc_prior]
-        [--real-time]
+        [--real-time] [--override YAML]
 
 For each task: the emulator (`apps.emulate_ur --scenario station/scenarios/<task>.yaml
 --lock-step`, or in real time with the widened staleness limits of a dry run on a shared
@@ -9,6 +9,9 @@ machine; the emulated operator putting a stay-put switch back before every trial
 `--iterations` trials of the method over ur_rtde through the hardware rig, then the same run on
 the simulated station (same scenario, same seeds). Prints per task the position and force RMSE
 of every trial over the first, for both, and the hardware path's RMSE over the station's.
+--override applies a scenario override to both (and to the emulator's station), e.g.
+"{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}": the emulator draws its sensor
+noise once, the station per trial, so only without noise are their trials alike throughout.
 """
 
 from __future__ import annotations
@@ -31,8 +34,10 @@ from station.iteration_runner import IterationRunner  # noqa: E402
 from station.tasks import task_names  # noqa: E402
 
 
-def hardware_run(task: str, method: str, iterations: int, real_time: bool) -> dict[str, np.ndarray]:
-    scenario, source = resolve_scenario(task)
+def hardware_run(
+    task: str, method: str, iterations: int, real_time: bool, override: str = ""
+) -> dict[str, np.ndarray]:
+    scenario, source = resolve_scenario(task, override)
     # A client at real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
     config = dataclasses.replace(scenario.hardware_interface, rt_priority=0)
     if real_time:
@@ -48,8 +53,9 @@ def hardware_run(task: str, method: str, iterations: int, real_time: bool) -> di
     def operator(_instruction: str) -> None:
         send_reset_switches(task, host=harness.emulator_host())
 
+    emulated = ["--override", override] if override else []
     with harness.emulator_process(
-        "--scenario", f"station/scenarios/{task}.yaml", duration_s=1200.0,
+        "--scenario", f"station/scenarios/{task}.yaml", *emulated, duration_s=1200.0,
         start_timeout_s=30.0, stop_timeout_s=5.0, lock_step=not real_time,
     ):  # fmt: skip
         robot = dataclasses.replace(scenario, hardware=True, hardware_interface=config)
@@ -71,12 +77,13 @@ def main() -> int:
     parser.add_argument("--iterations", type=int, default=10)
     parser.add_argument("--method", default="sg_ilc_prior")
     parser.add_argument("--real-time", action="store_true", help="the emulator in real time")
+    parser.add_argument("--override", default="", help="a scenario override for both (YAML)")
     args = parser.parse_args()
     mode = "real time" if args.real_time else "lock step"
     for task in args.tasks:
-        hw = hardware_run(task, args.method, args.iterations, args.real_time)
+        hw = hardware_run(task, args.method, args.iterations, args.real_time, args.override)
         ran = len(hw["position"])
-        station = run_job(station_job(*resolve_scenario(task), args.method, ran))
+        station = run_job(station_job(*resolve_scenario(task, args.override), args.method, ran))
         st = {k: np.array(v) for k, v in station.rmse.items()}
         print(f"{task} ({args.method}, {ran} trials)")
         for name, run in ((f"ur_rtde, {mode}", hw), ("station", st)):

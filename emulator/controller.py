@@ -7,6 +7,7 @@ command id with arguments in the int/double input registers; the reply goes to
 command). No URScript is interpreted.
 """
 
+import math
 import random
 import re
 import threading
@@ -64,6 +65,21 @@ REALTIME_COMMANDS = frozenset({24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68,
 REPLY_READY = 1
 REPLY_DONE = 2
 REPLY_BUSY = 0
+
+#: How far a package's timestamp, as a client echoes it, may be from the emulator's time of
+#: its cycle (s): far less than a cycle, more than the clocks' rounding; and the modulus the
+#: client echoes it in (station/hardware/pacing.py, LOCK_STEP_TAG_MODULUS_S: servoJ's speed
+#: argument, where it goes, is limited to [0, 3.14] by ur_rtde).
+STAMP_TOLERANCE_S = 1e-4
+STAMP_MODULUS_S = 3.0
+
+
+def answers(echoed: float, stamp: float) -> bool:
+    """Whether a servoJ that echoes `echoed` answers the package stamped `stamp`, or a later
+    one (by less than half the modulus)."""
+    ahead = (echoed - stamp + STAMP_TOLERANCE_S) % STAMP_MODULUS_S
+    return ahead < 0.5 * STAMP_MODULUS_S
+
 
 SPIKE_WRENCH = np.array([0.0, 0.0, 400.0, 0.0, 0.0, 0.0])
 JITTER_MAX_S = 0.020
@@ -156,10 +172,14 @@ class ControllerCore:
         self.arm = arm
         self.faults = list(faults)
         self.lock = threading.RLock()
-        # Notified on every servoJ: what a lock-stepped physics loop waits on (hold_for_servoj).
+        # Notified on every servoJ: what a lock-stepped physics loop waits on (hold_for_answer).
         self._servoj_arrived = threading.Condition(self.lock)
         self.servoj_count = 0
         self._servoj_count_at_stream_end = 0
+        # The last servoJ received and not yet executed (start_cycle executes it), and the
+        # timestamp of the state package the last one answered (lock step: hold_for_answer).
+        self._servoj_pending: tuple[list[float], float, float, float] | None = None
+        self._answered_stamp = math.nan
         self._clock = clock
         self._fault_clock = fault_clock or clock
         self._log = log
@@ -299,7 +319,12 @@ class ControllerCore:
     def _realtime(self, command: int) -> None:
         if command == CMD_SERVOJ:
             q = [self._in_double(i) for i in range(6)]
-            self.arm.command_servoj(q, self._in_double(8), self._in_double(9), self._in_double(10))
+            # A UR's controller reads its registers at the start of each cycle: a servoJ is
+            # executed from the next cycle on (start_cycle), not the instant it arrives.
+            self._servoj_pending = (q, self._in_double(8), self._in_double(9), self._in_double(10))
+            # servoJ's speed, which a UR does not use: a lock-stepped client writes there the
+            # timestamp of the package it answers (station/hardware/pacing.py, servoj_speed).
+            self._answered_stamp = self._in_double(6)
             self._servoj_times.append(self._clock())
             if len(self._servoj_times) > 20000:
                 del self._servoj_times[:10000]
@@ -312,6 +337,7 @@ class ControllerCore:
     def _other(self, command: int) -> bool:
         """Execute a non-realtime command; True if done at once (else done when it finishes)."""
         if command in (CMD_SERVO_STOP, CMD_SPEED_STOP):
+            self._servoj_pending = None
             decel = self._in_double(0)
             self.arm.servo_stop(decel if decel > 0 else 10.0)
         elif command == CMD_SET_WATCHDOG:
@@ -321,6 +347,7 @@ class ControllerCore:
         elif command == CMD_ZERO_FT_SENSOR:
             self._ft_offset = np.asarray(self.arm.tcp_force(), dtype=float).copy()
         elif command == CMD_STOP_SCRIPT:
+            self._servoj_pending = None
             self.runtime_state = RUNTIME_STOPPED
             self.arm.servo_stop(10.0)
             self._log("stopScript: runtime_state STOPPED")
@@ -337,26 +364,26 @@ class ControllerCore:
 
     # ---------------------------------------------------------------- lock step
 
-    def hold_for_servoj(self, count_before_package: int, timeout_s: float) -> bool:
-        """After a state package went out: wait (at most `timeout_s` of the host's time) for the
-        servoJ that answers it, while the client streams (from its first servoJ until a wait
-        times out or another command comes: its stream ended, or it was stopped). True if one
+    def hold_for_answer(self, stamp: float, timeout_s: float) -> bool:
+        """Before a cycle's state package goes out (lock step): wait (at most `timeout_s` of
+        the host's time) for the servoJ answering the package stamped `stamp`, the previous
+        cycle's, which this cycle executes (`start_cycle`), while the client streams (from its
+        first servoJ until a wait times out or another command comes: its stream ended, or it
+        was stopped). The client names the package it answers (`_answered_stamp`), so no answer
+        is taken for another package's, however the two processes' timing falls. True if it
         came; False if none was waited for or the wait ended without it, and the physics then
-        runs on without the client.
-
-        `count_before_package` is `servoj_count` read before the package was sent, so that an
-        answer arriving before this call is not mistaken for an earlier one."""
+        runs on without the client."""
         with self._servoj_arrived:
-            if count_before_package <= self._servoj_count_at_stream_end:
+            if self.servoj_count <= self._servoj_count_at_stream_end:
                 return False
             self._servoj_arrived.wait_for(
                 lambda: (
-                    self.servoj_count > count_before_package
-                    or self._servoj_count_at_stream_end >= count_before_package
+                    answers(self._answered_stamp, stamp)
+                    or self.servoj_count <= self._servoj_count_at_stream_end
                 ),
                 timeout_s,
             )
-            answered = self.servoj_count > count_before_package
+            answered = answers(self._answered_stamp, stamp)
             if not answered:
                 self._servoj_count_at_stream_end = self.servoj_count
             return answered
@@ -367,6 +394,15 @@ class ControllerCore:
         self._servoj_arrived.notify_all()
 
     # ---------------------------------------------------------------- physics tick
+
+    def start_cycle(self) -> None:
+        """A controller cycle begins (its state package has gone out): the servoJ received
+        since the last cycle, if any, is executed from now on, so a command computed from
+        package k moves the arm from package k + 1's cycle, as on a UR."""
+        with self.lock:
+            pending, self._servoj_pending = self._servoj_pending, None
+            if pending is not None and self.running():
+                self.arm.command_servoj(*pending)
 
     def tick(self, dt: float) -> None:
         """Advance the arm and the faults by one emulator tick."""

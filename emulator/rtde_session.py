@@ -138,22 +138,17 @@ class RtdeSession:
         as a controller publishes its state at the start of a cycle: the packages go out on the
         physics loop's own grid (a thread of their own waited for the controller's lock, which
         the physics step holds, a millisecond or more in contact), on a cycle grid anchored at
-        a physics tick, and stamped on that grid. In lock step the grid is anchored at a
-        multiple of the period, so that every session's packages go out on the same ticks (one
-        hold per cycle). A package delayed by the latency_jitter fault, and every package
-        after it (in order), goes through the session's sender thread instead.
+        a multiple of the period, and stamped on that grid, so that every session's packages go
+        out on the same ticks, the cycles' starts (one hold per cycle in lock step). A package
+        delayed by the latency_jitter fault, and every package after it (in order), goes
+        through the session's sender thread instead.
         """
         if not self._streaming.is_set() or self._closed.is_set():
             return False
         sent = False
         with self._grid_lock:
             if not self._next_due:
-                # The cycle grid starts at this physics tick, so that every package falls on a
-                # tick (at 125 Hz every 4th) and a tick's jitter cannot move it to the next one.
-                start = now
-                rates = [rate for _names, _types, rate in self.outputs.values() if rate > 0]
-                if self.emu.lock_step and rates:
-                    start = math.ceil(now * max(rates) - 1e-6) / max(rates)
+                start = self._grid_anchor(now)
                 self._grid_start, self._controller_start = start, self.core.now() + start - now
                 self._next_due = {rid: start for rid in self.outputs}
             for rid, (names, types, rate) in self.outputs.items():
@@ -181,6 +176,27 @@ class RtdeSession:
                     self._closed.set()
                     return False
         return sent
+
+    def due(self, now: float) -> bool:
+        """Whether `publish(now)` would send a package (one of the recipes' cycles has come)."""
+        if not self._streaming.is_set() or self._closed.is_set():
+            return False
+        with self._grid_lock:
+            if not self._next_due:
+                rates = any(rate > 0 for _names, _types, rate in self.outputs.values())
+                return rates and self._grid_anchor(now) <= now + PUBLISH_SLACK_S
+            return any(
+                rate > 0 and self._next_due.get(rid, math.inf) <= now + PUBLISH_SLACK_S
+                for rid, (_names, _types, rate) in self.outputs.items()
+            )
+
+    def _grid_anchor(self, now: float) -> float:
+        """Where the cycle grid starts: the first multiple of the period from `now` on the
+        emulator's clock, where the controller's cycles start (ControllerCore.start_cycle), so
+        that every package falls on a tick (at 125 Hz every 4th), every session's on the same
+        ones, and a tick's jitter cannot move it to the next one."""
+        rates = [rate for _names, _types, rate in self.outputs.values() if rate > 0]
+        return math.ceil(now * max(rates) - 1e-6) / max(rates) if rates else now
 
     def _stalls(self, names: list[str]) -> bool:
         """Whether stale data stops this recipe: every one in real time; in lock step only the

@@ -6,16 +6,23 @@ F/T sensor on UDP 49152 (an OptoForce Ethernet DAQ or an ATI Net F/T's RDT), plu
 thread that steps the arm. Each server is a plain thread around blocking sockets with short
 timeouts, so `stop()` is prompt.
 
+A servoJ is executed from the start of the controller's next cycle, as on a UR (its controller
+reads the registers once per cycle): the command computed from package k moves the arm from
+package k + 1 on, one control period of dead time, which the simulated station's rig models the
+same way (station/station_rig.py, `next_cycle`).
+
 In lock step (`EmulatorConfig.lock_step`) the controller's clock is the physics' own (ticks
-times the tick), every state package is held until the servoJ answering the one before it has
-arrived (the client's ticks are the controller's cycles, however slow either process runs), and
-the F/T samples go out from the physics loop just before the package of their time. A client
-that stops streaming, or is stopped, is waited for at most LOCK_STEP_HOLD_S, after which the
-physics runs on at real time. Fault times then count only the lock-stepped time (the client's
-ticks), so that a fault lands in the same tick of the same trial whatever the host took for the
-pauses between them; once on, a fault runs its duration on the controller's clock. Dry runs and
-tests on a loaded machine use it; its clock is not the host's, so a client must not judge the
-data's lateness by the host clock (`hardware_interface.emulator_lock_step`).
+times the tick), no state package goes out before the servoJ answering the one before it has
+arrived (the client names the package it answers in servoJ's unused speed argument), so the
+client's ticks are the controller's cycles, each reading the next package and answering it,
+however slow either process runs; the F/T sensor's sample goes out from the physics loop just
+before the package of its cycle, one per cycle. A client that stops streaming, or is stopped,
+is waited for at most LOCK_STEP_HOLD_S, after which the physics runs on at real time. Fault
+times then count only the lock-stepped time (the client's ticks), so that a fault lands in the
+same tick of the same trial whatever the host took for the pauses between them; once on, a fault
+runs its duration on the controller's clock. Dry runs and tests on a loaded machine use it; its
+clock is not the host's, so a client must not judge the data's lateness by the host clock
+(`hardware_interface.emulator_lock_step`).
 """
 
 from __future__ import annotations
@@ -58,7 +65,7 @@ LOOPBACK = "127.0.0.1"
 RESET_SWITCHES_COMMAND = "emulator reset switch box"
 #: The clocks the fault times may count (EmulatorConfig.fault_clock).
 FAULT_CLOCKS = ("script", "stream")
-#: Lock step: the longest a state package waits for the servoJ that answers it (host seconds):
+#: Lock step: the longest a state package waits for the servoJ answering the one before it (s):
 #: longer than a loaded machine stalls a client, short enough that the end of a client's stream
 #: costs little.
 LOCK_STEP_HOLD_S = 0.25
@@ -299,23 +306,31 @@ class UrEmulator:
         held_at = -math.inf  # the emulator's time of the last package a servoJ answered
         servoj_seen, servoj_at = self.core.servoj_count, -math.inf  # real time: the last servoJ
         was_lock_stepped = False
+        # The cycle (counted in cycle periods on the emulator's clock, the packages' grid) the
+        # last tick was in, and the emulator's time of the last package that went out.
+        last_cycle, last_package_at = -1, -math.inf
         next_tick = time.perf_counter()
         while not self._stop.is_set():
             with self._sessions_lock:
                 sessions = list(self._sessions)
             now = self.now()
-            if lock_step:
+            if lock_step and any(session.due(now) for session in sessions):
+                # Nothing of this cycle goes out before the client has answered the last one.
+                if math.isfinite(last_package_at) and self.core.hold_for_answer(
+                    last_package_at, LOCK_STEP_HOLD_S
+                ):
+                    held_at = now
                 self._send_ft(now)
-            answered_before = self.core.servoj_count
             published = False
             for session in sessions:
                 published = session.publish(now) or published
-            if (
-                lock_step
-                and published
-                and self.core.hold_for_servoj(answered_before, LOCK_STEP_HOLD_S)
-            ):
-                held_at = now
+            if published:
+                last_package_at = now
+            # A cycle starts: the servoJ answering the last one's package is executed.
+            cycle_index = math.floor(now / cycle + 1e-6)
+            if cycle_index != last_cycle:
+                last_cycle = cycle_index
+                self.core.start_cycle()
             try:
                 self.core.tick(dt)
             except Exception as err:  # the arm's model failed: no data from here on

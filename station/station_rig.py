@@ -28,8 +28,15 @@ from pydrake.geometry import Meshcat
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+)
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from station.episode_recording import switch_events
 from station.geometry import TaskFrames, make_controller_plant, start_positions
@@ -383,10 +390,61 @@ def task_axis_path(
 
 
 def connect_adapter(builder: DiagramBuilder, station: Diagram, adapter: TaskAxisAdapter) -> None:
-    """Wire the adapter to the port contract (the sim station and the hardware interface)."""
+    """Wire the adapter to the port contract (the hardware interface; the simulated station
+    through `connect_sim_adapter`)."""
     for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
         builder.Connect(station.GetOutputPort(name), adapter.GetInputPort(name))
     builder.Connect(adapter.GetOutputPort("ur5.position"), station.GetInputPort("ur5.position"))
+
+
+def connect_sim_adapter(
+    builder: DiagramBuilder, station: Diagram, adapter: TaskAxisAdapter, control_period_s: float
+) -> CommandCycle:
+    """Wire the adapter to the simulated station as the robot's controller has it: the joint
+    command executed from the next cycle (`next_cycle`, returned)."""
+    for name in ("ur5.position_measured", "ur5.velocity_estimated", "ft.wrench"):
+        builder.Connect(station.GetOutputPort(name), adapter.GetInputPort(name))
+    command = next_cycle(builder, adapter.GetOutputPort("ur5.position"), control_period_s)
+    builder.Connect(command.output, station.GetInputPort("ur5.position"))
+    return command
+
+
+#: How long before the next control tick the station's rig hands the tick's joint command to the
+#: arm (`next_cycle`): after every update of this tick, before the plant's step at the next.
+CYCLE_HANDOVER_S = 1e-6
+
+
+@dataclass(frozen=True)
+class CommandCycle:
+    """The joint command as a UR's controller executes it: from its next cycle on (it reads the
+    registers once per cycle), one control period after the tick that computed it, as the
+    emulated controller does (emulator/controller.py, `start_cycle`).
+
+    A ZeroOrderHold sampling the adapter's command just before each tick: Drake's discrete
+    plant, stepping at the tick, then moves the arm under the previous tick's command for the
+    whole control period. Its first sample comes a period into the episode, so `reset` sets it
+    at each episode's start.
+    """
+
+    hold: ZeroOrderHold
+    source: OutputPort
+
+    @property
+    def output(self) -> OutputPort:
+        return self.hold.get_output_port()
+
+    def reset(self, root: Context) -> None:
+        """Hold the source's command now (call after the adapter's reset)."""
+        value = self.source.Eval(self.source.get_system().GetMyContextFromRoot(root))
+        self.hold.SetVectorState(self.hold.GetMyContextFromRoot(root), value)
+
+
+def next_cycle(builder: DiagramBuilder, port: OutputPort, control_period_s: float) -> CommandCycle:
+    """`port`'s joint command executed from the next control cycle (`CommandCycle`)."""
+    offset = control_period_s - CYCLE_HANDOVER_S
+    hold = builder.AddSystem(ZeroOrderHold(control_period_s, port.size(), offset))
+    builder.Connect(port, hold.get_input_port())
+    return CommandCycle(hold, port)
 
 
 def _status_fault(station: SimStation, root: Context) -> str:
@@ -408,6 +466,7 @@ class StationRig(SimulatedRig):
     reference: np.ndarray
     duration_s: float
     control_period_s: float
+    command_cycle: CommandCycle
     has_switch_state: ClassVar[bool] = True
 
     def start_episode(self, root: Context, iteration: int) -> None:
@@ -417,6 +476,7 @@ class StationRig(SimulatedRig):
         servo and IK state, admittance state, and this iteration's sensor noise."""
         self.station.reset(root, iteration)
         self.adapter.reset(root, self.station.q_start)
+        self.command_cycle.reset(root)
         self.admittance.GetMyMutableContextFromRoot(root).SetDiscreteState(np.zeros(2))
 
     def status_fault(self, root: Context) -> str:
@@ -446,10 +506,14 @@ def build_station_rig(
     builder = DiagramBuilder()
     builder.AddNamedSystem("station", station.diagram)
     builder.AddNamedSystem("task_axis", adapter)
-    connect_adapter(builder, station.diagram, adapter)
+    command = connect_sim_adapter(builder, station.diagram, adapter, dt)
     loop = add_learning_loop(builder, method, u0, reference, dt, adapter, tuned)
     return StationRig(
-        diagram=builder.Build(), adapter=adapter, station=station, **loop.rig_fields()
+        diagram=builder.Build(),
+        adapter=adapter,
+        station=station,
+        command_cycle=command,
+        **loop.rig_fields(),
     )
 
 
@@ -462,10 +526,12 @@ class ScriptedRig:
     station: SimStation
     loggers: dict[str, VectorLogSink]
     duration_s: float
+    command_cycle: CommandCycle
 
     def start_episode(self, root: Context, iteration: int = 0) -> None:
         self.station.reset(root, iteration)
         self.adapter.reset(root, self.station.q_start)
+        self.command_cycle.reset(root)
 
 
 def build_scripted_rig(
@@ -481,7 +547,7 @@ def build_scripted_rig(
     builder.AddNamedSystem("station", station.diagram)
     builder.AddNamedSystem("task_axis", adapter)
     stroke = builder.AddNamedSystem("stroke", StrokeSource(samples, dt))
-    connect_adapter(builder, station.diagram, adapter)
+    command = connect_sim_adapter(builder, station.diagram, adapter, dt)
     builder.Connect(stroke.get_output_port(), adapter.GetInputPort("command"))
     ports = {
         "measured": adapter.GetOutputPort("measured"),
@@ -493,7 +559,8 @@ def build_scripted_rig(
         "wrench": station.diagram.GetOutputPort("ft.wrench"),
     }
     loggers = {name: LogVectorOutput(port, builder, dt) for name, port in ports.items()}
-    return ScriptedRig(builder.Build(), adapter, station, loggers, float(samples[-1, 0]))
+    duration = float(samples[-1, 0])
+    return ScriptedRig(builder.Build(), adapter, station, loggers, duration, command)
 
 
 def run_scripted(scenario: Scenario, samples: np.ndarray) -> dict[str, np.ndarray]:

@@ -21,6 +21,16 @@ ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 
 
+def wait_for(predicate, timeout: float = 2.0, poll_s: float = 0.005) -> bool:
+    """Whether `predicate()` came true within `timeout` seconds (polled every `poll_s`)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return False
+
+
 def emulator_host() -> str:
     """The loopback address of this test process's emulator (`apps.emulate_ur --host`): each
     pytest-xdist worker has its own, so that the emulator groups (tests/conftest.py) run side by

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from emulator_harness import wait_for
 
 from station.hardware import ft_drivers as ft
 from station.hardware import wrench
@@ -262,15 +263,6 @@ class FakeRdtSensor:
         self._stop.set()
         self.thread.join(timeout=2.0)
         self.sock.close()
-
-
-def wait_for(predicate, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return False
 
 
 def test_optoforce_ethernet_udp_round_trip() -> None:

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from emulator_harness import wait_for
 
 from emulator import EmulatorConfig, UrEmulator
 from emulator.physics_process import PhysicsProcessError, ProcessArm
@@ -20,12 +21,7 @@ PATIENCE_S = 20.0
 
 
 def _wait_for(condition, patience_s: float = PATIENCE_S) -> bool:
-    deadline = time.monotonic() + patience_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
+    return wait_for(condition, patience_s, 0.02)
 
 
 @pytest.fixture(scope="module")

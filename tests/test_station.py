@@ -33,6 +33,7 @@ from station.scenario import (
 from station.sim_station import build_sim_station
 from station.station_rig import (
     StationRig,
+    build_scripted_rig,
     build_station_rig,
     reference_samples,
     run_scripted,
@@ -576,11 +577,14 @@ def test_every_episode_starts_from_the_same_state() -> None:
 def test_the_prior_start_keeps_its_gain_on_the_station_rather_than_a_worse_design(task) -> None:
     """On the station the trials leave many servos plausible (it is not a first-order lag); the
     prior's gain, which ran, is kept when the identified servo says it is not near its ceiling
-    and the design is predicted no better, so no trial is worse than the first."""
+    and the design is predicted no better, so its repeat (trial 2, before the feed-forward)
+    is no worse than the first. (The e-stop reset's feed-forward steps later move its torque
+    error by up to a quarter: docs/robustness.md.)"""
     result = run_job(station_job(*resolve_scenario(task), "sg_ilc_prior", 4))
     assert not result.diverged
     for signal, values in result.rmse.items():
-        assert max(values) <= 1.05 * values[0], (signal, values)
+        assert max(values[:2]) <= 1.05 * values[0], (signal, values)
+    assert any("kept the running gain" in event for event in result.learner["events"])
     assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]
 
 
@@ -633,3 +637,38 @@ def test_a_scenario_pickles_as_what_it_says() -> None:
     again = pickle.loads(pickle.dumps(scenario))
     assert again == scenario and again.plant_config.time_step == 0.002
     assert again.visualization.publish_period == scenario.visualization.publish_period
+
+
+def test_the_station_rig_executes_a_tick_s_command_from_the_next_tick_and_logs_what_it_read() -> (
+    None
+):
+    """The loop's timing is the robot's (emulator/controller.py): the joint command computed at
+    tick k moves the arm from tick k + 1 on (a UR executes a servoJ from its next cycle), and
+    the measurement logged at tick k is the one the controllers read at tick k (the arm before
+    the plant's step of that instant), starting with the episode's first tick."""
+    scenario = load_scenario("press_auto_reset")
+    dt = scenario.control_period_s
+    samples = stroke_samples(task_stroke(scenario), dt)
+    rig = build_scripted_rig(scenario, samples)
+    simulator = Simulator(rig.diagram)
+    root = simulator.get_mutable_context()
+    rig.start_episode(root)
+    simulator.Initialize()
+    adapter_command = rig.adapter.GetOutputPort("ur5.position")
+    measured = rig.adapter.GetOutputPort("measured")
+    seen = []
+    for k in range(1, 60):
+        simulator.AdvanceTo((k - 0.5) * dt)  # inside tick k - 1's period, its updates applied
+        executed = rig.command_cycle.output.Eval(rig.command_cycle.hold.GetMyContextFromRoot(root))
+        computed = adapter_command.Eval(rig.adapter.GetMyContextFromRoot(root))
+        seen.append((executed.copy(), computed.copy()))
+        simulator.AdvanceTo(k * dt)  # tick k's updates are pending: the arm as tick k reads it
+        if k == 30:
+            read_at_tick = measured.Eval(rig.adapter.GetMyContextFromRoot(root)).copy()
+    for (executed, _), (_, computed_before) in zip(seen[1:], seen[:-1], strict=True):
+        np.testing.assert_array_equal(executed, computed_before)  # one tick later, unchanged
+    assert any(np.any(c != seen[0][1]) for _, c in seen)  # the stroke did move the command
+    simulator.AdvanceTo(rig.duration_s)
+    log = rig.loggers["measured"].FindLog(root).data().T
+    np.testing.assert_array_equal(log[30], read_at_tick)
+    np.testing.assert_allclose(log[0, 1], -scenario.geometry.start_gap_m, atol=1e-6)

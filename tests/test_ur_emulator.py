@@ -573,40 +573,69 @@ def test_register_protocol_without_sockets() -> None:
     assert ctl.parse_register_offset(injected) == 24
 
 
-def test_lock_step_holds_each_package_for_its_servoj_from_the_first_until_the_stream_ends() -> None:
+def test_lock_step_holds_each_package_for_the_answer_to_the_last_until_the_stream_ends() -> None:
     core = ControllerCore(KinematicArm())
     core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
-    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
-    servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+
+    def servoj(stamp: float) -> dict:
+        """A lock-stepped client's servoJ answering the package stamped `stamp` (its speed
+        argument, station/hardware/pacing.py)."""
+        values = {"input_int_register_0": ctl.CMD_SERVOJ}
+        values.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+        values["input_double_register_6"] = stamp % ctl.STAMP_MODULUS_S
+        return values
+
     # No servoJ yet: nothing is waited for.
     started = time.perf_counter()
-    assert core.hold_for_servoj(core.servoj_count, timeout_s=5.0) is False
+    assert core.hold_for_answer(1.000, timeout_s=5.0) is False
     assert time.perf_counter() - started < 1.0
-    # From the first servoJ on, every package is held until its answer arrives; an answer
-    # already in before the hold counts (it came after the package went out).
-    core.on_input(servoj)
-    before = core.servoj_count
-    threading.Timer(0.05, core.on_input, (servoj,)).start()
-    assert core.hold_for_servoj(before, timeout_s=5.0) is True
-    assert core.servoj_count == before + 1
-    before = core.servoj_count
-    core.on_input(servoj)
-    assert core.hold_for_servoj(before, timeout_s=5.0) is True
-    # The stream ends: one hold times out, and after it no package is held until a servoJ.
-    assert core.hold_for_servoj(core.servoj_count, timeout_s=0.05) is False
+    # From the first servoJ on, each package waits for the answer to the one before it,
+    # named by its stamp: an answer to an older package does not count, however it is timed.
+    core.on_input(servoj(1.000))
+    threading.Timer(0.05, core.on_input, (servoj(1.008),)).start()
+    assert core.hold_for_answer(1.008, timeout_s=5.0) is True
+    core.on_input(servoj(1.016))
+    assert core.hold_for_answer(1.016, timeout_s=5.0) is True  # already in
+    assert core.hold_for_answer(1.024, timeout_s=0.05) is False  # an old answer: the stream ends
+    # After that no package is held until a servoJ; a stamp a modulus later is a new package.
     started = time.perf_counter()
-    assert core.hold_for_servoj(core.servoj_count, timeout_s=5.0) is False
+    assert core.hold_for_answer(1.024, timeout_s=5.0) is False
     assert time.perf_counter() - started < 1.0
-    core.on_input(servoj)
-    assert core.hold_for_servoj(core.servoj_count, timeout_s=0.05) is False  # held, timed out
+    core.on_input(servoj(1.024 + ctl.STAMP_MODULUS_S))
+    assert core.hold_for_answer(1.024 + ctl.STAMP_MODULUS_S, timeout_s=5.0) is True
     # Another command (here zeroFtSensor) ends the stream at once: the hold lets go.
-    core.on_input(servoj)
-    before = core.servoj_count
     zero = {"input_int_register_0": ctl.CMD_ZERO_FT_SENSOR}
     threading.Timer(0.05, core.on_input, (zero,)).start()
     started = time.perf_counter()
-    assert core.hold_for_servoj(before, timeout_s=5.0) is False
+    assert core.hold_for_answer(1.032 + ctl.STAMP_MODULUS_S, timeout_s=5.0) is False
     assert time.perf_counter() - started < 1.0
+
+
+def test_a_servoj_is_executed_from_the_next_cycle_and_a_stop_drops_it() -> None:
+    arm = KinematicArm()
+    core = ControllerCore(arm)
+    core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+    q0 = arm.q()
+    target = q0 + 0.05
+    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
+    servoj.update({f"input_double_register_{i}": v for i, v in enumerate(target)})
+    servoj.update({"input_double_register_8": 0.008, "input_double_register_9": 0.1,
+                   "input_double_register_10": 300.0})  # fmt: skip
+    core.on_input(servoj)
+    for _ in range(10):
+        core.tick(0.002)
+    np.testing.assert_allclose(arm.q(), q0)  # received, not executed: its cycle has not come
+    core.start_cycle()
+    for _ in range(10):
+        core.tick(0.002)
+    assert np.all(arm.q() > q0 + 1e-4)
+    moved = arm.q()
+    core.on_input(servoj | {"input_double_register_0": float(q0[0])})
+    core.on_input({"input_int_register_0": ctl.CMD_SERVO_STOP})
+    core.start_cycle()  # the stop came after the servoJ: nothing is left to execute
+    for _ in range(200):
+        core.tick(0.002)
+    assert arm.q()[0] >= moved[0] - 1e-9  # brought to rest, not sent back towards q0
 
 
 @pytest.mark.parametrize("clock", ["script", "stream"])

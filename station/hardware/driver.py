@@ -25,7 +25,7 @@ from station.hardware import ft_drivers as ft
 from station.hardware.config import HardwareConfig
 from station.hardware.connection import RobotConnection
 from station.hardware.homing import MoveConfig, MoveResult, stream_move
-from station.hardware.pacing import Pacer
+from station.hardware.pacing import STREAM_POLL_S, Pacer, servoj_speed
 from station.hardware.rtde_link import Connector, connect_ur_rtde, make_ft_for
 from station.hardware.rtde_status import (
     DataDelay,
@@ -44,6 +44,15 @@ from systems import safety_supervisor as ss
 #: cycle. (At the tick's own instant it would run before them, and carry the command of the
 #: tick before: a control period more of delay than the simulated station has.)
 SEND_OFFSET_S = 1e-6
+#: A tick reads its package this long (simulated time) before the tick: after the previous
+#: tick's send, and before the loggers, which publish at the tick's instant ahead of its
+#: updates, so that they record the package the tick's controllers read (as the simulated
+#: station's record the arm they read), and so does the safety supervisor's check of the tick.
+READ_LEAD_S = 2e-6
+#: Lock step: the longest a tick waits for the F/T samples of its cycle (s), and how many ticks'
+#: sample counts give the count a cycle brings (their median).
+LOCK_STEP_FT_WAIT_S = 0.02
+LOCK_STEP_FT_HISTORY = 8
 
 
 class UrRtdeDriver(LeafSystem):
@@ -92,11 +101,11 @@ class UrRtdeDriver(LeafSystem):
         self.DeclareStateOutputPort("ft.wrench", self._wrench)
         self.DeclareStateOutputPort("station.status", self._status)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        # An unrestricted update, which the Simulator runs (and applies) before the discrete
-        # updates of the same instant: the controllers' updates of this tick (supervisor,
-        # admittance, IK) see this tick's reading, not the previous one's, as the station's
-        # plant (Drake's discrete MultibodyPlant also steps in an unrestricted update) does.
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick)
+        # Just before each tick (READ_LEAD_S): the controllers' updates of the tick (supervisor,
+        # admittance, joint path) and the loggers see this tick's reading, as on the simulated
+        # station they see the arm at the tick. The episode's first tick reads at the
+        # initialization.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, self._dt - READ_LEAD_S, self._tick)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, SEND_OFFSET_S, self._send)
 
         # What a tick leaves to its send (SEND_OFFSET_S later): its status, its start on the
@@ -104,9 +113,12 @@ class UrRtdeDriver(LeafSystem):
         self._to_send: tuple[np.ndarray, float, int] | None = None
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
-        # Lock step: the F/T sample's sequence at the last read, and for how many reads since.
+        # Lock step: the F/T sample's sequence at the last read, and for how many reads since;
+        # the sequence at the last tick and how far it moved on in the last ticks.
         self._ft_sequence: int | None = None
         self._ft_still_reads = 0
+        self._ft_sequence_at_tick: int | None = None
+        self._ft_advances: list[int] = []
         self._delay = DataDelay()
         self._last_delay_s = 0.0
         self.servoj_count = 0
@@ -172,10 +184,30 @@ class UrRtdeDriver(LeafSystem):
             reading, self._frozen_ticks, self.config.frozen_tick_limit, delay, max_delay
         )
         if self.config.emulator_lock_step:
-            sample = self._stale_on_controller_clock(sample)
+            sample = self._stale_on_controller_clock(self._cycle_sample(sample))
         if not sample.valid:
             status = np.maximum(status, status_from_ft(sample))
         return reading, sample, status, self._wrench_of.compensated(sample, reading.tcp_pose)
+
+    def _cycle_sample(self, sample: ft.FtSample) -> ft.FtSample:
+        """Lock step: the F/T sample of this tick's cycle. The emulator sends a cycle's samples
+        by UDP just before its state package, and the sensor's receiver thread may not have
+        taken the last of them in when the package is read: a tick waits (at most
+        LOCK_STEP_FT_WAIT_S) until the sequence has moved on by as many samples as a cycle
+        brings (the median of the last ticks' counts), so that every tick reads its own cycle's
+        sample, as the simulated station's controllers do, whatever the two threads' timing."""
+        start = self._ft_sequence_at_tick
+        if start is not None and sample.valid and self._ft_advances:
+            expected = int(np.median(self._ft_advances))
+            deadline = self._clock() + LOCK_STEP_FT_WAIT_S
+            while 0 <= sample.sequence - start < expected and self._clock() < deadline:
+                time.sleep(STREAM_POLL_S)
+                sample = self.link.ft.latest()  # type: ignore[union-attr]
+        if start is not None and sample.valid:
+            advances = [*self._ft_advances, sample.sequence - start]
+            self._ft_advances = advances[-LOCK_STEP_FT_HISTORY:]
+        self._ft_sequence_at_tick = sample.sequence if sample.valid else None
+        return sample
 
     def _stale_on_controller_clock(self, sample: ft.FtSample) -> ft.FtSample:
         """Lock step: a sample whose sequence has not moved for the control periods of the
@@ -283,8 +315,8 @@ class UrRtdeDriver(LeafSystem):
             else:
                 try:
                     control.servoJ(  # type: ignore[attr-defined]
-                        command.tolist(), 0.0, 0.0, self._dt, cfg.servoj_lookahead_s,
-                        cfg.servoj_gain,
+                        command.tolist(), servoj_speed(cfg, self._last_timestamp), 0.0,
+                        self._dt, cfg.servoj_lookahead_s, cfg.servoj_gain,
                     )  # fmt: skip
                 except RuntimeError as error:
                     # ur_rtde raises ("End of file", "Broken pipe") when the link drops between

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from station.hardware.connection import RobotConnection
-from station.hardware.pacing import Pacer
+from station.hardware.pacing import Pacer, servoj_speed
 from station.hardware.rtde_status import controller_fault
 from station.hardware.wrench import WrenchCompensation
 from systems.reference import min_jerk
@@ -151,8 +151,9 @@ def stream_move(
                 break
             command = q0 + delta * float(min_jerk(np.asarray(k / n_move))[0])
             sent = control.servoJ(  # type: ignore[attr-defined]
-                command.tolist(), 0.0, 0.0, dt, config.servoj_lookahead_s, config.servoj_gain
-            )
+                command.tolist(), servoj_speed(config, stamp), 0.0, dt,
+                config.servoj_lookahead_s, config.servoj_gain,
+            )  # fmt: skip
             if not sent:
                 why = "servoJ refused"
                 break

@@ -118,3 +118,18 @@ class Pacer:
         """The timestamp of the package after `last`, or after LOCK_STEP_PACKAGE_WAIT_S (the
         check after it sees a stopped controller)."""
         return self.poll_package(receive, last, self._clock() + LOCK_STEP_PACKAGE_WAIT_S)[0]
+
+
+#: Lock step: the package timestamps' modulus in servoJ's speed argument (s), within the range
+#: ur_rtde accepts for it ([0, 3.14]); packages a modulus apart never wait for the same answer.
+LOCK_STEP_TAG_MODULUS_S = 3.0
+
+
+def servoj_speed(config: HardwareConfig, stamp: float | None) -> float:
+    """servoJ's `speed` argument, which a UR does not use: 0, or against a lock-stepped
+    emulator (`emulator_lock_step`) the timestamp of the state package the command answers
+    (modulo LOCK_STEP_TAG_MODULUS_S), by which the emulator pairs each command with its
+    package (emulator/controller.py, `hold_for_answer`)."""
+    if not config.emulator_lock_step or stamp is None:
+        return 0.0
+    return float(stamp) % LOCK_STEP_TAG_MODULUS_S

@@ -1,5 +1,5 @@
 # The scenario reset_estop_reference.csv was recorded with:
-#   python -m apps.record_reference --scenario station/scenarios/reset_estop.yaml --out models/tasks/station/reset_estop_reference.csv --slowdown 1 --repeats 16
+#   python -m apps.record_reference --scenario station/scenarios/reset_estop.yaml --out models/tasks/station/reset_estop_reference.csv --slowdown 1 --repeats 16 --overwrite
 task: reset_estop
 device: ''
 tool_end: ''
@@ -7,8 +7,13 @@ control_period_s: 0.008
 plant_config:
   time_step: 0.004
   use_sampled_output_ports: false
+  penetration_allowance: 0.001
+  stiction_tolerance: 0.0001
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: sap
+  sap_near_rigid_threshold: 1.0
+  contact_surface_representation: polygon
+  adjacent_bodies_collision_filters: true
 switch_mesh_resolution_hint_m: 0.02
 tool_mesh_resolution_hint_m: 0.006
 cap_pad_mesh_resolution_hint_m: 0.003
@@ -30,19 +35,30 @@ ft_sensor:
   force_bias_N: [0.0, 0.0, 0.0]
   torque_bias_Nm: [0.0, 0.0, 0.0]
   lowpass_cutoff_hz: 40.0
+  noise_table_samples: 8192
 servo:
   kp: [8000.0, 8000.0, 4000.0, 800.0, 800.0, 800.0]
   kd: [400.0, 400.0, 200.0, 16.0, 16.0, 16.0]
   gravity_compensation: true
   lookahead_time_constant_s: 0.05
   velocity_lead_s: 0.0
+  inverse_kinematics: path
 learner: admittance
 visualization:
+  lcm_bus: default
   publish_period: 0.032
+  publish_illustration: true
+  default_illustration_color:
+    rgba: [0.9, 0.9, 0.9, 1.0]
   publish_proximity: false
+  default_proximity_color:
+    rgba: [0.8, 0.0, 0.0, 1.0]
+  initial_proximity_alpha: 0.5
   publish_contacts: true
   publish_inertia: false
   enable_meshcat_creation: false
+  delete_on_initialization_event: true
+  enable_alpha_sliders: false
 hardware: false
 hardware_interface:
   robot_ip: 127.0.0.1
@@ -94,4 +110,7 @@ hardware_interface:
     dh_alpha: [1.5707963267948966, 0.0, 0.0, 1.5707963267948966, -1.5707963267948966,
       0.0]
   max_data_delay_s: 0.024
-  pacing: wait_period
+  pacing: rtde_stream
+  emulator_lock_step: false
+start_pose_scatter_rad: 0.0
+base: ''
