@@ -10,8 +10,8 @@ machine; the emulated operator putting a stay-put switch back before every trial
 the simulated station (same scenario, same seeds). Prints per task the position and force RMSE
 of every trial over the first, for both, and the hardware path's RMSE over the station's.
 --override applies a scenario override to both (and to the emulator's station), e.g.
-"{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}": the emulator draws its sensor
-noise once, the station per trial, so only without noise are their trials alike throughout.
+"{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (the emulator draws its sensor
+noise once, the station per trial).
 """
 
 from __future__ import annotations

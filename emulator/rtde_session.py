@@ -138,8 +138,8 @@ class RtdeSession:
         as a controller publishes its state at the start of a cycle: the packages go out on the
         physics loop's own grid (a thread of their own waited for the controller's lock, which
         the physics step holds, a millisecond or more in contact), on a cycle grid anchored at
-        a multiple of the period, and stamped on that grid, so that every session's packages go
-        out on the same ticks, the cycles' starts (one hold per cycle in lock step). A package
+        a physics tick, and stamped on that grid (in lock step at a multiple of the period, so
+        that every session's packages go out on the same ticks, one hold per cycle). A package
         delayed by the latency_jitter fault, and every package after it (in order), goes
         through the session's sender thread instead.
         """
@@ -191,12 +191,15 @@ class RtdeSession:
             )
 
     def _grid_anchor(self, now: float) -> float:
-        """Where the cycle grid starts: the first multiple of the period from `now` on the
-        emulator's clock, where the controller's cycles start (ControllerCore.start_cycle), so
-        that every package falls on a tick (at 125 Hz every 4th), every session's on the same
-        ones, and a tick's jitter cannot move it to the next one."""
+        """Where the cycle grid starts: at this physics tick, so that every package falls on a
+        tick (at 125 Hz every 4th) and a tick's jitter cannot move it to the next one; in lock
+        step at the first multiple of the period from `now` on the emulator's clock, where the
+        controller's cycles start (ControllerCore.start_cycle), every session's on the same
+        ticks."""
         rates = [rate for _names, _types, rate in self.outputs.values() if rate > 0]
-        return math.ceil(now * max(rates) - 1e-6) / max(rates) if rates else now
+        if not (self.emu.lock_step and rates):
+            return now
+        return math.ceil(now * max(rates) - 1e-6) / max(rates)
 
     def _stalls(self, names: list[str]) -> bool:
         """Whether stale data stops this recipe: every one in real time; in lock step only the

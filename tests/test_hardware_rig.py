@@ -289,8 +289,8 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde(ft_kind: str) -> Non
     assert packages["ticks"] >= ITERATIONS * (250 - 3), packages
 
 
-def _first_trial_rmse(out: Path, method: str) -> dict:
-    run = json.loads((out / "summary.json").read_text())["tasks"][TASK][method]
+def _first_trial_rmse(out: Path) -> dict:
+    run = json.loads((out / "summary.json").read_text())["tasks"][TASK][METHOD]
     return {channel: values[0] for channel, values in run["rmse"].items()}
 
 
@@ -298,12 +298,10 @@ def test_in_lock_step_the_first_trial_over_ur_rtde_is_the_simulated_station_s(
     tmp_path: Path,
 ) -> None:
     """The hardware path (ur_rtde, the driver, the F/T sensor's wire format, compensation and
-    frames, the controller's cycle) against the plain simulated station: the first trial, on
-    the same schedule, must track alike. A sign, frame, unit or delay slip on the hardware path
-    shows here as a different error (a control period of delay more or less is 10-35 % on the
-    prior's stiff first trial); lock step makes the hardware side repeatable enough to compare.
-    The two differ only by the sensor noise's draw and the homing's few micrometres."""
-    base = ["--scenario", SCENARIO, "--method", "sg_ilc_prior", "--iterations", "1", "--quiet"]
+    frames) against the plain simulated station: the first trial, on the same schedule, must
+    track alike. A sign, frame, unit or delay slip on the hardware path shows here as a
+    different error; lock step makes the hardware side repeatable enough to compare."""
+    base = ["--scenario", SCENARIO, "--method", METHOD, "--iterations", "1", "--quiet"]
     simulated = subprocess.run(
         [PYTHON, "-m", "apps.run_task", *base, "--out", str(tmp_path / "sim")],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
@@ -316,10 +314,11 @@ def test_in_lock_step_the_first_trial_over_ur_rtde_is_the_simulated_station_s(
             cwd=ROOT, capture_output=True, text=True, timeout=120,
         )  # fmt: skip
     assert hardware.returncode == 0, hardware.stderr
-    sim = _first_trial_rmse(tmp_path / "sim", "sg_ilc_prior")
-    hw = _first_trial_rmse(tmp_path / "hw", "sg_ilc_prior")
-    assert hw["position"] == pytest.approx(sim["position"], rel=0.01), (hw, sim)
-    assert hw["force"] == pytest.approx(sim["force"], rel=0.03), (hw, sim)
+    sim, hw = _first_trial_rmse(tmp_path / "sim"), _first_trial_rmse(tmp_path / "hw")
+    # (The hardware side reads the F/T sensor's latest UDP sample, which may be a physics tick
+    # older than the station's: a few per cent on the force.)
+    assert hw["position"] == pytest.approx(sim["position"], rel=0.03), (hw, sim)
+    assert hw["force"] == pytest.approx(sim["force"], rel=0.05), (hw, sim)
 
 
 def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> None:

@@ -44,11 +44,6 @@ from systems import safety_supervisor as ss
 #: cycle. (At the tick's own instant it would run before them, and carry the command of the
 #: tick before: a control period more of delay than the simulated station has.)
 SEND_OFFSET_S = 1e-6
-#: A tick reads its package this long (simulated time) before the tick: after the previous
-#: tick's send, and before the loggers, which publish at the tick's instant ahead of its
-#: updates, so that they record the package the tick's controllers read (as the simulated
-#: station's record the arm they read), and so does the safety supervisor's check of the tick.
-READ_LEAD_S = 2e-6
 #: Lock step: the longest a tick waits for the F/T samples of its cycle (s), and how many ticks'
 #: sample counts give the count a cycle brings (their median).
 LOCK_STEP_FT_WAIT_S = 0.02
@@ -101,11 +96,11 @@ class UrRtdeDriver(LeafSystem):
         self.DeclareStateOutputPort("ft.wrench", self._wrench)
         self.DeclareStateOutputPort("station.status", self._status)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        # Just before each tick (READ_LEAD_S): the controllers' updates of the tick (supervisor,
-        # admittance, joint path) and the loggers see this tick's reading, as on the simulated
-        # station they see the arm at the tick. The episode's first tick reads at the
-        # initialization.
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, self._dt - READ_LEAD_S, self._tick)
+        # An unrestricted update, which the Simulator runs (and applies) before the discrete
+        # updates of the same instant: the controllers' updates of this tick (admittance, joint
+        # path) see this tick's reading, not the previous one's. (The loggers publish at the
+        # instant before its updates: they record the previous tick's, docs/lock_step.md.)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, SEND_OFFSET_S, self._send)
 
         # What a tick leaves to its send (SEND_OFFSET_S later): its status, its start on the
@@ -184,20 +179,24 @@ class UrRtdeDriver(LeafSystem):
             reading, self._frozen_ticks, self.config.frozen_tick_limit, delay, max_delay
         )
         if self.config.emulator_lock_step:
-            sample = self._stale_on_controller_clock(self._cycle_sample(sample))
+            # Its cycle's F/T sample comes with a new package; none comes on a lost link.
+            fresh = self._frozen_ticks == 0 and reading.receive_connected
+            sample = self._stale_on_controller_clock(self._cycle_sample(sample, fresh))
         if not sample.valid:
             status = np.maximum(status, status_from_ft(sample))
         return reading, sample, status, self._wrench_of.compensated(sample, reading.tcp_pose)
 
-    def _cycle_sample(self, sample: ft.FtSample) -> ft.FtSample:
+    def _cycle_sample(self, sample: ft.FtSample, wait: bool) -> ft.FtSample:
         """Lock step: the F/T sample of this tick's cycle. The emulator sends a cycle's samples
         by UDP just before its state package, and the sensor's receiver thread may not have
         taken the last of them in when the package is read: a tick waits (at most
         LOCK_STEP_FT_WAIT_S) until the sequence has moved on by as many samples as a cycle
         brings (the median of the last ticks' counts), so that every tick reads its own cycle's
-        sample, as the simulated station's controllers do, whatever the two threads' timing."""
+        sample, as the simulated station's controllers do, whatever the two threads' timing.
+        `wait`: whether this tick read a new package on a live link (else nothing is waited
+        for: the faults it shows are not to be held up)."""
         start = self._ft_sequence_at_tick
-        if start is not None and sample.valid and self._ft_advances:
+        if wait and start is not None and sample.valid and self._ft_advances:
             expected = int(np.median(self._ft_advances))
             deadline = self._clock() + LOCK_STEP_FT_WAIT_S
             while 0 <= sample.sequence - start < expected and self._clock() < deadline:
