@@ -20,6 +20,7 @@ import numpy as np
 from emulator.arm import EmulatedArm
 from emulator.faults import LATCHED_FAULTS, FaultSpec, active_faults
 from emulator.rtde_protocol import TYPE_FORMATS, output_type
+from station.hardware.pacing import LOCK_STEP_TAG_MODULUS_S
 
 # Runtime states (RTDE `runtime_state`).
 RUNTIME_STOPPING = 0
@@ -67,11 +68,11 @@ REPLY_DONE = 2
 REPLY_BUSY = 0
 
 #: How far a package's timestamp, as a client echoes it, may be from the emulator's time of
-#: its cycle (s): far less than a cycle, more than the clocks' rounding; and the modulus the
-#: client echoes it in (station/hardware/pacing.py, LOCK_STEP_TAG_MODULUS_S: servoJ's speed
-#: argument, where it goes, is limited to [0, 3.14] by ur_rtde).
+#: its cycle (s): far less than a cycle, more than the clocks' rounding. The client echoes it
+#: modulo STAMP_MODULUS_S, the lock-stepped client's own constant (servoJ's speed argument,
+#: where it goes, is limited to [0, 3.14] by ur_rtde).
 STAMP_TOLERANCE_S = 1e-4
-STAMP_MODULUS_S = 3.0
+STAMP_MODULUS_S = LOCK_STEP_TAG_MODULUS_S
 
 
 def answers(echoed: float, stamp: float) -> bool:
