@@ -8,7 +8,8 @@ For each task: the emulator (`apps.emulate_ur --scenario station/scenarios/<task
 machine; the emulated operator putting a stay-put switch back before every trial) and
 `--iterations` trials of the method over ur_rtde through the hardware rig, then the same run on
 the simulated station (same scenario, same seeds). Prints per task the position and force RMSE
-of every trial over the first, for both, and the hardware path's RMSE over the station's.
+of every trial over the first, for both, the hardware path's RMSE over the station's, and
+where the two learners decided differently, each one's events.
 --override applies a scenario override to both (and to the emulator's station), e.g.
 "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (the emulator draws its sensor
 noise once, the station per trial).
@@ -36,7 +37,8 @@ from station.tasks import task_names  # noqa: E402
 
 def hardware_run(
     task: str, method: str, iterations: int, real_time: bool, override: str = ""
-) -> dict[str, np.ndarray]:
+) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The run's RMSE per trial and its learner's events."""
     scenario, source = resolve_scenario(task, override)
     # A client at real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
     config = dataclasses.replace(scenario.hardware_interface, rt_priority=0)
@@ -64,11 +66,12 @@ def hardware_run(
             runner = IterationRunner(rig)
             result = runner.run(iterations)
             fault = rig.status_fault(runner.context)
+            report = rig.learner.report(*rig.learner.snapshot(runner.learner_context))
         finally:
             rig.close()
     if result.aborted:  # the run stops at its first fault: the trials before it are reported
         print(f"{task}: trial {result.aborted[-1] + 1} stopped: {fault}")
-    return {k: np.array(v) for k, v in result.rmse.items()}
+    return {k: np.array(v) for k, v in result.rmse.items()}, report.get("events", [])
 
 
 def main() -> int:
@@ -81,7 +84,9 @@ def main() -> int:
     args = parser.parse_args()
     mode = "real time" if args.real_time else "lock step"
     for task in args.tasks:
-        hw = hardware_run(task, args.method, args.iterations, args.real_time, args.override)
+        hw, hw_events = hardware_run(
+            task, args.method, args.iterations, args.real_time, args.override
+        )
         ran = len(hw["position"])
         station = run_job(station_job(*resolve_scenario(task, args.override), args.method, ran))
         st = {k: np.array(v) for k, v in station.rmse.items()}
@@ -93,6 +98,11 @@ def main() -> int:
         for signal in ("position", "force"):
             ratio = " ".join(f"{v:.3g}" for v in hw[signal] / st[signal])
             print(f"  ur_rtde / station  {signal:8s} {ratio}")
+        # Where the two runs part, their learners' decisions say why.
+        st_events = station.learner.get("events", [])
+        if hw_events != st_events:
+            for name, events in (("ur_rtde", hw_events), ("station", st_events)):
+                print(f"  {name} learner: " + "; ".join(events))
     return 0
 
 

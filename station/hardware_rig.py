@@ -241,6 +241,8 @@ class _StartPose:
 
     on_hardware: ClassVar[bool] = True
     has_switch_state: ClassVar[bool] = False
+    #: The driver reads the robot in an update at the tick (driver.py): logged a tick later.
+    measured_lag_ticks: ClassVar[int] = 1
     interface: HardwareInterface
     adapter: TaskAxisAdapter
     q_start: np.ndarray
@@ -493,7 +495,8 @@ def hardware_demonstration_reference(
             if fault:
                 raise HardwareDemonstrationFault(f"demonstration {i + 1} of {repeats}: {fault}")
             log = rig.loggers["measured"].FindLog(runner.context)
-            runs.append(log.data().T[:n].copy())
+            lag = rig.measured_lag_ticks
+            runs.append(log.data().T[lag : n + lag].copy())
             if on_demonstration is not None:
                 on_demonstration(i, runs[-1])
         slow_t = log.sample_times()[:n].copy()

@@ -46,6 +46,11 @@ class Rig(Protocol):
     on_hardware: bool
     #: It simulates the switches, so their events can be read from its `switch_state`.
     has_switch_state: bool
+    #: How many ticks later a tick's measurement reaches the `measured` logger: 1 when the
+    #: plant side reads its measurement in an update at the tick (the hardware driver), which
+    #: Drake's loggers, publishing at an instant before its updates, record a tick late; 0 when
+    #: the plant side's output at the tick is already the tick's measurement (a simulation).
+    measured_lag_ticks: int
 
     def start_episode(self, root: Context, iteration: int) -> None: ...
 
@@ -68,6 +73,7 @@ class SimulatedRig:
 
     on_hardware: ClassVar[bool] = False
     has_switch_state: ClassVar[bool] = False
+    measured_lag_ticks: ClassVar[int] = 0
 
     def halt(self, root: Context) -> None:
         """Nothing to stop (never called: a simulation is not on_hardware)."""
@@ -103,10 +109,12 @@ class RunResult:
 def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
     # Copies: the loggers reuse their buffers, so views would change under a kept Episode.
     data = {name: logger.FindLog(root).data().T.copy() for name, logger in rig.loggers.items()}
+    lag = rig.measured_lag_ticks
     return Episode(
         dt=rig.control_period_s,
         reference=data["reference"][: n + 1],
-        measured=data["measured"][: n + 1],
+        # Row i is what the controllers acted on at tick i, on every rig.
+        measured=data["measured"][lag : n + 1 + lag],
         command=data["command"][: n + 1],
         parameters=data["parameters"][:n],
         feedforward=data["feedforward"][:n, 0],
@@ -160,13 +168,17 @@ class IterationRunner:
 
     def advance(self, iteration: int) -> str:
         """Simulate one episode from the rig's initial state, the loggers cleared first (they
-        hold it afterwards); the rig's fault message at its end ('' when none)."""
+        hold it afterwards); the rig's fault message at its end ('' when none). The simulation
+        goes on `measured_lag_ticks` ticks past the episode, up to the instant the loggers
+        record its last measurement: AdvanceTo leaves the updates of that instant pending, so
+        no tick runs (no command goes out) past the episode."""
         self.context.SetTime(0.0)
         self.rig.start_episode(self.context, iteration)
         for logger in self.rig.loggers.values():
             logger.FindMutableLog(self.context).Clear()
         self.simulator.Initialize()
-        self.simulator.AdvanceTo(self.rig.duration_s)
+        rig = self.rig
+        self.simulator.AdvanceTo(rig.duration_s + rig.measured_lag_ticks * rig.control_period_s)
         self.last_fault = self.rig.status_fault(self.context)
         return self.last_fault
 

@@ -223,6 +223,36 @@ def client_one_trial() -> dict:
     return _run_and_close(_build_rig(method="sg_ilc_prior"), 1)
 
 
+def client_logged_as_acted_on() -> dict:
+    """One trial of the button; what the admittance read at each of its ticks beside the
+    episode the runner made of the logs, and how many ticks the driver ran and sent."""
+    from station.iteration_runner import IterationRunner
+    from systems.admittance import AdmittanceController
+
+    acted_on: list[list[float]] = []
+    update = AdmittanceController._update
+
+    def recording_update(self, context, discrete_state) -> None:
+        acted_on.append(self._measured.Eval(context).tolist())
+        update(self, context, discrete_state)
+
+    AdmittanceController._update = recording_update  # this client's own process
+    rig = _build_rig(method="sg_ilc_prior")
+    try:
+        runner = IterationRunner(rig)
+        episode = runner.run_episode(0)
+        ticks = rig.interface.driver.tick_log()
+        return {
+            "acted_on": acted_on,
+            "logged": episode.measured.tolist(),
+            "ticks": int(ticks["servoj_sent"].size),
+            "sent": int(ticks["servoj_sent"].sum()),
+            "message": rig.status_fault(runner.context),
+        }
+    finally:
+        rig.close()
+
+
 CLIENTS = {
     name.removeprefix("client_"): fn
     for name, fn in dict(globals()).items()
@@ -319,6 +349,21 @@ def test_in_lock_step_the_first_trial_over_ur_rtde_is_the_simulated_station_s(
     # older than the station's: a few per cent on the force.)
     assert hw["position"] == pytest.approx(sim["position"], rel=0.03), (hw, sim)
     assert hw["force"] == pytest.approx(sim["force"], rel=0.05), (hw, sim)
+
+
+def test_the_episode_over_ur_rtde_holds_what_the_controllers_acted_on(tmp_path: Path) -> None:
+    """Row i of a hardware episode is the reading the admittance acted on at tick i, as on the
+    simulated station: the driver reads the robot in an update at the tick, which Drake's
+    loggers (publishing before the tick's updates) record a tick late, so the runner goes on to
+    the instant the last reading is logged and shifts it back — without a tick past the
+    episode (no servoJ more than the trial's). A learner fed the previous tick's reading would
+    see the arm one control period late."""
+    with emulator_process():
+        out = run_client("logged_as_acted_on", tmp_path / "client.log")
+    acted_on, logged = np.array(out["acted_on"]), np.array(out["logged"])
+    assert logged.shape[0] > 100 and acted_on.shape == logged.shape, out["message"]
+    np.testing.assert_array_equal(logged, acted_on)
+    assert out["ticks"] == out["sent"] == logged.shape[0]
 
 
 def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> None:
