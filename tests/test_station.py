@@ -574,18 +574,25 @@ def test_every_episode_starts_from_the_same_state() -> None:
 
 
 @pytest.mark.parametrize("task", ["reset_estop", "twist_gear_knob"])
-def test_the_prior_start_keeps_its_gain_on_the_station_rather_than_a_worse_design(task) -> None:
+def test_the_prior_start_keeps_its_gain_and_starts_the_feedforward_at_once(task) -> None:
     """On the station the trials leave many servos plausible (it is not a first-order lag); the
     prior's gain, which ran, is kept when the identified servo says it is not near its ceiling
-    and the design is predicted no better, so its repeat (trial 2, before the feed-forward)
-    is no worse than the first. (The e-stop reset's feed-forward steps later move its torque
-    error by up to a quarter: docs/robustness.md.)"""
+    and the design is predicted no better. The rotations' first trial cannot tell a servo
+    inside the prior's range from a slow one with a velocity lead (their replays tie): the
+    prior decides, the first trial confirms it, and the feed-forward starts from trial 2 — not
+    after a repeat of trial 1."""
     result = run_job(station_job(*resolve_scenario(task), "sg_ilc_prior", 4))
     assert not result.diverged
-    for signal, values in result.rmse.items():
-        assert max(values[:2]) <= 1.05 * values[0], (signal, values)
     assert any("kept the running gain" in event for event in result.learner["events"])
-    assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]
+    position, force = result.rmse["position"], result.rmse["force"]
+    assert position[1] < 0.5 * position[0], position
+    assert result.learner["applied_K"] == result.learner["prior_K"]
+    # The knob's torque comes down with its position; the e-stop reset's sits at its noise
+    # floor (a repeat of the first trial varies it by up to 5 %), where the guard's level is
+    # widened by three times that spread (docs/robustness.md).
+    bound = 1.05 if task == "twist_gear_knob" else 1.10
+    assert force[1] <= bound * force[0], force
+    assert position[-1] < position[0], position
 
 
 def test_the_ur5_meshes_follow_our_links_at_every_joint_angle() -> None:

@@ -71,6 +71,28 @@ def _servo(trials):
     return identify_servos(trials)[0]
 
 
+def test_a_prior_does_not_move_a_sharp_identification():
+    """A prior decides only between servos whose replays tie with the best (TIE_SCORE_RATIO):
+    a trial that pins the servo down keeps it whatever the prior admits, and the plausible set
+    is the trials' alone. (The station's knob, whose first trial cannot tell a 70 ms lag from a
+    0.5 s one, is where the prior decides: tests/test_station.py.)"""
+    trials = _trials("press_auto_reset", "nominal", "sg_ilc_prior_params_only", 1)
+    best, plausible = identify_servos(trials)
+
+    def tau_of(servo) -> float:
+        return servo.equivalent_time_constant_s()
+
+    tau = tau_of(best)
+    for admits in (
+        lambda servo: True,
+        lambda servo: abs(tau_of(servo) - tau) > 1e-4,  # anything but the best's lag
+        lambda servo: tau_of(servo) > 0.2,  # only slow servos
+    ):
+        servo, same = identify_servos(trials, admits)
+        assert tau_of(servo) == tau and servo.dead_time_ticks == best.dead_time_ticks
+        assert [tau_of(s) for s in same] == [tau_of(s) for s in plausible]
+
+
 def test_the_tracking_margin_grows_with_the_stiffness_spread_between_trials():
     """A switch whose stiffness changes from trial to trial widens the margin by the share of
     the loop gain the environment carries; one that does not leaves the floor."""

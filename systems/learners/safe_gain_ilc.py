@@ -284,7 +284,8 @@ def _identify(memory: SgIlcMemory, episode: Episode, config: SgIlcConfig) -> Non
     memory.first = memory.first or episode
     memory.recent = [*memory.recent, episode][-(IDENTIFICATION_TRIALS - 1) :]
     others = (e for e in memory.recent if e is not memory.first)
-    memory.servo, memory.plausible = identify_servos([memory.first, *others])
+    admits = config.prior.admits if config.prior is not None else None
+    memory.servo, memory.plausible = identify_servos([memory.first, *others], admits)
 
 
 def _restore_best(memory: SgIlcMemory, current_k: float, cause: str, config: SgIlcConfig) -> None:

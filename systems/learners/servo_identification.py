@@ -15,7 +15,7 @@ The lifted error model built on them is lifted_model.py.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,15 +181,25 @@ def _zoomed(episodes: Sequence[Episode], c: dict, score: np.ndarray, step: float
 
 #: A servo is plausible when its replay's score is within this factor of the best one's.
 PLAUSIBLE_SCORE_RATIO = 2.0
+#: Replays whose scores differ by less than this factor are a tie: the structure error of a
+#: one-lag family on a real servo moves the ranking by more than that (e.g. a long lag with a
+#: velocity lead against a short one without, on a slow stroke), so a prior may break it.
+TIE_SCORE_RATIO = 1.05
 
 
-def identify_servos(episodes: Sequence[Episode]) -> tuple[ServoModel, list[ServoModel]]:
+def identify_servos(
+    episodes: Sequence[Episode], admits: Callable[[ServoModel], bool] | None = None
+) -> tuple[ServoModel, list[ServoModel]]:
     """The identified servo (`identify_servo`) and every servo the trials cannot tell from it:
     those whose closed-loop replay scores within PLAUSIBLE_SCORE_RATIO of the best (the best
     included). Where the trials pin the servo down the set is the best alone and its neighbours
     in lag; where the structure is ambiguous (a dead time the motion hardly excites, a plant the
     family does not contain) it holds each structure that explains the data nearly as well, so a
-    design that must hold for all of them is as cautious as the data are vague."""
+    design that must hold for all of them is as cautious as the data are vague.
+
+    `admits`: a prior's range (ServoPrior.admits). Among servos that tie with the best (scores
+    within TIE_SCORE_RATIO) the best one the prior admits is the identified servo: where the
+    trials cannot choose, prior knowledge does. The plausible set is the same either way."""
     dt = episodes[0].dt
     c = _candidates()
     score = _scores(episodes, c)
@@ -207,7 +217,9 @@ def identify_servos(episodes: Sequence[Episode]) -> tuple[ServoModel, list[Servo
                            c["lead"][i], dt)  # fmt: skip
 
     plausible = [model(int(i)) for i in order if score[i] <= PLAUSIBLE_SCORE_RATIO * best]
-    return model(int(order[0])), plausible
+    tied = (model(int(i)) for i in order if score[i] <= TIE_SCORE_RATIO * best)
+    chosen = next((m for m in tied if admits(m)), None) if admits is not None else None
+    return chosen or model(int(order[0])), plausible
 
 
 def identify_servo(episodes: Sequence[Episode]) -> ServoModel:
