@@ -259,32 +259,45 @@ class _StartPose:
     operator_log: list[str] = field(default_factory=list)
 
     def _to_start_pose(self, root: Context) -> None:
-        """Connect (first time), home along the planner's path, tare there and reset the
-        supervisor; after a stop nothing moves and the supervisor keeps its latch. For a task
-        in SWITCH_RESETS the arm goes by way of the pose above the start pose and waits there
-        while the operator puts the switch back."""
+        """Connect (first time), home along the planner's path, tare and reset the supervisor;
+        after a stop nothing moves and the supervisor keeps its latch. For a task in
+        SWITCH_RESETS the arm goes by way of the pose above the start pose and waits there
+        while the operator puts the switch back.
+
+        The tare is taken off the switch: above the start pose where the path passes it (the
+        twists start engaged, and a tare there would take their contact wrench for the sensor's
+        offset for the whole trial), else at the start pose (a press's, short of the switch)."""
         driver = self.interface.driver
         reset = SWITCH_RESETS.get(self.task)
+        path: list[np.ndarray] = []
         if not driver.stopped:
             driver.connect()
             try:
                 path = self.planner.path(self.interface.measured_positions(), reset is not None)
             except ApproachError as error:
                 driver.stop(f"approach: {error}")  # nothing has moved
-                path = []
             for i, q in enumerate(path):
-                if reset is not None and i == len(path) - 1:
-                    self.operator_log.append(reset)
-                    self.operator(reset)  # type: ignore[misc]
+                if i == len(path) - 1 and i > 0:  # above the start pose, off the switch
+                    if reset is not None:
+                        self.operator_log.append(reset)
+                        self.operator(reset)  # type: ignore[misc]
+                    self._tare(root)
                 self.homing_log.append(self.interface.move_to(q, self.homing))
                 if driver.stopped:
                     break
-        if self.bias_each_episode and not driver.stopped:
-            context = driver.GetMyMutableContextFromRoot(root)
-            self.bias_log.append(driver.bias_ft(context, in_contact=False))
+        if len(path) == 1:  # homed from near the start pose: a press's, off the switch
+            self._tare(root)
         if not driver.stopped:
             supervisor = self.interface.supervisor
             supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
+
+    def _tare(self, root: Context) -> None:
+        """Tare the F/T sensor here (`bias_each_episode`; refused, and logged, if the arm
+        moves or the tool carries a load)."""
+        driver = self.interface.driver
+        if self.bias_each_episode and not driver.stopped:
+            context = driver.GetMyMutableContextFromRoot(root)
+            self.bias_log.append(driver.bias_ft(context, in_contact=False))
 
     def status_fault(self, root: Context) -> str:
         """'' while fine, else the interface's fault message (supervisor trip, driver stop)."""

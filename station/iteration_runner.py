@@ -110,14 +110,16 @@ def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
     # Copies: the loggers reuse their buffers, so views would change under a kept Episode.
     data = {name: logger.FindLog(root).data().T.copy() for name, logger in rig.loggers.items()}
     lag = rig.measured_lag_ticks
+    # Row i is what the controllers acted on at tick i, on every rig; an episode that ended
+    # early (a fault) has its last tick's reading not logged yet: it ends a row sooner.
+    rows = max(0, min(n + 1, len(data["measured"]) - lag))
     return Episode(
         dt=rig.control_period_s,
-        reference=data["reference"][: n + 1],
-        # Row i is what the controllers acted on at tick i, on every rig.
-        measured=data["measured"][lag : n + 1 + lag],
-        command=data["command"][: n + 1],
-        parameters=data["parameters"][:n],
-        feedforward=data["feedforward"][:n, 0],
+        reference=data["reference"][:rows],
+        measured=data["measured"][lag : lag + rows],
+        command=data["command"][:rows],
+        parameters=data["parameters"][: min(n, rows)],
+        feedforward=data["feedforward"][: min(n, rows), 0],
     )
 
 

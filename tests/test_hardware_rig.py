@@ -214,7 +214,17 @@ def client_stay_put(task: str) -> dict:
         replies.append(send_reset_switches(task, host=harness.emulator_host()))
 
     rig = _build_rig(task=task, method="sg_ilc_prior", operator=operator)
-    return {**_run_and_close(rig, 2), "asked": asked, "replies": replies}
+    driver, tared_at = rig.interface.driver, []
+    bias_ft = driver.bias_ft
+
+    def recording_bias_ft(context, in_contact: bool = False):
+        tared_at.append(rig.interface.measured_positions().tolist())
+        return bias_ft(context, in_contact)
+
+    driver.bias_ft = recording_bias_ft
+    above, start = rig.planner.q_above_start.tolist(), rig.q_start.tolist()
+    return {**_run_and_close(rig, 2), "asked": asked, "replies": replies, "tared_at": tared_at,
+            "bias": rig.bias_log, "above": above, "start": start}  # fmt: skip
 
 
 def client_one_trial() -> dict:
@@ -502,6 +512,12 @@ def test_a_switch_that_stays_put_is_put_back_by_the_operator_before_every_trial(
     # asked while the arm waits there, off the switch (the reset's trial ends pressing on the
     # released head: the lift leaves that contact without taking it for a collision).
     assert len(result["homing"]) == 6 and all(ok for ok, _ in result["homing"]), result
+    # The tare there too, off the switch: at the start pose a twist's tool is engaged, and its
+    # contact wrench would be taken for the sensor's offset for the whole trial.
+    assert [ok for ok, _ in result["bias"]] == [True, True], result["bias"]
+    for q in result["tared_at"]:
+        assert np.abs(np.subtract(q, result["above"])).max() < 1e-3, (q, result["above"])
+    assert np.abs(np.subtract(result["above"], result["start"])).max() > 1e-2
 
 
 def _run_in_a_terminal(argv: list[str], answer: Callable[[], None], timeout_s: float) -> tuple:
