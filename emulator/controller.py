@@ -148,6 +148,37 @@ class ControllerStatus:
     commands: dict[int, int] = field(default_factory=dict)
 
 
+#: A stream's gap of at most this many cycles without a servoJ is a late command, not its end.
+LATE_GAP_CYCLES = 2
+
+
+@dataclass
+class CycleTiming:
+    """How a client's servoJ stream met the controller's cycles: `cycles` that executed a new
+    command, `late` cycles inside a stream that had none (its command came after the cycle
+    began: the arm ran a cycle more on the one before), `overwritten` commands replaced by a
+    later one before their cycle began (never executed). A stream's own start and end (a gap of
+    more than LATE_GAP_CYCLES) count as neither."""
+
+    cycles: int = 0
+    late: int = 0
+    overwritten: int = 0
+
+    def count(self, arrived: int, cycles_without_before: int) -> None:
+        if not arrived:
+            return
+        self.cycles += 1
+        self.overwritten += arrived - 1
+        if 0 < cycles_without_before <= LATE_GAP_CYCLES and self.cycles > 1:
+            self.late += cycles_without_before
+
+    def summary(self) -> str:
+        return (
+            f"servoJ cycles: {self.cycles} executed a new command, {self.late} inside a stream "
+            f"had none (late), {self.overwritten} commands replaced before their cycle"
+        )
+
+
 class ControllerCore:
     """Shared state of the emulated controller; every public method takes the lock."""
 
@@ -181,6 +212,11 @@ class ControllerCore:
         # timestamp of the state package the last one answered (lock step: hold_for_answer).
         self._servoj_pending: tuple[list[float], float, float, float] | None = None
         self._answered_stamp = math.nan
+        # How the servoJs met the cycles (start_cycle): the count at the last cycle's start,
+        # the cycles since the last that brought one, and what that showed.
+        self._servojs_at_cycle = 0
+        self._cycles_without = 0
+        self.cycle_timing = CycleTiming()
         self._clock = clock
         self._fault_clock = fault_clock or clock
         self._log = log
@@ -404,6 +440,10 @@ class ControllerCore:
             pending, self._servoj_pending = self._servoj_pending, None
             if pending is not None and self.running():
                 self.arm.command_servoj(*pending)
+            arrived = self.servoj_count - self._servojs_at_cycle
+            self._servojs_at_cycle = self.servoj_count
+            self.cycle_timing.count(arrived, self._cycles_without)
+            self._cycles_without = 0 if arrived else self._cycles_without + 1
 
     def tick(self, dt: float) -> None:
         """Advance the arm and the faults by one emulator tick."""

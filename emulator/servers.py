@@ -266,6 +266,7 @@ class UrEmulator:
                 f"{periods.mean() * 1e3:.3f} ms, std {periods.std() * 1e3:.3f} ms, "
                 f"max {periods.max() * 1e3:.3f} ms"
             )
+            self.log(self.core.cycle_timing.summary())
 
     def run(self, duration: float | None = None) -> None:
         """Run in the foreground until `duration` elapses (None: until interrupted)."""

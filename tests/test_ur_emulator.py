@@ -638,6 +638,26 @@ def test_a_servoj_is_executed_from_the_next_cycle_and_a_stop_drops_it() -> None:
     assert arm.q()[0] >= moved[0] - 1e-9  # brought to rest, not sent back towards q0
 
 
+def test_the_controller_counts_commands_that_missed_their_cycle() -> None:
+    """A servoJ that comes after its cycle began leaves that cycle without a new command and
+    piles up with the next one, which replaces it: the emulator's record of its timing (in
+    its exit summary). A stream's start and end are neither."""
+    arm = KinematicArm()
+    core = ControllerCore(arm)
+    core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
+    servoj.update({f"input_double_register_{i}": v for i, v in enumerate(arm.q())})
+    servoj.update({"input_double_register_8": 0.008, "input_double_register_9": 0.1,
+                   "input_double_register_10": 300.0})  # fmt: skip
+    for arrivals in (0, 1, 1, 0, 2, 1, 0, 0, 0, 0, 1):  # servoJs received in each cycle
+        for _ in range(arrivals):
+            core.on_input(servoj)
+        core.start_cycle()
+    timing = core.cycle_timing
+    assert (timing.cycles, timing.late, timing.overwritten) == (5, 1, 1)
+    assert "1 inside a stream had none (late), 1 commands replaced" in timing.summary()
+
+
 @pytest.mark.parametrize("clock", ["script", "stream"])
 def test_on_the_stream_clock_a_fault_counts_only_the_seconds_of_a_servoj_stream(clock: str) -> None:
     servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
