@@ -174,14 +174,14 @@ class IterationRunner:
         goes on `measured_lag_ticks` ticks past the episode, up to the instant the loggers
         record its last measurement: AdvanceTo leaves the updates of that instant pending, so
         no tick runs (no command goes out) past the episode."""
+        rig = self.rig
         self.context.SetTime(0.0)
-        self.rig.start_episode(self.context, iteration)
-        for logger in self.rig.loggers.values():
+        rig.start_episode(self.context, iteration)
+        for logger in rig.loggers.values():
             logger.FindMutableLog(self.context).Clear()
         self.simulator.Initialize()
-        rig = self.rig
         self.simulator.AdvanceTo(rig.duration_s + rig.measured_lag_ticks * rig.control_period_s)
-        self.last_fault = self.rig.status_fault(self.context)
+        self.last_fault = rig.status_fault(self.context)
         return self.last_fault
 
     def run_episode(self, iteration: int) -> Episode:
