@@ -180,7 +180,11 @@ class IterationRunner:
         for logger in rig.loggers.values():
             logger.FindMutableLog(self.context).Clear()
         self.simulator.Initialize()
-        self.simulator.AdvanceTo(rig.duration_s + rig.measured_lag_ticks * rig.control_period_s)
+        lag = rig.measured_lag_ticks
+        # The loggers' instants are whole multiples of the period: k·Δt as Drake computes
+        # them (T + Δt can fall just short of (n + 1)·Δt in floating point, e.g. at 2 ms).
+        end = (self._n + lag) * rig.control_period_s if lag else rig.duration_s
+        self.simulator.AdvanceTo(end)
         self.last_fault = rig.status_fault(self.context)
         return self.last_fault
 

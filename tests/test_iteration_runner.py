@@ -2,6 +2,8 @@
 
 import copy
 
+import numpy as np
+import pytest
 from pydrake.systems.framework import Context, EventStatus
 
 from station.iteration_runner import IterationRunner
@@ -48,3 +50,25 @@ def test_every_monitor_sees_every_step_and_the_first_that_acts_decides() -> None
     runner.advance(0)
     assert 0.5 <= runner.context.get_time() < 0.5 + 2 * DT
     assert len(seen) >= 0.5 / DT and max(seen) >= 0.5
+
+
+@pytest.mark.parametrize("dt", [0.002, 0.008, 0.05])
+def test_an_episode_a_tick_late_in_its_logs_is_whole_and_shifted_back(dt: float) -> None:
+    """A rig whose measurement is logged a tick late (the hardware rig, `measured_lag_ticks`)
+    gets a whole episode at every control period (the runner advances to the instant of the
+    last logged reading, a multiple of the period as Drake computes it, which T + Δt misses in
+    floating point at 2 ms): n + 1 rows each, row i the log's row i + 1, no tick run past it."""
+    task = load_task("press_auto_reset")
+    plain = IterationRunner(build_reduced_station(task, "admittance", dt))
+    rig = build_reduced_station(task, "admittance", dt)
+    rig.measured_lag_ticks = 1  # as if the plant side read its measurement in an update
+    late = IterationRunner(rig)
+    n = plain._n
+    first, shifted = plain.run_episode(0), late.run_episode(0)
+    assert len(shifted.reference) == len(shifted.measured) == n + 1
+    assert len(shifted.parameters) == len(shifted.feedforward) == n
+    log = rig.loggers["measured"].FindLog(late.context)
+    assert log.data().shape[1] == n + 2
+    np.testing.assert_array_equal(shifted.measured, log.data().T[1:])
+    np.testing.assert_array_equal(shifted.reference, first.reference)
+    np.testing.assert_array_equal(shifted.command, first.command)
