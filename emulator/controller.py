@@ -163,14 +163,20 @@ class CycleTiming:
     cycles: int = 0
     late: int = 0
     overwritten: int = 0
+    _servojs_seen: int = 0  # the servoJ count at the last cycle's start
+    _cycles_without: int = 0  # cycles since the last one that brought a servoJ
 
-    def count(self, arrived: int, cycles_without_before: int) -> None:
+    def count(self, servoj_count: int) -> None:
+        """A cycle starts; `servoj_count` is how many servoJs have been received so far."""
+        arrived, self._servojs_seen = servoj_count - self._servojs_seen, servoj_count
         if not arrived:
+            self._cycles_without += 1
             return
         self.cycles += 1
         self.overwritten += arrived - 1
-        if 0 < cycles_without_before <= LATE_GAP_CYCLES and self.cycles > 1:
-            self.late += cycles_without_before
+        if 0 < self._cycles_without <= LATE_GAP_CYCLES and self.cycles > 1:
+            self.late += self._cycles_without
+        self._cycles_without = 0
 
     def summary(self) -> str:
         return (
@@ -212,11 +218,7 @@ class ControllerCore:
         # timestamp of the state package the last one answered (lock step: hold_for_answer).
         self._servoj_pending: tuple[list[float], float, float, float] | None = None
         self._answered_stamp = math.nan
-        # How the servoJs met the cycles (start_cycle): the count at the last cycle's start,
-        # the cycles since the last that brought one, and what that showed.
-        self._servojs_at_cycle = 0
-        self._cycles_without = 0
-        self.cycle_timing = CycleTiming()
+        self.cycle_timing = CycleTiming()  # how the servoJs met the cycles (start_cycle)
         self._clock = clock
         self._fault_clock = fault_clock or clock
         self._log = log
@@ -440,10 +442,7 @@ class ControllerCore:
             pending, self._servoj_pending = self._servoj_pending, None
             if pending is not None and self.running():
                 self.arm.command_servoj(*pending)
-            arrived = self.servoj_count - self._servojs_at_cycle
-            self._servojs_at_cycle = self.servoj_count
-            self.cycle_timing.count(arrived, self._cycles_without)
-            self._cycles_without = 0 if arrived else self._cycles_without + 1
+            self.cycle_timing.count(self.servoj_count)
 
     def tick(self, dt: float) -> None:
         """Advance the arm and the faults by one emulator tick."""
