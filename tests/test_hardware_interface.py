@@ -31,7 +31,6 @@ from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, Leaf
 from pydrake.systems.primitives import LogVectorOutput
 
 from station.hardware import bounded_call, homing, pacing
-from station.hardware import driver as driver_module
 from station.hardware import ft_drivers as ft
 from station.hardware import interface as hi
 from station.hardware import rtde_link as rl
@@ -838,8 +837,9 @@ def test_connect_sets_the_watchdog_first_then_one_servoj_per_tick() -> None:
     assert len(servoj) == 10 and kicks == rig.interface.driver.link.idle_kicks
     _name, q, speed, acc, t, lookahead, gain = servoj[-1]
     assert (speed, acc, t, lookahead, gain) == (0.0, 0.0, 0.008, 0.1, 300.0)
-    # The ramp is a function of time, read at the last tick's send (SEND_OFFSET_S after it).
-    assert q[0] == pytest.approx(HOME[0] + 0.1 * (9 * 0.008 + driver_module.SEND_OFFSET_S))
+    # The ramp is a function of time, read at the last tick's send (a publish at the next
+    # tick's instant: the controllers read here compute from state, not from time).
+    assert q[0] == pytest.approx(HOME[0] + 0.1 * 10 * 0.008)
     # Each tick reads before it sends: the measurement is the previous tick's servo target.
     np.testing.assert_allclose(rig.output("ur5.state_estimated")[:6], servoj[-2][1])
     assert not np.any(rig.output("station.status"))
@@ -972,7 +972,10 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     rig.tick(1)
     driver = rig.interface.driver
     assert driver.stopped and driver.stop_reason == "station.status: link lost (End of file)"
+    # The send is a publish: the flag is latched with the stop and shown from the next tick.
+    rig.tick(1)
     assert rig.output("station.status")[ss.LINK_LOST] == 1.0
+    assert [name for name in rig.control.names() if name == "servoJ"] == ["servoJ"] * 5
     # With the link down, servoStop/stopScript are skipped (they would block), then disconnect.
     assert [e[0] for e in driver.link.stop_events] == LINK_DOWN_STOP
 
@@ -1098,9 +1101,8 @@ def test_calibration_offsets_apply_both_ways() -> None:
     rig.tick(1)
     sent = np.array([c for c in rig.control.calls if c[0] == "servoJ"][-1][1])
     q0 = rig.ramp.get_output_port().Eval(rig.ramp.GetMyContextFromRoot(rig.simulator.get_context()))
-    # The model's command (the ramp at the first tick's send), less the offsets.
-    ramp_since = 0.1 * (0.008 - driver_module.SEND_OFFSET_S)
-    np.testing.assert_allclose(sent + offsets, q0 - [ramp_since, 0, 0, 0, 0, 0])
+    # The model's command (the ramp at the first tick's send, now), less the offsets.
+    np.testing.assert_allclose(sent + offsets, q0)
 
 
 def test_tool_weight_is_compensated_in_the_sensor_frame() -> None:

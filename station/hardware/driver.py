@@ -38,12 +38,6 @@ from station.hardware.tick_log import TickLog, tick_stats
 from station.hardware.wrench import WrenchCompensation, request_bias
 from systems import safety_supervisor as ss
 
-#: A tick's command goes out this long (simulated time) after the tick, in an update of its own:
-#: then the controllers' updates of the tick have run, so the servoJ answering package k carries
-#: the command computed from package k, as a controller's loop reads, computes and writes in one
-#: cycle. (At the tick's own instant it would run before them, and carry the command of the
-#: tick before: a control period more of delay than the simulated station has.)
-SEND_OFFSET_S = 1e-6
 #: Lock step: the longest a tick waits for the F/T samples of its cycle (s), and how many ticks'
 #: sample counts give the count a cycle brings (their median).
 LOCK_STEP_FT_WAIT_S = 0.02
@@ -101,10 +95,16 @@ class UrRtdeDriver(LeafSystem):
         # path) see this tick's reading, not the previous one's. (The loggers publish at the
         # instant before its updates: they record the previous tick's, docs/lock_step.md.)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._tick)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, SEND_OFFSET_S, self._send)
+        # The tick's command goes out in a publish at the next tick's instant, which the
+        # Simulator runs at the end of the step, before that instant's updates: after every
+        # controller update of the tick, before the next pacing wait, as a controller's loop
+        # reads, computes and writes in one cycle. (At the tick's own instant it would run
+        # before the controllers' updates and carry the command of the tick before.) One step
+        # per tick: the supervisor and the task-axis measurement are evaluated once a tick.
+        self.DeclarePeriodicPublishEvent(self._dt, 0.0, self._send)
 
-        # What a tick leaves to its send (SEND_OFFSET_S later): its status, its start on the
-        # clock and its row of the tick log; None once sent (or when the tick stopped).
+        # What a tick leaves to its send: its status, its start on the clock and its row of
+        # the tick log; None once sent (or when the tick stopped).
         self._to_send: tuple[np.ndarray, float, int] | None = None
         self._last_timestamp: float | None = None
         self._frozen_ticks = 0
@@ -229,6 +229,7 @@ class UrRtdeDriver(LeafSystem):
         state.get_mutable_vector(self._status).SetFromVector(status)
 
     def _initialize(self, context: Context, state: DiscreteValues) -> None:
+        self._to_send = None  # nothing of an earlier episode goes out at this one's start
         link = self.link
         if link.stopped:
             # Never resume by itself: the outputs keep the last reading and the fault flags.
@@ -291,11 +292,12 @@ class UrRtdeDriver(LeafSystem):
                                started, self._pacer)  # fmt: skip
         self._to_send = None if link.stopped else (status, started, row)
 
-    def _send(self, context: Context, full_state: State) -> None:
-        """The command of this tick's controllers, or the stop: the supervisor's trip, a
-        non-finite command, or the link found lost by the servoJ (reported on station.status
-        at once). The tick log's row of the tick records whether it was sent, and its compute
-        time from the tick's start to the servoJ's return."""
+    def _send(self, context: Context) -> None:
+        """The command of the last tick's controllers, or the stop: the supervisor's trip, a
+        non-finite command, or the link found lost by the servoJ (a publish changes no state:
+        the stop latches the flag, which station.status shows from the next tick on). The tick
+        log's row of the tick records whether it was sent, and its compute time from the
+        tick's start to the servoJ's return."""
         pending, self._to_send = self._to_send, None
         if pending is None:
             return
@@ -323,8 +325,6 @@ class UrRtdeDriver(LeafSystem):
                     status = status.copy()
                     status[ss.LINK_LOST] = 1.0
                     self.stop(f"station.status: link lost ({error})", status)
-                    state = full_state.get_mutable_discrete_state()
-                    state.get_mutable_vector(self._status).SetFromVector(status)
                 else:
                     self.servoj_count += 1
                     sent = True
