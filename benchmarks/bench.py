@@ -11,6 +11,9 @@
 - hardware: the hardware rig over ur_rtde against the loopback UR emulator at 125 Hz (3.15) and
   500 Hz (5.11): the whole controller tick's host-side time and CPU, the driver's part, the
   control period and its jitter, with the load of the machine (benchmarks/hardware_bench);
+- tick_floor: what one Simulator step of trivial Python LeafSystems costs once per control
+  period at 125 and 500 Hz, in the hardware rig's shape: the floor under the hardware tick
+  (benchmarks/tick_floor);
 - sweep: runs per minute of a sweep on Dask with 1 and 2 local workers, reduced and station,
   and the speed-up (benchmarks/sweep_bench).
 """
@@ -30,6 +33,7 @@ import numpy as np
 from benchmarks.hardware_bench import hardware_figures
 from benchmarks.station_bench import station_realtime_factors
 from benchmarks.sweep_bench import sweep_figures
+from benchmarks.tick_floor import tick_floor
 from station.experiment import Job, run_grid
 from station.iteration_runner import IterationRunner
 from station.reduced_station import build_reduced_station
@@ -122,6 +126,7 @@ def main() -> None:
         "learner_update_ms": {f"dt={dt}": learner_update_costs(dt) for dt in (0.008, 0.05)},
         "station": station_realtime_factors(),
         "hardware": hardware_figures(),
+        "tick_floor": {f"{rate}Hz": tick_floor(1.0 / rate) for rate in (125, 500)},
         "sweep": sweep_figures(),
     }
     print(json.dumps(report, indent=2))
