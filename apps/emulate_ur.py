@@ -9,7 +9,8 @@
 Without `--scenario` the arm is the kinematic one (emulator/arm.py, KinematicArm). With a
 station scenario file the arm is the simulated station of that scenario (PlantArm: the station's
 MultibodyPlant with the switch box, starting at the task's start pose; in real time it steps in
-a process of its own on a fixed 2 ms grid, emulator/physics_process.py), and the emulated F/T
+a process of its own, one 2 ms step per tick of the emulator's cycle loop,
+emulator/physics_process.py), and the emulated F/T
 sensor reports the station's `ft.wrench`; the switch activations are logged at exit. The
 scenario's `hardware_interface` picks the controller version (125 Hz: 3.15, 500 Hz: 5.11) unless
 --controller-version is given, and its `ft_source` the F/T sensor served: an OptoForce Ethernet
@@ -356,7 +357,7 @@ def _what_to_serve(
 
 def _plant_arm(scenario: Scenario, lock_step: bool) -> PlantArm | ProcessArm:
     """In lock step the station in this process (every package waits for its physics); in
-    real time in a process of its own, on a fixed real-time grid (emulator/physics_process.py)."""
+    real time in a process of its own, stepped by the cycle loop (emulator/physics_process.py)."""
     if lock_step:
         from emulator.plant_arm import PlantArm
 

@@ -1,23 +1,28 @@
-"""The emulated arm's physics in a process of its own, on a fixed real-time grid.
+"""The emulated arm's physics in a process of its own, stepped by the emulator's cycle loop.
 
 In one process the station's physics and the emulator's servers share the GIL: while a server
 thread decodes a package or the F/T thread sends a sample, the physics tick waits, and the arm's
 motion between two RTDE packages varies with what the servers did. `ProcessArm` is an
 `EmulatedArm` (emulator/arm.py) whose model, the `PlantArm` of a scenario, runs in a child
-process that steps it every `tick_s` of the host's monotonic clock, whatever the servers do:
+process:
 
+- `step(dt)` of the servers' physics loop asks the child for one step and waits for it (the
+  parent's thread sleeps on the pipe meanwhile, so the servers run; the contact solve runs on
+  the child's core); the child applies the latest command first (servoJ holds the target until
+  the next, as `PlantArm.command_servoj` does; a stop holds the measured position), steps,
+  publishes the state and answers. So the arm's simulated time is the loop's ticks × dt, and
+  the state a package reports and the instant a command acts are the same ticks of it every
+  cycle, as a UR controller's cycle is: with a physics grid of its own on the host's clock the
+  two grids' phase decided how old a package's state was (0-2 ms) and it moved between trials,
+  which showed in learned trials as their whole stroke shifted by 1-2 ms;
 - the servers' side reads the arm's latest state (q, qd, TCP pose and force, the sensor's
   wrench, the simulated time) from a block of shared memory, and writes the latest command
   (a servoJ target, or a stop) into it; one lock guards the block, held only to copy it;
-- the child applies a new command at its next tick (servoJ holds the target until the next,
-  as `PlantArm.command_servoj` does; a stop holds the measured position), advances the plant by
-  one tick, publishes the state, and sleeps to the next grid point; fallen more than
-  CATCH_UP_LIMIT_S behind, it restarts the grid instead of racing to catch up;
-- `step(dt)` of the servers' physics thread advances nothing (the child keeps its own time):
-  it only checks that the child is alive, and raises PhysicsProcessError once it is not, so
-  the emulator stops publishing and its client's staleness checks stop the arm;
+- a child that is gone, or does not answer a step within REQUEST_TIMEOUT_S, raises
+  PhysicsProcessError, so the emulator stops publishing and its client's staleness checks stop
+  the arm;
 - what is no command (putting the switch box back, the switch summary at exit) is a request
-  over a pipe, answered within REQUEST_TIMEOUT_S.
+  over the same pipe, answered within REQUEST_TIMEOUT_S (one request at a time).
 
 Lock step keeps the in-process `PlantArm`: there every package waits for the physics anyway, and
 one process is deterministic. The child inherits the parent's scheduling (an `--rt-priority`
@@ -27,6 +32,7 @@ emulator's physics runs at the same SCHED_FIFO priority) and CPU affinity.
 from __future__ import annotations
 
 import multiprocessing
+import threading
 import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
@@ -38,10 +44,8 @@ if TYPE_CHECKING:
     from emulator.plant_arm import PlantArm
     from station.scenario import Scenario
 
-#: Seconds behind its grid after which the child restarts the grid rather than catch up.
-CATCH_UP_LIMIT_S = 0.1
-#: A tick that starts this late (s) counts as late in the child's summary.
-LATE_TICK_S = 0.001
+#: A step that takes longer than this (s) counts as slow in the child's summary.
+SLOW_STEP_S = 0.001
 #: How long a request (and the child's start, building the station) may take (s).
 REQUEST_TIMEOUT_S = 5.0
 START_TIMEOUT_S = 120.0
@@ -62,10 +66,10 @@ class PhysicsProcessError(RuntimeError):
 
 
 class ProcessArm:
-    """An `EmulatedArm` whose `PlantArm(scenario)` steps in a child process every `tick_s` of
-    real time (module docstring). `close()` ends the child; the arm is unusable after it."""
+    """An `EmulatedArm` whose `PlantArm(scenario)` steps in a child process, one step per
+    `step(dt)` (module docstring). `close()` ends the child; the arm is unusable after it."""
 
-    def __init__(self, scenario: Scenario, tick_s: float = 0.002) -> None:
+    def __init__(self, scenario: Scenario) -> None:
         context = multiprocessing.get_context("spawn")
         self._lock = context.Lock()
         self._raw = context.RawArray("d", _SIZE)
@@ -73,13 +77,14 @@ class ProcessArm:
         self._conn, child_conn = context.Pipe()
         self._process = context.Process(
             target=_run_physics,
-            args=(scenario, tick_s, self._raw, self._lock, child_conn),
+            args=(scenario, self._raw, self._lock, child_conn),
             name="emu-physics",
             daemon=True,
         )
         self._process.start()
         child_conn.close()
         self._seq = 0
+        self._pipe_lock = threading.Lock()  # one request and its answer at a time
         self._closed_summary: str | None = None
         self._request("ready", timeout_s=START_TIMEOUT_S)
 
@@ -90,6 +95,7 @@ class ProcessArm:
             raise PhysicsProcessError(
                 f"the physics process ended (exit code {self._process.exitcode})"
             )
+        self._request("step", dt)
 
     def command_servoj(
         self, q: Sequence[float], time: float, lookahead: float, gain: float
@@ -160,14 +166,17 @@ class ProcessArm:
             self._block[_KIND] = kind
             self._block[_SEQ] = self._seq
 
-    def _request(self, name: str, argument: str = "", timeout_s: float = REQUEST_TIMEOUT_S) -> str:
+    def _request(
+        self, name: str, argument: str | float = "", timeout_s: float = REQUEST_TIMEOUT_S
+    ) -> str:
         try:
-            if name != "ready":
-                self._conn.send((name, argument))
-            if not self._conn.poll(timeout_s):
-                raise PhysicsProcessError(f"the physics process did not answer {name!r} in "
-                                          f"{timeout_s:g} s")  # fmt: skip
-            ok, answer = self._conn.recv()
+            with self._pipe_lock:
+                if name != "ready":
+                    self._conn.send((name, argument))
+                if not self._conn.poll(timeout_s):
+                    raise PhysicsProcessError(f"the physics process did not answer {name!r} "
+                                              f"in {timeout_s:g} s")  # fmt: skip
+                ok, answer = self._conn.recv()
         except (EOFError, OSError) as err:
             raise PhysicsProcessError(
                 f"the physics process ended (exit code {self._process.exitcode}): {err}"
@@ -185,8 +194,8 @@ def _publish(arm: PlantArm, block: np.ndarray, lock) -> None:
         block[_TIME] = arm.time_s
 
 
-def _run_physics(scenario: Scenario, tick_s: float, raw, lock, conn: Connection) -> None:
-    """The child: build the arm, then tick it on the grid and answer requests until "stop"."""
+def _run_physics(scenario: Scenario, raw, lock, conn: Connection) -> None:
+    """The child: build the arm, then answer requests (a step each, or another) until "stop"."""
     try:
         from emulator.plant_arm import PlantArm
 
@@ -197,47 +206,44 @@ def _run_physics(scenario: Scenario, tick_s: float, raw, lock, conn: Connection)
     block = np.frombuffer(raw, dtype=float)
     _publish(arm, block, lock)
     conn.send((True, ""))
-    seen, ticks, late, worst = 0.0, 0, 0, 0.0
-    next_tick = time.monotonic()
+    seen, steps, slow, longest = 0.0, 0, 0, 0.0
     while True:
-        while conn.poll():
+        try:
+            name, argument = conn.recv()
+        except EOFError:  # the emulator is gone
+            return
+        if name == "step":
+            started = time.perf_counter()
+            with lock:
+                seq, kind, target = block[_SEQ], block[_KIND], block[_TARGET].copy()
+            if seq != seen:
+                seen = seq
+                if kind == _SERVOJ:
+                    arm.command_servoj(target, 0.0, 0.0, 0.0)
+                else:
+                    arm.servo_stop(0.0)
             try:
-                name, argument = conn.recv()
-            except EOFError:  # the emulator is gone
+                arm.step(float(argument))
+            except Exception as err:  # the model failed: the parent stops the emulator
+                conn.send((False, f"{type(err).__name__}: {err}"))
                 return
-            if name == "reset_switches":
-                arm.reset_switches(argument)
-                _publish(arm, block, lock)
-                conn.send((True, ""))
-            elif name == "summary":
-                conn.send((True, arm.switch_summary()))
-            else:  # "stop"
-                conn.send((True, arm.switch_summary() + _grid_summary(ticks, late, worst, tick_s)))
-                return
-        with lock:
-            seq, kind, target = block[_SEQ], block[_KIND], block[_TARGET].copy()
-        if seq != seen:
-            seen = seq
-            if kind == _SERVOJ:
-                arm.command_servoj(target, 0.0, 0.0, 0.0)
-            else:
-                arm.servo_stop(0.0)
-        arm.step(tick_s)
-        _publish(arm, block, lock)
-        ticks += 1
-        next_tick += tick_s
-        delay = next_tick - time.monotonic()
-        if delay > 0.0:
-            time.sleep(delay)
-        elif -delay > CATCH_UP_LIMIT_S:
-            next_tick = time.monotonic()
-        if -delay > LATE_TICK_S:
-            late += 1
-            worst = max(worst, -delay)
+            _publish(arm, block, lock)
+            took = time.perf_counter() - started
+            steps, slow, longest = steps + 1, slow + (took > SLOW_STEP_S), max(longest, took)
+            conn.send((True, ""))
+        elif name == "reset_switches":
+            arm.reset_switches(str(argument))
+            _publish(arm, block, lock)
+            conn.send((True, ""))
+        elif name == "summary":
+            conn.send((True, arm.switch_summary()))
+        else:  # "stop"
+            conn.send((True, arm.switch_summary() + _steps_summary(steps, slow, longest)))
+            return
 
 
-def _grid_summary(ticks: int, late: int, worst: float, tick_s: float) -> str:
+def _steps_summary(steps: int, slow: int, longest: float) -> str:
     return (
-        f"; physics process: {ticks} ticks of {1e3 * tick_s:g} ms, {late} ended over"
-        f" {1e3 * LATE_TICK_S:g} ms behind the grid (worst {1e3 * worst:.2f} ms)"
+        f"; physics process: {steps} steps, {slow} took over {1e3 * SLOW_STEP_S:g} ms"
+        f" (longest {1e3 * longest:.2f} ms)"
     )

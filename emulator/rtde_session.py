@@ -137,9 +137,10 @@ class RtdeSession:
         The physics loop calls this at the start of each of its ticks, before it steps the arm,
         as a controller publishes its state at the start of a cycle: the packages go out on the
         physics loop's own grid (a thread of their own waited for the controller's lock, which
-        the physics step holds, a millisecond or more in contact), on a cycle grid anchored at
-        a physics tick, and stamped on that grid (in lock step at a multiple of the period, so
-        that every session's packages go out on the same ticks, one hold per cycle). A package
+        the physics step holds, a millisecond or more in contact), on a cycle grid at the
+        multiples of the period on the loop's clock, and stamped on that grid: every session's
+        packages go out on the same ticks, those the cycles start at (one hold per cycle in
+        lock step). A package
         delayed by the latency_jitter fault, and every package after it (in order), goes
         through the session's sender thread instead.
         """
@@ -191,13 +192,12 @@ class RtdeSession:
             )
 
     def _grid_anchor(self, now: float) -> float:
-        """Where the cycle grid starts: at this physics tick, so that every package falls on a
-        tick (at 125 Hz every 4th) and a tick's jitter cannot move it to the next one; in lock
-        step at the first multiple of the period from `now` on the emulator's clock, where the
-        controller's cycles start (ControllerCore.start_cycle), every session's on the same
-        ticks."""
+        """Where the cycle grid starts: at the first multiple of the period from `now` on the
+        physics loop's clock (its ticks), where the controller's cycles start
+        (ControllerCore.start_cycle), every session's on the same ticks: every package falls on
+        a tick (at 125 Hz every 4th), the one its cycle starts at."""
         rates = [rate for _names, _types, rate in self.outputs.values() if rate > 0]
-        if not (self.emu.lock_step and rates):
+        if not rates:
             return now
         return math.ceil(now * max(rates) - 1e-6) / max(rates)
 

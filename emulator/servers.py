@@ -311,10 +311,16 @@ class UrEmulator:
         # last tick was in, and the emulator's time of the last package that went out.
         last_cycle, last_package_at = -1, -math.inf
         next_tick = time.perf_counter()
+        ticks = 0
         while not self._stop.is_set():
             with self._sessions_lock:
                 sessions = list(self._sessions)
-            now = self.now()
+            # The loop's own time, on which packages go out and cycles start: in lock step the
+            # simulated clock; in real time its ticks × dt, so that a package and its cycle's
+            # start fall on the same tick, and every cycle holds the same ticks, whatever the
+            # host's jitter does to the instant a tick runs.
+            now = self.now() if lock_step else ticks * dt
+            ticks += 1
             if lock_step and any(session.due(now) for session in sessions):
                 # Nothing of this cycle goes out before the client has answered the last one.
                 if math.isfinite(last_package_at) and self.core.hold_for_answer(
