@@ -16,6 +16,7 @@ import dataclasses
 import json
 import os
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -37,6 +38,7 @@ from emulator import (
 from emulator import arm as arm_module
 from emulator import controller as ctl
 from emulator import rtde_protocol as rp
+from emulator.rtde_session import RtdeSession
 from station.hardware import ft_drivers as ft
 from station.hardware.rtde_status import controller_period
 from systems.ur5_kinematics import axis_angle_to_rotation, ur5_forward_kinematics
@@ -636,6 +638,58 @@ def test_a_servoj_is_executed_from_the_next_cycle_and_a_stop_drops_it() -> None:
     for _ in range(200):
         core.tick(0.002)
     assert arm.q()[0] >= moved[0] - 1e-9  # brought to rest, not sent back towards q0
+
+
+class _CountingArm(KinematicArm):
+    """A KinematicArm that counts its steps (the emulator's loop ticks)."""
+
+    steps = 0
+
+    def step(self, dt: float) -> None:
+        self.steps += 1
+        super().step(dt)
+
+
+def test_in_real_time_each_package_goes_out_at_its_cycle_s_start_every_cycle_alike() -> None:
+    """In real time the loop decides packages and cycle starts on its own ticks: a state package
+    goes out at the tick its cycle starts at (so the command answering it acts from the next
+    cycle's first tick), and every cycle holds the same ticks of the arm, whatever the host's
+    timing does to the instant a tick runs. (Decided on the host's clock, the two were 0-3
+    ticks apart, and the spacing moved with the jitter: learned trials came out shifted.)"""
+    arm = _CountingArm()
+    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
+    packages: list[int] = []
+    cycles: list[int] = []
+
+    class Connection:
+        def sendall(self, frame: bytes) -> None:
+            if frame[2] == rp.DATA_PACKAGE:
+                packages.append(arm.steps)
+
+    with harness.port_lock():
+        emulator = UrEmulator(arm=arm, config=config, log=lambda _message: None)
+        start_cycle = emulator.core.start_cycle
+
+        def counted_start_cycle() -> None:
+            cycles.append(arm.steps)
+            start_cycle()
+
+        emulator.core.start_cycle = counted_start_cycle
+        session = RtdeSession(emulator, Connection())
+        emulator.start()
+        try:
+            recipe = struct.pack(">d", 125.0) + b"timestamp,actual_q"
+            session.handle(rp.CONTROL_PACKAGE_SETUP_OUTPUTS, recipe)
+            session.handle(rp.CONTROL_PACKAGE_START, b"")
+            emulator.add_session(session)
+            time.sleep(1.0)
+        finally:
+            emulator.stop()
+    ticks_per_cycle = round(0.008 / emulator.config.controller.tick_s)
+    assert len(packages) > 50
+    assert set(np.diff(packages)) == {ticks_per_cycle}
+    assert set(packages) <= set(cycles)
+    assert set(np.diff(cycles)) == {ticks_per_cycle}
 
 
 def test_the_controller_counts_commands_that_missed_their_cycle() -> None:
