@@ -12,9 +12,8 @@ process:
   the next, as `PlantArm.command_servoj` does; a stop holds the measured position), steps,
   publishes the state and answers. So the arm's simulated time is the loop's ticks × dt, and
   the state a package reports and the instant a command acts are the same ticks of it every
-  cycle, as a UR controller's cycle is: with a physics grid of its own on the host's clock the
-  two grids' phase decided how old a package's state was (0-2 ms) and it moved between trials,
-  which showed in learned trials as their whole stroke shifted by 1-2 ms;
+  cycle, as a UR controller's cycle is (a physics clock of its own would put a phase between
+  the two that decides how old a package's state is, and that phase drifts);
 - the servers' side reads the arm's latest state (q, qd, TCP pose and force, the sensor's
   wrench, the simulated time) from a block of shared memory, and writes the latest command
   (a servoJ target, or a stop) into it; one lock guards the block, held only to copy it;

@@ -654,8 +654,7 @@ def test_in_real_time_each_package_goes_out_at_its_cycle_s_start_every_cycle_ali
     """In real time the loop decides packages and cycle starts on its own ticks: a state package
     goes out at the tick its cycle starts at (so the command answering it acts from the next
     cycle's first tick), and every cycle holds the same ticks of the arm, whatever the host's
-    timing does to the instant a tick runs. (Decided on the host's clock, the two were 0-3
-    ticks apart, and the spacing moved with the jitter: learned trials came out shifted.)"""
+    timing does to the instant a tick runs."""
     arm = _CountingArm()
     config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
     packages: list[int] = []
