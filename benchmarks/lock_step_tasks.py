@@ -1,7 +1,7 @@
 """Learning over ur_rtde, every task, beside the simulated station: in lock step or in real time.
 
     python -m benchmarks.lock_step_tasks [--tasks ...] [--iterations 10] [--method sg_ilc_prior]
-        [--real-time] [--override YAML]
+        [--real-time] [--replay] [--override YAML]
 
 For each task: the emulator (`apps.emulate_ur --scenario station/scenarios/<task>.yaml
 --lock-step`, or in real time with the widened staleness limits of a dry run on a shared
@@ -10,6 +10,10 @@ machine; the emulated operator putting a stay-put switch back before every trial
 the simulated station (same scenario, same seeds). Prints per task the position and force RMSE
 of every trial over the first, for both, the hardware path's RMSE over the station's, and
 where the two learners decided differently, each one's events.
+--replay: the station learns first, and the hardware path runs the station's schedules in its
+order, trial by trial, instead of learning from its own trials: the two rigs compared at every
+iteration on the same schedules, apart from where the learners would branch (a step accepted
+on one and refused on the other follows differences far below the RMSE's).
 --override applies a scenario override to both (and to the emulator's station), e.g.
 "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (the emulator draws its sensor
 noise once, the station per trial).
@@ -30,15 +34,59 @@ sys.path.insert(0, str(ROOT / "tests"))  # the emulator harness the tests use
 import emulator_harness as harness  # noqa: E402
 
 from emulator.servers import send_reset_switches  # noqa: E402
-from station.experiment import build_rig, resolve_scenario, run_job, station_job  # noqa: E402
+from station.experiment import build_rig, resolve_scenario, station_job  # noqa: E402
 from station.iteration_runner import IterationRunner  # noqa: E402
+from station.metrics import episode_rmse  # noqa: E402
 from station.tasks import task_names  # noqa: E402
+from systems.learners.base import Episode, Schedule  # noqa: E402
+
+
+def replayed(runner: IterationRunner, schedules: list[Schedule]) -> dict[str, list[float]]:
+    """The RMSE of each of `schedules` run in turn on the runner's rig, its learner's schedule
+    set to each before its trial and never updated; ends at the first aborted trial."""
+    learner, context = runner.rig.learner, runner.learner_context
+    rmse: dict[str, list[float]] = {"position": [], "force": []}
+    for k, schedule in enumerate(schedules):
+        learner.restore(context, (schedule, learner.memory(context)))
+        episode = runner.run_episode(k)
+        if episode.aborted:
+            runner.result.aborted.append(k)
+            break
+        for signal, value in episode_rmse(episode).items():
+            rmse[signal].append(value)
+    return rmse
+
+
+def station_run(
+    task: str, method: str, iterations: int, override: str = ""
+) -> tuple[dict[str, np.ndarray], list[str], list[Schedule]]:
+    """The simulated station's RMSE per trial, its learner's events and the schedule of every
+    trial."""
+    rig = build_rig(station_job(*resolve_scenario(task, override), method, iterations))
+    schedules: list[Schedule] = []
+
+    def keep(_k: int, episode: Episode, _rmse: dict[str, float]) -> None:
+        schedules.append(Schedule(episode.parameters.copy(), episode.feedforward.copy()))
+
+    try:
+        runner = IterationRunner(rig)
+        result = runner.run(iterations, on_iteration=keep)
+        report = rig.learner.report(*rig.learner.snapshot(runner.learner_context))
+    finally:
+        rig.close()
+    return {k: np.array(v) for k, v in result.rmse.items()}, report.get("events", []), schedules
 
 
 def hardware_run(
-    task: str, method: str, iterations: int, real_time: bool, override: str = ""
+    task: str,
+    method: str,
+    iterations: int,
+    real_time: bool,
+    override: str = "",
+    schedules: list[Schedule] | None = None,
 ) -> tuple[dict[str, np.ndarray], list[str]]:
-    """The run's RMSE per trial and its learner's events."""
+    """The run's RMSE per trial and its learner's events; with `schedules`, those replayed
+    (`replayed`) instead of learning."""
     scenario, source = resolve_scenario(task, override)
     # A client at real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
     config = dataclasses.replace(scenario.hardware_interface, rt_priority=0)
@@ -64,14 +112,18 @@ def hardware_run(
         rig = build_rig(station_job(robot, source, method, iterations), operator=operator)
         try:
             runner = IterationRunner(rig)
-            result = runner.run(iterations)
+            if schedules is None:
+                result = runner.run(iterations)
+                rmse = result.rmse
+            else:
+                rmse, result = replayed(runner, schedules), runner.result
             fault = rig.status_fault(runner.context)
             report = rig.learner.report(*rig.learner.snapshot(runner.learner_context))
         finally:
             rig.close()
     if result.aborted:  # the run stops at its first fault: the trials before it are reported
         print(f"{task}: trial {result.aborted[-1] + 1} stopped: {fault}")
-    return {k: np.array(v) for k, v in result.rmse.items()}, report.get("events", [])
+    return {k: np.array(v) for k, v in rmse.items()}, report.get("events", [])
 
 
 def main() -> int:
@@ -80,16 +132,28 @@ def main() -> int:
     parser.add_argument("--iterations", type=int, default=10)
     parser.add_argument("--method", default="sg_ilc_prior")
     parser.add_argument("--real-time", action="store_true", help="the emulator in real time")
+    parser.add_argument(
+        "--replay", action="store_true", help="the hardware path runs the station's schedules"
+    )
     parser.add_argument("--override", default="", help="a scenario override for both (YAML)")
     args = parser.parse_args()
-    mode = "real time" if args.real_time else "lock step"
+    mode = ("real time" if args.real_time else "lock step") + (", replay" if args.replay else "")
     for task in args.tasks:
-        hw, hw_events = hardware_run(
-            task, args.method, args.iterations, args.real_time, args.override
-        )
-        ran = len(hw["position"])
-        station = run_job(station_job(*resolve_scenario(task, args.override), args.method, ran))
-        st = {k: np.array(v) for k, v in station.rmse.items()}
+        if args.replay:
+            st, st_events, schedules = station_run(
+                task, args.method, args.iterations, args.override
+            )
+            hw, hw_events = hardware_run(
+                task, args.method, args.iterations, args.real_time, args.override, schedules
+            )
+            ran = len(hw["position"])
+            st = {k: v[:ran] for k, v in st.items()}
+        else:
+            hw, hw_events = hardware_run(
+                task, args.method, args.iterations, args.real_time, args.override
+            )
+            ran = len(hw["position"])
+            st, st_events, _ = station_run(task, args.method, ran, args.override)
         print(f"{task} ({args.method}, {ran} trials)")
         for name, run in ((f"ur_rtde, {mode}", hw), ("station", st)):
             for signal in ("position", "force"):
@@ -99,8 +163,7 @@ def main() -> int:
             ratio = " ".join(f"{v:.3g}" for v in hw[signal] / st[signal])
             print(f"  ur_rtde / station  {signal:8s} {ratio}")
         # Where the two runs part, their learners' decisions say why.
-        st_events = station.learner.get("events", [])
-        if hw_events != st_events:
+        if not args.replay and hw_events != st_events:
             for name, events in (("ur_rtde", hw_events), ("station", st_events)):
                 print(f"  {name} learner: " + "; ".join(events))
     return 0

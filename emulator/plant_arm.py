@@ -78,7 +78,11 @@ class PlantArm:
     # ---------------------------------------------------------------- EmulatedArm
 
     def step(self, dt: float) -> None:
-        self.simulator.AdvanceTo(self._root.get_time() + dt)
+        # To a whole multiple of dt, computed as a product as Drake computes its periodic
+        # events' times: a sum of steps drifts by rounding, and a plant update due at the
+        # target instant would run in some steps (the state one plant step newer) and not in
+        # others (AdvanceTo leaves the updates at its end pending), unlike the station's rig.
+        self.simulator.AdvanceTo(round((self._root.get_time() + dt) / dt) * dt)
         self.steps += 1
         self._refresh()
 

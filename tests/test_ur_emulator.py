@@ -445,6 +445,29 @@ def test_the_emulated_operator_resets_the_box_for_the_task_named() -> None:
     assert state.Eval(arm._root)[3] == 0.0  # the emulated scenario's own start
 
 
+def test_the_plant_arm_after_each_step_is_its_station_at_that_multiple_of_the_step() -> None:
+    """A step ends at a whole multiple of dt, so a plant update due there runs in the next step
+    at every step, as in the station's rig (its controllers read the state before the plant's
+    update of their instant); a sum of steps had it run early in some steps (the state one
+    plant step newer: a 4 ms jump in the measured position of a moving arm)."""
+    from emulator.plant_arm import PlantArm
+    from station.scenario import load_scenario
+
+    scenario = load_scenario("press_auto_reset")
+    stepped, exact = PlantArm(scenario), PlantArm(scenario)
+    dt, q0 = 0.002, stepped.q()
+    for k in range(1, 41):
+        if k % 4 == 1:  # a new command each controller cycle: the wrist turning
+            target = q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.002 * k])
+            for arm in (stepped, exact):
+                arm.command_servoj(target, 0.008, 0.1, 300.0)
+        stepped.step(dt)
+        exact.simulator.AdvanceTo(k * dt)
+        exact._refresh()
+        np.testing.assert_array_equal(stepped.q(), exact.q(), err_msg=f"step {k}")
+        np.testing.assert_array_equal(stepped.qd(), exact.qd(), err_msg=f"step {k}")
+
+
 def test_ft_requests_mean_what_each_protocol_says() -> None:
     from emulator.ft_sensor import ft_request_action
 
