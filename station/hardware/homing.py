@@ -30,15 +30,16 @@ class MoveConfig:
     until the arm is at rest (`rest_*`) or for `rest_timeout_s` more, which is no failure: a
     trial starts where the move left the arm, and an arm still 1e-3 rad (some 0.4 mm at the
     tool) off and moving starts every trial differently, which is what iterative learning
-    cannot learn."""
+    cannot learn. At rest is well below the errors the learned trials reach (micrometres at
+    the tool); an arm whose readings never get there waits out the timeout."""
 
     max_joint_speed: float = 0.25  # peak speed of the minimum-jerk move, every joint
     min_duration_s: float = 0.2
     settle_tolerance_rad: float = 1e-3
     settle_speed_rad_s: float = 1e-2
     settle_timeout_s: float = 2.0
-    rest_tolerance_rad: float = 2e-5
-    rest_speed_rad_s: float = 1e-3
+    rest_tolerance_rad: float = 1e-6
+    rest_speed_rad_s: float = 1e-5
     rest_timeout_s: float = 0.5
     max_force_change_N: float = 10.0
     max_torque_change_Nm: float = 1.0
