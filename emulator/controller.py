@@ -20,7 +20,7 @@ import numpy as np
 from emulator.arm import EmulatedArm
 from emulator.faults import LATCHED_FAULTS, FaultSpec, active_faults
 from emulator.rtde_protocol import TYPE_FORMATS, output_type
-from station.hardware.pacing import LOCK_STEP_TAG_MODULUS_S
+from station.hardware.pacing import LOCK_STEP_EPISODE_TAG_STEP, LOCK_STEP_TAG_MODULUS_S
 
 # Runtime states (RTDE `runtime_state`).
 RUNTIME_STOPPING = 0
@@ -218,6 +218,7 @@ class ControllerCore:
         # timestamp of the state package the last one answered (lock step: hold_for_answer).
         self._servoj_pending: tuple[list[float], float, float, float] | None = None
         self._answered_stamp = math.nan
+        self._episode: int | None = None  # the client's episode (lock step: _start_trial)
         self.cycle_timing = CycleTiming()  # how the servoJs met the cycles (start_cycle)
         self._clock = clock
         self._fault_clock = fault_clock or clock
@@ -364,6 +365,7 @@ class ControllerCore:
             # servoJ's speed, which a UR does not use: a lock-stepped client writes there the
             # timestamp of the package it answers (station/hardware/pacing.py, servoj_speed).
             self._answered_stamp = self._in_double(6)
+            self._start_trial(self._in_double(7))
             self._servoj_times.append(self._clock())
             if len(self._servoj_times) > 20000:
                 del self._servoj_times[:10000]
@@ -372,6 +374,19 @@ class ControllerCore:
         elif command not in self._unsupported_logged:
             self._unsupported_logged.add(command)
             self._log(f"realtime command {command} acknowledged but not emulated")
+
+    def _start_trial(self, tag: float) -> None:
+        """servoJ's acceleration, which a UR does not use: a lock-stepped client writes there
+        the episode its tick belongs to (pacing.servoj_acceleration; 0 between episodes). The
+        first servoJ of an episode answers the package its first tick read: the arm's trial
+        began then (`start_trial`, if the arm has a sensor to draw that trial's noise for)."""
+        episode = round((tag - 1.0) / LOCK_STEP_EPISODE_TAG_STEP) if tag >= 0.5 else None
+        if episode == self._episode or (start := getattr(self.arm, "start_trial", None)) is None:
+            self._episode = episode
+            return
+        self._episode = episode
+        if episode is not None:
+            start(episode, (self.now() - self._answered_stamp) % STAMP_MODULUS_S)
 
     def _other(self, command: int) -> bool:
         """Execute a non-realtime command; True if done at once (else done when it finishes)."""

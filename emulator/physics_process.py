@@ -132,6 +132,9 @@ class ProcessArm:
     def reset_switches(self, task: str = "") -> None:
         self._request("reset_switches", task)
 
+    def start_trial(self, iteration: int, elapsed_s: float) -> None:
+        self._request("start_trial", (iteration, elapsed_s))
+
     def switch_summary(self) -> str:
         if self._closed_summary is not None:
             return self._closed_summary
@@ -166,7 +169,7 @@ class ProcessArm:
             self._block[_SEQ] = self._seq
 
     def _request(
-        self, name: str, argument: str | float = "", timeout_s: float = REQUEST_TIMEOUT_S
+        self, name: str, argument: object = "", timeout_s: float = REQUEST_TIMEOUT_S
     ) -> str:
         try:
             with self._pipe_lock:
@@ -233,6 +236,9 @@ def _run_physics(scenario: Scenario, raw, lock, conn: Connection) -> None:
         elif name == "reset_switches":
             arm.reset_switches(str(argument))
             _publish(arm, block, lock)
+            conn.send((True, ""))
+        elif name == "start_trial":
+            arm.start_trial(*argument)
             conn.send((True, ""))
         elif name == "summary":
             conn.send((True, arm.switch_summary()))

@@ -26,6 +26,7 @@ The station's sensor noise is drawn once (iteration 0); its switch state is trac
 emulator's summary (`switch_summary`). Not thread-safe: the emulator calls it under its lock.
 """
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -97,6 +98,15 @@ class PlantArm:
 
     def servo_stop(self, decel: float) -> None:
         self._command.FixValue(self._root, self._q.copy())
+
+    def start_trial(self, iteration: int, elapsed_s: float) -> None:
+        """Trial `iteration` began `elapsed_s` ago (the package its first tick read): from now
+        on the sensor's noise is the one the simulated station draws for that trial, sample by
+        sample from the trial's start. The samples already taken keep theirs: those at the
+        trial's start and after it, before now (the one due now is still to come)."""
+        sensor = self.station.sensor
+        taken = math.ceil(elapsed_s / self.station.scenario.ft_sensor.sample_period_s - 1e-6)
+        sensor.restart_noise(sensor.GetMyMutableContextFromRoot(self._root), iteration, taken)
 
     def q(self) -> np.ndarray:
         return self._q.copy()

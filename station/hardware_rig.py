@@ -348,6 +348,7 @@ class HardwareRig(_StartPose):
         the adapter's IK and the admittance; the learner's state is untouched. After a stop
         nothing moves and the supervisor keeps its latch (never auto-resume)."""
         self._to_start_pose(root)
+        self.interface.driver.episode = iteration
         self.adapter.reset(root, self.q_start)
         self.admittance.GetMyMutableContextFromRoot(root).SetDiscreteState(np.zeros(2))
         self.episode_started_at.append(time.perf_counter())

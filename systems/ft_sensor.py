@@ -219,6 +219,12 @@ class FtSensorModel(LeafSystem):
         )
         context.get_mutable_abstract_parameter(self._noise_index).set_value(table)
 
+    def restart_noise(self, context: Context, iteration: int, samples_taken: int) -> None:
+        """This iteration's noise (`draw_noise`), the sample counter set as if its trial had
+        taken `samples_taken` samples already; the filter state is kept."""
+        self.draw_noise(context, iteration)
+        context.SetDiscreteState(self._counter, np.full(1, float(samples_taken)))
+
     def reset(self, context: Context, wrench: np.ndarray | None = None) -> None:
         """Restart the sample counter and set the filter state (zero wrench by default)."""
         start = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float)

@@ -165,3 +165,23 @@ def test_sensor_system_bias_lowpass_and_sampling() -> None:
         simulator.AdvanceTo(0.008 * (k - 1) + 1e-6)  # k samples taken (at 0, 8, ... ms)
         expected = target * (1.0 - (1.0 - alpha) ** k)
         np.testing.assert_allclose(sensor.GetOutputPort("wrench").Eval(sensor_context), expected)
+
+
+def test_the_noise_restarts_mid_trial_where_that_trial_s_draw_is() -> None:
+    """restart_noise(iteration, n): the next sample carries sample n of that iteration's draw,
+    as the simulated station's trial would at that sample (the emulated UR's sensor starts a
+    client's trial this way, after the trial's first samples went out)."""
+    scenario = load_scenario("press_auto_reset", "{ft_sensor: {lowpass_cutoff_hz: 0.0}}")
+    station = build_sim_station(scenario)
+    simulator = _hold(station, station.q_start, 0.02)  # the samples at 0, 8 and 16 ms taken
+    context = simulator.get_mutable_context()
+    sensor_context = station.sensor.GetMyMutableContextFromRoot(context)
+    station.sensor.restart_noise(sensor_context, 5, 3)
+    simulator.AdvanceTo(0.03)  # one sample more, at 24 ms
+    c = scenario.ft_sensor
+    expected = noise_table(c.noise_seed, 5, c.noise_table_samples, c.force_noise_std_N,
+                           c.torque_noise_std_Nm)[3]  # fmt: skip
+    wrench = station.diagram.GetOutputPort("ft.wrench").Eval(context)
+    ideal = station.diagram.GetOutputPort("ft.wrench_ideal").Eval(context)
+    np.testing.assert_allclose(wrench - ideal, expected, atol=1e-9)
+    assert np.max(np.abs(expected)) > 10 * 1e-9  # the draw is not nothing

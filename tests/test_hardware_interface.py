@@ -755,8 +755,8 @@ def test_a_move_holds_until_the_arm_is_at_rest_or_a_while_longer(
     offset: float, at_rest: bool
 ) -> None:
     # Settled at 1e-3 rad the arm is still some 0.4 mm off at the tool and moving: the move
-    # holds on until it is at rest (`rest_tolerance_rad`). One that stops short still ends the move (no
-    # failure) after rest_timeout_s.
+    # holds on until it is at rest (`rest_tolerance_rad`). One that stops short still ends the
+    # move (no failure) after rest_timeout_s.
     rig = FakeRig()
     rig.control = LaggingControl(rig.receive, share=0.1, offset=offset)
     rig.interface.driver.link.control = rig.control

@@ -636,6 +636,47 @@ def test_lock_step_holds_each_package_for_the_answer_to_the_last_until_the_strea
     assert time.perf_counter() - started < 1.0
 
 
+def test_in_lock_step_each_episode_s_first_servoj_starts_that_trial_on_the_arm() -> None:
+    """The driver names its episode in servoJ's acceleration (pacing.servoj_acceleration); the
+    first servoJ of an episode answers the package the episode's first tick read, and the
+    arm's trial began at that package's time: so long ago, on the controller's clock."""
+    from station.hardware.config import HardwareConfig
+    from station.hardware.pacing import servoj_acceleration
+
+    started: list[tuple[int, float]] = []
+
+    class TrialArm(KinematicArm):
+        def start_trial(self, iteration: int, elapsed_s: float) -> None:
+            started.append((iteration, elapsed_s))
+
+    now = [10.0]
+    core = ControllerCore(TrialArm(), clock=lambda: now[0])
+    core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+    config = dataclasses.replace(HardwareConfig(), emulator_lock_step=True)
+
+    def servoj(stamp: float, episode: int | None) -> dict:
+        values = {"input_int_register_0": ctl.CMD_SERVOJ}
+        values.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+        values["input_double_register_6"] = stamp % ctl.STAMP_MODULUS_S
+        values["input_double_register_7"] = servoj_acceleration(config, episode)
+        return values
+
+    def at(t: float, stamp: float, episode: int | None) -> None:
+        now[0] = 10.0 + t  # the core's clock starts at 10: its packages' stamps at 0
+        core.on_input(servoj(stamp, episode))
+
+    at(1.002, 0.992, None)  # homing: no episode
+    at(1.010, 1.000, None)
+    at(1.018, 1.008, 7)  # episode 7's first tick answered the package at 1.008
+    at(1.026, 1.016, 7)
+    at(3.006, 2.992, None)  # homing again
+    at(3.012, 3.000, 7)  # the same episode once more, after a move: a new trial
+    at(4.504, 4.496, 31)  # a package stamped past the modulus
+    assert [k for k, _ in started] == [7, 7, 31]
+    np.testing.assert_allclose([s for _, s in started], [0.010, 0.012, 0.008], atol=1e-9)
+    assert servoj_acceleration(HardwareConfig(), 7) == 0.0  # a UR is never sent a tag
+
+
 def test_a_servoj_is_executed_from_the_next_cycle_and_a_stop_drops_it() -> None:
     arm = KinematicArm()
     core = ControllerCore(arm)

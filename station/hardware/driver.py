@@ -25,7 +25,7 @@ from station.hardware import ft_drivers as ft
 from station.hardware.config import HardwareConfig
 from station.hardware.connection import RobotConnection
 from station.hardware.homing import MoveConfig, MoveResult, stream_move
-from station.hardware.pacing import STREAM_POLL_S, Pacer, servoj_speed
+from station.hardware.pacing import STREAM_POLL_S, Pacer, servoj_acceleration, servoj_speed
 from station.hardware.rtde_link import Connector, connect_ur_rtde, make_ft_for
 from station.hardware.rtde_status import (
     DataDelay,
@@ -74,6 +74,9 @@ class UrRtdeDriver(LeafSystem):
         self._pacer = Pacer(config, clock)
         self._wrench_of = WrenchCompensation(config)
         self._log = TickLog()
+        #: The episode the ticks belong to (its rig sets it at the episode's start): a
+        #: lock-stepped emulator is told it with each servoJ (pacing.servoj_acceleration).
+        self.episode: int | None = None
 
         self._command = self.DeclareVectorInputPort("ur5.position", 6)
         self._stop_request = self.DeclareVectorInputPort("stop_request", 1)
@@ -316,8 +319,9 @@ class UrRtdeDriver(LeafSystem):
             else:
                 try:
                     control.servoJ(  # type: ignore[attr-defined]
-                        command.tolist(), servoj_speed(cfg, self._last_timestamp), 0.0,
-                        self._dt, cfg.servoj_lookahead_s, cfg.servoj_gain,
+                        command.tolist(), servoj_speed(cfg, self._last_timestamp),
+                        servoj_acceleration(cfg, self.episode), self._dt,
+                        cfg.servoj_lookahead_s, cfg.servoj_gain,
                     )  # fmt: skip
                 except RuntimeError as error:
                     # ur_rtde raises ("End of file", "Broken pipe") when the link drops between

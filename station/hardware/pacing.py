@@ -125,6 +125,20 @@ class Pacer:
 LOCK_STEP_TAG_MODULUS_S = 3.0
 
 
+#: Lock step: servoJ's `acceleration`, which a UR does not use either, names the episode a
+#: tick's command belongs to: 1 + episode × this (0 between episodes, e.g. while homing), so
+#: that the emulator draws that trial's sensor noise as the simulated station does.
+LOCK_STEP_EPISODE_TAG_STEP = 1e-4
+
+
+def servoj_acceleration(config: HardwareConfig, episode: int | None) -> float:
+    """servoJ's `acceleration` argument: 0, or against a lock-stepped emulator during an
+    episode its number (LOCK_STEP_EPISODE_TAG_STEP)."""
+    if not config.emulator_lock_step or episode is None:
+        return 0.0
+    return 1.0 + episode * LOCK_STEP_EPISODE_TAG_STEP
+
+
 def servoj_speed(config: HardwareConfig, stamp: float | None) -> float:
     """servoJ's `speed` argument, which a UR does not use: 0, or against a lock-stepped
     emulator (`emulator_lock_step`) the timestamp of the state package the command answers
