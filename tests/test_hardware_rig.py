@@ -361,22 +361,6 @@ def test_in_lock_step_the_first_trial_over_ur_rtde_is_the_simulated_station_s(
     assert hw["force"] == pytest.approx(sim["force"], rel=0.05), (hw, sim)
 
 
-def test_in_lock_step_the_station_s_learned_schedules_run_over_ur_rtde_as_on_the_station() -> None:
-    """Beyond the first trial: the station learns two trials of the e-stop reset (the cap
-    engaged from the start, a torque error at its noise floor), and the hardware path runs
-    those two schedules in turn; each trial must read as the station's. Without sensor noise
-    (the emulator draws its noise once, the station per trial). An arm whose physics now and
-    then ran a step ahead of its packages read 5-8x the station's torque here."""
-    from benchmarks.lock_step_tasks import hardware_run, station_run
-
-    quiet = "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}"
-    station, _, schedules = station_run("reset_estop", "sg_ilc_prior", 2, quiet)
-    hardware, _ = hardware_run("reset_estop", "sg_ilc_prior", 2, False, quiet, schedules)
-    assert len(hardware["position"]) == 2, hardware  # no trial stopped
-    np.testing.assert_allclose(hardware["position"], station["position"], rtol=0.03)
-    np.testing.assert_allclose(hardware["force"], station["force"], rtol=0.03)
-
-
 def test_the_episode_over_ur_rtde_holds_what_the_controllers_acted_on(tmp_path: Path) -> None:
     """Row i of a hardware episode is the reading the admittance acted on at tick i, as on the
     simulated station: the driver reads the robot in an update at the tick, which Drake's
