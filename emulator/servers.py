@@ -328,16 +328,18 @@ class UrEmulator:
                 ):
                     held_at = now
                 self._send_ft(now)
+            # A cycle starts: the servoJ answering the last one's package is executed, before
+            # this cycle's package goes out (an answer to it, however soon it comes, is the next
+            # cycle's command, not this one's).
+            cycle_index = math.floor(now / cycle + 1e-6)
+            if cycle_index != last_cycle:
+                last_cycle = cycle_index
+                self.core.start_cycle()
             published = False
             for session in sessions:
                 published = session.publish(now) or published
             if published:
                 last_package_at = now
-            # A cycle starts: the servoJ answering the last one's package is executed.
-            cycle_index = math.floor(now / cycle + 1e-6)
-            if cycle_index != last_cycle:
-                last_cycle = cycle_index
-                self.core.start_cycle()
             try:
                 self.core.tick(dt)
             except Exception as err:  # the arm's model failed: no data from here on

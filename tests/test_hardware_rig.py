@@ -361,6 +361,23 @@ def test_in_lock_step_the_first_trial_over_ur_rtde_is_the_simulated_station_s(
     assert hw["force"] == pytest.approx(sim["force"], rel=0.05), (hw, sim)
 
 
+def test_in_lock_step_the_station_s_learned_schedules_run_over_ur_rtde_as_on_the_station() -> None:
+    """Beyond the first trial: the station learns four trials of the button, and the hardware
+    path runs those four schedules in turn; each trial must read as the station's. Without
+    sensor noise, so that only the two paths differ. Broken by an emulated arm that now and
+    then stepped ahead of its packages (the fourth trial at 4x the station's position error),
+    and, on a loaded machine, by a command executed in its own package's cycle (1.2-1.8x)."""
+    from benchmarks.lock_step_tasks import hardware_run, station_run
+
+    quiet = "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}"
+    station, _, schedules = station_run(TASK, "sg_ilc_prior", 4, quiet)
+    hardware, _ = hardware_run(TASK, "sg_ilc_prior", 4, False, quiet, schedules)
+    assert len(hardware["position"]) == 4, hardware  # no trial stopped
+    np.testing.assert_allclose(hardware["position"], station["position"], rtol=0.03)
+    # (A tick whose cycle's F/T sample comes late, on a loaded machine, reads the one before.)
+    np.testing.assert_allclose(hardware["force"], station["force"], rtol=0.05)
+
+
 def test_the_episode_over_ur_rtde_holds_what_the_controllers_acted_on(tmp_path: Path) -> None:
     """Row i of a hardware episode is the reading the admittance acted on at tick i, as on the
     simulated station: the driver reads the robot in an update at the tick, which Drake's

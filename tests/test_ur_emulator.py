@@ -755,6 +755,56 @@ def test_in_real_time_each_package_goes_out_at_its_cycle_s_start_every_cycle_ali
     assert set(np.diff(cycles)) == {ticks_per_cycle}
 
 
+def test_a_command_answering_a_package_is_executed_from_the_next_cycle_however_soon() -> None:
+    """The cycle starts (the last command is executed) before its package goes out: a client
+    that answers a package at once, here inside the package's own send, still moves the arm
+    from the next cycle on. (Executed in the package's own cycle, a command ran a cycle early
+    whenever the client's answer beat the emulator's loop to its cycle start: on a loaded
+    machine, now and then, also in lock step.)"""
+    arm = _CountingArm()
+    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
+    sent: list[int] = []  # the tick of each package
+    executed: dict[int, int] = {}  # package index -> the tick its answer was executed at
+
+    with harness.port_lock():
+        emulator = UrEmulator(arm=arm, config=config, log=lambda _message: None)
+        core = emulator.core
+        core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+
+        class Connection:
+            def sendall(self, frame: bytes) -> None:
+                if frame[2] == rp.DATA_PACKAGE:
+                    sent.append(arm.steps)
+                    answer = {"input_int_register_0": ctl.CMD_SERVOJ}
+                    answer.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+                    answer["input_double_register_0"] = float(len(sent))  # names the package
+                    core.on_input(answer)
+
+        start_cycle = core.start_cycle
+
+        def recording_start_cycle() -> None:
+            pending = core._servoj_pending
+            if pending is not None:
+                executed[round(pending[0][0])] = arm.steps
+            start_cycle()
+
+        core.start_cycle = recording_start_cycle
+        session = RtdeSession(emulator, Connection())
+        emulator.start()
+        try:
+            recipe = struct.pack(">d", 125.0) + b"timestamp,actual_q"
+            session.handle(rp.CONTROL_PACKAGE_SETUP_OUTPUTS, recipe)
+            session.handle(rp.CONTROL_PACKAGE_START, b"")
+            emulator.add_session(session)
+            time.sleep(0.5)
+        finally:
+            emulator.stop()
+    ticks_per_cycle = round(0.008 / emulator.config.controller.tick_s)
+    assert len(executed) > 20, executed
+    for package, tick in executed.items():
+        assert tick == sent[package - 1] + ticks_per_cycle, (package, tick, sent[package - 1])
+
+
 def test_the_controller_counts_commands_that_missed_their_cycle() -> None:
     """A servoJ that comes after its cycle began leaves that cycle without a new command and
     piles up with the next one, which replaces it: the emulator's record of its timing (in
