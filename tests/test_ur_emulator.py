@@ -714,6 +714,21 @@ class _CountingArm(KinematicArm):
         super().step(dt)
 
 
+def _stream_packages(emulator: UrEmulator, connection: object, seconds: float) -> None:
+    """Run `emulator` for `seconds` with one RTDE session streaming timestamp and actual_q at
+    125 Hz into `connection` (its `sendall` gets every frame), then stop it."""
+    session = RtdeSession(emulator, connection)
+    emulator.start()
+    try:
+        recipe = struct.pack(">d", 125.0) + b"timestamp,actual_q"
+        session.handle(rp.CONTROL_PACKAGE_SETUP_OUTPUTS, recipe)
+        session.handle(rp.CONTROL_PACKAGE_START, b"")
+        emulator.add_session(session)
+        time.sleep(seconds)
+    finally:
+        emulator.stop()
+
+
 def test_in_real_time_each_package_goes_out_at_its_cycle_s_start_every_cycle_alike() -> None:
     """In real time the loop decides packages and cycle starts on its own ticks: a state package
     goes out at the tick its cycle starts at (so the command answering it acts from the next
@@ -738,16 +753,7 @@ def test_in_real_time_each_package_goes_out_at_its_cycle_s_start_every_cycle_ali
             start_cycle()
 
         emulator.core.start_cycle = counted_start_cycle
-        session = RtdeSession(emulator, Connection())
-        emulator.start()
-        try:
-            recipe = struct.pack(">d", 125.0) + b"timestamp,actual_q"
-            session.handle(rp.CONTROL_PACKAGE_SETUP_OUTPUTS, recipe)
-            session.handle(rp.CONTROL_PACKAGE_START, b"")
-            emulator.add_session(session)
-            time.sleep(1.0)
-        finally:
-            emulator.stop()
+        _stream_packages(emulator, Connection(), 1.0)
     ticks_per_cycle = round(0.008 / emulator.config.controller.tick_s)
     assert len(packages) > 50
     assert set(np.diff(packages)) == {ticks_per_cycle}
@@ -789,16 +795,7 @@ def test_a_command_answering_a_package_is_executed_from_the_next_cycle_however_s
             start_cycle()
 
         core.start_cycle = recording_start_cycle
-        session = RtdeSession(emulator, Connection())
-        emulator.start()
-        try:
-            recipe = struct.pack(">d", 125.0) + b"timestamp,actual_q"
-            session.handle(rp.CONTROL_PACKAGE_SETUP_OUTPUTS, recipe)
-            session.handle(rp.CONTROL_PACKAGE_START, b"")
-            emulator.add_session(session)
-            time.sleep(0.5)
-        finally:
-            emulator.stop()
+        _stream_packages(emulator, Connection(), 0.5)
     ticks_per_cycle = round(0.008 / emulator.config.controller.tick_s)
     assert len(executed) > 20, executed
     for package, tick in executed.items():
