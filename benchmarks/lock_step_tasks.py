@@ -15,8 +15,8 @@ order, trial by trial, instead of learning from its own trials: the two rigs com
 iteration on the same schedules, apart from where the learners would branch (a step accepted
 on one and refused on the other follows differences far below the RMSE's).
 --override applies a scenario override to both (and to the emulator's station), e.g.
-"{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (the emulator draws its sensor
-noise once, the station per trial).
+"{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (in real time the emulator
+draws its sensor noise once, the station per trial; in lock step both draw each trial's alike).
 """
 
 from __future__ import annotations

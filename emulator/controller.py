@@ -381,11 +381,9 @@ class ControllerCore:
         first servoJ of an episode answers the package its first tick read: the arm's trial
         began then (`start_trial`, if the arm has a sensor to draw that trial's noise for)."""
         episode = round((tag - 1.0) / LOCK_STEP_EPISODE_TAG_STEP) if tag >= 0.5 else None
-        if episode == self._episode or (start := getattr(self.arm, "start_trial", None)) is None:
-            self._episode = episode
-            return
-        self._episode = episode
-        if episode is not None:
+        began, self._episode = episode is not None and episode != self._episode, episode
+        start = getattr(self.arm, "start_trial", None)
+        if began and start is not None:
             start(episode, (self.now() - self._answered_stamp) % STAMP_MODULUS_S)
 
     def _other(self, command: int) -> bool:

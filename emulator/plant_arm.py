@@ -22,8 +22,10 @@ packages sent by ur_rtde move the simulated UR5 and the switch box reacts: the h
   adapter reads (`ft_frame` of the controller plant).
 - `tcp_force()`: the same wrench as `actual_TCP_force`: base axes, moment about tool0's origin.
 
-The station's sensor noise is drawn once (iteration 0); its switch state is tracked for the
-emulator's summary (`switch_summary`). Not thread-safe: the emulator calls it under its lock.
+The station's sensor noise is drawn once (iteration 0), and again at each trial's start that a
+lock-stepped client names (`start_trial`: that trial's draw, as the simulated station's); its
+switch state is tracked for the emulator's summary (`switch_summary`). Not thread-safe: the
+emulator calls it under its lock.
 """
 
 import math
