@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the emulator harness the tests use
 import emulator_harness as harness  # noqa: E402
 
 from emulator.servers import send_reset_switches  # noqa: E402
-from station.experiment import build_rig, resolve_scenario, station_job  # noqa: E402
+from station.experiment import build_rig, resolve_scenario, run_job, station_job  # noqa: E402
 from station.iteration_runner import IterationRunner  # noqa: E402
 from station.metrics import episode_rmse  # noqa: E402
 from station.tasks import task_names  # noqa: E402
@@ -57,24 +57,32 @@ def replayed(runner: IterationRunner, schedules: list[Schedule]) -> dict[str, li
     return rmse
 
 
+class _Schedules:
+    """An EpisodeObserver keeping the schedule each trial ran."""
+
+    def __init__(self) -> None:
+        self.schedules: list[Schedule] = []
+
+    def attach(self, _runner: IterationRunner) -> None:
+        pass
+
+    def after_episode(self, _k: int, episode: Episode, _rmse: dict[str, float]) -> None:
+        self.schedules.append(Schedule(episode.parameters.copy(), episode.feedforward.copy()))
+
+    def finish(self, _result: object) -> None:
+        pass
+
+
 def station_run(
     task: str, method: str, iterations: int, override: str = ""
 ) -> tuple[dict[str, np.ndarray], list[str], list[Schedule]]:
     """The simulated station's RMSE per trial, its learner's events and the schedule of every
     trial."""
-    rig = build_rig(station_job(*resolve_scenario(task, override), method, iterations))
-    schedules: list[Schedule] = []
-
-    def keep(_k: int, episode: Episode, _rmse: dict[str, float]) -> None:
-        schedules.append(Schedule(episode.parameters.copy(), episode.feedforward.copy()))
-
-    try:
-        runner = IterationRunner(rig)
-        result = runner.run(iterations, on_iteration=keep)
-        report = rig.learner.report(*rig.learner.snapshot(runner.learner_context))
-    finally:
-        rig.close()
-    return {k: np.array(v) for k, v in result.rmse.items()}, report.get("events", []), schedules
+    kept = _Schedules()
+    result = run_job(station_job(*resolve_scenario(task, override), method, iterations),
+                     observers=[kept])  # fmt: skip
+    rmse = {k: np.array(v) for k, v in result.rmse.items()}
+    return rmse, result.learner.get("events", []), kept.schedules
 
 
 def hardware_run(
