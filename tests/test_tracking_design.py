@@ -119,18 +119,18 @@ def _final_relative_cost(task_name: str, method: str, table_i: dict) -> float:
 
 
 def test_parameters_only_tracks_like_the_constant_tuned_on_the_robot():
-    """With the tracking design the learned gains alone come to the tuned constant's tracking
-    (within 10 %) and beat it where its constant gain is a compromise (the knob's varying
-    stiffness, the reset's release)."""
+    """With the tracking design and its shape the learned gains alone beat the tuned constant on
+    every task, by far where its constant gain is a compromise (the knob's varying stiffness,
+    the reset's release)."""
     for name in task_names():
         table_i = episode_rmse(
             IterationRunner(build_reduced_station(load_task(name), "admittance", DT)).run_episode(0)
         )
         learned = _final_relative_cost(name, "sg_ilc_params_only", table_i)
         tuned = _final_relative_cost(name, "admittance_tuned", table_i)
-        assert learned <= 1.1 * tuned, (name, learned, tuned)
+        assert learned < tuned, (name, learned, tuned)
         if name in ("twist_gear_knob", "reset_estop"):
-            assert learned < 0.9 * tuned, (name, learned, tuned)
+            assert learned < 0.8 * tuned, (name, learned, tuned)
 
 
 @pytest.mark.parametrize(

@@ -22,6 +22,8 @@ from systems.learners.lifted_model import (
     predicted_cost,
     robust_gains,
     spectral_radius,
+    stability_ceiling,
+    trial_cost,
 )
 from systems.learners.servo_identification import (
     ServoModel,
@@ -29,7 +31,12 @@ from systems.learners.servo_identification import (
     prior_servos,
     reference_stiffness,
 )
-from systems.learners.tracking_design import tracking_gains, tracking_margin
+from systems.learners.tracking_design import (
+    shaped_candidates,
+    shaped_gains,
+    tracking_gains,
+    tracking_margin,
+)
 
 if TYPE_CHECKING:
     from systems.learners.safe_gain_ilc import SgIlcMemory
@@ -38,6 +45,10 @@ if TYPE_CHECKING:
 #: tracking design; a design that would replace a prior's running gain): a near tie in the
 #: model's prediction is no evidence for a trial.
 TRACKING_GAIN = 0.05
+#: The same for the shaped design, smaller: a shape must also be predicted no worse than the
+#: constant that ran under every plausible servo (tracking_design.shaped_gains), so a small
+#: predicted gain risks one trial near the constant's, which the regression rule undoes.
+SHAPED_GAIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -74,9 +85,10 @@ def effective_gain(parameters: np.ndarray, k_env: np.ndarray, dt: float) -> floa
 
 
 def gain_schedule(
-    k_gain: float, b_gain: float, inverse_mass: float, k_env: np.ndarray, dt: float
+    k_gain: float | np.ndarray, b_gain: float, inverse_mass: float, k_env: np.ndarray, dt: float
 ) -> np.ndarray:
-    """u(t) that realises the loop gain (K, B) at every step given k_env(t); k/m, b/m >= 0."""
+    """u(t) that realises the loop gain (K, B) at every step given k_env(t); k/m, b/m >= 0.
+    k_gain: one K for the whole trial, or K(t) per step."""
     n = len(k_env)
     total = k_gain / (dt * dt)
     u3 = np.where(inverse_mass * k_env > total, total / np.maximum(k_env, 1e-300), inverse_mass)
@@ -166,3 +178,34 @@ def tracking_schedule(
         f" {len(plausible)} plausible servos): predicted cost {cost:.3g} against {ran:.3g}"
     )
     return schedule_of(k_gain, b_gain)
+
+
+def shaped_schedule(
+    episode: Episode, memory: SgIlcMemory, u0: np.ndarray, k_env: np.ndarray
+) -> np.ndarray | None:
+    """The shaped design's schedule (tracking_design.shaped_gains) around the running constant
+    gain (memory.gain_k, memory.gain_b), or None if no shape is safe and predicted at least
+    SHAPED_GAIN better than the schedule that ran."""
+    dt = episode.dt
+    trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
+    servo, plausible = identify_servos(trials)
+    bounding = least_stable(servo, plausible, CAUTIOUS_SERVOS)
+    margin = tracking_margin(trials, episode, episode.parameters, memory.gain_k)
+    ceiling = stability_ceiling(memory.gain_b, servo)
+    candidates = shaped_candidates(memory.gain_k, ceiling, k_env[:-1], dt)
+
+    def schedule_of(k_gain: np.ndarray) -> np.ndarray:
+        return gain_schedule(k_gain, memory.gain_b, float(u0[2]), k_env[:-1], dt)
+
+    first_cost = trial_cost(memory.first or episode, memory.scales)
+    gains, cost = shaped_gains(episode, bounding, margin, k_env, memory.scales, candidates,
+                               schedule_of, first_cost, known_range(trials))  # fmt: skip
+    ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
+    if gains is None or not cost < (1.0 - SHAPED_GAIN) * ran:
+        memory.history.append("shaped design: no safe shape tracks better")
+        return None
+    memory.history.append(
+        f"shaped design K(t) {np.min(gains):.3g}..{np.max(gains):.3g} (margin {margin:.3g},"
+        f" ceiling {ceiling:.3g}): predicted cost {cost:.3g} against {ran:.3g}"
+    )
+    return schedule_of(gains)

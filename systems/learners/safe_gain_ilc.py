@@ -64,16 +64,18 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    stable for every servo the trials cannot rule out (servo_identification.identify_servos) with a
    margin that follows the stiffness's spread between trials instead of a fixed ×1.5. It runs
    only if predicted at least TRACKING_GAIN better than the schedule that ran, and is judged by
-   the same regression rule as any gain step.
+   the same regression rule as any gain step. From that constant's trial it then shapes the gain
+   per step (tracking_design.shaped_gains: higher in contact, lower while the start's offset
+   decays), under the same rules.
 
 Every design, the prior's gain weighed against the identified one included, is refused if its
 re-simulated trial leaves the positions the trials and the reference have visited
 (lifted_model.known_range): there the binned stiffness only extrapolates, and a switch's end stop
 is far stiffer than its last visited slope. A trial of the schedule that is already the best
 coming out worse is its noise, and restores nothing. The learner's place in all this is one
-`Phase`, moving only forward: GAINS (part 1) → SETTLED → TRACKED (part 3) → FEEDFORWARD (part 2)
-→ DROPPED; each update first undoes a change that made the trial worse, then takes its phase's
-step (`sg_ilc_update`).
+`Phase`, moving only forward: GAINS (part 1) → SETTLED → TRACKED → SHAPED (part 3) →
+FEEDFORWARD (part 2) → DROPPED; each update first undoes a change that made the trial worse,
+then takes its phase's step (`sg_ilc_update`).
 
 The first trial. Before any trial there are no data to identify from, but there is prior
 knowledge (`SgIlcConfig.prior`, a `ServoPrior`, systems/learners/gain_schedule.py): the range of
@@ -104,6 +106,7 @@ from systems.learners.gain_schedule import (
     gain_schedule,
     prior_schedule,
     running_gain_is_no_worse,
+    shaped_schedule,
     tracking_schedule,
 )
 from systems.learners.lifted_model import (
@@ -196,7 +199,8 @@ class Phase(Enum):
 
     GAINS = "gains"  # identifying the servo and designing the loop gain, trial by trial
     SETTLED = "settled"  # the gains are fixed; the tracking design or the feed-forward is next
-    TRACKED = "tracked"  # the tracking design has been proposed (parameters only: the last)
+    TRACKED = "tracked"  # the tracking design's constant gain has been proposed
+    SHAPED = "shaped"  # its shaped per-step gain has been proposed (parameters only: the last)
     FEEDFORWARD = "feedforward"  # feed-forward steps, each judged on the position
     DROPPED = "dropped"  # the feed-forward stopped: the best schedule is kept
 
@@ -486,6 +490,11 @@ def sg_ilc_update(
         tracking = tracking_schedule(episode, memory, u0, k_env_samples, current_k)
         if tracking is not None:
             return Schedule(tracking, schedule.feedforward), memory
+    if memory.phase is Phase.TRACKED:
+        memory.advance(Phase.SHAPED)
+        shaped = shaped_schedule(episode, memory, u0, k_env_samples)
+        if shaped is not None:
+            return Schedule(shaped, schedule.feedforward), memory
     if not config.feedforward or memory.phase is Phase.DROPPED:
         return schedule, memory
     if memory.phase is not Phase.FEEDFORWARD:

@@ -16,6 +16,17 @@ The design then picks, among constant gains (K, B), the one whose re-simulated t
 reference have visited (lifted_model.known_range), subject to the loop staying stable
 (spectral radius <= ROBUST_RADIUS) for every plausible servo with K raised by the stiffness
 spread and at least by MIN_TRACKING_MARGIN. It never proposes a gain below the one that ran.
+
+Its second step, the shaped design (`shaped_gains`), uses the per-step freedom a constant lacks,
+from the trial of the constant design: a gain K(t) that rises with the environment's stiffness
+in contact (where the force error is made, as a constant m-b-k's k_env/m term does) and starts
+lower while the trial's initial offset decays (at a gain near its ceiling that transient rings
+through the trial). A per-step gain has no frozen-loop test of its own, so it must hold on the
+trial itself: under every plausible servo its re-simulated trial is predicted no worse than
+the constant's that ran, and with the gain off by ×margin no worse than the first trial (what
+a learned trial must never exceed), and no step's gain reaches the identified servo's ceiling.
+The tracking gain of a per-step shape near the ceiling is in contact, for a part of the trial:
+a gain error there costs tracking, which the regression rule then undoes, not divergence.
 """
 
 from __future__ import annotations
@@ -33,6 +44,13 @@ MIN_TRACKING_MARGIN = 1.1
 #: Candidate gains: K log-spaced from the running gain to the best plausible ceiling, B linear.
 K_POINTS = 25
 B_GRID = np.linspace(0.0, 1.2, 13)
+#: The shaped design's candidates: the gain out of contact relative to the constant's; the rise
+#: in contact, CONTACT_POINTS from none to the ceiling; the start's dip (log of the gain at t = 0
+#: relative to the shape's) and how long it lasts.
+FREE_SCALES = (0.9, 1.0, 1.05, 1.1)
+CONTACT_POINTS = 8
+START_DIPS = (0.0, -0.2, -0.5, -1.0)
+START_SPANS_S = (0.15, 0.3, 0.5)
 
 
 def stiffness_spread(episodes: Sequence[Episode], x: np.ndarray) -> np.ndarray:
@@ -82,3 +100,51 @@ def tracking_gains(
     if not np.isfinite(costs[best]):
         return float("nan"), float("nan"), float("inf")
     return float(ks[best]), float(bs[best]), float(costs[best])
+
+
+def shaped_candidates(k_gain: float, ceiling: float, k_env: np.ndarray, dt: float) -> np.ndarray:
+    """(m, n) candidate gains K(t) around the constant k_gain (module docstring), each step's
+    below `ceiling`; k_env: (n,) the environment's stiffness along the trial."""
+    t = np.arange(len(k_env)) * dt
+    contact = np.clip(k_env / max(float(np.max(k_env)), 1e-12), 0.0, 1.0)
+    shapes = [
+        (free + rise * contact) * np.exp(dip * np.clip(1.0 - t / span, 0.0, 1.0))
+        for free in k_gain * np.array(FREE_SCALES)
+        for rise in np.linspace(0.0, max(ceiling - free, 0.0), CONTACT_POINTS)
+        for dip in START_DIPS
+        for span in START_SPANS_S
+    ]
+    shapes = np.array(shapes)
+    return shapes[np.max(shapes, axis=1) < ceiling]
+
+
+def shaped_gains(
+    episode: Episode,
+    servos: Sequence[ServoModel],
+    margin: float,
+    k_env: np.ndarray,
+    scales: np.ndarray,
+    candidates: np.ndarray,
+    schedule_of: Callable[[np.ndarray], np.ndarray],
+    first_cost: float,
+    within: tuple[float, float] | None = None,
+) -> tuple[np.ndarray | None, float]:
+    """(K(t), predicted cost) of the candidate (`shaped_candidates`) that tracks best under
+    servos[0] (the identified one) and that, under every servo in `servos`, is predicted no
+    worse than the schedule that ran in `episode` and, at ×margin its gain, no worse than
+    `first_cost` (the first trial's `trial_cost`); (None, inf) if none is.
+    schedule_of(K(t)) -> the (n, 3) schedule that realises it."""
+    if len(candidates) == 0:
+        return None, float("inf")
+    schedules = np.array([schedule_of(k) for k in candidates])
+    raised = np.array([schedule_of(k * margin) for k in candidates])
+    costs = np.asarray(predicted_cost(episode, schedules, servos[0], k_env, scales, within))
+    for servo in servos:
+        ran = predicted_cost(episode, episode.parameters, servo, k_env, scales)
+        for trial, bound in ((schedules, ran), (raised, first_cost)):
+            predicted = predicted_cost(episode, trial, servo, k_env, scales)
+            costs = np.where(predicted <= bound, costs, np.inf)
+    best = int(np.argmin(costs))
+    if not np.isfinite(costs[best]):
+        return None, float("inf")
+    return candidates[best], float(costs[best])
