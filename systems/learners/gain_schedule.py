@@ -150,13 +150,18 @@ def running_gain_is_no_worse(
     return (1.0 - TRACKING_GAIN) * ran <= new
 
 
+def trials_so_far(memory: SgIlcMemory, episode: Episode) -> list[Episode]:
+    """The first trial, the recent ones and `episode`, each once, for an identification."""
+    return list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
+
+
 def tracking_schedule(
     episode: Episode, memory: SgIlcMemory, u0: np.ndarray, k_env: np.ndarray, running_k: float
 ) -> np.ndarray | None:
     """The tracking design's schedule (tracking_design.py) from the trials so far, or None if
     no safe gain is predicted to track at least TRACKING_GAIN better than the one that ran."""
     dt = episode.dt
-    trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
+    trials = trials_so_far(memory, episode)
     servo, plausible = identify_servos(trials)
     bounding = least_stable(servo, plausible)
     margin = tracking_margin(trials, episode, episode.parameters, running_k)
@@ -187,7 +192,7 @@ def shaped_schedule(
     gain (memory.gain_k, memory.gain_b), or None if no shape is safe and predicted at least
     SHAPED_GAIN better than the schedule that ran."""
     dt = episode.dt
-    trials = list({id(e): e for e in [memory.first, *memory.recent, episode] if e}.values())
+    trials = trials_so_far(memory, episode)
     servo, plausible = identify_servos(trials)
     bounding = least_stable(servo, plausible, CAUTIOUS_SERVOS)
     margin = tracking_margin(trials, episode, episode.parameters, memory.gain_k)

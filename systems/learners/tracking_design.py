@@ -25,8 +25,8 @@ through the trial). A per-step gain has no frozen-loop test of its own, so it mu
 trial itself: under every plausible servo its re-simulated trial is predicted no worse than
 the constant's that ran, and with the gain off by ×margin no worse than the first trial (what
 a learned trial must never exceed), and no step's gain reaches the identified servo's ceiling.
-The tracking gain of a per-step shape near the ceiling is in contact, for a part of the trial:
-a gain error there costs tracking, which the regression rule then undoes, not divergence.
+A shape nears the ceiling only for part of the trial (in contact), so a gain error there costs
+tracking, which the regression rule then undoes, rather than a loop that diverges.
 """
 
 from __future__ import annotations
@@ -139,11 +139,12 @@ def shaped_gains(
     schedules = np.array([schedule_of(k) for k in candidates])
     raised = np.array([schedule_of(k * margin) for k in candidates])
     costs = np.asarray(predicted_cost(episode, schedules, servos[0], k_env, scales, within))
-    for servo in servos:
+    for i, servo in enumerate(servos):
         ran = predicted_cost(episode, episode.parameters, servo, k_env, scales)
-        for trial, bound in ((schedules, ran), (raised, first_cost)):
-            predicted = predicted_cost(episode, trial, servo, k_env, scales)
-            costs = np.where(predicted <= bound, costs, np.inf)
+        # Under the identified servo the nominal prediction is `costs` itself.
+        nominal = costs if i == 0 else predicted_cost(episode, schedules, servo, k_env, scales)
+        raised_cost = predicted_cost(episode, raised, servo, k_env, scales)
+        costs = np.where((nominal <= ran) & (raised_cost <= first_cost), costs, np.inf)
     best = int(np.argmin(costs))
     if not np.isfinite(costs[best]):
         return None, float("inf")
