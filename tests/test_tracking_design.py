@@ -1,4 +1,5 @@
-"""SG-ILC's identification of uncertain servos and its tracking design (parameters only)."""
+"""SG-ILC's identification of uncertain servos and its tracking design (parameters only, and
+before the feed-forward where the identified ceiling leaves room for it)."""
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from systems.learners.lifted_model import (
     predicted_cost,
     stability_ceiling,
 )
+from systems.learners.safe_gain_ilc import FEEDFORWARD_PHASES
 from systems.learners.servo_identification import identify_servos, identify_stiffness
 from systems.learners.tracking_design import MIN_TRACKING_MARGIN, tracking_margin
 
@@ -131,6 +133,27 @@ def test_parameters_only_tracks_like_the_constant_tuned_on_the_robot():
         assert learned < tuned, (name, learned, tuned)
         if name in ("twist_gear_knob", "reset_estop"):
             assert learned < 0.8 * tuned, (name, learned, tuned)
+
+
+@pytest.mark.parametrize(("dt", "tracked"), [(0.002, True), (0.008, False)])
+def test_the_feed_forward_starts_from_a_tracking_design_where_the_ceiling_leaves_room(dt, tracked):
+    """At 500 Hz the identified ceiling lies far above the fastest-decaying gain (it grows as the
+    period shrinks, that gain does not): the tracking design and its shape run before the
+    feed-forward, which then starts from a loop that rejects what it cannot learn. At 125 Hz
+    the feed-forward starts at once. Either way the learner ends well ahead of the constant tuned
+    on the robot at that period, and no trial is worse than the first."""
+    task = load_task("press_estop")
+    rig = build_reduced_station(task, "sg_ilc_prior", dt)
+    runner = IterationRunner(rig)
+    result = runner.run(8)
+    memory = rig.learner.memory(runner.learner_context)
+    assert any(event.startswith("tracking design K=") for event in memory.history) == tracked
+    assert memory.phase in FEEDFORWARD_PHASES, memory.history
+    tuned = IterationRunner(build_reduced_station(task, "admittance_tuned", dt)).run(1)
+    learned = {s: np.array(result.rmse[s]) for s in ("position", "force")}
+    relative = np.mean([learned[s][-1] / tuned.rmse[s][0] for s in learned])
+    assert relative < 0.7, relative  # > 30 % better than the tuned constant
+    assert all(np.max(trials / trials[0]) <= 1.05 for trials in learned.values())
 
 
 @pytest.mark.parametrize(

@@ -47,14 +47,14 @@ METHODS: dict[str, Factory] = {
     "ff_ilc": lambda u0, n, dt, ref: FeedForwardIlc(u0, n, dt, FeedForwardIlcConfig()),
     "sg_ilc": lambda u0, n, dt, ref: SafeGainIlc(u0, n, dt, SgIlcConfig(feedforward=True), ref),
     "sg_ilc_params_only": lambda u0, n, dt, ref: SafeGainIlc(
-        u0, n, dt, SgIlcConfig(feedforward=False, tracking_design=True), ref
+        u0, n, dt, SgIlcConfig(feedforward=False, tracking_headroom=0.0), ref
     ),
     # The first trial designed from the servo prior and the reference (SgIlcConfig.prior).
     "sg_ilc_prior": lambda u0, n, dt, ref: SafeGainIlc(
         u0, n, dt, SgIlcConfig(prior=ServoPrior(), feedforward=True), ref
     ),
     "sg_ilc_prior_params_only": lambda u0, n, dt, ref: SafeGainIlc(
-        u0, n, dt, SgIlcConfig(prior=ServoPrior(), feedforward=False, tracking_design=True), ref
+        u0, n, dt, SgIlcConfig(prior=ServoPrior(), feedforward=False, tracking_headroom=0.0), ref
     ),
     # The prior's first trial repeated: the floor of the prior variants' worst trial / first.
     "sg_ilc_prior_held": lambda u0, n, dt, ref: HeldPrior(

@@ -57,16 +57,21 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
      transients and noise (the button regressed every third trial). At Δt = 0.05 s the corner
      is at Nyquist and the filter does nothing.
    With `feedforward: false` ("parameters only") users see what the gains alone do.
-3. Tracking design (`tracking_design: true`, the parameters-only methods). The fastest-decaying
-   design of part 1 is not the best-tracking one: feedback alone leaves an error that falls
-   roughly as 1/K up to the ceiling. Once the gains have settled, the learner designs once more,
+3. Tracking design (`tracking_headroom`). The fastest-decaying design of part 1 is not the
+   best-tracking one: feedback alone leaves an error that falls roughly as 1/K up to the
+   ceiling. Once the gains have settled, the learner designs once more,
    for tracking (tracking_design.py): the constant gain whose re-simulated trial tracks best,
    stable for every servo the trials cannot rule out (servo_identification.identify_servos) with a
    margin that follows the stiffness's spread between trials instead of a fixed ×1.5. It runs
    only if predicted at least TRACKING_GAIN better than the schedule that ran, and is judged by
    the same regression rule as any gain step. From that constant's trial it then shapes the gain
    per step (tracking_design.shaped_gains: higher in contact, lower while the start's offset
-   decays), under the same rules.
+   decays), under the same rules. The parameters-only methods always take this part; the
+   feed-forward ones only where the identified ceiling lies far above the gain that ran
+   (FEEDBACK_HEADROOM): the fastest-decaying gain stays near the same K whatever the control
+   period while the ceiling grows as the period shrinks, and there the error only feedback
+   rejects (the noise, the stiffness's change from trial to trial) is most of what the
+   feed-forward leaves; nearer the ceiling the two trials it takes go to the feed-forward.
 
 Every design, the prior's gain weighed against the identified one included, is refused if its
 re-simulated trial leaves the positions the trials and the reference have visited
@@ -151,6 +156,9 @@ FEEDFORWARD_REGULARISATION = 1e-4
 FEEDFORWARD_CUTOFF_HZ = 10.0
 #: The step targets the position: the references are demonstrations (module docstring, part 2).
 FEEDFORWARD_FORCE_WEIGHT = 0.0
+#: With the feed-forward, the tracking design runs first where the identified ceiling lies this
+#: many times above the gain that ran (module docstring, part 3).
+FEEDBACK_HEADROOM = 8.0
 
 
 @dataclass
@@ -165,9 +173,10 @@ class SgIlcConfig:
     `sg_ilc_prior*` methods, `make demo`'s); None (`sg_ilc*`) starts from Table I's u0, as the
     paper does.
 
-    tracking_design: after the gains settle, redesign them once for tracking (module docstring,
-    part 3); the parameters-only methods use it, the feed-forward ones leave the repeatable error
-    to the feed-forward.
+    tracking_headroom: after the gains settle, redesign them once for tracking (module
+    docstring, part 3) if the identified ceiling is at least this many times the gain that ran:
+    0 (the parameters-only methods) always, FEEDBACK_HEADROOM (the feed-forward ones) where
+    the fastest-decaying gain leaves most of the loop's room unused, inf never.
 
     first_trial_guard: once learning the feed-forward, a trial in which any channel's RMSE
     reaches this fraction of the first trial's counts as a regression, whatever the position
@@ -186,7 +195,7 @@ class SgIlcConfig:
 
     prior: ServoPrior | None = None
     feedforward: bool = True
-    tracking_design: bool = False
+    tracking_headroom: float = FEEDBACK_HEADROOM
     gain_margin: float = 1.5
     ramp_factor: float = 1e5
     first_trial_guard: float | None = 0.9
@@ -195,7 +204,8 @@ class SgIlcConfig:
 
 class Phase(Enum):
     """Where SG-ILC's learning stands (module docstring); it moves only forward, in this order,
-    and may skip a phase (no tracking design with the feed-forward, no feed-forward without)."""
+    and may skip a phase (no tracking design without the headroom for it, no feed-forward
+    with `feedforward: false`)."""
 
     GAINS = "gains"  # identifying the servo and designing the loop gain, trial by trial
     SETTLED = "settled"  # the gains are fixed; the tracking design or the feed-forward is next
@@ -208,6 +218,8 @@ class Phase(Enum):
 PHASES = list(Phase)
 #: The phases in which trials are judged on their position and the force guard holds.
 FEEDFORWARD_PHASES = (Phase.FEEDFORWARD, Phase.DROPPED)
+#: The phases whose trials ran a new gain design, judged by REGRESSION_TOLERANCE.
+GAIN_PHASES = (Phase.GAINS, Phase.TRACKED, Phase.SHAPED)
 
 
 @dataclass
@@ -460,11 +472,12 @@ def sg_ilc_update(
     k_env_samples = identify_stiffness(episode)
     current_k = effective_gain(episode.parameters, k_env_samples[:-1], episode.dt)
 
-    # While the gain ramps, any loss is a warning sign; once learning the feed-forward, trials
-    # differ by their noise, so only a clear loss (a step the model got wrong) counts.
+    # While the gains change (their design, the tracking design and its shape) any loss is a
+    # warning sign; once learning the feed-forward, trials differ by their noise, so only a
+    # clear loss (a step the model got wrong) counts.
     tolerance = (
         FEEDFORWARD_REGRESSION_TOLERANCE
-        if memory.phase is not Phase.GAINS and config.feedforward
+        if config.feedforward and memory.phase not in GAIN_PHASES
         else REGRESSION_TOLERANCE
     )
     # The best schedule itself coming out worse is its noise, not a change that failed.
@@ -485,7 +498,8 @@ def sg_ilc_update(
         designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
         if designed is not None:
             return designed, memory
-    if memory.phase is Phase.SETTLED and config.tracking_design:
+    headroom = memory.identified_ceiling / max(current_k, 1e-9)
+    if memory.phase is Phase.SETTLED and headroom >= config.tracking_headroom:
         memory.advance(Phase.TRACKED)
         tracking = tracking_schedule(episode, memory, u0, k_env_samples, current_k)
         if tracking is not None:
