@@ -2,19 +2,23 @@
 sensor set on the paper's mean improvement vs Table I (station/score_bound.py).
 
     python -m apps.score_bound [--tasks TASK|FILE ...] [--presets NAME ... | --family reduced] \
-        [--control-period 0.008 ...]
+        [--control-period 0.008 ...] [--trials 5]
 
-Prints a Markdown table, one row per robot and control period: the bound per task, its mean over
-the tasks, and whether the paper's level (its mean improvement vs Table I) is within reach of any
-controller on that robot. Table I runs a few trials per task and robot for the metric's weights.
+Prints a Markdown table, one row per robot and control period: the bound per task (its mean over
+the first --trials trials), their mean, the best trial's (the trials differ by their noise and,
+on a robot whose stiffness varies, by their environment), and whether the paper's level (its
+mean improvement vs Table I) is within reach of any controller in one of those trials. Table I
+runs a few trials per task and robot for the metric's weights.
 """
 
 from __future__ import annotations
 
-from apps.cli import Parser, positive_float, run_main
+import numpy as np
+
+from apps.cli import Parser, positive_float, positive_int, run_main
 from station.families import load_family
 from station.metrics import PAPER_VS_ADMITTANCE
-from station.score_bound import robot_bound
+from station.score_bound import robot_bounds
 from station.tasks import TaskError, load_task, task_names, trial_ticks
 
 PROG = "score_bound"
@@ -29,6 +33,7 @@ def parse_args(argv: list[str] | None = None):
     robots = parser.add_mutually_exclusive_group()
     robots.add_argument("--presets", nargs="+", default=None, metavar="NAME")
     robots.add_argument("--family", default=None, help="a reduced family's name or file")
+    parser.add_argument("--trials", type=positive_int, default=5)
     return parser.parse_args(argv)
 
 
@@ -44,17 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     for task in (task for tasks in rigs for task in tasks):
         for dt in args.control_period:
             trial_ticks(task.duration_s, dt, f"--control-period ({task.name})")
-    print(f"| robot | Δt (s) | {' | '.join(args.tasks)} | mean | the paper's level"
-          f" ({PAPER_VS_ADMITTANCE:.2%}) |")  # fmt: skip
-    print("|---" * (len(args.tasks) + 4) + "|")
+    print(f"| robot | Δt (s) | {' | '.join(args.tasks)} | mean | best trial | the paper's level"
+          f" ({PAPER_VS_ADMITTANCE:.2%}) in {args.trials} trials |")  # fmt: skip
+    print("|---" * (len(args.tasks) + 5) + "|")
     for tasks in rigs:
         for dt in args.control_period:
-            bounds = robot_bound(tasks, dt)
-            mean = sum(bounds.values()) / len(bounds)
-            reach = "within reach" if mean >= PAPER_VS_ADMITTANCE else "out of reach"
-            cells = " | ".join(f"{bounds[t.name]:.2%}" for t in tasks)
-            print(f"| {tasks[0].preset_name} | {dt:g} | {cells} | {mean:.2%} | {reach} |",
-                  flush=True)  # fmt: skip
+            bounds = robot_bounds(tasks, dt, args.trials)
+            per_trial = bounds.mean(axis=1)
+            best = int(np.argmax(per_trial))
+            reach = "within reach" if per_trial[best] >= PAPER_VS_ADMITTANCE else "out of reach"
+            cells = " | ".join(f"{b:.2%}" for b in bounds.mean(axis=0))
+            print(f"| {tasks[0].preset_name} | {dt:g} | {cells} | {per_trial.mean():.2%} |"
+                  f" {per_trial[best]:.2%} (trial {best + 1}) | {reach} |", flush=True)  # fmt: skip
     return 0
 
 

@@ -8,10 +8,10 @@ the measured force. Leaving the dynamics out altogether (any trajectory allowed,
 upper bound), each step's error lies between tracking the position exactly (the force then off
 by F(x_ref) − f_ref) and tracking the force exactly (the position then off by the depth that
 force needs, the environment linearised about the reference); the best point per step for the
-paper's score is a small convex problem (`best_trade_off`). Per task the bound is 1 − (its
-minimum) / 2 with the signals weighted by Table I's RMSE, as the paper's metric weighs them; the
-mean over the tasks bounds the paper's mean improvement vs Table I. A robot whose bound is under
-the paper's level (`PAPER_VS_ADMITTANCE`) cannot be brought to that level by any controller.
+paper's score is a small convex problem (`best_trade_off`). Per task and trial the bound is
+1 − (its minimum) / 2 with the signals weighted by Table I's RMSE, as the paper's metric weighs
+them; the mean over the tasks bounds the paper's mean improvement vs Table I in that trial. In a
+trial whose bound is under the paper's level (`PAPER_VS_ADMITTANCE`) no controller reaches it.
 
 It bounds the expected score: the noise is taken by its RMS, so one trial's force error can come
 out a few per cent under the bound's (at 20 Hz, 120 samples) by the chance correlation of that
@@ -32,8 +32,6 @@ from systems.reduced_plant import environment_force, noise_samples, trial_stiffn
 
 #: Table I's RMSE (the metric's weights) is its mean over this many trials (they differ by noise).
 TABLE_I_TRIALS = 3
-#: The trials whose environment (stiffness factor) the bound is averaged over.
-BOUND_TRIALS = 5
 #: The step of the central difference that linearises the environment about the reference.
 SLOPE_STEP = 1e-7
 
@@ -101,11 +99,13 @@ def trial_bound(task: Task, dt: float, table_i: dict[str, float], trial: int) ->
     return 1.0 - best_trade_off(*trade_off_errors(task, dt, trial), *weights) / 2.0
 
 
-def task_bound(task: Task, dt: float, table_i: dict[str, float]) -> float:
-    """`trial_bound` averaged over the first BOUND_TRIALS trials."""
-    return float(np.mean([trial_bound(task, dt, table_i, k) for k in range(BOUND_TRIALS)]))
-
-
-def robot_bound(tasks: Sequence[Task], dt: float) -> dict[str, float]:
-    """The bound of each task (by name) on one robot, with Table I run for its weights."""
-    return {task.name: task_bound(task, dt, table_i_rmse(task, dt)) for task in tasks}
+def robot_bounds(tasks: Sequence[Task], dt: float, trials: int) -> np.ndarray:
+    """(trials, tasks): `trial_bound` of each of the first `trials` trials of each task on one
+    robot, with Table I run for its weights. Trials differ by their noise and, on a robot whose
+    stiffness changes from trial to trial, by their environment: the paper's level is within
+    reach in a trial only where that trial's mean over the tasks reaches it."""
+    weights = [table_i_rmse(task, dt) for task in tasks]
+    return np.array(
+        [[trial_bound(task, dt, table_i, k) for task, table_i in zip(tasks, weights, strict=True)]
+         for k in range(trials)]
+    )  # fmt: skip

@@ -12,14 +12,9 @@ from station.families import load_family
 from station.iteration_runner import IterationRunner
 from station.metrics import PAPER_VS_ADMITTANCE
 from station.reduced_station import build_reduced_station
-from station.score_bound import (
-    best_trade_off,
-    table_i_rmse,
-    task_bound,
-    trade_off_errors,
-    trial_bound,
-)
+from station.score_bound import best_trade_off, table_i_rmse, trade_off_errors, trial_bound
 from station.tasks import load_task
+from systems.reduced_plant import trial_stiffness_factor
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,14 +34,25 @@ def test_the_trade_off_is_the_best_per_step_mix_of_tracking_position_and_force()
     assert brute - 1e-3 <= found <= brute + 1e-9
 
 
+def _force_ratio(task, trial: int) -> float:
+    depth, force, _ = trade_off_errors(task, 0.05, trial)
+    reference_force = task.reference(0.05)[1:, 2]
+    contact = np.abs(reference_force) > 0.1 * np.max(np.abs(reference_force))
+    assert np.all(np.abs(depth[contact]) > 0)
+    return float(np.median(force[contact] / reference_force[contact]))
+
+
 def test_the_environment_s_mismatch_sets_the_force_error_of_an_exact_position():
     family = load_family("reduced")
-    nominal = load_task("press_estop", "mismatch_minus_5", family)
-    depth, force, _ = trade_off_errors(nominal, 0.05, 0)
-    reference_force = nominal.reference(0.05)[1:, 2]
-    contact = np.abs(reference_force) > 0.1 * np.max(np.abs(reference_force))
-    assert np.median(force[contact] / reference_force[contact]) == pytest.approx(-0.05, rel=0.05)
-    assert np.all(np.abs(depth[contact]) > 0)
+    assert _force_ratio(load_task("press_estop", "mismatch_minus_5", family), 0) == pytest.approx(
+        -0.05, rel=0.05
+    )
+    # A stiffness that changes from trial to trial: each trial's own environment.
+    varying = load_task("press_estop", "stiffness_varying_10", family)
+    config = varying.plant_config(0.05)
+    for trial in (0, 1, 2):
+        factor = trial_stiffness_factor(config, trial)
+        assert _force_ratio(varying, trial) == pytest.approx(factor - 1.0, abs=0.003)
 
 
 def test_no_controller_beats_the_bound_and_a_mismatch_puts_the_paper_s_level_out_of_reach():
@@ -62,8 +68,8 @@ def test_no_controller_beats_the_bound_and_a_mismatch_puts_the_paper_s_level_out
             scores.append(1.0 - (p / table_i["position"] + f / table_i["force"]) / 2.0)
             bounds.append(trial_bound(task, dt, table_i, trial))
         # The bound is on the expected score (station/score_bound.py): over the settled trials.
-        settled, bound = np.mean(scores[5:]), task_bound(task, dt, table_i)
-        assert settled <= np.mean(bounds[5:]), (robot, scores, bounds)
+        settled, bound = np.mean(scores[5:]), np.mean(bounds[5:])
+        assert settled <= bound, (robot, scores, bounds)
         if robot == "nominal":
             assert settled > bound - 0.01, (settled, bound)  # a bound, not a loose one
         else:
