@@ -19,6 +19,7 @@ from systems.learners.base import Episode, Schedule
 from systems.learners.lifted_model import (
     known_range,
     least_stable,
+    predict_trial,
     predicted_cost,
     robust_gains,
     spectral_radius,
@@ -148,6 +149,24 @@ def running_gain_is_no_worse(
     new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
                          known_range(trials))  # fmt: skip
     return (1.0 - TRACKING_GAIN) * ran <= new
+
+
+def design_tracks_worse(
+    episode: Episode,
+    parameters: np.ndarray,
+    memory: SgIlcMemory,
+    k_env: np.ndarray,
+    tolerance: float,
+) -> bool:
+    """Whether a new schedule's `parameters` are predicted, by re-simulating the trial under the
+    identified servo, to leave a larger squared position error than the schedule that ran, by
+    more than `tolerance` (the rule a trial that ran is judged by). The position alone decides:
+    its prediction is sharp where the force's, through the binned stiffness, is not."""
+    both = np.stack([episode.parameters, parameters])
+    with np.errstate(over="ignore", invalid="ignore"):
+        predicted = predict_trial(episode, both, memory.servo, k_env)
+        ran, new = np.mean((episode.reference[1:, 1] - predicted[..., 1]) ** 2, axis=-1)
+    return not new <= (1.0 + tolerance) * ran
 
 
 def trials_so_far(memory: SgIlcMemory, episode: Episode) -> list[Episode]:

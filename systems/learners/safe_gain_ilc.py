@@ -33,7 +33,10 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    the identified servo with either schedule) and keeps the running one if that servo agrees it
    is stable (it ran: no margin is asked of it) and it is predicted no worse: the design picks
    the fastest decaying loop, not the smallest tracking error, and a prior's gain can track
-   better than it.
+   better than it. Table I's gain is weighed on the position alone (`design_tracks_worse`):
+   the design is not run where the re-simulated trial says it tracks the position worse (at
+   20 Hz a nearly lag-free servo's fastest-decaying loop can), the prediction of the position
+   being sharp where the force's, through the binned stiffness, is not.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
@@ -107,6 +110,7 @@ from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.gain_schedule import (
     CAUTIOUS_SERVOS,
     ServoPrior,
+    design_tracks_worse,
     effective_gain,
     gain_schedule,
     prior_schedule,
@@ -352,7 +356,7 @@ def _gain_step(
         running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
     changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
     # Only a prior's running gain is weighed against the design (from Table I the design is
-    # always taken).
+    # taken unless predicted to track the position worse, below).
     keep = (
         changed
         and memory.prior_k is not None
@@ -360,6 +364,21 @@ def _gain_step(
             episode, parameters, memory, k_env_samples, running_k, running_b
         )
     )
+    if (
+        not keep
+        and changed
+        and memory.prior_k is None
+        and design_tracks_worse(episode, parameters, memory, k_env_samples, REGRESSION_TOLERANCE)
+    ):
+        # From Table I the design is otherwise taken unweighed: where even the sharp position
+        # prediction says it tracks worse, running it would only show that (and be undone).
+        memory.history.append(
+            f"design K={next_k:.3g}, B={next_b:.3g} predicted to track the position worse than"
+            f" the running gain K={running_k:.3g}: kept the running gain"
+        )
+        memory.gain_k, memory.gain_b = running_k, running_b
+        memory.advance(Phase.SETTLED)
+        return None
     if not keep:
         if settled:
             memory.advance(Phase.SETTLED)
