@@ -345,9 +345,8 @@ def _gain_step(
     # A prior's damping was chosen for its whole servo range: kept where still margin-safe.
     prior_floor = memory.gain_b if memory.prior_b is not None else 0.0
     next_b = damping_for(next_k, cautious, config.gain_margin, at_least=prior_floor)
-    # Settle one trial after reaching the target gain, so that the final schedule's k_env(t)
-    # comes from a trial that actually ran at that gain (the prior's gain, even if higher,
-    # was not designed from data: the identified design always gets its own trial).
+    # The gains settle once a trial has run the design (the prior's gain, even if higher, was
+    # not designed from data: the identified design always gets its own trial).
     settled = memory.designed and memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
     memory.designed = True
     parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
@@ -355,6 +354,12 @@ def _gain_step(
     if running_k <= 0.0:  # Table I's schedule: its gain as it ran
         running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
     changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
+    if settled and not changed:
+        # That trial ran this very design: the next phase starts from it, on its own k_env(t)
+        # (a trial more of the same gain, realised on that k_env, bought nothing the tracking
+        # design or the feed-forward does not do, and cost the feed-forward a trial).
+        memory.advance(Phase.SETTLED)
+        return None
     # Only a prior's running gain is weighed against the design (from Table I the design is
     # taken unless predicted to track the position worse, below).
     keep = (
