@@ -354,10 +354,16 @@ def _gain_step(
     if running_k <= 0.0:  # Table I's schedule: its gain as it ran
         running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
     changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
-    if settled and not changed:
-        # That trial ran this very design: the next phase starts from it, on its own k_env(t)
-        # (a trial more of the same gain, realised on that k_env, bought nothing the tracking
-        # design or the feed-forward does not do, and cost the feed-forward a trial).
+    if (
+        settled
+        and not changed
+        and config.feedforward
+        and not _tracking_follows(memory, current_k, config)
+    ):
+        # That trial ran this very design: the feed-forward starts from it, on its own k_env(t)
+        # (a trial more of the same gain realised on that k_env bought nothing the feed-forward
+        # does not correct, and cost it a trial). A tracking design that follows gets that
+        # trial: its margin follows the stiffness's spread between the trials it has.
         memory.advance(Phase.SETTLED)
         return None
     # Only a prior's running gain is weighed against the design (from Table I the design is
@@ -406,6 +412,12 @@ def _gain_step(
         return schedule
     memory.advance(Phase.SETTLED)
     return None
+
+
+def _tracking_follows(memory: SgIlcMemory, current_k: float, config: SgIlcConfig) -> bool:
+    """Whether the tracking design runs once the gains settle: the identified ceiling at least
+    `config.tracking_headroom` times the gain that ran (module docstring, part 3)."""
+    return memory.identified_ceiling / max(current_k, 1e-9) >= config.tracking_headroom
 
 
 def _start_feedforward(
@@ -522,8 +534,7 @@ def sg_ilc_update(
         designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
         if designed is not None:
             return designed, memory
-    headroom = memory.identified_ceiling / max(current_k, 1e-9)
-    if memory.phase is Phase.SETTLED and headroom >= config.tracking_headroom:
+    if memory.phase is Phase.SETTLED and _tracking_follows(memory, current_k, config):
         memory.advance(Phase.TRACKED)
         tracking = tracking_schedule(episode, memory, u0, k_env_samples, current_k)
         if tracking is not None:
