@@ -276,6 +276,25 @@ def test_sg_ilc_learns_fast_and_never_past_its_ceiling(method):
     assert np.any(feedforward) == (method in ("sg_ilc", "sg_ilc_prior"))
 
 
+@pytest.mark.parametrize(
+    ("method", "feedforward_from"), [("sg_ilc", 2), ("sg_ilc_params_only", None)]
+)
+def test_the_feed_forward_starts_on_the_trial_after_the_design_ran(method, feedforward_from):
+    """From Table I: trial 1 is Table I, trial 2 the gain design; the feed-forward's first step
+    is trial 3 (no second trial of the same gain first). The parameters-only learner repeats the
+    design (trial 3) before its tracking design (trial 4), whose margin reads the spread between
+    its trials."""
+    trials: list = []
+    rig = build_reduced_station(load_task("press_auto_reset"), method, 0.05)
+    IterationRunner(rig).run(4, on_iteration=lambda k, episode, rmse: trials.append(episode))
+    assert not np.array_equal(trials[1].parameters, trials[0].parameters)  # the design ran
+    with_feedforward = [k for k, episode in enumerate(trials) if np.any(episode.feedforward)]
+    assert with_feedforward[:1] == ([] if feedforward_from is None else [feedforward_from])
+    if feedforward_from is None:
+        k_gain = [np.median(e.parameters[:, 1]) for e in trials]  # k/m: the loop's stiffness
+        assert k_gain[2] == pytest.approx(k_gain[1], rel=0.05) and k_gain[3] != k_gain[2]
+
+
 def test_feedforward_ilc_improves_on_table_i():
     task = load_task("press_estop")
     rig = build_reduced_station(task, "ff_ilc", 0.05)
