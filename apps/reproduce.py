@@ -67,6 +67,7 @@ from station.report import (
     write_tables,
 )
 from station.robustness import robustness_rows, write_robustness
+from station.score_bound import level_bound
 from station.tasks import Task, TaskError, load_task, rounding_note, task_names, trial_ticks
 from systems.learners.registry import ALL_METHODS, METHODS, TUNED_METHODS
 
@@ -207,6 +208,9 @@ def main(argv: list[str] | None = None) -> int:
             mine = [r for r in results if r.preset == robot]
             if mine:
                 summaries[robot] = _write_report(mine, tasks, args, wall, args.out / robot, done)
+                if args.fidelity == REDUCED:  # what any controller can reach on this robot
+                    bound = level_bound(list(tasks.values()), args.control_period)
+                    summaries[robot]["paper_level_bound"] = bound
         write_robustness(robustness_rows(summaries), summaries, args, args.out)
         print((args.out / "robustness.md").read_text())
     print(f"wrote {args.out}/ (tables, summary.json, figures) in {wall:.1f} s")

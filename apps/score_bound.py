@@ -18,7 +18,7 @@ import numpy as np
 from apps.cli import Parser, positive_float, positive_int, run_main
 from station.families import load_family
 from station.metrics import PAPER_VS_ADMITTANCE
-from station.score_bound import robot_bounds
+from station.score_bound import LEVEL_TRIALS, robot_bounds
 from station.tasks import TaskError, load_task, task_names, trial_ticks
 
 PROG = "score_bound"
@@ -33,7 +33,7 @@ def parse_args(argv: list[str] | None = None):
     robots = parser.add_mutually_exclusive_group()
     robots.add_argument("--presets", nargs="+", default=None, metavar="NAME")
     robots.add_argument("--family", default=None, help="a reduced family's name or file")
-    parser.add_argument("--trials", type=positive_int, default=5)
+    parser.add_argument("--trials", type=positive_int, default=LEVEL_TRIALS)
     return parser.parse_args(argv)
 
 

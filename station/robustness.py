@@ -4,10 +4,12 @@ From one reproduction summary per robot (station/report.py's `summarise`), per m
 median and the worst over the robots of its mean improvement vs each baseline, the worst trial
 over its first (max over robots, tasks and signals of RMSE_k / RMSE_1), on how many robots no
 trial exceeded MONOTONE_BOUND × the first, the iteration at which it reached the paper's level
-(median and worst; "never" where a robot did not), the share of robots at that level, and the
-robots it diverged on. Beside it, per robot: each learner's improvement vs the admittance tuned
-on that robot, its worst trial over its first and its paper-level iteration, with the tuned
-constant's own worst trial over its first (what noise and a varying robot alone do to the ratio).
+(median and worst; "never" where a robot did not), the share of robots at that level (on
+reduced robots also how many of those where any controller can reach it,
+station/score_bound.py), and the robots it diverged on. Beside it, per robot: each learner's
+improvement vs the admittance tuned on that robot, its worst trial over its first and its
+paper-level iteration, with the tuned constant's own worst trial over its first (what noise and
+a varying robot alone do to the ratio).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from station.metrics import SIGNALS, json_safe
+from station.metrics import PAPER_VS_ADMITTANCE, SIGNALS, json_safe
 from station.report import BASELINES
 from systems.learners.registry import LABELS
 
@@ -31,6 +33,16 @@ MONOTONE_BOUND = 1.05
 def _worst_ratio(run: dict) -> float:
     ratios = [run["first_trial_ratio_max"][s] for s in SIGNALS]
     return max((r for r in ratios if r is not None), default=math.nan)
+
+
+def _within_reach(summaries: Mapping[str, dict]) -> np.ndarray | None:
+    """Per robot, whether any controller can reach the paper's level there within the trials
+    the level is asked in (station/score_bound.py; `paper_level_bound`, reduced robots only),
+    or None where a robot has no bound."""
+    bounds = [s.get("paper_level_bound") for s in summaries.values()]
+    if any(b is None for b in bounds):
+        return None
+    return np.array(bounds) >= PAPER_VS_ADMITTANCE
 
 
 def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
@@ -57,6 +69,10 @@ def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
         for name, value in (("median", np.median(levels)), ("worst", np.max(levels))):
             row[f"paper_level_{name}"] = float(value) if np.isfinite(value) else None
         row["share_at_paper_level"] = float(np.mean(np.isfinite(levels)))
+        reachable = _within_reach(summaries)
+        if reachable is not None:
+            row["robots_within_reach"] = int(np.sum(reachable))
+            row["at_paper_level_within_reach"] = int(np.sum(np.isfinite(levels) & reachable))
         row["diverged_on"] = [
             robot for robot, s in summaries.items()
             if any(runs[method]["diverged"] for runs in s["tasks"].values() if method in runs)
@@ -88,7 +104,13 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
             f"{row['worst_trial_over_first']:.3g} ({row['robots_within_bound']} of"
             f" {row['robots']})",
             level,
-            _pct(row["share_at_paper_level"]),
+            _pct(row["share_at_paper_level"])
+            + (
+                f" ({row['at_paper_level_within_reach']} of the {row['robots_within_reach']}"
+                " where any controller can reach it)"
+                if "robots_within_reach" in row
+                else ""
+            ),
             ", ".join(row["diverged_on"]) or "—",
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -117,11 +139,13 @@ def per_robot_markdown(summaries: Mapping[str, dict], tuned: str = "admittance_t
     fixed = {baseline for baseline, _ in BASELINES} | set(HELD)
     methods = [m for m in ran if m not in fixed]
     held = [m for m in HELD if m in ran]
-    header = ["robot"] + [f"{m}: vs tuned adm. / worst÷first / paper level" for m in methods]
+    bounded = _within_reach(summaries) is not None
+    header = ["robot"] + (["bound on the paper's score, trials 1–5"] if bounded else [])
+    header += [f"{m}: vs tuned adm. / worst÷first / paper level" for m in methods]
     header += ["tuned adm.: worst÷first"] + [f"{HELD[m]} held: worst÷first" for m in held]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for robot, summary in summaries.items():
-        cells = [robot]
+        cells = [robot] + ([_pct(summary["paper_level_bound"])] if bounded else [])
         for method in methods:
             gain = summary["improvement"].get(method, {}).get("vs_admittance_tuned")
             level = summary["iterations_to_paper_level"].get(method)
@@ -154,6 +178,9 @@ def write_robustness(rows: list[dict], summaries: Mapping[str, dict], args, out:
         "improvement_by_robot": {robot: s["improvement"] for robot, s in summaries.items()},
         "iterations_to_paper_level_by_robot": {
             robot: s["iterations_to_paper_level"] for robot, s in summaries.items()
+        },
+        "paper_level_bound_by_robot": {
+            robot: s.get("paper_level_bound") for robot, s in summaries.items()
         },
     }
     (out / "robustness.json").write_text(json.dumps(json_safe(document), indent=1))

@@ -32,6 +32,8 @@ from systems.reduced_plant import environment_force, noise_samples, trial_stiffn
 
 #: Table I's RMSE (the metric's weights) is its mean over this many trials (they differ by noise).
 TABLE_I_TRIALS = 3
+#: The trials within which a robustness run asks for the paper's level.
+LEVEL_TRIALS = 5
 #: The step of the central difference that linearises the environment about the reference.
 SLOPE_STEP = 1e-7
 
@@ -109,3 +111,10 @@ def robot_bounds(tasks: Sequence[Task], dt: float, trials: int) -> np.ndarray:
         [[trial_bound(task, dt, table_i, k) for task, table_i in zip(tasks, weights, strict=True)]
          for k in range(trials)]
     )  # fmt: skip
+
+
+def level_bound(tasks: Sequence[Task], dt: float, trials: int = LEVEL_TRIALS) -> float:
+    """The best of the first `trials` trials' bounds on the paper's mean improvement vs Table I
+    (the mean over `tasks`, one robot's): the paper's level is within reach of some controller
+    in those trials only if this reaches it."""
+    return float(robot_bounds(tasks, dt, trials).mean(axis=1).max())

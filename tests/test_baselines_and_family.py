@@ -14,6 +14,7 @@ from apps.tune_baselines import main as tune
 from station.baselines import baselines_path, load_baselines, tuned_baseline
 from station.families import load_family
 from station.iteration_runner import IterationRunner
+from station.metrics import PAPER_VS_ADMITTANCE
 from station.reduced_station import build_reduced_station
 from station.tasks import TASKS_DIR, TaskError, load_task
 from station.tuning import reduced_admittance_cost, tune_admittance
@@ -117,7 +118,15 @@ def test_tune_then_reproduce_with_the_tuned_baselines(tmp_path, capsys):
     lag = json.loads((out / "lag_20ms" / "summary.json").read_text())
     gain = lag["improvement"]["sg_ilc"]["vs_admittance_tuned"]
     row = next(line for line in per_robot.splitlines() if line.startswith("| lag_20ms |"))
-    assert row.split(" | ")[1].startswith(f"{100.0 * gain:+.0f} % / ")
+    assert row.split(" | ")[2].startswith(f"{100.0 * gain:+.0f} % / ")
+    # What any controller can reach on each robot (station/score_bound.py) beside the learner's:
+    # at 20 Hz the button alone is out of the paper's reach on either robot, the more so with
+    # the 20 ms servo, whose Table I force error is closer to the sensor's noise.
+    bounds = json.loads((out / "robustness.json").read_text())["paper_level_bound_by_robot"]
+    assert 0.0 < bounds["lag_20ms"] < bounds["paper"] < PAPER_VS_ADMITTANCE, bounds
+    assert row.split(" | ")[1] == f"{100.0 * bounds['lag_20ms']:.1f} %"
+    assert all(r["robots_within_reach"] == 0 for r in rows), rows
+    assert "(0 of the 0 where any controller can reach it)" in table
     assert "sg_ilc: vs tuned adm." in per_robot and "cfdl_mfac:" not in per_robot
     assert "Table I held: worst÷first" in per_robot and "admittance:" not in per_robot
     untuned = subprocess.run(
