@@ -14,8 +14,8 @@ them; the mean over the tasks bounds the paper's mean improvement vs Table I in 
 trial whose bound is under the paper's level (`PAPER_VS_ADMITTANCE`) no controller reaches it.
 
 It bounds the expected score: the noise is taken by its RMS, so one trial's force error can come
-out a few per cent under the bound's (at 20 Hz, 120 samples) by the chance correlation of that
-trial's noise with the error, which averages out over trials.
+out under the bound's by the chance correlation of that trial's noise with the error, the more
+so the fewer samples a trial has; over trials it averages out.
 """
 
 from __future__ import annotations

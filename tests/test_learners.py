@@ -793,9 +793,8 @@ def test_sg_ilc_stays_within_its_first_trial_on_hard_robots(robot):
 def test_sg_ilc_does_not_run_a_design_from_table_i_predicted_to_track_worse():
     """At 20 Hz on the 20 ms servo (nearly lag-free at that period) the fastest-decaying design
     from Table I's trial tracks the button's position worse than Table I's own gain, and the
-    trial re-simulated under the identified servo says so: the design is not run (it used to
-    be, at 1.18x the first trial's position error, and was then undone); the feed-forward
-    starts from Table I's gain at once."""
+    trial re-simulated under the identified servo says so: the design is not run, and the
+    feed-forward starts from Table I's gain at once."""
     task = load_task("press_auto_reset", "lag_20ms", load_family("reduced"))
     rig = build_reduced_station(task, "sg_ilc", 0.05)
     runner = IterationRunner(rig)
