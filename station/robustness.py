@@ -24,6 +24,7 @@ import numpy as np
 
 from station.metrics import PAPER_VS_ADMITTANCE, SIGNALS, json_safe
 from station.report import BASELINES
+from station.score_bound import LEVEL_TRIALS
 from systems.learners.registry import LABELS
 
 #: The learner's promise: no trial's RMSE above this multiple of its first trial's.
@@ -48,6 +49,7 @@ def _within_reach(summaries: Mapping[str, dict]) -> np.ndarray | None:
 def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
     """One row per method over the robots of `summaries` (robot name -> summary)."""
     methods = list(dict.fromkeys(m for s in summaries.values() for m in s["improvement"]))
+    reachable = _within_reach(summaries)
     rows = []
     for method in methods:
         row: dict = {"method": method}
@@ -69,7 +71,6 @@ def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
         for name, value in (("median", np.median(levels)), ("worst", np.max(levels))):
             row[f"paper_level_{name}"] = float(value) if np.isfinite(value) else None
         row["share_at_paper_level"] = float(np.mean(np.isfinite(levels)))
-        reachable = _within_reach(summaries)
         if reachable is not None:
             row["robots_within_reach"] = int(np.sum(reachable))
             row["at_paper_level_within_reach"] = int(np.sum(np.isfinite(levels) & reachable))
@@ -140,7 +141,8 @@ def per_robot_markdown(summaries: Mapping[str, dict], tuned: str = "admittance_t
     methods = [m for m in ran if m not in fixed]
     held = [m for m in HELD if m in ran]
     bounded = _within_reach(summaries) is not None
-    header = ["robot"] + (["bound on the paper's score, trials 1–5"] if bounded else [])
+    bound_column = f"bound on the paper's score, trials 1–{LEVEL_TRIALS}"
+    header = ["robot"] + ([bound_column] if bounded else [])
     header += [f"{m}: vs tuned adm. / worst÷first / paper level" for m in methods]
     header += ["tuned adm.: worst÷first"] + [f"{HELD[m]} held: worst÷first" for m in held]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
