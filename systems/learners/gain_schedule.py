@@ -19,6 +19,7 @@ from systems.learners.base import Episode, Schedule
 from systems.learners.lifted_model import (
     known_range,
     least_stable,
+    mapped_rmse,
     predict_trial,
     predicted_cost,
     robust_gains,
@@ -167,6 +168,27 @@ def design_tracks_worse(
         predicted = predict_trial(episode, both, memory.servo, k_env)
         ran, new = np.mean((episode.reference[1:, 1] - predicted[..., 1]) ** 2, axis=-1)
     return not new <= (1.0 + tolerance) * ran
+
+
+#: No gain design runs that its trial's force-position map predicts to leave a channel above
+#: this many times its first trial's error (`design_exceeds_first_trial`): a learned trial may
+#: come out at most 1.05 times the first, and that allowance is left to the prediction's error.
+FIRST_TRIAL_BOUND = 1.0
+
+
+def design_exceeds_first_trial(
+    episode: Episode, parameters: np.ndarray, memory: SgIlcMemory, k_env: np.ndarray
+) -> bool:
+    """Whether `episode` re-run with a new schedule's `parameters` is predicted
+    (lifted_model.mapped_rmse) above FIRST_TRIAL_BOUND × the first trial's error in either
+    channel.
+
+    A learned trial must be no worse than the first in any channel, and where the reference
+    does not fit the robot (a demonstration on another stiffness) tracking its position better
+    makes the force worse. The map predicts that only over the positions the trial visited: a
+    design whose trial leaves them is not held back here (nothing is known against it)."""
+    rmse = mapped_rmse(episode, parameters, memory.servo, k_env)
+    return bool(np.any(rmse / memory.scales[1:] > FIRST_TRIAL_BOUND))
 
 
 def trials_so_far(memory: SgIlcMemory, episode: Episode) -> list[Episode]:

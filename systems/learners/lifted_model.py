@@ -22,7 +22,7 @@ import numpy as np
 
 from systems.filters import zero_phase_lowpass
 from systems.learners.base import Episode
-from systems.learners.servo_identification import STATE_SIZE, ServoModel
+from systems.learners.servo_identification import STATE_SIZE, ServoModel, force_bins
 
 
 def _step(
@@ -365,6 +365,30 @@ def known_range(trials: Sequence[Episode]) -> tuple[float, float]:
     x = np.concatenate([reference, *(e.measured[:, 1] for e in trials)])
     slack = EXTRAPOLATION_TOLERANCE * float(np.ptp(reference))
     return float(np.min(x)) - slack, float(np.max(x)) + slack
+
+
+def mapped_rmse(
+    episode: Episode, parameters: np.ndarray, model: ServoModel, k_env: np.ndarray
+) -> np.ndarray:
+    """[x, f] RMSE of `episode` re-run with another schedule's `parameters` ((n, 3)); nan where
+    the predicted positions leave the ones `episode` visited.
+
+    The positions as `predict_trial` re-simulates them; the force from the trial's own
+    force-position map (its binned mean force, `force_bins`), moved from the measured force by
+    the map's change between the measured and the predicted position. Unlike the local slope
+    of `predict_trial`'s force, the map holds over a whole stroke the trial covered (a stiffer
+    loop's deeper or earlier press of the same spring); beyond it the map only repeats its end
+    value, so nothing is predicted there.
+    """
+    y, r = episode.measured, episode.reference
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = predict_trial(episode, parameters, model, k_env)[:, 1]
+        slack = EXTRAPOLATION_TOLERANCE * float(np.ptp(r[:, 1]))
+        if not (np.min(x) >= np.min(y[:, 1]) - slack and np.max(x) <= np.max(y[:, 1]) + slack):
+            return np.full(2, np.nan)
+        centres, means = force_bins(y[:, 1], y[:, 2])
+        f = y[1:, 2] + np.interp(x, centres, means) - np.interp(y[1:, 1], centres, means)
+        return np.sqrt([np.mean((r[1:, 1] - x) ** 2), np.mean((r[1:, 2] - f) ** 2)])
 
 
 def predicted_cost(

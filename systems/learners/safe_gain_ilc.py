@@ -110,6 +110,7 @@ from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.gain_schedule import (
     CAUTIOUS_SERVOS,
     ServoPrior,
+    design_exceeds_first_trial,
     design_tracks_worse,
     effective_gain,
     gain_schedule,
@@ -160,6 +161,10 @@ FEEDFORWARD_REGULARISATION = 1e-4
 FEEDFORWARD_CUTOFF_HZ = 10.0
 #: The step targets the position: the references are demonstrations (module docstring, part 2).
 FEEDFORWARD_FORCE_WEIGHT = 0.0
+#: The force guard holds a channel the gains could not bring under its level no higher than this
+#: over its first trial's error (`guard_levels`): the bound of 1.05 on any learned trial, less
+#: the error of a step's force prediction, which the guard judges only once the trial has run.
+HELD_GUARD_CEILING = 1.025
 #: With the feed-forward, the tracking design runs first where the identified ceiling lies this
 #: many times above the gain that ran (module docstring, part 3).
 FEEDBACK_HEADROOM = 8.0
@@ -273,10 +278,12 @@ def guard_levels(episode: Episode, memory: SgIlcMemory, guard: float) -> np.ndar
     `guard` × the first trial's error, unless the gains left a channel above that already (a
     force at its noise floor, or one the reference does not fit, which no step can bring under
     it): such a channel is held at its first trial's error, or where the gains left it if that
-    is higher, widened by three times the spread its noise alone gives a repeat.
+    is higher, widened by three times the spread its noise alone gives a repeat, but not past
+    HELD_GUARD_CEILING × the first trial's error where the gains left it under that.
     """
     ratio = _first_trial_ratio(episode, memory)
     held = np.maximum(ratio, 1.0) * (1.0 + 3.0 * noise_spread(episode)[1:])
+    held = np.minimum(held, np.maximum(ratio, HELD_GUARD_CEILING))
     return np.where(ratio < guard, guard, held)
 
 
@@ -375,17 +382,24 @@ def _gain_step(
             episode, parameters, memory, k_env_samples, running_k, running_b
         )
     )
-    if (
-        not keep
-        and changed
-        and memory.prior_k is None
-        and design_tracks_worse(episode, parameters, memory, k_env_samples, REGRESSION_TOLERANCE)
-    ):
-        # From Table I the design is otherwise taken unweighed: where even the sharp position
-        # prediction says it tracks worse, running it would only show that (and be undone).
+    refused = ""
+    if not keep and changed:
+        if memory.prior_k is None and design_tracks_worse(
+            episode, parameters, memory, k_env_samples, REGRESSION_TOLERANCE
+        ):
+            # From Table I the design is otherwise taken unweighed: where even the sharp
+            # position prediction says it tracks worse, running it would only show that (and
+            # be undone).
+            refused = "predicted to track the position worse than the running gain"
+        elif design_exceeds_first_trial(episode, parameters, memory, k_env_samples):
+            # Where the reference does not fit the robot, tracking its position costs force: a
+            # design the trial's own force map puts past the first trial's error is not run (a
+            # gain between the two ends can be worse than either, the map no sharper there).
+            refused = "predicted past the first trial's error in a channel"
+    if refused:
         memory.history.append(
-            f"design K={next_k:.3g}, B={next_b:.3g} predicted to track the position worse than"
-            f" the running gain K={running_k:.3g}: kept the running gain"
+            f"design K={next_k:.3g}, B={next_b:.3g} {refused}: kept the running gain"
+            f" K={running_k:.3g}"
         )
         memory.gain_k, memory.gain_b = running_k, running_b
         memory.advance(Phase.SETTLED)

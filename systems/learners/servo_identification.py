@@ -298,22 +298,28 @@ def reference_stiffness(reference: np.ndarray, n_bins: int = 24) -> np.ndarray:
     return stiffness_profile(reference[:, 1], reference[:, 2], n_bins)
 
 
-def stiffness_bins(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> tuple[np.ndarray, np.ndarray]:
-    """(centres, -df/dx there) of the (x, f) pairs binned by x: f averaged per bin (which averages
-    the noise out) and differentiated; a flat profile [0, 0] where the pairs span no range."""
+def force_bins(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """(centres, mean f there) of the (x, f) pairs binned by x (the mean averages the noise out);
+    fewer than two centres where the pairs span no range."""
     lo, hi = float(np.min(x)), float(np.max(x))
-    flat = (np.array([lo, lo + 1.0]), np.zeros(2))
     if not hi > lo:
-        return flat
+        return np.array([lo]), np.array([float(np.mean(f))])
     edges = np.linspace(lo, hi, n_bins + 1)
     which = np.clip(np.digitize(x, edges) - 1, 0, n_bins - 1)
     counts = np.bincount(which, minlength=n_bins)
-    sums = np.bincount(which, weights=f, minlength=n_bins)
     used = counts > 0
     centres = np.bincount(which, weights=x, minlength=n_bins)[used] / counts[used]
-    means = sums[used] / counts[used]
+    means = np.bincount(which, weights=f, minlength=n_bins)[used] / counts[used]
+    return centres, means
+
+
+def stiffness_bins(x: np.ndarray, f: np.ndarray, n_bins: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """(centres, -df/dx there) of the (x, f) pairs binned by x (`force_bins`, differentiated); a
+    flat profile [0, 0] where the pairs span no range."""
+    centres, means = force_bins(x, f, n_bins)
     if len(centres) < 2:
-        return flat
+        lo = float(np.min(x))
+        return np.array([lo, lo + 1.0]), np.zeros(2)
     return centres, -np.gradient(means, centres)
 
 
