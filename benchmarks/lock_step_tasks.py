@@ -1,7 +1,7 @@
 """Learning over ur_rtde, every task, beside the simulated station: in lock step or in real time.
 
     python -m benchmarks.lock_step_tasks [--tasks ...] [--iterations 10] [--method sg_ilc_prior]
-        [--real-time] [--replay] [--override YAML]
+        [--real-time] [--replay] [--override YAML] [--runs 1]
 
 For each task: the emulator (`apps.emulate_ur --scenario station/scenarios/<task>.yaml
 --lock-step`, or in real time with the widened staleness limits of a dry run on a shared
@@ -17,12 +17,18 @@ on one and refused on the other follows differences far below the RMSE's).
 --override applies a scenario override to both (and to the emulator's station), e.g.
 "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (in real time the emulator
 draws its sensor noise once, the station per trial; in lock step both draw each trial's alike).
+--runs N: the hardware path N times per task, each against a fresh emulator (the station once),
+and per task the spread over the runs: the last trial over the first, the worst learned trial
+over the first, the runs stopped by a fault, and how many runs end at or under
+TARGET_LAST_RATIO (position, force) with no learned trial above TARGET_WORST_RATIO (issue 17's
+real-time target).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -71,6 +77,33 @@ class _Schedules:
 
     def finish(self, _result: object) -> None:
         pass
+
+
+#: The real-time target over ur_rtde: the last trial's position and force RMSE over the first
+#: at most these, and no learned trial above TARGET_WORST_RATIO times the first.
+TARGET_LAST_RATIO = {"position": 0.05, "force": 0.3}
+TARGET_WORST_RATIO = 1.1
+
+
+def spread_over_runs(runs: list[dict[str, np.ndarray]], iterations: int) -> dict[str, object]:
+    """Over the runs of one task (each its RMSE per trial): per signal the range of the last
+    trial over the first and the worst learned trial over the first, how many runs ran all
+    `iterations` trials, and how many of those meet the target (TARGET_LAST_RATIO,
+    TARGET_WORST_RATIO)."""
+    complete = [run for run in runs if len(run["position"]) == iterations]
+    spread: dict[str, object] = {"runs": len(runs), "complete": len(complete)}
+    met = [True] * len(complete)
+    for signal, target in TARGET_LAST_RATIO.items():
+        last = np.array([run[signal][-1] / run[signal][0] for run in complete])
+        worst = np.array([np.max(run[signal][1:] / run[signal][0]) for run in complete])
+        spread[signal] = {
+            "last_over_first": [float(np.min(last)), float(np.max(last))] if complete else [],
+            "worst_over_first": float(np.max(worst)) if complete else None,
+        }
+        met = [m and a <= target and w <= TARGET_WORST_RATIO
+               for m, a, w in zip(met, last, worst, strict=True)]  # fmt: skip
+    spread["target_met"] = sum(met)
+    return spread
 
 
 def station_run(
@@ -144,7 +177,10 @@ def main() -> int:
         "--replay", action="store_true", help="the hardware path runs the station's schedules"
     )
     parser.add_argument("--override", default="", help="a scenario override for both (YAML)")
+    parser.add_argument("--runs", type=int, default=1, help="hardware runs per task")
     args = parser.parse_args()
+    if args.runs < 1 or (args.runs > 1 and args.replay):
+        parser.error(f"--runs {args.runs}: accepted: 1 or more, and 1 with --replay")
     mode = ("real time" if args.real_time else "lock step") + (", replay" if args.replay else "")
     for task in args.tasks:
         if args.replay:
@@ -157,12 +193,19 @@ def main() -> int:
             ran = len(hw["position"])
             st = {k: v[:ran] for k, v in st.items()}
         else:
-            hw, hw_events = hardware_run(
-                task, args.method, args.iterations, args.real_time, args.override
-            )
+            runs = [hardware_run(task, args.method, args.iterations, args.real_time, args.override)
+                    for _ in range(args.runs)]  # fmt: skip
+            hw, hw_events = runs[-1]
             ran = len(hw["position"])
             st, st_events, _ = station_run(task, args.method, ran, args.override)
-        print(f"{task} ({args.method}, {ran} trials)")
+            if args.runs > 1:
+                for k, (run, _events) in enumerate(runs, 1):
+                    for signal in ("position", "force"):
+                        ratio = " ".join(f"{v:.3g}" for v in run[signal] / run[signal][0])
+                        print(f"  run {k} {signal:8s} first {run[signal][0]:.4g}, / first: {ratio}")
+                spread = spread_over_runs([run for run, _ in runs], args.iterations)
+                print(f"{task}: over {args.runs} runs {json.dumps(spread)}")
+        print(f"{task} ({args.method}, {ran} trials{', the last run' if args.runs > 1 else ''})")
         for name, run in ((f"ur_rtde, {mode}", hw), ("station", st)):
             for signal in ("position", "force"):
                 ratio = " ".join(f"{v:.4g}" for v in run[signal] / run[signal][0])

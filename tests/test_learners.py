@@ -809,6 +809,30 @@ def test_sg_ilc_does_not_run_a_design_from_table_i_predicted_to_track_worse():
     assert "predicted to track the position worse" in history[0], history
 
 
+def test_sg_ilc_does_not_run_a_design_its_force_map_puts_past_the_first_trial():
+    """On the robot whose button is 20 % softer than the one its reference was demonstrated on
+    (mismatch_minus_20), at 20 Hz, the design from Table I's trial would track the position
+    better and so the force worse (1.32x the first trial's, as it ran before this rule): the
+    trial's own force-position map predicts that, the design is not run, and no trial exceeds
+    1.05x the first. The map re-runs the trial that ran to its own errors."""
+    from systems.learners.lifted_model import mapped_rmse
+    from systems.learners.servo_identification import identify_servos, identify_stiffness
+
+    task = load_task("press_auto_reset", "mismatch_minus_20", load_family("reduced"))
+    rig = build_reduced_station(task, "sg_ilc", 0.05)
+    runner = IterationRunner(rig)
+    result = runner.run(4)
+    for signal, values in result.rmse.items():
+        assert max(values) <= 1.05 * values[0], (signal, values)
+    history = rig.learner.memory(runner.learner_context).history
+    assert "predicted past the first trial's error in a channel" in history[0], history
+    first = result.first
+    servo, _ = identify_servos([first])
+    ran = np.sqrt(np.mean(first.error[1:, 1:] ** 2, axis=0))
+    mapped = mapped_rmse(first, first.parameters, servo, identify_stiffness(first))
+    np.testing.assert_allclose(mapped, ran, rtol=0.03)
+
+
 def test_a_prior_gain_gives_way_only_to_a_design_predicted_clearly_better():
     """On the station with 20 ms of command smoothing (a servo faster than the prior's range)
     the knob's first trial identifies a servo whose margin-safe design is a softer loop that

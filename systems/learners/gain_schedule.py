@@ -218,6 +218,12 @@ def tracking_schedule(
     if not cost < (1.0 - TRACKING_GAIN) * ran:
         memory.history.append(f"tracking design (margin {margin:.3g}): no safe gain tracks better")
         return None
+    if design_exceeds_first_trial(episode, schedule_of(k_gain, b_gain), memory, k_env):
+        memory.history.append(
+            f"tracking design K={k_gain:.3g}, B={b_gain:.3g} predicted past the first trial's"
+            " error in a channel: not run"
+        )
+        return None
     memory.gain_k, memory.gain_b = k_gain, b_gain
     memory.history.append(
         f"tracking design K={k_gain:.3g}, B={b_gain:.3g} (margin {margin:.3g} over"
@@ -249,6 +255,9 @@ def shaped_schedule(
     ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
     if gains is None or not cost < (1.0 - SHAPED_GAIN) * ran:
         memory.history.append("shaped design: no safe shape tracks better")
+        return None
+    if design_exceeds_first_trial(episode, schedule_of(gains), memory, k_env):
+        memory.history.append("shaped design predicted past the first trial's error: not run")
         return None
     memory.history.append(
         f"shaped design K(t) {np.min(gains):.3g}..{np.max(gains):.3g} (margin {margin:.3g},"
