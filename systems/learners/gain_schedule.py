@@ -171,8 +171,9 @@ def design_tracks_worse(
 
 
 #: No gain design runs that its trial's force-position map predicts to leave a channel above
-#: this many times its first trial's error (`design_exceeds_first_trial`): a learned trial may
-#: come out at most 1.05 times the first, and that allowance is left to the prediction's error.
+#: this many times its first trial's error, and TRACKING_GAIN above the trial that ran
+#: (`design_exceeds_first_trial`): a learned trial may come out at most 1.05 times the first,
+#: and that allowance is left to the prediction's error.
 FIRST_TRIAL_BOUND = 1.0
 
 
@@ -180,15 +181,18 @@ def design_exceeds_first_trial(
     episode: Episode, parameters: np.ndarray, memory: SgIlcMemory, k_env: np.ndarray
 ) -> bool:
     """Whether `episode` re-run with a new schedule's `parameters` is predicted
-    (lifted_model.mapped_rmse) above FIRST_TRIAL_BOUND × the first trial's error in either
-    channel.
+    (lifted_model.mapped_rmse) above FIRST_TRIAL_BOUND × the first trial's error in a channel,
+    and there worse by TRACKING_GAIN than the same prediction of the schedule that ran (a
+    channel at its noise floor is predicted near its first trial's error whatever the gain).
 
     A learned trial must be no worse than the first in any channel, and where the reference
     does not fit the robot (a demonstration on another stiffness) tracking its position better
     makes the force worse. The map predicts that only over the positions the trial visited: a
     design whose trial leaves them is not held back here (nothing is known against it)."""
-    rmse = mapped_rmse(episode, parameters, memory.servo, k_env)
-    return bool(np.any(rmse / memory.scales[1:] > FIRST_TRIAL_BOUND))
+    new = mapped_rmse(episode, parameters, memory.servo, k_env)
+    ran = mapped_rmse(episode, episode.parameters, memory.servo, k_env)
+    past = (new > FIRST_TRIAL_BOUND * memory.scales[1:]) & (new > (1.0 + TRACKING_GAIN) * ran)
+    return bool(np.any(past))
 
 
 def trials_so_far(memory: SgIlcMemory, episode: Episode) -> list[Episode]:
