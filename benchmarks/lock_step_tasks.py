@@ -100,7 +100,7 @@ def spread_over_runs(runs: list[dict[str, np.ndarray]], iterations: int) -> dict
             "last_over_first": [float(np.min(last)), float(np.max(last))] if complete else [],
             "worst_over_first": float(np.max(worst)) if complete else None,
         }
-        met = [m and a <= target and w <= TARGET_WORST_RATIO
+        met = [bool(m and a <= target and w <= TARGET_WORST_RATIO)
                for m, a, w in zip(met, last, worst, strict=True)]  # fmt: skip
     spread["target_met"] = sum(met)
     return spread

@@ -809,23 +809,28 @@ def test_sg_ilc_does_not_run_a_design_from_table_i_predicted_to_track_worse():
     assert "predicted to track the position worse" in history[0], history
 
 
-def test_sg_ilc_does_not_run_a_design_its_force_map_puts_past_the_first_trial():
+@pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
+def test_sg_ilc_does_not_run_a_design_its_force_map_puts_past_the_first_trial(method):
     """On the robot whose button is 20 % softer than the one its reference was demonstrated on
     (mismatch_minus_20), at 20 Hz, the design from Table I's trial would track the position
     better and so the force worse (1.32x the first trial's, as it ran before this rule): the
-    trial's own force-position map predicts that, the design is not run, and no trial exceeds
-    1.05x the first. The map re-runs the trial that ran to its own errors."""
+    trial's own force-position map predicts that, the design is not run, nor (parameters only)
+    the tracking design and its shape after it (1.12x before), and no trial exceeds 1.05x the
+    first. The map re-runs the trial that ran to its own errors."""
     from systems.learners.lifted_model import mapped_rmse
     from systems.learners.servo_identification import identify_servos, identify_stiffness
 
     task = load_task("press_auto_reset", "mismatch_minus_20", load_family("reduced"))
-    rig = build_reduced_station(task, "sg_ilc", 0.05)
+    rig = build_reduced_station(task, method, 0.05)
     runner = IterationRunner(rig)
-    result = runner.run(4)
+    result = runner.run(6)
     for signal, values in result.rmse.items():
         assert max(values) <= 1.05 * values[0], (signal, values)
     history = rig.learner.memory(runner.learner_context).history
     assert "predicted past the first trial's error in a channel" in history[0], history
+    if method == "sg_ilc_params_only":
+        assert history[1].startswith("tracking design") and history[1].endswith("not run")
+        assert history[2] == "shaped design predicted past the first trial's error: not run"
     first = result.first
     servo, _ = identify_servos([first])
     ran = np.sqrt(np.mean(first.error[1:, 1:] ** 2, axis=0))

@@ -1,6 +1,8 @@
 """The spread `benchmarks.lock_step_tasks --runs N` reports over repeated runs over ur_rtde: the
 ranges it prints and its count of runs meeting the real-time target are the runs' own."""
 
+import json
+
 import numpy as np
 
 from benchmarks.lock_step_tasks import spread_over_runs
@@ -23,3 +25,4 @@ def test_the_spread_over_runs_counts_only_complete_runs_that_meet_the_target():
     assert spread["position"]["last_over_first"] == [0.01, 0.06]
     np.testing.assert_allclose(spread["force"]["worst_over_first"], 1.2)
     assert spread["position"]["worst_over_first"] == 0.2
+    assert json.loads(json.dumps(spread)) == spread  # printed as JSON

@@ -1,7 +1,9 @@
 """SG-ILC's loop gain as a schedule (systems/learners/safe_gain_ilc.py): the per-step m-b-k
 that realises a loop gain (K, B) on the environment's stiffness k_env(t), the servo prior and the
-first trial it designs, and the two choices between the gain that ran and a new design (the
-identified design weighed against a prior's running gain; the tracking design).
+first trial it designs, and the choices between the gain that ran and a new design (the
+identified design weighed against a prior's running gain, or refused where it is predicted to
+track the position worse or to take a channel past the first trial's error; the tracking
+design and its shape).
 
 The memory these read is SG-ILC's (`SgIlcMemory`); they change nothing in it but the gains and
 the history of the design they choose.

@@ -36,7 +36,10 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    better than it. Table I's gain is weighed on the position alone (`design_tracks_worse`):
    the design is not run where the re-simulated trial says it tracks the position worse (at
    20 Hz a nearly lag-free servo's fastest-decaying loop can), the prediction of the position
-   being sharp where the force's, through the binned stiffness, is not.
+   being sharp where the force's, through the binned stiffness, is not. From any start, no
+   design runs that the trial's own force-position map puts past the first trial's error in a
+   channel (`design_exceeds_first_trial`): where the reference does not fit the robot, a loop
+   that tracks the position better makes the force worse.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
    loop built from the same identified servo and k_env(t) (lifted_model.feedforward_update). It
