@@ -367,27 +367,50 @@ def known_range(trials: Sequence[Episode]) -> tuple[float, float]:
     return float(np.min(x)) - slack, float(np.max(x)) + slack
 
 
+#: How far past the positions a trial visited (a fraction of their span) its force map is
+#: extended along its end slopes (`mapped_rmse`): a design near the running gain presses a
+#: little deeper; further out a switch's next feature (a detent, an end stop) is unknown.
+MAP_EXTENSION = 0.05
+
+
+def _extended(
+    centres: np.ndarray, means: np.ndarray, x: np.ndarray, low: float, high: float
+) -> np.ndarray:
+    """The binned map at x (held at its end values past its end centres), continued past the
+    visited positions [low, high] along its end slopes."""
+    f = np.interp(x, centres, means)
+    if len(centres) < 2:
+        return f
+    slope_low = (means[1] - means[0]) / (centres[1] - centres[0])
+    slope_high = (means[-1] - means[-2]) / (centres[-1] - centres[-2])
+    return f + slope_low * np.minimum(x - low, 0.0) + slope_high * np.maximum(x - high, 0.0)
+
+
 def mapped_rmse(
     episode: Episode, parameters: np.ndarray, model: ServoModel, k_env: np.ndarray
 ) -> np.ndarray:
     """[x, f] RMSE of `episode` re-run with another schedule's `parameters` ((n, 3)); nan where
-    the predicted positions leave the ones `episode` visited.
+    the predicted positions leave the ones `episode` visited by more than MAP_EXTENSION of
+    their span.
 
     The positions as `predict_trial` re-simulates them; the force from the trial's own
-    force-position map (its binned mean force, `force_bins`), moved from the measured force by
-    the map's change between the measured and the predicted position. Unlike the local slope
-    of `predict_trial`'s force, the map holds over a whole stroke the trial covered (a stiffer
-    loop's deeper or earlier press of the same spring); beyond it the map only repeats its end
-    value, so nothing is predicted there.
+    force-position map (its binned mean force, `force_bins`, continued along its end slopes
+    just past the visited positions), moved from the measured force by the map's change
+    between the measured and the predicted position. Unlike the local slope of
+    `predict_trial`'s force, the map holds over a whole stroke the trial covered (a stiffer
+    loop's deeper or earlier press of the same spring); far beyond it nothing is known, so
+    nothing is predicted there.
     """
     y, r = episode.measured, episode.reference
     with np.errstate(over="ignore", invalid="ignore"):
         x = predict_trial(episode, parameters, model, k_env)[:, 1]
-        slack = EXTRAPOLATION_TOLERANCE * float(np.ptp(r[:, 1]))
-        if not (np.min(x) >= np.min(y[:, 1]) - slack and np.max(x) <= np.max(y[:, 1]) + slack):
+        low, high = float(np.min(y[:, 1])), float(np.max(y[:, 1]))
+        slack = MAP_EXTENSION * (high - low)
+        if not (np.min(x) >= low - slack and np.max(x) <= high + slack):
             return np.full(2, np.nan)
         centres, means = force_bins(y[:, 1], y[:, 2])
-        f = y[1:, 2] + np.interp(x, centres, means) - np.interp(y[1:, 1], centres, means)
+        moved = _extended(centres, means, x, low, high) - np.interp(y[1:, 1], centres, means)
+        f = y[1:, 2] + moved
         return np.sqrt([np.mean((r[1:, 1] - x) ** 2), np.mean((r[1:, 2] - f) ** 2)])
 
 
