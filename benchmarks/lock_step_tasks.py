@@ -19,9 +19,9 @@ on one and refused on the other follows differences far below the RMSE's).
 draws its sensor noise once, the station per trial; in lock step both draw each trial's alike).
 --runs N: the hardware path N times per task, each against a fresh emulator (the station once),
 and per task the spread over the runs: the last trial over the first, the worst learned trial
-over the first, the runs stopped by a fault, and how many runs end at or under
-TARGET_LAST_RATIO (position, force) with no learned trial above TARGET_WORST_RATIO (issue 17's
-real-time target).
+over the first, how many runs ran all their trials (a fault stops a run), and how many of
+those end at or under TARGET_LAST_RATIO (position, force) with no learned trial above
+TARGET_WORST_RATIO (issue 17's real-time target).
 """
 
 from __future__ import annotations

@@ -189,8 +189,9 @@ def design_exceeds_first_trial(
 
     A learned trial must be no worse than the first in any channel, and where the reference
     does not fit the robot (a demonstration on another stiffness) tracking its position better
-    makes the force worse. The map predicts that only over the positions the trial visited: a
-    design whose trial leaves them is not held back here (nothing is known against it)."""
+    makes the force worse. The map predicts that only over the positions the trial visited and
+    just past them (lifted_model.MAP_EXTENSION): a design whose trial goes further is not held
+    back here (nothing is known against it)."""
     new = mapped_rmse(episode, parameters, memory.servo, k_env)
     ran = mapped_rmse(episode, episode.parameters, memory.servo, k_env)
     past = (new > FIRST_TRIAL_BOUND * memory.scales[1:]) & (new > (1.0 + TRACKING_GAIN) * ran)
