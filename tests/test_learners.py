@@ -693,21 +693,18 @@ def test_noise_spread_is_the_spread_of_repeated_trials(force_noise):
 
 def test_the_force_guard_holds_a_channel_the_gains_cannot_bring_under_it():
     """A channel under the guard keeps it; one the gains left above it (at its noise floor, or
-    not fitting the reference) is held at its first trial's error widened by its noise, but
-    not past HELD_GUARD_CEILING, unless the gains left it higher still (held there)."""
+    not fitting the reference) is held at its first trial's error widened by its noise."""
     from systems.learners.lifted_model import noise_spread
-    from systems.learners.safe_gain_ilc import HELD_GUARD_CEILING, SgIlcMemory, guard_levels
+    from systems.learners.safe_gain_ilc import SgIlcMemory, guard_levels
 
     first = _smooth_trial(np.array([1e-5, 1e-5, 0.05]), 0)
     memory = SgIlcMemory(scales=error_scales(first))
     levels = guard_levels(first, memory, 0.9)
     spread = noise_spread(first)[1:]
-    assert 3.0 * spread[0] < HELD_GUARD_CEILING - 1.0 < 3.0 * spread[1]  # one capped, one not
-    np.testing.assert_allclose(levels, [1.0 + 3.0 * spread[0], HELD_GUARD_CEILING], rtol=1e-12)
-    memory.scales = error_scales(first) * np.array([1.0, 10.0, 0.9])  # position well below
-    levels = guard_levels(first, memory, 0.9)
-    assert levels[0] == 0.9
-    np.testing.assert_allclose(levels[1], 1.0 / 0.9, rtol=1e-12)  # the gains left it there
+    assert np.all(spread > 0.0)
+    np.testing.assert_allclose(levels, 1.0 + 3.0 * spread, rtol=1e-12)
+    memory.scales = error_scales(first) * np.array([1.0, 10.0, 1.0])  # position well below
+    assert guard_levels(first, memory, 0.9)[0] == 0.9
 
 
 def _predicted_rmse(episode: Episode, candidate: np.ndarray, k_env: np.ndarray) -> np.ndarray:

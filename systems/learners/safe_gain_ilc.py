@@ -164,10 +164,6 @@ FEEDFORWARD_REGULARISATION = 1e-4
 FEEDFORWARD_CUTOFF_HZ = 10.0
 #: The step targets the position: the references are demonstrations (module docstring, part 2).
 FEEDFORWARD_FORCE_WEIGHT = 0.0
-#: The force guard holds a channel the gains could not bring under its level no higher than this
-#: over its first trial's error (`guard_levels`): the bound of 1.05 on any learned trial, less
-#: the error of a step's force prediction, which the guard judges only once the trial has run.
-HELD_GUARD_CEILING = 1.025
 #: With the feed-forward, the tracking design runs first where the identified ceiling lies this
 #: many times above the gain that ran (module docstring, part 3).
 FEEDBACK_HEADROOM = 8.0
@@ -281,12 +277,10 @@ def guard_levels(episode: Episode, memory: SgIlcMemory, guard: float) -> np.ndar
     `guard` × the first trial's error, unless the gains left a channel above that already (a
     force at its noise floor, or one the reference does not fit, which no step can bring under
     it): such a channel is held at its first trial's error, or where the gains left it if that
-    is higher, widened by three times the spread its noise alone gives a repeat, but not past
-    HELD_GUARD_CEILING × the first trial's error where the gains left it under that.
+    is higher, widened by three times the spread its noise alone gives a repeat.
     """
     ratio = _first_trial_ratio(episode, memory)
     held = np.maximum(ratio, 1.0) * (1.0 + 3.0 * noise_spread(episode)[1:])
-    held = np.minimum(held, np.maximum(ratio, HELD_GUARD_CEILING))
     return np.where(ratio < guard, guard, held)
 
 
