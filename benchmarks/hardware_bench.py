@@ -87,7 +87,7 @@ from pathlib import Path
 import numpy as np
 
 from emulator.port_lock import emulator_port_lock
-from station.hardware.tick_log import tick_intervals
+from station.hardware.tick_log import packages_per_tick, tick_intervals
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "station/scenarios/press_auto_reset.yaml"
@@ -162,7 +162,7 @@ def _tick_figures(log: dict[str, np.ndarray], dt: float) -> dict:
     # How many new controller packages each tick read (1 is the aim: `pacing: rtde_stream`
     # ticks on them; a host-clock pacing near the packages' phase reads some twice (0 new) and
     # misses others (2)). Steps of 10+ periods are the pauses between episodes.
-    steps = np.round(np.diff(stamps) / dt)
+    steps = packages_per_tick(stamps, dt)
     steps = steps[steps < 10]
     if steps.size:
         out["ticks_reading_one_new_package"] = float(np.mean(steps == 1))

@@ -164,6 +164,8 @@ def hardware_run(
             rig.close()
     if result.aborted:  # the run stops at its first fault: the trials before it are reported
         print(f"{task}: trial {result.aborted[-1] + 1} stopped: {fault}")
+    for k, why in result.disturbed.items():
+        print(f"{task}: trial {k + 1} not learned from: {why}")
     return {k: np.array(v) for k, v in rmse.items()}, report.get("events", [])
 
 

@@ -107,6 +107,7 @@ def write_checkpoint(directory: Path, checkpoint: Checkpoint) -> None:
         "rmse": result.rmse,
         "aborted": [k + 1 for k in result.aborted],
         "faults": {str(k + 1): message for k, message in result.faults.items()},
+        "disturbed": {str(k + 1): message for k, message in result.disturbed.items()},
         "stopped_on_fault": result.stopped_on_fault,
         "diverged_at": None if result.diverged_at is None else result.diverged_at + 1,
         "switch_events": checkpoint.switch_events,

@@ -99,6 +99,8 @@ class JobResult:
     wall_s: float = 0.0
     switch_events: list[list[str]] = field(default_factory=list)
     faults: dict[int, str] = field(default_factory=dict)
+    #: Why each disturbed iteration (0-based) was not learned from (RunResult.disturbed).
+    disturbed: dict[int, str] = field(default_factory=dict)
     stopped_on_fault: bool = False
     hardware: bool = False
     #: The robot the job ran on: the reduced model's preset or family member, a station family's
@@ -306,6 +308,7 @@ def run_job(
         wall_s=time.perf_counter() - start,
         switch_events=events.per_iteration if events is not None else [],
         faults=result.faults,
+        disturbed=result.disturbed,
         stopped_on_fault=result.stopped_on_fault,
         hardware=rig.on_hardware,
         preset=rig.task.preset_name if isinstance(rig, ReducedRig) else job.preset or "",

@@ -69,6 +69,7 @@ from station.hardware.config import (
 from station.hardware.homing import MoveConfig, MoveResult
 from station.hardware.interface import HardwareInterface, MakeHardwareInterface
 from station.hardware.operator import SWITCH_RESETS, Operator, require_operator
+from station.hardware.tick_log import stream_disturbance
 from station.iteration_runner import IterationRunner
 from station.learning_loop import add_learning_loop
 from station.scenario import Scenario
@@ -235,6 +236,12 @@ class ApproachPlanner:
                        (1.0, 0.0), (0.0, 0.5), (0.0, 1.0), (-1.0, 0.5), (1.0, 1.0))  # fmt: skip
 
 
+#: The ticks at an episode's start whose packages `disturbance` does not judge: the arm is at
+#: rest at its start pose there, and a lock-stepped emulator, free-running between episodes,
+#: locks onto the client's stream at its first servoJ.
+SETTLING_TICKS = 2
+
+
 @dataclass(kw_only=True)
 class _StartPose:
     """Bringing the arm to the task's start pose before a run: what both hardware rigs share."""
@@ -257,6 +264,8 @@ class _StartPose:
     #: Puts the switch back before each trial (SWITCH_RESETS); what it was asked, in order.
     operator: Operator | None = None
     operator_log: list[str] = field(default_factory=list)
+    #: The driver's tick number at the start of the current episode (after homing).
+    episode_first_tick: int = 0
 
     def _to_start_pose(self, root: Context) -> None:
         """Connect (first time), home along the planner's path, tare and reset the supervisor;
@@ -290,6 +299,7 @@ class _StartPose:
         if not driver.stopped:
             supervisor = self.interface.supervisor
             supervisor.reset(supervisor.GetMyMutableContextFromRoot(root))
+        self.episode_first_tick = driver.ticks_recorded
 
     def _tare(self, root: Context) -> None:
         """Tare the F/T sensor here (`bias_each_episode`; refused, and logged, if the arm
@@ -302,6 +312,17 @@ class _StartPose:
     def status_fault(self, root: Context) -> str:
         """'' while fine, else the interface's fault message (supervisor trip, driver stop)."""
         return self.interface.fault_message(root)
+
+    def disturbance(self, root: Context) -> str:
+        """'' unless a tick of the episode after its first SETTLING_TICKS read other than one
+        new controller package (tick_log.stream_disturbance), with `pacing: rtde_stream`: on
+        the host's clock (`wait_period`) ticks read packages twice or miss them by design, so
+        there it says nothing."""
+        driver = self.interface.driver
+        if driver.config.pacing != "rtde_stream":
+            return ""
+        stamps = driver.tick_log(since=self.episode_first_tick)["rtde_timestamp"]
+        return stream_disturbance(stamps[SETTLING_TICKS:], driver.config.control_period_s)
 
     def halt(self, root: Context) -> None:
         """Stop the arm now (the stop sequence, once) because of the current fault: the

@@ -2,8 +2,9 @@
 
 Each iteration (trial): put the plant and the admittance back at the same initial state, clear the
 loggers, re-run initialization, advance over the episode, turn the logs into an Episode, compute
-the RMSE, and let the learner update its schedule from it — unless the episode faulted or diverged,
-in which case the learner's state is left exactly as it was before the trial.
+the RMSE, and let the learner update its schedule from it — unless the episode faulted, diverged
+or was disturbed (`Rig.disturbance`), in which case the learner's state is left exactly as it was
+before the trial.
 """
 
 from __future__ import annotations
@@ -56,6 +57,12 @@ class Rig(Protocol):
 
     def status_fault(self, root: Context) -> str: ...
 
+    def disturbance(self, root: Context) -> str:
+        """'' when the episode just run is one the learner may learn from, else why not: a
+        trial whose loop ran other than as the controller's clock paces it (the hardware's
+        stream skipped or repeated a package) holds the link's timing as well as the
+        schedule's errors. It is recorded, and not learned from."""
+
     def halt(self, root: Context) -> None:
         """Stop the arm now because of the current fault (on_hardware only)."""
 
@@ -74,6 +81,10 @@ class SimulatedRig:
     on_hardware: ClassVar[bool] = False
     has_switch_state: ClassVar[bool] = False
     measured_lag_ticks: ClassVar[int] = 0
+
+    def disturbance(self, root: Context) -> str:
+        """A simulation's loop runs on its own clock: never disturbed."""
+        return ""
 
     def halt(self, root: Context) -> None:
         """Nothing to stop (never called: a simulation is not on_hardware)."""
@@ -95,6 +106,8 @@ class RunResult:
     aborted: list[int] = field(default_factory=list)
     #: The fault message of each aborted iteration (0-based), as the rig reported it.
     faults: dict[int, str] = field(default_factory=dict)
+    #: Why each disturbed iteration (0-based; `Rig.disturbance`) was not learned from.
+    disturbed: dict[int, str] = field(default_factory=dict)
     #: The run ended early on a fault (`run(stop_on_fault=True)`: the real arm is stopped).
     stopped_on_fault: bool = False
     first: Episode | None = None
@@ -226,10 +239,14 @@ class IterationRunner:
                 result.rmse[signal].append(value)
             result.first = result.first or episode
             result.last = episode
+            disturbance = "" if episode.aborted else self.rig.disturbance(self.context)
             if episode.aborted:
                 result.aborted.append(k)
                 result.faults[k] = self.last_fault
                 result.stopped_on_fault = self.stop_on_fault
+            elif disturbance:
+                # The learner's state stays as it was: the next trial runs this schedule again.
+                result.disturbed[k] = disturbance
             else:
                 try:
                     self.rig.learner.learn(self.learner_context, episode)

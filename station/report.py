@@ -271,6 +271,8 @@ def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
         axis.semilogy(np.arange(1, len(values) + 1), values, "o-", ms=3, label=label)
         for k in run.aborted:
             axis.axvline(k + 1, color="r", lw=0.8, alpha=0.5)
+        for k in run.disturbed:
+            axis.axvline(k + 1, color="orange", lw=0.8, alpha=0.5, ls="--")
         unit = task.axis.force_unit if signal == "force" else task.axis.position_unit
         axis.set_title(f"{task.name}: {signal} RMSE ({unit})")
         axis.set_xlabel("iteration")
@@ -313,12 +315,13 @@ def plot_tracking(task: Task, run: JobResult, path: Path) -> None:
     figure.savefig(path, dpi=110)
 
 
-METRICS_COLUMNS = ("iteration", "rmse_position", "rmse_force", "aborted", "wall_s",
+METRICS_COLUMNS = ("iteration", "rmse_position", "rmse_force", "aborted", "disturbed", "wall_s",
                    "switch_events")  # fmt: skip
 
 
 def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> None:
-    """One row per iteration: RMSE, whether it faulted, its wall time, its switch events."""
+    """One row per iteration: RMSE, whether it faulted or was disturbed (not learned from),
+    its wall time, its switch events."""
     with path.open("w", newline="") as stream:
         writer = csv.writer(stream)
         writer.writerow(METRICS_COLUMNS)
@@ -326,8 +329,8 @@ def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> No
             events = run.switch_events[k] if k < len(run.switch_events) else []
             wall = f"{wall_s[k]:.3f}" if k < len(wall_s) else ""
             writer.writerow(
-                [k + 1, f"{position:.6e}", f"{force:.6e}", int(k in run.aborted), wall,
-                 "; ".join(events)]
+                [k + 1, f"{position:.6e}", f"{force:.6e}", int(k in run.aborted),
+                 int(k in run.disturbed), wall, "; ".join(events)]
             )  # fmt: skip
 
 

@@ -11,7 +11,7 @@ directory:
     summary.json         report.summarise's schema (as the reduced reproduction) plus
                          "switch_events": one list of event strings per iteration, and the run's
                          scenario, method, replays, versions and wall time
-    metrics.csv          per iteration: RMSE, aborted, wall time, switch events
+    metrics.csv          per iteration: RMSE, aborted, disturbed, wall time, switch events
     learning_curve.png   RMSE per iteration;  tracking.png: first and last trial
     replay_first.html    Meshcat recordings (StaticHtml) of the first and the last episode
     replay_last.html
@@ -276,6 +276,7 @@ def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOu
     summary["switch_events"] = result.switch_events
     summary["hardware"] = result.hardware
     summary["faults"] = {str(k + 1): message for k, message in result.faults.items()}
+    summary["disturbed"] = {str(k + 1): message for k, message in result.disturbed.items()}
     summary["stopped_on_fault"] = result.stopped_on_fault
     summary["resumed_at"] = resume.result.completed + 1 if resume is not None else None
     summary["scenario"] = str(settings.scenario)
@@ -319,6 +320,7 @@ def rmse_table(outcome: TaskRunOutcome) -> str:
     for k, (x, f) in enumerate(zip(rmse["position"], rmse["force"], strict=True)):
         events = outcome.result.switch_events[k] if k < len(outcome.result.switch_events) else []
         flag = " (aborted)" if k in outcome.result.aborted else ""
+        flag += " (disturbed: not learned from)" if k in outcome.result.disturbed else ""
         lines.append(f"| {k + 1}{flag} | {x:.4e} | {f:.4e} | {_compact(events)} |")
     if outcome.result.diverged:
         lines.append(f"\ndiverged at iteration {outcome.result.diverged_at + 1} (stopped there)")

@@ -35,6 +35,7 @@ from station.hardware import ft_drivers as ft
 from station.hardware import interface as hi
 from station.hardware import rtde_link as rl
 from station.hardware import rtde_status as rs
+from station.hardware import tick_log as tl
 from station.hardware.config import (
     HardwareConfig,
     HardwareConfigError,
@@ -942,6 +943,29 @@ def test_timestamp_frozen_after_stale_cycles() -> None:
     rig.tick(1)  # 4th tick without a new timestamp
     assert rig.output("station.status")[ss.TIMESTAMP_FROZEN] == 1.0
     assert "RTDE data stale (timestamp unchanged for 4 ticks)" in rig.interface.driver.stop_reason
+
+
+def test_an_episode_s_ticks_are_disturbed_by_a_package_read_twice_not_by_ticks_before_it() -> None:
+    """What the hardware rig asks of a trial before learning from it (tick_log.stream_disturbance
+    over the driver's records since the episode's first tick): a tick that read no new package
+    disturbs the ticks it is among, not those recorded after it."""
+    rig = FakeRig(HardwareConfig(pacing="none", stale_cycles=3))
+    rig.tick(4)
+    driver = rig.interface.driver
+    first = driver.ticks_recorded
+    rig.tick(3)
+    rig.receive.advance = False
+    rig.tick(1)  # read its package again (within the stale budget: no fault)
+    rig.receive.advance = True
+    rig.tick(3)
+    assert not np.any(rig.output("station.status"))
+    assert driver.ticks_recorded == first + 7
+    period = rig.config.control_period_s
+    stamps = driver.tick_log(since=first)["rtde_timestamp"]
+    assert len(stamps) == 7
+    assert "1 tick(s) read no new package" in tl.stream_disturbance(stamps, period)
+    after = driver.tick_log(since=first + 4)["rtde_timestamp"]
+    assert tl.stream_disturbance(after, period) == ""
 
 
 def test_late_data_stops_and_says_how_late() -> None:

@@ -166,6 +166,7 @@ def client_fault() -> dict:
             ),
             "learned_once": not np.array_equal(before.parameters, initial.parameters)
             or not np.array_equal(before.feedforward, initial.feedforward),
+            "disturbed": sorted(result.disturbed),
             "stopped": driver.stopped,
             "stop_reason": driver.stop_reason,
             "stop_events": [list(map(str, e)) for e in driver.link.stop_events],
@@ -402,10 +403,12 @@ def test_protective_stop_aborts_the_iteration_keeps_the_schedule_and_stops() -> 
         if not harness.stopped_before_fault("protective_stop", text):
             break
     assert "fault protective_stop" in text, text
-    # The first iteration ran clean and was learned from; the second was aborted by the stop,
-    # which ended the run (the third never ran: a stopped arm is not resumed by itself).
+    # The first iteration ran clean and was learned from (unless the machine's load made a
+    # tick of it read no new package: then it is disturbed, and rightly not learned from); the
+    # second was aborted by the stop, which ended the run (the third never ran: a stopped arm
+    # is not resumed by itself).
     assert not result["diverged"], result
-    assert result["learned_once"], result
+    assert result["learned_once"] == (result["disturbed"] == []), result
     assert result["schedule_kept"], result
     assert result["stopped"], result
     assert "protective" in result["stop_reason"], result

@@ -72,3 +72,34 @@ def test_an_episode_a_tick_late_in_its_logs_is_whole_and_shifted_back(dt: float)
     np.testing.assert_array_equal(shifted.measured, log.data().T[1:])
     np.testing.assert_array_equal(shifted.reference, first.reference)
     np.testing.assert_array_equal(shifted.command, first.command)
+
+
+def test_a_disturbed_trial_is_recorded_and_its_schedule_run_again_unlearned() -> None:
+    """A trial the rig calls disturbed (`Rig.disturbance`: on the robot, a tick that read other
+    than one new controller package) is kept in the record, and the learner's state stays as it
+    was: the next trial runs the same schedule, where a clean run's learner changes it."""
+
+    def schedules_of(runner: IterationRunner, iterations: int) -> list[np.ndarray]:
+        ran: list[np.ndarray] = []
+        runner.run(iterations, on_iteration=lambda _k, episode, _rmse: ran.append(
+            np.column_stack([episode.parameters, episode.feedforward])))  # fmt: skip
+        return ran
+
+    task = load_task("press_auto_reset")
+    clean = schedules_of(IterationRunner(build_reduced_station(task, "sg_ilc", DT)), 3)
+    rig = build_reduced_station(task, "sg_ilc", DT)
+    asked: list[int] = []
+
+    def disturbance(_root: Context) -> str:
+        asked.append(len(asked))
+        return "the controller's stream was irregular" if len(asked) == 2 else ""
+
+    rig.disturbance = disturbance  # type: ignore[method-assign]
+    runner = IterationRunner(rig)
+    disturbed = schedules_of(runner, 3)
+    assert runner.result.disturbed == {1: "the controller's stream was irregular"}
+    assert len(runner.result.rmse["position"]) == 3 and not runner.result.aborted
+    np.testing.assert_array_equal(disturbed[0], clean[0])
+    np.testing.assert_array_equal(disturbed[1], clean[1])
+    np.testing.assert_array_equal(disturbed[2], disturbed[1])  # not learned from
+    assert not np.array_equal(clean[2], clean[1])  # what learning from it would have changed

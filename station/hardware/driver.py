@@ -383,9 +383,15 @@ class UrRtdeDriver(LeafSystem):
 
     # ---------------------------------------------------------------- measurements
 
-    def tick_log(self) -> dict[str, np.ndarray]:
-        """Per-tick records (the newest TICK_LOG_ROWS), by column name (tick_log.py)."""
-        return self._log.columns()
+    def tick_log(self, since: int = 0) -> dict[str, np.ndarray]:
+        """Per-tick records from tick number `since` on (at most the newest TICK_LOG_ROWS), by
+        column name (tick_log.py)."""
+        return self._log.columns(since)
+
+    @property
+    def ticks_recorded(self) -> int:
+        """Ticks run so far: where the next tick's record will be (`tick_log(since=...)`)."""
+        return self._log.count
 
     def tick_stats(self) -> dict[str, float]:
         """Per-tick figures, p50/p99/max, in seconds (tick_log.tick_stats)."""

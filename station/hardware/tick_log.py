@@ -74,12 +74,41 @@ class TickLog:
         self._rows[row, _SENT_COLUMN] = float(sent)
         self._rows[row, _COMPUTE_COLUMN] = compute_s
 
-    def columns(self) -> dict[str, np.ndarray]:
-        """The records, oldest first, by column name."""
-        n = min(self._count, TICK_LOG_ROWS)
+    @property
+    def count(self) -> int:
+        """Ticks recorded so far (also those the ring buffer no longer holds)."""
+        return self._count
+
+    def columns(self, since: int = 0) -> dict[str, np.ndarray]:
+        """The records from tick number `since` on (those the buffer still holds), oldest
+        first, by column name."""
+        held = min(self._count, TICK_LOG_ROWS)
+        n = min(self._count - min(since, self._count), held)
         start = self._count % TICK_LOG_ROWS if self._count > TICK_LOG_ROWS else 0
-        rows = np.roll(self._rows, -start, axis=0)[:n]
+        rows = np.roll(self._rows, -start, axis=0)[held - n : held]
         return {name: rows[:, i] for i, name in enumerate(TICK_LOG_COLUMNS)}
+
+
+def packages_per_tick(stamps: np.ndarray, period_s: float) -> np.ndarray:
+    """How many new controller packages each tick after the first read: the steps of the
+    controller's timestamp in control periods (1 on a regular stream; 0 a tick that read its
+    package again, 2 or more a tick that skipped some)."""
+    return np.round(np.diff(np.asarray(stamps, dtype=float)) / period_s)
+
+
+def stream_disturbance(stamps: np.ndarray, period_s: float) -> str:
+    """'' when every tick of a trial read exactly one new controller package, else one line
+    saying how many did not. Such a tick acts on a package a period older or newer than the
+    others, so the loop's delay differs there from every other tick's: the trial's errors are
+    partly the link's timing, which no schedule of the learner's can repeat or undo."""
+    steps = packages_per_tick(stamps, period_s)
+    repeated, skipped = int(np.sum(steps == 0)), int(np.sum(steps >= 2))
+    if repeated == skipped == 0:
+        return ""
+    return (
+        f"the controller's stream was irregular: {repeated} tick(s) read no new package, "
+        f"{skipped} skipped one"
+    )
 
 
 def tick_intervals(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
