@@ -28,7 +28,8 @@ def test_the_rows_since_a_tick_are_that_tick_s_on_even_after_the_ring_wrapped() 
     for k in range(5, tl.TICK_LOG_ROWS + 7):
         _record(log, k * PERIOD, pacer)
     stamps = log.columns(since=tl.TICK_LOG_ROWS + 4)["rtde_timestamp"]
-    np.testing.assert_allclose(stamps, np.arange(tl.TICK_LOG_ROWS + 4, tl.TICK_LOG_ROWS + 7) * PERIOD)
+    newest = np.arange(tl.TICK_LOG_ROWS + 4, tl.TICK_LOG_ROWS + 7) * PERIOD
+    np.testing.assert_allclose(stamps, newest)
     # Older than the ring holds: what it still has, oldest first.
     held = log.columns(since=0)["rtde_timestamp"]
     assert len(held) == tl.TICK_LOG_ROWS and held[0] == 7 * PERIOD
