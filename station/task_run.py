@@ -271,6 +271,12 @@ def run_task(prepared: PreparedRun, meshcat: Meshcat | None = None) -> TaskRunOu
     result = run_job(job, observers=observers, meshcat=viewer, events=events, resume=resume)
     wall = time.perf_counter() - start
     files["replay_first"], files["replay_last"] = replays.first_path, replays.last_path
+    if result.disturbed:
+        notes.append(
+            f"{len(result.disturbed)} of {len(result.rmse['position'])} trials disturbed (a tick"
+            " read no new controller package, or skipped one), not learned from; against the"
+            " emulator on a busy machine, run it in lock step (docs/dry_runs.md)"
+        )
 
     summary = summarise([result], STATION, settings.iterations, scenario.control_period_s)
     summary["switch_events"] = result.switch_events

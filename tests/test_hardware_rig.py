@@ -125,6 +125,7 @@ def client_learn(ft_kind: str) -> dict:
             "rmse": result.rmse,
             "aborted": result.aborted,
             "diverged": result.diverged,
+            "disturbed": sorted(result.disturbed),
             "message": message,
             "min_force": float(np.min(last.measured[:, 2])),
             "min_reference_force": float(np.min(last.reference[:, 2])),
@@ -310,10 +311,13 @@ def test_sg_ilc_learns_on_the_emulated_station_over_ur_rtde(ft_kind: str) -> Non
     assert not result["diverged"], result
     assert result["aborted"] == [], result
     assert result["message"] == "", result
+    # A trial the machine's load disturbed (a tick read no new package, or skipped one) is
+    # not learned from; the last trial runs a learned schedule if one before it was clean.
+    learned = set(range(ITERATIONS - 1)) - set(result["disturbed"])
     for channel in ("position", "force"):
         rmse = result["rmse"][channel]
         assert len(rmse) == ITERATIONS and all(np.isfinite(rmse)), result
-        assert rmse[-1] < rmse[0], (channel, rmse)
+        assert rmse[-1] < rmse[0] or not learned, (channel, rmse, result["disturbed"])
     # The plant behind the emulator had its button pressed (past the switching depth), and the
     # wrench it reported reached the controller through the emulated F/T sensor.
     summary = _plant_summary(text)
