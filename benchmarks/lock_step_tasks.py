@@ -125,9 +125,10 @@ def hardware_run(
     real_time: bool,
     override: str = "",
     schedules: list[Schedule] | None = None,
-) -> tuple[dict[str, np.ndarray], list[str]]:
-    """The run's RMSE per trial and its learner's events; with `schedules`, those replayed
-    (`replayed`) instead of learning."""
+) -> tuple[dict[str, np.ndarray], list[str], dict[int, str]]:
+    """The run's RMSE per trial, its learner's events and its disturbed trials (0-based: why
+    each was not learned from); with `schedules`, those replayed (`replayed`) instead of
+    learning."""
     scenario, source = resolve_scenario(task, override)
     # A client at real-time priority starves the emulator on 2 cores (docs/dry_runs.md).
     config = dataclasses.replace(scenario.hardware_interface, rt_priority=0)
@@ -164,9 +165,7 @@ def hardware_run(
             rig.close()
     if result.aborted:  # the run stops at its first fault: the trials before it are reported
         print(f"{task}: trial {result.aborted[-1] + 1} stopped: {fault}")
-    for k, why in result.disturbed.items():
-        print(f"{task}: trial {k + 1} not learned from: {why}")
-    return {k: np.array(v) for k, v in rmse.items()}, report.get("events", [])
+    return {k: np.array(v) for k, v in rmse.items()}, report.get("events", []), result.disturbed
 
 
 def main() -> int:
@@ -189,7 +188,7 @@ def main() -> int:
             st, st_events, schedules = station_run(
                 task, args.method, args.iterations, args.override
             )
-            hw, hw_events = hardware_run(
+            hw, hw_events, _ = hardware_run(
                 task, args.method, args.iterations, args.real_time, args.override, schedules
             )
             ran = len(hw["position"])
@@ -197,15 +196,20 @@ def main() -> int:
         else:
             runs = [hardware_run(task, args.method, args.iterations, args.real_time, args.override)
                     for _ in range(args.runs)]  # fmt: skip
-            hw, hw_events = runs[-1]
+            hw, hw_events, disturbed = runs[-1]
             ran = len(hw["position"])
+            if args.runs == 1:
+                for trial, why in disturbed.items():
+                    print(f"  trial {trial + 1} not learned from: {why}")
             st, st_events, _ = station_run(task, args.method, ran, args.override)
             if args.runs > 1:
-                for k, (run, _events) in enumerate(runs, 1):
+                for k, (run, _events, disturbed) in enumerate(runs, 1):
                     for signal in ("position", "force"):
                         ratio = " ".join(f"{v:.3g}" for v in run[signal] / run[signal][0])
                         print(f"  run {k} {signal:8s} first {run[signal][0]:.4g}, / first: {ratio}")
-                spread = spread_over_runs([run for run, _ in runs], args.iterations)
+                    for trial, why in disturbed.items():
+                        print(f"  run {k} trial {trial + 1} not learned from: {why}")
+                spread = spread_over_runs([run for run, _, _ in runs], args.iterations)
                 print(f"{task}: over {args.runs} runs {json.dumps(spread)}")
         print(f"{task} ({args.method}, {ran} trials{', the last run' if args.runs > 1 else ''})")
         for name, run in ((f"ur_rtde, {mode}", hw), ("station", st)):

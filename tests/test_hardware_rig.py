@@ -377,7 +377,7 @@ def test_in_lock_step_the_station_s_learned_schedules_run_over_ur_rtde_as_on_the
 
     quiet = "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}"
     station, _, schedules = station_run(TASK, "sg_ilc_prior", 4, quiet)
-    hardware, _ = hardware_run(TASK, "sg_ilc_prior", 4, False, quiet, schedules)
+    hardware, _, _ = hardware_run(TASK, "sg_ilc_prior", 4, False, quiet, schedules)
     assert len(hardware["position"]) == 4, hardware  # no trial stopped
     np.testing.assert_allclose(hardware["position"], station["position"], rtol=0.03)
     # (A tick whose cycle's F/T sample comes late, on a loaded machine, reads the one before.)
