@@ -271,8 +271,9 @@ def plot_learning_curve(task: Task, run: JobResult, path: Path) -> None:
         axis.semilogy(np.arange(1, len(values) + 1), values, "o-", ms=3, label=label)
         for k in run.aborted:
             axis.axvline(k + 1, color="r", lw=0.8, alpha=0.5)
-        for k in run.disturbed:
-            axis.axvline(k + 1, color="orange", lw=0.8, alpha=0.5, ls="--")
+        for i, k in enumerate(run.disturbed):
+            label = "disturbed: not learned from" if i == 0 else None
+            axis.axvline(k + 1, color="orange", lw=0.8, alpha=0.5, ls="--", label=label)
         unit = task.axis.force_unit if signal == "force" else task.axis.position_unit
         axis.set_title(f"{task.name}: {signal} RMSE ({unit})")
         axis.set_xlabel("iteration")
