@@ -85,13 +85,22 @@ TARGET_LAST_RATIO = {"position": 0.05, "force": 0.3}
 TARGET_WORST_RATIO = 1.1
 
 
-def spread_over_runs(runs: list[dict[str, np.ndarray]], iterations: int) -> dict[str, object]:
-    """Over the runs of one task (each its RMSE per trial): per signal the range of the last
-    trial over the first and the worst learned trial over the first, how many runs ran all
-    `iterations` trials, and how many of those meet the target (TARGET_LAST_RATIO,
-    TARGET_WORST_RATIO)."""
+def spread_over_runs(
+    runs: list[dict[str, np.ndarray]], iterations: int, disturbed: list[dict[int, str]]
+) -> dict[str, object]:
+    """Over the runs of one task (each its RMSE per trial, and its disturbed trials, 0-based):
+    per signal the range of the last trial over the first and the worst learned trial over the
+    first, how many runs ran all `iterations` trials, how many of those meet the target
+    (TARGET_LAST_RATIO, TARGET_WORST_RATIO), how many trials were disturbed in all and in how
+    many complete runs the last one was."""
     complete = [run for run in runs if len(run["position"]) == iterations]
     spread: dict[str, object] = {"runs": len(runs), "complete": len(complete)}
+    spread["disturbed_trials"] = sum(len(trials) for trials in disturbed)
+    spread["last_trial_disturbed"] = sum(
+        1
+        for run, trials in zip(runs, disturbed, strict=True)
+        if len(run["position"]) == iterations and iterations - 1 in trials
+    )
     met = [True] * len(complete)
     for signal, target in TARGET_LAST_RATIO.items():
         last = np.array([run[signal][-1] / run[signal][0] for run in complete])
@@ -209,7 +218,9 @@ def main() -> int:
                         print(f"  run {k} {signal:8s} first {run[signal][0]:.4g}, / first: {ratio}")
                     for trial, why in disturbed.items():
                         print(f"  run {k} trial {trial + 1} not learned from: {why}")
-                spread = spread_over_runs([run for run, _, _ in runs], args.iterations)
+                spread = spread_over_runs(
+                    [run for run, _, _ in runs], args.iterations, [trials for *_, trials in runs]
+                )
                 print(f"{task}: over {args.runs} runs {json.dumps(spread)}")
         print(f"{task} ({args.method}, {ran} trials{', the last run' if args.runs > 1 else ''})")
         for name, run in ((f"ur_rtde, {mode}", hw), ("station", st)):

@@ -19,8 +19,10 @@ def test_the_spread_over_runs_counts_only_complete_runs_that_meet_the_target():
         _run([1.0, 0.2, 0.06], [1.0, 0.5, 0.2]),  # ends above 0.05x in position
         _run([1.0, 0.2], [1.0, 0.5]),  # stopped by a fault after two trials
     ]
-    spread = spread_over_runs(runs, iterations=3)
+    disturbed = [{}, {2: "irregular"}, {0: "irregular", 1: "irregular"}, {1: "irregular"}]
+    spread = spread_over_runs(runs, iterations=3, disturbed=disturbed)
     assert spread["runs"] == 4 and spread["complete"] == 3
+    assert spread["disturbed_trials"] == 4 and spread["last_trial_disturbed"] == 1
     assert spread["target_met"] == 1
     assert spread["position"]["last_over_first"] == [0.01, 0.06]
     np.testing.assert_allclose(spread["force"]["worst_over_first"], 1.2)
