@@ -62,6 +62,7 @@ class Rig(Protocol):
         trial whose loop ran other than as the controller's clock paces it (the hardware's
         stream skipped or repeated a package) holds the link's timing as well as the
         schedule's errors. It is recorded, and not learned from."""
+        ...
 
     def halt(self, root: Context) -> None:
         """Stop the arm now because of the current fault (on_hardware only)."""
