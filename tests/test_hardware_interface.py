@@ -1000,6 +1000,11 @@ def test_link_dropping_mid_tick_is_a_link_loss_not_a_crash() -> None:
     rig.tick(1)
     assert rig.output("station.status")[ss.LINK_LOST] == 1.0
     assert [name for name in rig.control.names() if name == "servoJ"] == ["servoJ"] * 5
+    # The tick log has the loss on the tick that found it (its read was clear, its send failed)
+    # and records no tick after it: the link is down.
+    log = driver.tick_log()
+    assert log["status_bits"].tolist() == [0] * 5 + [1 << ss.LINK_LOST]
+    assert log["servoj_sent"].tolist() == [1.0] * 5 + [0.0]
     # With the link down, servoStop/stopScript are skipped (they would block), then disconnect.
     assert [e[0] for e in driver.link.stop_events] == LINK_DOWN_STOP
 

@@ -332,7 +332,7 @@ class UrRtdeDriver(LeafSystem):
                 else:
                     self.servoj_count += 1
                     sent = True
-            self._log.sent(row, sent, self._clock() - started)
+            self._log.sent(row, sent, self._clock() - started, status)
             link.touch()
 
     def _calc_state(self, context: Context, output: BasicVector) -> None:

@@ -26,6 +26,12 @@ TICK_LOG_COLUMNS = (
 )
 _SENT_COLUMN = TICK_LOG_COLUMNS.index("servoj_sent")
 _COMPUTE_COLUMN = TICK_LOG_COLUMNS.index("compute_s")
+_STATUS_COLUMN = TICK_LOG_COLUMNS.index("status_bits")
+
+
+def status_bits(status: np.ndarray) -> int:
+    """The raised flags of a station.status vector as one integer (bit i: flag i)."""
+    return int(sum(1 << i for i, v in enumerate(status) if v > 0.5))
 
 
 class TickLog:
@@ -46,9 +52,6 @@ class TickLog:
         pacer: Pacer,
     ) -> int:
         """One tick's row, not sent yet (`sent` fills it in); its index."""
-        bits = 0
-        if (status > 0.5).any():
-            bits = int(sum(1 << i for i, v in enumerate(status) if v > 0.5))
         row = self._count % TICK_LOG_ROWS
         self._rows[row] = (
             at,
@@ -57,7 +60,7 @@ class TickLog:
             reading.runtime_state,
             float(reading.receive_connected and reading.control_connected),
             float(sample.valid),
-            bits,
+            status_bits(status),
             0.0,
             compute_s,
             observe_s,
@@ -69,9 +72,11 @@ class TickLog:
         self._count += 1
         return row
 
-    def sent(self, row: int, sent: bool, compute_s: float) -> None:
-        """Whether the tick of `row` sent its servoJ, and its compute time up to then."""
+    def sent(self, row: int, sent: bool, compute_s: float, status: np.ndarray) -> None:
+        """Whether the tick of `row` sent its servoJ, and its compute time up to then; `status`:
+        the flags as the send left them (a link found lost by the servoJ is that tick's fault)."""
         self._rows[row, _SENT_COLUMN] = float(sent)
+        self._rows[row, _STATUS_COLUMN] = status_bits(status)
         self._rows[row, _COMPUTE_COLUMN] = compute_s
 
     @property
