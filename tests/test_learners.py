@@ -807,6 +807,24 @@ def test_sg_ilc_does_not_run_a_design_from_table_i_predicted_to_track_worse():
 
 
 @pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
+def test_sg_ilc_runs_no_design_past_the_visited_positions(method):
+    """At 20 Hz on the 250 ms servo Table I's trial barely moves the e-stop's reset; the design
+    identified from it would overshoot the reference's stroke into the switch's end stop (the
+    torque 1.10x the first trial's, 1.13x parameters only, as it ran before this rule), and the
+    trial re-simulated under the identified servo says so: a lower gain runs, whose trial stays
+    within the positions visited, and the next design starts from what that one visited."""
+    task = load_task("reset_estop", "lag_250ms", load_family("reduced"))
+    rig = build_reduced_station(task, method, 0.05)
+    runner = IterationRunner(rig)
+    result = runner.run(4)
+    for signal, values in result.rmse.items():
+        assert max(values) <= 1.05 * values[0], (signal, values)
+    assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]
+    history = rig.learner.memory(runner.learner_context).history
+    assert "predicted to leave the visited positions" in history[0], history
+
+
+@pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
 def test_sg_ilc_does_not_run_a_design_its_force_map_puts_past_the_first_trial(method):
     """On the robot whose button is 20 % softer than the one its reference was demonstrated on
     (mismatch_minus_20), at 20 Hz, the design from Table I's trial would track the position

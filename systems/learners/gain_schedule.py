@@ -12,6 +12,7 @@ the history of the design they choose.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -19,6 +20,7 @@ import numpy as np
 
 from systems.learners.base import Episode, Schedule
 from systems.learners.lifted_model import (
+    MAP_EXTENSION,
     known_range,
     least_stable,
     mapped_rmse,
@@ -27,6 +29,7 @@ from systems.learners.lifted_model import (
     robust_gains,
     spectral_radius,
     stability_ceiling,
+    stays_within,
     trial_cost,
 )
 from systems.learners.servo_identification import (
@@ -152,6 +155,54 @@ def running_gain_is_no_worse(
     new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
                          known_range(trials))  # fmt: skip
     return (1.0 - TRACKING_GAIN) * ran <= new
+
+
+#: The gains tried, geometrically spaced from a design down to the running gain, for one whose
+#: trial stays within the visited positions (`gain_within_known_range`), and the dampings tried
+#: at each (those at or above its fastest-decaying one).
+RANGE_STEPS = 8
+RANGE_DAMPINGS = np.linspace(0.0, 1.5, 16)
+
+
+def gain_within_known_range(
+    episode: Episode,
+    memory: SgIlcMemory,
+    k_env: np.ndarray,
+    design: tuple[float, float],
+    running_k: float,
+    damping_of: Callable[[float], float],
+    margin_safe: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    schedule_of: Callable[[float, float], np.ndarray],
+) -> tuple[float, float] | None:
+    """The design (K, B) if its trial, re-simulated under the identified servo, stays within the
+    positions the trials and the reference have visited (lifted_model.known_range, as far past
+    them as a force map is continued, MAP_EXTENSION of the stroke); else the first (K, B) that
+    does, by K from the design's down towards the running gain (RANGE_STEPS - 1 steps), at each
+    K by B up from its `damping_of` (margin-safe ones only, `margin_safe(K, B)`); None if none
+    does.
+
+    Past those positions the environment is unknown (a switch's end stop beyond its stroke,
+    into which a lagging servo's fastest-decaying loop overshoots): neither the force map nor
+    the regression rule can vouch for that trial. More damping keeps the gain and trades decay
+    for less overshoot; a lower gain that stays inside extends the visited positions for the
+    next design."""
+    candidates = [design]
+    for k_gain in np.geomspace(design[0], max(running_k, 1e-9), RANGE_STEPS + 1)[:-1]:
+        b_low = design[1] if k_gain == design[0] else damping_of(float(k_gain))
+        dampings = np.concatenate([[b_low], RANGE_DAMPINGS[RANGE_DAMPINGS > b_low]])
+        safe = margin_safe(np.full_like(dampings, k_gain), dampings)
+        candidates += [(float(k_gain), float(b)) for b in dampings[safe]]
+    within = known_range(trials_so_far(memory, episode), MAP_EXTENSION)
+    for gains in (candidates[:1], candidates[1:]):
+        if not gains:
+            continue
+        schedules = np.stack([schedule_of(k, b) for k, b in gains])
+        with np.errstate(over="ignore", invalid="ignore"):
+            x = predict_trial(episode, schedules, memory.servo, k_env)[..., 1]
+        inside = stays_within(x, within)
+        if inside.any():
+            return gains[int(np.argmax(inside))]
+    return None
 
 
 def design_tracks_worse(

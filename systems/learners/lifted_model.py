@@ -358,13 +358,20 @@ def predict_trial(
 EXTRAPOLATION_TOLERANCE = 0.005
 
 
-def known_range(trials: Sequence[Episode]) -> tuple[float, float]:
-    """The positions the trials and their reference have visited, widened by
-    EXTRAPOLATION_TOLERANCE of the reference's stroke."""
+def known_range(
+    trials: Sequence[Episode], tolerance: float = EXTRAPOLATION_TOLERANCE
+) -> tuple[float, float]:
+    """The positions the trials and their reference have visited, widened by `tolerance` of the
+    reference's stroke."""
     reference = trials[0].reference[:, 1]
     x = np.concatenate([reference, *(e.measured[:, 1] for e in trials)])
-    slack = EXTRAPOLATION_TOLERANCE * float(np.ptp(reference))
+    slack = tolerance * float(np.ptp(reference))
     return float(np.min(x)) - slack, float(np.max(x)) + slack
+
+
+def stays_within(x: np.ndarray, within: tuple[float, float]) -> np.ndarray:
+    """Per predicted trial ((..., n) positions): whether all of it lies in `within`."""
+    return (np.min(x, axis=-1) >= within[0]) & (np.max(x, axis=-1) <= within[1])
 
 
 #: How far past the positions a trial visited (a fraction of their span) its force map is
@@ -431,9 +438,7 @@ def predicted_cost(
         cost = np.mean((e[..., 1] / scales[1]) ** 2, axis=-1)
         cost = cost + np.mean((e[..., 2] / scales[2]) ** 2, axis=-1)
     if within is not None:
-        x = predicted[..., 1]
-        inside = (np.min(x, axis=-1) >= within[0]) & (np.max(x, axis=-1) <= within[1])
-        cost = np.where(inside, cost, np.inf)
+        cost = np.where(stays_within(predicted[..., 1], within), cost, np.inf)
     cost = np.where(np.isfinite(cost), cost, np.inf)
     return float(cost) if cost.ndim == 0 else cost
 

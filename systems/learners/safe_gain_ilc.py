@@ -82,8 +82,11 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
 Every design, the prior's gain weighed against the identified one included, is refused if its
 re-simulated trial leaves the positions the trials and the reference have visited
 (lifted_model.known_range): there the binned stiffness only extrapolates, and a switch's end stop
-is far stiffer than its last visited slope. A trial of the schedule that is already the best
-coming out worse is its noise, and restores nothing. The learner's place in all this is one
+is far stiffer than its last visited slope. A gain design whose trial would go further past them
+than a force map is continued runs instead the largest gain between it and the running one whose
+trial does not (gain_schedule.gain_within_known_range): that trial widens what is known for the
+next design. A trial of the schedule that is already the best coming out worse is its noise,
+and restores nothing. The learner's place in all this is one
 `Phase`, moving only forward: GAINS (part 1) → SETTLED → TRACKED → SHAPED (part 3) →
 FEEDFORWARD (part 2) → DROPPED; each update first undoes a change that made the trial worse,
 then takes its phase's step (`sg_ilc_update`).
@@ -117,6 +120,7 @@ from systems.learners.gain_schedule import (
     design_tracks_worse,
     effective_gain,
     gain_schedule,
+    gain_within_known_range,
     prior_schedule,
     running_gain_is_no_worse,
     shaped_schedule,
@@ -131,6 +135,7 @@ from systems.learners.lifted_model import (
     noise_spread,
     position_cost,
     robust_gains,
+    robust_mask,
     stability_ceiling,
     trial_cost,
 )
@@ -353,7 +358,11 @@ def _gain_step(
     # not designed from data: the identified design always gets its own trial).
     settled = memory.designed and memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
     memory.designed = True
-    parameters = gain_schedule(next_k, next_b, u0[2], k_env, dt)
+
+    def schedule_of(k_gain: float, b_gain: float) -> np.ndarray:
+        return gain_schedule(k_gain, b_gain, float(u0[2]), k_env, dt)
+
+    parameters = schedule_of(next_k, next_b)
     running_k, running_b = memory.gain_k, memory.gain_b
     if running_k <= 0.0:  # Table I's schedule: its gain as it ran
         running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
@@ -370,17 +379,34 @@ def _gain_step(
         # trial: its margin follows the stiffness's spread between the trials it has.
         memory.advance(Phase.SETTLED)
         return None
+    refused = ""
+    if changed:
+        inside = gain_within_known_range(
+            episode, memory, k_env_samples, (next_k, next_b), running_k,
+            lambda k_gain: damping_for(k_gain, cautious, config.gain_margin, at_least=prior_floor),
+            lambda k_gains, b_gains: robust_mask(k_gains, b_gains, cautious, config.gain_margin),
+            schedule_of,
+        )  # fmt: skip
+        if inside is None:
+            refused = "predicted to leave the positions the trials and the reference have visited"
+        elif inside != (next_k, next_b):
+            memory.history.append(
+                f"design K={next_k:.3g}, B={next_b:.3g} predicted to leave the visited positions:"
+                f" K={inside[0]:.3g}, B={inside[1]:.3g}"
+            )
+            next_k, next_b = inside
+            parameters = schedule_of(next_k, next_b)
     # Only a prior's running gain is weighed against the design (from Table I the design is
     # taken unless predicted to track the position worse, below).
     keep = (
         changed
+        and not refused
         and memory.prior_k is not None
         and running_gain_is_no_worse(
             episode, parameters, memory, k_env_samples, running_k, running_b
         )
     )
-    refused = ""
-    if not keep and changed:
+    if not keep and changed and not refused:
         if memory.prior_k is None and design_tracks_worse(
             episode, parameters, memory, k_env_samples, REGRESSION_TOLERANCE
         ):
