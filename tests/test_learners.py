@@ -693,18 +693,21 @@ def test_noise_spread_is_the_spread_of_repeated_trials(force_noise):
 
 def test_the_force_guard_holds_a_channel_the_gains_cannot_bring_under_it():
     """A channel under the guard keeps it; one the gains left above it (at its noise floor, or
-    not fitting the reference) is held at its first trial's error widened by its noise."""
+    not fitting the reference) is held at its first trial's error: a trial may reach that
+    widened by its noise, a step may not be predicted past it."""
     from systems.learners.lifted_model import noise_spread
     from systems.learners.safe_gain_ilc import SgIlcMemory, guard_levels
 
     first = _smooth_trial(np.array([1e-5, 1e-5, 0.05]), 0)
     memory = SgIlcMemory(scales=error_scales(first))
-    levels = guard_levels(first, memory, 0.9)
+    judged, step = guard_levels(first, memory, 0.9)
     spread = noise_spread(first)[1:]
     assert np.all(spread > 0.0)
-    np.testing.assert_allclose(levels, 1.0 + 3.0 * spread, rtol=1e-12)
+    np.testing.assert_allclose(judged, 1.0 + 3.0 * spread, rtol=1e-12)
+    np.testing.assert_allclose(step, np.minimum(1.025, 1.0 + 3.0 * spread), rtol=1e-12)
     memory.scales = error_scales(first) * np.array([1.0, 10.0, 1.0])  # position well below
-    assert guard_levels(first, memory, 0.9)[0] == 0.9
+    judged, step = guard_levels(first, memory, 0.9)
+    assert judged[0] == step[0] == 0.9 and step[1] == min(1.025, judged[1])
 
 
 def _predicted_rmse(episode: Episode, candidate: np.ndarray, k_env: np.ndarray) -> np.ndarray:
@@ -756,7 +759,7 @@ def test_sg_ilc_drops_a_feed_forward_whose_every_step_is_predicted_past_its_guar
     memory, best, current = _feedforward_phase(scales, 2.0)
     current = Schedule(episode.parameters, np.zeros(len(episode.parameters)))
     # The force is held at its level of this trial: any step that moves it is refused.
-    memory.guard_levels = np.array([10.0, 1.0 + 1e-9])
+    memory.guard_levels = memory.step_levels = np.array([10.0, 1.0 + 1e-9])
     memory.best_schedule = current
     schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
     assert memory.phase is Phase.DROPPED and schedule is current
@@ -829,9 +832,10 @@ def test_sg_ilc_does_not_run_a_design_its_force_map_puts_past_the_first_trial(me
     """On the robot whose button is 20 % softer than the one its reference was demonstrated on
     (mismatch_minus_20), at 20 Hz, the design from Table I's trial would track the position
     better and so the force worse (1.32x the first trial's, as it ran before this rule): the
-    trial's own force-position map predicts that, the design is not run, nor (parameters only)
-    the tracking design and its shape after it (1.12x before), and no trial exceeds 1.05x the
-    first. The map re-runs the trial that ran to its own errors."""
+    trial's own force-position map predicts that, and the design is not run. Parameters only,
+    the tracking design after it (1.12x before the rule) is the best-tracking gain the map
+    keeps within half the allowance left to 1.05x: it tracks the position better, and no trial
+    exceeds 1.05x the first. The map re-runs the trial that ran to its own errors."""
     from systems.learners.lifted_model import mapped_rmse
     from systems.learners.servo_identification import identify_servos, identify_stiffness
 
@@ -844,13 +848,34 @@ def test_sg_ilc_does_not_run_a_design_its_force_map_puts_past_the_first_trial(me
     history = rig.learner.memory(runner.learner_context).history
     assert "predicted past the first trial's error in a channel" in history[0], history
     if method == "sg_ilc_params_only":
-        assert history[1].startswith("tracking design") and history[1].endswith("not run")
-        assert history[2] == "shaped design predicted past the first trial's error: not run"
+        assert history[1].startswith("tracking design K=") and "predicted cost" in history[1]
+        assert result.rmse["position"][-1] < 0.9 * result.rmse["position"][0]
     first = result.first
     servo, _ = identify_servos([first])
     ran = np.sqrt(np.mean(first.error[1:, 1:] ** 2, axis=0))
     mapped = mapped_rmse(first, first.parameters, servo, identify_stiffness(first))
     np.testing.assert_allclose(mapped, ran, rtol=0.03)
+
+
+@pytest.mark.parametrize(
+    ("robot", "method"),
+    [
+        ("mismatch_plus_20", "sg_ilc"),
+        ("mismatch_minus_20", "sg_ilc_prior"),
+        ("mismatch_minus_20", "sg_ilc_prior_params_only"),
+    ],
+)
+def test_sg_ilc_keeps_a_force_its_reference_does_not_fit_within_its_first_trial(robot, method):
+    """At 20 Hz on a button 20 % stiffer or softer than its demonstration, every step that
+    tracks the position better costs force. The steps are predicted to take only half of what
+    is left of the 1.05x allowance (a tracking design, a feed-forward step), so neither a step
+    nor a repeat of what they leave runs past it over 30 trials (1.051x, 1.052x and 1.059x the
+    first trial's force before)."""
+    task = load_task("press_auto_reset", robot, load_family("reduced"))
+    result = IterationRunner(build_reduced_station(task, method, 0.05)).run(30)
+    for signal, values in result.rmse.items():
+        assert max(values) <= 1.05 * values[0], (signal, values)
+    assert result.rmse["position"][-1] < 0.9 * result.rmse["position"][0]
 
 
 def test_a_prior_gain_gives_way_only_to_a_design_predicted_clearly_better():

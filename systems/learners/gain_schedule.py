@@ -24,6 +24,7 @@ from systems.learners.lifted_model import (
     known_range,
     least_stable,
     mapped_rmse,
+    noise_spread,
     predict_trial,
     predicted_cost,
     robust_gains,
@@ -223,20 +224,31 @@ def design_tracks_worse(
     return not new <= (1.0 + tolerance) * ran
 
 
-#: No gain design runs that its trial's force-position map predicts to leave a channel above
-#: this many times its first trial's error, and TRACKING_GAIN above the trial that ran
-#: (`design_exceeds_first_trial`): a learned trial may come out at most 1.05 times the first,
-#: and that allowance is left to the prediction's error.
-FIRST_TRIAL_BOUND = 1.0
+#: What a learned trial may reach over the first trial's error, per channel.
+LEARNED_TRIAL_LIMIT = 1.05
+#: Of what is left of that allowance above the trial that ran (or above the first trial's
+#: error, if higher), the share a tracking design or its shape may be predicted to take
+#: (`exceeds_first_trial`); the rest is left to the prediction's error. Their trials are
+#: predicted from a trial at a designed gain, near theirs, where the force map is sharp enough
+#: to take the rest from them; a gain design, predicted from the first trial's map far from
+#: where that trial ran (often pessimistic), may take all of it.
+DESIGN_SHARE = 0.5
 
 
-def design_exceeds_first_trial(
-    episode: Episode, parameters: np.ndarray, memory: SgIlcMemory, k_env: np.ndarray
-) -> bool:
-    """Whether `episode` re-run with a new schedule's `parameters` is predicted
-    (lifted_model.mapped_rmse) above FIRST_TRIAL_BOUND × the first trial's error in a channel,
-    and there worse by TRACKING_GAIN than the same prediction of the schedule that ran (a
-    channel at its noise floor is predicted near its first trial's error whatever the gain).
+def exceeds_first_trial(
+    episode: Episode,
+    parameters: np.ndarray,
+    memory: SgIlcMemory,
+    k_env: np.ndarray,
+    share: float = DESIGN_SHARE,
+) -> np.ndarray:
+    """Per schedule in `parameters` ((..., n, 3)): whether `episode` re-run with it is predicted
+    (lifted_model.mapped_rmse) past its allowance in a channel: the higher of the first trial's
+    error and the same prediction of the schedule that ran, plus `share` of what is left of
+    LEARNED_TRIAL_LIMIT above that; a channel the trial that ran left at or above the limit
+    (a noise floor, which is predicted near its first trial's error whatever the gain) may not
+    get worse by more than three times the spread its noise gives a repeat
+    (lifted_model.noise_spread).
 
     A learned trial must be no worse than the first in any channel, and where the reference
     does not fit the robot (a demonstration on another stiffness) tracking its position better
@@ -245,8 +257,12 @@ def design_exceeds_first_trial(
     back here (nothing is known against it)."""
     new = mapped_rmse(episode, parameters, memory.servo, k_env)
     ran = mapped_rmse(episode, episode.parameters, memory.servo, k_env)
-    past = (new > FIRST_TRIAL_BOUND * memory.scales[1:]) & (new > (1.0 + TRACKING_GAIN) * ran)
-    return bool(np.any(past))
+    first = memory.scales[1:]
+    level = np.maximum(first, ran)
+    room = LEARNED_TRIAL_LIMIT * first - level
+    repeat = ran * (1.0 + 3.0 * noise_spread(episode)[1:])
+    allowed = np.where(room > 0.0, level + share * room, repeat)
+    return np.any(new > allowed, axis=-1)
 
 
 def trials_so_far(memory: SgIlcMemory, episode: Episode) -> list[Episode]:
@@ -268,15 +284,18 @@ def tracking_schedule(
     def schedule_of(k_gain: float, b_gain: float) -> np.ndarray:
         return gain_schedule(k_gain, b_gain, float(u0[2]), k_env[:-1], dt)
 
+    def admissible(schedules: np.ndarray) -> np.ndarray:
+        return ~exceeds_first_trial(episode, schedules, memory, k_env)
+
     k_gain, b_gain, cost = tracking_gains(
         episode, bounding, margin, k_env, memory.scales, running_k, schedule_of,
-        known_range(trials),
+        known_range(trials), admissible,
     )  # fmt: skip
     ran = predicted_cost(episode, episode.parameters, servo, k_env, memory.scales)
     if not cost < (1.0 - TRACKING_GAIN) * ran:
         memory.history.append(f"tracking design (margin {margin:.3g}): no safe gain tracks better")
         return None
-    if design_exceeds_first_trial(episode, schedule_of(k_gain, b_gain), memory, k_env):
+    if exceeds_first_trial(episode, schedule_of(k_gain, b_gain), memory, k_env):
         memory.history.append(
             f"tracking design K={k_gain:.3g}, B={b_gain:.3g} predicted past the first trial's"
             " error in a channel: not run"
@@ -314,7 +333,7 @@ def shaped_schedule(
     if gains is None or not cost < (1.0 - SHAPED_GAIN) * ran:
         memory.history.append("shaped design: no safe shape tracks better")
         return None
-    if design_exceeds_first_trial(episode, schedule_of(gains), memory, k_env):
+    if exceeds_first_trial(episode, schedule_of(gains), memory, k_env):
         memory.history.append("shaped design predicted past the first trial's error: not run")
         return None
     memory.history.append(

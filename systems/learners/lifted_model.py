@@ -396,9 +396,9 @@ def _extended(
 def mapped_rmse(
     episode: Episode, parameters: np.ndarray, model: ServoModel, k_env: np.ndarray
 ) -> np.ndarray:
-    """[x, f] RMSE of `episode` re-run with another schedule's `parameters` ((n, 3)); nan where
-    the predicted positions leave the ones `episode` visited by more than MAP_EXTENSION of
-    their span.
+    """[x, f] RMSE ((..., 2)) of `episode` re-run with other schedules' `parameters`
+    ((..., n, 3)); nan where the predicted positions leave the ones `episode` visited by more
+    than MAP_EXTENSION of their span.
 
     The positions as `predict_trial` re-simulates them; the force from the trial's own
     force-position map (its binned mean force, `force_bins`, continued along its end slopes
@@ -410,15 +410,18 @@ def mapped_rmse(
     """
     y, r = episode.measured, episode.reference
     with np.errstate(over="ignore", invalid="ignore"):
-        x = predict_trial(episode, parameters, model, k_env)[:, 1]
+        x = predict_trial(episode, parameters, model, k_env)[..., 1]
         low, high = float(np.min(y[:, 1])), float(np.max(y[:, 1]))
         slack = MAP_EXTENSION * (high - low)
-        if not (np.min(x) >= low - slack and np.max(x) <= high + slack):
-            return np.full(2, np.nan)
+        known = stays_within(x, (low - slack, high + slack))
         centres, means = force_bins(y[:, 1], y[:, 2])
         moved = _extended(centres, means, x, low, high) - np.interp(y[1:, 1], centres, means)
         f = y[1:, 2] + moved
-        return np.sqrt([np.mean((r[1:, 1] - x) ** 2), np.mean((r[1:, 2] - f) ** 2)])
+        rmse = np.stack(
+            [np.sqrt(np.mean((r[1:, 1] - x) ** 2, axis=-1)),
+             np.sqrt(np.mean((r[1:, 2] - f) ** 2, axis=-1))], axis=-1
+        )  # fmt: skip
+    return np.where(known[..., None], rmse, np.nan)
 
 
 def predicted_cost(

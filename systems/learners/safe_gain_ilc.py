@@ -38,7 +38,7 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    20 Hz a nearly lag-free servo's fastest-decaying loop can), the prediction of the position
    being sharp where the force's, through the binned stiffness, is not. From any start, no
    design runs that the trial's own force-position map puts past the first trial's error in a
-   channel (`design_exceeds_first_trial`): where the reference does not fit the robot, a loop
+   channel (`exceeds_first_trial`): where the reference does not fit the robot, a loop
    that tracks the position better makes the force worse.
 2. Feed-forward (optional, `feedforward: true`). Once the gains have settled, a norm-optimal ILC
    step per trial on a per-step feed-forward acceleration a_ff(t), through the lifted linearised
@@ -115,10 +115,12 @@ import numpy as np
 from systems.learners.base import Episode, Schedule, ScheduleLearner
 from systems.learners.gain_schedule import (
     CAUTIOUS_SERVOS,
+    DESIGN_SHARE,
+    LEARNED_TRIAL_LIMIT,
     ServoPrior,
-    design_exceeds_first_trial,
     design_tracks_worse,
     effective_gain,
+    exceeds_first_trial,
     gain_schedule,
     gain_within_known_range,
     prior_schedule,
@@ -260,6 +262,7 @@ class SgIlcMemory:
     feedforward_cost: float = np.inf  # the last feed-forward trial's position cost
     gains_only_cost: float = np.inf
     guard_levels: np.ndarray | None = None  # first_trial_guard per channel [x, f] (guard_levels)
+    step_levels: np.ndarray | None = None  # what a feed-forward step may be predicted to reach
     feedforward_trials: int = 0
     feedforward_backed_off: bool = False
     scales: np.ndarray | None = None
@@ -276,17 +279,26 @@ def _first_trial_ratio(episode: Episode, memory: SgIlcMemory) -> np.ndarray:
     return np.sqrt(np.mean(episode.error[1:, 1:] ** 2, axis=0)) / memory.scales[1:]
 
 
-def guard_levels(episode: Episode, memory: SgIlcMemory, guard: float) -> np.ndarray:
-    """The guard's level per channel [x, f], fixed on the trial the feed-forward starts from.
+def guard_levels(
+    episode: Episode, memory: SgIlcMemory, guard: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The guard's levels per channel [x, f] over the first trial's error, fixed on the trial
+    the feed-forward starts from: (what a trial may reach, what a step may be predicted to).
 
-    `guard` × the first trial's error, unless the gains left a channel above that already (a
-    force at its noise floor, or one the reference does not fit, which no step can bring under
-    it): such a channel is held at its first trial's error, or where the gains left it if that
-    is higher, widened by three times the spread its noise alone gives a repeat.
+    `guard` for both, unless the gains left a channel above that already (a force at its noise
+    floor, or one the reference does not fit, which no step can bring under it): such a channel
+    is held at its first trial's error, or where the gains left it if that is higher. A trial
+    may reach that widened by three times the spread its noise alone gives a repeat (a repeat
+    of the same schedule must not count as a regression); a step may be predicted to take only
+    DESIGN_SHARE of what is left above it of LEARNED_TRIAL_LIMIT, and never past the widened
+    level: steps taken each within the noise drift the channel up to the widened level, and a
+    repeat of the schedule they leave goes past the limit.
     """
     ratio = _first_trial_ratio(episode, memory)
-    held = np.maximum(ratio, 1.0) * (1.0 + 3.0 * noise_spread(episode)[1:])
-    return np.where(ratio < guard, guard, held)
+    held = np.maximum(ratio, 1.0)
+    judged = held * (1.0 + 3.0 * noise_spread(episode)[1:])
+    step = np.minimum(held + DESIGN_SHARE * np.maximum(LEARNED_TRIAL_LIMIT - held, 0.0), judged)
+    return np.where(ratio < guard, guard, judged), np.where(ratio < guard, guard, step)
 
 
 def _near_first_trial(episode: Episode, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
@@ -414,7 +426,7 @@ def _gain_step(
             # position prediction says it tracks worse, running it would only show that (and
             # be undone).
             refused = "predicted to track the position worse than the running gain"
-        elif design_exceeds_first_trial(episode, parameters, memory, k_env_samples):
+        elif exceeds_first_trial(episode, parameters, memory, k_env_samples, share=1.0):
             # Where the reference does not fit the robot, tracking its position costs force: a
             # design the trial's own force map puts past the first trial's error is not run (a
             # gain between the two ends can be worse than either, the map no sharper there).
@@ -468,7 +480,9 @@ def _start_feedforward(
     memory.feedforward_gain = FEEDFORWARD_GAIN
     memory.gains_only_cost = cost
     if config.first_trial_guard is not None:
-        memory.guard_levels = guard_levels(episode, memory, config.first_trial_guard)
+        memory.guard_levels, memory.step_levels = guard_levels(
+            episode, memory, config.first_trial_guard
+        )
     return cost
 
 
@@ -499,7 +513,7 @@ def _feedforward_step(
         memory.servo,
         k_env_samples,
         halvings(memory.feedforward_gain, FEEDFORWARD_GAIN_MIN),
-        unguarded if memory.guard_levels is None else memory.guard_levels * memory.scales[1:],
+        unguarded if memory.step_levels is None else memory.step_levels * memory.scales[1:],
         FEEDFORWARD_REGULARISATION,
         memory.scales,
         FEEDFORWARD_CUTOFF_HZ,

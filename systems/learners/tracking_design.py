@@ -80,11 +80,14 @@ def tracking_gains(
     running_k: float,
     schedule_of: Callable[[float, float], np.ndarray],
     within: tuple[float, float] | None = None,
+    admissible: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[float, float, float]:
     """(K, B, predicted cost) of the best-tracking safe constant gain at or above `running_k`,
     or (nan, nan, inf) if none is safe. servos[0] is the identified one (it predicts the cost);
     schedule_of(K, B) -> the (n, 3) schedule that realises a gain along the trial; within: the
-    positions a predicted trial must stay in (lifted_model.known_range)."""
+    positions a predicted trial must stay in (lifted_model.known_range); admissible(schedules)
+    -> per (n, 3) schedule whether it may run at all (e.g. no channel predicted past the first
+    trial's error)."""
     k_grid, b_grid = np.meshgrid(np.geomspace(max(running_k, 1e-9), 8.0 / (1.0 - 0.999**2),
                                               8 * K_POINTS), B_GRID)  # fmt: skip
     safe = robust_mask(k_grid, b_grid, servos, margin)
@@ -96,6 +99,8 @@ def tracking_gains(
     ks, bs = k_grid[candidates], b_grid[candidates]
     schedules = np.array([schedule_of(k, b) for k, b in zip(ks, bs, strict=True)])
     costs = predicted_cost(episode, schedules, servos[0], k_env, scales, within)
+    if admissible is not None:
+        costs = np.where(admissible(schedules), costs, np.inf)
     best = int(np.argmin(costs))
     if not np.isfinite(costs[best]):
         return float("nan"), float("nan"), float("inf")
