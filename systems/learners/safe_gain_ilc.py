@@ -249,6 +249,7 @@ class SgIlcMemory:
     gain_b: float = 0.0
     designed: bool = False  # a trial has run at a gain designed from identified data
     kept_running: bool = False  # the running (prior) gain was kept once over the design
+    damped_for_range: bool = False  # a design's damping was raised to stay in the known range
     prior_k: float | None = None
     prior_b: float | None = None
     gain_cap: float = np.inf
@@ -363,8 +364,10 @@ def _gain_step(
     memory.target_k = target_k
     memory.identified_ceiling = stability_ceiling(0.0, memory.servo)
     next_k = min(target_k, max(current_k, 1e-9) * config.ramp_factor, memory.gain_cap)
-    # A prior's damping was chosen for its whole servo range: kept where still margin-safe.
-    prior_floor = memory.gain_b if memory.prior_b is not None else 0.0
+    # A prior's damping was chosen for its whole servo range, and one raised to keep a trial
+    # within the visited positions for the overshoot it prevents: kept where still margin-safe.
+    kept_damping = memory.prior_b is not None or memory.damped_for_range
+    prior_floor = memory.gain_b if kept_damping else 0.0
     next_b = damping_for(next_k, cautious, config.gain_margin, at_least=prior_floor)
     # The gains settle once a trial has run the design (the prior's gain, even if higher, was
     # not designed from data: the identified design always gets its own trial).
@@ -406,6 +409,7 @@ def _gain_step(
                 f"design K={next_k:.3g}, B={next_b:.3g} predicted to leave the visited positions:"
                 f" K={inside[0]:.3g}, B={inside[1]:.3g}"
             )
+            memory.damped_for_range = memory.damped_for_range or inside[1] > next_b
             next_k, next_b = inside
             parameters = schedule_of(next_k, next_b)
     # Only a prior's running gain is weighed against the design (from Table I the design is
