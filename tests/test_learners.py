@@ -798,14 +798,7 @@ def test_sg_ilc_does_not_run_a_design_from_table_i_predicted_to_track_worse():
     from Table I's trial tracks the button's position worse than Table I's own gain, and the
     trial re-simulated under the identified servo says so: the design is not run, and the
     feed-forward starts from Table I's gain at once."""
-    task = load_task("press_auto_reset", "lag_20ms", load_family("reduced"))
-    rig = build_reduced_station(task, "sg_ilc", 0.05)
-    runner = IterationRunner(rig)
-    result = runner.run(4)
-    for signal, values in result.rmse.items():
-        assert max(values) <= 1.05 * values[0], (signal, values)
-    assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]
-    history = rig.learner.memory(runner.learner_context).history
+    history = _learned_within_first_trial("press_auto_reset", "lag_20ms", "sg_ilc")
     assert "predicted to track the position worse" in history[0], history
 
 
@@ -814,17 +807,23 @@ def test_sg_ilc_runs_no_design_past_the_visited_positions(method):
     """At 20 Hz on the 250 ms servo Table I's trial barely moves the e-stop's reset; the design
     identified from it would overshoot the reference's stroke into the switch's end stop (the
     torque 1.10x the first trial's, 1.13x parameters only, as it ran before this rule), and the
-    trial re-simulated under the identified servo says so: a lower gain runs, whose trial stays
-    within the positions visited, and the next design starts from what that one visited."""
-    task = load_task("reset_estop", "lag_250ms", load_family("reduced"))
+    trial re-simulated under the identified servo says so: the same gain runs with the damping
+    whose trial stays within the positions visited, and keeps that damping."""
+    history = _learned_within_first_trial("reset_estop", "lag_250ms", method)
+    assert "predicted to leave the visited positions: K=3.84, B=0.5" in history[0], history
+
+
+def _learned_within_first_trial(name: str, robot: str, method: str) -> list[str]:
+    """Four trials of `method` at 20 Hz on the reduced family's `robot`: none above 1.05x the
+    first in either channel, the position at least halved; the learner's history."""
+    task = load_task(name, robot, load_family("reduced"))
     rig = build_reduced_station(task, method, 0.05)
     runner = IterationRunner(rig)
     result = runner.run(4)
     for signal, values in result.rmse.items():
         assert max(values) <= 1.05 * values[0], (signal, values)
     assert result.rmse["position"][-1] < 0.5 * result.rmse["position"][0]
-    history = rig.learner.memory(runner.learner_context).history
-    assert "predicted to leave the visited positions" in history[0], history
+    return rig.learner.memory(runner.learner_context).history
 
 
 @pytest.mark.parametrize("method", ["sg_ilc", "sg_ilc_params_only"])
