@@ -193,6 +193,7 @@ def gain_within_known_range(
         dampings = np.concatenate([[b_low], RANGE_DAMPINGS[RANGE_DAMPINGS > b_low]])
         safe = margin_safe(np.full_like(dampings, k_gain), dampings)
         candidates += [(float(k_gain), float(b)) for b in dampings[safe]]
+    candidates = list(dict.fromkeys(candidates))  # the loop's first is the design again
     within = known_range(trials_so_far(memory, episode), MAP_EXTENSION)
     for gains in (candidates[:1], candidates[1:]):
         if not gains:
