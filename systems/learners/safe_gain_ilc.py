@@ -367,8 +367,8 @@ def _gain_step(
     # A prior's damping was chosen for its whole servo range, and one raised to keep a trial
     # within the visited positions for the overshoot it prevents: kept where still margin-safe.
     kept_damping = memory.prior_b is not None or memory.damped_for_range
-    prior_floor = memory.gain_b if kept_damping else 0.0
-    next_b = damping_for(next_k, cautious, config.gain_margin, at_least=prior_floor)
+    floor_b = memory.gain_b if kept_damping else 0.0
+    next_b = damping_for(next_k, cautious, config.gain_margin, at_least=floor_b)
     # The gains settle once a trial has run the design (the prior's gain, even if higher, was
     # not designed from data: the identified design always gets its own trial).
     settled = memory.designed and memory.gain_k >= min(target_k, memory.gain_cap) * 0.999
@@ -398,7 +398,7 @@ def _gain_step(
     if changed:
         inside = gain_within_known_range(
             episode, memory, k_env_samples, (next_k, next_b), running_k,
-            lambda k_gain: damping_for(k_gain, cautious, config.gain_margin, at_least=prior_floor),
+            lambda k_gain: damping_for(k_gain, cautious, config.gain_margin, at_least=floor_b),
             lambda k_gains, b_gains: robust_mask(k_gains, b_gains, cautious, config.gain_margin),
             schedule_of,
         )  # fmt: skip
