@@ -30,6 +30,7 @@ from systems.learners.lifted_model import (
     ROBUST_RADIUS,
     damping_for,
     error_scales,
+    explained_share,
     lifted_position_response,
     robust_gains,
     robust_mask,
@@ -219,6 +220,20 @@ def test_lifted_response_predicts_the_plant():
     measured = kicked.measured[1:, 1] - base.measured[1:, 1]
     np.testing.assert_allclose(measured, 0.01 * response[:, impulse_at], atol=1e-12, rtol=1e-6)
     assert np.all(response[:impulse_at, impulse_at] == 0.0)  # causal
+
+
+def test_explained_share_is_whole_under_the_true_servo_and_small_under_a_wrong_one():
+    """The feed-forward is designed only on a servo that reproduces the trial's position error
+    (SG-ILC): under the plant's own servo the replay is the trial; a servo five times slower
+    explains little of it, and an unstable one less than nothing."""
+    dt, tau = LINEAR_DT, LINEAR_TAU
+    base, _ = _linear_trial_and_changed(lambda schedule: None)
+    k_env = np.full(len(base.reference), LINEAR_K_ENV)
+    assert explained_share(base, first_order_servo(np.exp(-dt / tau), dt), k_env) > 0.999
+    slow = first_order_servo(np.exp(-dt / (5.0 * tau)), dt)
+    assert explained_share(base, slow, k_env) < 0.75
+    unstable = first_order_servo(1.5, dt)
+    assert explained_share(base, unstable, k_env) < 0.0
 
 
 def test_stiffness_is_identified_from_force_position_pairs():

@@ -595,6 +595,20 @@ def test_the_prior_start_keeps_its_gain_and_starts_the_feedforward_at_once(task)
     assert position[-1] < position[0], position
 
 
+def test_sg_ilc_prior_designs_no_feed_forward_on_a_servo_that_does_not_reproduce_its_trial():
+    """With 20 ms of command smoothing the button's first trial rings on the button's snap and
+    the identified servo replays almost none of its position error: a feed-forward step
+    designed on it pressed the button seven times (2.6x the first trial's force). The learner
+    keeps the first trial's schedule instead, and its repeats stay within their noise."""
+    override = "{servo: {lookahead_time_constant_s: 0.02}}"
+    scenario, source = resolve_scenario("press_auto_reset", override)
+    result = run_job(station_job(scenario, source, "sg_ilc_prior", 4))
+    assert not result.diverged
+    assert any("does not reproduce" in event for event in result.learner["events"])
+    for values in result.rmse.values():
+        assert max(values) <= 1.05 * values[0], values
+
+
 def test_the_ur5_meshes_follow_our_links_at_every_joint_angle() -> None:
     # The meshes are posed once, at q = 0, in our DH link frames; they follow the arm only if
     # ur_description and our model agree at every q (the same joint zero and axes).

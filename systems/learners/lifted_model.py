@@ -446,6 +446,25 @@ def predicted_cost(
     return float(cost) if cost.ndim == 0 else cost
 
 
+#: The share of a trial's position error a model must reproduce before a feed-forward step is
+#: designed on it (`explained_share`): a step is the lifted model's inverse of that error.
+EXPLAINED_SHARE = 0.75
+
+
+def explained_share(episode: Episode, model: ServoModel, k_env: np.ndarray) -> float:
+    """How much of the trial's position error (its mean square) `model` reproduces when the
+    trial is re-simulated under it (`predict_trial`, the trial's own schedule): 1 minus the mean
+    square of the measured positions' difference from the replayed ones over the mean square of
+    the trial's position error (1: all of it; 0 or less: none)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        replayed = predict_trial(episode, episode.parameters, model, k_env)[:, 1]
+        residual = float(np.mean((episode.measured[1:, 1] - replayed) ** 2))
+    error = float(np.mean(episode.error[1:, 1] ** 2))
+    if not np.isfinite(residual):
+        return -np.inf
+    return 1.0 - residual / error if error > 0.0 else 1.0
+
+
 def q_filter(signal: np.ndarray, dt: float, cutoff_hz: float | None) -> np.ndarray:
     """The ILC's Q-filter: a zero-phase low-pass (2nd-order Butterworth, filtfilt) of a schedule.
 

@@ -129,9 +129,11 @@ from systems.learners.gain_schedule import (
     tracking_schedule,
 )
 from systems.learners.lifted_model import (
+    EXPLAINED_SHARE,
     adapted_step_gain,
     damping_for,
     error_scales,
+    explained_share,
     guarded_feedforward_update,
     least_stable,
     noise_spread,
@@ -602,6 +604,15 @@ def sg_ilc_update(
     if not config.feedforward or memory.phase is Phase.DROPPED:
         return schedule, memory
     if memory.phase is not Phase.FEEDFORWARD:
+        if explained_share(episode, memory.servo, k_env_samples) < EXPLAINED_SHARE:
+            # Each step inverts the lifted model on this trial's error: where the identified
+            # servo does not reproduce that error, the step is a guess on the robot.
+            memory.advance(Phase.DROPPED)
+            memory.history.append(
+                "the identified servo does not reproduce the trial's position error: no"
+                " feed-forward, kept the best schedule"
+            )
+            return memory.best_schedule or schedule, memory
         cost = _start_feedforward(schedule, memory, episode, config)
     elif memory.feedforward_backed_off:
         memory.feedforward_backed_off = False  # already shortened when it regressed
