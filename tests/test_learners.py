@@ -757,10 +757,13 @@ def test_a_feed_forward_step_predicted_past_a_guard_is_shortened_or_not_run():
              for g in gains]  # fmt: skip
     force = np.array([_predicted_rmse(episode, step, k_env)[1] for step in steps])
     assert np.all(np.diff(force) < 0.0)  # the longer the step, the more it moves the force
-    unlimited, gain = guarded(np.array([np.inf, np.inf]))
+    unlimited, gain, predicted, change = guarded(np.array([np.inf, np.inf]))
     assert gain == 0.8 and np.array_equal(unlimited, steps[0])
-    shortened, gain = guarded(np.array([np.inf, 0.5 * (force[1] + force[2])]))
+    np.testing.assert_allclose(predicted[1], force[0])
+    assert change == pytest.approx(np.sqrt(np.mean(steps[0] ** 2)))
+    shortened, gain, predicted, _ = guarded(np.array([np.inf, 0.5 * (force[1] + force[2])]))
     assert gain == 0.2 and np.array_equal(shortened, steps[2])
+    np.testing.assert_allclose(predicted[1], force[2])
     assert guarded(np.array([np.inf, 0.99 * force[-1]])) is None
 
 
@@ -779,6 +782,41 @@ def test_sg_ilc_drops_a_feed_forward_whose_every_step_is_predicted_past_its_guar
     schedule, memory = sg_ilc_update(current, memory, episode, U0, SgIlcConfig())
     assert memory.phase is Phase.DROPPED and schedule is current
     assert "predicted past its guard" in memory.history[-1]
+
+
+def test_sg_ilc_predicts_its_next_step_with_what_a_step_ran_above_its_prediction():
+    """A step's trial that comes out above its prediction in a channel (the knob's torque with
+    20 ms of command smoothing) is a model error on this robot, which grows with the change
+    the step makes: every later step is predicted with that miss per unit of its change, so
+    one the model alone puts just under the guard's level is shortened or not run."""
+    from systems.learners.safe_gain_ilc import SgIlcConfig, sg_ilc_update
+
+    episode = _smooth_trial(np.array([1e-6, 1e-6, 1e-3]), 0)
+    scales = error_scales(episode)  # the trial's RMSE is its first's: its ratio is [1, 1]
+    ran = Schedule(episode.parameters, np.full(len(episode.parameters), 1e-3))
+    miss, change = 0.2, 1e-2
+
+    def update(step_levels: np.ndarray, predicted_force: float | None):
+        memory, _, _ = _feedforward_phase(scales, 2.0)
+        memory.guard_levels, memory.step_levels = np.array([10.0, 10.0]), step_levels
+        if predicted_force is not None:
+            memory.step_prediction = np.array([1.0, predicted_force]), change
+        return sg_ilc_update(ran, memory, episode, U0, SgIlcConfig())[1]
+
+    full = update(np.array([10.0, np.inf]), None)
+    assert full.feedforward_gain == 0.8 and full.phase is Phase.FEEDFORWARD
+    predicted, full_change = full.step_prediction
+    level = np.array([10.0, predicted[1] + 0.5 * miss * full_change / change])
+    assert update(level, None).feedforward_gain == 0.8  # under the level by the model alone
+    as_predicted = update(level, 1.0)
+    np.testing.assert_allclose(as_predicted.miss_per_change, 0.0, atol=1e-9)
+    assert as_predicted.feedforward_gain == 0.8
+    missed = update(level, 1.0 - miss)
+    np.testing.assert_allclose(missed.miss_per_change, [0.0, miss / change], atol=1e-9)
+    assert missed.phase is Phase.DROPPED or missed.feedforward_gain < 0.8
+    if missed.phase is Phase.FEEDFORWARD:
+        shorter, shorter_change = missed.step_prediction
+        assert shorter[1] + miss * shorter_change / change < level[1]
 
 
 def test_mbk_ranges_of_a_schedule_with_the_force_channel_off():

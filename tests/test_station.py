@@ -598,8 +598,8 @@ def test_the_prior_start_keeps_its_gain_and_starts_the_feedforward_at_once(task)
 def test_sg_ilc_prior_designs_no_feed_forward_on_a_servo_that_does_not_reproduce_its_trial():
     """With 20 ms of command smoothing the button's first trial rings on the button's snap and
     the identified servo replays almost none of its position error: a feed-forward step
-    designed on it pressed the button seven times (2.6x the first trial's force). The learner
-    keeps the first trial's schedule instead, and its repeats stay within their noise."""
+    designed on it pressed the button again and again, far past the first trial's force. The
+    learner keeps the first trial's schedule instead, and its repeats stay within their noise."""
     override = "{servo: {lookahead_time_constant_s: 0.02}}"
     scenario, source = resolve_scenario("press_auto_reset", override)
     result = run_job(station_job(scenario, source, "sg_ilc_prior", 4))
@@ -607,6 +607,20 @@ def test_sg_ilc_prior_designs_no_feed_forward_on_a_servo_that_does_not_reproduce
     assert any("does not reproduce" in event for event in result.learner["events"])
     for values in result.rmse.values():
         assert max(values) <= 1.05 * values[0], values
+
+
+def test_sg_ilc_prior_takes_no_second_step_where_its_first_ran_above_its_prediction():
+    """With 20 ms of command smoothing the knob's first feed-forward step runs its torque
+    above what the model predicted; a second full step, which the model alone put just under
+    the guard's level, ran at twice the first trial's torque. With the first step's miss per
+    unit of change added, the second step is a short one, and it pays."""
+    override = "{servo: {lookahead_time_constant_s: 0.02}}"
+    scenario, source = resolve_scenario("twist_gear_knob", override)
+    result = run_job(station_job(scenario, source, "sg_ilc_prior", 3))
+    position, force = result.rmse["position"], result.rmse["force"]
+    assert position[1] < 0.5 * position[0], position  # the first step paid
+    assert position[2] < position[1], position  # and so did the second
+    assert max(force) <= 1.05 * force[0] and max(position) <= position[0], (position, force)
 
 
 def test_the_ur5_meshes_follow_our_links_at_every_joint_angle() -> None:

@@ -529,13 +529,17 @@ def guarded_feedforward_update(
     scales: np.ndarray,
     cutoff_hz: float | None = None,
     force_weight: float = 1.0,
-) -> tuple[np.ndarray, float] | None:
+    miss_per_change: np.ndarray | None = None,
+) -> tuple[np.ndarray, float, np.ndarray, float] | None:
     """`feedforward_update` at the first of `gains` whose trial the linearised loop predicts to
-    keep each channel's RMSE [x, f] under `limits`, with that gain; None if none of them does.
+    keep each channel's RMSE [x, f] under `limits`, with that gain, the model's predicted RMSE
+    and the schedule's change (its RMS); None if none of them does.
 
     The prediction is the one the step is designed on (e_x - Δx, e_f + k_env Δx, Δx the lifted
     response to the filtered schedule's change), so a step is refused before it runs for what
-    the model itself says it does to a channel it does not target.
+    the model itself says it does to a channel it does not target; `miss_per_change` adds, per
+    channel, that much RMSE per unit of the change's RMS (a model error in the response to a
+    change grows with the change).
     """
     step, response = _lifted_step(episode, model, k_env, regularisation, scales, force_weight)
     n = len(step)
@@ -545,8 +549,11 @@ def guarded_feedforward_update(
         predicted = np.stack(
             [episode.error[1:, 1] - moved, episode.error[1:, 2] + k_env[1 : n + 1] * moved]
         )
-        if np.all(np.sqrt(np.mean(predicted**2, axis=1)) < limits):
-            return candidate, gain
+        rmse = np.sqrt(np.mean(predicted**2, axis=1))
+        change = float(np.sqrt(np.mean((candidate - feedforward) ** 2)))
+        margin = 0.0 if miss_per_change is None else miss_per_change * change
+        if np.all(rmse + margin < limits):
+            return candidate, gain, rmse, change
     return None
 
 

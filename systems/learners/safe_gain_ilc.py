@@ -49,8 +49,16 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    targets, the force guarded by `first_trial_guard`), and it is dropped, the best schedule
    kept, if a step at the smallest gain still makes it worse, or if after
    `FEEDFORWARD_PATIENCE` trials it has not cut the cost by `FEEDFORWARD_MIN_GAIN` (a plant the
-   linear model does not describe well enough). Two choices make it work on the full station,
-   not only on the reduced model:
+   linear model does not describe well enough). It starts only from a trial whose position error the
+   identified servo's replay reproduces, or whose loop keeps the design's margin under that servo
+   (`_feedforward_model_holds`: a step inverts the model on that error; where the model misses much
+   of it a step in a well-damped loop still goes the right way, as against a stiff latch, but near
+   the ceiling the miss is amplified, as on an arm whose fast command smoothing lets the first trial
+   ring on a button's snap), and each step is predicted with what an earlier step's trial ran above
+   its prediction in a channel, per unit of the change it made (`miss_per_change`: the model's error
+   in a change's response grows with the change, so a second full step after a missed one can run
+   far past what the model alone puts just under the guard). Two choices make it work on the full
+   station, not only on the reduced model:
    - the step targets the position error only (`FEEDFORWARD_FORCE_WEIGHT` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
      tracking the demonstrated position makes the environment produce the demonstrated force,
@@ -266,6 +274,10 @@ class SgIlcMemory:
     gains_only_cost: float = np.inf
     guard_levels: np.ndarray | None = None  # first_trial_guard per channel [x, f] (guard_levels)
     step_levels: np.ndarray | None = None  # what a feed-forward step may be predicted to reach
+    # The last step's predicted [x, f] (over the first trial's error) and its change's RMS, and
+    # the most a step's trial ran above its prediction per unit of that change.
+    step_prediction: tuple[np.ndarray, float] | None = None
+    miss_per_change: np.ndarray = field(default_factory=lambda: np.zeros(2))
     feedforward_trials: int = 0
     feedforward_backed_off: bool = False
     scales: np.ndarray | None = None
@@ -475,6 +487,28 @@ def _tracking_follows(memory: SgIlcMemory, current_k: float, config: SgIlcConfig
     return memory.identified_ceiling / max(current_k, 1e-9) >= config.tracking_headroom
 
 
+def _feedforward_model_holds(
+    episode: Episode,
+    memory: SgIlcMemory,
+    k_env_samples: np.ndarray,
+    current_k: float,
+    config: SgIlcConfig,
+) -> bool:
+    """Whether a feed-forward may be designed on the identified servo from this trial: its
+    replay reproduces the trial's position error (`explained_share`), or the loop that ran
+    keeps the design's margin under it. A step inverts the lifted model on the trial's error;
+    a model that misses much of it still steps the right way where the loop is well damped
+    (a latch the tool is held against), but near the loop's ceiling its error is amplified
+    (a fast servo's trial ringing on a button's snap)."""
+    if explained_share(episode, memory.servo, k_env_samples) >= EXPLAINED_SHARE:
+        return True
+    k_gain, b_gain = memory.gain_k, memory.gain_b
+    if k_gain <= 0.0:  # Table I's schedule: its gain as it ran
+        k_gain, b_gain = current_k, float(np.median(episode.dt * episode.parameters[:, 0]))
+    margin = robust_mask(np.array([k_gain]), np.array([b_gain]), [memory.servo], config.gain_margin)
+    return bool(margin[0])
+
+
 def _start_feedforward(
     schedule: Schedule, memory: SgIlcMemory, episode: Episode, config: SgIlcConfig
 ) -> float:
@@ -524,12 +558,16 @@ def _feedforward_step(
         memory.scales,
         FEEDFORWARD_CUTOFF_HZ,
         FEEDFORWARD_FORCE_WEIGHT,
+        # A channel a step ran above its prediction on this robot is predicted with that miss,
+        # in proportion to the step.
+        memory.miss_per_change * memory.scales[1:],
     )
     if guarded is None:
         memory.advance(Phase.DROPPED)
         memory.history.append("every feed-forward step predicted past its guard: dropped it")
         return memory.best_schedule
-    feedforward, memory.feedforward_gain = guarded
+    feedforward, memory.feedforward_gain, predicted, change = guarded
+    memory.step_prediction = predicted / memory.scales[1:], change
     return Schedule(schedule.parameters, feedforward)
 
 
@@ -573,6 +611,12 @@ def sg_ilc_update(
         if config.feedforward and memory.phase not in GAIN_PHASES
         else REGRESSION_TOLERANCE
     )
+    if memory.step_prediction is not None:
+        # This trial ran a feed-forward step: how far it came out above its prediction.
+        predicted, change = memory.step_prediction
+        miss = (_first_trial_ratio(episode, memory) - predicted) / max(change, 1e-300)
+        memory.miss_per_change = np.maximum(memory.miss_per_change, miss)
+        memory.step_prediction = None
     # The best schedule itself coming out worse is its noise, not a change that failed.
     repeat = _same_schedule(schedule, memory.best_schedule)
     if memory.phase is Phase.DROPPED and repeat:
@@ -604,13 +648,11 @@ def sg_ilc_update(
     if not config.feedforward or memory.phase is Phase.DROPPED:
         return schedule, memory
     if memory.phase is not Phase.FEEDFORWARD:
-        if explained_share(episode, memory.servo, k_env_samples) < EXPLAINED_SHARE:
-            # Each step inverts the lifted model on this trial's error: where the identified
-            # servo does not reproduce that error, the step is a guess on the robot.
+        if not _feedforward_model_holds(episode, memory, k_env_samples, current_k, config):
             memory.advance(Phase.DROPPED)
             memory.history.append(
-                "the identified servo does not reproduce the trial's position error: no"
-                " feed-forward, kept the best schedule"
+                "the identified servo does not reproduce the trial's position error, and the"
+                " loop has no margin under it: no feed-forward, kept the best schedule"
             )
             return memory.best_schedule or schedule, memory
         cost = _start_feedforward(schedule, memory, episode, config)
