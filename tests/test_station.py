@@ -595,16 +595,19 @@ def test_the_prior_start_keeps_its_gain_and_starts_the_feedforward_at_once(task)
     assert position[-1] < position[0], position
 
 
-def test_sg_ilc_prior_designs_no_feed_forward_on_a_servo_that_does_not_reproduce_its_trial():
-    """With 20 ms of command smoothing the button's first trial rings on the button's snap and
-    the identified servo replays almost none of its position error: a feed-forward step
-    designed on it pressed the button again and again, far past the first trial's force. The
+@pytest.mark.parametrize("task", ["press_auto_reset", "press_estop"])
+def test_sg_ilc_prior_designs_no_feed_forward_on_a_servo_that_does_not_hold(task):
+    """With 20 ms of command smoothing the button's first trial rings on the button's snap: the
+    identified servo replays almost none of its position error, with the loop at its ceiling,
+    and a feed-forward step designed on it pressed the button again and again, far past the
+    first trial's force. On the e-stop press the servo identified from two trials calls the
+    loop that ran unstable, and a step designed on it ran past the first trial's position. The
     learner keeps the first trial's schedule instead, and its repeats stay within their noise."""
     override = "{servo: {lookahead_time_constant_s: 0.02}}"
-    scenario, source = resolve_scenario("press_auto_reset", override)
+    scenario, source = resolve_scenario(task, override)
     result = run_job(station_job(scenario, source, "sg_ilc_prior", 4))
     assert not result.diverged
-    assert any("does not reproduce" in event for event in result.learner["events"])
+    assert any("no feed-forward" in event for event in result.learner["events"])
     for values in result.rmse.values():
         assert max(values) <= 1.05 * values[0], values
 

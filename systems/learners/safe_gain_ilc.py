@@ -49,16 +49,16 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    targets, the force guarded by `first_trial_guard`), and it is dropped, the best schedule
    kept, if a step at the smallest gain still makes it worse, or if after
    `FEEDFORWARD_PATIENCE` trials it has not cut the cost by `FEEDFORWARD_MIN_GAIN` (a plant the
-   linear model does not describe well enough). It starts only from a trial whose position error the
-   identified servo's replay reproduces, or whose loop keeps the design's margin under that servo
-   (`_feedforward_model_holds`: a step inverts the model on that error; where the model misses much
-   of it a step in a well-damped loop still goes the right way, as against a stiff latch, but near
-   the ceiling the miss is amplified, as on an arm whose fast command smoothing lets the first trial
-   ring on a button's snap), and each step is predicted with what an earlier step's trial ran above
-   its prediction in a channel, per unit of the change it made (`miss_per_change`: the model's error
-   in a change's response grows with the change, so a second full step after a missed one can run
-   far past what the model alone puts just under the guard). Two choices make it work on the full
-   station, not only on the reduced model:
+   linear model does not describe well enough). It starts only from a trial whose loop the
+   identified servo agrees is stable and whose position error its replay reproduces, or whose loop
+   keeps the design's margin under it (`_feedforward_model_holds`: a step inverts the model on that
+   error; where the model misses much of it a step in a well-damped loop still goes the right way,
+   as against a stiff latch, but near the ceiling the miss is amplified, as on an arm whose fast
+   command smoothing lets the first trial ring on a button's snap), and each step is predicted with
+   what an earlier step's trial ran above its prediction in a channel, per unit of the change it
+   made (`miss_per_change`: the model's error in a change's response grows with the change, so a
+   second full step after a missed one can run far past what the model alone puts just under the
+   guard). Two choices make it work on the full station, not only on the reduced model:
    - the step targets the position error only (`FEEDFORWARD_FORCE_WEIGHT` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
      tracking the demonstrated position makes the environment produce the demonstrated force,
@@ -148,6 +148,7 @@ from systems.learners.lifted_model import (
     position_cost,
     robust_gains,
     robust_mask,
+    spectral_radius,
     stability_ceiling,
     trial_cost,
 )
@@ -494,17 +495,21 @@ def _feedforward_model_holds(
     current_k: float,
     config: SgIlcConfig,
 ) -> bool:
-    """Whether a feed-forward may be designed on the identified servo from this trial: its
-    replay reproduces the trial's position error (`explained_share`), or the loop that ran
-    keeps the design's margin under it. A step inverts the lifted model on the trial's error;
-    a model that misses much of it still steps the right way where the loop is well damped
-    (a latch the tool is held against), but near the loop's ceiling its error is amplified
-    (a fast servo's trial ringing on a button's snap)."""
-    if explained_share(episode, memory.servo, k_env_samples) >= EXPLAINED_SHARE:
-        return True
+    """Whether a feed-forward may be designed on the identified servo from this trial: the
+    servo agrees that the loop that ran is stable, and either its replay reproduces the trial's
+    position error (`explained_share`) or the loop keeps the design's margin under it. A step
+    inverts the lifted model on the trial's error; a model that calls the loop that ran unstable
+    is contradicted by the trial (as for the gains, nothing is designed from it); one that
+    misses much of the error still steps the right way where the loop is well damped (a latch
+    the tool is held against), but near the loop's ceiling its error is amplified (a fast
+    servo's trial ringing on a button's snap)."""
     k_gain, b_gain = memory.gain_k, memory.gain_b
     if k_gain <= 0.0:  # Table I's schedule: its gain as it ran
         k_gain, b_gain = current_k, float(np.median(episode.dt * episode.parameters[:, 0]))
+    if not spectral_radius(k_gain, b_gain, memory.servo) < 1.0:
+        return False
+    if explained_share(episode, memory.servo, k_env_samples) >= EXPLAINED_SHARE:
+        return True
     margin = robust_mask(np.array([k_gain]), np.array([b_gain]), [memory.servo], config.gain_margin)
     return bool(margin[0])
 
@@ -651,8 +656,9 @@ def sg_ilc_update(
         if not _feedforward_model_holds(episode, memory, k_env_samples, current_k, config):
             memory.advance(Phase.DROPPED)
             memory.history.append(
-                "the identified servo does not reproduce the trial's position error, and the"
-                " loop has no margin under it: no feed-forward, kept the best schedule"
+                "the identified servo calls the loop that ran unstable, or neither reproduces"
+                " the trial's position error nor leaves the loop a margin: no feed-forward,"
+                " kept the best schedule"
             )
             return memory.best_schedule or schedule, memory
         cost = _start_feedforward(schedule, memory, episode, config)
