@@ -360,6 +360,13 @@ def _restore_best(memory: SgIlcMemory, current_k: float, cause: str, config: SgI
         memory.feedforward_backed_off = True
 
 
+def _running_gain(memory: SgIlcMemory, episode: Episode, current_k: float) -> tuple[float, float]:
+    """The loop gain (K, B) that ran: the one designed for it, or Table I's as it ran."""
+    if memory.gain_k > 0.0:
+        return memory.gain_k, memory.gain_b
+    return current_k, float(np.median(episode.dt * episode.parameters[:, 0]))
+
+
 def _gain_step(
     schedule: Schedule,
     memory: SgIlcMemory,
@@ -393,9 +400,7 @@ def _gain_step(
         return gain_schedule(k_gain, b_gain, float(u0[2]), k_env, dt)
 
     parameters = schedule_of(next_k, next_b)
-    running_k, running_b = memory.gain_k, memory.gain_b
-    if running_k <= 0.0:  # Table I's schedule: its gain as it ran
-        running_k, running_b = current_k, float(np.median(dt * episode.parameters[:, 0]))
+    running_k, running_b = _running_gain(memory, episode, current_k)
     changed = not (np.isclose(next_k, running_k, rtol=1e-3) and np.isclose(next_b, running_b))
     if (
         settled
@@ -503,9 +508,7 @@ def _feedforward_model_holds(
     misses much of the error still steps the right way where the loop is well damped (a latch
     the tool is held against), but near the loop's ceiling its error is amplified (a fast
     servo's trial ringing on a button's snap)."""
-    k_gain, b_gain = memory.gain_k, memory.gain_b
-    if k_gain <= 0.0:  # Table I's schedule: its gain as it ran
-        k_gain, b_gain = current_k, float(np.median(episode.dt * episode.parameters[:, 0]))
+    k_gain, b_gain = _running_gain(memory, episode, current_k)
     if not spectral_radius(k_gain, b_gain, memory.servo) < 1.0:
         return False
     if explained_share(episode, memory.servo, k_env_samples) >= EXPLAINED_SHARE:
