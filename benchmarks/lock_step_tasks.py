@@ -212,12 +212,13 @@ def main() -> int:
                     print(f"  trial {trial + 1} not learned from: {why}")
             st, st_events, _ = station_run(task, args.method, ran, args.override)
             if args.runs > 1:
-                for k, (run, _events, disturbed) in enumerate(runs, 1):
+                for k, (run, events, disturbed) in enumerate(runs, 1):
                     for signal in ("position", "force"):
                         ratio = " ".join(f"{v:.3g}" for v in run[signal] / run[signal][0])
                         print(f"  run {k} {signal:8s} first {run[signal][0]:.4g}, / first: {ratio}")
                     for trial, why in disturbed.items():
                         print(f"  run {k} trial {trial + 1} not learned from: {why}")
+                    print(f"  run {k} learner: " + "; ".join(events))
                 spread = spread_over_runs(
                     [run for run, _, _ in runs], args.iterations, [trials for *_, trials in runs]
                 )

@@ -3,13 +3,14 @@
 From one reproduction summary per robot (station/report.py's `summarise`), per method: the
 median and the worst over the robots of its mean improvement vs each baseline, the worst trial
 over its first (max over robots, tasks and signals of RMSE_k / RMSE_1), on how many robots no
-trial exceeded MONOTONE_BOUND × the first, the iteration at which it reached the paper's level
-(median and worst; "never" where a robot did not), the share of robots at that level (on
-reduced robots also how many of those where any controller can reach it,
-station/score_bound.py), and the robots it diverged on. Beside it, per robot: each learner's
-improvement vs the admittance tuned on that robot, its worst trial over its first and its
-paper-level iteration, with the tuned constant's own worst trial over its first (what noise and
-a varying robot alone do to the ratio).
+trial exceeded MONOTONE_BOUND × the first (and, where a held method starts where it does, on
+how many none exceeded the higher of that and the held repeats' own worst), the iteration at
+which it reached the paper's level (median and worst; "never" where a robot did not), the
+share of robots at that level (on reduced robots also how many of those where any controller
+can reach it, station/score_bound.py), and the robots it diverged on. Beside it, per robot:
+each learner's improvement vs the admittance tuned on that robot, its worst trial over its first
+and its paper-level iteration, with the tuned constant's own worst trial over its first (what
+noise and a varying robot alone do to the ratio).
 """
 
 from __future__ import annotations
@@ -29,11 +30,42 @@ from systems.learners.registry import LABELS
 
 #: The learner's promise: no trial's RMSE above this multiple of its first trial's.
 MONOTONE_BOUND = 1.05
+#: Methods that repeat a learner's first trial unchanged, by the learners they are the floor of:
+#: a repeat's worst trial over its first is what noise and the robot alone give that ratio.
+HELD = {"admittance": "Table I", "sg_ilc_prior_held": "prior"}
 
 
 def _worst_ratio(run: dict) -> float:
     ratios = [run["first_trial_ratio_max"][s] for s in SIGNALS]
     return max((r for r in ratios if r is not None), default=math.nan)
+
+
+def _held_floor(runs: Mapping[str, dict], method: str) -> float | None:
+    """The worst trial over its first of the held method (`HELD`) that starts where `method`
+    does on this task (its first trial's RMSE the same in every signal: the same schedule on
+    the same seeds), or None if none ran."""
+    first = [runs[method]["rmse"][s][0] for s in SIGNALS]
+    for held in HELD:
+        if held != method and held in runs:
+            if np.allclose([runs[held]["rmse"][s][0] for s in SIGNALS], first, rtol=1e-9):
+                return _worst_ratio(runs[held])
+    return None
+
+
+def _within_floor(summaries: Mapping[str, dict], method: str) -> int | None:
+    """On how many robots every task's worst trial over its first is within MONOTONE_BOUND or
+    its held floor (`_held_floor`), whichever is higher; None where a task has no floor."""
+    within = 0
+    for summary in summaries.values():
+        tasks = [runs for runs in summary["tasks"].values() if method in runs]
+        floors = [_held_floor(runs, method) for runs in tasks]
+        if any(floor is None for floor in floors):
+            return None
+        within += all(
+            _worst_ratio(runs[method]) <= max(MONOTONE_BOUND, floor)
+            for runs, floor in zip(tasks, floors, strict=True)
+        )
+    return within
 
 
 def _within_reach(summaries: Mapping[str, dict]) -> np.ndarray | None:
@@ -65,6 +97,8 @@ def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
         }  # fmt: skip
         row["worst_trial_over_first"] = max(worst_by_robot.values(), default=math.nan)
         row["robots_within_bound"] = sum(r <= MONOTONE_BOUND for r in worst_by_robot.values())
+        if method not in HELD:
+            row["robots_within_held_floor"] = _within_floor(summaries, method)
         levels = [s["iterations_to_paper_level"].get(method) for s in summaries.values()]
         levels = np.array([math.inf if level is None else level for level in levels], float)
         # A robot that never reached the level counts as infinitely late (None: "never").
@@ -101,9 +135,12 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
         )
         cells = [LABELS.get(row["method"], row["method"])]
         cells += [f"{_pct(row[f'{k}_median'])} / {_pct(row[f'{k}_worst'])}" for k in keys]
+        floor = row.get("robots_within_held_floor")
         cells += [
             f"{row['worst_trial_over_first']:.3g} ({row['robots_within_bound']} of"
-            f" {row['robots']})",
+            f" {row['robots']}"
+            + ("" if floor is None else f"; {floor} within their held floor")
+            + ")",
             level,
             _pct(row["share_at_paper_level"])
             + (
@@ -122,11 +159,6 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
 def _robot_worst(summary: dict, method: str) -> float:
     runs = [r[method] for r in summary["tasks"].values() if method in r]
     return max((_worst_ratio(run) for run in runs), default=math.nan)
-
-
-#: Methods that repeat a learner's first trial unchanged, by the learners they are the floor of:
-#: a repeat's worst trial over its first is what noise and the robot alone give that ratio.
-HELD = {"admittance": "Table I", "sg_ilc_prior_held": "prior"}
 
 
 def per_robot_markdown(summaries: Mapping[str, dict], tuned: str = "admittance_tuned") -> str:

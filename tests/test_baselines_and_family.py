@@ -222,3 +222,33 @@ def test_a_station_family_runs_each_member_s_scenario(tmp_path):
     )  # fmt: skip
     assert wrong.returncode == 2 and "a station family, not for --fidelity reduced" in wrong.stderr
     assert wrong.stderr.count("\n") == 1
+
+
+def _run(first: float, worst: float) -> dict:
+    """A summary's run: its first trial's RMSE in every signal and its worst trial over it."""
+    return {"rmse": {"position": [first, first], "force": [first, first]}, "diverged": False,
+            "first_trial_ratio_max": {"position": 1.0, "force": worst}}  # fmt: skip
+
+
+def test_the_robustness_table_counts_a_trial_within_its_held_floor_only_where_it_starts():
+    """A learner's trial above 1.05× its first is within its robot's floor where the held
+    method that starts with the same first trial (same RMSE, same seeds) repeats it as high;
+    a held method that starts elsewhere, or none, is no floor for it."""
+    from station.robustness import _markdown, robustness_rows
+
+    def robot(prior_worst: float, held_worst: float) -> dict:
+        runs = {"sg_ilc_prior": _run(2.0, prior_worst), "sg_ilc_prior_held": _run(2.0, held_worst),
+                "sg_ilc": _run(3.0, 1.2), "admittance": _run(3.0, 1.0)}  # fmt: skip
+        return {"tasks": {"reset_estop": runs}, "improvement": {m: {} for m in runs},
+                "iterations_to_paper_level": {m: None for m in runs}}  # fmt: skip
+
+    summaries = {"quiet": robot(1.10, 1.12), "loud": robot(1.20, 1.12), "calm": robot(1.04, 1.0)}
+    rows = {row["method"]: row for row in robustness_rows(summaries)}
+    assert rows["sg_ilc_prior"]["robots_within_bound"] == 1
+    assert rows["sg_ilc_prior"]["robots_within_held_floor"] == 2  # quiet and calm, not loud
+    assert rows["sg_ilc"]["robots_within_held_floor"] == 0  # Table I repeats at 1.0
+    assert "robots_within_held_floor" not in rows["sg_ilc_prior_held"]
+    table = _markdown(list(rows.values()), summaries, "# t")
+    assert "1.2 (1 of 3; 2 within their held floor)" in table
+    summaries["calm"]["tasks"]["reset_estop"]["sg_ilc_prior_held"] = _run(2.5, 1.0)
+    assert robustness_rows(summaries)[0]["robots_within_held_floor"] is None
