@@ -440,6 +440,15 @@ class ControllerCore:
                 self._servoj_count_at_stream_end = self.servoj_count
             return answered
 
+    def wait_for_answer(self, servojs: int, deadline: float) -> None:
+        """Real time, before a cycle begins: wait until a servoJ more than `servojs` has come
+        (the answer to the last package) or the host's perf_counter reaches `deadline` (the end
+        of the client's period: a later answer is late, as on a UR)."""
+        with self._servoj_arrived:
+            self._servoj_arrived.wait_for(
+                lambda: self.servoj_count > servojs, max(deadline - time.perf_counter(), 0.0)
+            )
+
     def _end_stream(self) -> None:
         """A command other than servoJ ends the client's stream: no package waits for it."""
         self._servoj_count_at_stream_end = self.servoj_count

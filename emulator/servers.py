@@ -9,7 +9,11 @@ timeouts, so `stop()` is prompt.
 A servoJ is executed from the start of the controller's next cycle, as on a UR (its controller
 reads the registers once per cycle): the command computed from package k moves the arm from
 package k + 1 on, one control period of dead time, which the simulated station's rig models the
-same way (station/station_rig.py, `next_cycle`).
+same way (station/station_rig.py, `next_cycle`). In real time a UR's cycles are a fixed grid of
+the host's clock, so a client always has a whole period to answer a package; the emulator's
+cycles are the physics loop's ticks, which run late behind a slow contact solve and then catch
+up: a cycle must not begin before a streaming client has had that period since the last package
+went out (`ControllerCore.wait_for_answer`), or its command, in time for a UR, acts a cycle late.
 
 In lock step (`EmulatorConfig.lock_step`) the controller's clock is the physics' own (ticks
 times the tick), no state package goes out before the servoJ answering the one before it has
@@ -310,6 +314,8 @@ class UrEmulator:
         # The cycle (counted in cycle periods on the emulator's clock, the packages' grid) the
         # last tick was in, and the emulator's time of the last package that went out.
         last_cycle, last_package_at = -1, -math.inf
+        # Real time: when the last package went out (host clock) and the servoJs received then.
+        package_sent_at, servojs_at_package, servojs_at_package_before = -math.inf, 0, 0
         next_tick = time.perf_counter()
         ticks = 0
         while not self._stop.is_set():
@@ -334,12 +340,19 @@ class UrEmulator:
             cycle_index = math.floor(now / cycle + 1e-6)
             if cycle_index != last_cycle:
                 last_cycle = cycle_index
+                if not lock_step and servojs_at_package > servojs_at_package_before:
+                    # A client that answered the package before this one streams: give it its
+                    # period to answer the last one.
+                    self.core.wait_for_answer(servojs_at_package, package_sent_at + cycle)
                 self.core.start_cycle()
             published = False
             for session in sessions:
                 published = session.publish(now) or published
             if published:
                 last_package_at = now
+                package_sent_at = time.perf_counter()
+                servojs_at_package_before = servojs_at_package
+                servojs_at_package = self.core.servoj_count
             try:
                 self.core.tick(dt)
             except Exception as err:  # the arm's model failed: no data from here on

@@ -802,6 +802,80 @@ def test_a_command_answering_a_package_is_executed_from_the_next_cycle_however_s
         assert tick == sent[package - 1] + ticks_per_cycle, (package, tick, sent[package - 1])
 
 
+class _StallingArm(_CountingArm):
+    """A _CountingArm whose every STALL_EVERY-th step takes STALL_S (a slow contact solve): the
+    loop then runs behind and catches up, its next ticks back to back."""
+
+    STALL_EVERY, STALL_S = 40, 0.03
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        if self.steps % self.STALL_EVERY == 0:
+            time.sleep(self.STALL_S)
+
+
+def test_in_real_time_a_stalled_physics_step_leaves_a_streaming_client_its_period() -> None:
+    """After a physics step that ran long, the loop catches up its ticks back to back; a UR's
+    cycles are a grid of the host's clock, so no cycle may begin before a streaming client has
+    answered the last package or had a whole period since it went out (catching up without
+    waiting left cycles without their command: late, and the next replacing it)."""
+    import queue
+
+    arm = _StallingArm()
+    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
+    servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
+    servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+    sent: list[float] = []  # the host time each package went out
+    # The host time the servoJ answering each (in order) was handed over, and once it was in.
+    answers: list[float] = []
+    answered: list[float] = []
+    cycles: list[float] = []  # the host time each cycle began
+    outstanding: queue.Queue[float | None] = queue.Queue()
+
+    def client() -> None:  # answers each package 3 ms after it went out, as a client computes
+        while (at := outstanding.get()) is not None:
+            time.sleep(max(at + 0.003 - time.perf_counter(), 0.0))
+            answers.append(time.perf_counter())
+            core.on_input(servoj)
+            answered.append(time.perf_counter())
+
+    with harness.port_lock():
+        emulator = UrEmulator(arm=arm, config=config, log=lambda _message: None)
+        core = emulator.core
+        core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+
+        class Connection:
+            def sendall(self, frame: bytes) -> None:
+                if frame[2] == rp.DATA_PACKAGE:
+                    sent.append(time.perf_counter())
+                    outstanding.put(sent[-1])
+
+        start_cycle = core.start_cycle
+
+        def timed_start_cycle() -> None:
+            cycles.append(time.perf_counter())
+            start_cycle()
+
+        core.start_cycle = timed_start_cycle
+        answering = threading.Thread(target=client)
+        answering.start()
+        try:
+            _stream_packages(emulator, Connection(), 1.5)
+        finally:
+            outstanding.put(None)
+            answering.join(timeout=5.0)
+    period = 0.008
+    assert arm.steps // _StallingArm.STALL_EVERY >= 5
+    checked = 0
+    for i in range(1, min(len(sent), len(answered)) - 1):
+        if answered[i - 1] > sent[i] - 5e-4:
+            continue  # the client was late with the package before: not streaming on time
+        begun = next(c for c in cycles if c > sent[i])
+        assert begun >= min(answers[i], sent[i] + period) - 5e-4, (i, sent[i], begun, answers[i])
+        checked += 1
+    assert checked > 50, checked
+
+
 def test_the_controller_counts_commands_that_missed_their_cycle() -> None:
     """A servoJ that comes after its cycle began leaves that cycle without a new command and
     piles up with the next one, which replaces it: the emulator's record of its timing (in
