@@ -14,6 +14,9 @@ the host's clock, so a client always has a whole period to answer a package; the
 cycles are the physics loop's ticks, which run late behind a slow contact solve and then catch
 up: a cycle must not begin before a streaming client has had that period since the last package
 went out (`ControllerCore.wait_for_answer`), or its command, in time for a UR, acts a cycle late.
+More than a period behind (a contact solve slower than real time) the loop catches up without
+waiting, or a client pacing on the packages would hold it back and the lag would grow until the
+client's staleness checks stop it; such cycles may leave a command late.
 
 In lock step (`EmulatorConfig.lock_step`) the controller's clock is the physics' own (ticks
 times the tick), no state package goes out before the servoJ answering the one before it has
@@ -340,9 +343,13 @@ class UrEmulator:
             cycle_index = math.floor(now / cycle + 1e-6)
             if cycle_index != last_cycle:
                 last_cycle = cycle_index
-                if not lock_step and servojs_at_package > servojs_at_package_before:
-                    # A client that answered the package before this one streams: give it its
-                    # period to answer the last one.
+                if (
+                    not lock_step
+                    and servojs_at_package > servojs_at_package_before
+                    and time.perf_counter() - next_tick <= cycle
+                ):
+                    # A client that answered the package before this one streams: within a
+                    # period of the host's clock, give it its period to answer the last one.
                     self.core.wait_for_answer(servojs_at_package, package_sent_at + cycle)
                 self.core.start_cycle()
             published = False
