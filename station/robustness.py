@@ -97,8 +97,10 @@ def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
         }  # fmt: skip
         row["worst_trial_over_first"] = max(worst_by_robot.values(), default=math.nan)
         row["robots_within_bound"] = sum(r <= MONOTONE_BOUND for r in worst_by_robot.values())
-        if method not in HELD:
-            row["robots_within_held_floor"] = _within_floor(summaries, method)
+        # (Every row has every key: the CSV's columns are the first row's.)
+        row["robots_within_held_floor"] = (
+            None if method in HELD else _within_floor(summaries, method)
+        )
         levels = [s["iterations_to_paper_level"].get(method) for s in summaries.values()]
         levels = np.array([math.inf if level is None else level for level in levels], float)
         # A robot that never reached the level counts as infinitely late (None: "never").

@@ -247,7 +247,7 @@ def test_the_robustness_table_counts_a_trial_within_its_held_floor_only_where_it
     assert rows["sg_ilc_prior"]["robots_within_bound"] == 1
     assert rows["sg_ilc_prior"]["robots_within_held_floor"] == 2  # quiet and calm, not loud
     assert rows["sg_ilc"]["robots_within_held_floor"] == 0  # Table I repeats at 1.0
-    assert "robots_within_held_floor" not in rows["sg_ilc_prior_held"]
+    assert rows["sg_ilc_prior_held"]["robots_within_held_floor"] is None
     table = _markdown(list(rows.values()), summaries, "# t")
     assert "1.2 (1 of 3; 2 within their held floor)" in table
     summaries["calm"]["tasks"]["reset_estop"]["sg_ilc_prior_held"] = _run(2.5, 1.0)

@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import emulator_harness as harness
@@ -714,6 +715,25 @@ class _CountingArm(KinematicArm):
         super().step(dt)
 
 
+class _OnPackage:
+    """An RTDE connection that calls `callback` for every state package it is sent."""
+
+    def __init__(self, callback: Callable[[], None]) -> None:
+        self._callback = callback
+
+    def sendall(self, frame: bytes) -> None:
+        if frame[2] == rp.DATA_PACKAGE:
+            self._callback()
+
+
+def _scripted_emulator(arm: EmulatedArm) -> UrEmulator:
+    """An emulator of `arm` in this process, ur_rtde's control script uploaded, not started."""
+    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
+    emulator = UrEmulator(arm=arm, config=config, log=lambda _message: None)
+    emulator.core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
+    return emulator
+
+
 def _stream_packages(emulator: UrEmulator, connection: object, seconds: float) -> None:
     """Run `emulator` for `seconds` with one RTDE session streaming timestamp and actual_q at
     125 Hz into `connection` (its `sendall` gets every frame), then stop it."""
@@ -768,23 +788,19 @@ def test_a_command_answering_a_package_is_executed_from_the_next_cycle_however_s
     whenever the client's answer beat the emulator's loop to its cycle start: on a loaded
     machine, now and then, also in lock step.)"""
     arm = _CountingArm()
-    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
     sent: list[int] = []  # the tick of each package
     executed: dict[int, int] = {}  # package index -> the tick its answer was executed at
 
     with harness.port_lock():
-        emulator = UrEmulator(arm=arm, config=config, log=lambda _message: None)
+        emulator = _scripted_emulator(arm)
         core = emulator.core
-        core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
 
-        class Connection:
-            def sendall(self, frame: bytes) -> None:
-                if frame[2] == rp.DATA_PACKAGE:
-                    sent.append(arm.steps)
-                    answer = {"input_int_register_0": ctl.CMD_SERVOJ}
-                    answer.update({f"input_double_register_{i}": 0.1 for i in range(11)})
-                    answer["input_double_register_0"] = float(len(sent))  # names the package
-                    core.on_input(answer)
+        def answer_at_once() -> None:
+            sent.append(arm.steps)
+            answer = {"input_int_register_0": ctl.CMD_SERVOJ}
+            answer.update({f"input_double_register_{i}": 0.1 for i in range(11)})
+            answer["input_double_register_0"] = float(len(sent))  # names the package
+            core.on_input(answer)
 
         start_cycle = core.start_cycle
 
@@ -795,7 +811,7 @@ def test_a_command_answering_a_package_is_executed_from_the_next_cycle_however_s
             start_cycle()
 
         core.start_cycle = recording_start_cycle
-        _stream_packages(emulator, Connection(), 0.5)
+        _stream_packages(emulator, _OnPackage(answer_at_once), 0.5)
     ticks_per_cycle = round(0.008 / emulator.config.controller.tick_s)
     assert len(executed) > 20, executed
     for package, tick in executed.items():
@@ -831,7 +847,6 @@ def test_in_real_time_a_stalled_physics_step_leaves_a_streaming_client_its_perio
     import queue
 
     arm = _StallingArm()
-    config = EmulatorConfig(host=harness.emulator_host(), serve_ft=False)
     servoj = {"input_int_register_0": ctl.CMD_SERVOJ}
     servoj.update({f"input_double_register_{i}": 0.1 for i in range(11)})
     sent: list[float] = []  # the host time each package went out
@@ -849,15 +864,12 @@ def test_in_real_time_a_stalled_physics_step_leaves_a_streaming_client_its_perio
             answered.append(time.perf_counter())
 
     with harness.port_lock():
-        emulator = UrEmulator(arm=arm, config=config, log=lambda _message: None)
+        emulator = _scripted_emulator(arm)
         core = emulator.core
-        core.script_uploaded("def rtde_control():\n  global reg_offset_int = 0\nend\n")
 
-        class Connection:
-            def sendall(self, frame: bytes) -> None:
-                if frame[2] == rp.DATA_PACKAGE:
-                    sent.append(time.perf_counter())
-                    outstanding.put(sent[-1])
+        def answer_later() -> None:
+            sent.append(time.perf_counter())
+            outstanding.put(sent[-1])
 
         start_cycle = core.start_cycle
 
@@ -869,7 +881,7 @@ def test_in_real_time_a_stalled_physics_step_leaves_a_streaming_client_its_perio
         answering = threading.Thread(target=client)
         answering.start()
         try:
-            _stream_packages(emulator, Connection(), 1.5)
+            _stream_packages(emulator, _OnPackage(answer_later), 1.5)
         finally:
             outstanding.put(None)
             answering.join(timeout=5.0)
