@@ -137,7 +137,7 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
         )
         cells = [LABELS.get(row["method"], row["method"])]
         cells += [f"{_pct(row[f'{k}_median'])} / {_pct(row[f'{k}_worst'])}" for k in keys]
-        floor = row.get("robots_within_held_floor")
+        floor = row["robots_within_held_floor"]
         cells += [
             f"{row['worst_trial_over_first']:.3g} ({row['robots_within_bound']} of"
             f" {row['robots']}"
