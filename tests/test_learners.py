@@ -944,3 +944,75 @@ def test_a_prior_gain_gives_way_only_to_a_design_predicted_clearly_better():
     for signal, values in result.rmse.items():
         assert max(values[:2]) <= 1.05 * values[0], (signal, values)
     assert any("kept the running gain" in event for event in result.learner["events"])
+
+
+def test_sg_ilc_prior_learns_the_position_where_the_stiffness_varies_from_trial_to_trial():
+    """On the robot whose stiffness is drawn anew each trial (±10 %), the e-stop press's force
+    error is as much each trial's draw as the schedule's: the prior's first trial was a low
+    draw, and the first feed-forward step's trial a high one (1.8x the first trial's force).
+    A repeat of the best schedule then spreads far beyond its noise: the guard is widened by
+    that spread and the step's miss forgiven by it, so the steps go on (before this rule the
+    position stayed at 0.84x the first trial's: the step's draw stopped the feed-forward)."""
+    task = load_task("press_estop", "stiffness_varying_10", load_family("reduced"))
+    rig = build_reduced_station(task, "sg_ilc_prior", 0.008)
+    runner = IterationRunner(rig)
+    position = np.array(runner.run(10).rmse["position"])
+    memory = rig.learner.memory(runner.learner_context)
+    assert any("the robot changes between trials" in line for line in memory.history)
+    assert memory.trial_spread[0] == 0.0 and memory.trial_spread[1] > 0.1
+    assert position[-1] < 0.1 * position[0] and np.all(position <= 1.05 * position[0])
+
+
+@pytest.mark.parametrize("name", ["press_estop", "reset_estop"])
+def test_sg_ilc_prior_keeps_the_noise_s_guard_where_the_robot_does_not_change(name):
+    """On the nominal robot a repeat of the best schedule differs by its noise alone: the guard
+    keeps its levels and no trial is above 1.05x the first."""
+    rig = build_reduced_station(load_task(name), "sg_ilc_prior", 0.008)
+    runner = IterationRunner(rig)
+    result = runner.run(10)
+    memory = rig.learner.memory(runner.learner_context)
+    assert np.all(memory.trial_spread == 0.0), memory.history
+    for signal, values in result.rmse.items():
+        assert max(values) <= 1.05 * values[0], (signal, values)
+
+
+def test_a_repeat_spread_beyond_its_noise_widens_the_guard_and_forgives_a_miss_by_it():
+    """The unit: a repeat of the best schedule whose force error is 1.6x the best's first run
+    (its noise spreads it by ~1 %) widens the force's trial level to three of the runs'
+    standard deviations over the held level, and a step's trial that ran less than that above
+    its prediction is no miss; a repeat within its noise changes neither."""
+    from systems.learners.safe_gain_ilc import (
+        SgIlcConfig,
+        _first_trial_ratio,
+        guard_levels,
+        sg_ilc_update,
+    )
+
+    first = _smooth_trial(np.array([1e-6, 1e-6, 1e-3]), 0)
+    scales = error_scales(first)
+
+    def repeat_of_first(force_factor: float):
+        memory, _, _ = _feedforward_phase(scales, 2.0)
+        memory.best_schedule = Schedule(first.parameters, first.feedforward)
+        memory.guard_episode = first
+        memory.guard_levels, memory.step_levels = guard_levels(first, memory, 0.9)
+        memory.best_runs = [_first_trial_ratio(first, memory)]
+        memory.steps_run = [(np.array([1.0, 1.5]), np.array([1.0, 1.0]), 1.0)]  # ran 0.5 above
+        memory.miss_per_change = np.array([0.0, 0.5])
+        repeat = _smooth_trial(np.array([1e-6, 1e-6, 1e-3]), 1)
+        repeat.measured[:, 2] = repeat.reference[:, 2] - force_factor * repeat.error[:, 2]
+        runs = [memory.best_runs[0], _first_trial_ratio(repeat, memory)]
+        levels = memory.guard_levels.copy()
+        schedule = Schedule(first.parameters, first.feedforward)
+        memory = sg_ilc_update(schedule, memory, repeat, U0, SgIlcConfig())[1]
+        return memory, levels, np.std(runs, axis=0, ddof=1)
+
+    within, levels, _ = repeat_of_first(1.0)
+    assert np.all(within.trial_spread == 0.0)
+    np.testing.assert_array_equal(within.guard_levels, levels)
+    np.testing.assert_allclose(within.miss_per_change, [0.0, 0.5])
+    drawn, levels, spread = repeat_of_first(1.6)
+    assert spread[1] > 0.4 and drawn.trial_spread[0] == 0.0
+    assert drawn.trial_spread[1] == pytest.approx(spread[1], rel=1e-9)
+    assert drawn.guard_levels[1] == pytest.approx(max(levels[1], 1.0 + 3.0 * spread[1]))
+    np.testing.assert_allclose(drawn.miss_per_change, 0.0, atol=1e-12)

@@ -94,7 +94,9 @@ is far stiffer than its last visited slope. A gain design whose trial would go f
 than a force map is continued runs instead the largest gain between it and the running one whose
 trial does not (gain_schedule.gain_within_known_range): that trial widens what is known for the
 next design. A trial of the schedule that is already the best coming out worse is its noise,
-and restores nothing. The learner's place in all this is one
+and restores nothing; where such repeats spread far beyond their noise, the robot itself
+changes from trial to trial, and the feed-forward's guard and its misses are widened by that
+spread (`_note_repeat`). The learner's place in all this is one
 `Phase`, moving only forward: GAINS (part 1) → SETTLED → TRACKED → SHAPED (part 3) →
 FEEDFORWARD (part 2) → DROPPED; each update first undoes a change that made the trial worse,
 then takes its phase's step (`sg_ilc_update`).
@@ -279,6 +281,11 @@ class SgIlcMemory:
     # the most a step's trial ran above its prediction per unit of that change.
     step_prediction: tuple[np.ndarray, float] | None = None
     miss_per_change: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    # Each step's trial: [x, f] it ran, its prediction, its change (the misses, `_note_miss`).
+    steps_run: list[tuple[np.ndarray, np.ndarray, float]] = field(default_factory=list)
+    guard_episode: Episode | None = None  # the trial the guard's levels were fixed on
+    best_runs: list[np.ndarray] = field(default_factory=list)  # [x, f] of the best's trials
+    trial_spread: np.ndarray = field(default_factory=lambda: np.zeros(2))  # `_note_repeat`
     feedforward_trials: int = 0
     feedforward_backed_off: bool = False
     scales: np.ndarray | None = None
@@ -315,6 +322,64 @@ def guard_levels(
     judged = held * (1.0 + 3.0 * noise_spread(episode)[1:])
     step = np.minimum(held + DESIGN_SHARE * np.maximum(LEARNED_TRIAL_LIMIT - held, 0.0), judged)
     return np.where(ratio < guard, guard, judged), np.where(ratio < guard, guard, step)
+
+
+#: Runs of one schedule that differ by more than this many times the spread their noise alone
+#: gives are a robot that changes from trial to trial (`_note_repeat`).
+TRIAL_TO_TRIAL_FACTOR = 3.0
+
+
+def _note_repeat(memory: SgIlcMemory, episode: Episode) -> None:
+    """A trial that ran the best schedule again: where its runs spread by more than
+    TRIAL_TO_TRIAL_FACTOR times what their noise gives (relative standard deviations), the
+    robot itself changes between trials (a stiffness that varies, a start pose that scatters),
+    and a trial's error there is as much that trial's draw as the schedule's. The guard's trial
+    level is then widened by three of that spread's standard deviations, and so is what a
+    step's trial counts as its miss (`_refresh_misses`): a draw must not undo, nor stop, the
+    steps on such a robot, while the repeats of a robot that does not change keep the noise's
+    levels. `trial_spread` is that standard deviation per channel [x, f], in units of the first
+    trial's error (0 where the runs spread as their noise does)."""
+    memory.best_runs.append(_first_trial_ratio(episode, memory))
+    if len(memory.best_runs) < 2:
+        return
+    runs = np.array(memory.best_runs)
+    spread = np.std(runs, axis=0, ddof=1)
+    beyond = spread > TRIAL_TO_TRIAL_FACTOR * noise_spread(episode)[1:] * np.mean(runs, axis=0)
+    if not np.any(beyond & (spread > memory.trial_spread)):
+        return
+    memory.trial_spread = np.maximum(memory.trial_spread, np.where(beyond, spread, 0.0))
+    memory.history.append(
+        f"repeats of the best schedule spread by {np.round(spread, 3)} of the first trial's"
+        " [x, f] error: the robot changes between trials, the guard widened by it"
+    )
+    _refresh_misses(memory)
+    _widen_guard(memory)
+
+
+def _widen_guard(memory: SgIlcMemory) -> None:
+    """The guard's trial levels at least three trial-to-trial spreads (`_note_repeat`) above
+    where the trial they were fixed on held each channel."""
+    if memory.guard_levels is not None and memory.guard_episode is not None:
+        held = np.maximum(_first_trial_ratio(memory.guard_episode, memory), 1.0)
+        widened = np.where(memory.trial_spread > 0.0, held + 3.0 * memory.trial_spread, 0.0)
+        memory.guard_levels = np.maximum(memory.guard_levels, widened)
+
+
+def _note_miss(memory: SgIlcMemory, episode: Episode) -> None:
+    """This trial ran a feed-forward step: how far it came out above its prediction."""
+    predicted, change = memory.step_prediction
+    memory.steps_run.append((_first_trial_ratio(episode, memory), predicted, change))
+    memory.step_prediction = None
+    _refresh_misses(memory)
+
+
+def _refresh_misses(memory: SgIlcMemory) -> None:
+    """`miss_per_change`: the most a step's trial ran above its prediction per channel, per unit
+    of its change, beyond three of the robot's trial-to-trial spreads (`_note_repeat`)."""
+    memory.miss_per_change = np.zeros(2)
+    for ran, predicted, change in memory.steps_run:
+        miss = (ran - predicted - 3.0 * memory.trial_spread) / max(change, 1e-300)
+        memory.miss_per_change = np.maximum(memory.miss_per_change, miss)
 
 
 def _near_first_trial(episode: Episode, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
@@ -525,13 +590,30 @@ def _start_feedforward(
     cost = position_cost(episode, memory.scales)
     memory.advance(Phase.FEEDFORWARD)
     memory.best_cost, memory.best_schedule = cost, schedule
+    memory.best_runs = [_first_trial_ratio(episode, memory)]
     memory.feedforward_gain = FEEDFORWARD_GAIN
     memory.gains_only_cost = cost
+    memory.guard_episode = episode
     if config.first_trial_guard is not None:
         memory.guard_levels, memory.step_levels = guard_levels(
             episode, memory, config.first_trial_guard
         )
+        _widen_guard(memory)
     return cost
+
+
+def _step_limits(memory: SgIlcMemory, episode: Episode) -> np.ndarray:
+    """What a step from `episode` may be predicted to reach per channel [x, f] over the first
+    trial's error: the guard's step levels (none without the guard). On a channel the robot's
+    own changes spread (`_note_repeat`) the prediction starts at this trial's draw, so there the
+    levels move with it: a step may add as much to this trial as to the one they were fixed on."""
+    if memory.step_levels is None:
+        return np.full(2, np.inf)
+    if memory.guard_episode is None or not np.any(memory.trial_spread > 0.0):
+        return memory.step_levels
+    start = _first_trial_ratio(memory.guard_episode, memory)
+    draw = np.maximum(_first_trial_ratio(episode, memory) - start, 0.0)
+    return memory.step_levels + np.where(memory.trial_spread > 0.0, draw, 0.0)
 
 
 def _feedforward_step(
@@ -554,14 +636,13 @@ def _feedforward_step(
         return memory.best_schedule
     # The guard judges a trial after it ran; a step the model itself predicts to take a
     # channel to its guard is shortened before it runs, or not run at all.
-    unguarded = np.full(2, np.inf)
     guarded = guarded_feedforward_update(
         episode,
         schedule.feedforward,
         memory.servo,
         k_env_samples,
         halvings(memory.feedforward_gain, FEEDFORWARD_GAIN_MIN),
-        unguarded if memory.step_levels is None else memory.step_levels * memory.scales[1:],
+        _step_limits(memory, episode) * memory.scales[1:],
         FEEDFORWARD_REGULARISATION,
         memory.scales,
         FEEDFORWARD_CUTOFF_HZ,
@@ -620,15 +701,13 @@ def sg_ilc_update(
         else REGRESSION_TOLERANCE
     )
     if memory.step_prediction is not None:
-        # This trial ran a feed-forward step: how far it came out above its prediction.
-        predicted, change = memory.step_prediction
-        miss = (_first_trial_ratio(episode, memory) - predicted) / max(change, 1e-300)
-        memory.miss_per_change = np.maximum(memory.miss_per_change, miss)
-        memory.step_prediction = None
+        _note_miss(memory, episode)
     # The best schedule itself coming out worse is its noise, not a change that failed.
     repeat = _same_schedule(schedule, memory.best_schedule)
     if memory.phase is Phase.DROPPED and repeat:
         return schedule, memory  # nothing is learned any more
+    if repeat:
+        _note_repeat(memory, episode)
     near_first = learning_feedforward and _near_first_trial(episode, memory, config)
     if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and not repeat:
         cause = "a channel near its first-trial error" if near_first else "regressed"
@@ -638,6 +717,8 @@ def sg_ilc_update(
         memory.best_cost = cost
         memory.best_schedule = schedule
         memory.best_k = current_k
+        if not repeat:  # the same schedule's runs stay together (`_note_repeat`)
+            memory.best_runs = [_first_trial_ratio(episode, memory)]
 
     if memory.phase is Phase.GAINS:
         designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
@@ -755,6 +836,8 @@ class SafeGainIlc(ScheduleLearner):
             if memory.identified_ceiling
             else None,
             "phase": memory.phase.value,
+            # A repeat's spread beyond its noise, over the first trial's RMSE [position, force].
+            "trial_to_trial_spread": [float(v) for v in memory.trial_spread],
             "events": memory.history,
         }
 
