@@ -1016,3 +1016,20 @@ def test_a_repeat_spread_beyond_its_noise_widens_the_guard_and_forgives_a_miss_b
     assert drawn.trial_spread[1] == pytest.approx(spread[1], rel=1e-9)
     assert drawn.guard_levels[1] == pytest.approx(max(levels[1], 1.0 + 3.0 * spread[1]))
     np.testing.assert_allclose(drawn.miss_per_change, 0.0, atol=1e-12)
+
+
+def test_a_channel_is_noise_bound_where_its_allowance_lies_within_its_noise():
+    """Held at its first trial's error, a force channel whose noise spreads a repeat by more
+    than a third of the 5 % allowance is noise-bound; one with a tenth of that noise, or one the
+    gains brought under the guard, is not."""
+    from systems.learners.lifted_model import noise_spread
+    from systems.learners.safe_gain_ilc import SgIlcMemory, noise_bound
+
+    noisy = _smooth_trial(np.array([1e-6, 1e-6, 0.05]), 0)
+    quiet = _smooth_trial(np.array([1e-6, 1e-6, 0.005]), 0)
+    assert 3.0 * noise_spread(noisy)[2] > 0.05 > 3.0 * noise_spread(quiet)[2]
+    for trial, expected in ((noisy, True), (quiet, False)):
+        memory = SgIlcMemory(scales=error_scales(trial))
+        assert noise_bound(trial, memory, 0.9)[1] == expected
+        memory.scales = error_scales(trial) * np.array([1.0, 1.0, 2.0])  # force under the guard
+        assert not noise_bound(trial, memory, 0.9)[1]

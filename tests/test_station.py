@@ -17,6 +17,7 @@ from pydrake.geometry import Meshcat, Role
 from pydrake.systems.analysis import Simulator
 
 from station.experiment import resolve_scenario, run_job, station_job
+from station.families import load_family
 from station.geometry import make_controller_plant
 from station.iteration_runner import IterationRunner
 from station.make_station import MakeStation
@@ -585,14 +586,29 @@ def test_the_prior_start_keeps_its_gain_and_starts_the_feedforward_at_once(task)
     assert not result.diverged
     assert any("kept the running gain" in event for event in result.learner["events"])
     position, force = result.rmse["position"], result.rmse["force"]
-    assert position[1] < 0.5 * position[0], position
+    # The e-stop reset's torque sits at its noise floor: its steps start at half the gain.
+    assert position[1] < (0.5 if task == "twist_gear_knob" else 0.7) * position[0], position
     assert result.learner["applied_K"] == result.learner["prior_K"]
-    # The knob's torque comes down with its position; the e-stop reset's sits at its noise
-    # floor (a repeat of the first trial varies it by up to 5 %), where the guard's level is
-    # widened by three times that spread (docs/robustness.md).
-    bound = 1.05 if task == "twist_gear_knob" else 1.10
-    assert force[1] <= bound * force[0], force
+    assert max(force) <= 1.05 * force[0], force
     assert position[-1] < position[0], position
+
+
+@pytest.mark.parametrize("member", ["nominal", "servo_gains_x2"])
+def test_the_e_stop_reset_s_noise_bound_torque_is_not_traded_for_its_twist(member):
+    """The reset's first-trial torque error is half the sensor's noise: what is left of it to
+    1.05x lies within three noise spreads of a repeat, and the model's torque prediction
+    cannot be told from the noise. Its feed-forward steps start at half the gain, and the first
+    whose torque runs above its prediction by more than a noise spread ends the feed-forward,
+    its schedule kept if it is the best: the twist is learned to 0.6x, no trial above 1.05x
+    (the full first step ran 0.20x / 1.09x on the nominal station, 1.15x with the servo
+    gains x2, past the latch's breakaway; its repeats up to 1.20x)."""
+    override = load_family("station").overrides[member]
+    result = run_job(station_job(*resolve_scenario("reset_estop", override), "sg_ilc_prior", 6))
+    events = result.learner["events"]
+    assert any("lies within its noise" in event for event in events), events
+    position, force = result.rmse["position"], result.rmse["force"]
+    assert max(force) <= 1.05 * force[0], force
+    assert max(position) <= position[0] and position[-1] < 0.7 * position[0], position
 
 
 @pytest.mark.parametrize("task", ["press_auto_reset", "press_estop"])

@@ -289,14 +289,21 @@ def noise_spread(episode: Episode) -> np.ndarray:
     e = d + n with mean square ms over N ticks, var(mean e²) = (2σ⁴ + 4σ² mean d²) / N, and the
     RMSE's relative spread is half the mean square's.
     """
-    measured = episode.measured[1:]
-    second = np.diff(measured, n=2, axis=0)
-    sigma = 1.4826 * np.median(np.abs(second), axis=0) / np.sqrt(6.0)
+    sigma = noise_sigma(episode.measured)
     mean_square = np.mean(episode.error[1:] ** 2, axis=0)
     signal = np.maximum(mean_square - sigma**2, 0.0)
-    variance = (2.0 * sigma**4 + 4.0 * sigma**2 * signal) / len(measured)
+    variance = (2.0 * sigma**4 + 4.0 * sigma**2 * signal) / (len(episode.measured) - 1)
     safe = np.where(mean_square > 0.0, mean_square, 1.0)
     return np.where(mean_square > 0.0, 0.5 * np.sqrt(variance) / safe, 0.0)
+
+
+def noise_sigma(signal: np.ndarray) -> np.ndarray:
+    """Per column of a trial's samples ((n + 1, k), [v, x, f]), the white noise σ that their
+    second differences give from t_1 on (`noise_spread`): robust to the few ticks where contact
+    bends the signal, but a signal that bends between most samples (a coarse period) passes
+    its own curvature off as noise."""
+    second = np.diff(signal[1:], n=2, axis=0)
+    return 1.4826 * np.median(np.abs(second), axis=0) / np.sqrt(6.0)
 
 
 def error_scales(episode: Episode) -> np.ndarray:

@@ -58,7 +58,10 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    what an earlier step's trial ran above its prediction in a channel, per unit of the change it
    made (`miss_per_change`: the model's error in a change's response grows with the change, so a
    second full step after a missed one can run far past what the model alone puts just under the
-   guard). Two choices make it work on the full station, not only on the reduced model:
+   guard); where a channel's allowance to 1.05x lies within its noise (`noise_bound`: a torque
+   at the sensor's noise) the steps start at half the gain and the first that runs above its
+   prediction there ends the feed-forward. Two choices make it work on the full station, not
+   only on the reduced model:
    - the step targets the position error only (`FEEDFORWARD_FORCE_WEIGHT` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
      tracking the demonstrated position makes the environment produce the demonstrated force,
@@ -146,6 +149,7 @@ from systems.learners.lifted_model import (
     explained_share,
     guarded_feedforward_update,
     least_stable,
+    noise_sigma,
     noise_spread,
     position_cost,
     robust_gains,
@@ -286,6 +290,7 @@ class SgIlcMemory:
     guard_episode: Episode | None = None  # the trial the guard's levels were fixed on
     best_runs: list[np.ndarray] = field(default_factory=list)  # [x, f] of the best's trials
     trial_spread: np.ndarray = field(default_factory=lambda: np.zeros(2))  # `_note_repeat`
+    noise_bound: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=bool))  # [x, f]
     feedforward_trials: int = 0
     feedforward_backed_off: bool = False
     scales: np.ndarray | None = None
@@ -599,7 +604,53 @@ def _start_feedforward(
             episode, memory, config.first_trial_guard
         )
         _widen_guard(memory)
+        memory.noise_bound = noise_bound(episode, memory, config.first_trial_guard)
+        if np.any(memory.noise_bound):
+            memory.feedforward_gain = NOISE_BOUND_GAIN
+            memory.history.append(
+                f"a channel's allowance to {LEARNED_TRIAL_LIMIT}x lies within its noise"
+                f" {memory.noise_bound} [x, f]: steps from gain {NOISE_BOUND_GAIN}, the first"
+                " that runs above its prediction there ends the feed-forward"
+            )
     return cost
+
+
+#: The first step's gain where a channel is noise-bound (`noise_bound`): half the usual.
+NOISE_BOUND_GAIN = 0.5 * FEEDFORWARD_GAIN
+
+
+#: A trial's noise estimate (`noise_sigma`) is its sensor's where it is at least this many times
+#: what the same estimate gives on the reference, a smooth demonstration (`noise_bound`).
+NOISE_CREDIBLE = 4.0
+
+
+def noise_bound(episode: Episode, memory: SgIlcMemory, guard: float) -> np.ndarray:
+    """Per channel [x, f]: held by the guard (`guard_levels`: the gains left it above `guard`),
+    with what is left to LEARNED_TRIAL_LIMIT within three noise spreads of a repeat (a torque at
+    the sensor's noise, as the e-stop reset's on the station), where that noise is credibly the
+    sensor's (NOISE_CREDIBLE: at 20 Hz a switch's force curve bends between samples as much as
+    the noise does, and the estimate is the curve's). There the model's force
+    prediction cannot be told from the noise, a step's own trial is all that shows what it does
+    to the channel, and a repeat of a schedule that raised it by less than the noise still runs
+    past the limit: the steps start at NOISE_BOUND_GAIN, and the first whose trial runs above its
+    prediction there, near the limit, ends the feed-forward (`_noise_bound_miss`)."""
+    ratio = _first_trial_ratio(episode, memory)
+    held = np.maximum(ratio, 1.0)
+    within = LEARNED_TRIAL_LIMIT - held <= 3.0 * noise_spread(episode)[1:] * held
+    credible = noise_sigma(episode.measured) >= NOISE_CREDIBLE * noise_sigma(episode.reference)
+    return (ratio >= guard) & within & credible[1:]
+
+
+def _noise_bound_miss(memory: SgIlcMemory, episode: Episode) -> bool:
+    """Whether this step's trial ran above its prediction on a noise-bound channel by more
+    than its noise spread (`noise_bound`; and than three of the robot's trial-to-trial
+    spreads, `_note_repeat`), to where a repeat of it could reach LEARNED_TRIAL_LIMIT within
+    three noise spreads: a model that misses there leaves the next step no room."""
+    predicted = memory.step_prediction[0]
+    ran, spread = _first_trial_ratio(episode, memory), noise_spread(episode)[1:]
+    missed = ran - predicted > spread * predicted + 3.0 * memory.trial_spread
+    over = missed & (ran * (1.0 + 3.0 * spread) >= LEARNED_TRIAL_LIMIT)
+    return bool(np.any(memory.noise_bound & over))
 
 
 def _step_limits(memory: SgIlcMemory, episode: Episode) -> np.ndarray:
@@ -701,6 +752,17 @@ def sg_ilc_update(
         else REGRESSION_TOLERANCE
     )
     if memory.step_prediction is not None:
+        if _noise_bound_miss(memory, episode):
+            memory.step_prediction = None
+            # Kept if it is the best yet and within the guard (the model held on position).
+            near_first = _near_first_trial(episode, memory, config)
+            if cost < memory.best_cost and not near_first:
+                memory.best_cost, memory.best_schedule = cost, schedule
+            memory.advance(Phase.DROPPED)
+            memory.history.append(
+                "a step ran above its prediction on a noise-bound channel: kept the best schedule"
+            )
+            return memory.best_schedule, memory
         _note_miss(memory, episode)
     # The best schedule itself coming out worse is its noise, not a change that failed.
     repeat = _same_schedule(schedule, memory.best_schedule)
