@@ -629,11 +629,11 @@ def noise_bound(episode: Episode, memory: SgIlcMemory, guard: float) -> np.ndarr
     with what is left to LEARNED_TRIAL_LIMIT within three noise spreads of a repeat (a torque at
     the sensor's noise, as the e-stop reset's on the station), where that noise is credibly the
     sensor's (NOISE_CREDIBLE: at 20 Hz a switch's force curve bends between samples as much as
-    the noise does, and the estimate is the curve's). There the model's force
-    prediction cannot be told from the noise, a step's own trial is all that shows what it does
-    to the channel, and a repeat of a schedule that raised it by less than the noise still runs
-    past the limit: the steps start at NOISE_BOUND_GAIN, and the first whose trial runs above its
-    prediction there, near the limit, ends the feed-forward (`_noise_bound_miss`)."""
+    the noise does, and the estimate is the curve's). There the model's force prediction cannot
+    be told from the noise, a step's own trial is all that shows what it does to the channel,
+    and a repeat of a schedule that raised it by less than the noise still runs past the limit:
+    the steps start at NOISE_BOUND_GAIN, and the first whose trial runs above its prediction
+    there, near the limit, ends the feed-forward (`_noise_bound_miss`)."""
     ratio = _first_trial_ratio(episode, memory)
     held = np.maximum(ratio, 1.0)
     within = LEARNED_TRIAL_LIMIT - held <= 3.0 * noise_spread(episode)[1:] * held
