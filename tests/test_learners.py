@@ -36,6 +36,7 @@ from systems.learners.lifted_model import (
     robust_mask,
     spectral_radius,
     stability_ceiling,
+    trial_cost,
 )
 from systems.learners.registry import METHODS, make_learner
 from systems.learners.safe_gain_ilc import Phase
@@ -234,6 +235,29 @@ def test_explained_share_is_whole_under_the_true_servo_and_small_under_a_wrong_o
     assert explained_share(base, slow, k_env) < 0.75
     unstable = first_order_servo(1.5, dt)
     assert explained_share(base, unstable, k_env) < 0.0
+
+
+@pytest.mark.parametrize("stable", [True, False])
+def test_sg_ilc_designs_no_feed_forward_on_a_servo_that_calls_the_loop_that_ran_unstable(stable):
+    """Once the gains have settled the feed-forward starts only on a servo the trial does not
+    contradict: under the plant's own servo it starts; under one that calls the loop that ran
+    (and ran well) unstable nothing is designed, the best schedule kept."""
+    from systems.learners.safe_gain_ilc import SgIlcConfig, SgIlcMemory, sg_ilc_update
+
+    dt = LINEAR_DT
+    base, _ = _linear_trial_and_changed(lambda schedule: None)
+    ran = Schedule(base.parameters.copy(), base.feedforward.copy())
+    scales = error_scales(base)
+    servo = first_order_servo(np.exp(-dt / LINEAR_TAU) if stable else 1.5, dt)
+    memory = SgIlcMemory(servo=servo, phase=Phase.SETTLED, scales=scales,
+                         best_cost=trial_cost(base, scales), best_schedule=ran)  # fmt: skip
+    config = SgIlcConfig(feedforward=True, first_trial_guard=None)
+    schedule, memory = sg_ilc_update(ran, memory, base, U0, config)
+    if stable:
+        assert memory.phase is Phase.FEEDFORWARD and np.any(schedule.feedforward != 0.0)
+        return
+    assert memory.phase is Phase.DROPPED and schedule is ran
+    assert "no feed-forward" in memory.history[-1]
 
 
 def test_stiffness_is_identified_from_force_position_pairs():
@@ -1033,3 +1057,24 @@ def test_a_channel_is_noise_bound_where_its_allowance_lies_within_its_noise():
         assert noise_bound(trial, memory, 0.9)[1] == expected
         memory.scales = error_scales(trial) * np.array([1.0, 1.0, 2.0])  # force under the guard
         assert not noise_bound(trial, memory, 0.9)[1]
+
+
+def test_a_loop_is_seen_unstable_only_where_its_oscillation_grows_to_the_trial_s_end():
+    """The trial's own evidence of an unstable loop: an oscillation that builds up window after
+    window into the end of the trial. A ring after a snap, the noise or a decaying oscillation
+    are not, however large."""
+    from systems.learners.gain_schedule import oscillation_grows
+
+    t = np.arange(251) * 0.008
+    rng = np.random.default_rng(3)
+    noise = 1e-4 * rng.standard_normal(len(t))
+    smooth = 0.01 * np.sin(np.pi * t / t[-1])
+    ring = np.sin(2.0 * np.pi * 12.5 * t)
+    growing = smooth + noise + 1e-4 * np.exp(3.0 * t) * ring
+    assert oscillation_grows(growing)
+    assert not oscillation_grows(smooth + noise)
+    assert not oscillation_grows(smooth + noise + 0.05 * np.exp(-3.0 * t) * ring)
+    snap = np.where((t > 1.0) & (t < 1.3), 0.02 * ring, 0.0)  # a snap's ring mid-trial
+    assert not oscillation_grows(smooth + noise + snap)
+    late = np.where(t > 1.7, 0.02 * ring * np.exp(-8.0 * (t - 1.7)), 0.0)  # a release's ring
+    assert not oscillation_grows(smooth + noise + late)

@@ -612,20 +612,21 @@ def test_the_e_stop_reset_s_noise_bound_torque_is_not_traded_for_its_twist(membe
 
 
 @pytest.mark.parametrize("task", ["press_auto_reset", "press_estop"])
-def test_sg_ilc_prior_designs_no_feed_forward_on_a_servo_that_does_not_hold(task):
-    """With 20 ms of command smoothing the button's first trial rings on the button's snap: the
-    identified servo replays almost none of its position error, with the loop at its ceiling,
-    and a feed-forward step designed on it pressed the button again and again, far past the
-    first trial's force. On the e-stop press the servo identified from two trials calls the
-    loop that ran unstable, and a step designed on it ran past the first trial's position. The
-    learner keeps the first trial's schedule instead, and its repeats stay within their noise."""
+def test_sg_ilc_prior_cuts_a_gain_whose_loop_ran_unstable(task):
+    """With 20 ms of command smoothing the arm's PD servo shows through (a servo outside the
+    first-order family the prior's gain was designed for): at the prior's gain the presses'
+    loop runs unstable, an oscillation that grows through the trial to about 1 mm at its end.
+    The learner sees it in the trial, whatever its servo model says, runs the next trial at
+    0.6x the gain, never above it, and learns the position from there (before, it kept the
+    unstable loop for every trial, the position error at its first trial's)."""
     override = "{servo: {lookahead_time_constant_s: 0.02}}"
     scenario, source = resolve_scenario(task, override)
-    result = run_job(station_job(scenario, source, "sg_ilc_prior", 4))
-    assert not result.diverged
-    assert any("no feed-forward" in event for event in result.learner["events"])
-    for values in result.rmse.values():
-        assert max(values) <= 1.05 * values[0], values
+    result = run_job(station_job(scenario, source, "sg_ilc_prior", 5))
+    events = result.learner["events"]
+    assert any("the loop ran unstable" in event for event in events), events
+    position, force = result.rmse["position"], result.rmse["force"]
+    assert position[-1] < 0.1 * position[0], position
+    assert max(force) <= 1.05 * force[0] and max(position) <= position[0], (position, force)
 
 
 def test_sg_ilc_prior_takes_no_second_step_where_its_first_ran_above_its_prediction():

@@ -144,9 +144,11 @@ def running_gain_is_no_worse(
     cannot be trusted. The schedule that ran has shown on the robot that its loop holds, so the
     model is only asked to agree (no margin: a model that puts a gain that ran well near its
     ceiling is the pessimistic one), and one that calls it unstable is contradicted by the
-    trial: the running gain is kept. A new design, not yet run, keeps its margin for every servo
-    the trials allow, and must be predicted clearly better: a near tie is the model's error, and
-    a softer loop it prefers by a hair can track several times worse."""
+    trial: the running gain is kept (a trial that itself shows its loop unstable,
+    `oscillation_grows`, never gets here: SG-ILC cuts its gain first). A new design, not yet
+    run, keeps its margin for every servo the trials allow, and must be predicted clearly
+    better: a near tie is the model's error, and a softer loop it prefers by a hair can track
+    several times worse."""
     if not spectral_radius(running_k, running_b, memory.servo) < 1.0:
         # The model calls unstable a loop that ran, and ran well: the trials have not pinned the
         # servo down, and nothing designed from it is run.
@@ -156,6 +158,27 @@ def running_gain_is_no_worse(
     new = predicted_cost(episode, parameters, memory.servo, k_env, memory.scales,
                          known_range(trials))  # fmt: skip
     return (1.0 - TRACKING_GAIN) * ran <= new
+
+
+#: A trial's loop ran unstable where its velocity's roughness (the RMS of its second
+#: differences) in the last of OSCILLATION_WINDOWS windows is UNSTABLE_GROWTH times the median
+#: of the first half's, having grown over each of the last three: an oscillation that builds up
+#: to the end of the trial. Contact events (a snap, a release) and the noise bring bursts of
+#: roughness anywhere in a trial, but do not grow window after window into its end.
+OSCILLATION_WINDOWS = 8
+UNSTABLE_GROWTH = 20.0
+
+
+def oscillation_grows(velocity: np.ndarray) -> bool:
+    """Whether a trial's measured velocity (its samples t_0..t_n) shows the loop that ran
+    unstable (OSCILLATION_WINDOWS): a fact of the trial, whatever a model of the servo says."""
+    second = np.diff(np.asarray(velocity, dtype=float)[1:], n=2)
+    rough = np.array(
+        [np.sqrt(np.mean(part**2)) for part in np.array_split(second, OSCILLATION_WINDOWS)]
+    )
+    grew = bool(np.all(np.diff(rough[-3:]) > 0.0))
+    early = float(np.median(rough[: OSCILLATION_WINDOWS // 2]))
+    return grew and rough[-1] > UNSTABLE_GROWTH * early
 
 
 #: The gains tried, geometrically spaced from a design down to the running gain, for one whose

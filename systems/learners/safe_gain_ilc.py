@@ -28,7 +28,12 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    servo's fastest-decaying B is sharp in a lag one trial identifies loosely, and less damping
    than the prior's buys decay, not tracking. If a trial comes out worse than the best so far
    (by `REGRESSION_TOLERANCE`), the learner restores the best schedule and caps the gain there:
-   it never runs a second trial past a gain that did not help. Before leaving a running gain for
+   it never runs a second trial past a gain that did not help. A trial whose own velocity shows
+   its loop ran unstable, an oscillation that grows window after window into the trial's end
+   (gain_schedule.oscillation_grows: a servo outside the identified family, such as the
+   station's PD joints under 20 ms of command smoothing, can make the prior's gain do that), is
+   never the best schedule: the next trial runs at `UNSTABLE_DETUNE` of its gain, which caps
+   every later design, whatever the servo model says. Before leaving a running gain for
    the design it also predicts both (lifted_model.predicted_cost: the trial re-simulated under
    the identified servo with either schedule) and keeps the running one if that servo agrees it
    is stable (it ran: no margin is asked of it) and it is predicted no worse: the design picks
@@ -136,6 +141,7 @@ from systems.learners.gain_schedule import (
     exceeds_first_trial,
     gain_schedule,
     gain_within_known_range,
+    oscillation_grows,
     prior_schedule,
     running_gain_is_no_worse,
     shaped_schedule,
@@ -557,6 +563,35 @@ def _gain_step(
     return None
 
 
+#: A loop seen to run unstable (gain_schedule.oscillation_grows) runs next at this share of its
+#: gain, which also caps every later design: the trial has shown what the servo model may not.
+UNSTABLE_DETUNE = 0.6
+
+
+def _detuned(
+    schedule: Schedule,
+    memory: SgIlcMemory,
+    episode: Episode,
+    u0: np.ndarray,
+    k_env_samples: np.ndarray,
+    current_k: float,
+) -> Schedule:
+    """The next trial's schedule after one whose loop ran unstable: its gain cut to
+    UNSTABLE_DETUNE and capped there, its damping kept. The unstable trial is never the best
+    schedule, so no regression restores it."""
+    running_k, running_b = _running_gain(memory, episode, current_k)
+    memory.gain_cap = min(memory.gain_cap, UNSTABLE_DETUNE * running_k)
+    memory.gain_k, memory.gain_b = memory.gain_cap, running_b
+    memory.history.append(
+        f"the loop ran unstable at K={running_k:.3g}, B={running_b:.3g} (an oscillation that grew"
+        f" to the trial's end): the gain cut to K={memory.gain_k:.3g} and capped there"
+    )
+    parameters = gain_schedule(
+        memory.gain_k, running_b, float(u0[2]), k_env_samples[:-1], episode.dt
+    )
+    return Schedule(parameters, schedule.feedforward)
+
+
 def _tracking_follows(memory: SgIlcMemory, current_k: float, config: SgIlcConfig) -> bool:
     """Whether the tracking design runs once the gains settle: the identified ceiling at least
     `config.tracking_headroom` times the gain that ran (module docstring, part 3)."""
@@ -775,13 +810,16 @@ def sg_ilc_update(
         cause = "a channel near its first-trial error" if near_first else "regressed"
         _restore_best(memory, current_k, cause, config)
         return memory.best_schedule, memory
-    if cost < memory.best_cost:
+    unstable = memory.phase is Phase.GAINS and oscillation_grows(episode.measured[:, 0])
+    if cost < memory.best_cost and not unstable:
         memory.best_cost = cost
         memory.best_schedule = schedule
         memory.best_k = current_k
         if not repeat:  # the same schedule's runs stay together (`_note_repeat`)
             memory.best_runs = [_first_trial_ratio(episode, memory)]
 
+    if unstable:
+        return _detuned(schedule, memory, episode, u0, k_env_samples, current_k), memory
     if memory.phase is Phase.GAINS:
         designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
         if designed is not None:
