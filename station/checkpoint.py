@@ -108,6 +108,7 @@ def write_checkpoint(directory: Path, checkpoint: Checkpoint) -> None:
         "aborted": [k + 1 for k in result.aborted],
         "faults": {str(k + 1): message for k, message in result.faults.items()},
         "disturbed": {str(k + 1): message for k, message in result.disturbed.items()},
+        "oscillating": [k + 1 for k in result.oscillating],
         "stopped_on_fault": result.stopped_on_fault,
         "diverged_at": None if result.diverged_at is None else result.diverged_at + 1,
         "switch_events": checkpoint.switch_events,

@@ -101,6 +101,8 @@ class JobResult:
     faults: dict[int, str] = field(default_factory=dict)
     #: Why each disturbed iteration (0-based) was not learned from (RunResult.disturbed).
     disturbed: dict[int, str] = field(default_factory=dict)
+    #: The iterations (0-based) whose loop ran unstable (RunResult.oscillating).
+    oscillating: list[int] = field(default_factory=list)
     stopped_on_fault: bool = False
     hardware: bool = False
     #: The robot the job ran on: the reduced model's preset or family member, a station family's
@@ -309,6 +311,7 @@ def run_job(
         switch_events=events.per_iteration if events is not None else [],
         faults=result.faults,
         disturbed=result.disturbed,
+        oscillating=result.oscillating,
         stopped_on_fault=result.stopped_on_fault,
         hardware=rig.on_hardware,
         preset=rig.task.preset_name if isinstance(rig, ReducedRig) else job.preset or "",

@@ -109,6 +109,9 @@ class RunResult:
     faults: dict[int, str] = field(default_factory=dict)
     #: Why each disturbed iteration (0-based; `Rig.disturbance`) was not learned from.
     disturbed: dict[int, str] = field(default_factory=dict)
+    #: The iterations (0-based) whose loop ran unstable: an oscillation that grew into the
+    #: trial's end (`Episode.grew_oscillation`), whatever the method.
+    oscillating: list[int] = field(default_factory=list)
     #: The run ended early on a fault (`run(stop_on_fault=True)`: the real arm is stopped).
     stopped_on_fault: bool = False
     first: Episode | None = None
@@ -238,6 +241,8 @@ class IterationRunner:
                     break
             for signal, value in rmse.items():
                 result.rmse[signal].append(value)
+            if not episode.aborted and episode.grew_oscillation:
+                result.oscillating.append(k)
             result.first = result.first or episode
             result.last = episode
             disturbance = "" if episode.aborted else self.rig.disturbance(self.context)

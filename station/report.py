@@ -99,6 +99,8 @@ def summarise(
                 "diverged": run.diverged,
                 "diverged_at": run.diverged_at,
                 "aborted": run.aborted,
+                # 1-based, as the tables print them (RunResult.oscillating).
+                "oscillating_trials": [k + 1 for k in run.oscillating],
                 "first_trial_ratio_max": {
                     # None without a finite RMSE (no trial, or only an aborted one).
                     s: (float(np.nanmax(run.rmse[s])) / run.rmse[s][0])
@@ -316,13 +318,13 @@ def plot_tracking(task: Task, run: JobResult, path: Path) -> None:
     figure.savefig(path, dpi=110)
 
 
-METRICS_COLUMNS = ("iteration", "rmse_position", "rmse_force", "aborted", "disturbed", "wall_s",
-                   "switch_events")  # fmt: skip
+METRICS_COLUMNS = ("iteration", "rmse_position", "rmse_force", "aborted", "disturbed",
+                   "oscillating", "wall_s", "switch_events")  # fmt: skip
 
 
 def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> None:
-    """One row per iteration: RMSE, whether it faulted or was disturbed (not learned from),
-    its wall time, its switch events."""
+    """One row per iteration: RMSE, whether it faulted, was disturbed (not learned from) or grew
+    an oscillation into its end (its loop unstable), its wall time, its switch events."""
     with path.open("w", newline="") as stream:
         writer = csv.writer(stream)
         writer.writerow(METRICS_COLUMNS)
@@ -331,7 +333,7 @@ def write_metrics_csv(run: JobResult, wall_s: Sequence[float], path: Path) -> No
             wall = f"{wall_s[k]:.3f}" if k < len(wall_s) else ""
             writer.writerow(
                 [k + 1, f"{position:.6e}", f"{force:.6e}", int(k in run.aborted),
-                 int(k in run.disturbed), wall, "; ".join(events)]
+                 int(k in run.disturbed), int(k in run.oscillating), wall, "; ".join(events)]
             )  # fmt: skip
 
 

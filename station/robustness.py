@@ -7,10 +7,11 @@ trial exceeded MONOTONE_BOUND × the first (and, where a held method starts wher
 how many none exceeded the higher of that and the held repeats' own worst), the iteration at
 which it reached the paper's level (median and worst; "never" where a robot did not), the
 share of robots at that level (on reduced robots also how many of those where any controller
-can reach it, station/score_bound.py), and the robots it diverged on. Beside it, per robot:
-each learner's improvement vs the admittance tuned on that robot, its worst trial over its first
-and its paper-level iteration, with the tuned constant's own worst trial over its first (what
-noise and a varying robot alone do to the ratio).
+can reach it, station/score_bound.py), the robots it diverged on, and those where any of its
+trials grew an oscillation into the trial's end (its loop unstable; how many). Beside it, per
+robot: each learner's improvement vs the admittance tuned on that robot, its worst trial over
+its first and its paper-level iteration, with the tuned constant's own worst trial over its
+first (what noise and a varying robot alone do to the ratio).
 """
 
 from __future__ import annotations
@@ -114,6 +115,12 @@ def robustness_rows(summaries: Mapping[str, dict]) -> list[dict]:
             robot for robot, s in summaries.items()
             if any(runs[method]["diverged"] for runs in s["tasks"].values() if method in runs)
         ]  # fmt: skip
+        counts = {
+            robot: sum(len(runs[method]["oscillating_trials"]) for runs in s["tasks"].values()
+                       if method in runs)
+            for robot, s in summaries.items()
+        }  # fmt: skip
+        row["oscillating_on"] = {robot: n for robot, n in counts.items() if n}
         row["robots"] = len(summaries)
         rows.append(row)
     return rows
@@ -128,7 +135,8 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
     names = {key: LABELS[baseline] for baseline, key in BASELINES}
     header = (["method"] + [f"vs {names[k]}: median / worst" for k in keys]
               + [f"worst trial / first (robots ≤ {MONOTONE_BOUND})", "paper level: median / worst",
-                 "robots at paper level", "diverged on"])  # fmt: skip
+                 "robots at paper level", "diverged on",
+                 "grew an oscillation on (trials)"])  # fmt: skip
     lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
         level = " / ".join(
@@ -152,6 +160,7 @@ def _markdown(rows: list[dict], summaries: Mapping[str, dict], title: str) -> st
                 else ""
             ),
             ", ".join(row["diverged_on"]) or "—",
+            ", ".join(f"{robot} ({n})" for robot, n in row["oscillating_on"].items()) or "—",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Robots: " + ", ".join(summaries) + "."]
@@ -208,7 +217,10 @@ def write_robustness(rows: list[dict], summaries: Mapping[str, dict], args, out:
         writer = csv.DictWriter(stream, fieldnames=list(rows[0]) if rows else ["method"])
         writer.writeheader()
         for row in rows:
-            writer.writerow({**row, "diverged_on": " ".join(row["diverged_on"])})
+            oscillating = " ".join(f"{robot}:{n}" for robot, n in row["oscillating_on"].items())
+            writer.writerow(
+                {**row, "diverged_on": " ".join(row["diverged_on"]), "oscillating_on": oscillating}
+            )
     document = {
         "rows": rows,
         "improvement_by_robot": {robot: s["improvement"] for robot, s in summaries.items()},

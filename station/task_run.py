@@ -11,7 +11,8 @@ directory:
     summary.json         report.summarise's schema (as the reduced reproduction) plus
                          "switch_events": one list of event strings per iteration, and the run's
                          scenario, method, replays, versions and wall time
-    metrics.csv          per iteration: RMSE, aborted, disturbed, wall time, switch events
+    metrics.csv          per iteration: RMSE, aborted, disturbed, oscillating (its loop
+                         unstable), wall time, switch events
     learning_curve.png   RMSE per iteration;  tracking.png: first and last trial
     replay_first.html    Meshcat recordings (StaticHtml) of the first and the last episode
     replay_last.html
@@ -327,6 +328,9 @@ def rmse_table(outcome: TaskRunOutcome) -> str:
         events = outcome.result.switch_events[k] if k < len(outcome.result.switch_events) else []
         flag = " (aborted)" if k in outcome.result.aborted else ""
         flag += " (disturbed: not learned from)" if k in outcome.result.disturbed else ""
+        flag += (
+            " (grew an oscillation: its loop unstable)" if k in outcome.result.oscillating else ""
+        )
         lines.append(f"| {k + 1}{flag} | {x:.4e} | {f:.4e} | {_compact(events)} |")
     if outcome.result.diverged:
         lines.append(f"\ndiverged at iteration {outcome.result.diverged_at + 1} (stopped there)")

@@ -224,10 +224,12 @@ def test_a_station_family_runs_each_member_s_scenario(tmp_path):
     assert wrong.stderr.count("\n") == 1
 
 
-def _run(first: float, worst: float) -> dict:
-    """A summary's run: its first trial's RMSE in every signal and its worst trial over it."""
+def _run(first: float, worst: float, oscillating: tuple[int, ...] = ()) -> dict:
+    """A summary's run: its first trial's RMSE in every signal, its worst trial over it and the
+    trials that grew an oscillation."""
     return {"rmse": {"position": [first, first], "force": [first, first]}, "diverged": False,
-            "first_trial_ratio_max": {"position": 1.0, "force": worst}}  # fmt: skip
+            "first_trial_ratio_max": {"position": 1.0, "force": worst},
+            "oscillating_trials": list(oscillating)}  # fmt: skip
 
 
 def test_the_robustness_table_counts_a_trial_within_its_held_floor_only_where_it_starts():
@@ -252,3 +254,24 @@ def test_the_robustness_table_counts_a_trial_within_its_held_floor_only_where_it
     assert "1.2 (1 of 3; 2 within their held floor)" in table
     summaries["calm"]["tasks"]["reset_estop"]["sg_ilc_prior_held"] = _run(2.5, 1.0)
     assert robustness_rows(summaries)[0]["robots_within_held_floor"] is None
+
+
+def test_the_robustness_table_names_the_robots_where_a_method_s_loop_ran_unstable():
+    """A trial that grew an oscillation into its end is counted per method and robot, and the
+    table names them: an unstable loop is seen beside the errors it leaves."""
+    from station.robustness import _markdown, robustness_rows
+
+    def robot(oscillating: tuple[int, ...]) -> dict:
+        runs = {"admittance_tuned": _run(1.0, 1.0, oscillating), "admittance": _run(3.0, 1.0)}
+        return {"tasks": {"press_estop": runs, "reset_estop": runs},
+                "improvement": {m: {} for m in runs},
+                "iterations_to_paper_level": {m: None for m in runs}}  # fmt: skip
+
+    summaries = {"nominal": robot(()), "smoothing_20ms": robot((1, 2, 3))}
+    rows = {row["method"]: row for row in robustness_rows(summaries)}
+    assert rows["admittance_tuned"]["oscillating_on"] == {"smoothing_20ms": 6}
+    assert rows["admittance"]["oscillating_on"] == {}
+    table = _markdown(list(rows.values()), summaries, "# t")
+    lines = {line.split(" | ")[0]: line for line in table.splitlines() if line.startswith("| ")}
+    assert lines["| Admittance, tuned on the robot"].endswith("| — | smoothing_20ms (6) |")
+    assert lines["| Admittance (Table I)"].endswith("| — | — |")

@@ -1063,7 +1063,7 @@ def test_a_loop_is_seen_unstable_only_where_its_oscillation_grows_to_the_trial_s
     """The trial's own evidence of an unstable loop: an oscillation that builds up window after
     window into the end of the trial. A ring after a snap, the noise or a decaying oscillation
     are not, however large."""
-    from systems.learners.gain_schedule import oscillation_grows
+    from systems.learners.base import oscillation_grows
 
     t = np.arange(251) * 0.008
     rng = np.random.default_rng(3)

@@ -624,6 +624,7 @@ def test_sg_ilc_prior_cuts_a_gain_whose_loop_ran_unstable(task):
     result = run_job(station_job(scenario, source, "sg_ilc_prior", 5))
     events = result.learner["events"]
     assert any("the loop ran unstable" in event for event in events), events
+    assert result.oscillating == [0]  # the prior's trial, and none at the cut gain
     position, force = result.rmse["position"], result.rmse["force"]
     assert position[-1] < 0.1 * position[0], position
     assert max(force) <= 1.05 * force[0] and max(position) <= position[0], (position, force)

@@ -18,6 +18,28 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from systems.reference import tick_index
 
+#: A trial's loop ran unstable where its velocity's roughness (the RMS of its second
+#: differences) in the last of OSCILLATION_WINDOWS windows is UNSTABLE_GROWTH times the median
+#: of the first half's, having grown over each of the last three: an oscillation that builds up
+#: to the end of the trial. Contact events (a snap, a release) and the noise bring bursts of
+#: roughness anywhere in a trial, but do not grow window after window into its end.
+OSCILLATION_WINDOWS = 8
+UNSTABLE_GROWTH = 20.0
+
+
+def oscillation_grows(velocity: np.ndarray) -> bool:
+    """Whether a trial's measured velocity (its samples t_0..t_n) shows the loop that ran
+    unstable (OSCILLATION_WINDOWS): a fact of the trial, whatever a model of its servo says."""
+    second = np.diff(np.asarray(velocity, dtype=float)[1:], n=2)
+    if len(second) < OSCILLATION_WINDOWS:
+        return False  # too short a trial to tell growth from a burst
+    rough = np.array(
+        [np.sqrt(np.mean(part**2)) for part in np.array_split(second, OSCILLATION_WINDOWS)]
+    )
+    grew = bool(np.all(np.diff(rough[-3:]) > 0.0))
+    early = float(np.median(rough[: OSCILLATION_WINDOWS // 2]))
+    return grew and rough[-1] > UNSTABLE_GROWTH * early
+
 
 @dataclass
 class Episode:
@@ -42,6 +64,11 @@ class Episode:
     def error(self) -> np.ndarray:
         """e(t_i) = r(t_i) - y(t_i), (n + 1, 3)."""
         return self.reference - self.measured
+
+    @property
+    def grew_oscillation(self) -> bool:
+        """Whether the measured velocity shows the loop that ran unstable (`oscillation_grows`)."""
+        return oscillation_grows(self.measured[:, 0])
 
 
 @dataclass

@@ -160,27 +160,6 @@ def running_gain_is_no_worse(
     return (1.0 - TRACKING_GAIN) * ran <= new
 
 
-#: A trial's loop ran unstable where its velocity's roughness (the RMS of its second
-#: differences) in the last of OSCILLATION_WINDOWS windows is UNSTABLE_GROWTH times the median
-#: of the first half's, having grown over each of the last three: an oscillation that builds up
-#: to the end of the trial. Contact events (a snap, a release) and the noise bring bursts of
-#: roughness anywhere in a trial, but do not grow window after window into its end.
-OSCILLATION_WINDOWS = 8
-UNSTABLE_GROWTH = 20.0
-
-
-def oscillation_grows(velocity: np.ndarray) -> bool:
-    """Whether a trial's measured velocity (its samples t_0..t_n) shows the loop that ran
-    unstable (OSCILLATION_WINDOWS): a fact of the trial, whatever a model of the servo says."""
-    second = np.diff(np.asarray(velocity, dtype=float)[1:], n=2)
-    rough = np.array(
-        [np.sqrt(np.mean(part**2)) for part in np.array_split(second, OSCILLATION_WINDOWS)]
-    )
-    grew = bool(np.all(np.diff(rough[-3:]) > 0.0))
-    early = float(np.median(rough[: OSCILLATION_WINDOWS // 2]))
-    return grew and rough[-1] > UNSTABLE_GROWTH * early
-
-
 #: The gains tried, geometrically spaced from a design down to the running gain, for one whose
 #: trial stays within the visited positions (`gain_within_known_range`), and the dampings tried
 #: at each (those at or above its fastest-decaying one).

@@ -30,7 +30,7 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    (by `REGRESSION_TOLERANCE`), the learner restores the best schedule and caps the gain there:
    it never runs a second trial past a gain that did not help. A trial whose own velocity shows
    its loop ran unstable, an oscillation that grows window after window into the trial's end
-   (gain_schedule.oscillation_grows: a servo outside the identified family, such as the
+   (base.oscillation_grows: a servo outside the identified family, such as the
    station's PD joints under 20 ms of command smoothing, can make the prior's gain do that), is
    never the best schedule: the next trial runs at `UNSTABLE_DETUNE` of its gain, which caps
    every later design, whatever the servo model says. Before leaving a running gain for
@@ -141,7 +141,6 @@ from systems.learners.gain_schedule import (
     exceeds_first_trial,
     gain_schedule,
     gain_within_known_range,
-    oscillation_grows,
     prior_schedule,
     running_gain_is_no_worse,
     shaped_schedule,
@@ -563,7 +562,7 @@ def _gain_step(
     return None
 
 
-#: A loop seen to run unstable (gain_schedule.oscillation_grows) runs next at this share of its
+#: A loop seen to run unstable (base.oscillation_grows) runs next at this share of its
 #: gain, which also caps every later design: the trial has shown what the servo model may not.
 UNSTABLE_DETUNE = 0.6
 
@@ -810,7 +809,7 @@ def sg_ilc_update(
         cause = "a channel near its first-trial error" if near_first else "regressed"
         _restore_best(memory, current_k, cause, config)
         return memory.best_schedule, memory
-    unstable = memory.phase is Phase.GAINS and oscillation_grows(episode.measured[:, 0])
+    unstable = memory.phase is Phase.GAINS and episode.grew_oscillation
     if cost < memory.best_cost and not unstable:
         memory.best_cost = cost
         memory.best_schedule = schedule
