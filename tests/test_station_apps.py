@@ -48,7 +48,8 @@ OTHER_RUN_SETTINGS = ("{control_period_s: 0.002, plant_config: {time_step: 0.002
                       " sample_period_s: 0.002},"
                       " visualization: {enable_meshcat_creation: true}}")  # fmt: skip
 SUMMARY_RUN_KEYS = {"rmse", "final", "mdr", "diverged", "diverged_at", "aborted",
-                    "first_trial_ratio_max", "learner", "switch_events"}  # fmt: skip
+                    "first_trial_ratio_max", "oscillating_trials", "learner",
+                    "switch_events"}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
