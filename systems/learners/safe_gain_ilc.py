@@ -568,26 +568,20 @@ UNSTABLE_DETUNE = 0.6
 
 
 def _detuned(
-    schedule: Schedule,
-    memory: SgIlcMemory,
-    episode: Episode,
-    u0: np.ndarray,
-    k_env_samples: np.ndarray,
-    current_k: float,
-) -> Schedule:
-    """The next trial's schedule after one whose loop ran unstable: its gain cut to
-    UNSTABLE_DETUNE and capped there, its damping kept. The unstable trial is never the best
-    schedule, so no regression restores it."""
-    running_k, running_b = _running_gain(memory, episode, current_k)
+    schedule: Schedule, memory: SgIlcMemory, running: tuple[float, float], inverse_mass: float,
+    k_env: np.ndarray, dt: float,
+) -> Schedule:  # fmt: skip
+    """The next trial's schedule after one whose loop ran unstable at the loop gain `running`
+    (K, B): its gain cut to UNSTABLE_DETUNE and capped there, its damping kept, realised on
+    `k_env`. The unstable trial is never the best schedule, so no regression restores it."""
+    running_k, running_b = running
     memory.gain_cap = min(memory.gain_cap, UNSTABLE_DETUNE * running_k)
     memory.gain_k, memory.gain_b = memory.gain_cap, running_b
     memory.history.append(
         f"the loop ran unstable at K={running_k:.3g}, B={running_b:.3g} (an oscillation that grew"
         f" to the trial's end): the gain cut to K={memory.gain_k:.3g} and capped there"
     )
-    parameters = gain_schedule(
-        memory.gain_k, running_b, float(u0[2]), k_env_samples[:-1], episode.dt
-    )
+    parameters = gain_schedule(memory.gain_k, running_b, inverse_mass, k_env, dt)
     return Schedule(parameters, schedule.feedforward)
 
 
@@ -818,7 +812,9 @@ def sg_ilc_update(
             memory.best_runs = [_first_trial_ratio(episode, memory)]
 
     if unstable:
-        return _detuned(schedule, memory, episode, u0, k_env_samples, current_k), memory
+        running = _running_gain(memory, episode, current_k)
+        detuned = _detuned(schedule, memory, running, float(u0[2]), k_env_samples[:-1], episode.dt)
+        return detuned, memory
     if memory.phase is Phase.GAINS:
         designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
         if designed is not None:
