@@ -3,7 +3,7 @@
     python -m apps.emulate_ur [--controller-version 3.15|5.11] [--fault KIND@TIME[:DURATION] ...]
                               [--duration S] [--scenario FILE [--override YAML]] [--no-ft]
                               [--fault-clock script|stream] [--lock-step] [--rt-priority N]
-                              [--host ADDR] [--verbose]
+                              [--physics-core N] [--host ADDR] [--verbose]
     python -m apps.emulate_ur --reset-switches [TASK] [--host ADDR]
 
 Without `--scenario` the arm is the kinematic one (emulator/arm.py, KinematicArm). With a
@@ -41,6 +41,11 @@ lateness there).
 controller runs: CPU-bound work beside it (other simulations, a build) then no longer delays its
 packages. Give the client a lower `rt_priority`, so the emulated controller keeps its clock. It
 needs the right to (root, CAP_SYS_NICE or an RLIMIT_RTPRIO of N); refused in one line otherwise.
+
+--physics-core N (real time, with --scenario) runs the physics process on core N alone and the
+emulator's servers on the other cores this process may use, so the client's and the servers' work
+never delays a physics step (start the client off core N too, e.g. `taskset -c 0`). It needs two
+cores at least.
 
 A hardware run of a task whose switch stays changed (the knob, the e-stop) asks its operator to
 put it back before each trial; in a dry run, `python -m apps.emulate_ur --reset-switches TASK`
@@ -185,6 +190,14 @@ def build_parser() -> argparse.ArgumentParser:
         "normal scheduler)",
     )
     parser.add_argument(
+        "--physics-core",
+        type=int,
+        default=None,
+        metavar="N",
+        help="real time with --scenario: run the physics process on core N alone, everything "
+        "else of the emulator off it",
+    )
+    parser.add_argument(
         "--host",
         type=_loopback_host,
         default="127.0.0.1",
@@ -242,6 +255,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.lock_step and args.fault_clock == "script":
         parser.error("--fault-clock script: not with --lock-step (its faults count the "
                      "lock-stepped seconds)")  # fmt: skip
+    if args.physics_core is not None:
+        problem = _physics_core_problem(args)
+        if problem:
+            parser.error(f"--physics-core {args.physics_core}: {problem}")
     if args.reset_switches is not None:
         try:
             print(send_reset_switches(args.reset_switches, host=args.host))
@@ -265,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
             return 2
         try:
-            plant_arm = _plant_arm(scenario, args.lock_step)
+            plant_arm = _plant_arm(scenario, args.lock_step, args.physics_core)
         except RuntimeError as err:
             print(f"emulate_ur: error: --scenario {args.scenario!r}: {err}", file=sys.stderr)
             return 1
@@ -355,16 +372,35 @@ def _what_to_serve(
     return version, source
 
 
-def _plant_arm(scenario: Scenario, lock_step: bool) -> PlantArm | ProcessArm:
+def _plant_arm(
+    scenario: Scenario, lock_step: bool, physics_core: int | None = None
+) -> PlantArm | ProcessArm:
     """In lock step the station in this process (every package waits for its physics); in
-    real time in a process of its own, stepped by the cycle loop (emulator/physics_process.py)."""
+    real time in a process of its own, stepped by the cycle loop (emulator/physics_process.py),
+    on `physics_core` alone if given (this process, whose threads the servers are, then leaves
+    that core: it is done before any server starts, and threads inherit it)."""
     if lock_step:
         from emulator.plant_arm import PlantArm
 
         return PlantArm(scenario)
     from emulator.physics_process import ProcessArm
 
-    return ProcessArm(scenario)
+    arm = ProcessArm(scenario, physics_core)
+    if physics_core is not None:
+        os.sched_setaffinity(0, os.sched_getaffinity(0) - {physics_core})
+    return arm
+
+
+def _physics_core_problem(args: argparse.Namespace) -> str:
+    """Why --physics-core cannot be honoured ("" when it can)."""
+    cores = sorted(os.sched_getaffinity(0))
+    if args.scenario is None or args.lock_step:
+        return "only in real time with --scenario (the physics process is a real-time station's)"
+    if args.physics_core not in cores:
+        return f"expected one of the cores this process may run on, {cores}"
+    if len(cores) < 2:
+        return "needs two cores at least (the servers run on the others)"
+    return ""
 
 
 if __name__ == "__main__":

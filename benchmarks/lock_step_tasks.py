@@ -1,7 +1,7 @@
 """Learning over ur_rtde, every task, beside the simulated station: in lock step or in real time.
 
     python -m benchmarks.lock_step_tasks [--tasks ...] [--iterations 10] [--method sg_ilc_prior]
-        [--real-time] [--replay] [--override YAML] [--runs 1]
+        [--real-time [--physics-core N]] [--replay] [--override YAML] [--runs 1]
 
 For each task: the emulator (`apps.emulate_ur --scenario station/scenarios/<task>.yaml
 --lock-step`, or in real time with the widened staleness limits of a dry run on a shared
@@ -17,6 +17,9 @@ on one and refused on the other follows differences far below the RMSE's).
 --override applies a scenario override to both (and to the emulator's station), e.g.
 "{ft_sensor: {force_noise_std_N: 0.0, torque_noise_std_Nm: 0.0}}" (in real time the emulator
 draws its sensor noise once, the station per trial; in lock step both draw each trial's alike).
+--physics-core N (real time): the emulator's physics process on core N alone, its servers and
+this client on the other cores (`apps.emulate_ur --physics-core`): a controller whose physics
+no other work on the machine delays, as a UR's cycle is its own computer's.
 --runs N: the hardware path N times per task, each against a fresh emulator (the station once),
 and per task the spread over the runs: the last trial over the first, the worst learned trial
 over the first, how many runs ran all their trials (a fault stops a run), and how many of
@@ -29,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -134,6 +138,7 @@ def hardware_run(
     real_time: bool,
     override: str = "",
     schedules: list[Schedule] | None = None,
+    physics_core: int | None = None,
 ) -> tuple[dict[str, np.ndarray], list[str], dict[int, str]]:
     """The run's RMSE per trial, its learner's events and its disturbed trials (0-based: why
     each was not learned from); with `schedules`, those replayed (`replayed`) instead of
@@ -155,10 +160,17 @@ def hardware_run(
         send_reset_switches(task, host=harness.emulator_host())
 
     emulated = ["--override", override] if override else []
+    if physics_core is not None:
+        emulated += ["--physics-core", str(physics_core)]
     with harness.emulator_process(
         "--scenario", f"station/scenarios/{task}.yaml", *emulated, duration_s=1200.0,
         start_timeout_s=30.0, stop_timeout_s=5.0, lock_step=not real_time,
     ):  # fmt: skip
+        # The emulator started with every core (it places its physics itself); the client, and
+        # the threads it starts from here on, then leave the physics' core.
+        everywhere = os.sched_getaffinity(0)
+        if physics_core is not None:
+            os.sched_setaffinity(0, everywhere - {physics_core})
         robot = dataclasses.replace(scenario, hardware=True, hardware_interface=config)
         rig = build_rig(station_job(robot, source, method, iterations), operator=operator)
         try:
@@ -172,6 +184,7 @@ def hardware_run(
             report = rig.learner.report(*rig.learner.snapshot(runner.learner_context))
         finally:
             rig.close()
+            os.sched_setaffinity(0, everywhere)
     if result.aborted:  # the run stops at its first fault: the trials before it are reported
         print(f"{task}: trial {result.aborted[-1] + 1} stopped: {fault}")
     return {k: np.array(v) for k, v in rmse.items()}, report.get("events", []), result.disturbed
@@ -188,9 +201,20 @@ def main() -> int:
     )
     parser.add_argument("--override", default="", help="a scenario override for both (YAML)")
     parser.add_argument("--runs", type=int, default=1, help="hardware runs per task")
+    parser.add_argument(
+        "--physics-core", type=int, default=None, metavar="N",
+        help="real time: the emulator's physics on core N alone, everything else off it",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.runs < 1 or (args.runs > 1 and args.replay):
         parser.error(f"--runs {args.runs}: accepted: 1 or more, and 1 with --replay")
+    if args.physics_core is not None:
+        cores = os.sched_getaffinity(0)
+        if not args.real_time or args.physics_core not in cores or len(cores) < 2:
+            parser.error(
+                f"--physics-core {args.physics_core}: accepted with --real-time, one of the"
+                f" cores this process may use {sorted(cores)}, two at least"
+            )
     mode = ("real time" if args.real_time else "lock step") + (", replay" if args.replay else "")
     for task in args.tasks:
         if args.replay:
@@ -198,12 +222,14 @@ def main() -> int:
                 task, args.method, args.iterations, args.override
             )
             hw, hw_events, _ = hardware_run(
-                task, args.method, args.iterations, args.real_time, args.override, schedules
-            )
+                task, args.method, args.iterations, args.real_time, args.override, schedules,
+                args.physics_core,
+            )  # fmt: skip
             ran = len(hw["position"])
             st = {k: v[:ran] for k, v in st.items()}
         else:
-            runs = [hardware_run(task, args.method, args.iterations, args.real_time, args.override)
+            runs = [hardware_run(task, args.method, args.iterations, args.real_time, args.override,
+                                 physics_core=args.physics_core)
                     for _ in range(args.runs)]  # fmt: skip
             hw, hw_events, disturbed = runs[-1]
             ran = len(hw["position"])

@@ -25,12 +25,14 @@ process:
 
 Lock step keeps the in-process `PlantArm`: there every package waits for the physics anyway, and
 one process is deterministic. The child inherits the parent's scheduling (an `--rt-priority`
-emulator's physics runs at the same SCHED_FIFO priority) and CPU affinity.
+emulator's physics runs at the same SCHED_FIFO priority) and CPU affinity; with `core` it runs on
+that core alone (apps.emulate_ur --physics-core, which moves everything else off it).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -68,7 +70,7 @@ class ProcessArm:
     """An `EmulatedArm` whose `PlantArm(scenario)` steps in a child process, one step per
     `step(dt)` (module docstring). `close()` ends the child; the arm is unusable after it."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, core: int | None = None) -> None:
         context = multiprocessing.get_context("spawn")
         self._lock = context.Lock()
         self._raw = context.RawArray("d", _SIZE)
@@ -76,7 +78,7 @@ class ProcessArm:
         self._conn, child_conn = context.Pipe()
         self._process = context.Process(
             target=_run_physics,
-            args=(scenario, self._raw, self._lock, child_conn),
+            args=(scenario, self._raw, self._lock, child_conn, core),
             name="emu-physics",
             daemon=True,
         )
@@ -196,9 +198,12 @@ def _publish(arm: PlantArm, block: np.ndarray, lock) -> None:
         block[_TIME] = arm.time_s
 
 
-def _run_physics(scenario: Scenario, raw, lock, conn: Connection) -> None:
-    """The child: build the arm, then answer requests (a step each, or another) until "stop"."""
+def _run_physics(scenario: Scenario, raw, lock, conn: Connection, core: int | None) -> None:
+    """The child: on `core` if one is given, build the arm, then answer requests (a step each,
+    or another) until "stop"."""
     try:
+        if core is not None:
+            os.sched_setaffinity(0, {core})
         from emulator.plant_arm import PlantArm
 
         arm = PlantArm(scenario)

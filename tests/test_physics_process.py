@@ -105,3 +105,17 @@ def test_a_dead_physics_process_stops_the_emulator_with_one_line() -> None:
         arm.close()
     assert "the physics process ended" in next(line for line in lines if "physics failed" in line)
     assert "physics process ended" in arm.switch_summary()
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_the_physics_runs_on_the_core_it_is_given() -> None:
+    """With a core (apps.emulate_ur --physics-core) the physics process runs there alone, so the
+    servers' and the client's work on the other cores never delays a step."""
+    core = max(os.sched_getaffinity(0))
+    placed = ProcessArm(load_scenario("press_auto_reset"), core)
+    try:
+        assert os.sched_getaffinity(placed._process.pid) == {core}
+        _steps(placed, 5)  # and it steps there
+        assert placed.time_s == pytest.approx(0.01)
+    finally:
+        placed.close()
