@@ -66,7 +66,9 @@ this machine a part costs several times more cold than warm (e.g. the task-axis 
 
 The `pinned` variant runs the emulator on the machine's last core and the client on its first
 (sched_setaffinity; nothing real-time): a stand-in for a controller on its own computer, as the
-UR's is, without needing a real-time scheduling limit.
+UR's is, without needing a real-time scheduling limit. `physics_core` gives the last core to the
+emulator's physics process alone (`apps.emulate_ur --physics-core`), its servers and the client
+sharing the others.
 """
 
 from __future__ import annotations
@@ -99,12 +101,14 @@ EMULATOR_PORTS = (30004, 29999, 30003)
 EMULATOR_START_TIMEOUT_S = 30.0
 CLIENT_TIMEOUT_S = 120.0
 #: variant: (the client's HardwareConfig.rt_priority, the emulator's SCHED_FIFO priority (0
-#: none), whether the two are pinned to cores of their own, the client's pacing)
+#: none), what has the last core to itself ("": nothing, "emulator", "physics": the emulator's
+#: physics process), the client's pacing)
 VARIANTS = {
-    "default": (0, 0, False, "rtde_stream"),
-    "rt": (80, 70, False, "rtde_stream"),
-    "pinned": (0, 0, True, "rtde_stream"),
-    "rt_wait_period": (80, 70, False, "wait_period"),
+    "default": (0, 0, "", "rtde_stream"),
+    "rt": (80, 70, "", "rtde_stream"),
+    "pinned": (0, 0, "emulator", "rtde_stream"),
+    "physics_core": (0, 0, "physics", "rtde_stream"),
+    "rt_wait_period": (80, 70, "", "wait_period"),
 }
 VARIANT_NOTES = {
     "default": "rt_priority 0 (the default): nothing real-time",
@@ -113,6 +117,8 @@ VARIANT_NOTES = {
     "at SCHED_FIFO 70 (a stand-in for a controller on its own real-time box)",
     "pinned": "rt_priority 0; the client on the first core, the emulator on the last "
     "(a stand-in for a controller on its own computer)",
+    "physics_core": "rt_priority 0; the emulator's physics process on the last core alone, its "
+    "servers and the client on the others",
     "rt_wait_period": "as rt, but paced on the host's clock (pacing: wait_period, ur_rtde's "
     "initPeriod/waitPeriod) instead of the controller's stream (the default, rtde_stream)",
 }
@@ -375,10 +381,15 @@ def _placement(rt_priority: int, cores: set[int] | None) -> Callable[[], None] |
 
 @contextlib.contextmanager
 def _emulator(
-    version: str, duration_s: float, rt_priority: int = 0, cores: set[int] | None = None
+    version: str,
+    duration_s: float,
+    rt_priority: int = 0,
+    cores: set[int] | None = None,
+    physics_core: int | None = None,
 ) -> Iterator[tuple[subprocess.Popen, Path]]:
     """The emulator until it serves; always stopped. Yields it and its log (removed after).
-    With `rt_priority` it runs at SCHED_FIFO, with `cores` on those cores only (_placement)."""
+    With `rt_priority` it runs at SCHED_FIFO, with `cores` on those cores only (_placement),
+    with `physics_core` its physics process on that core alone (apps.emulate_ur --physics-core)."""
     _wait_ports_free()
     with tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False) as log:
         log_path = Path(log.name)
@@ -393,6 +404,7 @@ def _emulator(
                 version,
                 "--duration",
                 str(duration_s),
+                *(["--physics-core", str(physics_core)] if physics_core is not None else []),
             ],
             cwd=ROOT,
             stdout=log,
@@ -418,16 +430,19 @@ def _emulator(
 
 def run_once(rate: int, episodes: int, variant: str) -> dict:
     """One emulator + client pair; the client's figures plus the load during the run."""
-    client_rt, emulator_rt, pinned, pacing = VARIANTS[variant]
+    client_rt, emulator_rt, alone, pacing = VARIANTS[variant]
     last = (os.cpu_count() or 1) - 1
-    emulator_cores, client_cores = ({last}, {0}) if pinned and last > 0 else (None, None)
+    emulator_cores, client_cores, physics_core = None, None, None
+    if alone == "emulator" and last > 0:
+        emulator_cores, client_cores = {last}, {0}
+    elif alone == "physics" and last > 0:
+        physics_core, client_cores = last, set(range(last))
     load_before = os.getloadavg()
     with (
         emulator_port_lock(600.0),
-        _emulator(VERSIONS[rate], CLIENT_TIMEOUT_S + 30.0, emulator_rt, emulator_cores) as (
-            emu,
-            emu_log,
-        ),
+        _emulator(
+            VERSIONS[rate], CLIENT_TIMEOUT_S + 30.0, emulator_rt, emulator_cores, physics_core
+        ) as (emu, emu_log),
     ):
         emu_cpu0, (busy0, total0) = _cpu_seconds(emu.pid), _machine_busy()
         started = time.perf_counter()
