@@ -77,7 +77,6 @@ def per_tick_costs(dt: float, repeats: int = 3000) -> dict:
         "AdmittanceController": (rig.admittance, "update"),
         "ReducedContactPlant": (rig.plant, "update"),
         "ReferenceSource": (rig.diagram.GetSubsystemByName("reference"), "reference"),
-        "SafeGainIlc (learner lookup)": (rig.learner, "parameters"),
     }
     costs = {}
     for name, (system, what) in systems.items():

@@ -193,8 +193,8 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
 
     Returns the per-part medians (µs, `warm`, `cold`, `cold_cpu`; and `cold_cpu_p99`, the
     part's own tail, e.g. the differential IK's alone against the 0.5 ms target) and the per-tick
-    compute of the issue's list (task-axis adapter, admittance, learner lookup, safety, IK; plus
-    the reference): sample k of every part summed, p50 / p99 / max in µs, for each way.
+    compute of the issue's list (task-axis adapter, admittance with its schedule row, safety, IK;
+    plus the reference): sample k of every part summed, p50 / p99 / max in µs, for each way.
     """
     adapter = rig.adapter
     # The joint command: the path's lookup, or the differential IK on the target pose (which
@@ -211,7 +211,6 @@ def _part_costs(rig, root, period_s: float) -> tuple[dict[str, dict[str, float]]
         }
     parts = {
         "reference (output)": (rig.diagram.GetSubsystemByName("reference"), "reference"),
-        "learner lookup (parameters output)": (rig.learner, "parameters"),
         "admittance (command output)": (rig.admittance, "command"),
         "admittance (update)": (rig.admittance, None),
         "task-axis measurement (measured output)": (adapter.measurement, "measured"),

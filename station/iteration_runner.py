@@ -130,13 +130,15 @@ def _episode_from_logs(rig: Rig, root: Context, n: int) -> Episode:
     # Row i is what the controllers acted on at tick i, on every rig; an episode that ended
     # early (a fault) has its last tick's reading not logged yet: it ends a row sooner.
     rows = max(0, min(n + 1, len(data["measured"]) - lag))
+    # What the admittance played at tick i is the schedule's row i (the learner learns after).
+    played = rig.learner.schedule(rig.learner.GetMyContextFromRoot(root))
     return Episode(
         dt=rig.control_period_s,
         reference=data["reference"][:rows],
         measured=data["measured"][lag : lag + rows],
         command=data["command"][:rows],
-        parameters=data["parameters"][: min(n, rows)],
-        feedforward=data["feedforward"][: min(n, rows), 0],
+        parameters=played.parameters[: min(n, rows)].copy(),
+        feedforward=played.feedforward[: min(n, rows)].copy(),
     )
 
 

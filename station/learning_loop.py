@@ -56,8 +56,8 @@ def add_learning_loop(
     input); `reference` is (n + 1, 3) r(t_i) at the period; `tuned`: a tuned baseline's values
     (registry.TUNED_METHODS).
 
-    The loggers, named reference, measured, command, parameters and feedforward, sample at the
-    control period; the iteration runner turns them into an Episode.
+    The loggers, named reference, measured and command, sample at the control period; the
+    iteration runner turns them and the learner's schedule into an Episode.
     """
     dt = control_period_s
     n = len(reference) - 1
@@ -69,17 +69,12 @@ def add_learning_loop(
     )
     builder.Connect(source.get_output_port(), admittance.GetInputPort("reference"))
     builder.Connect(measured, admittance.GetInputPort("measured"))
-    builder.Connect(learner.GetOutputPort("parameters"), admittance.GetInputPort("parameters"))
-    builder.Connect(
-        learner.GetOutputPort("feedforward_accel"), admittance.GetInputPort("feedforward_accel")
-    )
+    builder.Connect(learner.GetOutputPort("schedule"), admittance.GetInputPort("schedule"))
     builder.Connect(admittance.GetOutputPort("command"), command)
     ports = {
         "reference": source.get_output_port(),
         "measured": measured,
         "command": admittance.GetOutputPort("command"),
-        "parameters": learner.GetOutputPort("parameters"),
-        "feedforward": learner.GetOutputPort("feedforward_accel"),
     }
     loggers = {}
     for name, port in ports.items():

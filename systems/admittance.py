@@ -34,7 +34,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from systems.reference import tick_index
 
 #: Parameterisations the controller accepts on its `parameters` port.
 MBK = "mbk"  # u = [b/m, k/m, 1/m]
@@ -115,8 +118,12 @@ class AdmittanceController(LeafSystem):
     Input ports:
         reference (3): r = [v_r, x_r, f_r]
         measured (3): y = [v, x, f]
-        parameters (3 or 6): u = [b/m, k/m, 1/m], or U row-major for "matrix"
-        feedforward_accel (1): a_ff added to Δẍ (m/s² or rad/s²)
+        schedule (abstract): what the learner plays this iteration, an object with
+            `parameters` (n, 3): u = [b/m, k/m, 1/m] per tick, or (n, 6): U row-major for
+            "matrix", and `feedforward` (n,): a_ff added to Δẍ (m/s² or rad/s²); tick i plays
+            row i, the last row past the end (systems/learners/base.py Schedule). The schedule
+            is one value per iteration, read by index in the tick: no per-tick port between
+            learner and admittance.
     Output ports:
         command (2): [x_c, v_c], from the state and the current reference only (so the loop
             through a plant whose output depends on the command is not algebraic)
@@ -133,8 +140,7 @@ class AdmittanceController(LeafSystem):
         self._matrix = config.parameterisation == MATRIX
         self._reference = self.DeclareVectorInputPort("reference", 3)
         self._measured = self.DeclareVectorInputPort("measured", 3)
-        self._parameters = self.DeclareVectorInputPort("parameters", 6 if self._matrix else 3)
-        self._feedforward = self.DeclareVectorInputPort("feedforward_accel", 1)
+        self._schedule = self.DeclareAbstractInputPort("schedule", AbstractValue.Make(None))
         self._state_index = self.DeclareDiscreteState(2)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareVectorOutputPort(
@@ -153,17 +159,18 @@ class AdmittanceController(LeafSystem):
         return self._dt
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        schedule = self._schedule.Eval(context)
+        i = tick_index(context.get_time(), self._dt, len(schedule.feedforward))
+        a_ff = float(schedule.feedforward[i])
         if self._matrix:
             e = self._reference.Eval(context) - self._measured.Eval(context)
-            u = self._parameters.Eval(context)
-            a_ff = float(self._feedforward.Eval(context)[0])
+            u = schedule.parameters[i]
             discrete_state.set_value(self._state_index, matrix_step(e, u, self._dt, a_ff))
             return
         # admittance_step on floats, same operations in the same order (every control tick).
         r0, r1, r2 = self._reference.Eval(context).tolist()
         y0, y1, y2 = self._measured.Eval(context).tolist()
-        u0, u1, u2 = self._parameters.Eval(context).tolist()
-        a_ff = self._feedforward.Eval(context).tolist()[0]
+        u0, u1, u2 = schedule.parameters[i].tolist()
         e0, e1, e2 = r0 - y0, r1 - y1, r2 - y2
         accel = -u0 * e0 - u1 * e1 + u2 * e2 + a_ff
         dv = e0 + accel * self._dt

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 
 from systems.admittance import (
     A_SIGN,
@@ -17,6 +18,7 @@ from systems.admittance import (
     parameters_from_mbk,
     project_to_parameters,
 )
+from systems.learners.base import Schedule
 
 DT = 0.05
 
@@ -76,8 +78,8 @@ def _controller_context(controller, r, y, u, ff=0.0):
     context = controller.CreateDefaultContext()
     controller.GetInputPort("reference").FixValue(context, r)
     controller.GetInputPort("measured").FixValue(context, y)
-    controller.GetInputPort("parameters").FixValue(context, u)
-    controller.GetInputPort("feedforward_accel").FixValue(context, [ff])
+    schedule = Schedule(np.tile(u, (4, 1)), np.full(4, ff))
+    controller.GetInputPort("schedule").FixValue(context, AbstractValue.Make(schedule))
     return context
 
 
@@ -95,6 +97,21 @@ def test_leaf_system_update_and_command():
     np.testing.assert_allclose(
         controller.GetOutputPort("command").Eval(context), command_from_state(r, state)
     )
+
+
+def test_tick_i_plays_the_schedule_s_row_i_and_the_last_row_past_the_end():
+    controller = AdmittanceController(AdmittanceConfig(DT))
+    r, y = np.array([0.001, 0.002, -3.0]), np.array([0.0005, 0.0015, -3.2])
+    rows = np.array([parameters_from_mbk(m, 19.0, 2784.0) for m in (12.0, 6.0, 3.0)])
+    feedforward = np.array([0.0, 0.5, -2.0])
+    context = _controller_context(controller, r, y, rows[0])
+    controller.GetInputPort("schedule").FixValue(
+        context, AbstractValue.Make(Schedule(rows, feedforward))
+    )
+    for time_s, i in ((0.0, 0), (DT * (1 + 1e-9), 1), (2 * DT, 2), (40 * DT, 2)):
+        context.SetTime(time_s)
+        state = controller.EvalUniquePeriodicDiscreteUpdate(context).get_vector().get_value()
+        np.testing.assert_array_equal(state, admittance_step(r - y, rows[i], DT, feedforward[i]))
 
 
 def test_yields_to_excess_force():
@@ -118,7 +135,6 @@ def test_matrix_parameterisation_equals_mbk():
     r, y = np.array([0.1, 0.2, -0.1]), np.array([0.05, 0.1, -0.2])
     mbk = AdmittanceController(AdmittanceConfig(DT))
     free = AdmittanceController(AdmittanceConfig(DT, MATRIX))
-    assert free.GetInputPort("parameters").size() == 6
     a = mbk.EvalUniquePeriodicDiscreteUpdate(_controller_context(mbk, r, y, u))
     b = free.EvalUniquePeriodicDiscreteUpdate(
         _controller_context(free, r, y, gain_matrix(u, DT).ravel())

@@ -190,7 +190,7 @@ def test_the_station_runs_its_own_tuned_admittance():
     task = load_task("press_auto_reset")
     rig = build_rig(station_job(*resolve_scenario("press_auto_reset"), "admittance_tuned", 1))
     context = rig.learner.CreateDefaultContext()
-    played = rig.learner.GetOutputPort("parameters").Eval(context)
+    played = rig.learner.GetOutputPort("schedule").Eval(context).parameters[0]
     np.testing.assert_allclose(played, tuned_baseline(task, "admittance_tuned", 0.008,
                                                       STATION_ROBOT).u)  # fmt: skip
     assert not np.allclose(played, tuned_baseline(task, "admittance_tuned", 0.008).u)

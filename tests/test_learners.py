@@ -67,17 +67,17 @@ def _episode(n: int = 6, seed: int = 0) -> Episode:
     )
 
 
-def test_schedule_lookup_by_tick():
+def test_the_schedule_output_is_the_learner_s_state_and_follows_it():
     learner = FixedParameters(U0, 5, DT)
     context = learner.CreateDefaultContext()
+    np.testing.assert_array_equal(
+        learner.GetOutputPort("schedule").Eval(context).parameters, np.tile(U0, (5, 1))
+    )
     table = np.arange(15.0).reshape(5, 3)
     learner.restore(context, (Schedule(table, np.arange(5.0)), None))
-    for i in range(5):
-        context.SetTime(i * DT + 1e-12)
-        np.testing.assert_array_equal(learner.GetOutputPort("parameters").Eval(context), table[i])
-        assert learner.GetOutputPort("feedforward_accel").Eval(context)[0] == i
-    context.SetTime(99.0)  # past the end: the last step holds
-    np.testing.assert_array_equal(learner.GetOutputPort("parameters").Eval(context), table[-1])
+    played = learner.GetOutputPort("schedule").Eval(context)
+    np.testing.assert_array_equal(played.parameters, table)
+    np.testing.assert_array_equal(played.feedforward, np.arange(5.0))
 
 
 def test_fixed_parameters_never_change_and_aborted_trials_are_not_learned():
@@ -138,10 +138,9 @@ def test_ilc_mbk_structured_update_projects_and_limits():
 def test_ilc_mbk_unstructured_keeps_a_free_gain():
     learner = make_learner("ilc_mbk_unstructured", U0, 4, DT, _episode(4).reference)
     context = learner.CreateDefaultContext()
-    assert learner.GetOutputPort("parameters").size() == 6
-    np.testing.assert_allclose(
-        learner.GetOutputPort("parameters").Eval(context), gain_matrix(U0, DT).ravel()
-    )
+    played = learner.GetOutputPort("schedule").Eval(context).parameters
+    assert played.shape == (4, 6)
+    np.testing.assert_allclose(played, np.tile(gain_matrix(U0, DT).ravel(), (4, 1)))
     with pytest.raises(ValueError):
         ilc_mbk_preset("bogus")
 

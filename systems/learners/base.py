@@ -1,10 +1,11 @@
 """Common shape of every learner: a LeafSystem that plays a per-time-step schedule.
 
-A learner outputs, at control tick i, the admittance parameters u(t_i) (`parameters`) and a
-feed-forward acceleration (`feedforward_accel`) from a schedule held in its context (abstract
-state). Between iterations the runner hands it the logged Episode and the learner replaces the
-schedule by its update law (a plain function in the learner's module). Per-tick cost is one
-lookup; nothing grows during an episode.
+A learner outputs its schedule (`schedule`): the admittance parameters u(t_i) and a feed-forward
+acceleration for every control tick i of the iteration, held in its context (abstract state); the
+admittance controller plays row i at tick i. Between iterations the runner hands it the logged
+Episode and the learner replaces the schedule by its update law (a plain function in the learner's
+module). The output changes only between iterations, so an episode evaluates it once: no learner
+code runs in the control tick.
 """
 
 from __future__ import annotations
@@ -14,9 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
-
-from systems.reference import tick_index
+from pydrake.systems.framework import Context, LeafSystem
 
 #: A trial's loop ran unstable where its velocity's roughness (the RMS of its second
 #: differences) in the last of OSCILLATION_WINDOWS windows is UNSTABLE_GROWTH times the median
@@ -73,7 +72,8 @@ class Episode:
 
 @dataclass
 class Schedule:
-    """The per-time-step outputs of a learner: parameters (n, p) and feed-forward (n,)."""
+    """What a learner plays in one iteration: parameters (n, p) and feed-forward (n,), row i at
+    control tick i (AdmittanceController's `schedule` input)."""
 
     parameters: np.ndarray
     feedforward: np.ndarray
@@ -105,25 +105,23 @@ class ScheduleLearner(LeafSystem):
 
     Subclasses provide `initial_memory()` (their own state dataclass, or None) and
     `update(schedule, memory, episode) -> (schedule, memory)`, which calls their pure update law.
-    Output ports: `parameters` (p), `feedforward_accel` (1).
+    Output port: `schedule` (abstract Schedule), the learner's current schedule.
     """
 
     method_name = "learner"
 
-    def __init__(self, u0: np.ndarray, n_steps: int, control_period_s: float, width: int = 3):
+    def __init__(self, u0: np.ndarray, n_steps: int, control_period_s: float):
         super().__init__()
         self._dt = float(control_period_s)
         self._n = int(n_steps)
         self._u0 = np.array(u0, dtype=float)
-        self._width = int(width)
         initial = (self.initial_schedule(), self.initial_memory())
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
-        ticket = {self.abstract_state_ticket(self._state_index), self.time_ticket()}
-        self.DeclareVectorOutputPort(
-            "parameters", self._width, self._calc_parameters, prerequisites_of_calc=ticket
-        )
-        self.DeclareVectorOutputPort(
-            "feedforward_accel", 1, self._calc_feedforward, prerequisites_of_calc=ticket
+        self.DeclareAbstractOutputPort(
+            "schedule",
+            lambda: AbstractValue.Make(initial[0]),
+            self._calc_schedule,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
         )
 
     # -- what subclasses implement -------------------------------------------------------------
@@ -177,10 +175,5 @@ class ScheduleLearner(LeafSystem):
         context.get_mutable_abstract_state(self._state_index).set_value((schedule, memory))
 
     # -- ports -----------------------------------------------------------------------------------
-    def _calc_parameters(self, context: Context, output: BasicVector) -> None:
-        table = self.schedule(context).parameters
-        output.SetFromVector(table[tick_index(context.get_time(), self._dt, len(table))])
-
-    def _calc_feedforward(self, context: Context, output: BasicVector) -> None:
-        table = self.schedule(context).feedforward
-        output.SetAtIndex(0, table[tick_index(context.get_time(), self._dt, len(table))])
+    def _calc_schedule(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.schedule(context))

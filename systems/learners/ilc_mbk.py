@@ -167,8 +167,7 @@ class IlcMbk(ScheduleLearner):
     ) -> None:
         self._config = config
         self._reference = np.asarray(reference, dtype=float)
-        width = 6 if config.structure == MATRIX else 3
-        super().__init__(u0, n_steps, control_period_s, width=width)
+        super().__init__(u0, n_steps, control_period_s)
 
     def initial_parameters_row(self) -> np.ndarray:
         if self._config.structure == MATRIX:
