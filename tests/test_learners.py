@@ -416,6 +416,52 @@ def _feedforward_phase(scales: np.ndarray, best_cost: float, **fields):
     return memory, best, Schedule(np.tile(U0, (6, 1)), np.ones(6))
 
 
+def test_sg_ilc_filters_its_feed_forward_lower_after_a_step_s_trial_grows_an_oscillation():
+    """A step's trial whose loop ran unstable is never the best: the Q-filter's corner is cut
+    and the next trial runs the same schedule filtered there (no new step); at the lowest
+    corner the feed-forward ends on the best schedule."""
+    from systems.learners.lifted_model import q_filter
+    from systems.learners.safe_gain_ilc import (
+        FEEDFORWARD_CUTOFF_CUT,
+        FEEDFORWARD_CUTOFF_HZ,
+        FEEDFORWARD_CUTOFF_MIN_HZ,
+        SgIlcConfig,
+        SgIlcMemory,
+        sg_ilc_update,
+    )
+
+    n = 64
+    episode = _episode(n)
+    ticks = np.arange(n + 1)
+    episode.measured[:, 0] += 1e-4 * np.exp(ticks / 6.0) * np.sin(2.4 * ticks)
+    assert episode.grew_oscillation
+    best = Schedule(np.tile(U0, (n, 1)), np.zeros(n))
+    ran = Schedule(np.tile(U0, (n, 1)), np.sin(np.arange(n) * 2.4))  # 7.6 Hz at DT
+    memory = SgIlcMemory(
+        servo=first_order_servo(0.4, DT), phase=Phase.FEEDFORWARD, scales=error_scales(episode),
+        best_cost=1e6, best_schedule=best, feedforward_cost=1e6, gains_only_cost=1e6,
+        feedforward_gain=0.8,
+    )  # fmt: skip
+    config = SgIlcConfig(first_trial_guard=None)
+    schedule, memory = sg_ilc_update(ran, memory, episode, U0, config)
+    corner = FEEDFORWARD_CUTOFF_CUT * FEEDFORWARD_CUTOFF_HZ
+    assert memory.feedforward_cutoff_hz == corner
+    assert memory.best_schedule is best and memory.phase is Phase.FEEDFORWARD
+    np.testing.assert_array_equal(schedule.parameters, ran.parameters)
+    np.testing.assert_allclose(schedule.feedforward, q_filter(ran.feedforward, DT, corner))
+    assert np.std(schedule.feedforward) < 0.5 * np.std(ran.feedforward)
+    memory.feedforward_cutoff_hz = FEEDFORWARD_CUTOFF_MIN_HZ
+    again, memory = sg_ilc_update(ran, memory, episode, U0, config)
+    assert again is best and memory.phase is Phase.DROPPED
+    # The same trial without the oscillation is the best so far, and the steps go on at 10 Hz.
+    calm = _episode(n)
+    assert not calm.grew_oscillation
+    memory.phase, memory.feedforward_cutoff_hz = Phase.FEEDFORWARD, FEEDFORWARD_CUTOFF_HZ
+    memory.best_cost = 1e6
+    _, memory = sg_ilc_update(ran, memory, calm, U0, config)
+    assert memory.best_schedule is ran and memory.feedforward_cutoff_hz == FEEDFORWARD_CUTOFF_HZ
+
+
 def test_sg_ilc_drops_a_feed_forward_that_does_not_pay():
     from systems.learners.safe_gain_ilc import FEEDFORWARD_PATIENCE, SgIlcConfig, sg_ilc_update
 

@@ -65,8 +65,11 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    second full step after a missed one can run far past what the model alone puts just under the
    guard); where a channel's allowance to 1.05x lies within its noise (`noise_bound`: a torque
    at the sensor's noise) the steps start at half the gain and the first that runs above its
-   prediction there ends the feed-forward. Two choices make it work on the full station, not
-   only on the reduced model:
+   prediction there ends the feed-forward. A step's trial that grows an oscillation (as in the
+   gains, above) is never the best: the Q-filter's corner is cut (`_lower_corner`, down to
+   `FEEDFORWARD_CUTOFF_MIN_HZ`; past it the feed-forward ends) and the next trial runs the same
+   schedule filtered at the new corner, without a new step, before the steps go on under it.
+   Two choices make it work on the full station, not only on the reduced model:
    - the step targets the position error only (`FEEDFORWARD_FORCE_WEIGHT` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
      tracking the demonstrated position makes the environment produce the demonstrated force,
@@ -157,6 +160,7 @@ from systems.learners.lifted_model import (
     noise_sigma,
     noise_spread,
     position_cost,
+    q_filter,
     robust_gains,
     robust_mask,
     spectral_radius,
@@ -298,6 +302,7 @@ class SgIlcMemory:
     noise_bound: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=bool))  # [x, f]
     feedforward_trials: int = 0
     feedforward_backed_off: bool = False
+    feedforward_cutoff_hz: float = FEEDFORWARD_CUTOFF_HZ  # the Q-filter's corner (`_lower_corner`)
     scales: np.ndarray | None = None
     history: list[str] = field(default_factory=list)
 
@@ -724,7 +729,7 @@ def _feedforward_step(
         _step_limits(memory, episode) * memory.scales[1:],
         FEEDFORWARD_REGULARISATION,
         memory.scales,
-        FEEDFORWARD_CUTOFF_HZ,
+        memory.feedforward_cutoff_hz,
         FEEDFORWARD_FORCE_WEIGHT,
         # A channel a step ran above its prediction on this robot is predicted with that miss,
         # in proportion to the step.
@@ -737,6 +742,27 @@ def _feedforward_step(
     feedforward, memory.feedforward_gain, predicted, change = guarded
     memory.step_prediction = predicted / memory.scales[1:], change
     return Schedule(schedule.parameters, feedforward)
+
+
+#: A feed-forward step's trial that grew an oscillation cuts the Q-filter's corner by this
+#: factor, down to FEEDFORWARD_CUTOFF_MIN_HZ: the mode it excited lies above the corner, where the
+#: servo model does not hold. Not a half: below the corner lies what the schedule has learned (on
+#: a turn a half moves its torque as much as a step does).
+FEEDFORWARD_CUTOFF_CUT = 0.7
+FEEDFORWARD_CUTOFF_MIN_HZ = 2.5
+
+
+def _lower_corner(memory: SgIlcMemory) -> bool:
+    """A step's trial grew an oscillation (base.oscillation_grows): the feed-forward excites a
+    mode of the arm the identified servo does not contain, so every later schedule is filtered
+    at a lower corner (the whole feed-forward, not only its next step: the mode is fed by what
+    the schedule holds). False if the corner is at FEEDFORWARD_CUTOFF_MIN_HZ already."""
+    corner = max(FEEDFORWARD_CUTOFF_CUT * memory.feedforward_cutoff_hz, FEEDFORWARD_CUTOFF_MIN_HZ)
+    if corner >= memory.feedforward_cutoff_hz:
+        return False
+    memory.feedforward_cutoff_hz = corner
+    memory.history.append(f"a step's trial ran unstable: the Q-filter's corner to {corner:g} Hz")
+    return True
 
 
 def _converged(cost: float, memory: SgIlcMemory, config: SgIlcConfig) -> bool:
@@ -798,12 +824,17 @@ def sg_ilc_update(
         return schedule, memory  # nothing is learned any more
     if repeat:
         _note_repeat(memory, episode)
+    stepped = memory.phase is Phase.FEEDFORWARD and not repeat
+    if stepped and episode.grew_oscillation and not _lower_corner(memory):
+        memory.advance(Phase.DROPPED)
+        memory.history.append("a step's trial ran unstable at the lowest corner: kept the best")
+        return memory.best_schedule, memory
     near_first = learning_feedforward and _near_first_trial(episode, memory, config)
     if (cost > memory.best_cost * (1.0 + tolerance) or near_first) and not repeat:
         cause = "a channel near its first-trial error" if near_first else "regressed"
         _restore_best(memory, current_k, cause, config)
         return memory.best_schedule, memory
-    unstable = memory.phase is Phase.GAINS and episode.grew_oscillation
+    unstable = episode.grew_oscillation and (memory.phase is Phase.GAINS or stepped)
     if cost < memory.best_cost and not unstable:
         memory.best_cost = cost
         memory.best_schedule = schedule
@@ -811,10 +842,16 @@ def sg_ilc_update(
         if not repeat:  # the same schedule's runs stay together (`_note_repeat`)
             memory.best_runs = [_first_trial_ratio(episode, memory)]
 
-    if unstable:
+    if unstable and memory.phase is Phase.GAINS:
         running = _running_gain(memory, episode, current_k)
         detuned = _detuned(schedule, memory, running, float(u0[2]), k_env_samples[:-1], episode.dt)
         return detuned, memory
+    if unstable:
+        # The next trial runs this schedule under the lowered corner, no new step: it shows
+        # what of the progress the filtered schedule keeps without the mode.
+        memory.step_prediction = None
+        filtered = q_filter(schedule.feedforward, episode.dt, memory.feedforward_cutoff_hz)
+        return Schedule(schedule.parameters, filtered), memory
     if memory.phase is Phase.GAINS:
         designed = _gain_step(schedule, memory, episode, u0, k_env_samples, current_k, config)
         if designed is not None:
