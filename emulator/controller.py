@@ -379,12 +379,16 @@ class ControllerCore:
         """servoJ's acceleration, which a UR does not use: a lock-stepped client writes there
         the episode its tick belongs to (pacing.servoj_acceleration; 0 between episodes). The
         first servoJ of an episode answers the package its first tick read: the arm's trial
-        began then (`start_trial`, if the arm has a sensor to draw that trial's noise for)."""
+        began then (`start_trial`, if the arm has a sensor to draw that trial's noise for); the
+        first after it, untagged, ends it (`end_trial`)."""
         episode = round((tag - 1.0) / LOCK_STEP_EPISODE_TAG_STEP) if tag >= 0.5 else None
-        began, self._episode = episode is not None and episode != self._episode, episode
+        previous, self._episode = self._episode, episode
         start = getattr(self.arm, "start_trial", None)
-        if began and start is not None:
+        if episode is not None and episode != previous and start is not None:
             start(episode, (self.now() - self._answered_stamp) % STAMP_MODULUS_S)
+        end = getattr(self.arm, "end_trial", None)
+        if episode is None and previous is not None and end is not None:
+            end()
 
     def _other(self, command: int) -> bool:
         """Execute a non-realtime command; True if done at once (else done when it finishes)."""

@@ -137,6 +137,9 @@ class ProcessArm:
     def start_trial(self, iteration: int, elapsed_s: float) -> None:
         self._request("start_trial", (iteration, elapsed_s))
 
+    def end_trial(self) -> None:
+        self._request("end_trial", None)
+
     def switch_summary(self) -> str:
         if self._closed_summary is not None:
             return self._closed_summary
@@ -244,6 +247,9 @@ def _run_physics(scenario: Scenario, raw, lock, conn: Connection, core: int | No
             conn.send((True, ""))
         elif name == "start_trial":
             arm.start_trial(*argument)
+            conn.send((True, ""))
+        elif name == "end_trial":
+            arm.end_trial()
             conn.send((True, ""))
         elif name == "summary":
             conn.send((True, arm.switch_summary()))

@@ -23,7 +23,8 @@ packages sent by ur_rtde move the simulated UR5 and the switch box reacts: the h
 - `tcp_force()`: the same wrench as `actual_TCP_force`: base axes, moment about tool0's origin.
 
 The station's sensor noise is drawn once (iteration 0), and again at each trial's start that a
-lock-stepped client names (`start_trial`: that trial's draw, as the simulated station's); its
+lock-stepped client names (`start_trial`: that trial's draw, as the simulated station's); between
+such trials there is none (`end_trial`); its
 switch state is tracked for the emulator's summary (`switch_summary`). Not thread-safe: the
 emulator calls it under its lock.
 """
@@ -109,6 +110,13 @@ class PlantArm:
         sensor = self.station.sensor
         taken = math.ceil(elapsed_s / self.station.scenario.ft_sensor.sample_period_s - 1e-6)
         sensor.restart_noise(sensor.GetMyMutableContextFromRoot(self._root), iteration, taken)
+
+    def end_trial(self) -> None:
+        """Between a lock-stepped client's trials (and before its first) the sensor reads no
+        noise: what the client's tare averages then is the physics' alone, the same in every
+        run, as the simulated station, which has no tare, has no offset."""
+        sensor = self.station.sensor
+        sensor.quiet(sensor.GetMyMutableContextFromRoot(self._root))
 
     def q(self) -> np.ndarray:
         return self._q.copy()

@@ -198,6 +198,9 @@ class UrEmulator:
         self.arm = arm if arm is not None else KinematicArm()
         self._log_fn = log or self._default_log
         self.lock_step = self.config.lock_step
+        quiet = getattr(self.arm, "end_trial", None)
+        if self.lock_step and quiet is not None:
+            quiet()  # no sensor noise before the client's first trial (PlantArm.end_trial)
         self._sim_clock = SimulatedClock() if self.lock_step else None
         if self.config.fault_clock not in FAULT_CLOCKS:
             raise ValueError(

@@ -219,6 +219,11 @@ class FtSensorModel(LeafSystem):
         )
         context.get_mutable_abstract_parameter(self._noise_index).set_value(table)
 
+    def quiet(self, context: Context) -> None:
+        """No noise until the next `draw_noise` or `restart_noise` (bias and filter kept)."""
+        table = context.get_abstract_parameter(self._noise_index).get_value()
+        context.get_mutable_abstract_parameter(self._noise_index).set_value(np.zeros_like(table))
+
     def restart_noise(self, context: Context, iteration: int, samples_taken: int) -> None:
         """This iteration's noise (`draw_noise`), the sample counter set as if its trial had
         taken `samples_taken` samples already; the filter state is kept."""

@@ -185,3 +185,26 @@ def test_the_noise_restarts_mid_trial_where_that_trial_s_draw_is() -> None:
     ideal = station.diagram.GetOutputPort("ft.wrench_ideal").Eval(context)
     np.testing.assert_allclose(wrench - ideal, expected, atol=1e-9)
     assert np.max(np.abs(expected)) > 10 * 1e-9  # the draw is not nothing
+
+
+def test_a_quiet_sensor_reads_the_physics_alone_until_its_noise_restarts() -> None:
+    """quiet(): no noise from the next sample on (the emulated UR's sensor between a client's
+    trials, so that the client's tare is the same in every run); restart_noise brings it back."""
+    scenario = load_scenario("press_auto_reset", "{ft_sensor: {lowpass_cutoff_hz: 0.0}}")
+    station = build_sim_station(scenario)
+    simulator = _hold(station, station.q_start, 0.01)
+    context = simulator.get_mutable_context()
+    sensor_context = station.sensor.GetMyMutableContextFromRoot(context)
+
+    def noise() -> np.ndarray:
+        wrench = station.diagram.GetOutputPort("ft.wrench").Eval(context)
+        return wrench - station.diagram.GetOutputPort("ft.wrench_ideal").Eval(context)
+
+    assert np.max(np.abs(noise())) > 1e-6  # noisy before
+    station.sensor.quiet(sensor_context)
+    for t in (0.02, 0.05, 0.1):
+        simulator.AdvanceTo(t)
+        np.testing.assert_allclose(noise(), 0.0, atol=1e-9)
+    station.sensor.restart_noise(sensor_context, 2, 0)
+    simulator.AdvanceTo(0.11)
+    assert np.max(np.abs(noise())) > 1e-6

@@ -72,6 +72,8 @@ def test_the_physics_steps_with_the_loop_and_follows_servoj_as_in_process(arm: P
 
 def test_requests_are_answered_and_the_summary_counts_the_steps(arm: ProcessArm) -> None:
     arm.reset_switches("")
+    arm.start_trial(1, 0.0)
+    arm.end_trial()
     summary = arm.switch_summary()
     assert summary.startswith("plant arm: simulated")
     assert "physics process" not in summary  # the steps' figures come with the last one

@@ -645,15 +645,21 @@ def test_lock_step_holds_each_package_for_the_answer_to_the_last_until_the_strea
 def test_in_lock_step_each_episode_s_first_servoj_starts_that_trial_on_the_arm() -> None:
     """The driver names its episode in servoJ's acceleration (pacing.servoj_acceleration); the
     first servoJ of an episode answers the package the episode's first tick read, and the
-    arm's trial began at that package's time: so long ago, on the controller's clock."""
+    arm's trial began at that package's time: so long ago, on the controller's clock. The
+    first untagged servoJ after an episode ends its trial."""
     from station.hardware.config import HardwareConfig
     from station.hardware.pacing import servoj_acceleration
 
     started: list[tuple[int, float]] = []
+    events: list[str] = []
 
     class TrialArm(KinematicArm):
         def start_trial(self, iteration: int, elapsed_s: float) -> None:
             started.append((iteration, elapsed_s))
+            events.append(f"start {iteration}")
+
+        def end_trial(self) -> None:
+            events.append("end")
 
     now = [10.0]
     core = ControllerCore(TrialArm(), clock=lambda: now[0])
@@ -680,6 +686,7 @@ def test_in_lock_step_each_episode_s_first_servoj_starts_that_trial_on_the_arm()
     at(4.504, 4.496, 31)  # a package stamped past the modulus
     assert [k for k, _ in started] == [7, 7, 31]
     np.testing.assert_allclose([s for _, s in started], [0.010, 0.012, 0.008], atol=1e-9)
+    assert events == ["start 7", "end", "start 7", "start 31"]  # no end before the first
     assert servoj_acceleration(HardwareConfig(), 7) == 0.0  # a UR is never sent a tag
 
 
