@@ -469,6 +469,35 @@ def test_the_plant_arm_after_each_step_is_its_station_at_that_multiple_of_the_st
         np.testing.assert_array_equal(stepped.qd(), exact.qd(), err_msg=f"step {k}")
 
 
+def test_in_lock_step_the_plant_arm_s_sensor_is_quiet_until_the_client_s_trial_starts() -> None:
+    """Between a lock-stepped client's trials its driver tares the sensor (an average of its
+    readings at rest): those readings carry no noise, so the tare, and with it every trial, is
+    the same in every run whichever samples the average spans; the trial's own draw comes back
+    with `start_trial`."""
+    from emulator.plant_arm import PlantArm
+    from emulator.servers import EmulatorConfig
+    from station.scenario import load_scenario
+
+    arm = PlantArm(load_scenario("press_auto_reset"))
+    UrEmulator(arm=arm, config=EmulatorConfig(lock_step=True), log=lambda _message: None)
+
+    def readings(n: int) -> np.ndarray:
+        out = []
+        for _ in range(n):
+            arm.step(0.008)
+            out.append(arm.sensor_wrench())
+        return np.array(out)
+
+    readings(100)  # the arm settles at its start pose
+    at_rest = readings(10)
+    np.testing.assert_allclose(at_rest - at_rest[-1], 0.0, atol=1e-6)
+    arm.start_trial(1, 0.0)
+    assert np.ptp(readings(10)[:, :3], axis=0).max() > 1e-3  # the trial's noise
+    arm.end_trial()
+    readings(50)  # the sensor's low-pass forgets the trial's noise
+    np.testing.assert_allclose(readings(10) - at_rest[-1], 0.0, atol=1e-6)
+
+
 def test_ft_requests_mean_what_each_protocol_says() -> None:
     from emulator.ft_sensor import ft_request_action
 
