@@ -1104,6 +1104,33 @@ def test_a_channel_is_noise_bound_where_its_allowance_lies_within_its_noise():
         assert not noise_bound(trial, memory, 0.9)[1]
 
 
+def test_a_force_chatters_at_rest_only_where_it_varies_beyond_its_noise_before_the_stroke():
+    """The reference rests for its first 0.5 s, then strokes. White noise alone, however large,
+    or a slow drift at rest is not chatter; a tick-to-tick alternation of three noise σ there
+    is, and the same alternation after the rest is not looked at."""
+    from systems.learners.safe_gain_ilc import rest_chatters
+
+    n, sigma, dt = 300, 1e-3, 0.008
+    t = np.arange(n + 1) * dt
+    stroke = np.clip((t - 0.5) / 1.5, 0.0, 1.0)
+    reference = np.stack([np.gradient(0.7 * stroke, dt), 0.7 * stroke, -0.05 * stroke], axis=1)
+    rng = np.random.default_rng(5)
+    alternation = 3.0 * sigma * np.sign(np.sin(2.0 * np.pi * t / (6 * dt) + 0.1))
+
+    def trial(force_extra: np.ndarray, noise: float = sigma) -> Episode:
+        measured = reference.copy()
+        measured[:, 2] += rng.normal(0.0, noise, n + 1) + force_extra
+        return Episode(dt, reference, measured, measured[:, [1, 0]], np.tile(U0, (n, 1)),
+                       np.zeros(n))  # fmt: skip
+
+    at_rest = t < 0.5
+    assert not rest_chatters(trial(np.zeros(n + 1)))
+    assert not rest_chatters(trial(np.zeros(n + 1), 10.0 * sigma))
+    assert not rest_chatters(trial(np.where(at_rest, 0.02 * t, 0.0)))  # a slow drift
+    assert rest_chatters(trial(np.where(at_rest, alternation, 0.0)))
+    assert not rest_chatters(trial(np.where(at_rest, 0.0, alternation)))
+
+
 def test_a_loop_is_seen_unstable_only_where_its_oscillation_grows_to_the_trial_s_end():
     """The trial's own evidence of an unstable loop: an oscillation that builds up window after
     window into the end of the trial. A ring after a snap, the noise or a decaying oscillation

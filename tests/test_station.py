@@ -611,6 +611,30 @@ def test_the_e_stop_reset_s_noise_bound_torque_is_not_traded_for_its_twist(membe
     assert max(position) <= position[0] and position[-1] < 0.7 * position[0], position
 
 
+def test_no_feed_forward_step_where_a_noise_bound_torque_chatters_at_rest(tmp_path: Path):
+    """With 20 ms of command smoothing and that robot's own demonstration as the reference, the
+    e-stop reset's torque is noise-bound and the tool's rest on the head before the turn
+    chatters: the first feed-forward step, predicted at 0.98x the first trial's torque, ran at
+    1.45x (the binned force-position map cannot see the resting contact). No step is run
+    there: the next trial repeats the first schedule, its torque within its noise."""
+    from apps import record_reference
+
+    override = "{servo: {lookahead_time_constant_s: 0.02}}"
+    reference = tmp_path / "reset_reference.csv"
+    argv = ["--scenario", "reset_estop", "--override", override, "--out", str(reference),
+            "--repeats", "4"]  # fmt: skip
+    assert record_reference.main(argv) == 0
+    scenario, source = resolve_scenario("reset_estop", override)
+    job = station_job(scenario, source, "sg_ilc_prior", 2, reference=str(reference))
+    result = run_job(job)
+    events = result.learner["events"]
+    assert any("lies within its noise" in event for event in events), events
+    assert any("chatters at rest" in event for event in events), events
+    position, force = result.rmse["position"], result.rmse["force"]
+    assert position[1] == pytest.approx(position[0], rel=1e-4), position  # the same schedule
+    assert force[1] <= 1.05 * force[0], force
+
+
 @pytest.mark.parametrize("task", ["press_auto_reset", "press_estop"])
 def test_sg_ilc_prior_cuts_a_gain_whose_loop_ran_unstable(task):
     """With 20 ms of command smoothing the arm's PD servo shows through (a servo outside the

@@ -65,10 +65,13 @@ or run a trial past it. SG-ILC instead learns the schedule in two parts, both fr
    second full step after a missed one can run far past what the model alone puts just under the
    guard); where a channel's allowance to 1.05x lies within its noise (`noise_bound`: a torque
    at the sensor's noise) the steps start at half the gain and the first that runs above its
-   prediction there ends the feed-forward. A step's trial that grows an oscillation (as in the
-   gains, above) is never the best: the Q-filter's corner is cut (`_lower_corner`, down to
-   `FEEDFORWARD_CUTOFF_MIN_HZ`; past it the feed-forward ends) and the next trial runs the same
-   schedule filtered at the new corner, without a new step, before the steps go on under it.
+   prediction there ends the feed-forward; none runs there if the force chatters while the
+   reference rests before its stroke (`rest_chatters`: a contact the tool rests on whose
+   response to a step the force-position map cannot see). A step's trial that grows an
+   oscillation (as in the gains, above) is never the best: the Q-filter's corner is cut
+   (`_lower_corner`, down to `FEEDFORWARD_CUTOFF_MIN_HZ`; past it the feed-forward ends) and the
+   next trial runs the same schedule filtered at the new corner, without a new step, before the
+   steps go on under it.
    Two choices make it work on the full station, not only on the reduced model:
    - the step targets the position error only (`FEEDFORWARD_FORCE_WEIGHT` 0): the references
      are demonstrations — position and force recorded together, at the task's speed — so
@@ -686,6 +689,34 @@ def _noise_bound_miss(memory: SgIlcMemory, episode: Episode) -> bool:
     return bool(np.any(memory.noise_bound & over))
 
 
+#: The reference rests while its position is within this share of its stroke from its start.
+REST_SHARE = 0.01
+#: Ticks of the moving average a resting force's chatter is measured against (`rest_chatters`).
+CHATTER_WINDOW = 12
+#: A resting force chatters where it varies about its moving average by more than this many
+#: times the trial's noise σ (white noise alone: about once).
+CHATTER_FACTOR = 2.0
+
+
+def rest_chatters(episode: Episode) -> bool:
+    """Whether the trial's force chatters while the reference rests before its stroke: its
+    tick-to-tick variation about a moving average (CHATTER_WINDOW) above CHATTER_FACTOR times the
+    trial's noise σ (`noise_sigma`). Such a contact (the tool resting on a latch's head under a
+    fast servo) changes its force with the smallest shift of the schedule, by as much as a
+    stiffness the binned force-position map lumps into one bin cannot show: on a noise-bound
+    channel (`noise_bound`) no step is then both within the limit and large enough for its
+    trial to show what it does, so none is run."""
+    reference = episode.reference[:, 1]
+    moved = np.abs(reference - reference[0]) >= REST_SHARE * np.ptp(reference)
+    rest = episode.measured[1 : int(np.argmax(moved)) if np.any(moved) else None, 2]
+    if len(rest) < 3 * CHATTER_WINDOW:
+        return False
+    average = np.convolve(rest, np.ones(CHATTER_WINDOW) / CHATTER_WINDOW, mode="valid")
+    start = CHATTER_WINDOW // 2
+    chatter = np.std(rest[start : start + len(average)] - average)
+    return bool(chatter > CHATTER_FACTOR * noise_sigma(episode.measured)[2])
+
+
 def _step_limits(memory: SgIlcMemory, episode: Episode) -> np.ndarray:
     """What a step from `episode` may be predicted to reach per channel [x, f] over the first
     trial's error: the guard's step levels (none without the guard). On a channel the robot's
@@ -878,6 +909,13 @@ def sg_ilc_update(
             )
             return memory.best_schedule or schedule, memory
         cost = _start_feedforward(schedule, memory, episode, config)
+        if memory.noise_bound[1] and rest_chatters(episode):
+            memory.advance(Phase.DROPPED)
+            memory.history.append(
+                "the force chatters at rest on a noise-bound channel: no feed-forward, kept"
+                " the best schedule"
+            )
+            return memory.best_schedule, memory
     elif memory.feedforward_backed_off:
         memory.feedforward_backed_off = False  # already shortened when it regressed
     elif _converged(cost, memory, config):
