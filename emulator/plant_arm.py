@@ -24,9 +24,8 @@ packages sent by ur_rtde move the simulated UR5 and the switch box reacts: the h
 
 The station's sensor noise is drawn once (iteration 0), and again at each trial's start that a
 lock-stepped client names (`start_trial`: that trial's draw, as the simulated station's); between
-such trials there is none (`end_trial`); its
-switch state is tracked for the emulator's summary (`switch_summary`). Not thread-safe: the
-emulator calls it under its lock.
+such trials there is none (`end_trial`). Its switch state is tracked for the emulator's summary
+(`switch_summary`). Not thread-safe: the emulator calls it under its lock.
 """
 
 import math
