@@ -19,7 +19,8 @@ before anything runs). --fidelity station runs the full MultibodyPlant station
 iteration's switch events to summary.json; --override (station only) is a YAML string applied to
 every task's scenario, and --references DIR (station only) takes the references
 DIR/<task>_reference.csv instead (record them for the overridden scenarios with
-apps.record_reference: a reference recorded for another scenario is refused); --preset (reduced
+apps.record_reference: a reference recorded for another scenario is refused; a station family's
+member may name its own, station/families.py); --preset (reduced
 only) selects the reduced model's error sources. --hardware (station only) runs every job on the
 scenarios' UR5 (`hardware_interface`), one after the other; a job that faults stops there (its
 arm stays stopped) and the reproduction ends with exit status 3 after writing what it has. A DIR
@@ -136,11 +137,14 @@ def _jobs(args, tasks: list[Task], family: Family | None) -> list[Job]:
                 for task in tasks for method in args.methods]  # fmt: skip
     jobs = []
     for task in tasks:
-        reference = str(args.references / f"{task.name}_reference.csv") if args.references else ""
         for robot, overrides in (family.overrides if family else {"": args.override}).items():
             scenario, source = resolve_scenario(
                 task.name, overrides, task.name, args.control_period, hardware=args.hardware
             )
+            # --references DIR, else the member's own (the family's scenario_references), else
+            # the shipped ones.
+            directory = args.references or (family.references.get(robot) if family else None)
+            reference = str(directory / f"{task.name}_reference.csv") if directory else ""
             jobs += [station_job(scenario, source, method, args.iterations,
                                  robot or task.preset_name, reference)
                      for method in args.methods]  # fmt: skip

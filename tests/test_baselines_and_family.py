@@ -50,6 +50,12 @@ def test_a_bad_family_or_member_is_one_line(tmp_path):
     bad.write_text("members: {x: {dead_time_ticks: 40}}\n")
     with pytest.raises(TaskError, match=r"members.x .*dead_time_ticks: got 40, accepted 0 to"):
         load_task("press_auto_reset", "x", load_family(bad))
+    bad.write_text('scenario_overrides: {slow: "{}"}\nscenario_references: {fast: models}\n')
+    with pytest.raises(TaskError, match=r"f.yaml: scenario_references: fast: not a member .*slow"):
+        load_family(bad)
+    bad.write_text('scenario_overrides: {slow: "{}"}\nscenario_references: {slow: no/dir}\n')
+    with pytest.raises(TaskError, match=r"scenario_references: slow: no/dir is not a directory"):
+        load_family(bad)
     with pytest.raises(TaskError, match="no preset 'lag_1s'.*lag_250ms"):
         load_task("press_auto_reset", "lag_1s", load_family("reduced"))
     with pytest.raises(TaskError, match="station.yaml: a station family"):

@@ -208,6 +208,24 @@ def test_record_reference_writes_a_task_file_reference(tmp_path: Path) -> None:
     assert yaml_load_typed(schema=Scenario, data=text) == load_scenario(PRESS)
 
 
+def test_the_smoothing_members_own_references_fit_them_and_differ_from_the_shipped() -> None:
+    """The `station_own_references` family: each member's four references were recorded on its
+    scenario, and at the task's speed a lagging servo's demonstration is another one."""
+    from station.families import load_family
+
+    family = load_family("station_own_references")
+    assert set(family.references) == set(family.overrides) == {"smoothing_20ms", "smoothing_150ms"}
+    for member, directory in family.references.items():
+        for task in TASKS:
+            path = directory / f"{task}_reference.csv"
+            scenario = apply_overrides(load_scenario(task), family.overrides[member])
+            check_reference(path, scenario, task)
+            recorded = yaml_load_typed(schema=Scenario, data=recording_path(path).read_text())
+            assert recorded == scenario
+            own, shipped = load_station_reference(task, path), load_station_reference(task)
+            assert not np.allclose(own[:, 3], shipped[:, 3], atol=1e-3)
+
+
 def test_shipped_station_references_load_and_fit_their_scenarios() -> None:
     for task in TASKS:
         table = load_station_reference(task)
@@ -287,6 +305,28 @@ def test_reproduce_takes_references_recorded_for_its_overrides(tmp_path: Path) -
     assert reproduce.main(argv) == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert len(summary["tasks"]["press_auto_reset"]["admittance"]["rmse"]["position"]) == 1
+
+
+def test_a_station_family_member_tracks_the_references_recorded_on_it(tmp_path: Path) -> None:
+    """A member whose scenario the shipped reference does not fit (a deeper press: refused)
+    runs on its own recorded references (`scenario_references`, relative to the family file);
+    the other member keeps the shipped ones."""
+    deep = "{geometry: {button_press_depth_m: 0.005}}"
+    references = tmp_path / "deep"
+    references.mkdir()
+    argv = ["--scenario", PRESS, "--out", str(references / "press_auto_reset_reference.csv"),
+            "--repeats", "1", "--override", deep]  # fmt: skip
+    assert record_reference.main(argv) == 0
+    family = tmp_path / "family.yaml"
+    family.write_text(f'scenario_overrides: {{nominal: "{{}}", deep: "{deep}"}}\n'
+                      "scenario_references: {deep: deep}\n")  # fmt: skip
+    argv = ["--fidelity", "station", "--family", str(family), "--tasks", "press_auto_reset",
+            "--methods", "admittance", "--iterations", "1", "--out", str(tmp_path / "out"),
+            "--workers", "1", "--quiet"]  # fmt: skip
+    assert reproduce.main(argv) == 0
+    for robot in ("nominal", "deep"):
+        summary = json.loads((tmp_path / "out" / robot / "summary.json").read_text())
+        assert len(summary["tasks"]["press_auto_reset"]["admittance"]["rmse"]["position"]) == 1
 
 
 @pytest.mark.parametrize(
