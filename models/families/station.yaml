@@ -1,10 +1,12 @@
 # The stations a result must hold on: each member a YAML override of the task's station scenario
-# (station/scenario.py), as `--override` takes it. The shipped references fit every member (they
-# change neither the task, the geometry nor the switches; the datasheet switches need their own
-# recorded references, apps.record_reference, and are not here). A box placed off from where the
-# model has it is not a station member: in the simulation every task pose follows the scenario's
-# `switch_box`, so moving it moves the task with it; try that against the emulator, whose box can
-# be placed apart from the controller's (apps.emulate_ur --override).
+# (station/scenario.py), as `--override` takes it. The shipped references are accepted for every
+# member (they change neither the task, the geometry nor the switches; the datasheet switches
+# need their own recorded references, apps.record_reference, and are not here), but at the
+# task's speed the command-smoothing members exert another force along the same path: the
+# `station_own_references` family runs those two on references recorded on them. A box placed
+# off from where the model has it is not a station member: in the simulation every task pose
+# follows the scenario's `switch_box`, so moving it moves the task with it; try that against the
+# emulator, whose box can be placed apart from the controller's (apps.emulate_ur --override).
 # Run them all: python -m apps.reproduce --fidelity station --family station --iterations 30 --out DIR
 description: Servo gains, command smoothing, sensor noise and a real arm's start-pose scatter.
 scenario_overrides:
